@@ -1,0 +1,118 @@
+"""Every Zenoh key expression of plantnbv, built in one place (docs/wire.md).
+
+Keys carry a *cell* prefix so several robots can share one Zenoh network:
+``plantnbv/<cell>/<area>/<topic>``.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+from plantnbv.common.errors import ConfigError
+
+ROOT = "plantnbv"
+_SEGMENT = re.compile(r"^[A-Za-z0-9_\-]+$")
+
+
+def check_segment(value: str, what: str) -> str:
+    """Validate one key segment (cell or node name): letters, digits, ``_`` and ``-`` only."""
+    if not isinstance(value, str) or not _SEGMENT.match(value):
+        raise ConfigError(f"{what} {value!r} must be a non-empty key segment of [A-Za-z0-9_-]")
+    return value
+
+
+@dataclass(frozen=True)
+class Keys:
+    """The key expressions of one cell."""
+
+    cell: str = "default"
+
+    def __post_init__(self) -> None:
+        check_segment(self.cell, "cell")
+
+    @property
+    def prefix(self) -> str:
+        return f"{ROOT}/{self.cell}"
+
+    @property
+    def frame(self) -> str:
+        """Filtered ToF frames (Frame), edge → planner, recorder."""
+        return f"{self.prefix}/camera/frame"
+
+    @property
+    def segmentation(self) -> str:
+        """Planner segmentation per planned frame (Segmentation)."""
+        return f"{self.prefix}/planner/segmentation"
+
+    @property
+    def goal(self) -> str:
+        """Next-best-view goals (NBVGoal), planner → arm bridge."""
+        return f"{self.prefix}/planner/goal"
+
+    @property
+    def arm_command(self) -> str:
+        """Streamed joint setpoints (JointCommand), arm bridge → arm driver."""
+        return f"{self.prefix}/arm/command"
+
+    @property
+    def arm_trajectory(self) -> str:
+        """Planned trajectories (JointTrajectory), arm bridge → recorder/viewers."""
+        return f"{self.prefix}/arm/trajectory"
+
+    @property
+    def arm_state(self) -> str:
+        """Arm state with the camera pose (ArmState), arm bridge → edge, planner."""
+        return f"{self.prefix}/arm/state"
+
+    @property
+    def joint_state(self) -> str:
+        """Raw joint state (JointState), arm driver → arm bridge."""
+        return f"{self.prefix}/arm/joint_state"
+
+    @property
+    def reachable(self) -> str:
+        """Queryable: ReachabilityQuery → ReachabilityReply, served by the arm bridge."""
+        return f"{self.prefix}/arm/reachable"
+
+    def status(self, node: str) -> str:
+        """Status (Status) of one node."""
+        return f"{self.prefix}/{check_segment(node, 'node')}/status"
+
+    def alive(self, node: str) -> str:
+        """Liveliness token of one node."""
+        return f"{self.prefix}/alive/{check_segment(node, 'node')}"
+
+    @property
+    def all_status(self) -> str:
+        return f"{self.prefix}/*/status"
+
+    @property
+    def all_alive(self) -> str:
+        return f"{self.prefix}/alive/*"
+
+    @property
+    def all(self) -> str:
+        """Everything of this cell."""
+        return f"{self.prefix}/**"
+
+
+ALL_CELLS = f"{ROOT}/**"
+
+
+def cell_of(key: str) -> str | None:
+    """The cell of a plantnbv key, or None if the key is not ``plantnbv/<cell>/...``."""
+    parts = str(key).split("/")
+    if len(parts) >= 3 and parts[0] == ROOT:
+        return parts[1]
+    return None
+
+
+def remap_cell(key: str, cell: str) -> str:
+    """The same key in another cell (replay ``--remap``)."""
+    check_segment(cell, "cell")
+    parts = str(key).split("/")
+    if len(parts) < 3 or parts[0] != ROOT:
+        raise ConfigError(f"key {key!r} is not of the form plantnbv/<cell>/...")
+    parts[1] = cell
+    return "/".join(parts)
