@@ -28,7 +28,7 @@ class PixelFlag(enum.IntFlag):
     SATURATED = 16  # the pixel saturated during integration
 
 
-class ArmStatus(str, enum.Enum):
+class ArmStatus(enum.StrEnum):
     """Status of the arm in :class:`ArmState` / :class:`JointState`."""
 
     IDLE = "idle"
@@ -37,7 +37,7 @@ class ArmStatus(str, enum.Enum):
     FAULT = "fault"
 
 
-class RegionKind(str, enum.Enum):
+class RegionKind(enum.StrEnum):
     """Kind of a jump-edge region of interest (paper Sec. 2.3)."""
 
     OCCLUSION = "occlusion"

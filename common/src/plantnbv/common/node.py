@@ -9,6 +9,7 @@ shuts down cleanly on SIGINT/SIGTERM.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import signal
 import threading
@@ -247,19 +248,13 @@ class Node:
             self.publish_status()
         finally:
             for h in self._handles:
-                try:
+                with contextlib.suppress(Exception):
                     h.undeclare()
-                except Exception:
-                    pass
             self._handles.clear()
-            try:
+            with contextlib.suppress(Exception):
                 self._token.undeclare()
-            except Exception:
-                pass
-            try:
+            with contextlib.suppress(Exception):
                 self.session.close()
-            except Exception:
-                pass
 
     def __enter__(self) -> Node:
         return self
