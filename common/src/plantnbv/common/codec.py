@@ -105,6 +105,9 @@ def _encode_scalar(value: Any, spec: Spec, where: str) -> Any:
 def _encode_fields(msg: Message, where: str) -> dict:
     if not isinstance(msg, Message):
         raise MessageError(f"{where}: expected a message, got {type(msg).__name__}")
+    problem = msg.check()
+    if problem:
+        raise MessageError(f"{where}: {problem}")
     dims: dict[str, int] = {}
     out = {}
     for name, spec, _ in field_specs(type(msg)):
@@ -252,7 +255,11 @@ def _decode_fields(cls: type[M], body: Any, where: str) -> M:
             kwargs[name] = raw
         else:
             kwargs[name] = _decode_scalar(raw, spec, fwhere)
-    return cls(**kwargs)
+    msg = cls(**kwargs)
+    problem = msg.check()
+    if problem:
+        raise MessageError(f"{where}: {problem}")
+    return msg
 
 
 def decode(data: bytes | bytearray | memoryview, expected: type[M] | None = None) -> M:

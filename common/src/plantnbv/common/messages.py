@@ -92,6 +92,10 @@ class Message:
     SCHEMA: str = ""
     VERSION: int = 1
 
+    def check(self) -> str | None:
+        """Cross-field validation; returns a description of the problem, or None when valid."""
+        return None
+
 
 # --- camera ----------------------------------------------------------------------------------
 
@@ -121,6 +125,14 @@ class Frame(Message):
     arm_state_seq: int = field(I, -1, doc="seq of the ArmState the pose came from (-1: none)")
     modulation_hz: float = field(F, 21e6, doc="modulation frequency [Hz]")
     filter_params: dict = field(Spec("dict"), {}, doc="the edge filter parameters in force")
+
+    def check(self) -> str | None:
+        if self.depth_m.shape != (self.height, self.width):
+            return (
+                f"depth_m has shape {list(self.depth_m.shape)}, expected [height, width] = "
+                f"[{self.height}, {self.width}]"
+            )
+        return None
 
 
 # --- planner ---------------------------------------------------------------------------------

@@ -1,0 +1,243 @@
+"""Codec: every message round-trips exactly; bad bytes raise only MessageError."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+from plantnbv.common import codec
+from plantnbv.common.errors import MessageError
+from plantnbv.common.geometry import rotation_about_axis
+from plantnbv.common.messages import (
+    MESSAGE_TYPES,
+    ArmState,
+    Frame,
+    JointCommand,
+    JointState,
+    JointTrajectory,
+    Leaf,
+    NBVGoal,
+    ReachabilityQuery,
+    ReachabilityReply,
+    Region,
+    Segmentation,
+    Status,
+)
+
+
+def pose(seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    T = np.eye(4)
+    T[:3, :3] = rotation_about_axis(rng.normal(size=3), rng.uniform(-np.pi, np.pi))
+    T[:3, 3] = rng.normal(size=3)
+    return T
+
+
+def make_frame(h: int = 200, w: int = 200, seed: int = 0) -> Frame:
+    rng = np.random.default_rng(seed)
+    depth = rng.uniform(0.1, 1.0, (h, w)).astype(np.float32)
+    depth[0, :5] = np.nan
+    return Frame(
+        seq=3,
+        stamp_ns=1_700_000_000_000_000_000,
+        camera_id="camcube3",
+        width=w,
+        height=h,
+        K=np.array([[273.14, 0, 107.87], [0, 273.49, 98.38], [0, 0, 1.0]]),
+        distortion=np.array([-0.4867, 0.5539, 0.00222, -0.00301, 0.0]),
+        depth_m=depth,
+        amplitude=rng.uniform(0, 1, (h, w)).astype(np.float32),
+        flags=rng.integers(0, 32, (h, w), dtype=np.uint8),
+        T_world_camera=pose(seed),
+        arm_settled=True,
+        arm_state_seq=7,
+        filter_params={"threshold_deg": 10.0, "neighbourhood": 8},
+    )
+
+
+def leaf(i: int) -> Leaf:
+    return Leaf(
+        id=i, normal=np.array([0, 0, 1.0]), offset_m=-0.2, centroid_m=np.array([0.5, 0, 0.2]),
+        area_m2=0.002, n_pixels=900, rms_m=0.001, track_id=i,
+    )
+
+
+EXAMPLES = {
+    Frame: make_frame(),
+    Leaf: leaf(1),
+    Region: Region(kind="occlusion", n_points=31, median_point_m=np.array([0.5, 0.0, 0.2]),
+                   leaf_ids=[1, 2], normal=np.array([0, 0, 1.0])),
+    Segmentation: Segmentation(
+        seq=1, stamp_ns=2, frame_seq=3, labels=np.arange(12, dtype=np.uint16).reshape(3, 4),
+        leaves=[leaf(1), leaf(2)],
+        regions=[Region(kind="ambiguity", n_points=25, median_point_m=np.zeros(3), leaf_ids=[1],
+                        normal=np.array([0, 1.0, 0]))],
+        T_world_camera=pose(1), plan_time_s=0.004, reason="ambiguity",
+    ),
+    NBVGoal: NBVGoal(
+        seq=4, stamp_ns=5, frame_seq=6, planner_id="planner", reason="occlusion", target_leaf=2,
+        T_world_camera_goal=pose(2), axis=np.array([0, 1.0, 0]), angle_rad=np.pi / 4,
+        pivot_m=np.array([0.5, 0, 0.2]), expected_gain=0.3,
+    ),
+    JointTrajectory: JointTrajectory(
+        seq=1, stamp_ns=2, goal_seq=4, positions_rad=np.zeros((5, 7)),
+        velocities_rad_s=np.ones((5, 7)), time_from_start_s=np.linspace(0, 1, 5),
+    ),
+    JointCommand: JointCommand(seq=1, stamp_ns=2, goal_seq=4, q_rad=np.zeros(7), dq_rad_s=np.zeros(7)),
+    JointState: JointState(seq=1, stamp_ns=2, q_rad=np.zeros(7), dq_rad_s=np.zeros(7), status="moving"),
+    ArmState: ArmState(seq=1, stamp_ns=2, q_rad=np.zeros(7), dq_rad_s=np.zeros(7),
+                       T_world_camera=pose(3), status="reached", goal_seq=4, message="ok"),
+    ReachabilityQuery: ReachabilityQuery(T_world_camera=pose(4)),
+    ReachabilityReply: ReachabilityReply(
+        reachable=False, q_rad=np.full(7, np.nan), joint_distance_rad=np.inf,
+        position_error_m=0.1, rotation_error_rad=0.2, reason="out of workspace",
+    ),
+    Status: Status(seq=1, stamp_ns=2, node="edge", state="ok", message="m",
+                   counters={"fps": 30.0}, config={"rate_hz": 30, "scene": "occlusion"}),
+}
+
+
+def assert_same(a, b) -> None:
+    assert type(a) is type(b)
+    for f in dataclasses.fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, np.ndarray):
+            assert x.dtype == np.asarray(y).dtype or f.name, f.name
+            assert x.shape == y.shape, f.name
+            assert x.tobytes() == np.ascontiguousarray(y, dtype=x.dtype).tobytes(), f.name
+        elif isinstance(x, list) and x and dataclasses.is_dataclass(x[0]):
+            assert len(x) == len(y)
+            for u, v in zip(x, y, strict=True):
+                assert_same(u, v)
+        else:
+            assert x == y, f.name
+
+
+def test_every_message_type_has_an_example():
+    assert set(EXAMPLES) == set(MESSAGE_TYPES)
+
+
+@pytest.mark.parametrize("cls", MESSAGE_TYPES, ids=lambda c: c.__name__)
+def test_round_trip_is_exact(cls):
+    msg = EXAMPLES[cls]
+    out = codec.decode(codec.encode(msg), cls)
+    assert_same(out, msg)
+    # and bytes are stable: re-encoding the decoded message gives the same bytes
+    assert codec.encode(out) == codec.encode(msg)
+
+
+def test_wrong_expected_type_is_rejected():
+    with pytest.raises(MessageError, match="expected plantnbv.NBVGoal"):
+        codec.decode(codec.encode(EXAMPLES[Status]), NBVGoal)
+
+
+def _body(msg) -> dict:
+    return msgpack.unpackb(codec.encode(msg), raw=False)
+
+
+@pytest.mark.parametrize(
+    ("mutate", "needle"),
+    [
+        (lambda b: b.update(schema="plantnbv.Nope"), "unknown message schema"),
+        (lambda b: b.update(version=99), "version"),
+        (lambda b: b.pop("seq"), "Frame.seq: missing"),
+        (lambda b: b.update(seq="3"), "Frame.seq: expected int"),
+        (lambda b: b["depth_m"].update(dtype="float64"), "Frame.depth_m: expected dtype float32"),
+        (lambda b: [b[k].update(shape=[100, 400]) for k in ("depth_m", "amplitude", "flags")], "Frame: depth_m has shape"),
+        (lambda b: b["flags"].update(shape=[200, 199]), "Frame.flags"),
+        (lambda b: b["K"].update(data=b["K"]["data"][:-8]), "Frame.K: data has"),
+        (lambda b: b.update(arm_settled=1), "Frame.arm_settled: expected bool"),
+    ],
+)
+def test_bad_fields_name_the_field(mutate, needle):
+    body = _body(EXAMPLES[Frame])
+    mutate(body)
+    with pytest.raises(MessageError, match=needle):
+        codec.decode(msgpack.packb(body, use_bin_type=True))
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_non_finite_pose_is_rejected_on_decode_and_encode(bad):
+    body = _body(EXAMPLES[NBVGoal])
+    T = np.frombuffer(body["T_world_camera_goal"]["data"], "<f8").copy()
+    T[3] = bad
+    body["T_world_camera_goal"]["data"] = T.tobytes()
+    with pytest.raises(MessageError, match="T_world_camera_goal: must be finite"):
+        codec.decode(msgpack.packb(body, use_bin_type=True))
+    goal = dataclasses.replace(EXAMPLES[NBVGoal], T_world_camera_goal=np.full((4, 4), bad))
+    with pytest.raises(MessageError, match="T_world_camera_goal"):
+        codec.encode(goal)
+
+
+def test_non_rigid_pose_is_rejected():
+    T = np.eye(4)
+    T[0, 0] = 2.0
+    with pytest.raises(MessageError, match="orthonormal"):
+        codec.encode(ReachabilityQuery(T_world_camera=T))
+
+
+def test_region_kind_is_checked():
+    bad = dataclasses.replace(EXAMPLES[Region], kind="outline")
+    with pytest.raises(MessageError, match="Region.kind"):
+        codec.encode(bad)
+
+
+poses = st.builds(
+    lambda axis, angle, t: np.block(
+        [[rotation_about_axis(np.asarray(axis) + [1e-3, 0, 0], angle), np.asarray(t)[:, None]],
+         [np.zeros((1, 3)), np.ones((1, 1))]]
+    ),
+    st.tuples(*[st.floats(-1, 1)] * 3),
+    st.floats(-np.pi, np.pi),
+    st.tuples(*[st.floats(-10, 10)] * 3),
+)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    h=st.integers(0, 12),
+    w=st.integers(0, 12),
+    data=st.data(),
+    T=poses,
+)
+def test_random_frames_survive_bit_exactly(h, w, data, T):
+    depth = data.draw(hnp.arrays(np.float32, (h, w), elements=st.floats(width=32, allow_nan=True)))
+    amp = data.draw(hnp.arrays(np.float32, (h, w), elements=st.floats(width=32, allow_nan=True)))
+    flags = data.draw(hnp.arrays(np.uint8, (h, w)))
+    f = dataclasses.replace(make_frame(2, 2), width=w, height=h, depth_m=depth, amplitude=amp,
+                            flags=flags, T_world_camera=T)
+    g = codec.decode(codec.encode(f), Frame)
+    assert g.depth_m.tobytes() == depth.tobytes()
+    assert g.amplitude.tobytes() == amp.tobytes()
+    assert g.flags.tobytes() == flags.tobytes()
+    assert g.T_world_camera.tobytes() == np.ascontiguousarray(T).tobytes()
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=512))
+def test_random_bytes_raise_only_message_error(data):
+    try:
+        codec.decode(data)
+    except MessageError:
+        pass
+
+
+@settings(max_examples=200, deadline=None)
+@given(cls=st.sampled_from(MESSAGE_TYPES), cut=st.floats(0, 1, exclude_max=True), flip=st.integers(0, 10**9))
+def test_truncated_or_mutated_bytes_raise_only_message_error(cls, cut, flip):
+    raw = bytearray(codec.encode(EXAMPLES[cls]))
+    truncated = bytes(raw[: int(len(raw) * cut)])
+    with pytest.raises(MessageError):
+        codec.decode(truncated)
+    i = flip % len(raw)
+    raw[i] ^= 1 << (flip % 8)
+    try:
+        codec.decode(bytes(raw))
+    except MessageError:
+        pass

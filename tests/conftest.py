@@ -1,0 +1,87 @@
+"""Shared fixtures: loopback Zenoh endpoints and subprocess helpers for node tests."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+
+
+def console_script(name: str) -> str:
+    """Path of an installed console script (next to the running interpreter)."""
+    path = BIN / name
+    if path.exists():
+        return str(path)
+    found = shutil.which(name)
+    if not found:
+        pytest.fail(f"console script {name!r} is not installed; run `make dev`")
+    return found
+
+
+@pytest.fixture
+def free_port() -> int:
+    from plantnbv.common.session import free_tcp_port
+
+    return free_tcp_port()
+
+
+class Proc:
+    """A child process whose output goes to a log file; terminated at teardown."""
+
+    def __init__(self, args: list[str], log_path: Path, env: dict | None = None) -> None:
+        self.args = args
+        self.log_path = log_path
+        self._log = open(log_path, "wb")  # noqa: SIM115 - closed in stop()
+        self.popen = subprocess.Popen(
+            args, stdout=self._log, stderr=subprocess.STDOUT, env={**os.environ, **(env or {})}
+        )
+
+    def output(self) -> str:
+        self._log.flush()
+        return self.log_path.read_text(errors="replace")
+
+    def stop(self, sig_timeout_s: float = 5.0) -> int:
+        if self.popen.poll() is None:
+            self.popen.terminate()
+            try:
+                self.popen.wait(sig_timeout_s)
+            except subprocess.TimeoutExpired:
+                self.popen.kill()
+                self.popen.wait(5)
+        self._log.close()
+        return self.popen.returncode
+
+
+@pytest.fixture
+def spawn(tmp_path):
+    """Start console scripts as separate processes; all are stopped at teardown."""
+    procs: list[Proc] = []
+
+    def _spawn(*args: str, name: str | None = None, env: dict | None = None) -> Proc:
+        exe = console_script(args[0])
+        log = tmp_path / f"{name or Path(args[0]).name}-{len(procs)}.log"
+        p = Proc([exe, *args[1:]], log, env)
+        procs.append(p)
+        return p
+
+    yield _spawn
+    for p in procs:
+        p.stop()
+
+
+def wait_for(predicate, timeout_s: float, period_s: float = 0.05) -> bool:
+    """Poll ``predicate`` until true or ``timeout_s`` passes."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(period_s)
+    return bool(predicate())
