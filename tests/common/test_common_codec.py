@@ -63,43 +63,101 @@ def make_frame(h: int = 200, w: int = 200, seed: int = 0) -> Frame:
 
 def leaf(i: int) -> Leaf:
     return Leaf(
-        id=i, normal=np.array([0, 0, 1.0]), offset_m=-0.2, centroid_m=np.array([0.5, 0, 0.2]),
-        area_m2=0.002, n_pixels=900, rms_m=0.001, track_id=i,
+        id=i,
+        normal=np.array([0, 0, 1.0]),
+        offset_m=-0.2,
+        centroid_m=np.array([0.5, 0, 0.2]),
+        area_m2=0.002,
+        n_pixels=900,
+        rms_m=0.001,
+        track_id=i,
     )
 
 
 EXAMPLES = {
     Frame: make_frame(),
     Leaf: leaf(1),
-    Region: Region(kind="occlusion", n_points=31, median_point_m=np.array([0.5, 0.0, 0.2]),
-                   leaf_ids=[1, 2], normal=np.array([0, 0, 1.0])),
+    Region: Region(
+        kind="occlusion",
+        n_points=31,
+        median_point_m=np.array([0.5, 0.0, 0.2]),
+        leaf_ids=[1, 2],
+        normal=np.array([0, 0, 1.0]),
+    ),
     Segmentation: Segmentation(
-        seq=1, stamp_ns=2, frame_seq=3, labels=np.arange(12, dtype=np.uint16).reshape(3, 4),
+        seq=1,
+        stamp_ns=2,
+        frame_seq=3,
+        labels=np.arange(12, dtype=np.uint16).reshape(3, 4),
         leaves=[leaf(1), leaf(2)],
-        regions=[Region(kind="ambiguity", n_points=25, median_point_m=np.zeros(3), leaf_ids=[1],
-                        normal=np.array([0, 1.0, 0]))],
-        T_world_camera=pose(1), plan_time_s=0.004, reason="ambiguity",
+        regions=[
+            Region(
+                kind="ambiguity",
+                n_points=25,
+                median_point_m=np.zeros(3),
+                leaf_ids=[1],
+                normal=np.array([0, 1.0, 0]),
+            )
+        ],
+        T_world_camera=pose(1),
+        plan_time_s=0.004,
+        reason="ambiguity",
     ),
     NBVGoal: NBVGoal(
-        seq=4, stamp_ns=5, frame_seq=6, planner_id="planner", reason="occlusion", target_leaf=2,
-        T_world_camera_goal=pose(2), axis=np.array([0, 1.0, 0]), angle_rad=np.pi / 4,
-        pivot_m=np.array([0.5, 0, 0.2]), expected_gain=0.3,
+        seq=4,
+        stamp_ns=5,
+        frame_seq=6,
+        planner_id="planner",
+        reason="occlusion",
+        target_leaf=2,
+        T_world_camera_goal=pose(2),
+        axis=np.array([0, 1.0, 0]),
+        angle_rad=np.pi / 4,
+        pivot_m=np.array([0.5, 0, 0.2]),
+        expected_gain=0.3,
     ),
     JointTrajectory: JointTrajectory(
-        seq=1, stamp_ns=2, goal_seq=4, positions_rad=np.zeros((5, 7)),
-        velocities_rad_s=np.ones((5, 7)), time_from_start_s=np.linspace(0, 1, 5),
+        seq=1,
+        stamp_ns=2,
+        goal_seq=4,
+        positions_rad=np.zeros((5, 7)),
+        velocities_rad_s=np.ones((5, 7)),
+        time_from_start_s=np.linspace(0, 1, 5),
     ),
-    JointCommand: JointCommand(seq=1, stamp_ns=2, goal_seq=4, q_rad=np.zeros(7), dq_rad_s=np.zeros(7)),
-    JointState: JointState(seq=1, stamp_ns=2, q_rad=np.zeros(7), dq_rad_s=np.zeros(7), status="moving"),
-    ArmState: ArmState(seq=1, stamp_ns=2, q_rad=np.zeros(7), dq_rad_s=np.zeros(7),
-                       T_world_camera=pose(3), status="reached", goal_seq=4, message="ok"),
+    JointCommand: JointCommand(
+        seq=1, stamp_ns=2, goal_seq=4, q_rad=np.zeros(7), dq_rad_s=np.zeros(7)
+    ),
+    JointState: JointState(
+        seq=1, stamp_ns=2, q_rad=np.zeros(7), dq_rad_s=np.zeros(7), status="moving"
+    ),
+    ArmState: ArmState(
+        seq=1,
+        stamp_ns=2,
+        q_rad=np.zeros(7),
+        dq_rad_s=np.zeros(7),
+        T_world_camera=pose(3),
+        status="reached",
+        goal_seq=4,
+        message="ok",
+    ),
     ReachabilityQuery: ReachabilityQuery(T_world_camera=pose(4)),
     ReachabilityReply: ReachabilityReply(
-        reachable=False, q_rad=np.full(7, np.nan), joint_distance_rad=np.inf,
-        position_error_m=0.1, rotation_error_rad=0.2, reason="out of workspace",
+        reachable=False,
+        q_rad=np.full(7, np.nan),
+        joint_distance_rad=np.inf,
+        position_error_m=0.1,
+        rotation_error_rad=0.2,
+        reason="out of workspace",
     ),
-    Status: Status(seq=1, stamp_ns=2, node="edge", state="ok", message="m",
-                   counters={"fps": 30.0}, config={"rate_hz": 30, "scene": "occlusion"}),
+    Status: Status(
+        seq=1,
+        stamp_ns=2,
+        node="edge",
+        state="ok",
+        message="m",
+        counters={"fps": 30.0},
+        config={"rate_hz": 30, "scene": "occlusion"},
+    ),
 }
 
 
@@ -149,7 +207,10 @@ def _body(msg) -> dict:
         (lambda b: b.pop("seq"), "Frame.seq: missing"),
         (lambda b: b.update(seq="3"), "Frame.seq: expected int"),
         (lambda b: b["depth_m"].update(dtype="float64"), "Frame.depth_m: expected dtype float32"),
-        (lambda b: [b[k].update(shape=[100, 400]) for k in ("depth_m", "amplitude", "flags")], "Frame: depth_m has shape"),
+        (
+            lambda b: [b[k].update(shape=[100, 400]) for k in ("depth_m", "amplitude", "flags")],
+            "Frame: depth_m has shape",
+        ),
         (lambda b: b["flags"].update(shape=[200, 199]), "Frame.flags"),
         (lambda b: b["K"].update(data=b["K"]["data"][:-8]), "Frame.K: data has"),
         (lambda b: b.update(arm_settled=1), "Frame.arm_settled: expected bool"),
@@ -190,8 +251,10 @@ def test_region_kind_is_checked():
 
 poses = st.builds(
     lambda axis, angle, t: np.block(
-        [[rotation_about_axis(np.asarray(axis) + [1e-3, 0, 0], angle), np.asarray(t)[:, None]],
-         [np.zeros((1, 3)), np.ones((1, 1))]]
+        [
+            [rotation_about_axis(np.asarray(axis) + [1e-3, 0, 0], angle), np.asarray(t)[:, None]],
+            [np.zeros((1, 3)), np.ones((1, 1))],
+        ]
     ),
     st.tuples(*[st.floats(-1, 1)] * 3),
     st.floats(-np.pi, np.pi),
@@ -210,8 +273,15 @@ def test_random_frames_survive_bit_exactly(h, w, data, T):
     depth = data.draw(hnp.arrays(np.float32, (h, w), elements=st.floats(width=32, allow_nan=True)))
     amp = data.draw(hnp.arrays(np.float32, (h, w), elements=st.floats(width=32, allow_nan=True)))
     flags = data.draw(hnp.arrays(np.uint8, (h, w)))
-    f = dataclasses.replace(make_frame(2, 2), width=w, height=h, depth_m=depth, amplitude=amp,
-                            flags=flags, T_world_camera=T)
+    f = dataclasses.replace(
+        make_frame(2, 2),
+        width=w,
+        height=h,
+        depth_m=depth,
+        amplitude=amp,
+        flags=flags,
+        T_world_camera=T,
+    )
     g = codec.decode(codec.encode(f), Frame)
     assert g.depth_m.tobytes() == depth.tobytes()
     assert g.amplitude.tobytes() == amp.tobytes()
@@ -229,7 +299,11 @@ def test_random_bytes_raise_only_message_error(data):
 
 
 @settings(max_examples=200, deadline=None)
-@given(cls=st.sampled_from(MESSAGE_TYPES), cut=st.floats(0, 1, exclude_max=True), flip=st.integers(0, 10**9))
+@given(
+    cls=st.sampled_from(MESSAGE_TYPES),
+    cut=st.floats(0, 1, exclude_max=True),
+    flip=st.integers(0, 10**9),
+)
 def test_truncated_or_mutated_bytes_raise_only_message_error(cls, cut, flip):
     raw = bytearray(codec.encode(EXAMPLES[cls]))
     truncated = bytes(raw[: int(len(raw) * cut)])

@@ -5,11 +5,10 @@ from __future__ import annotations
 import threading
 import time
 
+from conftest import wait_for
 from plantnbv.common.messages import Status
 from plantnbv.common.node import LatestSlot, Node
 from plantnbv.common.session import SessionConfig
-
-from conftest import wait_for
 
 
 def test_latest_slot_skips_instead_of_queueing():
@@ -24,7 +23,9 @@ def test_latest_slot_skips_instead_of_queueing():
 
 
 def test_node_status_liveliness_and_bad_messages(free_port):
-    a = Node("edge", SessionConfig.loopback(free_port, listen=True), cell="c", config={"rate_hz": 30})
+    a = Node(
+        "edge", SessionConfig.loopback(free_port, listen=True), cell="c", config={"rate_hz": 30}
+    )
     b = Node("watch", SessionConfig.loopback(free_port), cell="c")
     try:
         statuses: list[Status] = []
@@ -36,8 +37,12 @@ def test_node_status_liveliness_and_bad_messages(free_port):
         assert statuses[-1].node == "edge" and statuses[-1].config == {"rate_hz": 30}
         # garbage and a wrong type on a typed subscription are counted, not raised
         a.session.put(b.keys.status("edge"), b"\x00\x01garbage")
-        a.publish(a.keys.status("edge"), __import__("test_common_codec").EXAMPLES[
-            __import__("plantnbv.common.messages", fromlist=["Leaf"]).Leaf])
+        a.publish(
+            a.keys.status("edge"),
+            __import__("test_common_codec").EXAMPLES[
+                __import__("plantnbv.common.messages", fromlist=["Leaf"]).Leaf
+            ],
+        )
         assert wait_for(lambda: b.counters["bad_messages"] >= 2, 5)
         assert "bad message" in b.message
     finally:

@@ -8,14 +8,13 @@ import time
 import numpy as np
 import pytest
 import zenoh
+from test_common_codec import make_frame
 
 from plantnbv.common import codec
 from plantnbv.common.errors import ConfigError
 from plantnbv.common.keys import Keys
 from plantnbv.common.messages import Frame
 from plantnbv.common.session import SessionConfig, open_session
-
-from test_common_codec import make_frame
 
 
 def wait_matching(pub, timeout_s: float = 5.0) -> None:
@@ -65,12 +64,19 @@ def test_frame_sized_message_and_burst_arrive_intact(pair):
 
 
 def test_session_config_builds_and_rejects():
-    cfg = SessionConfig(mode="client", connect=("tcp/127.0.0.1:7447",), overrides=("timestamping/enabled:true",))
+    cfg = SessionConfig(
+        mode="client", connect=("tcp/127.0.0.1:7447",), overrides=("timestamping/enabled:true",)
+    )
     cfg.to_zenoh()
     assert SessionConfig.from_args(
         __import__("argparse").Namespace(
-            mode="client", connect=["tcp/127.0.0.1:1"], listen=None, multicast_scouting=False,
-            shm=False, zenoh_config=None, cfg=None,
+            mode="client",
+            connect=["tcp/127.0.0.1:1"],
+            listen=None,
+            multicast_scouting=False,
+            shm=False,
+            zenoh_config=None,
+            cfg=None,
         )
     ).to_args() == ["--mode", "client", "--connect", "tcp/127.0.0.1:1", "--no-shm"]
     with pytest.raises(ConfigError, match="mode"):
