@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 
 import msgpack
@@ -292,10 +293,8 @@ def test_random_frames_survive_bit_exactly(h, w, data, T):
 @settings(max_examples=300, deadline=None)
 @given(st.binary(max_size=512))
 def test_random_bytes_raise_only_message_error(data):
-    try:
+    with contextlib.suppress(MessageError):
         codec.decode(data)
-    except MessageError:
-        pass
 
 
 @settings(max_examples=200, deadline=None)
@@ -311,7 +310,5 @@ def test_truncated_or_mutated_bytes_raise_only_message_error(cls, cut, flip):
         codec.decode(truncated)
     i = flip % len(raw)
     raw[i] ^= 1 << (flip % 8)
-    try:
+    with contextlib.suppress(MessageError):
         codec.decode(bytes(raw))
-    except MessageError:
-        pass

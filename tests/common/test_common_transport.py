@@ -104,3 +104,12 @@ def test_keys_have_cell_prefix_and_validate():
     for bad in ("", "a/b", "*", "x y"):
         with pytest.raises(ConfigError):
             Keys(bad)
+
+
+def test_wire_doc_is_current():
+    from pathlib import Path
+
+    from plantnbv.common.wire_doc import render
+
+    doc = Path(__file__).resolve().parents[2] / "docs" / "wire.md"
+    assert doc.read_text() == render(), "run: python -m plantnbv.common.wire_doc > docs/wire.md"

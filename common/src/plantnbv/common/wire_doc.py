@@ -28,6 +28,16 @@ KEY_TABLE = [
 ]
 
 
+class _PlaceholderKeys:
+    """Keys with ``<cell>`` and ``<node>`` placeholders, for the document."""
+
+    def __getattr__(self, name: str):
+        value = getattr(Keys("CELL"), name)
+        if callable(value):
+            return lambda node: value(node).replace("CELL", "<cell>").replace("NODE", "<node>")
+        return value.replace("CELL", "<cell>")
+
+
 def _type(spec: Spec) -> str:
     if spec.kind in ("array", "pose"):
         shape = "×".join(str(s) for s in spec.shape or ())
@@ -42,7 +52,7 @@ def _type(spec: Spec) -> str:
 
 
 def render() -> str:
-    k = Keys("<cell>")
+    k = _PlaceholderKeys()
     out = [
         "# plantnbv wire protocol",
         "",
@@ -67,8 +77,8 @@ def render() -> str:
     for attr, msg, pub, subs, rate in KEY_TABLE:
         out.append(f"| `{getattr(k, attr)}` | {msg} | {pub} | {subs} | {rate} |")
     out += [
-        f"| `{k.status('<node>')}` | Status | every node | recorder, launch, tests | 1 Hz and on change |",
-        f"| `{k.alive('<node>')}` | liveliness token | every node | anyone (`liveliness().get`) | while alive |",
+        f"| `{k.status('NODE')}` | Status | every node | recorder, launch, tests | 1 Hz and on change |",
+        f"| `{k.alive('NODE')}` | liveliness token | every node | anyone (`liveliness().get`) | while alive |",
         "",
         f"Queryable `{k.reachable}` (served by the arm bridge): the query payload is a",
         "ReachabilityQuery, the single reply a ReachabilityReply on the same key.",
