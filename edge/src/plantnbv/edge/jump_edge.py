@@ -1,0 +1,381 @@
+"""Jump-edge (mixed / flying pixel) detection on an organized ToF point cloud.
+
+The angle test of Fuchs & May ("Calibration and registration for precise surface reconstruction
+with Time-Of-Flight cameras", IJISTA 2008) and May et al. ("Three-dimensional mapping with
+time-of-flight cameras", J. Field Robotics 26(11), 2009): for a pixel's point ``p_i`` and a
+neighbour's point ``p_n`` whose pixel rays enclose the apex angle ``φ``, the angle of the triangle
+(camera centre, ``p_i``, ``p_n``) at ``p_i`` is::
+
+    ξ = atan2(‖p_n‖ sin φ, ‖p_i‖ − ‖p_n‖ cos φ)
+
+A surface seen frontally gives ξ ≈ 90°; a surface seen at incidence θ gives ξ ≈ 90° ± θ. A
+neighbour seen at a *grazing* angle (ξ < threshold: the neighbour is nearer, ``p_i`` lies behind
+it along the ray; ξ > 180° − threshold: the neighbour is farther) marks a depth discontinuity.
+
+The two base angles of the triangle add up to 180° − φ, so the test from ``p_i`` with
+"ξ > 180° − ξ_th" and the test from ``p_n`` with "ξ < ξ_th" differ only by the apex angle φ
+(≈ 0.2° between CamCube neighbours). We evaluate the test **once per pair, at the farther point**
+(ξ_far < ξ_th), which makes it symmetric: a pair is either a jump or not, for both its pixels.
+
+Which pixels of a discontinuity are flagged is the *aggregation* over neighbours (DESIGN.md §5
+leaves it to measurement, see docs/edge.md):
+
+* ``"any"``  — at least one grazing neighbour (the usual "max over neighbours" filter): flags the
+  mixed pixel and also the pure pixels on both sides of it.
+* ``"all"``  — every valid neighbour grazing ("min over neighbours"): flags only isolated points.
+* ``"nearer"`` / ``"farther"`` — a grazing neighbour that is nearer / farther than ``p_i``.
+* ``"both"`` — a grazing neighbour nearer *and* one farther: the point lies between the two
+  surfaces of the step, which is exactly where a continuous-wave ToF camera puts a mixed pixel
+  (its phase is the argument of the sum of the two surfaces' phasors).
+
+``isolated`` additionally flags a point whose valid neighbours are *all* grazing (a lone flying
+pixel in front of or behind a surface), and ``min_jump_m`` requires a minimum jump (measured along
+the farther point's ray) for a pair to count as grazing, which keeps ToF phase noise on steep
+surfaces from tripping the angle test. Pixels are only flagged here; nothing is deleted.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from plantnbv.common.errors import GeometryError
+from plantnbv.common.geometry import pixel_rays
+from plantnbv.edge.errors import InputError
+
+AGGREGATIONS = ("both", "any", "all", "nearer", "farther")
+
+# Pixel offsets (drow, dcol) of the neighbour pairs; each unordered pair is visited once and the
+# result is credited to both of its pixels. 4-neighbourhood: right, down; 8 adds the diagonals.
+PAIRS_4 = ((0, 1), (1, 0))
+PAIRS_8 = ((0, 1), (1, 0), (1, 1), (1, -1))
+
+
+@dataclass(frozen=True)
+class JumpEdgeParams:
+    """Parameters of the jump-edge angle test.
+
+    Attributes:
+        threshold_deg: grazing threshold ξ_th [deg]: a neighbour pair whose angle at the farther
+            point is below ξ_th is a jump. A plane seen at incidence θ gives ξ ≈ 90° − θ, so planes
+            up to 90° − ξ_th incidence stay unflagged.
+        neighbourhood: 4 or 8 (pixel connectivity of the neighbours tested).
+        aggregation: one of ``AGGREGATIONS`` (see the module docstring).
+        min_jump_m: minimum jump ‖p_far‖ − ‖p_near‖ cos φ [m] (the step measured along the
+            farther point's ray) for a pair to count as grazing (0 = off).
+        isolated: also flag points that have grazing neighbours and no valid neighbour that is
+            not grazing (a lone flying pixel).
+        invalid_as_far: an invalid (NaN) neighbour inside the image counts as a grazing farther
+            neighbour (no return behind the edge).
+    """
+
+    threshold_deg: float = 10.0
+    neighbourhood: int = 8
+    aggregation: str = "both"
+    min_jump_m: float = 0.004
+    isolated: bool = True
+    invalid_as_far: bool = False
+
+    def __post_init__(self) -> None:
+        if not (
+            isinstance(self.threshold_deg, (int, float))
+            and math.isfinite(self.threshold_deg)
+            and 0.0 < self.threshold_deg < 90.0
+        ):
+            raise InputError(f"threshold_deg must be in (0, 90) degrees, got {self.threshold_deg}")
+        if self.neighbourhood not in (4, 8):
+            raise InputError(f"neighbourhood must be 4 or 8, got {self.neighbourhood}")
+        if self.aggregation not in AGGREGATIONS:
+            raise InputError(f"aggregation must be one of {AGGREGATIONS}, got {self.aggregation!r}")
+        if not (
+            isinstance(self.min_jump_m, (int, float))
+            and math.isfinite(self.min_jump_m)
+            and self.min_jump_m >= 0.0
+        ):
+            raise InputError(f"min_jump_m must be a finite value >= 0 m, got {self.min_jump_m}")
+
+    def to_dict(self) -> dict:
+        """The parameters as a plain dict (for messages and reports)."""
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class _PairGeometry:
+    """Flattened neighbour-pair geometry of one camera: pixel a = i, pixel b = i + step."""
+
+    step: int  # flat index offset of the neighbour
+    cos_phi: np.ndarray  # (N − step,) float32
+    sin_over_tan: np.ndarray  # (N − step,) float32 sin φ / tan ξ_th; NaN where no such pair
+    exists: np.ndarray  # (N − step,) bool: the pair lies inside the image (no row wrap)
+
+
+@lru_cache(maxsize=16)
+def _camera_geometry(key: tuple, threshold_deg: float) -> tuple[np.ndarray, tuple]:
+    """Ray norms (H·W,) and per pair offset the :class:`_PairGeometry` (read-only, cached)."""
+    K = np.array(key[0], dtype=np.float64).reshape(3, 3)
+    height, width = key[2], key[3]
+    rays = pixel_rays(K, np.array(key[1]), height, width).reshape(-1, 3)
+    norm = np.linalg.norm(rays, axis=-1)
+    unit = rays / norm[:, None]
+    n = height * width
+    rows, cols = np.divmod(np.arange(n), width)
+    tan_th = math.tan(math.radians(threshold_deg))
+    pairs = []
+    for dr, dc in PAIRS_8:
+        step = dr * width + dc
+        if step >= n:
+            pairs.append(None)
+            continue
+        ia = np.arange(n - step)
+        ib = ia + step
+        exists = (rows[ib] - rows[ia] == dr) & (cols[ib] - cols[ia] == dc)
+        cos_phi = np.clip(np.sum(unit[ia] * unit[ib], axis=-1), -1.0, 1.0)
+        sin_phi = np.sqrt(1.0 - cos_phi * cos_phi)
+        sot = np.where(exists, sin_phi / tan_th, np.nan).astype(np.float32)
+        geo = _PairGeometry(step, cos_phi.astype(np.float32), sot, exists)
+        for arr in (geo.cos_phi, geo.sin_over_tan, geo.exists):
+            arr.setflags(write=False)
+        pairs.append(geo)
+    norm32 = norm.astype(np.float32)
+    norm32.setflags(write=False)
+    return norm32, tuple(pairs)
+
+
+def _geometry(K, distortion, height: int, width: int, threshold_deg: float):
+    Karr = np.asarray(K, dtype=np.float64)
+    d = np.zeros(5) if distortion is None else np.asarray(distortion, dtype=np.float64).ravel()
+    if Karr.shape != (3, 3):
+        raise InputError(f"K must be 3x3, got shape {Karr.shape}")
+    key = (tuple(Karr.ravel().tolist()), tuple(d.tolist()), int(height), int(width))
+    try:
+        return _camera_geometry(key, float(threshold_deg))
+    except GeometryError as exc:
+        raise InputError(f"bad camera geometry: {exc}") from exc
+
+
+def _check_depth(depth_m: np.ndarray) -> np.ndarray:
+    depth = np.asarray(depth_m)
+    if depth.ndim != 2 or depth.shape[0] < 1 or depth.shape[1] < 1:
+        raise InputError(f"depth_m must be a non-empty (H, W) array, got shape {depth.shape}")
+    if not np.issubdtype(depth.dtype, np.floating):
+        raise InputError(f"depth_m must be a float array, got dtype {depth.dtype}")
+    return depth
+
+
+def range_image(depth_m: np.ndarray, K: np.ndarray, distortion=None) -> np.ndarray:
+    """Radial range ‖p‖ [m] per pixel from z-depth (float64; NaN where depth is invalid/≤ 0)."""
+    depth = _check_depth(depth_m)
+    Karr = np.asarray(K, dtype=np.float64)
+    try:
+        rays = pixel_rays(Karr, distortion, depth.shape[0], depth.shape[1])
+    except GeometryError as exc:
+        raise InputError(f"bad camera geometry: {exc}") from exc
+    r = depth.astype(np.float64) * np.linalg.norm(rays, axis=-1)
+    r[~(depth > 0)] = np.nan
+    return r
+
+
+def detect_jump_edges(
+    depth_m: np.ndarray,
+    K: np.ndarray,
+    distortion=None,
+    params: JumpEdgeParams | None = None,
+) -> np.ndarray:
+    """Flag the jump-edge (mixed / flying) pixels of a depth image.
+
+    Vectorised: the image is flattened and each neighbour offset is a handful of contiguous
+    float32 array operations. The test ``ξ_far < ξ_th`` is evaluated without trigonometry as
+    ``‖p_far‖ − ‖p_near‖ cos φ > ‖p_near‖ sin φ / tan ξ_th`` (the same inequality, since the
+    angle at the farther point lies in (0°, 90°)).
+
+    Args:
+        depth_m: (H, W) z-depth along the optical axis [m], NaN (or ≤ 0) = invalid.
+        K: 3×3 camera matrix of the image.
+        distortion: Brown–Conrady ``[k1, k2, p1, p2, k3]`` or None.
+        params: test parameters (defaults: :class:`JumpEdgeParams`).
+
+    Returns:
+        (H, W) bool mask, True on jump-edge pixels (always False on invalid pixels).
+
+    Raises:
+        InputError: wrong shape/dtype of ``depth_m`` or unusable ``K``.
+    """
+    p = params or JumpEdgeParams()
+    depth = _check_depth(depth_m)
+    height, width = depth.shape
+    n = height * width
+    norm, pair_geo = _geometry(K, distortion, height, width, p.threshold_deg)
+    with np.errstate(invalid="ignore"):
+        dflat = depth.reshape(-1)
+        valid = dflat > 0  # NaN compares False
+        # float32: ranges of tens of metres keep sub-micrometre resolution; ~4× faster than f64.
+        r = dflat.astype(np.float32) * norm
+        r[~valid] = np.nan
+    min_jump = np.float32(p.min_jump_m)
+    pairs = PAIRS_4 if p.neighbourhood == 4 else PAIRS_8
+
+    nearer = np.zeros(n, dtype=bool)  # a grazing neighbour nearer than the pixel
+    farther = np.zeros(n, dtype=bool)  # a grazing neighbour farther than the pixel
+    flat = np.zeros(n, dtype=bool)  # a valid neighbour that is not grazing
+    with np.errstate(invalid="ignore"):
+        for k, off in enumerate(PAIRS_8):
+            geo = pair_geo[k]
+            if off not in pairs or geo is None:
+                continue
+            s = geo.step
+            ra, rb = r[: n - s], r[s:]
+            r_far = np.maximum(ra, rb)  # NaN propagates: invalid pairs fail both tests below
+            r_near = np.minimum(ra, rb)
+            jump = r_far - r_near * geo.cos_phi
+            lim = np.maximum(r_near * geo.sin_over_tan, min_jump)
+            graz = jump > lim
+            fl = jump <= lim
+            a_behind = ra > rb  # a is the farther point of the pair
+            g_ab = graz & a_behind  # a behind b: a has a nearer grazing neighbour, b a farther
+            g_ba = graz & ~a_behind
+            nearer[: n - s] |= g_ab
+            farther[s:] |= g_ab
+            farther[: n - s] |= g_ba
+            nearer[s:] |= g_ba
+            flat[: n - s] |= fl
+            flat[s:] |= fl
+            if p.invalid_as_far:
+                va, vb = valid[: n - s], valid[s:]
+                farther[: n - s] |= va & ~vb & geo.exists
+                farther[s:] |= vb & ~va & geo.exists
+
+    agg = p.aggregation
+    if agg == "both":
+        mask = nearer & farther
+    elif agg == "any":
+        mask = nearer | farther
+    elif agg == "nearer":
+        mask = nearer
+    elif agg == "farther":
+        mask = farther
+    else:  # "all"
+        mask = (nearer | farther) & ~flat
+    if p.isolated:
+        mask |= (nearer | farther) & ~flat
+    mask &= valid
+    return mask.reshape(height, width)
+
+
+_NEIGHBOURS_4 = ((0, 1), (1, 0), (0, -1), (-1, 0))
+_NEIGHBOURS_8 = _NEIGHBOURS_4 + ((1, 1), (1, -1), (-1, -1), (-1, 1))
+
+
+def triangle_angles_deg(
+    depth_m: np.ndarray, K: np.ndarray, distortion=None, neighbourhood: int = 8
+) -> np.ndarray:
+    """The angle ξ [deg] at each pixel towards each neighbour (diagnostics, plots, tests).
+
+    Args:
+        depth_m: (H, W) z-depth [m], NaN = invalid.
+        K: 3×3 camera matrix.
+        distortion: Brown–Conrady coefficients or None.
+        neighbourhood: 4 or 8.
+
+    Returns:
+        (H, W, neighbourhood) float64 ξ as seen from the pixel (May et al.'s per-point form);
+        NaN where the neighbour is outside the image or either point is invalid. Neighbour
+        order: (0,+1), (+1,0), (0,−1), (−1,0), then (+1,+1), (+1,−1), (−1,−1), (−1,+1).
+    """
+    if neighbourhood not in (4, 8):
+        raise InputError(f"neighbourhood must be 4 or 8, got {neighbourhood}")
+    depth = _check_depth(depth_m)
+    height, width = depth.shape
+    r = range_image(depth, K, distortion)
+    rays = pixel_rays(np.asarray(K, dtype=np.float64), distortion, height, width)
+    unit = rays / np.linalg.norm(rays, axis=-1, keepdims=True)
+    offsets = _NEIGHBOURS_4 if neighbourhood == 4 else _NEIGHBOURS_8
+    out = np.full((height, width, neighbourhood), np.nan)
+    for slot, (dr, dc) in enumerate(offsets):
+        i0, i1 = max(0, -dr), height - max(0, dr)
+        j0, j1 = max(0, -dc), width - max(0, dc)
+        if i1 <= i0 or j1 <= j0:
+            continue
+        ri = r[i0:i1, j0:j1]
+        rn = r[i0 + dr : i1 + dr, j0 + dc : j1 + dc]
+        cos_phi = np.clip(
+            np.sum(unit[i0:i1, j0:j1] * unit[i0 + dr : i1 + dr, j0 + dc : j1 + dc], axis=-1),
+            -1.0,
+            1.0,
+        )
+        sin_phi = np.sqrt(1.0 - cos_phi * cos_phi)
+        out[i0:i1, j0:j1, slot] = np.degrees(np.arctan2(rn * sin_phi, ri - rn * cos_phi))
+    return out
+
+
+def detect_jump_edges_loop(
+    depth_m: np.ndarray,
+    K: np.ndarray,
+    distortion=None,
+    params: JumpEdgeParams | None = None,
+) -> np.ndarray:
+    """Plain per-pixel loop implementation of :func:`detect_jump_edges` (reference, benchmark).
+
+    Computes ξ at the farther point of every pixel/neighbour pair with ``math.atan2``, as written
+    in May et al. 2009, then applies the same aggregation; pure Python and slow, used to check the
+    vectorised version and as the benchmark baseline.
+    """
+    p = params or JumpEdgeParams()
+    depth = _check_depth(depth_m)
+    height, width = depth.shape
+    try:
+        rays = pixel_rays(np.asarray(K, dtype=np.float64), distortion, height, width)
+    except GeometryError as exc:
+        raise InputError(f"bad camera geometry: {exc}") from exc
+    th = p.threshold_deg
+    offsets = _NEIGHBOURS_4 if p.neighbourhood == 4 else _NEIGHBOURS_8
+    mask = np.zeros((height, width), dtype=bool)
+    for i in range(height):
+        for j in range(width):
+            zi = float(depth[i, j])
+            if not zi > 0:
+                continue
+            ui = rays[i, j]
+            ni = math.sqrt(ui[0] * ui[0] + ui[1] * ui[1] + ui[2] * ui[2])
+            ri = zi * ni
+            nearer = farther = has_flat = False
+            for di, dj in offsets:
+                k, m = i + di, j + dj
+                if not (0 <= k < height and 0 <= m < width):
+                    continue
+                zn = float(depth[k, m])
+                if not zn > 0:
+                    if p.invalid_as_far:
+                        farther = True
+                    continue
+                un = rays[k, m]
+                nn = math.sqrt(un[0] * un[0] + un[1] * un[1] + un[2] * un[2])
+                rn = zn * nn
+                cos_phi = (ui[0] * un[0] + ui[1] * un[1] + ui[2] * un[2]) / (ni * nn)
+                cos_phi = min(1.0, max(-1.0, cos_phi))
+                sin_phi = math.sqrt(1.0 - cos_phi * cos_phi)
+                r_far, r_near = (ri, rn) if ri >= rn else (rn, ri)
+                xi_far = math.degrees(math.atan2(r_near * sin_phi, r_far - r_near * cos_phi))
+                if xi_far < th and r_far - r_near * cos_phi > p.min_jump_m:
+                    if rn < ri:
+                        nearer = True
+                    else:
+                        farther = True
+                else:
+                    has_flat = True
+            lone = (nearer or farther) and not has_flat
+            agg = p.aggregation
+            if agg == "both":
+                flag = nearer and farther
+            elif agg == "any":
+                flag = nearer or farther
+            elif agg == "nearer":
+                flag = nearer
+            elif agg == "farther":
+                flag = farther
+            else:
+                flag = lone
+            mask[i, j] = flag or (p.isolated and lone)
+    return mask
