@@ -1,0 +1,256 @@
+"""Inverse kinematics: damped least squares on the SE(3) log error with restarts.
+
+Algorithm (per start):
+
+1. error ``e = log6(T(q)⁻¹ · T_target)`` — the body-frame twist that moves the current frame onto
+   the target (Murray, Li & Sastry 1994, ch. 2; Solà et al., "A micro Lie theory", 2018);
+2. its Jacobian, following pinocchio's IK example, ``∂e/∂q = −Jlog6(T_target⁻¹ T(q)) · J_body(q)``;
+3. a damped least-squares step ``Δq = −J_eᵀ (J_e J_eᵀ + λ I)⁻¹ e`` (Wampler 1986; Nakamura &
+   Hanafusa 1986; survey: Buss, "Introduction to inverse kinematics with Jacobian transpose,
+   pseudoinverse and damped least squares methods", 2004) with the Levenberg–Marquardt damping
+   ``λ = λ₀ + ‖e‖²`` of Sugihara ("Solvability-unconcerned inverse kinematics by the
+   Levenberg–Marquardt method", IEEE T-RO 2011), which is large far from the target (robust) and
+   vanishes at it (fast, quadratic-like convergence);
+4. a nullspace term ``(I − J_e⁺J_e) · k ∇h(q)`` with ``h`` the squared normalised distance from
+   the middle of the joint ranges (Liégeois 1977), so the redundant DoF drifts away from limits;
+5. the step is capped (max |Δq_i|) and the result clipped into the joint limits (projection).
+
+The first start is the seed (the current configuration), so the solution found is the one the
+arm reaches with the least motion when the seed's basin contains one; when it fails (stall at a
+limit or a singularity) the solver restarts from uniformly random in-limit configurations until a
+time budget runs out — the approach TRAC-IK's KDL thread takes (Beeson & Ames, "TRAC-IK: An
+open-source library for improved solving of generic inverse kinematics", Humanoids 2015, which
+reports 99.6–99.99 % success at 0.27–0.46 ms mean for 7-DoF arms in C++).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+import pinocchio as pin
+
+from plantnbv.arm_bridge.errors import ArmConfigError, IKError
+from plantnbv.arm_bridge.kinematics import pose_error
+from plantnbv.arm_bridge.model import N_JOINTS, WamModel
+
+
+@dataclasses.dataclass(frozen=True)
+class IKConfig:
+    """Solver settings.
+
+    Attributes:
+        tol_position_m: convergence threshold on the position error [m].
+        tol_rotation_rad: convergence threshold on the rotation error [rad].
+        max_iters: iterations per start before a restart.
+        time_budget_s: wall-clock budget over all starts [s].
+        max_restarts: maximum random restarts after the seed start.
+        damping: λ₀, the constant part of the LM damping [m², rad² mixed units].
+        max_step_rad: cap on the largest joint change per iteration [rad].
+        nullspace_gain: gain k of the joint-limit-avoidance nullspace term [1].
+        stall_iters: restart when the error has not improved by 1 % over this many iterations.
+    """
+
+    tol_position_m: float = 1e-5
+    tol_rotation_rad: float = 1e-4
+    max_iters: int = 100
+    time_budget_s: float = 0.05
+    max_restarts: int = 200
+    damping: float = 1e-6
+    max_step_rad: float = 0.5
+    nullspace_gain: float = 0.05
+    stall_iters: int = 12
+
+    def __post_init__(self) -> None:
+        for name in (
+            "tol_position_m",
+            "tol_rotation_rad",
+            "time_budget_s",
+            "damping",
+            "max_step_rad",
+        ):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and np.isfinite(v) and v > 0):
+                raise ArmConfigError(f"IKConfig.{name} must be a positive number, got {v!r}")
+        for name in ("max_iters", "stall_iters"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 1):
+                raise ArmConfigError(f"IKConfig.{name} must be an integer >= 1, got {v!r}")
+        if not (isinstance(self.max_restarts, int) and self.max_restarts >= 0):
+            raise ArmConfigError(f"IKConfig.max_restarts must be >= 0, got {self.max_restarts!r}")
+        if not (np.isfinite(self.nullspace_gain) and self.nullspace_gain >= 0):
+            raise ArmConfigError(
+                f"IKConfig.nullspace_gain must be >= 0, got {self.nullspace_gain!r}"
+            )
+
+
+@dataclasses.dataclass(frozen=True)
+class IKResult:
+    """A converged IK solution.
+
+    Attributes:
+        q: (7,) joint positions inside the limits [rad].
+        position_error_m: final position residual [m].
+        rotation_error_rad: final rotation residual [rad].
+        iterations: total iterations over all starts.
+        attempts: starts used (1 = converged from the seed).
+        time_s: solve time [s].
+    """
+
+    q: np.ndarray
+    position_error_m: float
+    rotation_error_rad: float
+    iterations: int
+    attempts: int
+    time_s: float
+
+
+def _solve_from(
+    wam: WamModel,
+    data: pin.Data,
+    fid: int,
+    M_target: pin.SE3,
+    q0: np.ndarray,
+    cfg: IKConfig,
+    mid: np.ndarray,
+    inv_range2: np.ndarray,
+    deadline: float,
+):
+    """One DLS run from ``q0``. Returns (converged, q, err_pos, err_rot, iterations)."""
+    model = wam.model
+    lo, hi = wam.lower_rad, wam.upper_rad
+    q = np.clip(q0, lo, hi)
+    eye7 = np.eye(N_JOINTS)
+    best_norm = np.inf
+    best_q = q
+    best_e = None
+    last_improve = 0
+    tol_p2 = cfg.tol_position_m**2
+    tol_r2 = cfg.tol_rotation_rad**2
+    it = 0
+    for it in range(1, cfg.max_iters + 1):
+        pin.forwardKinematics(model, data, q)
+        M = pin.updateFramePlacement(model, data, fid)
+        J = pin.computeFrameJacobian(model, data, q, fid, pin.ReferenceFrame.LOCAL)
+        dM = M.actInv(M_target)  # T(q)^-1 T_target
+        e = pin.log6(dM).vector
+        # Convergence: test the actual position / rotation residuals (cheap on dM).
+        p_err2 = float(dM.translation @ dM.translation)
+        r_err2 = float(e[3:] @ e[3:])
+        if p_err2 < tol_p2 and r_err2 < tol_r2:
+            return True, q, np.sqrt(p_err2), np.sqrt(r_err2), it
+        n2 = float(e @ e)
+        if n2 < best_norm * 0.98:
+            best_norm, best_q, best_e, last_improve = n2, q, (p_err2, r_err2), it
+        elif it - last_improve > cfg.stall_iters:
+            break
+        if time.perf_counter() > deadline:
+            break
+        # d e / d q = −Jlog6(dM⁻¹)·J (pinocchio IK example); Je is its negative, so the DLS step
+        # Δq = −(de/dq)ᵀ(…)⁻¹ e becomes +Jeᵀ(…)⁻¹ e.
+        Je = pin.Jlog6(dM.inverse()) @ J
+        lam = cfg.damping + n2
+        JJt = Je @ Je.T
+        JJt[np.diag_indices(6)] += lam
+        y = np.linalg.solve(JJt, e)
+        dq = Je.T @ y
+        if cfg.nullspace_gain > 0.0:
+            grad = -(q - mid) * inv_range2  # ascent direction of "away from limits"
+            N = eye7 - Je.T @ np.linalg.solve(JJt, Je)
+            dq += cfg.nullspace_gain * (N @ grad)
+        m = float(np.max(np.abs(dq)))
+        if m > cfg.max_step_rad:
+            dq *= cfg.max_step_rad / m
+        q = np.clip(q + dq, lo, hi)
+    if best_e is None:
+        return False, q, np.inf, np.inf, it
+    return False, best_q, np.sqrt(best_e[0]), np.sqrt(best_e[1]), it
+
+
+def solve_ik(
+    wam: WamModel,
+    T_base_target: np.ndarray,
+    q_seed,
+    config: IKConfig | None = None,
+    frame: str = "camera",
+    rng: np.random.Generator | None = None,
+) -> IKResult:
+    """Joint configuration that puts ``frame`` at ``T_base_target``.
+
+    Args:
+        wam: the model.
+        T_base_target: 4×4 target pose of ``frame`` in the base frame.
+        q_seed: (7,) start configuration, normally the current one (the solver prefers the
+            solution nearest to it).
+        config: solver settings.
+        frame: ``"flange"`` or ``"camera"``.
+        rng: random generator for restarts (default: a fresh unseeded one).
+
+    Returns:
+        :class:`IKResult`.
+
+    Raises:
+        IKError: no start converged within the budget; carries the best residual.
+        KinematicsError: bad ``q_seed`` or ``frame``.
+    """
+    t0 = time.perf_counter()
+    cfg = config or IKConfig()
+    q_seed = wam.check_q(q_seed, "q_seed")
+    T = np.asarray(T_base_target, dtype=np.float64)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise IKError(f"target must be a finite 4x4 pose, got shape {T.shape}")
+    R = T[:3, :3]
+    if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) <= 0:
+        raise IKError("target rotation is not a proper rotation matrix")
+    fid = wam.frame_id(frame)
+    data = wam.data
+    M_target = pin.SE3(T)
+    rng = rng if rng is not None else np.random.default_rng()
+    mid = 0.5 * (wam.lower_rad + wam.upper_rad)
+    inv_range2 = 1.0 / (wam.upper_rad - wam.lower_rad) ** 2
+    deadline = t0 + cfg.time_budget_s
+    best = (np.inf, np.inf, None)
+    iterations = 0
+    attempts = 0
+    q0 = q_seed
+    while True:
+        attempts += 1
+        ok, q, ep, er, it = _solve_from(
+            wam, data, fid, M_target, q0, cfg, mid, inv_range2, deadline
+        )
+        iterations += it
+        if ok:
+            return IKResult(q.copy(), float(ep), float(er), iterations, attempts, time.perf_counter() - t0)
+        if ep + er < best[0] + best[1]:
+            best = (ep, er, q.copy())
+        if attempts > cfg.max_restarts or time.perf_counter() > deadline:
+            break
+        q0 = wam.random_q(rng)
+    raise IKError(
+        f"IK did not converge for frame {frame!r} after {attempts} starts in "
+        f"{(time.perf_counter() - t0) * 1e3:.1f} ms: best residual {best[0]:.3g} m / "
+        f"{best[1]:.3g} rad, tolerance {cfg.tol_position_m:g} m / {cfg.tol_rotation_rad:g} rad",
+        position_error_m=best[0],
+        rotation_error_rad=best[1],
+        q_best=best[2],
+        attempts=attempts,
+    )
+
+
+def solve_ik_world(
+    wam: WamModel,
+    T_world_target: np.ndarray,
+    q_seed,
+    config: IKConfig | None = None,
+    frame: str = "camera",
+    rng: np.random.Generator | None = None,
+) -> IKResult:
+    """:func:`solve_ik` for a target given in the world frame (``T_base_world · T_world_target``)."""
+    T = np.asarray(T_world_target, dtype=np.float64)
+    if T.shape != (4, 4):
+        raise IKError(f"target must be a 4x4 pose, got shape {T.shape}")
+    return solve_ik(wam, wam.T_base_world @ T, q_seed, config, frame, rng)
+
+
+__all__ = ["IKConfig", "IKResult", "solve_ik", "solve_ik_world", "pose_error"]
