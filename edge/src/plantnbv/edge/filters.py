@@ -22,6 +22,12 @@ from plantnbv.edge.jump_edge import AGGREGATIONS, JumpEdgeParams, detect_jump_ed
 
 BOX_FRAMES = ("world", "camera")
 
+_VALID = np.uint8(PixelFlag.VALID)
+_JUMP = np.uint8(PixelFlag.JUMP_EDGE)
+_OUT = np.uint8(PixelFlag.OUT_OF_BOX)
+_LOW = np.uint8(PixelFlag.LOW_AMPLITUDE)
+_SAT = np.uint8(PixelFlag.SATURATED)
+
 
 def _vec3(value, name: str) -> tuple[float, float, float] | None:
     if value is None:
@@ -219,23 +225,23 @@ def compute_flags(
     with np.errstate(invalid="ignore"):
         valid = depth > 0
     flags = np.zeros(depth.shape, dtype=np.uint8)
-    flags[valid] = PixelFlag.VALID
+    flags[valid] = _VALID
     if valid.any():
         jump = detect_jump_edges(depth, Kc, distortion, p.jump_edge())
-        flags[jump] |= PixelFlag.JUMP_EDGE
+        flags[jump] |= _JUMP
         if p.has_box:
             out = box_mask(depth, Kc, distortion, T, p.box_min_m, p.box_max_m, p.box_frame)
-            flags[out] |= PixelFlag.OUT_OF_BOX
+            flags[out] |= _OUT
     ampf = amp.astype(np.float32, copy=False)
     with np.errstate(invalid="ignore"):
         low = ~np.isfinite(ampf)
         if p.min_amplitude > 0:
             low |= ampf < p.min_amplitude
-        flags[low] |= PixelFlag.LOW_AMPLITUDE
+        flags[low] |= _LOW
         if sat is not None:
-            flags[sat] |= PixelFlag.SATURATED
+            flags[sat] |= _SAT
         if p.saturation_amplitude is not None:
-            flags[ampf >= p.saturation_amplitude] |= PixelFlag.SATURATED
+            flags[ampf >= p.saturation_amplitude] |= _SAT
     return flags
 
 

@@ -1,0 +1,140 @@
+"""Per-pixel flags: validity, jump edges, bounding box, amplitude, saturation, bad inputs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from plantnbv.common.geometry import look_at, pixel_rays, transform_points
+from plantnbv.common.messages import PixelFlag
+from plantnbv.edge.errors import EdgeError, InputError
+from plantnbv.edge.filters import FilterParams, compute_flags, flag_counts
+
+K = np.array([[273.14, 0.0, 107.87], [0.0, 273.49, 98.38], [0.0, 0.0, 1.0]])
+DIST = np.array([-0.4867, 0.5539, 0.00222, -0.00301, 0.0])
+H = W = 200
+
+
+def step_frame():
+    depth = np.full((H, W), 0.2, dtype=np.float32)
+    depth[:, 101:] = 0.4
+    depth[:, 100] = 0.27
+    amp = np.full((H, W), 100.0, dtype=np.float32)
+    return depth, amp
+
+
+def test_flags_of_a_step_and_depth_untouched():
+    depth, amp = step_frame()
+    before = depth.copy()
+    flags = compute_flags(depth, amp, K, DIST, np.eye(4))
+    assert flags.dtype == np.uint8 and flags.shape == (H, W)
+    assert np.all(flags & PixelFlag.VALID)
+    jump = (flags & PixelFlag.JUMP_EDGE) > 0
+    assert jump[:, 100].all() and np.count_nonzero(jump) == H
+    assert np.array_equal(depth, before)  # flagged, never deleted
+    assert flag_counts(flags)["jump_edge"] == H
+
+
+def test_box_in_camera_frame():
+    depth, amp = step_frame()
+    p = FilterParams(box_min_m=(-1, -1, 0.1), box_max_m=(1, 1, 0.3), box_frame="camera")
+    flags = compute_flags(depth, amp, K, DIST, np.eye(4), p)
+    out = (flags & PixelFlag.OUT_OF_BOX) > 0
+    assert out[:, 101:].all() and not out[:, :100].any()
+    assert out[:, 100].all() == (0.27 > 0.3)
+
+
+def test_box_in_world_frame_follows_the_pose():
+    depth, amp = step_frame()
+    T = look_at([0.5, 0.0, 0.6], [0.5, 0.0, 0.0], up_world=(1.0, 0.0, 0.0))  # looking down
+    rays = pixel_rays(K, DIST, H, W)
+    pts_w = transform_points(T, depth.astype(np.float64)[..., None] * rays)
+    # the near half is at world z = 0.4, the far half at z = 0.2: keep z > 0.3
+    p = FilterParams(box_min_m=(-5, -5, 0.3), box_max_m=(5, 5, 5), box_frame="world")
+    flags = compute_flags(depth, amp, K, DIST, T, p)
+    out = (flags & PixelFlag.OUT_OF_BOX) > 0
+    assert np.array_equal(out, pts_w[..., 2] < 0.3)
+    assert out[:, 101:].all() and not out[:, :100].any()
+
+
+def test_amplitude_and_saturation_flags():
+    depth, amp = step_frame()
+    amp[:10] = 1.0
+    amp[10:20] = np.nan
+    amp[-5:] = 5000.0
+    sat = np.zeros((H, W), bool)
+    sat[50, 50] = True
+    p = FilterParams(min_amplitude=5.0, saturation_amplitude=4000.0)
+    flags = compute_flags(depth, amp, K, DIST, np.eye(4), p, saturated=sat)
+    low = (flags & PixelFlag.LOW_AMPLITUDE) > 0
+    sat_f = (flags & PixelFlag.SATURATED) > 0
+    assert low[:20].all() and not low[20:].any()
+    assert sat_f[-5:].all() and sat_f[50, 50] and np.count_nonzero(sat_f) == 5 * W + 1
+    assert np.all(flags & PixelFlag.VALID)  # amplitude flags do not remove validity
+
+
+def test_all_nan_and_zero_amplitude_give_empty_flags():
+    depth = np.full((H, W), np.nan, dtype=np.float32)
+    amp = np.zeros((H, W), dtype=np.float32)
+    flags = compute_flags(depth, amp, K, DIST, np.eye(4), FilterParams(min_amplitude=1.0))
+    assert not np.any(flags & PixelFlag.VALID)
+    assert np.all(flags == PixelFlag.LOW_AMPLITUDE)
+    flags0 = compute_flags(depth, amp, K, DIST, np.eye(4))
+    assert not flags0.any()
+    depth2, _ = step_frame()
+    flags2 = compute_flags(depth2, amp, K, DIST, np.eye(4))  # zero amplitude, valid depth
+    assert np.all(flags2 & PixelFlag.VALID)
+
+
+def test_zero_and_negative_depth_is_invalid():
+    depth, amp = step_frame()
+    depth[0, :50] = 0.0
+    depth[1, :50] = -1.0
+    flags = compute_flags(depth, amp, K, DIST, np.eye(4))
+    assert not np.any(flags[:2, :50] & PixelFlag.VALID)
+    assert not np.any(flags[:2, :50] & PixelFlag.JUMP_EDGE)
+
+
+@pytest.mark.parametrize(
+    "args, match",
+    [
+        ((np.zeros((H, W, 2)), np.zeros((H, W)), K, None, np.eye(4)), "depth_m"),
+        ((np.zeros((H, W)), np.zeros((H, W - 1)), K, None, np.eye(4)), "amplitude"),
+        ((np.zeros((H, W)), np.zeros((H, W)), np.zeros((3, 3)), None, np.eye(4)), "singular"),
+        ((np.zeros((H, W)), np.zeros((H, W)), np.eye(2), None, np.eye(4)), "K must be 3x3"),
+        ((np.zeros((H, W)), np.zeros((H, W)), K, None, np.eye(3)), "T_world_camera"),
+        ((np.zeros((H, W)), np.zeros((H, W)), K, None, np.full((4, 4), np.nan)), "non-finite"),
+        ((np.zeros((H, W)), np.zeros((H, W)), K, [1, 2, 3, 4, 5, 6], np.eye(4)), "distortion"),
+        ((np.zeros((H, W), dtype=np.int16), np.zeros((H, W)), K, None, np.eye(4)), "dtype"),
+        ((np.zeros((0, 0)), np.zeros((0, 0)), K, None, np.eye(4)), "non-empty"),
+    ],
+)
+def test_bad_inputs_raise_clear_errors(args, match):
+    with pytest.raises(InputError, match=match) as info:
+        compute_flags(*args)
+    assert isinstance(info.value, EdgeError)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"box_min_m": (0, 0, 0)},
+        {"box_min_m": (0, 0, 0), "box_max_m": (1, -1, 1)},
+        {"box_min_m": (0, 0), "box_max_m": (1, 1)},
+        {"box_min_m": (0, 0, float("nan")), "box_max_m": (1, 1, 1)},
+        {"box_frame": "flange"},
+        {"min_amplitude": float("inf")},
+        {"threshold_deg": 120.0},
+        {"aggregation": "mean"},
+    ],
+)
+def test_bad_params_raise(kwargs):
+    with pytest.raises(InputError):
+        FilterParams(**kwargs)
+
+
+def test_params_round_trip_as_dict():
+    p = FilterParams(box_min_m=[0, 0, 0], box_max_m=[1, 1, 1], threshold_deg=12.0)
+    d = p.to_dict()
+    assert d["box_min_m"] == [0.0, 0.0, 0.0]
+    assert FilterParams(**d) == p

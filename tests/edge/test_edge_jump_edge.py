@@ -1,0 +1,230 @@
+"""The jump-edge angle test on analytic depth images (planes, steps, flying pixels)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from plantnbv.common.geometry import pixel_rays, rotation_about_axis
+from plantnbv.edge.errors import InputError
+from plantnbv.edge.jump_edge import (
+    AGGREGATIONS,
+    JumpEdgeParams,
+    detect_jump_edges,
+    detect_jump_edges_loop,
+    triangle_angles_deg,
+)
+
+K_CAMCUBE = np.array([[273.14, 0.0, 107.87], [0.0, 273.49, 98.38], [0.0, 0.0, 1.0]])
+DIST_CAMCUBE = np.array([-0.4867, 0.5539, 0.00222, -0.00301, 0.0])
+H = W = 200
+
+
+def plane_depth(normal, distance_m, K=K_CAMCUBE, dist=DIST_CAMCUBE, max_incidence_deg=None):
+    """z-depth of the plane {p : n·p = distance} seen through every pixel ray (NaN: not hit)."""
+    rays = pixel_rays(K, dist, H, W)
+    n = np.asarray(normal, dtype=np.float64)
+    n = n / np.linalg.norm(n)
+    denom = rays @ n
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = distance_m / denom
+    depth = np.where(t > 0, t, np.nan)
+    if max_incidence_deg is not None:
+        cos_inc = np.abs(denom) / np.linalg.norm(rays, axis=-1)
+        depth[cos_inc < math.cos(math.radians(max_incidence_deg))] = np.nan
+    return depth
+
+
+@pytest.mark.parametrize("tilt_deg", [0, 15, 30, 45, 60, 70, 75])
+@pytest.mark.parametrize("axis", [(1, 0, 0), (0, 1, 0), (1, 1, 0)])
+def test_tilted_plane_has_no_jump_edges(tilt_deg, axis):
+    # A plane whose normal is tilted by tilt_deg from the optical axis; pixels where the local
+    # incidence exceeds 75° are made invalid (at the CamCube's ±20° field of view a 75° tilt is
+    # beyond the horizon on one side of the image).
+    n = rotation_about_axis(np.array(axis, float), math.radians(tilt_deg)) @ np.array([0, 0, -1.0])
+    depth = plane_depth(-n, 0.25, max_incidence_deg=75.0)
+    assert np.count_nonzero(np.isfinite(depth)) > 2000
+    for agg in AGGREGATIONS:
+        for nb in (4, 8):
+            mask = detect_jump_edges(
+                depth, K_CAMCUBE, DIST_CAMCUBE, JumpEdgeParams(neighbourhood=nb, aggregation=agg)
+            )
+            assert not mask.any(), (tilt_deg, axis, agg, nb, np.argwhere(mask)[:5])
+
+
+def test_steep_plane_beyond_threshold_is_flagged_by_any():
+    # Control for the test above: the same test does fire on a surface seen at 85° incidence.
+    n = rotation_about_axis(np.array([1.0, 0, 0]), math.radians(85.0)) @ np.array([0, 0, -1.0])
+    K_narrow = np.array([[2000.0, 0, 100.0], [0, 2000.0, 100.0], [0, 0, 1.0]])
+    depth = plane_depth(-n, 0.25, K=K_narrow, dist=None)
+    mask = detect_jump_edges(
+        depth, K_narrow, None, JumpEdgeParams(aggregation="any", min_jump_m=0.0)
+    )
+    assert mask.mean() > 0.9
+
+
+def _step_image(alphas):
+    """Left: plane at 0.2 m; right: 0.4 m; column 100: mixed pixels at 0.2 + α·0.2 m."""
+    depth = np.full((H, W), 0.2)
+    depth[:, 101:] = 0.4
+    depth[:, 100] = 0.2 + np.asarray(alphas) * 0.2
+    return depth
+
+
+@pytest.mark.parametrize("neighbourhood", [4, 8])
+def test_step_flags_the_mixed_pixels_not_the_pure_ones(neighbourhood):
+    rng = np.random.default_rng(3)
+    alphas = rng.uniform(0.1, 0.9, size=H)
+    depth = _step_image(alphas)
+    mask = detect_jump_edges(
+        depth, K_CAMCUBE, DIST_CAMCUBE, JumpEdgeParams(neighbourhood=neighbourhood)
+    )
+    expected = np.zeros((H, W), bool)
+    expected[:, 100] = True
+    assert np.array_equal(mask, expected)
+
+
+def test_step_without_mixed_pixels_and_any_flags_both_sides():
+    # "any" (max over neighbours) flags the pure pixels on both sides of a step: that is why
+    # "both" is the default.
+    depth = _step_image(np.full(H, 0.5))
+    any_mask = detect_jump_edges(depth, K_CAMCUBE, None, JumpEdgeParams(aggregation="any"))
+    assert any_mask[:, 99:102].all()
+    assert not any_mask[:, :99].any() and not any_mask[:, 102:].any()
+
+
+def test_diagonal_step_with_mixed_pixels():
+    v, u = np.mgrid[0:H, 0:W]
+    depth = np.where(u < v, 0.2, 0.45)
+    depth = depth.astype(np.float64)
+    depth[u == v] = 0.3
+    mask = detect_jump_edges(depth, K_CAMCUBE, DIST_CAMCUBE, JumpEdgeParams(neighbourhood=8))
+    inner = (u == v) & (u > 0) & (u < W - 1)
+    assert mask[inner].all()
+    assert not mask[u != v].any()
+
+
+def test_isolated_flying_pixel_is_flagged_alone():
+    depth = plane_depth([0, 0, 1.0], 0.3)
+    depth[80, 120] = 0.25  # in front of the plane
+    depth[150, 40] = 0.36  # behind it
+    mask = detect_jump_edges(depth, K_CAMCUBE, DIST_CAMCUBE)
+    assert mask[80, 120] and mask[150, 40]
+    assert np.count_nonzero(mask) == 2
+    off = detect_jump_edges(depth, K_CAMCUBE, DIST_CAMCUBE, JumpEdgeParams(isolated=False))
+    assert not off.any()
+
+
+def test_small_steps_below_min_jump_are_not_edges():
+    # At 0.15 m neighbouring CamCube points are 0.55 mm apart: a 3.5 mm step is seen at ~9°,
+    # grazing for a 10° threshold, but below the 4 mm minimum jump.
+    depth = np.full((H, W), 0.15)
+    depth[:, 100:] = 0.1535
+    p_any = JumpEdgeParams(aggregation="any")
+    assert not detect_jump_edges(depth, K_CAMCUBE, None, p_any).any()
+    on = detect_jump_edges(
+        depth, K_CAMCUBE, None, JumpEdgeParams(aggregation="any", min_jump_m=0.0)
+    )
+    assert on[:, 99:101].all() and np.count_nonzero(on) == 2 * H
+
+
+def test_invalid_pixels_are_never_flagged_and_invalid_as_far():
+    depth = np.full((H, W), 0.2)
+    depth[:, 120:] = np.nan  # no return behind the edge
+    depth[:, 119] = 0.3  # flying pixel between leaf and "nothing"
+    base = detect_jump_edges(depth, K_CAMCUBE, None)
+    assert not base[:, 120:].any()
+    assert not base[:, 119].any()  # only a nearer neighbour: not "both"
+    far = detect_jump_edges(depth, K_CAMCUBE, None, JumpEdgeParams(invalid_as_far=True))
+    assert far[:, 119].all() and np.count_nonzero(far) == H
+
+
+def test_angles_match_geometry_on_a_frontal_plane():
+    depth = np.full((20, 30), 0.5)
+    K = np.array([[100.0, 0, 15.0], [0, 100.0, 10.0], [0, 0, 1.0]])
+    xi = triangle_angles_deg(depth, K, None, 8)
+    assert np.isnan(xi[0, 0, 3]) and np.isnan(xi[-1, -1, 0])
+    centre = xi[10, 15]
+    # frontal plane: the angle at p_i towards a neighbour is 90° + φ/2 off perpendicular,
+    # i.e. within the apex angle (< 1°) of 90°.
+    assert np.all(np.abs(centre - 90.0) < 1.0)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    agg=st.sampled_from(AGGREGATIONS),
+    nb=st.sampled_from([4, 8]),
+    threshold=st.floats(2.0, 30.0),
+    min_jump=st.sampled_from([0.0, 0.004, 0.02]),
+    isolated=st.booleans(),
+    invalid_as_far=st.booleans(),
+)
+def test_vectorised_matches_plain_loop(
+    seed, agg, nb, threshold, min_jump, isolated, invalid_as_far
+):
+    rng = np.random.default_rng(seed)
+    h, w = rng.integers(1, 14), rng.integers(1, 14)
+    # piecewise-constant depth layers plus noise and holes: plenty of steps of every size
+    layers = rng.choice([0.2, 0.22, 0.3, 0.5], size=(h, w))
+    depth = layers + rng.normal(0, rng.choice([0.0, 0.002, 0.01]), size=(h, w))
+    depth[rng.random((h, w)) < 0.1] = np.nan
+    K = np.array([[60.0, 0, w / 2], [0, 60.0, h / 2], [0, 0, 1.0]])
+    dist = None if seed % 2 else [-0.2, 0.1, 0.001, -0.001, 0.0]
+    p = JumpEdgeParams(
+        threshold_deg=threshold,
+        neighbourhood=nb,
+        aggregation=agg,
+        min_jump_m=min_jump,
+        isolated=isolated,
+        invalid_as_far=invalid_as_far,
+    )
+    vec = detect_jump_edges(depth, K, dist, p)
+    ref = detect_jump_edges_loop(depth, K, dist, p)
+    # float32 vs float64 may disagree only for pairs within rounding of the threshold
+    assert np.count_nonzero(vec != ref) <= max(1, depth.size // 100)
+
+
+def test_float32_and_float64_inputs_agree():
+    rng = np.random.default_rng(0)
+    depth = _step_image(rng.uniform(0.1, 0.9, size=H)) + rng.normal(0, 0.001, (H, W))
+    a = detect_jump_edges(depth, K_CAMCUBE, DIST_CAMCUBE)
+    b = detect_jump_edges(depth.astype(np.float32), K_CAMCUBE, DIST_CAMCUBE)
+    assert np.count_nonzero(a != b) <= 2
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"threshold_deg": 0.0},
+        {"threshold_deg": 95.0},
+        {"threshold_deg": float("nan")},
+        {"neighbourhood": 6},
+        {"aggregation": "median"},
+        {"min_jump_m": -0.1},
+    ],
+)
+def test_bad_parameters_raise(kwargs):
+    with pytest.raises(InputError):
+        JumpEdgeParams(**kwargs)
+
+
+def test_bad_inputs_raise_input_error():
+    with pytest.raises(InputError, match="depth_m"):
+        detect_jump_edges(np.zeros((4, 4, 3)), K_CAMCUBE)
+    with pytest.raises(InputError, match="dtype"):
+        detect_jump_edges(np.zeros((4, 4), dtype=np.int32), K_CAMCUBE)
+    with pytest.raises(InputError, match="singular|K"):
+        detect_jump_edges(np.ones((4, 4)), np.zeros((3, 3)))
+    with pytest.raises(InputError, match="3x3"):
+        detect_jump_edges(np.ones((4, 4)), np.eye(4))
+
+
+def test_all_nan_and_tiny_images():
+    assert not detect_jump_edges(np.full((H, W), np.nan), K_CAMCUBE, DIST_CAMCUBE).any()
+    assert not detect_jump_edges(np.ones((1, 1)), K_CAMCUBE).any()
+    assert detect_jump_edges(np.ones((1, 5)), K_CAMCUBE).shape == (1, 5)
