@@ -1,0 +1,228 @@
+"""Planner parameters: one frozen, validated dataclass per stage, grouped in :class:`PlannerParams`.
+
+Loadable from a TOML or JSON file whose top-level tables are the stage names
+(``[segmentation]``, ``[regions]``, ``[nbv]``, ``[fusion]``) and overridable field by field
+(:meth:`PlannerParams.with_overrides`, used by the CLI's ``--set stage.field=value``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from plantnbv.planner.errors import PlannerConfigError
+
+
+def _check(cond: bool, name: str, value: Any, expected: str) -> None:
+    if not cond:
+        raise PlannerConfigError(f"{name}={value!r} is invalid: expected {expected}")
+
+
+@dataclass(frozen=True)
+class SegmentationParams:
+    """Planar leaf segmentation on the organized cloud (DESIGN.md §6, paper Sec. 2.1).
+
+    The defaults are deliberately permissive, so that two touching leaves are merged rather
+    than one leaf split (paper Sec. 2.1: "It is preferable fusing two leaves as if they were a
+    single one than subdividing a single leaf"); the ambiguity test then resolves the merge.
+    """
+
+    smoothing_sigma_px: float = 1.0  # Gaussian σ of the normalized depth smoothing [px]; 0 = off
+    normal_step_px: int = 2  # half-width of the central differences for normals [px]
+    normal_angle_deg: float = 12.0  # max angle between neighbouring normals while growing [deg]
+    point_plane_dist_m: float = 0.0015  # max |n·(p_j − p_i)| between grown neighbours [m]
+    merge_angle_deg: float = 15.0  # max angle between two regions' planes to merge them [deg]
+    merge_dist_m: float = 0.004  # max distance of a region's centroid to the other's plane [m]
+    merge_gap_px: int = 3  # regions closer than this in the image (through excluded pixels) [px]
+    fill_dist_m: float = 0.003  # unlabelled pixel joins a neighbouring leaf within this [m]
+    fill_iterations: int = 3  # rounds of border filling (one pixel each) [-]
+    min_leaf_pixels: int = 60  # smaller segments are dropped (label 0) [px]
+    min_leaf_area_m2: float = 2e-5  # smaller segments are dropped [m²]
+    exclude_flags: int = 2 | 4 | 8 | 16  # PixelFlag bits excluded from leaves (jump edge, box ...)
+    max_incidence_deg: float = 80.0  # clamp of the incidence angle in pixel footprints [deg]
+
+    def __post_init__(self) -> None:
+        _check(0 <= self.smoothing_sigma_px <= 5, "segmentation.smoothing_sigma_px",
+               self.smoothing_sigma_px, "0..5 px")
+        _check(1 <= self.normal_step_px <= 5, "segmentation.normal_step_px",
+               self.normal_step_px, "1..5 px")
+        for name in ("normal_angle_deg", "merge_angle_deg"):
+            v = getattr(self, name)
+            _check(0 < v < 90, f"segmentation.{name}", v, "0 < angle < 90 deg")
+        for name in ("point_plane_dist_m", "merge_dist_m", "fill_dist_m"):
+            v = getattr(self, name)
+            _check(0 < v < 0.1, f"segmentation.{name}", v, "0 < distance < 0.1 m")
+        _check(0 <= self.merge_gap_px <= 10, "segmentation.merge_gap_px", self.merge_gap_px,
+               "0..10 px")
+        _check(0 <= self.fill_iterations <= 10, "segmentation.fill_iterations",
+               self.fill_iterations, "0..10")
+        _check(self.min_leaf_pixels >= 3, "segmentation.min_leaf_pixels", self.min_leaf_pixels,
+               ">= 3 px")
+        _check(self.min_leaf_area_m2 >= 0, "segmentation.min_leaf_area_m2",
+               self.min_leaf_area_m2, ">= 0 m²")
+        _check(0 <= self.exclude_flags <= 255, "segmentation.exclude_flags", self.exclude_flags,
+               "a uint8 bitmask")
+        _check(0 < self.max_incidence_deg < 90, "segmentation.max_incidence_deg",
+               self.max_incidence_deg, "0..90 deg")
+
+
+@dataclass(frozen=True)
+class RegionParams:
+    """Jump-edge regions of interest (paper Sec. 2.2–2.3)."""
+
+    min_points: int = 20  # the paper's threshold: fewer jump-edge points are noise [-]
+    window_px: int = 3  # radius of the neighbourhood in which a jump-edge pixel sees leaves [px]
+    min_side_pixels: int = 3  # a leaf counts as a neighbour with at least this many pixels [px]
+
+    def __post_init__(self) -> None:
+        _check(self.min_points >= 1, "regions.min_points", self.min_points, ">= 1")
+        _check(1 <= self.window_px <= 10, "regions.window_px", self.window_px, "1..10 px")
+        _check(self.min_side_pixels >= 1, "regions.min_side_pixels", self.min_side_pixels, ">= 1")
+
+
+SIGN_RULES = ("paper", "reveal")
+PRIORITIES = ("n_points", "ambiguity_first", "occlusion_first", "center")
+
+
+@dataclass(frozen=True)
+class NBVParams:
+    """The paper's next best view (Sec. 2.3) and the choices it leaves open (docs/planner.md)."""
+
+    angle_deg: float = 45.0  # rotation about the axis through the pivot; paper 45, incremental 10
+    fallback_angles_deg: tuple[float, ...] = (10.0,)  # tried (both signs) if the first fails
+    sign_rule: str = "reveal"  # "paper": +angle about n × m̂; "reveal": the sign whose move
+    #                            goes towards the far (occluded) side of the edge
+    degenerate_deg: float = 5.0  # n within this angle of ±m̂ → fallback axis [deg]
+    working_distance_m: tuple[float, float] = (0.15, 0.20)  # clamp range of ‖pivot − camera‖ [m]
+    keep_working_distance: bool = True  # slide along the pivot ray into the range (pixel kept)
+    reaim: bool = False  # re-aim the optical axis at the pivot (changes the pivot's pixel)
+    min_plane_clearance_m: float = 0.03  # the goal camera must stay this far in front of
+    #                                       the reference plane [m]
+    priority: str = "n_points"  # which region first
+    max_views: int = 5  # view budget per plant (goals sent) [-]
+    served_radius_m: float = 0.01  # a region within this of a served pivot counts as served [m]
+    max_serves_per_pivot: int = 2  # a pivot is given up after this many goals [-]
+
+    def __post_init__(self) -> None:
+        _check(0 < self.angle_deg <= 90, "nbv.angle_deg", self.angle_deg, "0 < angle <= 90 deg")
+        object.__setattr__(self, "fallback_angles_deg",
+                           tuple(float(a) for a in self.fallback_angles_deg))
+        for a in self.fallback_angles_deg:
+            _check(0 < a <= 90, "nbv.fallback_angles_deg", a, "0 < angle <= 90 deg")
+        _check(self.sign_rule in SIGN_RULES, "nbv.sign_rule", self.sign_rule, f"one of {SIGN_RULES}")
+        _check(0 < self.degenerate_deg < 45, "nbv.degenerate_deg", self.degenerate_deg, "0..45 deg")
+        wd = tuple(float(x) for x in self.working_distance_m)
+        object.__setattr__(self, "working_distance_m", wd)
+        _check(len(wd) == 2 and 0 < wd[0] <= wd[1] and math.isfinite(wd[1]),
+               "nbv.working_distance_m", wd, "(min, max) with 0 < min <= max")
+        _check(self.min_plane_clearance_m >= 0, "nbv.min_plane_clearance_m",
+               self.min_plane_clearance_m, ">= 0 m")
+        _check(self.priority in PRIORITIES, "nbv.priority", self.priority, f"one of {PRIORITIES}")
+        _check(self.max_views >= 0, "nbv.max_views", self.max_views, ">= 0")
+        _check(self.served_radius_m >= 0, "nbv.served_radius_m", self.served_radius_m, ">= 0 m")
+        _check(self.max_serves_per_pivot >= 1, "nbv.max_serves_per_pivot",
+               self.max_serves_per_pivot, ">= 1")
+
+
+@dataclass(frozen=True)
+class FusionParams:
+    """Leaves tracked across views (world frame) and their union of observed surface."""
+
+    cell_m: float = 0.002  # side of the in-plane occupancy cells of a tracked leaf [m]
+    match_angle_deg: float = 20.0  # max angle between a segment's and a track's normal [deg]
+    match_dist_m: float = 0.01  # max distance of a segment's centroid to a track's plane [m]
+    match_overlap: float = 0.2  # min share of a segment's cells on a track's cells [-]
+    split_overlap: float = 0.15  # a track covered ≥ this share by each of two segments: split
+    seen_enough_gain: float = 0.05  # relative area gain below which a leaf is seen enough [-]
+    min_track_area_m2: float = 2e-5  # tracks smaller than this are not counted as leaves [m²]
+
+    def __post_init__(self) -> None:
+        _check(0 < self.cell_m < 0.05, "fusion.cell_m", self.cell_m, "0 < cell < 0.05 m")
+        _check(0 < self.match_angle_deg < 90, "fusion.match_angle_deg", self.match_angle_deg,
+               "0..90 deg")
+        _check(self.match_dist_m > 0, "fusion.match_dist_m", self.match_dist_m, "> 0 m")
+        for name in ("match_overlap", "split_overlap", "seen_enough_gain"):
+            v = getattr(self, name)
+            _check(0 <= v <= 1, f"fusion.{name}", v, "0..1")
+        _check(self.min_track_area_m2 >= 0, "fusion.min_track_area_m2", self.min_track_area_m2,
+               ">= 0")
+
+
+@dataclass(frozen=True)
+class PlannerParams:
+    """All planner parameters."""
+
+    segmentation: SegmentationParams = field(default_factory=SegmentationParams)
+    regions: RegionParams = field(default_factory=RegionParams)
+    nbv: NBVParams = field(default_factory=NBVParams)
+    fusion: FusionParams = field(default_factory=FusionParams)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> PlannerParams:
+        """Build from a nested dict ``{stage: {field: value}}``; unknown keys are errors."""
+        if not isinstance(data, dict):
+            raise PlannerConfigError(f"planner config must be a table, got {type(data).__name__}")
+        stages = {f.name: f.type for f in dataclasses.fields(cls)}
+        kwargs = {}
+        for stage, values in data.items():
+            if stage not in stages:
+                raise PlannerConfigError(
+                    f"unknown planner config table {stage!r}: expected one of {sorted(stages)}"
+                )
+            stage_cls = type(getattr(cls(), stage))
+            names = {f.name for f in dataclasses.fields(stage_cls)}
+            if not isinstance(values, dict):
+                raise PlannerConfigError(f"config table {stage!r} must be a table")
+            unknown = set(values) - names
+            if unknown:
+                raise PlannerConfigError(
+                    f"unknown keys {sorted(unknown)} in [{stage}]: expected some of {sorted(names)}"
+                )
+            try:
+                kwargs[stage] = stage_cls(**values)
+            except TypeError as exc:
+                raise PlannerConfigError(f"bad value in [{stage}]: {exc}") from exc
+        return cls(**kwargs)
+
+    @classmethod
+    def load(cls, path: str | Path) -> PlannerParams:
+        """Load from a ``.toml`` or ``.json`` file (a ``[planner]`` table is also accepted)."""
+        p = Path(path)
+        try:
+            text = p.read_text()
+        except OSError as exc:
+            raise PlannerConfigError(f"cannot read planner config {p}: {exc}") from exc
+        try:
+            data = json.loads(text) if p.suffix == ".json" else tomllib.loads(text)
+        except (ValueError, tomllib.TOMLDecodeError) as exc:
+            raise PlannerConfigError(f"cannot parse planner config {p}: {exc}") from exc
+        if "planner" in data and isinstance(data["planner"], dict):
+            data = data["planner"]
+        data = {k: v for k, v in data.items() if k in ("segmentation", "regions", "nbv", "fusion")}
+        return cls.from_dict(data)
+
+    def with_overrides(self, overrides: dict[str, Any]) -> PlannerParams:
+        """A copy with ``{"stage.field": value}`` replaced (values already typed)."""
+        current = self.to_dict()
+        for key, value in overrides.items():
+            stage, _, name = key.partition(".")
+            if stage not in current or name not in current[stage]:
+                raise PlannerConfigError(f"unknown planner parameter {key!r}")
+            current[stage][name] = value
+        return PlannerParams.from_dict(current)
+
+    def to_dict(self) -> dict:
+        """Nested plain dict (JSON-serialisable)."""
+        out = {}
+        for f in dataclasses.fields(self):
+            stage = getattr(self, f.name)
+            out[f.name] = {
+                g.name: (list(v) if isinstance(v := getattr(stage, g.name), tuple) else v)
+                for g in dataclasses.fields(stage)
+            }
+        return out

@@ -1,0 +1,276 @@
+"""Jump-edge regions of interest (paper Sec. 2.2–2.3; DESIGN.md §6).
+
+The jump-edge (mixed, flying) pixels are kept by the edge filter and are the NBV signal. They are
+grouped into 8-connected clusters; a cluster with at least ``min_points`` (the paper's 20) points
+is a candidate. Each jump-edge pixel looks along the four image lines through it (row, column,
+both diagonals), in both directions, for the first pixel that is not a jump edge within
+``window_px``: a leaf label, or background (anything unlabelled). Along one line it sees
+
+- two *different* leaves on its two sides: it lies **between two planes** (occlusion),
+- the *same* leaf on both sides: it lies **inside one plane** (ambiguity), unless some line
+  sees that leaf against background,
+- a leaf and background: it is on the leaf's **outline** (ignored).
+
+The paper computes the NBV from "the jump-edge points that fulfill the condition" (Sec. 2.3),
+so a region is the subset of a cluster's pixels with one condition and one leaf (pair); a cluster
+may yield several regions (e.g. the part of an occluder's outline that runs over the occluded
+leaf, and the part that runs over the background, which is dropped). For an occlusion the
+occluding plane is the nearer one along the ray through the region's median point (paper,
+footnote 5).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+from plantnbv.planner.config import RegionParams
+from plantnbv.planner.segmentation import JUMP_EDGE, LeafPlane
+
+OCCLUSION = "occlusion"
+AMBIGUITY = "ambiguity"
+OUTLINE = "outline"
+
+_LINES = ((0, 1), (1, 0), (1, 1), (1, -1))
+
+
+@dataclass(frozen=True, eq=False)
+class JumpRegion:
+    """A jump-edge region (camera frame).
+
+    Attributes:
+        kind: "occlusion", "ambiguity" or "outline".
+        cluster: id of the 8-connected jump-edge cluster it belongs to (1..).
+        pixels: (N, 2) int (row, col) of its jump-edge pixels.
+        points_m: (N, 3) their 3-D points [m].
+        median_point_m: component-wise median of ``points_m`` [m] (the paper's m).
+        leaf_ids: occlusion: (occluding, occluded); ambiguity / outline: (leaf,).
+        normal: unit normal of the occluding / containing plane, towards the camera.
+        far_direction: unit vector ⟂ m̂ from the near side of the edge to its far side (the
+            side whose surface lies deeper: the occluded leaf, or the deeper of two merged
+            leaves); zeros when undetermined. Used by the "reveal" sign rule.
+    """
+
+    kind: str
+    cluster: int
+    pixels: np.ndarray
+    points_m: np.ndarray
+    median_point_m: np.ndarray
+    leaf_ids: tuple[int, ...]
+    normal: np.ndarray
+    far_direction: np.ndarray
+
+    @property
+    def n_points(self) -> int:
+        """Number of jump-edge points in the region."""
+        return int(len(self.points_m))
+
+
+def _first_hits(lab: np.ndarray, jump: np.ndarray, dy: int, dx: int, w: int) -> np.ndarray:
+    """Label of the first non-jump pixel along (dy, dx) within ``w`` steps (-1: none)."""
+    H, W = lab.shape
+    pad_l = np.pad(lab, w, mode="constant", constant_values=-1)
+    pad_j = np.pad(jump, w, mode="constant", constant_values=True)
+    hit = np.full((H, W), -1, dtype=np.int32)
+    for k in range(1, w + 1):
+        ys, xs = w + k * dy, w + k * dx
+        sl = pad_l[ys : ys + H, xs : xs + W]
+        sj = pad_j[ys : ys + H, xs : xs + W]
+        take = (hit == -1) & ~sj & (sl >= 0)
+        hit[take] = sl[take]
+        # Outside the image stops the search as "none" (pad label -1, jump True): keep -1.
+    return hit
+
+
+def classify_pixels(labels: np.ndarray, jump: np.ndarray, window_px: int):
+    """Per jump-edge pixel: its condition and the leaf (pair) it refers to.
+
+    Returns:
+        kind (H, W) int8: 0 none, 1 occlusion (between two leaves), 2 ambiguity (inside one
+        leaf), 3 outline; and ``a``, ``b`` (H, W) int32 leaf ids (``a < b`` for occlusions,
+        ``a == b`` otherwise, 0 for none).
+    """
+    lab = labels.astype(np.int32)
+    H, W = lab.shape
+    kind = np.zeros((H, W), np.int8)
+    pa = np.zeros((H, W), np.int32)
+    pb = np.zeros((H, W), np.int32)
+    two = np.zeros((H, W), bool)
+    same = np.zeros((H, W), bool)
+    edge = np.zeros((H, W), bool)
+    same_leaf = np.zeros((H, W), np.int32)
+    edge_leaf = np.zeros((H, W), np.int32)
+    for dy, dx in _LINES:
+        h1 = _first_hits(lab, jump, dy, dx, window_px)
+        h2 = _first_hits(lab, jump, -dy, -dx, window_px)
+        t = (h1 > 0) & (h2 > 0) & (h1 != h2) & ~two
+        pa[t] = np.minimum(h1, h2)[t]
+        pb[t] = np.maximum(h1, h2)[t]
+        two |= t
+        s = (h1 > 0) & (h1 == h2)
+        same_leaf[s & ~same] = h1[s & ~same]
+        same |= s
+        e = ((h1 > 0) & (h2 == 0)) | ((h1 == 0) & (h2 > 0))
+        edge_leaf[e & ~edge] = np.maximum(h1, h2)[e & ~edge]
+        edge |= e
+    jump = jump.astype(bool)
+    occ = jump & two
+    amb = jump & ~two & same & ~edge
+    out = jump & ~two & ~amb & edge
+    kind[occ] = 1
+    kind[amb] = 2
+    kind[out] = 3
+    pa[amb] = pb[amb] = same_leaf[amb]
+    pa[out] = pb[out] = edge_leaf[out]
+    return kind, pa, pb
+
+
+def _plane_range(leaf: LeafPlane, mhat: np.ndarray) -> float:
+    """Distance along the unit ray ``mhat`` at which it meets ``leaf``'s plane (inf if never)."""
+    den = float(leaf.normal @ mhat)
+    if abs(den) < 1e-6:
+        return float(np.linalg.norm(leaf.centroid_m))
+    t = -leaf.offset_m / den
+    return t if t > 0 else float("inf")
+
+
+def _perp_unit(v: np.ndarray, mhat: np.ndarray) -> np.ndarray:
+    v = v - (v @ mhat) * mhat
+    n = np.linalg.norm(v)
+    return v / n if n > 1e-9 else np.zeros(3)
+
+
+def find_regions(
+    flags: np.ndarray,
+    labels: np.ndarray,
+    points_m: np.ndarray,
+    leaves: list[LeafPlane],
+    params: RegionParams | None = None,
+    keep_outlines: bool = False,
+) -> list[JumpRegion]:
+    """Jump-edge regions of interest of one frame.
+
+    Args:
+        flags: (H, W) PixelFlag bitmask.
+        labels: (H, W) leaf labels from :func:`plantnbv.planner.segmentation.segment_leaves`.
+        points_m: (H, W, 3) camera-frame points (NaN where invalid).
+        leaves: the leaves (``leaves[i].id == i + 1``).
+        params: region parameters.
+        keep_outlines: also return "outline" regions (for figures and statistics).
+
+    Returns:
+        Regions with at least ``min_points`` points, occlusions and ambiguities first, each
+        group by decreasing size.
+    """
+    p = params or RegionParams()
+    jump = ((np.asarray(flags) & JUMP_EDGE) != 0) & np.all(np.isfinite(points_m), axis=-1)
+    if jump.sum() < p.min_points:
+        return []
+    clusters, n_clusters = ndimage.label(jump, structure=np.ones((3, 3), bool))
+    sizes = np.bincount(clusters.ravel(), minlength=n_clusters + 1)
+    sizes[0] = 0
+    good = sizes >= p.min_points
+    if not good.any():
+        return []
+    jump = good[clusters] & jump
+    # Crop to the jump-edge pixels (plus the search window) for speed.
+    rows = np.flatnonzero(jump.any(axis=1))
+    cols = np.flatnonzero(jump.any(axis=0))
+    w = p.window_px
+    H, W = jump.shape
+    r0, r1 = max(rows[0] - w, 0), min(rows[-1] + w + 1, H)
+    c0, c1 = max(cols[0] - w, 0), min(cols[-1] + w + 1, W)
+    full_jump = ((np.asarray(flags) & JUMP_EDGE) != 0)[r0:r1, c0:c1]
+    kind, pa, pb = classify_pixels(labels[r0:r1, c0:c1], full_jump, w)
+    kind[~jump[r0:r1, c0:c1]] = 0
+    ys, xs = np.nonzero(kind)
+    k = kind[ys, xs].astype(np.int64)
+    a = pa[ys, xs].astype(np.int64)
+    b = pb[ys, xs].astype(np.int64)
+    cl = clusters[r0:r1, c0:c1][ys, xs].astype(np.int64)
+    ys, xs = ys + r0, xs + c0
+    n_lab = len(leaves) + 1
+    code = ((cl * 4 + k) * n_lab + a) * n_lab + b
+    uniq, inv, counts = np.unique(code, return_inverse=True, return_counts=True)
+    regions: list[JumpRegion] = []
+    by_id = {leaf.id: leaf for leaf in leaves}
+    for j in np.flatnonzero(counts >= p.min_points):
+        c = int(uniq[j])
+        rb = c % n_lab
+        c //= n_lab
+        ra = c % n_lab
+        c //= n_lab
+        rk = c % 4
+        rc = c // 4
+        if rk == 3 and not keep_outlines:
+            continue
+        if ra not in by_id or rb not in by_id:
+            continue
+        sel = inv == j
+        pix = np.stack([ys[sel], xs[sel]], axis=1)
+        pts = points_m[pix[:, 0], pix[:, 1]]
+        m = np.median(pts, axis=0)
+        mhat = m / np.linalg.norm(m)
+        if rk == 1:
+            la, lb = by_id[ra], by_id[rb]
+            front, back = (la, lb) if _plane_range(la, mhat) <= _plane_range(lb, mhat) else (lb, la)
+            far = _side_direction(labels, points_m, pix, front.id, back.id, w, mhat)
+            regions.append(JumpRegion(OCCLUSION, rc, pix, pts, m, (front.id, back.id),
+                                      front.normal.copy(), far))
+        else:
+            leaf = by_id[ra]
+            far = _step_direction(labels, points_m, pix, leaf, w, mhat) if rk == 2 else np.zeros(3)
+            regions.append(JumpRegion(AMBIGUITY if rk == 2 else OUTLINE, rc, pix, pts, m,
+                                      (leaf.id,), leaf.normal.copy(), far))
+    order = {OCCLUSION: 0, AMBIGUITY: 0, OUTLINE: 1}
+    regions.sort(key=lambda r: (order[r.kind], -r.n_points))
+    return regions
+
+
+def _ring(labels: np.ndarray, pix: np.ndarray, w: int):
+    """Local window around ``pix``: (row slice, col slice, mask of pixels within w of pix)."""
+    H, W = labels.shape
+    r0, r1 = max(pix[:, 0].min() - w, 0), min(pix[:, 0].max() + w + 1, H)
+    c0, c1 = max(pix[:, 1].min() - w, 0), min(pix[:, 1].max() + w + 1, W)
+    m = np.zeros((r1 - r0, c1 - c0), bool)
+    m[pix[:, 0] - r0, pix[:, 1] - c0] = True
+    near = ndimage.binary_dilation(m, structure=np.ones((3, 3), bool), iterations=w)
+    return slice(r0, r1), slice(c0, c1), near
+
+
+def _side_direction(labels, points_m, pix, front_id, back_id, w, mhat) -> np.ndarray:
+    """Unit direction ⟂ m̂ from the occluder's pixels next to the edge to the occluded leaf's."""
+    rs, cs, near = _ring(labels, pix, w)
+    lab = labels[rs, cs]
+    pts = points_m[rs, cs]
+    f = pts[near & (lab == front_id)]
+    b = pts[near & (lab == back_id)]
+    if len(f) == 0 or len(b) == 0:
+        return np.zeros(3)
+    # Compare directions (unit rays), so that the depth difference does not dominate.
+    fd = f / np.linalg.norm(f, axis=1, keepdims=True)
+    bd = b / np.linalg.norm(b, axis=1, keepdims=True)
+    return _perp_unit(bd.mean(0) - fd.mean(0), mhat)
+
+
+def _step_direction(labels, points_m, pix, leaf: LeafPlane, w, mhat) -> np.ndarray:
+    """Unit direction ⟂ m̂ from the nearer to the deeper side of a step inside one plane.
+
+    The leaf's pixels next to the region are split by their signed distance to the leaf's plane
+    (positive = towards the camera): the deeper half is the far side.
+    """
+    rs, cs, near = _ring(labels, pix, w)
+    lab = labels[rs, cs]
+    pts = points_m[rs, cs][near & (lab == leaf.id)]
+    if len(pts) < 4:
+        return np.zeros(3)
+    s = pts @ leaf.normal + leaf.offset_m
+    med = np.median(s)
+    hi, lo = pts[s > med], pts[s <= med]
+    if len(hi) == 0 or len(lo) == 0:
+        return np.zeros(3)
+    hd = hi / np.linalg.norm(hi, axis=1, keepdims=True)
+    ld = lo / np.linalg.norm(lo, axis=1, keepdims=True)
+    return _perp_unit(ld.mean(0) - hd.mean(0), mhat)

@@ -1,0 +1,481 @@
+"""Leaves as planes on the organized ToF cloud (paper Sec. 2.1; DESIGN.md §6).
+
+Pipeline, every step vectorised over the 200×200 grid:
+
+1. **Usable pixels**: VALID, finite depth, and none of ``exclude_flags`` (jump edge, out of box,
+   low amplitude, saturated). Jump-edge pixels are never part of a leaf; they are the NBV signal.
+2. **Light smoothing** of the depth by normalized convolution (Knutsson & Westin, "Normalized and
+   differential convolution", CVPR 1993): ``z_s = G*(w·z) / G*w`` with ``w`` the usable mask, so
+   excluded pixels neither contribute nor get smeared into leaves.
+3. **Normals from the grid**: the cross product of the central differences of the smoothed
+   points along rows and columns (Holz et al., "Real-time plane segmentation using RGB-D
+   cameras", RoboCup 2011, use the same neighbour cross products on organized clouds), oriented
+   towards the camera (``n·p < 0``).
+4. **Region growing** as connected components of the 4-neighbour graph whose edges join pixels
+   with compatible normals (angle below ``normal_angle_deg``) and point-to-plane distances below
+   ``point_plane_dist_m`` in both directions (the smoothness constraint of Rabbani et al.,
+   "Segmentation of point clouds using smoothness constraint", ISPRS 2006).
+5. **Plane refit** per region from its moments: the normal is the eigenvector of the smallest
+   eigenvalue of the covariance (total least squares; Pearson 1901), RMS residual √λ_min.
+6. **Merging of regions on one plane**: regions that are adjacent in the image (also across up
+   to ``merge_gap_px`` excluded pixels) are merged greedily, best pair first, when their normals
+   agree within ``merge_angle_deg`` and the plane fitted to their union has an RMS residual below
+   ``merge_dist_m``. This is the paper's rule: prefer merging two leaves to splitting one.
+7. **Border filling**: unlabelled usable pixels next to a leaf join it when within
+   ``fill_dist_m`` of its plane (they lacked a normal because a neighbour was excluded).
+8. **Per leaf**: normal, offset, centroid, area (sum of pixel footprints), pixel count, RMS
+   residual and the 3-D outline.
+
+Pixel footprint on a plane with normal n: for rays ``r`` scaled to z = 1 (as
+:func:`plantnbv.common.geometry.pixel_rays` returns them) the point is ``p = z·r`` and the area
+element is ``dA = z² ‖r_u × r_v‖ / |n·r|`` (the solid-angle element ρ²dΩ = z²‖r‖³‖r̂_u×r̂_v‖
+divided by the cosine of incidence |n·r̂|); without distortion ``‖r_u × r_v‖ = 1/(fx·fy)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import ndimage
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+from plantnbv.common.geometry import pixel_rays
+from plantnbv.planner.config import SegmentationParams
+from plantnbv.planner.errors import PlannerInputError
+
+VALID = 1
+JUMP_EDGE = 2
+OUT_OF_BOX = 4
+
+
+@dataclass(frozen=True, eq=False)
+class LeafPlane:
+    """One segmented leaf, in the camera frame of its frame.
+
+    Attributes:
+        id: label in ``labels`` (1..).
+        normal: unit plane normal, oriented towards the camera (``normal·centroid < 0``).
+        offset_m: ``d`` of the plane ``normal·x + d = 0`` [m].
+        centroid_m: mean of the leaf's points [m].
+        area_m2: observed area, the sum of its pixel footprints [m²].
+        n_pixels: pixels in the segment.
+        rms_m: RMS point-to-plane residual [m].
+        outline_m: (N, 3) boundary points ordered by angle about the centroid in the plane [m].
+    """
+
+    id: int
+    normal: np.ndarray
+    offset_m: float
+    centroid_m: np.ndarray
+    area_m2: float
+    n_pixels: int
+    rms_m: float
+    outline_m: np.ndarray
+
+
+@dataclass(eq=False)
+class SegmentationResult:
+    """Output of :func:`segment_leaves` (camera frame).
+
+    Attributes:
+        labels: (H, W) uint16 leaf id per pixel, 0 = none.
+        leaves: the leaves, ``leaves[i].id == i + 1``, largest first.
+        points_m: (H, W, 3) measured points (NaN where depth is invalid) [m].
+        usable: (H, W) pixels that were candidates for leaves.
+        normals: (H, W, 3) per-pixel normals (NaN where none).
+    """
+
+    labels: np.ndarray
+    leaves: list[LeafPlane]
+    points_m: np.ndarray
+    usable: np.ndarray
+    normals: np.ndarray = field(repr=False)
+
+
+def check_frame_arrays(depth_m, flags, K) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Validate and convert the arrays every planner stage reads.
+
+    Raises:
+        PlannerInputError: wrong dimensions, mismatching shapes or a bad K.
+    """
+    depth = np.asarray(depth_m)
+    if depth.ndim != 2 or depth.shape[0] < 8 or depth.shape[1] < 8:
+        raise PlannerInputError(f"depth_m must be an (H, W) image with H, W >= 8, got {depth.shape}")
+    fl = np.asarray(flags)
+    if fl.shape != depth.shape:
+        raise PlannerInputError(f"flags shape {fl.shape} does not match depth_m {depth.shape}")
+    if not np.issubdtype(fl.dtype, np.integer):
+        raise PlannerInputError(f"flags must be an integer bitmask, got dtype {fl.dtype}")
+    Km = np.asarray(K, dtype=np.float64)
+    if Km.shape != (3, 3) or not np.all(np.isfinite(Km)) or Km[0, 0] <= 0 or Km[1, 1] <= 0:
+        raise PlannerInputError(f"K must be a finite 3x3 pinhole matrix, got {Km.tolist()}")
+    return depth.astype(np.float64), fl.astype(np.uint8), Km
+
+
+def smooth_depth(depth: np.ndarray, usable: np.ndarray, sigma_px: float) -> np.ndarray:
+    """Normalized-convolution Gaussian smoothing of ``depth`` over ``usable`` pixels only.
+
+    Returns the smoothed depth, NaN outside ``usable``.
+    """
+    if sigma_px <= 0:
+        return np.where(usable, depth, np.nan)
+    w = usable.astype(np.float64)
+    z = np.where(usable, depth, 0.0)
+    num = ndimage.gaussian_filter(z, sigma_px, truncate=2.0, mode="nearest")
+    den = ndimage.gaussian_filter(w, sigma_px, truncate=2.0, mode="nearest")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        zs = num / den
+    return np.where(usable & (den > 1e-6), zs, np.nan)
+
+
+def grid_normals(
+    X: np.ndarray, Y: np.ndarray, Z: np.ndarray, step: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Normals of an organized cloud from cross products of central differences.
+
+    Args:
+        X, Y, Z: (H, W) point coordinates, NaN where missing.
+        step: half-width of the differences [px].
+
+    Returns:
+        (nx, ny, nz), each (H, W): unit normals oriented towards the camera origin; NaN where a
+        difference is missing and on the ``step``-wide image border.
+    """
+    s = step
+    H, W = Z.shape
+    out = [np.full((H, W), np.nan) for _ in range(3)]
+    c = (slice(s, H - s), slice(s, W - s))
+    du = [A[s : H - s, 2 * s :] - A[s : H - s, : W - 2 * s] for A in (X, Y, Z)]
+    dv = [A[2 * s :, s : W - s] - A[: H - 2 * s, s : W - s] for A in (X, Y, Z)]
+    nx = dv[1] * du[2] - dv[2] * du[1]
+    ny = dv[2] * du[0] - dv[0] * du[2]
+    nz = dv[0] * du[1] - dv[1] * du[0]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        inv = 1.0 / np.sqrt(nx * nx + ny * ny + nz * nz)
+        sign = np.where(nx * X[c] + ny * Y[c] + nz * Z[c] > 0, -inv, inv)
+    out[0][c] = nx * sign
+    out[1][c] = ny * sign
+    out[2][c] = nz * sign
+    return out[0], out[1], out[2]
+
+
+def _moments(labels_flat: np.ndarray, x, y, z, n_labels: int) -> np.ndarray:
+    """Per-label [count, Σx, Σy, Σz, Σxx, Σxy, Σxz, Σyy, Σyz, Σzz] (row 0 = label 0)."""
+    cols = (None, x, y, z, x * x, x * y, x * z, y * y, y * z, z * z)
+    out = np.empty((n_labels, 10))
+    for i, wgt in enumerate(cols):
+        out[:, i] = np.bincount(labels_flat, weights=wgt, minlength=n_labels)
+    return out
+
+
+def planes_from_moments(m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Total-least-squares planes from moment rows (see :func:`_moments`).
+
+    Returns:
+        normals (R, 3) oriented towards the origin, offsets (R,), centroids (R, 3), rms (R,).
+    """
+    cnt = np.maximum(m[:, 0], 1.0)
+    c = m[:, 1:4] / cnt[:, None]
+    xx, xy, xz, yy, yz, zz = (m[:, i] / cnt for i in range(4, 10))
+    cov = np.empty((m.shape[0], 3, 3))
+    cov[:, 0, 0] = xx - c[:, 0] ** 2
+    cov[:, 0, 1] = cov[:, 1, 0] = xy - c[:, 0] * c[:, 1]
+    cov[:, 0, 2] = cov[:, 2, 0] = xz - c[:, 0] * c[:, 2]
+    cov[:, 1, 1] = yy - c[:, 1] ** 2
+    cov[:, 1, 2] = cov[:, 2, 1] = yz - c[:, 1] * c[:, 2]
+    cov[:, 2, 2] = zz - c[:, 2] ** 2
+    w, v = np.linalg.eigh(cov)
+    n = v[:, :, 0]
+    flip = np.einsum("ij,ij->i", n, c) > 0
+    n[flip] *= -1.0
+    d = -np.einsum("ij,ij->i", n, c)
+    rms = np.sqrt(np.maximum(w[:, 0], 0.0))
+    return n, d, c, rms
+
+
+def _find(parent: list[int], a: int) -> int:
+    root = a
+    while parent[root] != root:
+        root = parent[root]
+    while parent[a] != root:
+        parent[a], a = root, parent[a]
+    return root
+
+
+def adjacent_pairs(labels: np.ndarray, gap_px: int) -> np.ndarray:
+    """Unique (a, b), a < b, of labels that both occur in some (2·gap+1)² window (0 excluded).
+
+    The smallest and the largest non-zero label in each window are paired, so two regions
+    separated by up to 2·gap excluded pixels (a jump-edge curtain) are found adjacent.
+    """
+    size = 2 * max(gap_px, 1) + 1
+    big = np.iinfo(np.int32).max
+    lab = labels.astype(np.int32)
+    mx = ndimage.maximum_filter(lab, size=size, mode="constant", cval=0)
+    mn = ndimage.minimum_filter(np.where(lab > 0, lab, big), size=size, mode="constant", cval=big)
+    m = (mx > 0) & (mn < big) & (mx != mn)
+    if not m.any():
+        return np.zeros((0, 2), dtype=np.int64)
+    code = mn[m].astype(np.int64) * (int(lab.max()) + 1) + mx[m]
+    u = np.unique(code)
+    return np.stack([u // (int(lab.max()) + 1), u % (int(lab.max()) + 1)], axis=1)
+
+
+def merge_regions(labels: np.ndarray, mom: np.ndarray, params: SegmentationParams) -> np.ndarray:
+    """Greedy merge of adjacent coplanar regions, best pair first.
+
+    Two regions merge when their normals agree within ``merge_angle_deg`` and the plane through
+    their union has an RMS residual of at most ``merge_dist_m`` (moments are additive, so the
+    union's plane is exact and cheap).
+
+    Returns:
+        A map old label -> representative label (indexable by the label image).
+    """
+    n_labels = mom.shape[0]
+    pairs = adjacent_pairs(labels, params.merge_gap_px)
+    if len(pairs) == 0:
+        return np.arange(n_labels)
+    cos_thr = np.cos(np.radians(params.merge_angle_deg))
+    parent = list(range(n_labels))
+    acc = mom.copy()
+    _, _, _, jrms = planes_from_moments(mom[pairs[:, 0]] + mom[pairs[:, 1]])
+    for i in np.argsort(jrms):
+        if jrms[i] > params.merge_dist_m:
+            break
+        ra, rb = _find(parent, int(pairs[i, 0])), _find(parent, int(pairs[i, 1]))
+        if ra == rb:
+            continue
+        both = np.stack([acc[ra], acc[rb], acc[ra] + acc[rb]])
+        n, _, _, rms = planes_from_moments(both)
+        if abs(float(n[0] @ n[1])) < cos_thr or rms[2] > params.merge_dist_m:
+            continue
+        parent[rb] = ra
+        acc[ra] += acc[rb]
+    return np.array([_find(parent, k) for k in range(n_labels)])
+
+
+def _relabel(labels: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    """Renumber labels so that ``keep`` (old ids, in order) become 1..len(keep); others 0."""
+    lut = np.zeros(int(labels.max()) + 1, dtype=np.uint16)
+    lut[keep] = np.arange(1, len(keep) + 1, dtype=np.uint16)
+    return lut[labels]
+
+
+def outlines(labels: np.ndarray, pts: np.ndarray, leaves_n, leaves_c) -> list[np.ndarray]:
+    """3-D boundary points of every leaf, ordered by angle about its centroid in its plane."""
+    lab = labels
+    inner = np.zeros_like(lab, dtype=bool)
+    inner[1:-1, 1:-1] = (
+        (lab[1:-1, 1:-1] == lab[:-2, 1:-1])
+        & (lab[1:-1, 1:-1] == lab[2:, 1:-1])
+        & (lab[1:-1, 1:-1] == lab[1:-1, :-2])
+        & (lab[1:-1, 1:-1] == lab[1:-1, 2:])
+    )
+    border = (lab > 0) & ~inner
+    idx = np.flatnonzero(border)
+    bl = lab.ravel()[idx]
+    order = np.argsort(bl, kind="stable")
+    idx, bl = idx[order], bl[order]
+    starts = np.searchsorted(bl, np.arange(1, len(leaves_n) + 2))
+    flat = pts.reshape(-1, 3)
+    out = []
+    for k, (n, c) in enumerate(zip(leaves_n, leaves_c, strict=True)):
+        b = flat[idx[starts[k] : starts[k + 1]]]
+        if len(b) == 0:
+            out.append(np.zeros((0, 3)))
+            continue
+        u = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+        u /= np.linalg.norm(u)
+        v = np.cross(n, u)
+        rel = b - c
+        out.append(b[np.argsort(np.arctan2(rel @ v, rel @ u))])
+    return out
+
+
+def segment_leaves(
+    depth_m: np.ndarray,
+    flags: np.ndarray,
+    K: np.ndarray,
+    distortion=None,
+    params: SegmentationParams | None = None,
+    with_outlines: bool = True,
+) -> SegmentationResult:
+    """Segment leaves as planes on an organized ToF frame.
+
+    Args:
+        depth_m: (H, W) z-depth [m], NaN = invalid.
+        flags: (H, W) uint8 PixelFlag bitmask from the edge filter.
+        K: 3×3 camera matrix.
+        distortion: Brown–Conrady ``[k1, k2, p1, p2, k3]`` or None.
+        params: segmentation parameters (defaults prefer merging).
+        with_outlines: compute each leaf's 3-D outline (skip for speed when unused).
+
+    Returns:
+        :class:`SegmentationResult` in the camera frame; no leaves when nothing is usable.
+
+    Raises:
+        PlannerInputError: arrays of the wrong shape or type.
+    """
+    p = params or SegmentationParams()
+    depth, fl, Km = check_frame_arrays(depth_m, flags, K)
+    H, W = depth.shape
+    rays = pixel_rays(Km, distortion, H, W)
+    rx, ry = rays[..., 0], rays[..., 1]
+    with np.errstate(invalid="ignore"):
+        usable = np.isfinite(depth) & (depth > 0) & ((fl & VALID) != 0)
+        usable &= (fl & p.exclude_flags) == 0
+    pts_full = depth[..., None] * rays
+    labels_full = np.zeros((H, W), np.uint16)
+    normals_full = np.full((H, W, 3), np.nan)
+    if usable.sum() < p.min_leaf_pixels:
+        return SegmentationResult(labels_full, [], pts_full, usable, normals_full)
+    # Work on the bounding box of the usable pixels (the box filter leaves the plant only).
+    rows = np.flatnonzero(usable.any(axis=1))
+    cols = np.flatnonzero(usable.any(axis=0))
+    m = p.normal_step_px + 1
+    crop = (slice(max(rows[0] - m, 0), min(rows[-1] + m + 1, H)),
+            slice(max(cols[0] - m, 0), min(cols[-1] + m + 1, W)))
+    result = _segment_crop(depth[crop], usable[crop], rays[crop], pts_full[crop], p, with_outlines)
+    labels_crop, leaves, normals_crop = result
+    labels_full[crop] = labels_crop
+    normals_full[crop] = normals_crop
+    return SegmentationResult(labels_full, leaves, pts_full, usable, normals_full)
+
+
+def _segment_crop(depth, usable, rays, pts, p: SegmentationParams, with_outlines: bool):
+    H, W = depth.shape
+    rx, ry = rays[..., 0], rays[..., 1]
+    X, Y, Z = pts[..., 0], pts[..., 1], depth
+    labels = np.zeros((H, W), np.uint16)
+
+    # Smoothing and normals; a normal needs its whole (2s+1)² window usable, so that the
+    # differences never reach across an excluded jump-edge curtain into another surface.
+    zs = smooth_depth(depth, usable, p.smoothing_sigma_px)
+    Xs, Ys = zs * rx, zs * ry
+    s = p.normal_step_px
+    nx, ny, nz = grid_normals(Xs, Ys, zs, s)
+    win_ok = ndimage.binary_erosion(usable, structure=np.ones((2 * s + 1, 2 * s + 1), bool),
+                                    border_value=0)
+    has_n = win_ok & np.isfinite(nx)
+    normals = np.stack([nx, ny, nz], axis=-1)
+
+    # Region growing = connected components of the compatibility graph of 4-neighbours, computed
+    # with one image labelling on a doubled grid whose odd cells are the graph's edges.
+    cos_thr = np.cos(np.radians(p.normal_angle_deg))
+    dmax = p.point_plane_dist_m
+    grid = np.zeros((2 * H - 1, 2 * W - 1), dtype=bool)
+    grid[::2, ::2] = has_n
+    with np.errstate(invalid="ignore"):
+        for axis in (1, 0):
+            a = (slice(None), slice(0, W - 1)) if axis == 1 else (slice(0, H - 1), slice(None))
+            b = (slice(None), slice(1, W)) if axis == 1 else (slice(1, H), slice(None))
+            dx, dy, dz = Xs[b] - Xs[a], Ys[b] - Ys[a], zs[b] - zs[a]
+            ok = has_n[a] & has_n[b]
+            ok &= nx[a] * nx[b] + ny[a] * ny[b] + nz[a] * nz[b] >= cos_thr
+            ok &= np.abs(nx[a] * dx + ny[a] * dy + nz[a] * dz) <= dmax
+            ok &= np.abs(nx[b] * dx + ny[b] * dy + nz[b] * dz) <= dmax
+            if axis == 1:
+                grid[::2, 1::2] = ok
+            else:
+                grid[1::2, ::2] = ok
+    lab2, n_comp = ndimage.label(grid)
+    comp = lab2[::2, ::2]
+    sizes = np.bincount(comp.ravel(), minlength=n_comp + 1)
+    sizes[0] = 0
+    seed_min = max(3, p.min_leaf_pixels // 6)
+    big = np.flatnonzero(sizes >= seed_min)
+    if len(big) == 0:
+        return labels, [], normals
+    lut = np.zeros(n_comp + 1, dtype=np.int64)
+    lut[big] = np.arange(1, len(big) + 1)
+    lab = lut[comp]
+
+    # Plane refit per region (raw points) and merging of regions on one plane.
+    sel = lab.ravel() > 0
+    Xf, Yf, Zf = X.ravel(), Y.ravel(), Z.ravel()
+    mom = _moments(lab.ravel()[sel], Xf[sel], Yf[sel], Zf[sel], len(big) + 1)
+    lab = merge_regions(lab, mom, p)[lab]
+
+    # Border filling: unlabelled usable pixels next to a leaf, on its plane.
+    lab = _fill(lab, usable, X, Y, Z, p)
+
+    # Final planes, area, size filter, ordering by size.
+    flat = lab.ravel()
+    sel = flat > 0
+    n_lab = int(lab.max()) + 1
+    mom = _moments(flat[sel], Xf[sel], Yf[sel], Zf[sel], n_lab)
+    nrm, off, cen, rms = planes_from_moments(mom)
+    jac = _jacobian_of(rays)
+    li = flat[sel]
+    ndotr = np.abs(nrm[li, 0] * rx.ravel()[sel] + nrm[li, 1] * ry.ravel()[sel] + nrm[li, 2])
+    rn = np.sqrt(rx.ravel()[sel] ** 2 + ry.ravel()[sel] ** 2 + 1.0)
+    ndotr = np.maximum(ndotr, rn * np.cos(np.radians(p.max_incidence_deg)))
+    foot = Zf[sel] ** 2 * jac.ravel()[sel] / ndotr
+    area = np.bincount(li, weights=foot, minlength=n_lab)
+    count = mom[:, 0]
+    ok = (count >= p.min_leaf_pixels) & (area >= p.min_leaf_area_m2)
+    ok[0] = False
+    keep = np.flatnonzero(ok)
+    keep = keep[np.argsort(-count[keep], kind="stable")]
+    labels = _relabel(lab, keep)
+    lines = (
+        outlines(labels, pts, nrm[keep], cen[keep])
+        if with_outlines
+        else [np.zeros((0, 3))] * len(keep)
+    )
+    leaves = [
+        LeafPlane(
+            id=new_id,
+            normal=nrm[old].copy(),
+            offset_m=float(off[old]),
+            centroid_m=cen[old].copy(),
+            area_m2=float(area[old]),
+            n_pixels=int(count[old]),
+            rms_m=float(rms[old]),
+            outline_m=line,
+        )
+        for new_id, (old, line) in enumerate(zip(keep, lines, strict=True), start=1)
+    ]
+    return labels, leaves, normals
+
+
+def _jacobian_of(rays: np.ndarray) -> np.ndarray:
+    ru = np.gradient(rays, axis=1)
+    rv = np.gradient(rays, axis=0)
+    return np.linalg.norm(np.cross(ru, rv), axis=-1)
+
+
+def _fill(lab: np.ndarray, usable, X, Y, Z, p: SegmentationParams) -> np.ndarray:
+    if p.fill_iterations == 0 or lab.max() == 0:
+        return lab
+    flat = lab.ravel()
+    sel = flat > 0
+    n_lab = int(lab.max()) + 1
+    Xf, Yf, Zf = X.ravel(), Y.ravel(), Z.ravel()
+    nrm, off, _, _ = planes_from_moments(_moments(flat[sel], Xf[sel], Yf[sel], Zf[sel], n_lab))
+    lab = lab.copy()
+    big = n_lab  # sentinel above every label
+    for _ in range(p.fill_iterations):
+        # The largest and the smallest neighbouring label are both tried: the nearer plane wins.
+        hi = ndimage.maximum_filter(lab, size=3, mode="constant", cval=0)
+        lo = ndimage.minimum_filter(np.where(lab > 0, lab, big), size=3, mode="constant", cval=big)
+        cand = usable & (lab == 0) & (hi > 0)
+        if not cand.any():
+            break
+        ys, xs = np.nonzero(cand)
+        x, y, z = X[ys, xs], Y[ys, xs], Z[ys, xs]
+        best = np.zeros(len(ys), dtype=lab.dtype)
+        best_d = np.full(len(ys), np.inf)
+        for li in (hi[ys, xs], lo[ys, xs]):
+            li = np.where(li == big, 0, li)
+            d = np.abs(nrm[li, 0] * x + nrm[li, 1] * y + nrm[li, 2] * z + off[li])
+            better = (li > 0) & (d < best_d)
+            best[better] = li[better]
+            best_d[better] = d[better]
+        acc = best_d <= p.fill_dist_m
+        if not acc.any():
+            break
+        lab[ys[acc], xs[acc]] = best[acc]
+    return lab
