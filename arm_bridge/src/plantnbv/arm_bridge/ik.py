@@ -221,7 +221,9 @@ def solve_ik(
         )
         iterations += it
         if ok:
-            return IKResult(q.copy(), float(ep), float(er), iterations, attempts, time.perf_counter() - t0)
+            return IKResult(
+                q.copy(), float(ep), float(er), iterations, attempts, time.perf_counter() - t0
+            )
         if ep + er < best[0] + best[1]:
             best = (ep, er, q.copy())
         if attempts > cfg.max_restarts or time.perf_counter() > deadline:

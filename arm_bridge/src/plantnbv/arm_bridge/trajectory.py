@@ -30,7 +30,9 @@ def _vec7(value, name: str) -> tuple[float, ...]:
     if arr.ndim == 0:
         arr = np.full(N_JOINTS, float(arr))
     if arr.shape != (N_JOINTS,) or not np.all(np.isfinite(arr)) or np.any(arr <= 0):
-        raise ArmConfigError(f"{name} must be a positive number or {N_JOINTS} positive values, got {value!r}")
+        raise ArmConfigError(
+            f"{name} must be a positive number or {N_JOINTS} positive values, got {value!r}"
+        )
     return tuple(float(v) for v in arr)
 
 
@@ -123,7 +125,9 @@ class Trajectory:
 def _check(q, name: str) -> np.ndarray:
     q = np.asarray(q, dtype=np.float64)
     if q.shape != (N_JOINTS,) or not np.all(np.isfinite(q)):
-        raise TrajectoryError(f"{name} must be {N_JOINTS} finite values, got {np.asarray(q).tolist()}")
+        raise TrajectoryError(
+            f"{name} must be {N_JOINTS} finite values, got {np.asarray(q).tolist()}"
+        )
     return q
 
 
@@ -136,7 +140,9 @@ def _sample_times(duration_s: float, rate_hz: float) -> np.ndarray:
     return t
 
 
-def trapezoid_profile(v_max: float, a_max: float, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+def trapezoid_profile(
+    v_max: float, a_max: float, t: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, float]:
     """Scalar rest-to-rest profile ``s: [0, T] → [0, 1]`` (Biagiotti & Melchiorri 2008, eq. 3.8).
 
     Args:
@@ -256,7 +262,9 @@ def check_trajectory_limits(
     v = limits.v
     a = limits.a
     if np.any(np.abs(dq) > v * (1 + tol) + tol):
-        out.append(f"velocity limit: max |dq| {np.max(np.abs(dq), axis=0).round(4).tolist()} > {list(v)}")
+        out.append(
+            f"velocity limit: max |dq| {np.max(np.abs(dq), axis=0).round(4).tolist()} > {list(v)}"
+        )
     if len(t) > 1:
         dt = np.diff(t)
         if np.any(dt <= 0):

@@ -1,0 +1,223 @@
+"""``plantnbv-arm``: the arm bridge's console script.
+
+Subcommands:
+
+* ``run --arm sim|zenoh [--config FILE] [--start-camera-pose JSON] [session args]`` — the node.
+* ``wam-sim [--config FILE] [session args]`` — a simulated WAM as its own process
+  (JointCommand in on ``arm/command``, JointState out on ``arm/joint_state``).
+* ``fk Q1 … Q7 --json`` — prints ``{"T_base_flange": 4×4, "T_base_camera": 4×4}``.
+* ``ik --targets FILE.json --json [--frame flange|camera]`` — per target
+  ``{"ok", "q", "position_error_m", "rotation_error_rad", "time_ms"}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+import numpy as np
+
+from plantnbv.arm_bridge.config import load_bridge_config
+from plantnbv.arm_bridge.errors import ArmConfigError, IKError
+from plantnbv.arm_bridge.model import N_JOINTS, WamModel
+from plantnbv.common.cli_util import add_common_args, run_main, setup_logging
+
+
+def _parse_pose_json(text: str) -> list:
+    try:
+        T = np.asarray(json.loads(text), dtype=np.float64)
+    except (json.JSONDecodeError, ValueError, TypeError) as exc:
+        raise ArmConfigError(f"--start-camera-pose must be a JSON 4x4 matrix: {exc}") from None
+    if T.shape not in ((4, 4), (16,)):
+        raise ArmConfigError(f"--start-camera-pose must be 4x4, got shape {T.shape}")
+    return T.reshape(4, 4).tolist()
+
+
+def _cmd_fk(ns) -> int:
+    cfg = load_bridge_config(ns.config)
+    wam = WamModel(cfg.model)
+    from plantnbv.arm_bridge.kinematics import fk
+
+    q = np.array(ns.q, dtype=np.float64)
+    T_f, T_c = fk(wam, q)
+    out = {"T_base_flange": T_f.tolist(), "T_base_camera": T_c.tolist()}
+    if ns.json:
+        print(json.dumps(out))
+    else:
+        print("T_base_flange =\n", np.array2string(T_f, precision=5))
+        print("T_base_camera =\n", np.array2string(T_c, precision=5))
+        bad = wam.limit_violations(q)
+        if bad:
+            print("warning: outside joint limits: " + "; ".join(bad), file=sys.stderr)
+    return 0
+
+
+def _cmd_ik(ns) -> int:
+    from plantnbv.arm_bridge.ik import solve_ik
+    from plantnbv.arm_bridge.kinematics import frame_pose, pose_error
+
+    cfg = load_bridge_config(ns.config)
+    wam = WamModel(cfg.model)
+    try:
+        with open(ns.targets) as fh:
+            targets = json.load(fh)
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ArmConfigError(f"--targets {ns.targets!r}: cannot read a JSON list: {exc}") from None
+    if not isinstance(targets, list):
+        raise ArmConfigError(f"--targets {ns.targets!r} must hold a JSON list of 4x4 matrices")
+    seed = np.array(ns.seed if ns.seed else cfg.node.start_q_rad, dtype=np.float64)
+    rng = np.random.default_rng(cfg.node.ik_seed)
+    results = []
+    for i, raw in enumerate(targets):
+        T = np.asarray(raw, dtype=np.float64) if isinstance(raw, list) else np.zeros(0)
+        t0 = time.perf_counter()
+        entry: dict = {"ok": False, "q": None}
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            entry.update(position_error_m=None, rotation_error_rad=None, time_ms=0.0)
+            entry["error"] = f"target {i} is not a finite 4x4 matrix"
+            results.append(entry)
+            continue
+        try:
+            r = solve_ik(wam, T, seed, cfg.ik, ns.frame, rng)
+            dt = (time.perf_counter() - t0) * 1e3
+            ep, er = pose_error(frame_pose(wam, r.q, ns.frame), T)
+            entry = {
+                "ok": True,
+                "q": r.q.tolist(),
+                "position_error_m": ep,
+                "rotation_error_rad": er,
+            }
+            entry["time_ms"] = dt
+        except IKError as exc:
+            dt = (time.perf_counter() - t0) * 1e3
+            entry.update(
+                position_error_m=exc.position_error_m,
+                rotation_error_rad=exc.rotation_error_rad,
+                time_ms=dt,
+            )
+        results.append(entry)
+    if ns.json:
+        print(json.dumps(results))
+    else:
+        for i, e in enumerate(results):
+            print(
+                f"{i}: ok={e['ok']} pos={e['position_error_m']} rot={e['rotation_error_rad']} "
+                f"t={e['time_ms']:.2f} ms q={e['q']}"
+            )
+    return 0 if all(e["ok"] for e in results) else 1
+
+
+def _overrides(ns) -> dict:
+    ov = {}
+    if getattr(ns, "start_camera_pose", None):
+        ov["node.start_camera_pose"] = _parse_pose_json(ns.start_camera_pose)
+    if getattr(ns, "start_q", None):
+        ov["node.start_q_rad"] = list(ns.start_q)
+    if getattr(ns, "allowed_planner", None):
+        ov["safety.allowed_planners"] = list(ns.allowed_planner)
+    if getattr(ns, "goal_timeout_s", None) is not None:
+        ov["safety.goal_timeout_s"] = ns.goal_timeout_s
+    return ov
+
+
+def _cmd_run(ns) -> int:
+    from plantnbv.arm_bridge.node import ArmBridgeNode
+    from plantnbv.common.session import SessionConfig
+
+    setup_logging(ns.log_level)
+    cfg = load_bridge_config(ns.config, _overrides(ns))
+    node = ArmBridgeNode(cfg, SessionConfig.from_args(ns), arm_kind=ns.arm, cell=ns.cell)
+    node.run()
+    return 0
+
+
+def _cmd_wam_sim(ns) -> int:
+    from plantnbv.arm_bridge.sim_wam import SimWAM
+    from plantnbv.arm_bridge.zenoh_arm import run_wam_sim
+    from plantnbv.common.node import Node
+    from plantnbv.common.session import SessionConfig
+
+    setup_logging(ns.log_level)
+    cfg = load_bridge_config(ns.config, _overrides(ns))
+    wam = WamModel(cfg.model)
+    q0 = wam.clamp_to_limits(cfg.node.start_q_rad)
+    sim = SimWAM(q0, cfg.sim, wam.lower_rad, wam.upper_rad, threaded=True)
+    node = Node("wam_sim", SessionConfig.from_args(ns), ns.cell, config=cfg.as_dict())
+    try:
+        run_wam_sim(node, sim, rate_hz=ns.rate_hz)
+    finally:
+        node.close()
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="plantnbv-arm", description="plantnbv arm bridge (Barrett WAM)"
+    )
+    sub = p.add_subparsers(dest="cmd", required=True)
+
+    run = sub.add_parser("run", help="run the arm-bridge node")
+    run.add_argument(
+        "--arm", choices=["sim", "zenoh"], default="sim", help="arm driver (default: sim)"
+    )
+    run.add_argument(
+        "--config",
+        help="TOML/JSON config file (sections: node, model, ik, trajectory, safety, sim)",
+    )
+    run.add_argument(
+        "--start-camera-pose", help="JSON 4x4 T_world_camera start pose (solved by IK)"
+    )
+    run.add_argument(
+        "--start-q", type=float, nargs=N_JOINTS, metavar="Q", help="start configuration [rad]"
+    )
+    run.add_argument(
+        "--allowed-planner", action="append", help="accepted NBVGoal.planner_id (repeatable)"
+    )
+    run.add_argument("--goal-timeout-s", type=float, help="refuse goals older than this [s]")
+    add_common_args(run)
+
+    sim = sub.add_parser("wam-sim", help="run a simulated WAM as its own process")
+    sim.add_argument("--config", help="TOML/JSON config file (uses sections node, model, sim)")
+    sim.add_argument(
+        "--start-q", type=float, nargs=N_JOINTS, metavar="Q", help="start configuration [rad]"
+    )
+    sim.add_argument(
+        "--rate-hz", type=float, default=200.0, help="JointState rate [Hz] (default 200)"
+    )
+    add_common_args(sim)
+
+    f = sub.add_parser("fk", help="forward kinematics of flange and camera")
+    f.add_argument("q", type=float, nargs=N_JOINTS, metavar="Q", help="joint positions [rad]")
+    f.add_argument("--json", action="store_true", help="print JSON")
+    f.add_argument("--config", help="config file (model section: camera mount)")
+
+    ik = sub.add_parser("ik", help="inverse kinematics of targets from a JSON file")
+    ik.add_argument("--targets", required=True, help="JSON list of 4x4 target poses (base frame)")
+    ik.add_argument("--json", action="store_true", help="print JSON")
+    ik.add_argument(
+        "--frame",
+        choices=["flange", "camera"],
+        default="flange",
+        help="target frame (default flange)",
+    )
+    ik.add_argument(
+        "--seed",
+        type=float,
+        nargs=N_JOINTS,
+        metavar="Q",
+        help="IK seed [rad] (default: start pose)",
+    )
+    ik.add_argument("--config", help="config file (model, ik, node sections)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    ns = build_parser().parse_args(argv)
+    handlers = {"run": _cmd_run, "wam-sim": _cmd_wam_sim, "fk": _cmd_fk, "ik": _cmd_ik}
+    return run_main(handlers[ns.cmd], ns)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
