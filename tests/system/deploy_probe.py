@@ -212,12 +212,20 @@ def cmd_watch(args, session: SessionConfig) -> None:
 
 def cmd_goal(args, session: SessionConfig) -> None:
     from plantnbv.common.keys import Keys
+    from plantnbv.common.messages import ArmState
 
     keys = Keys(args.cell)
     T = np.eye(4)
     T[:3, 3] = args.xyz
     with open_session(session) as s:
+        if args.from_arm_state:
+            sub = s.declare_subscriber(keys.arm_state)
+            st = codec.decode(sub.recv().payload.to_bytes(), ArmState)
+            T = st.T_world_camera.copy()
+            T[:3, 3] += np.asarray(args.offset)
+            sub.undeclare()
         pub = s.declare_publisher(keys.goal)
+        time.sleep(args.wait_s)
         for i in range(args.count):
             g = NBVGoal(
                 seq=args.seq + i,
@@ -258,6 +266,11 @@ def main(argv: list[str] | None = None) -> int:
     pg.add_argument("--period-s", type=float, default=0.2)
     pg.add_argument("--planner-id", default="probe")
     pg.add_argument("--xyz", type=float, nargs=3, default=[0.5, 0.0, 0.5])
+    pg.add_argument("--from-arm-state", action="store_true", help="goal = current pose + offset")
+    pg.add_argument("--offset", type=float, nargs=3, default=[0.0, 0.0, 0.05])
+    pg.add_argument(
+        "--wait-s", type=float, default=0.5, help="wait for routes before the first put"
+    )
     for sub in (pp, ps, pw, pg):
         add_common_args(sub)
     args = p.parse_args(argv)
