@@ -86,6 +86,7 @@ class RegionParams:
 
 
 SIGN_RULES = ("paper", "reveal")
+AXIS_RULES = ("paper", "far_side")
 PRIORITIES = ("n_points", "ambiguity_first", "occlusion_first", "center")
 
 
@@ -97,6 +98,8 @@ class NBVParams:
     fallback_angles_deg: tuple[float, ...] = (10.0,)  # tried (both signs) if the first fails
     sign_rule: str = "reveal"  # "paper": +angle about n × m̂; "reveal": the sign whose move
     #                            goes towards the far (occluded) side of the edge
+    axis_rule: str = "paper"  # "paper": n × m̂; "far_side": (−m̂) × far, i.e. swing the camera
+    #                           straight towards the far side of the edge (ours, measured)
     degenerate_deg: float = 5.0  # n within this angle of ±m̂ → fallback axis [deg]
     working_distance_m: tuple[float, float] = (0.15, 0.20)  # clamp range of ‖pivot − camera‖ [m]
     keep_working_distance: bool = True  # slide along the pivot ray into the range (pixel kept)
@@ -115,6 +118,7 @@ class NBVParams:
         for a in self.fallback_angles_deg:
             _check(0 < a <= 90, "nbv.fallback_angles_deg", a, "0 < angle <= 90 deg")
         _check(self.sign_rule in SIGN_RULES, "nbv.sign_rule", self.sign_rule, f"one of {SIGN_RULES}")
+        _check(self.axis_rule in AXIS_RULES, "nbv.axis_rule", self.axis_rule, f"one of {AXIS_RULES}")
         _check(0 < self.degenerate_deg < 45, "nbv.degenerate_deg", self.degenerate_deg, "0..45 deg")
         wd = tuple(float(x) for x in self.working_distance_m)
         object.__setattr__(self, "working_distance_m", wd)

@@ -68,63 +68,64 @@ class JumpRegion:
         return int(len(self.points_m))
 
 
-def _first_hits(lab: np.ndarray, jump: np.ndarray, dy: int, dx: int, w: int) -> np.ndarray:
-    """Label of the first non-jump pixel along (dy, dx) within ``w`` steps (-1: none)."""
-    H, W = lab.shape
-    pad_l = np.pad(lab, w, mode="constant", constant_values=-1)
-    pad_j = np.pad(jump, w, mode="constant", constant_values=True)
-    hit = np.full((H, W), -1, dtype=np.int32)
-    for k in range(1, w + 1):
-        ys, xs = w + k * dy, w + k * dx
-        sl = pad_l[ys : ys + H, xs : xs + W]
-        sj = pad_j[ys : ys + H, xs : xs + W]
-        take = (hit == -1) & ~sj & (sl >= 0)
-        hit[take] = sl[take]
-        # Outside the image stops the search as "none" (pad label -1, jump True): keep -1.
-    return hit
+def classify_pixels(labels: np.ndarray, jump: np.ndarray, window_px: int, ys=None, xs=None):
+    """Condition of jump-edge pixels and the leaf (pair) each refers to.
 
-
-def classify_pixels(labels: np.ndarray, jump: np.ndarray, window_px: int):
-    """Per jump-edge pixel: its condition and the leaf (pair) it refers to.
+    Args:
+        labels: (H, W) leaf labels.
+        jump: (H, W) jump-edge mask (the pixels a search walks over).
+        window_px: search radius along each line [px].
+        ys, xs: the pixels to classify (default: every jump-edge pixel).
 
     Returns:
-        kind (H, W) int8: 0 none, 1 occlusion (between two leaves), 2 ambiguity (inside one
-        leaf), 3 outline; and ``a``, ``b`` (H, W) int32 leaf ids (``a < b`` for occlusions,
-        ``a == b`` otherwise, 0 for none).
+        (ys, xs, kind, a, b): kind int8 per pixel: 0 none, 1 occlusion (between two leaves),
+        2 ambiguity (inside one leaf), 3 outline; leaf ids ``a < b`` for occlusions, ``a == b``
+        otherwise, 0 for none.
     """
-    lab = labels.astype(np.int32)
-    H, W = lab.shape
-    kind = np.zeros((H, W), np.int8)
-    pa = np.zeros((H, W), np.int32)
-    pb = np.zeros((H, W), np.int32)
-    two = np.zeros((H, W), bool)
-    same = np.zeros((H, W), bool)
-    edge = np.zeros((H, W), bool)
-    same_leaf = np.zeros((H, W), np.int32)
-    edge_leaf = np.zeros((H, W), np.int32)
+    if ys is None:
+        ys, xs = np.nonzero(jump)
+    w = window_px
+    lab = np.pad(labels.astype(np.int32), w, mode="constant", constant_values=-1)
+    jp = np.pad(jump.astype(bool), w, mode="constant", constant_values=True)
+    py, px = ys + w, xs + w
+    n = len(ys)
+    two = np.zeros(n, bool)
+    same = np.zeros(n, bool)
+    edge = np.zeros(n, bool)
+    pa = np.zeros(n, np.int32)
+    pb = np.zeros(n, np.int32)
+    same_leaf = np.zeros(n, np.int32)
+    edge_leaf = np.zeros(n, np.int32)
     for dy, dx in _LINES:
-        h1 = _first_hits(lab, jump, dy, dx, window_px)
-        h2 = _first_hits(lab, jump, -dy, -dx, window_px)
+        hits = []
+        for sy, sx in ((dy, dx), (-dy, -dx)):
+            hit = np.full(n, -1, np.int32)
+            for k in range(1, w + 1):
+                yy, xx = py + k * sy, px + k * sx
+                lk = lab[yy, xx]
+                take = (hit == -1) & ~jp[yy, xx] & (lk >= 0)
+                hit[take] = lk[take]
+            hits.append(hit)
+        h1, h2 = hits
         t = (h1 > 0) & (h2 > 0) & (h1 != h2) & ~two
         pa[t] = np.minimum(h1, h2)[t]
         pb[t] = np.maximum(h1, h2)[t]
         two |= t
-        s = (h1 > 0) & (h1 == h2)
-        same_leaf[s & ~same] = h1[s & ~same]
-        same |= s
+        sm = (h1 > 0) & (h1 == h2)
+        same_leaf[sm & ~same] = h1[sm & ~same]
+        same |= sm
         e = ((h1 > 0) & (h2 == 0)) | ((h1 == 0) & (h2 > 0))
         edge_leaf[e & ~edge] = np.maximum(h1, h2)[e & ~edge]
         edge |= e
-    jump = jump.astype(bool)
-    occ = jump & two
-    amb = jump & ~two & same & ~edge
-    out = jump & ~two & ~amb & edge
-    kind[occ] = 1
+    kind = np.zeros(n, np.int8)
+    amb = ~two & same & ~edge
+    out = ~two & ~amb & edge
+    kind[two] = 1
     kind[amb] = 2
     kind[out] = 3
     pa[amb] = pb[amb] = same_leaf[amb]
     pa[out] = pb[out] = edge_leaf[out]
-    return kind, pa, pb
+    return ys, xs, kind, pa, pb
 
 
 def _plane_range(leaf: LeafPlane, mhat: np.ndarray) -> float:
@@ -174,23 +175,14 @@ def find_regions(
     good = sizes >= p.min_points
     if not good.any():
         return []
-    jump = good[clusters] & jump
-    # Crop to the jump-edge pixels (plus the search window) for speed.
-    rows = np.flatnonzero(jump.any(axis=1))
-    cols = np.flatnonzero(jump.any(axis=0))
+    jump_all = (np.asarray(flags) & JUMP_EDGE) != 0
+    ys, xs = np.nonzero(good[clusters] & jump)
+    ys, xs, k, a, b = classify_pixels(labels, jump_all, p.window_px, ys, xs)
     w = p.window_px
-    H, W = jump.shape
-    r0, r1 = max(rows[0] - w, 0), min(rows[-1] + w + 1, H)
-    c0, c1 = max(cols[0] - w, 0), min(cols[-1] + w + 1, W)
-    full_jump = ((np.asarray(flags) & JUMP_EDGE) != 0)[r0:r1, c0:c1]
-    kind, pa, pb = classify_pixels(labels[r0:r1, c0:c1], full_jump, w)
-    kind[~jump[r0:r1, c0:c1]] = 0
-    ys, xs = np.nonzero(kind)
-    k = kind[ys, xs].astype(np.int64)
-    a = pa[ys, xs].astype(np.int64)
-    b = pb[ys, xs].astype(np.int64)
-    cl = clusters[r0:r1, c0:c1][ys, xs].astype(np.int64)
-    ys, xs = ys + r0, xs + c0
+    keep = k > 0
+    ys, xs = ys[keep], xs[keep]
+    k, a, b = k[keep].astype(np.int64), a[keep].astype(np.int64), b[keep].astype(np.int64)
+    cl = clusters[ys, xs].astype(np.int64)
     n_lab = len(leaves) + 1
     code = ((cl * 4 + k) * n_lab + a) * n_lab + b
     uniq, inv, counts = np.unique(code, return_inverse=True, return_counts=True)

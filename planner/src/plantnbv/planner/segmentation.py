@@ -234,7 +234,8 @@ def merge_regions(labels: np.ndarray, mom: np.ndarray, params: SegmentationParam
         A map old label -> representative label (indexable by the label image).
     """
     n_labels = mom.shape[0]
-    pairs = adjacent_pairs(labels, params.merge_gap_px)
+    # Before filling, a band of normal_step_px pixels lacks normals on each side of a curtain.
+    pairs = adjacent_pairs(labels, params.merge_gap_px + params.normal_step_px)
     if len(pairs) == 0:
         return np.arange(n_labels)
     cos_thr = np.cos(np.radians(params.merge_angle_deg))
@@ -337,14 +338,16 @@ def segment_leaves(
     m = p.normal_step_px + 1
     crop = (slice(max(rows[0] - m, 0), min(rows[-1] + m + 1, H)),
             slice(max(cols[0] - m, 0), min(cols[-1] + m + 1, W)))
-    result = _segment_crop(depth[crop], usable[crop], rays[crop], pts_full[crop], p, with_outlines)
+    jac = _jacobian_of(rays)[crop]
+    result = _segment_crop(depth[crop], usable[crop], rays[crop], jac, pts_full[crop], p,
+                           with_outlines)
     labels_crop, leaves, normals_crop = result
     labels_full[crop] = labels_crop
     normals_full[crop] = normals_crop
     return SegmentationResult(labels_full, leaves, pts_full, usable, normals_full)
 
 
-def _segment_crop(depth, usable, rays, pts, p: SegmentationParams, with_outlines: bool):
+def _segment_crop(depth, usable, rays, jac, pts, p: SegmentationParams, with_outlines: bool):
     H, W = depth.shape
     rx, ry = rays[..., 0], rays[..., 1]
     X, Y, Z = pts[..., 0], pts[..., 1], depth
@@ -397,6 +400,12 @@ def _segment_crop(depth, usable, rays, pts, p: SegmentationParams, with_outlines
     Xf, Yf, Zf = X.ravel(), Y.ravel(), Z.ravel()
     mom = _moments(lab.ravel()[sel], Xf[sel], Yf[sel], Zf[sel], len(big) + 1)
     lab = merge_regions(lab, mom, p)[lab]
+    # Small leftovers (curtain-like bits at edges) are dropped before filling, so that they do
+    # not capture the border pixels of a real leaf.
+    cnt = np.bincount(lab.ravel(), minlength=int(lab.max()) + 1)
+    small = cnt < max(3, p.min_leaf_pixels // 2)
+    small[0] = False
+    lab[small[lab]] = 0
 
     # Border filling: unlabelled usable pixels next to a leaf, on its plane.
     lab = _fill(lab, usable, X, Y, Z, p)
@@ -407,7 +416,6 @@ def _segment_crop(depth, usable, rays, pts, p: SegmentationParams, with_outlines
     n_lab = int(lab.max()) + 1
     mom = _moments(flat[sel], Xf[sel], Yf[sel], Zf[sel], n_lab)
     nrm, off, cen, rms = planes_from_moments(mom)
-    jac = _jacobian_of(rays)
     li = flat[sel]
     ndotr = np.abs(nrm[li, 0] * rx.ravel()[sel] + nrm[li, 1] * ry.ravel()[sel] + nrm[li, 2])
     rn = np.sqrt(rx.ravel()[sel] ** 2 + ry.ravel()[sel] ** 2 + 1.0)
@@ -441,7 +449,22 @@ def _segment_crop(depth, usable, rays, pts, p: SegmentationParams, with_outlines
     return labels, leaves, normals
 
 
+_JAC_CACHE: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+
 def _jacobian_of(rays: np.ndarray) -> np.ndarray:
+    """``‖r_u × r_v‖`` per pixel of z = 1 rays (cached per rays array, which is itself cached)."""
+    hit = _JAC_CACHE.get(id(rays))
+    if hit is not None and hit[0] is rays:
+        return hit[1]
+    if len(_JAC_CACHE) > 8:
+        _JAC_CACHE.clear()
+    jac = _jacobian_uncached(rays)
+    _JAC_CACHE[id(rays)] = (rays, jac)
+    return jac
+
+
+def _jacobian_uncached(rays: np.ndarray) -> np.ndarray:
     ru = np.gradient(rays, axis=1)
     rv = np.gradient(rays, axis=0)
     return np.linalg.norm(np.cross(ru, rv), axis=-1)

@@ -3,7 +3,8 @@
 A scene is a list of elliptic planar leaves in the camera frame in front of a wall. Each pixel is
 supersampled; a pixel whose samples hit different surfaces gets the mean of their depths (a crude
 stand-in for the ToF phasor mix, enough to put mixed points *between* the surfaces) and is flagged
-JUMP_EDGE when its samples span more than ``edge_gap_m``; the wall is flagged OUT_OF_BOX.
+JUMP_EDGE when its samples span more than ``edge_gap_m`` or a 4-neighbour's depth differs by more
+than that (so the curtain is connected, as with an angle-based filter); the wall is flagged OUT_OF_BOX.
 """
 
 from __future__ import annotations
@@ -113,7 +114,16 @@ def render(
     counts = np.stack([(ids == k).sum(-1) for k in range(n_ids)], axis=-1)
     gt = counts.argmax(-1).astype(np.uint16)
     flags = np.ones((size, size), np.uint8)
-    flags[span > edge_gap_m] |= 2
+    # Like an angle-based jump-edge filter: a pixel is flagged when its samples span a gap, or
+    # when a 4-neighbour's depth differs by more than the gap (both sides of a discontinuity).
+    jump = span > edge_gap_m
+    dz_x = np.abs(np.diff(depth, axis=1)) > edge_gap_m
+    dz_y = np.abs(np.diff(depth, axis=0)) > edge_gap_m
+    jump[:, 1:] |= dz_x
+    jump[:, :-1] |= dz_x
+    jump[1:, :] |= dz_y
+    jump[:-1, :] |= dz_y
+    flags[jump] |= 2
     flags[depth > box_z_m] |= 4
     amplitude = (1.0 / depth**2).astype(np.float32)
     return SynthFrame(

@@ -1,0 +1,304 @@
+"""The planner's pure core: one frame in, leaves, regions and the next best view out.
+
+:class:`Planner` chains :func:`~plantnbv.planner.segmentation.segment_leaves`,
+:func:`~plantnbv.planner.regions.find_regions` and :func:`~plantnbv.planner.nbv.plan_region`,
+keeps the fused model of the plant across views (:class:`~plantnbv.planner.fusion.FusedModel`)
+and applies the stop rule on it. No Zenoh here: the node wraps it.
+
+Stop rule, in order (the first that holds gives ``goal=None`` and its reason):
+
+1. bad input: "no valid pixels", "every pixel a jump edge", "no planes";
+2. "view budget spent": ``nbv.max_views`` goals already sent for this plant;
+3. "no candidate region" (a single leaf filling the view, or only outlines);
+4. regions remain but each is served out (a pivot already aimed at ``max_serves_per_pivot``
+   times) or aims at a leaf the fused model says is seen enough: "target leaf seen enough" /
+   "all regions served";
+5. every candidate pose of every region was refused (clearance or reachability): "unreachable".
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from plantnbv.common.geometry import transform_points
+from plantnbv.planner.config import PlannerParams
+from plantnbv.planner.errors import PlannerInputError
+from plantnbv.planner.fusion import FusedModel, SegmentObservation
+from plantnbv.planner.nbv import NBVGoalPose, order_regions, plan_region
+from plantnbv.planner.regions import JumpRegion, find_regions
+from plantnbv.planner.segmentation import (
+    JUMP_EDGE,
+    VALID,
+    LeafPlane,
+    check_frame_arrays,
+    segment_leaves,
+)
+
+
+@dataclass(frozen=True, eq=False)
+class WorldLeaf:
+    """A leaf in the world frame (what the messages and the CLI report)."""
+
+    id: int
+    normal: np.ndarray
+    offset_m: float
+    centroid_m: np.ndarray
+    area_m2: float
+    n_pixels: int
+    rms_m: float
+    track_id: int = -1
+
+
+@dataclass(frozen=True, eq=False)
+class WorldRegion:
+    """A region in the world frame."""
+
+    kind: str
+    n_points: int
+    median_point_m: np.ndarray
+    leaf_ids: tuple[int, ...]
+    normal: np.ndarray
+
+
+@dataclass(eq=False)
+class PlanResult:
+    """Result of :meth:`Planner.plan`.
+
+    Attributes:
+        labels: (H, W) uint16 leaf ids, 0 = none.
+        leaves: camera-frame leaves.
+        regions: camera-frame regions of interest (occlusion / ambiguity).
+        goal: the next best view or None.
+        reason: why there is (or is not) a goal.
+        leaves_world, regions_world: the same in the world frame.
+        track_ids: ``{leaf id: fused track id}`` (empty without fusion).
+        done: the stop rule holds (no goal and nothing left to do for this plant).
+        timings_s: seconds per stage ("segmentation", "regions", "nbv", "fusion").
+        notes: rejected candidates and other remarks.
+    """
+
+    labels: np.ndarray
+    leaves: list[LeafPlane]
+    regions: list[JumpRegion]
+    goal: NBVGoalPose | None
+    reason: str
+    leaves_world: list[WorldLeaf] = field(default_factory=list)
+    regions_world: list[WorldRegion] = field(default_factory=list)
+    track_ids: dict[int, int] = field(default_factory=dict)
+    done: bool = False
+    timings_s: dict[str, float] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+    points_m: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def plan_time_s(self) -> float:
+        """Segmentation + regions + NBV time (fusion excluded) [s]."""
+        t = self.timings_s
+        return t.get("segmentation", 0.0) + t.get("regions", 0.0) + t.get("nbv", 0.0)
+
+
+def leaf_to_world(leaf: LeafPlane, T_world_camera: np.ndarray, track_id: int = -1) -> WorldLeaf:
+    """Express a camera-frame leaf in the world (n_w = R n, d_w = d − n_w·t)."""
+    R, t = T_world_camera[:3, :3], T_world_camera[:3, 3]
+    n = R @ leaf.normal
+    return WorldLeaf(leaf.id, n, float(leaf.offset_m - n @ t), R @ leaf.centroid_m + t,
+                     leaf.area_m2, leaf.n_pixels, leaf.rms_m, track_id)
+
+
+def region_to_world(region: JumpRegion, T_world_camera: np.ndarray) -> WorldRegion:
+    """Express a camera-frame region in the world."""
+    R, t = T_world_camera[:3, :3], T_world_camera[:3, 3]
+    return WorldRegion(region.kind, region.n_points, R @ region.median_point_m + t,
+                       tuple(region.leaf_ids), R @ region.normal)
+
+
+@dataclass
+class _Served:
+    pivot_world_m: np.ndarray
+    count: int
+    track_ids: tuple[int, ...]
+
+
+class Planner:
+    """Segmentation, regions, NBV and the fused model of one plant.
+
+    Args:
+        params: planner parameters.
+        reachable: ``reachable(T_world_camera) -> bool`` or a reply with ``.reachable`` (the node
+            asks the arm bridge); None: every pose is reachable.
+    """
+
+    def __init__(
+        self,
+        params: PlannerParams | None = None,
+        reachable: Callable[[np.ndarray], object] | None = None,
+    ) -> None:
+        self.params = params or PlannerParams()
+        self.reachable = reachable
+        self.fused = FusedModel(self.params.fusion)
+        self.views_used = 0
+        self._served: list[_Served] = []
+
+    def reset(self) -> None:
+        """Forget the plant: a new fused model, no views used."""
+        self.fused = FusedModel(self.params.fusion)
+        self.views_used = 0
+        self._served = []
+
+    # -- helpers -----------------------------------------------------------------------------
+
+    def _served_count(self, pivot_world: np.ndarray) -> int:
+        r = self.params.nbv.served_radius_m
+        return max(
+            (s.count for s in self._served if np.linalg.norm(s.pivot_world_m - pivot_world) <= r),
+            default=0,
+        )
+
+    def _mark_served(self, pivot_world: np.ndarray, track_ids: tuple[int, ...]) -> None:
+        r = self.params.nbv.served_radius_m
+        for s in self._served:
+            if np.linalg.norm(s.pivot_world_m - pivot_world) <= r:
+                s.count += 1
+                return
+        self._served.append(_Served(pivot_world.copy(), 1, track_ids))
+
+    # -- the plan ----------------------------------------------------------------------------
+
+    def plan(
+        self,
+        depth_m: np.ndarray,
+        flags: np.ndarray,
+        K: np.ndarray,
+        T_world_camera: np.ndarray,
+        distortion=None,
+        fuse: bool = True,
+        commit: bool = True,
+    ) -> PlanResult:
+        """Plan from one frame.
+
+        Args:
+            depth_m: (H, W) z-depth [m], NaN = invalid.
+            flags: (H, W) PixelFlag bitmask.
+            K: 3×3 camera matrix.
+            T_world_camera: pose of the frame.
+            distortion: Brown–Conrady coefficients or None.
+            fuse: add the frame's leaves to the fused model.
+            commit: count a returned goal as a view used and its pivot as served.
+
+        Returns:
+            :class:`PlanResult`; bad frames give ``goal=None`` with the reason, never raise
+            except for arrays that are not images at all (:class:`PlannerInputError`).
+        """
+        p = self.params
+        depth, fl, Km = check_frame_arrays(depth_m, flags, K)
+        T = np.asarray(T_world_camera, dtype=np.float64)
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise PlannerInputError(f"T_world_camera must be a finite 4x4 pose, got {T.shape}")
+        timings: dict[str, float] = {}
+        empty = np.zeros(depth.shape, np.uint16)
+        with np.errstate(invalid="ignore"):
+            valid = ((fl & VALID) != 0) & np.isfinite(depth) & (depth > 0)
+        n_valid = int(valid.sum())
+        if n_valid == 0:
+            return PlanResult(empty, [], [], None, "no valid pixels", done=True)
+        n_jump = int((valid & ((fl & JUMP_EDGE) != 0)).sum())
+        if n_jump >= 0.95 * n_valid:
+            return PlanResult(empty, [], [], None, "every pixel a jump edge", done=True)
+
+        t0 = time.perf_counter()
+        seg = segment_leaves(depth, fl, Km, distortion, p.segmentation, with_outlines=False)
+        t1 = time.perf_counter()
+        timings["segmentation"] = t1 - t0
+        if not seg.leaves:
+            timings["regions"] = timings["nbv"] = 0.0
+            return PlanResult(seg.labels, [], [], None, "no planes", done=True, timings_s=timings,
+                              points_m=seg.points_m)
+        regions = find_regions(fl, seg.labels, seg.points_m, seg.leaves, p.regions)
+        t2 = time.perf_counter()
+        timings["regions"] = t2 - t1
+
+        # Fusion (world frame) before the stop rule, which is decided on the fused model.
+        track_ids: dict[int, int] = {}
+        if fuse:
+            obs = []
+            flat = seg.labels.ravel()
+            pts = seg.points_m.reshape(-1, 3)
+            order = np.argsort(flat, kind="stable")
+            bounds = np.searchsorted(flat[order], np.arange(1, len(seg.leaves) + 2))
+            for leaf in seg.leaves:
+                idx = order[bounds[leaf.id - 1] : bounds[leaf.id]]
+                wl = leaf_to_world(leaf, T)
+                obs.append(SegmentObservation(leaf.id, wl.normal, wl.offset_m, wl.centroid_m,
+                                              transform_points(T, pts[idx])))
+            track_ids = self.fused.integrate(obs)
+            for r in regions:
+                if r.kind == "ambiguity" and r.leaf_ids[0] in track_ids:
+                    self.fused.tracks[track_ids[r.leaf_ids[0]]].ambiguous = True
+        t3 = time.perf_counter()
+        timings["fusion"] = t3 - t2
+
+        result = PlanResult(
+            seg.labels, seg.leaves, regions, None, "", track_ids=track_ids, timings_s=timings,
+            leaves_world=[leaf_to_world(lf, T, track_ids.get(lf.id, -1)) for lf in seg.leaves],
+            regions_world=[region_to_world(r, T) for r in regions], points_m=seg.points_m,
+        )
+        t4 = time.perf_counter()
+        goal, reason, done, notes = self._choose(regions, seg.leaves, T, track_ids, commit)
+        timings["nbv"] = time.perf_counter() - t4
+        result.goal, result.reason, result.done, result.notes = goal, reason, done, notes
+        return result
+
+    def _choose(self, regions, leaves, T, track_ids, commit):
+        p = self.params.nbv
+        notes: list[str] = []
+        if self.views_used >= p.max_views:
+            return None, f"view budget spent ({self.views_used}/{p.max_views} views)", True, notes
+        cands = order_regions(regions, p.priority)
+        if not cands:
+            if len(leaves) == 1:
+                return None, "no candidate region: a single leaf, outline only", True, notes
+            return None, "no candidate region", True, notes
+        R, t = T[:3, :3], T[:3, 3]
+        skipped_seen = skipped_served = 0
+        for r in cands:
+            pivot_w = R @ r.median_point_m + t
+            target = r.leaf_ids[1] if r.kind == "occlusion" else r.leaf_ids[0]
+            target_track = track_ids.get(target, -1)
+            if r.kind == "occlusion" and target_track > 0 and self.fused.seen_enough(target_track):
+                skipped_seen += 1
+                continue
+            if self._served_count(pivot_w) >= p.max_serves_per_pivot:
+                skipped_served += 1
+                continue
+            goal, rej = plan_region(r, T, p, self.reachable)
+            notes += [f"{r.kind}@{np.round(pivot_w, 3).tolist()} {n}" for n in rej]
+            if goal is None:
+                continue
+            if commit:
+                self.views_used += 1
+                self._mark_served(pivot_w, (target_track,))
+                if target_track in self.fused.tracks:
+                    self.fused.tracks[target_track].targeted += 1
+            sign = "+" if goal.angle_rad >= 0 else "-"
+            reason = (
+                f"{r.kind}: {r.n_points} jump-edge points, leaves {list(r.leaf_ids)}, "
+                f"rotate {sign}{abs(np.degrees(goal.angle_rad)):.0f} deg ({goal.axis_rule} axis)"
+            )
+            return goal, reason, False, notes
+        if skipped_seen and not skipped_served and skipped_seen == len(cands):
+            return None, "target leaf seen enough", True, notes
+        if skipped_seen + skipped_served == len(cands):
+            return None, "all regions served", True, notes
+        return None, "unreachable: every candidate pose was refused", True, notes
+
+    def target_track(self, result: PlanResult) -> int:
+        """Track id of the leaf the result's goal aims at (-1: none)."""
+        if result.goal is None:
+            return -1
+        r = result.goal.region
+        lid = r.leaf_ids[1] if r.kind == "occlusion" else r.leaf_ids[0]
+        return result.track_ids.get(lid, -1)

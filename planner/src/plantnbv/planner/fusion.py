@@ -1,0 +1,228 @@
+"""The fused plant model across views (issue 7, "The loop"; world frame).
+
+Each segmented leaf of a view is matched to a *tracked leaf* by its plane and its position: the
+normals agree within ``match_angle_deg``, the segment's centroid lies within ``match_dist_m`` of
+the track's plane, and a share ``match_overlap`` of the segment's surface cells falls on cells
+the track has already observed. The observed surface of a track is the union, over views, of
+the cells its points fall in on a 2-D grid of side ``cell_m`` laid in the track's plane (its area
+is the cell count × cell²), so a leaf seen from two views is one track whose observed area is the
+union, not the sum. The track's plane is refitted from the accumulated moments of all its points.
+
+Decisions taken on the fused model, not on the last frame:
+
+- **split** (an ambiguity resolved): a track of which two different segments of the new view
+  each cover at least ``split_overlap`` of its cells was two leaves merged into one plane; it
+  is replaced by one track per segment, both marked ``split_from``.
+- **seen enough**: a track's observed area grew by less than ``seen_enough_gain`` (relative) in
+  its last update after it was the target of a goal.
+- the fused **leaf count** is the number of live tracks of at least ``min_track_area_m2``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from plantnbv.planner.config import FusionParams
+
+_OFF = 1 << 20
+
+
+def _keys(i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    return (i.astype(np.int64) + _OFF) * (1 << 21) + (j.astype(np.int64) + _OFF)
+
+
+@dataclass(eq=False)
+class TrackedLeaf:
+    """A leaf tracked across views (world frame).
+
+    Attributes:
+        track_id: stable id (1..).
+        origin_m, u, v: the track's in-plane grid (fixed at creation).
+        moments: accumulated [count, Σx, Σy, Σz, Σxx, Σxy, Σxz, Σyy, Σyz, Σzz] of its points.
+        cells: sorted unique int64 keys of the observed cells.
+        views: indices of the views that saw it.
+        last_gain: relative area gain at its last update (inf when new).
+        targeted: number of goals that aimed at this leaf.
+        ambiguous: an ambiguity region lay inside it in its last view.
+        split_from: id of the track it was split from (-1: none).
+        alive: False once replaced by a split.
+    """
+
+    track_id: int
+    origin_m: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+    moments: np.ndarray
+    cells: np.ndarray
+    cell_m: float
+    views: list[int] = field(default_factory=list)
+    last_gain: float = float("inf")
+    targeted: int = 0
+    ambiguous: bool = False
+    split_from: int = -1
+    alive: bool = True
+
+    @property
+    def area_m2(self) -> float:
+        """Observed area: the union of the cells seen over all views [m²]."""
+        return float(len(self.cells)) * self.cell_m**2
+
+    def plane(self) -> tuple[np.ndarray, float, np.ndarray]:
+        """(unit normal, offset d in n·x + d = 0, centroid) from the accumulated moments."""
+        from plantnbv.planner.segmentation import planes_from_moments
+
+        n, d, c, _ = planes_from_moments(self.moments[None])
+        nn = n[0]
+        # Keep the orientation of the grid's normal (towards the first camera).
+        ref = np.cross(self.u, self.v)
+        if nn @ ref < 0:
+            nn = -nn
+        return nn, float(-nn @ c[0]), c[0]
+
+    def cells_of(self, points_world: np.ndarray) -> np.ndarray:
+        """Cell keys of ``points_world`` on this track's grid (unique, sorted)."""
+        rel = points_world - self.origin_m
+        i = np.floor(rel @ self.u / self.cell_m)
+        j = np.floor(rel @ self.v / self.cell_m)
+        return np.unique(_keys(i, j))
+
+
+def _moments(p: np.ndarray) -> np.ndarray:
+    x, y, z = p[:, 0], p[:, 1], p[:, 2]
+    return np.array([len(p), x.sum(), y.sum(), z.sum(), (x * x).sum(), (x * y).sum(),
+                     (x * z).sum(), (y * y).sum(), (y * z).sum(), (z * z).sum()])
+
+
+def _basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    u = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    return u, np.cross(n, u)
+
+
+@dataclass(frozen=True, eq=False)
+class SegmentObservation:
+    """One segmented leaf of a view, in the world frame (input of :meth:`FusedModel.integrate`)."""
+
+    leaf_id: int
+    normal: np.ndarray
+    offset_m: float
+    centroid_m: np.ndarray
+    points_m: np.ndarray
+
+
+@dataclass
+class FusedModel:
+    """Tracked leaves and the served regions of one plant across views."""
+
+    params: FusionParams = field(default_factory=FusionParams)
+    tracks: dict[int, TrackedLeaf] = field(default_factory=dict)
+    n_views: int = 0
+    splits: list[tuple[int, tuple[int, ...]]] = field(default_factory=list)
+    _next_id: int = 1
+
+    def live_tracks(self) -> list[TrackedLeaf]:
+        """Tracks not replaced by a split."""
+        return [t for t in self.tracks.values() if t.alive]
+
+    @property
+    def leaf_count(self) -> int:
+        """Fused leaf count: live tracks of at least ``min_track_area_m2``."""
+        return sum(1 for t in self.live_tracks() if t.area_m2 >= self.params.min_track_area_m2)
+
+    def seen_enough(self, track_id: int) -> bool:
+        """The track was targeted and its last view added less than ``seen_enough_gain``."""
+        t = self.tracks.get(track_id)
+        return bool(t and t.targeted > 0 and t.last_gain < self.params.seen_enough_gain)
+
+    def _new_track(self, obs: SegmentObservation, view: int, split_from: int = -1) -> TrackedLeaf:
+        u, v = _basis(obs.normal)
+        t = TrackedLeaf(
+            track_id=self._next_id, origin_m=obs.centroid_m.copy(), u=u, v=v,
+            moments=_moments(obs.points_m), cells=np.zeros(0, np.int64), cell_m=self.params.cell_m,
+            views=[view], split_from=split_from,
+        )
+        t.cells = t.cells_of(obs.points_m)
+        self.tracks[t.track_id] = t
+        self._next_id += 1
+        return t
+
+    def _compatible(self, t: TrackedLeaf, obs: SegmentObservation) -> bool:
+        n, d, _ = t.plane()
+        cos = abs(float(n @ obs.normal))
+        return cos >= np.cos(np.radians(self.params.match_angle_deg)) and (
+            abs(float(n @ obs.centroid_m + d)) <= self.params.match_dist_m
+        )
+
+    def integrate(self, observations: list[SegmentObservation]) -> dict[int, int]:
+        """Add one view's segments; returns ``{leaf_id: track_id}``.
+
+        Args:
+            observations: the view's segments (world frame).
+        """
+        p = self.params
+        view = self.n_views
+        self.n_views += 1
+        live = self.live_tracks()
+        # Overlap of each segment with each compatible track: |cells(seg) ∩ cells(track)|.
+        cov: dict[tuple[int, int], tuple[int, np.ndarray]] = {}
+        for o in observations:
+            for t in live:
+                if not self._compatible(t, o):
+                    continue
+                c = t.cells_of(o.points_m)
+                inter = np.intersect1d(c, t.cells, assume_unique=True)
+                cov[(o.leaf_id, t.track_id)] = (len(inter), c)
+        assignment: dict[int, int] = {}
+        # Splits: a track covered substantially by two or more segments.
+        for t in live:
+            parts = [
+                (lid, n) for (lid, tid), (n, _) in cov.items()
+                if tid == t.track_id and n >= p.split_overlap * max(len(t.cells), 1)
+            ]
+            if len(parts) >= 2:
+                t.alive = False
+                new_ids = []
+                for lid, _ in sorted(parts):
+                    o = next(o for o in observations if o.leaf_id == lid)
+                    nt = self._new_track(o, view, split_from=t.track_id)
+                    nt.targeted = t.targeted
+                    nt.last_gain = float("inf")
+                    assignment[lid] = nt.track_id
+                    new_ids.append(nt.track_id)
+                self.splits.append((t.track_id, tuple(new_ids)))
+        # Matches: best overlapping live track per remaining segment.
+        for o in observations:
+            if o.leaf_id in assignment:
+                continue
+            best, best_share, best_cells = None, 0.0, None
+            for t in self.live_tracks():
+                if (o.leaf_id, t.track_id) not in cov:
+                    continue
+                n, c = cov[(o.leaf_id, t.track_id)]
+                share = n / max(len(c), 1)
+                if share > best_share:
+                    best, best_share, best_cells = t, share, c
+            if best is not None and best_share >= p.match_overlap:
+                old = best.area_m2
+                best.cells = np.union1d(best.cells, best_cells)
+                best.moments = best.moments + _moments(o.points_m)
+                best.views.append(view)
+                best.last_gain = (best.area_m2 - old) / old if old > 0 else float("inf")
+                assignment[o.leaf_id] = best.track_id
+            else:
+                assignment[o.leaf_id] = self._new_track(o, view).track_id
+        return assignment
+
+    def summary(self) -> list[dict]:
+        """Per live track: id, area, normal, centroid, views (JSON-friendly)."""
+        out = []
+        for t in self.live_tracks():
+            n, d, c = t.plane()
+            out.append({
+                "track_id": t.track_id, "area_m2": t.area_m2, "normal": n.tolist(),
+                "offset_m": d, "centroid_m": c.tolist(), "views": list(t.views),
+                "split_from": t.split_from,
+            })
+        return out
