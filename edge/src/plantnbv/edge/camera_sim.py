@@ -1,0 +1,202 @@
+"""The simulated ToF camera as an edge camera source (``--camera sim``).
+
+Wraps :mod:`plantnbv.edge.sim` (the ray-casting simulator, extra ``plantnbv-edge[sim]``), which is
+imported only when a :class:`SimCamera` is created, so the edge core runs without open3d. Each
+``read`` renders the scene from the pose returned by ``pose_provider`` (the node passes the camera
+pose from the latest arm state), paced to ``rate_hz``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from plantnbv.common.timeutil import now_ns
+from plantnbv.edge.camera import CameraFrame, TofCamera, distortion5
+from plantnbv.edge.errors import CameraError, InputError, MissingDependencyError
+
+SIM_EXTRA_HINT = "install the simulator extra: pip install 'plantnbv-edge[sim]'"
+
+
+def import_sim():
+    """Import :mod:`plantnbv.edge.sim`, turning a missing extra into a clear error."""
+    try:
+        import plantnbv.edge.sim as sim
+    except ImportError as exc:
+        raise MissingDependencyError(
+            f"the ToF simulator is not available ({exc}); {SIM_EXTRA_HINT}"
+        ) from None
+    return sim
+
+
+class Pacer:
+    """Sleeps so that successive ticks are ``1/rate_hz`` apart (no catch-up after a stall)."""
+
+    def __init__(self, rate_hz: float) -> None:
+        self.period_s = 1.0 / rate_hz if rate_hz > 0 else 0.0
+        self._next = None
+        self.missed = 0  # ticks skipped because the caller came back more than a period late
+
+    def wait(self, timeout_s: float | None = None) -> bool:
+        """Wait for the next tick; False if it is further away than ``timeout_s``."""
+        if self.period_s <= 0:
+            return True
+        now = time.monotonic()
+        if self._next is None:
+            self._next = now
+        delay = self._next - now
+        if timeout_s is not None and delay > timeout_s:
+            time.sleep(max(0.0, timeout_s))
+            return False
+        if delay > 0:
+            time.sleep(delay)
+            self._next += self.period_s
+        elif -delay >= self.period_s:
+            # a full period late: those ticks are lost (counted), the schedule restarts from now
+            self.missed += int(-delay / self.period_s)
+            self._next = now + self.period_s
+        else:
+            self._next += self.period_s
+        return True
+
+
+class SimCamera(TofCamera):
+    """The physically based ToF simulator as a camera.
+
+    Args:
+        scene: a named scene (``occlusion``, ``ambiguity``, ``tray``, ...) or a scene file path.
+        seed: scene seed (also the base of the per-frame noise seeds).
+        rate_hz: frame rate [Hz] (the CamCube's 30 fps by default).
+        pose_provider: callable returning the 4×4 ``T_world_camera`` to render from, or None for
+            the scene's start pose (of plant ``plant_index``).
+        noise: render with phase noise.
+        camera_file: a camera model file (TOML/JSON) instead of the CamCube 3.0 defaults.
+        plant_index: the plant whose start pose is the default view.
+        camera_id: name carried in the frames.
+    """
+
+    kind = "sim"
+
+    def __init__(
+        self,
+        scene: str = "occlusion",
+        seed: int = 0,
+        rate_hz: float = 30.0,
+        pose_provider: Callable[[], np.ndarray | None] | None = None,
+        noise: bool = True,
+        camera_file: str | None = None,
+        plant_index: int = 0,
+        camera_id: str = "sim",
+    ) -> None:
+        super().__init__()
+        if not (rate_hz > 0 and np.isfinite(rate_hz)):
+            raise InputError(f"rate_hz must be a positive number [Hz], got {rate_hz}")
+        self.scene_name = scene
+        self.seed = int(seed)
+        self._rate_hz = float(rate_hz)
+        self.pose_provider = pose_provider
+        self.noise = bool(noise)
+        self.camera_file = camera_file
+        self.plant_index = int(plant_index)
+        self.camera_id = camera_id
+        self._sim = import_sim()
+        self._scene = None
+        self._renderer = None
+        self._model = None
+        self._pacer = Pacer(self._rate_hz)
+        self._count = 0
+
+    @property
+    def rate_hz(self) -> float:
+        return self._rate_hz
+
+    @property
+    def missed_frames(self) -> int:
+        """Camera ticks skipped because rendering or the consumer ran late."""
+        return self._pacer.missed
+
+    @property
+    def scene(self):
+        """The loaded scene (after ``connect``)."""
+        return self._scene
+
+    @property
+    def start_pose(self) -> np.ndarray:
+        """The scene's start view ``T_world_camera`` of plant ``plant_index``."""
+        if self._scene is None:
+            raise CameraError("SimCamera.start_pose needs connect() first")
+        plants = self._scene.plants
+        if not 0 <= self.plant_index < len(plants):
+            raise InputError(
+                f"plant_index {self.plant_index} out of range: the scene has {len(plants)} plants"
+            )
+        return np.asarray(plants[self.plant_index].start_pose_world_camera, dtype=np.float64)
+
+    @property
+    def box_world(self) -> np.ndarray:
+        """The plant's bounding box (2×3: min, max) in the world frame."""
+        if self._scene is None:
+            raise CameraError("SimCamera.box_world needs connect() first")
+        return np.asarray(self._scene.plants[self.plant_index].box_world, dtype=np.float64)
+
+    def _connect(self) -> None:
+        sim = self._sim
+        if self.camera_file:
+            self._model = sim.CameraModel.from_file(self.camera_file)
+        else:
+            self._model = sim.CameraModel.camcube3()
+        self._scene = sim.make_scene(self.scene_name, self.seed)
+        self._renderer = sim.Renderer(self._scene, self._model)
+        self.start_pose  # noqa: B018 - validates plant_index now
+
+    def current_pose(self) -> np.ndarray:
+        """The pose the next frame is rendered from."""
+        pose = self.pose_provider() if self.pose_provider is not None else None
+        return self.start_pose if pose is None else np.asarray(pose, dtype=np.float64)
+
+    def render(self, T_world_camera: np.ndarray) -> CameraFrame:
+        """Render one frame from ``T_world_camera`` now (no pacing)."""
+        seed = (self.seed * 1_000_003 + self._count) % (2**31)
+        self._count += 1
+        res = self._renderer.render(T_world_camera, seed=seed, noise=self.noise)
+        stamp = getattr(res, "stamp_ns", None) or now_ns()
+        extras: dict[str, Any] = {}
+        for name in ("gt_leaf_id", "gt_mixed"):
+            value = getattr(res, name, None)
+            if value is not None:
+                extras[name] = value
+        sat = getattr(res, "saturated", None)
+        return CameraFrame(
+            depth_m=np.asarray(res.depth_m, dtype=np.float32),
+            amplitude=np.asarray(res.amplitude, dtype=np.float32),
+            saturated=None if sat is None else np.asarray(sat, dtype=bool),
+            K=np.asarray(res.K, dtype=np.float64),
+            distortion=distortion5(res.distortion),
+            stamp_ns=int(stamp),
+            camera_id=self.camera_id,
+            T_world_camera=np.asarray(res.T_world_camera, dtype=np.float64),
+            modulation_hz=float(getattr(self._model, "modulation_hz", 21e6)),
+            source_seq=self._count - 1,
+            extras=extras,
+        )
+
+    def _read(self, timeout_s: float) -> CameraFrame:
+        from plantnbv.edge.errors import CameraTimeoutError
+
+        if not self._pacer.wait(timeout_s):
+            raise CameraTimeoutError(f"no simulated frame due within {timeout_s} s")
+        return self.render(self.current_pose())
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "kind": self.kind,
+            "rate_hz": self.rate_hz,
+            "scene": self.scene_name,
+            "seed": self.seed,
+            "noise": self.noise,
+            "camera_file": self.camera_file,
+            "plant_index": self.plant_index,
+        }

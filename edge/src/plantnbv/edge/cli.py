@@ -1,0 +1,262 @@
+"""``plantnbv-edge``: the camera-side process and its offline tools.
+
+Subcommands:
+
+* ``run``      — the edge node: a camera source → flags → Frames on Zenoh.
+* ``filter``   — flags for a frame stored in an .npz file (offline, no Zenoh).
+* ``snapshot`` — render one simulated frame to .npz and PNG (needs ``plantnbv-edge[sim]``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from plantnbv.common.cli_util import add_common_args, run_main, setup_logging
+from plantnbv.common.errors import ConfigError
+from plantnbv.edge.errors import InputError
+
+NPZ_REQUIRED = ("depth_m", "amplitude", "K", "T_world_camera")
+
+
+def _add_filter_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("filters (override the config file)")
+    g.add_argument("--threshold-deg", type=float, help="jump-edge grazing threshold [deg] (10)")
+    g.add_argument("--neighbourhood", type=int, choices=[4, 8], help="neighbours tested (8)")
+    g.add_argument(
+        "--aggregation",
+        choices=["both", "any", "all", "nearer", "farther"],
+        help="how neighbours combine (both: a grazing neighbour nearer and one farther)",
+    )
+    g.add_argument("--min-jump-m", type=float, help="minimum step along the ray [m] (0.004)")
+    g.add_argument("--no-isolated", action="store_true", help="do not flag lone flying pixels")
+    g.add_argument(
+        "--box",
+        type=float,
+        nargs=6,
+        metavar=("XMIN", "YMIN", "ZMIN", "XMAX", "YMAX", "ZMAX"),
+        help="plant bounding box [m]; points outside get OUT_OF_BOX",
+    )
+    g.add_argument("--box-frame", choices=["world", "camera"], help="frame of --box (world)")
+    g.add_argument("--min-amplitude", type=float, help="LOW_AMPLITUDE below this (0: off)")
+    g.add_argument("--saturation-amplitude", type=float, help="SATURATED at/above this")
+
+
+def _filter_overrides(ns: argparse.Namespace) -> dict:
+    out = {
+        "threshold_deg": ns.threshold_deg,
+        "neighbourhood": ns.neighbourhood,
+        "aggregation": ns.aggregation,
+        "min_jump_m": ns.min_jump_m,
+        "isolated": False if ns.no_isolated else None,
+        "box_frame": ns.box_frame,
+        "min_amplitude": ns.min_amplitude,
+        "saturation_amplitude": ns.saturation_amplitude,
+    }
+    if ns.box is not None:
+        out["box_min_m"] = tuple(ns.box[:3])
+        out["box_max_m"] = tuple(ns.box[3:])
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="plantnbv-edge",
+        description="plantnbv camera-side process: ToF camera sources, jump-edge and "
+        "bounding-box filter, frames over Zenoh.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    run = sub.add_parser(
+        "run",
+        help="run the edge node (camera -> flags -> Frames on plantnbv/<cell>/camera/frame)",
+        description="Stream filtered ToF frames on plantnbv/<cell>/camera/frame, stamped with "
+        "the camera pose of the latest arm state (plantnbv/<cell>/arm/state).",
+    )
+    run.add_argument("--camera", choices=["sim", "replay", "royale"], help="camera source (sim)")
+    run.add_argument("--config", metavar="FILE", help="edge config file (TOML or JSON)")
+    run.add_argument("--rate", type=float, dest="rate_hz", help="frame rate [Hz] (30)")
+    run.add_argument("--camera-id", help="camera name in the frames")
+    g = run.add_argument_group("simulator (--camera sim)")
+    g.add_argument("--scene", help="scene name or scene file (occlusion)")
+    g.add_argument("--seed", type=int, help="scene seed (0)")
+    g.add_argument("--no-noise", action="store_true", help="render without phase noise")
+    g.add_argument("--camera-file", help="camera model file (default: CamCube 3.0)")
+    g.add_argument("--plant-index", type=int, help="plant whose start view and box are used (0)")
+    g.add_argument(
+        "--no-scene-box", action="store_true", help="do not use the plant's box as the filter box"
+    )
+    g = run.add_argument_group("replay (--camera replay)")
+    g.add_argument("--file", help="MCAP recording to replay")
+    g.add_argument("--fast", action="store_true", help="as fast as possible, not recorded timing")
+    g.add_argument("--loop", action="store_true", help="start again at the end")
+    g = run.add_argument_group("pose")
+    g.add_argument(
+        "--pose-source",
+        choices=["auto", "arm", "camera"],
+        help="where the frame pose comes from (auto: arm state, else the camera's own)",
+    )
+    g.add_argument("--settle-time-s", type=float, help="arm still this long = settled [s] (0.3)")
+    _add_filter_args(run)
+    add_common_args(run)
+
+    flt = sub.add_parser(
+        "filter",
+        help="flag jump-edge, out-of-box, low-amplitude, saturated pixels of an .npz frame",
+        description="Read IN.npz (depth_m HxW float32 [m, z along the optical axis, NaN "
+        "invalid], amplitude HxW, K 3x3, T_world_camera 4x4, optional distortion, saturated) "
+        "and write OUT.npz with the same arrays plus flags (HxW uint8: 1 VALID, 2 JUMP_EDGE, "
+        "4 OUT_OF_BOX, 8 LOW_AMPLITUDE, 16 SATURATED).",
+    )
+    flt.add_argument("input", metavar="IN.npz")
+    flt.add_argument("-o", "--output", required=True, metavar="OUT.npz")
+    flt.add_argument("--config", metavar="FILE", help="config file with a [filter] table")
+    flt.add_argument("--json", action="store_true", help="print the flag counts as JSON")
+    _add_filter_args(flt)
+    flt.add_argument(
+        "--log-level", default="warning", choices=["debug", "info", "warning", "error"]
+    )
+
+    snap = sub.add_parser(
+        "snapshot",
+        help="render one simulated frame to .npz (and PNG); needs plantnbv-edge[sim]",
+        description="Render one frame of a simulated scene: FRAME.npz with depth_m, amplitude, "
+        "K, T_world_camera, gt_leaf_id, gt_mixed (see the simulator), and with --png a figure "
+        "of depth, amplitude, the mixed-pixel mask and the detected jump-edge pixels.",
+    )
+    snap.add_argument("--scene", required=True, help="scene name (occlusion, ambiguity, ...)")
+    snap.add_argument("--seed", type=int, default=0, help="scene seed (0)")
+    snap.add_argument(
+        "--pose", metavar="T.json", help="4x4 T_world_camera as JSON (default: start)"
+    )
+    snap.add_argument("-o", "--output", required=True, metavar="FRAME.npz")
+    snap.add_argument("--png", metavar="FIG.png", help="also write the figure")
+    snap.add_argument("--camera-file", help="camera model file (default: CamCube 3.0)")
+    snap.add_argument(
+        "--log-level", default="warning", choices=["debug", "info", "warning", "error"]
+    )
+    return parser
+
+
+# --- filter ------------------------------------------------------------------------------------
+
+
+def load_frame_npz(path: str | Path) -> dict[str, np.ndarray]:
+    """The arrays of a frame .npz; raises InputError naming a missing key."""
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"input file {str(p)!r} does not exist")
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    except Exception as exc:
+        raise InputError(f"{str(p)!r} is not a readable .npz file: {exc}") from None
+    missing = [k for k in NPZ_REQUIRED if k not in data]
+    if missing:
+        raise InputError(
+            f"{str(p)!r} lacks {missing}; an edge frame .npz holds {list(NPZ_REQUIRED)} "
+            "(+ optional distortion, saturated)"
+        )
+    return data
+
+
+def cmd_filter(ns: argparse.Namespace) -> int:
+    from plantnbv.edge.config import load_file, make_filter_params
+    from plantnbv.edge.filters import compute_flags, flag_counts
+
+    file_cfg = load_file(ns.config)
+    base = file_cfg.get("filter", file_cfg) if ns.config else {}
+    if not isinstance(base, dict):
+        raise ConfigError("the config's 'filter' must be a table")
+    merged = dict(base)
+    merged.update({k: v for k, v in _filter_overrides(ns).items() if v is not None})
+    params = make_filter_params(merged)
+    data = load_frame_npz(ns.input)
+    flags = compute_flags(
+        data["depth_m"],
+        data["amplitude"],
+        data["K"],
+        data.get("distortion"),
+        data["T_world_camera"],
+        params,
+        saturated=data.get("saturated"),
+    )
+    out = dict(data)
+    out["flags"] = flags
+    out_path = Path(ns.output)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(out_path, **out)
+    counts = flag_counts(flags)
+    if ns.json:
+        print(json.dumps({"output": str(out_path), "counts": counts, "params": params.to_dict()}))
+    else:
+        print(
+            f"wrote {out_path}: "
+            + ", ".join(f"{k} {v}" for k, v in counts.items())
+            + f" of {flags.size} pixels"
+        )
+    return 0
+
+
+# --- snapshot ----------------------------------------------------------------------------------
+
+
+def cmd_snapshot(ns: argparse.Namespace) -> int:
+    from plantnbv.edge.snapshot import snapshot_with_jump_edges
+
+    snapshot_with_jump_edges(
+        scene=ns.scene,
+        seed=ns.seed,
+        pose_path=ns.pose,
+        out_npz=ns.output,
+        png_path=ns.png,
+        camera_file=ns.camera_file,
+    )
+    print(f"wrote {ns.output}" + (f" and {ns.png}" if ns.png else ""))
+    return 0
+
+
+# --- run ---------------------------------------------------------------------------------------
+
+
+def cmd_run(ns: argparse.Namespace) -> int:
+    from plantnbv.common.session import SessionConfig
+    from plantnbv.edge.config import build_edge_config, load_file
+    from plantnbv.edge.node import EdgeNode
+
+    cfg = build_edge_config(
+        load_file(ns.config),
+        filter_overrides=_filter_overrides(ns),
+        camera=ns.camera,
+        rate_hz=ns.rate_hz,
+        camera_id=ns.camera_id,
+        scene=ns.scene,
+        seed=ns.seed,
+        noise=False if ns.no_noise else None,
+        camera_file=ns.camera_file,
+        plant_index=ns.plant_index,
+        box_from_scene=False if ns.no_scene_box else None,
+        file=ns.file,
+        fast=True if ns.fast else None,
+        loop=True if ns.loop else None,
+        pose_source=ns.pose_source,
+        settle_time_s=ns.settle_time_s,
+    )
+    session = SessionConfig.from_args(ns)
+    return EdgeNode(cfg, session, ns.cell).run()
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    ns = parser.parse_args(argv)
+    setup_logging(ns.log_level)
+    handler = {"run": cmd_run, "filter": cmd_filter, "snapshot": cmd_snapshot}[ns.command]
+    return run_main(handler, ns)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,169 @@
+"""Configuration of the edge node: one validated dataclass, loadable from TOML/JSON, CLI overrides.
+
+File layout (TOML; JSON the same as an object)::
+
+    camera = "sim"          # sim | replay | royale
+    scene = "occlusion"
+    seed = 0
+    rate_hz = 30.0
+
+    [filter]                # FilterParams fields
+    threshold_deg = 10.0
+    neighbourhood = 8
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from plantnbv.common.errors import ConfigError
+from plantnbv.edge.errors import InputError
+from plantnbv.edge.filters import FilterParams
+
+CAMERAS = ("sim", "replay", "royale")
+POSE_SOURCES = ("auto", "arm", "camera")
+
+
+@dataclass(frozen=True)
+class EdgeConfig:
+    """The edge node's configuration.
+
+    Attributes:
+        camera: camera source: sim | replay | royale.
+        camera_id: name carried in the frames (default: the source's).
+        rate_hz: camera frame rate [Hz] (sim; nominal for real cameras). Replay keeps the
+            recording's rate unless ``fast``.
+        scene: simulator scene name or scene file.
+        seed: simulator scene seed.
+        noise: simulator phase noise on.
+        camera_file: simulator camera model file (TOML/JSON), or None for the CamCube 3.0.
+        plant_index: simulator plant whose start pose is the default view (and whose box is used).
+        file: replay: the MCAP recording.
+        fast: replay: as fast as possible instead of the recorded timing.
+        loop: replay: start again at the end.
+        restamp: replay: stamp frames with the time they are published, not the recorded time.
+        box_from_scene: sim: use the plant's world bounding box when the filter has no box.
+        pose_source: auto (latest arm state, else the camera's own pose, else ``default_pose``) |
+            arm (arm state only; ``default_pose`` until one arrives) | camera (never the arm).
+        default_pose: 4×4 ``T_world_camera`` when nothing else is known (None: identity).
+        settle_time_s: the arm must be still this long before frames count as settled [s].
+        settle_dq_rad_s: joint speed below which the arm counts as still [rad/s].
+        read_timeout_s: camera read timeout [s].
+        filter: the per-pixel filters.
+    """
+
+    camera: str = "sim"
+    camera_id: str | None = None
+    rate_hz: float = 30.0
+    scene: str = "occlusion"
+    seed: int = 0
+    noise: bool = True
+    camera_file: str | None = None
+    plant_index: int = 0
+    file: str | None = None
+    fast: bool = False
+    loop: bool = False
+    restamp: bool = True
+    box_from_scene: bool = True
+    pose_source: str = "auto"
+    default_pose: tuple | None = None
+    settle_time_s: float = 0.3
+    settle_dq_rad_s: float = 0.01
+    read_timeout_s: float = 2.0
+    filter: FilterParams = field(default_factory=FilterParams)
+
+    def __post_init__(self) -> None:
+        if self.camera not in CAMERAS:
+            raise ConfigError(f"camera must be one of {CAMERAS}, got {self.camera!r}")
+        if not (isinstance(self.rate_hz, (int, float)) and 0 < self.rate_hz <= 1000):
+            raise ConfigError(f"rate_hz must be in (0, 1000] Hz, got {self.rate_hz!r}")
+        if self.camera == "replay" and not self.file:
+            raise ConfigError("camera 'replay' needs a recording: --file F.mcap")
+        if self.pose_source not in POSE_SOURCES:
+            raise ConfigError(
+                f"pose_source must be one of {POSE_SOURCES}, got {self.pose_source!r}"
+            )
+        for name in ("settle_time_s", "read_timeout_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ConfigError(f"{name} must be a finite number >= 0 s, got {v!r}")
+        if not (isinstance(self.settle_dq_rad_s, (int, float)) and self.settle_dq_rad_s > 0):
+            raise ConfigError(f"settle_dq_rad_s must be > 0 rad/s, got {self.settle_dq_rad_s!r}")
+        if self.default_pose is not None:
+            T = np.asarray(self.default_pose, dtype=np.float64)
+            if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+                raise ConfigError("default_pose must be a finite 4x4 matrix (list of 4 rows)")
+            object.__setattr__(self, "default_pose", tuple(tuple(r) for r in T.tolist()))
+        if isinstance(self.filter, dict):
+            object.__setattr__(self, "filter", make_filter_params(self.filter))
+        if not isinstance(self.filter, FilterParams):
+            raise ConfigError(f"filter must be a table of FilterParams fields, got {self.filter!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        d["filter"] = self.filter.to_dict()
+        if self.default_pose is not None:
+            d["default_pose"] = [list(r) for r in self.default_pose]
+        return d
+
+
+def make_filter_params(data: dict[str, Any]) -> FilterParams:
+    """FilterParams from a dict, rejecting unknown keys with the list of known ones."""
+    names = {f.name for f in dataclasses.fields(FilterParams)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ConfigError(f"filter: unknown keys {unknown}; known: {sorted(names)}")
+    try:
+        return FilterParams(**data)
+    except InputError as exc:
+        raise ConfigError(f"filter: {exc}") from None
+
+
+def load_file(path: str | Path | None) -> dict[str, Any]:
+    """Read a TOML or JSON edge config file into a dict ({} for None)."""
+    if path is None:
+        return {}
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"config file {str(p)!r} does not exist")
+    try:
+        data = (
+            json.loads(p.read_text())
+            if p.suffix.lower() == ".json"
+            else tomllib.loads(p.read_text())
+        )
+    except (json.JSONDecodeError, tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"config file {str(p)!r} is not valid: {exc}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"config file {str(p)!r} must hold a table/object")
+    return data
+
+
+def build_edge_config(
+    data: dict[str, Any] | None = None,
+    filter_overrides: dict[str, Any] | None = None,
+    **overrides: Any,
+) -> EdgeConfig:
+    """EdgeConfig from file data plus non-None CLI overrides (top level and filter)."""
+    merged = dict(data or {})
+    names = {f.name for f in dataclasses.fields(EdgeConfig)}
+    unknown = sorted(set(merged) - names)
+    if unknown:
+        raise ConfigError(f"edge config: unknown keys {unknown}; known: {sorted(names)}")
+    filt = dict(merged.pop("filter", {}) or {})
+    if not isinstance(filt, dict):
+        raise ConfigError("edge config: 'filter' must be a table")
+    filt.update({k: v for k, v in (filter_overrides or {}).items() if v is not None})
+    merged.update({k: v for k, v in overrides.items() if v is not None})
+    try:
+        return EdgeConfig(filter=make_filter_params(filt), **merged)
+    except TypeError as exc:
+        raise ConfigError(f"edge config: {exc}") from None

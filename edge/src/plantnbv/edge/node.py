@@ -1,0 +1,292 @@
+"""The edge node: camera → flags → Frame on ``plantnbv/<cell>/camera/frame``.
+
+Keys in: ``plantnbv/<cell>/arm/state`` (ArmState, ≥ 100 Hz) — the camera pose and settledness.
+Keys out: ``plantnbv/<cell>/camera/frame`` (Frame, the camera rate, 30 Hz by default), published
+with congestion control DROP so that a slow subscriber never slows the camera;
+``plantnbv/<cell>/edge/status`` (Status, 1 Hz: fps, frames, dropped, filter_ms, bad_input, ...);
+liveliness ``plantnbv/<cell>/alive/edge``.
+
+Pose of each frame (``pose_source = auto``): the camera pose of the latest arm states,
+interpolated to the frame's acquisition time; before any arm state has arrived, the camera's own
+pose (the simulator's start view of the plant, a recording's stamped pose) with
+``arm_settled = True``. The simulator renders from that same pose.
+
+A bad frame (wrong shape, singular K, ...) is counted in ``bad_input``, reported in the status
+message, and skipped; the node keeps running.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import deque
+from typing import Any
+
+import numpy as np
+
+from plantnbv.common import codec
+from plantnbv.common.messages import ArmState, Frame
+from plantnbv.common.node import Node
+from plantnbv.common.session import SessionConfig
+from plantnbv.common.timeutil import now_ns
+from plantnbv.edge.camera import CameraFrame, TofCamera, make_camera
+from plantnbv.edge.config import EdgeConfig
+from plantnbv.edge.errors import (
+    CameraError,
+    CameraTimeoutError,
+    EdgeError,
+    EndOfStreamError,
+    InputError,
+)
+from plantnbv.edge.filters import FilterParams, compute_flags
+from plantnbv.edge.pose import PoseAt, PoseTracker
+
+log = logging.getLogger("plantnbv.edge")
+
+
+def build_camera(cfg: EdgeConfig, pose_provider=None) -> TofCamera:
+    """The camera source of a config (not connected)."""
+    if cfg.camera == "sim":
+        kwargs: dict[str, Any] = {
+            "scene": cfg.scene,
+            "seed": cfg.seed,
+            "rate_hz": cfg.rate_hz,
+            "pose_provider": pose_provider,
+            "noise": cfg.noise,
+            "camera_file": cfg.camera_file,
+            "plant_index": cfg.plant_index,
+        }
+    elif cfg.camera == "replay":
+        kwargs = {"file": cfg.file, "fast": cfg.fast, "loop": cfg.loop}
+    else:
+        kwargs = {"rate_hz": cfg.rate_hz}
+    if cfg.camera_id:
+        kwargs["camera_id"] = cfg.camera_id
+    return make_camera(cfg.camera, **kwargs)
+
+
+class RateMeter:
+    """Events per second over a sliding window."""
+
+    def __init__(self, window_s: float = 2.0) -> None:
+        self.window_s = window_s
+        self._times: deque = deque()
+
+    def tick(self, t: float | None = None) -> None:
+        t = time.monotonic() if t is None else t
+        self._times.append(t)
+        while self._times and self._times[0] < t - self.window_s:
+            self._times.popleft()
+
+    def rate(self) -> float:
+        if len(self._times) < 2:
+            return 0.0
+        span = self._times[-1] - self._times[0]
+        return (len(self._times) - 1) / span if span > 0 else 0.0
+
+
+class EdgeNode:
+    """The running edge process (camera loop + Zenoh node).
+
+    Args:
+        cfg: the edge configuration.
+        session: how to join Zenoh.
+        cell: key prefix cell.
+        camera: a camera to use instead of the one ``cfg`` describes (tests, embedding).
+    """
+
+    def __init__(
+        self,
+        cfg: EdgeConfig,
+        session: SessionConfig,
+        cell: str = "default",
+        camera: TofCamera | None = None,
+    ) -> None:
+        self.cfg = cfg
+        self.tracker = PoseTracker(cfg.settle_time_s, cfg.settle_dq_rad_s)
+        self._render_pose: PoseAt | None = None
+        self._pose_lock = threading.Lock()
+        self.camera = camera if camera is not None else build_camera(cfg, self._pose_for_render)
+        self.params: FilterParams = cfg.filter
+        self.node = Node("edge", session, cell, config=cfg.to_dict())
+        self.keys = self.node.keys
+        self.seq = 0
+        self.meter = RateMeter()
+        self._filter_ms: deque = deque(maxlen=30)
+        self._publish_fail = 0
+        self.node.subscribe(self.keys.arm_state, ArmState, self._on_arm_state)
+        self.pub = self.node.publisher(self.keys.frame, drop=True)
+        for name in ("frames", "fps", "dropped", "bad_input", "camera_timeouts", "arm_states"):
+            self.node.set_counter(name, 0)
+
+    # --- pose --------------------------------------------------------------------------------
+
+    def _on_arm_state(self, msg: ArmState, _sample) -> None:
+        self.tracker.update(msg)
+        self.node.set_counter("arm_states", self.tracker.received)
+
+    def _use_arm(self) -> bool:
+        return self.cfg.pose_source != "camera" and self.tracker.has_state
+
+    def _pose_for_render(self) -> np.ndarray | None:
+        """Pose provider of the simulated camera: the arm's camera pose now (None: start pose)."""
+        if self._use_arm():
+            pa = self.tracker.pose_at(now_ns())
+            with self._pose_lock:
+                self._render_pose = pa
+            return pa.T_world_camera
+        with self._pose_lock:
+            self._render_pose = None
+        if self.cfg.pose_source == "arm" and self.cfg.default_pose is not None:
+            return np.asarray(self.cfg.default_pose, dtype=np.float64)
+        return None
+
+    def frame_pose(self, cf: CameraFrame) -> tuple[np.ndarray, bool, int]:
+        """(T_world_camera, arm_settled, arm_state_seq) for a camera frame."""
+        if self.cfg.camera == "sim":
+            with self._pose_lock:
+                pa = self._render_pose
+            if pa is not None and pa.T_world_camera is not None:
+                # the simulator rendered from this pose: stamp the frame with the same one
+                return np.asarray(cf.T_world_camera, dtype=np.float64), pa.settled, pa.arm_state_seq
+        elif self._use_arm():
+            pa = self.tracker.pose_at(cf.stamp_ns)
+            return pa.T_world_camera, pa.settled, pa.arm_state_seq
+        if self.cfg.pose_source == "arm" and self.cfg.default_pose is not None:
+            return np.asarray(self.cfg.default_pose, dtype=np.float64), True, -1
+        if cf.T_world_camera is not None:
+            settled = True if cf.arm_settled is None else bool(cf.arm_settled)
+            return np.asarray(cf.T_world_camera, dtype=np.float64), settled, -1
+        if self.cfg.default_pose is not None:
+            return np.asarray(self.cfg.default_pose, dtype=np.float64), True, -1
+        return np.eye(4), True, -1
+
+    # --- frames ------------------------------------------------------------------------------
+
+    def process(self, cf: CameraFrame) -> Frame:
+        """Filter one camera frame into a Frame message (raises InputError on bad input)."""
+        T, settled, arm_seq = self.frame_pose(cf)
+        t0 = time.perf_counter()
+        flags = compute_flags(
+            cf.depth_m, cf.amplitude, cf.K, cf.distortion, T, self.params, cf.saturated
+        )
+        self._filter_ms.append((time.perf_counter() - t0) * 1e3)
+        stamp = now_ns() if (self.cfg.camera == "replay" and self.cfg.restamp) else cf.stamp_ns
+        return Frame(
+            seq=self.seq,
+            stamp_ns=int(stamp),
+            camera_id=cf.camera_id,
+            width=cf.width,
+            height=cf.height,
+            K=np.asarray(cf.K, dtype=np.float64),
+            distortion=np.asarray(cf.distortion, dtype=np.float64),
+            depth_m=np.ascontiguousarray(cf.depth_m, dtype=np.float32),
+            amplitude=np.ascontiguousarray(cf.amplitude, dtype=np.float32),
+            flags=flags,
+            T_world_camera=np.asarray(T, dtype=np.float64),
+            arm_settled=bool(settled),
+            arm_state_seq=int(arm_seq),
+            modulation_hz=float(cf.modulation_hz),
+            filter_params=self.params.to_dict(),
+        )
+
+    def _bad_input(self, exc: Exception) -> None:
+        self.node.count("bad_input")
+        self.node.set_state("degraded", f"bad camera frame skipped: {exc}")
+        log.warning("bad camera frame skipped: %s", exc)
+
+    def step(self) -> None:
+        """Read, filter and publish one frame (called repeatedly by the node's spin loop)."""
+        try:
+            cf = self.camera.read(self.cfg.read_timeout_s)
+        except CameraTimeoutError as exc:
+            self.node.count("camera_timeouts")
+            self.node.message = str(exc)
+            return
+        except EndOfStreamError as exc:
+            log.info("%s; stopping", exc)
+            self.node.message = str(exc)
+            self.node.stop_event.set()
+            return
+        except InputError as exc:
+            self._bad_input(exc)
+            return
+        except CameraError as exc:
+            self.node.count("camera_errors")
+            self.node.set_state("degraded", f"camera error: {exc}")
+            log.warning("camera error: %s", exc)
+            self.node.stop_event.wait(0.2)
+            return
+        try:
+            msg = self.process(cf)
+            data = codec.encode(msg)
+        except (InputError, EdgeError) as exc:
+            self._bad_input(exc)
+            return
+        except Exception as exc:  # codec MessageError etc.: a bad frame, not a dead node
+            self._bad_input(exc)
+            return
+        try:
+            self.pub.put(data)
+        except Exception as exc:
+            self._publish_fail += 1
+            log.warning("publish failed: %s", exc)
+        self.seq += 1
+        self.meter.tick()
+        if self.node.state != "ok":
+            self.node.set_state("ok", "streaming")
+        self._update_counters()
+
+    def _update_counters(self) -> None:
+        n = self.node
+        n.set_counter("frames", self.seq)
+        n.set_counter("fps", round(self.meter.rate(), 2))
+        missed = int(getattr(self.camera, "missed_frames", 0))
+        n.set_counter("dropped", missed + self._publish_fail)
+        if self._filter_ms:
+            n.set_counter("filter_ms", round(float(np.mean(self._filter_ms)), 3))
+        bad = getattr(self.camera, "bad_messages", None)
+        if bad is not None:
+            n.set_counter("bad_recorded_frames", bad)
+
+    # --- lifecycle ---------------------------------------------------------------------------
+
+    def connect(self) -> None:
+        """Connect the camera and settle the filter box (sim: the plant's box)."""
+        self.camera.connect()
+        if self.cfg.camera == "sim" and self.cfg.box_from_scene and not self.params.has_box:
+            box = getattr(self.camera, "box_world", None)
+            if box is not None:
+                b = np.asarray(box, dtype=np.float64)
+                d = self.params.to_dict()
+                d.update(box_min_m=b[0].tolist(), box_max_m=b[1].tolist(), box_frame="world")
+                self.params = FilterParams(**d)
+        cfg = dict(self.node.config)
+        cfg["filter"] = self.params.to_dict()
+        cfg["camera_source"] = self.camera.describe()
+        self.node.config = cfg
+
+    def run(self) -> int:
+        """Connect, stream until SIGINT/SIGTERM (or the end of a recording), close. Exit code."""
+        try:
+            try:
+                self.connect()
+            except EdgeError as exc:
+                self.node.set_state("error", f"camera could not start: {exc}")
+                log.error("camera could not start: %s", exc)
+                return 2
+            log.info(
+                "edge streaming %s on %s at %.1f Hz",
+                self.camera.kind,
+                self.keys.frame,
+                self.camera.rate_hz,
+            )
+            self.node.set_state("ok", "streaming")
+            self.node.spin(self.step, period_s=0.01)
+            return 0
+        finally:
+            try:
+                self.camera.close()
+            finally:
+                self.node.close()

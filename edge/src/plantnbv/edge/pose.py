@@ -1,0 +1,141 @@
+"""Camera pose of a frame from the arm's state stream (pure core of the node's pose stamping).
+
+:class:`PoseTracker` keeps the recent :class:`~plantnbv.common.messages.ArmState` samples and
+answers, for a frame's acquisition time, the camera pose (interpolated between the two states
+around that time: linear in translation, geodesic in rotation) and whether the arm was settled
+(status not ``moving``/``fault`` and every joint speed below ``settle_dq_rad_s`` for at least
+``settle_time_s`` before the frame).
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from plantnbv.common.geometry import rotation_about_axis
+from plantnbv.edge.errors import InputError
+
+
+def rotation_log(R: np.ndarray) -> np.ndarray:
+    """Axis·angle vector of a rotation matrix (inverse of Rodrigues' formula), angle in [0, π]."""
+    cos_t = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
+    theta = float(np.arccos(cos_t))
+    if theta < 1e-9:
+        return np.zeros(3)
+    if np.pi - theta < 1e-6:
+        # near π: axis from the symmetric part R = 2aaᵀ − I
+        M = (R + np.eye(3)) / 2.0
+        axis = M[:, int(np.argmax(np.diag(M)))]
+        axis = axis / np.linalg.norm(axis)
+        return axis * theta
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) / (2.0 * np.sin(theta))
+    return w * theta
+
+
+def interpolate_pose(T0: np.ndarray, T1: np.ndarray, alpha: float) -> np.ndarray:
+    """Pose a fraction ``alpha`` ∈ [0, 1] of the way from ``T0`` to ``T1``.
+
+    Translation linearly, rotation along the geodesic ``R0·exp(α·log(R0ᵀR1))`` (the SLERP of the
+    rotation, Shoemake 1985).
+    """
+    a = float(np.clip(alpha, 0.0, 1.0))
+    R0, R1 = T0[:3, :3], T1[:3, :3]
+    w = rotation_log(R0.T @ R1)
+    angle = float(np.linalg.norm(w))
+    R = R0 if angle < 1e-12 else R0 @ rotation_about_axis(w / angle, a * angle)
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = (1.0 - a) * T0[:3, 3] + a * T1[:3, 3]
+    return T
+
+
+@dataclass(frozen=True)
+class PoseAt:
+    """Answer of :meth:`PoseTracker.pose_at`."""
+
+    T_world_camera: np.ndarray | None  # None: no arm state yet
+    arm_state_seq: int  # seq of the nearer of the two states used (-1: none)
+    settled: bool
+    age_s: float  # frame time − newest state time [s] (negative: frame older than the state)
+
+
+class PoseTracker:
+    """Recent arm states → camera pose and settledness at a given time. Thread-safe.
+
+    Args:
+        settle_time_s: how long the arm must have been still before a frame counts as settled [s].
+        settle_dq_rad_s: joint speed below which a joint counts as still [rad/s].
+        history_s: how much state history to keep for interpolation [s].
+    """
+
+    def __init__(
+        self, settle_time_s: float = 0.3, settle_dq_rad_s: float = 0.01, history_s: float = 2.0
+    ) -> None:
+        if not settle_time_s >= 0:
+            raise InputError(f"settle_time_s must be >= 0 s, got {settle_time_s}")
+        if not settle_dq_rad_s > 0:
+            raise InputError(f"settle_dq_rad_s must be > 0 rad/s, got {settle_dq_rad_s}")
+        self.settle_ns = int(settle_time_s * 1e9)
+        self.settle_dq = float(settle_dq_rad_s)
+        self.history_ns = int(history_s * 1e9)
+        self._lock = threading.Lock()
+        self._states: deque = deque()  # (stamp_ns, T, seq), stamps increasing
+        self._last_unsettled_ns: int | None = None  # newest state that was moving
+        self._latest_status = ""
+        self.received = 0
+        self.out_of_order = 0
+
+    @property
+    def has_state(self) -> bool:
+        with self._lock:
+            return bool(self._states)
+
+    def update(self, state) -> None:
+        """Add an :class:`~plantnbv.common.messages.ArmState` (out-of-order ones are dropped)."""
+        stamp = int(state.stamp_ns)
+        T = np.asarray(state.T_world_camera, dtype=np.float64)
+        dq = np.asarray(state.dq_rad_s, dtype=np.float64)
+        moving = state.status in ("moving", "fault") or not np.all(np.abs(dq) < self.settle_dq)
+        with self._lock:
+            if self._states and stamp < self._states[-1][0]:
+                self.out_of_order += 1
+                return
+            self.received += 1
+            self._states.append((stamp, T, int(state.seq)))
+            if moving:
+                self._last_unsettled_ns = stamp
+            self._latest_status = state.status
+            while len(self._states) > 2 and self._states[1][0] < stamp - self.history_ns:
+                self._states.popleft()
+
+    def pose_at(self, stamp_ns: int) -> PoseAt:
+        """Camera pose and settledness at time ``stamp_ns`` (no extrapolation past the ends)."""
+        with self._lock:
+            if not self._states:
+                return PoseAt(None, -1, True, 0.0)
+            states = self._states
+            newest = states[-1]
+            age_s = (stamp_ns - newest[0]) / 1e9
+            if stamp_ns >= newest[0]:
+                T, seq = newest[1].copy(), newest[2]
+            elif stamp_ns <= states[0][0]:
+                T, seq = states[0][1].copy(), states[0][2]
+            else:
+                # newest-first scan: frames are usually newer than all but the last few states
+                i = len(states) - 1
+                while i > 0 and states[i - 1][0] > stamp_ns:
+                    i -= 1
+                (t0, T0, s0), (t1, T1, s1) = states[i - 1], states[i]
+                alpha = (stamp_ns - t0) / (t1 - t0) if t1 > t0 else 1.0
+                T = interpolate_pose(T0, T1, alpha)
+                seq = s1 if alpha >= 0.5 else s0
+            if self._latest_status == "fault":
+                settled = False
+            elif self._last_unsettled_ns is None:
+                settled = True  # never seen moving: at rest since the first state
+            else:
+                settled = stamp_ns - self._last_unsettled_ns >= self.settle_ns
+            return PoseAt(T, seq, bool(settled), age_s)
