@@ -205,7 +205,8 @@ def plan_joint_trajectory(q_start, q_goal, limits: TrajectoryLimits) -> Trajecto
     t = _sample_times(T, limits.command_rate_hz)
     s, ds, _ = trapezoid_profile(v_s, a_s, t)
     s[-1], ds[-1] = 1.0, 0.0
-    q = q0 + s[:, None] * delta
+    q = np.clip(q0 + s[:, None] * delta, np.minimum(q0, q1), np.maximum(q0, q1))
+    q[-1] = q1  # exact goal, no rounding
     dq = ds[:, None] * delta
     return Trajectory(t, q, dq)
 

@@ -1,0 +1,85 @@
+"""IK: success on FK-of-random targets, nearest solution from the seed, failure carries residual."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from plantnbv.arm_bridge.errors import IKError
+from plantnbv.arm_bridge.ik import IKConfig, solve_ik, solve_ik_world
+from plantnbv.arm_bridge.kinematics import frame_pose, pose_error
+from plantnbv.arm_bridge.model import ArmModelConfig, WamModel
+
+
+@pytest.fixture(scope="module")
+def wam():
+    return WamModel()
+
+
+@pytest.mark.parametrize("frame", ["flange", "camera"])
+def test_ik_success_rate_on_random_reachable_targets(wam, frame):
+    rng = np.random.default_rng(1234)
+    n, ok = 200, 0
+    cfg = IKConfig()
+    for _ in range(n):
+        q_true = wam.random_q(rng)
+        T = frame_pose(wam, q_true, frame)
+        seed = wam.random_q(rng)  # cold start
+        try:
+            r = solve_ik(wam, T, seed, cfg, frame, rng)
+        except IKError:
+            continue
+        ok += 1
+        assert wam.within_limits(r.q)
+        ep, er = pose_error(frame_pose(wam, r.q, frame), T)
+        assert ep < cfg.tol_position_m * 1.01 and er < cfg.tol_rotation_rad * 1.01
+    assert ok / n >= 0.99, f"IK success {ok}/{n}"
+
+
+def test_ik_seeded_near_answer_returns_that_solution(wam):
+    # A redundant arm has many solutions; from a seed close to one, the solver must find that one.
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        q_true = wam.random_q(rng, margin_rad=0.2)
+        T = frame_pose(wam, q_true, "flange")
+        seed = wam.clamp_to_limits(q_true + rng.normal(0.0, 0.05, 7))
+        r = solve_ik(wam, T, seed, frame="flange", rng=rng)
+        assert r.attempts == 1
+        assert np.max(np.abs(r.q - q_true)) < 0.2
+
+
+def test_ik_already_at_target_does_not_move(wam):
+    q = np.array([0.2, 0.5, -0.3, 1.8, 0.1, 0.3, -0.4])
+    r = solve_ik(wam, frame_pose(wam, q, "camera"), q)
+    np.testing.assert_allclose(r.q, q, atol=1e-12)
+    assert r.iterations == 1
+
+
+def test_ik_world_frame_target():
+    T_wb = np.eye(4)
+    T_wb[:3, 3] = [0.2, -0.1, 0.05]
+    wam = WamModel(ArmModelConfig(T_world_base=T_wb.tolist()))
+    q = np.array([0.1, 0.6, 0.2, 1.9, -0.2, 0.4, 0.3])
+    T_world = T_wb @ frame_pose(wam, q, "camera")
+    r = solve_ik_world(wam, T_world, q + 0.05, rng=np.random.default_rng(0))
+    ep, er = pose_error(T_wb @ frame_pose(wam, r.q, "camera"), T_world)
+    assert ep < 1e-5 and er < 1e-4
+
+
+def test_unreachable_target_raises_with_residual(wam):
+    T = np.eye(4)
+    T[:3, 3] = [2.0, 0.0, 0.5]  # 2 m away: beyond the ~1 m reach
+    with pytest.raises(IKError) as info:
+        solve_ik(wam, T, np.zeros(7), IKConfig(time_budget_s=0.02), rng=np.random.default_rng(0))
+    err = info.value
+    assert err.position_error_m > 0.5
+    assert err.attempts >= 1
+    assert err.q_best is not None and wam.within_limits(err.q_best)
+    assert "best residual" in str(err)
+
+
+def test_bad_target_raises(wam):
+    with pytest.raises(IKError, match="finite 4x4"):
+        solve_ik(wam, np.full((4, 4), np.nan), np.zeros(7))
+    with pytest.raises(IKError, match="rotation"):
+        solve_ik(wam, np.diag([2.0, 1.0, 1.0, 1.0]), np.zeros(7))

@@ -1,0 +1,196 @@
+"""Safety rules, planning of NBV-like goals, and the simulated WAM (tracking + heartbeat)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from plantnbv.arm_bridge.errors import ArmDriverError, SafetyError
+from plantnbv.arm_bridge.ik import IKConfig
+from plantnbv.arm_bridge.kinematics import camera_pose_world
+from plantnbv.arm_bridge.model import DEFAULT_START_Q_RAD, WamModel
+from plantnbv.arm_bridge.planning import camera_positions_world, check_reachability, plan_goal
+from plantnbv.arm_bridge.safety import SafetyConfig, check_camera_positions, check_goal_fields
+from plantnbv.arm_bridge.sim_wam import SimWAM, SimWAMConfig
+from plantnbv.arm_bridge.trajectory import TrajectoryLimits, plan_joint_trajectory
+from plantnbv.common.geometry import look_at, rotation_about_axis
+
+Q0 = np.array(DEFAULT_START_Q_RAD)
+
+
+@pytest.fixture(scope="module")
+def wam():
+    return WamModel()
+
+
+def test_goal_field_rules():
+    cfg = SafetyConfig(allowed_planners=("planner-a",), goal_timeout_s=1.0)
+    T = np.eye(4)
+    check_goal_fields(cfg, T, np.zeros(3), "planner-a", 10**9, 10**9 + 5 * 10**8)
+    bad = T.copy()
+    bad[0, 3] = np.nan
+    cases = [
+        ((bad, np.zeros(3), "planner-a", 0, 0), "non_finite"),
+        ((T, np.array([np.inf, 0, 0]), "planner-a", 0, 0), "non_finite"),
+        ((T, np.zeros(3), "planner-a", 0, 2 * 10**9), "stale"),
+        ((T, np.zeros(3), "intruder", 0, 0), "unknown_sender"),
+        ((np.diag([1.0, 1.0, -1.0, 1.0]), np.zeros(3), "planner-a", 0, 0), "bad_goal"),
+    ]
+    for args, reason in cases:
+        with pytest.raises(SafetyError) as info:
+            check_goal_fields(cfg, *args)
+        assert info.value.reason == reason
+    # Default: any sender.
+    check_goal_fields(SafetyConfig(), T, None, "anyone", 0, 0)
+
+
+def test_workspace_and_plant_distance_rules():
+    cfg = SafetyConfig()
+    pivot = np.array([0.55, 0.0, 0.2])
+    ok = np.array([[0.55, 0.0, 0.40], [0.55, 0.1, 0.38]])
+    check_camera_positions(cfg, ok, pivot)
+    with pytest.raises(SafetyError) as info:
+        check_camera_positions(cfg, np.array([[0.55, 0, 0.4], [0.55, 0, -0.1]]), pivot)
+    assert info.value.reason == "workspace"
+    with pytest.raises(SafetyError) as info:
+        check_camera_positions(cfg, np.array([[0.55, 0, 0.4], [0.55, 0, 0.3], [0.55, 0, 0.4]]), pivot)
+    assert info.value.reason == "plant_distance" and "path sample 1" in str(info.value)
+    # A start already closer than the minimum may move, but not closer still.
+    check_camera_positions(cfg, np.array([[0.55, 0, 0.32], [0.55, 0, 0.33]]), pivot)
+    boxed = SafetyConfig(plant_box_min_m=(0.4, -0.1, 0.0), plant_box_max_m=(0.7, 0.1, 0.2))
+    with pytest.raises(SafetyError, match="plant_distance"):
+        check_camera_positions(boxed, np.array([[0.55, 0, 0.5], [0.55, 0, 0.3]]), None)
+
+
+def _nbv_goal(rng, wam):
+    """A start view looking down at a leaf and its 45° rotation about a horizontal axis."""
+    p = np.array([rng.uniform(0.45, 0.65), rng.uniform(-0.2, 0.2), rng.uniform(0.10, 0.30)])
+    tilt, az, dist = np.radians(rng.uniform(0, 30)), rng.uniform(0, 2 * np.pi), rng.uniform(0.15, 0.2)
+    view_dir = np.array([np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), -np.cos(tilt)])
+    T0 = look_at(p - dist * view_dir, p, up_world=(1.0, 0.0, 0.0))
+    th = rng.uniform(0, 2 * np.pi)
+    R = rotation_about_axis([np.cos(th), np.sin(th), 0.0], np.radians(45) * rng.choice([-1, 1]))
+    G = np.eye(4)
+    G[:3, :3] = R @ T0[:3, :3]
+    G[:3, 3] = p + R @ (T0[:3, 3] - p)
+    return T0, G, p
+
+
+def test_planned_nbv_paths_pass_every_rule(wam):
+    rng = np.random.default_rng(7)
+    cfg, lim, ik = SafetyConfig(), TrajectoryLimits(), IKConfig()
+    planned = 0
+    for _ in range(25):
+        T0, G, p = _nbv_goal(rng, wam)
+        r0 = check_reachability(wam, Q0, T0, ik, cfg, rng)
+        if not r0.reachable:
+            continue
+        try:
+            plan = plan_goal(wam, r0.q_rad, np.zeros(7), G, p, ik, lim, cfg, rng)
+        except SafetyError as exc:
+            assert exc.reason in ("unreachable", "plant_distance", "workspace")
+            continue
+        planned += 1
+        pos = camera_positions_world(wam, plan.trajectory.q_rad)
+        d = np.linalg.norm(pos - p, axis=1)
+        assert np.all(d[1:] >= min(0.15, d[0]) - cfg.distance_tolerance_m)
+        assert np.all(pos >= np.array(cfg.workspace_min_m)) and np.all(pos <= cfg.workspace_max_m)
+        T_end = camera_pose_world(wam, plan.trajectory.q_end)
+        np.testing.assert_allclose(T_end, G, atol=1e-4)
+    assert planned >= 12  # most such goals are plannable (measured ~80 % in bench)
+
+
+def test_reachability_reports_joint_distance_and_reasons(wam):
+    T = camera_pose_world(wam, Q0 + 0.1)
+    r = check_reachability(wam, Q0, T, IKConfig(), SafetyConfig(), np.random.default_rng(0))
+    assert r.reachable and r.joint_distance_rad == pytest.approx(np.max(np.abs(r.q_rad - Q0)))
+    far = np.eye(4)
+    far[:3, 3] = [0.9, 0.0, 1.1]
+    r = check_reachability(wam, Q0, far, IKConfig(time_budget_s=0.02), SafetyConfig())
+    assert not r.reachable and r.reason.startswith("unreachable")
+    low = T.copy()
+    low[2, 3] = -0.3
+    r = check_reachability(wam, Q0, low, IKConfig(), SafetyConfig())
+    assert not r.reachable and "workspace" in r.reason
+
+
+class _Clock:
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        return self.t
+
+
+def _drive(sim, clock, traj, rate_hz=100.0, stop_after_s=None, extra_s=0.5):
+    dt = 1.0 / sim.config.rate_hz
+    next_cmd = 0.0
+    while clock.t < traj.duration_s + extra_s:
+        if clock.t >= next_cmd and (stop_after_s is None or clock.t < stop_after_s):
+            if clock.t <= traj.duration_s + 0.05:
+                sim.command(*traj.sample(clock.t), goal_seq=1)
+            next_cmd += 1.0 / rate_hz
+        clock.t += dt
+        sim.step(dt)
+
+
+def test_sim_tracks_and_reaches():
+    clock = _Clock()
+    sim = SimWAM(Q0, threaded=False, clock=clock)
+    assert sim.state().status == "idle"
+    q1 = Q0 + np.array([0.3, -0.2, 0.5, -0.4, 0.1, 0.2, -1.0])
+    traj = plan_joint_trajectory(Q0, q1, TrajectoryLimits())
+    _drive(sim, clock, traj)
+    s = sim.state()
+    assert s.status == "reached"
+    np.testing.assert_allclose(s.q_rad, q1, atol=1e-5)
+    assert np.max(np.abs(s.dq_rad_s)) < 1e-3
+
+
+def test_sim_heartbeat_fault_stops_the_arm():
+    clock = _Clock()
+    cfg = SimWAMConfig()
+    sim = SimWAM(Q0, cfg, threaded=False, clock=clock)
+    q1 = Q0.copy()
+    q1[0] += 1.0
+    traj = plan_joint_trajectory(Q0, q1, TrajectoryLimits())
+    _drive(sim, clock, traj, stop_after_s=1.0, extra_s=0.0)
+    s = sim.state()
+    assert s.status == "fault" and "heartbeat" in s.message
+    assert np.max(np.abs(s.dq_rad_s)) == 0.0  # braked to rest
+    assert 0.0 < s.q_rad[0] - Q0[0] < 0.5  # stopped part-way, well short of the goal
+    with pytest.raises(ArmDriverError, match="fault"):
+        sim.command(q1, np.zeros(7))
+    sim.clear_fault()
+    sim.command(q1, np.zeros(7))
+    assert sim.state().status == "moving"
+
+
+def test_sim_no_fault_when_idle_without_setpoints():
+    clock = _Clock()
+    sim = SimWAM(Q0, threaded=False, clock=clock)
+    sim.command(Q0, np.zeros(7))
+    for _ in range(500):
+        clock.t += 0.004
+        sim.step(0.004)
+    assert sim.state().status == "reached"  # at rest: silence is fine
+
+
+def test_sim_rejects_bad_setpoints():
+    sim = SimWAM(Q0, threaded=False)
+    with pytest.raises(ArmDriverError, match="joint limits"):
+        sim.command(np.full(7, 3.5), np.zeros(7))
+    with pytest.raises(ArmDriverError, match="non-finite"):
+        sim.command(np.full(7, np.nan), np.zeros(7))
+    with pytest.raises(ArmDriverError, match="velocity"):
+        sim.command(Q0, np.full(7, 5.0))
+
+
+def test_sim_threaded_rate():
+    import time
+
+    sim = SimWAM(Q0, threaded=True)
+    with sim:
+        time.sleep(0.5)
+        steps = sim.steps
+    assert steps >= 50  # ≥ 100 Hz even on a loaded 2-core machine (nominal 250 Hz)
