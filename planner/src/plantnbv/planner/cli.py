@@ -1,0 +1,178 @@
+"""``plantnbv-planner``: the planner node (``run``) and the offline planner (``plan FILE.npz``).
+
+``plantnbv-planner plan FILE.npz --json [--png FIG.png]`` reads an .npz written by
+``plantnbv-edge filter`` (keys ``depth_m``, ``amplitude``, ``K``, ``T_world_camera``, ``flags``,
+optional ``distortion``) and prints one JSON object ``{"leaves": [...], "regions": [...],
+"goal": null | {...}, "reason": "..."}`` in the world frame of the file's ``T_world_camera``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from plantnbv.common.cli_util import add_common_args, run_main, setup_logging
+from plantnbv.planner.config import PlannerParams
+from plantnbv.planner.core import Planner, PlanResult
+from plantnbv.planner.errors import PlannerConfigError, PlannerInputError
+from plantnbv.planner.node import PlannerNodeConfig
+
+
+def _parse_value(text: str):
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def _params_from_args(ns: argparse.Namespace) -> PlannerParams:
+    params = PlannerParams.load(ns.config) if ns.config else PlannerParams()
+    overrides = {}
+    for item in ns.set or ():
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise PlannerConfigError(f"--set {item!r} must be stage.field=value")
+        overrides[key.strip()] = _parse_value(value.strip())
+    if ns.angle_deg is not None:
+        overrides["nbv.angle_deg"] = float(ns.angle_deg)
+    if getattr(ns, "max_views", None) is not None:
+        overrides["nbv.max_views"] = int(ns.max_views)
+    return params.with_overrides(overrides) if overrides else params
+
+
+def _add_param_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", metavar="FILE", help="planner config (TOML/JSON: [segmentation], "
+                   "[regions], [nbv], [fusion], [node]; or under [planner])")
+    p.add_argument("--angle-deg", type=float, default=None,
+                   help="NBV rotation angle: 45 (paper, default) or 10 (incremental)")
+    p.add_argument("--set", action="append", metavar="STAGE.FIELD=VALUE",
+                   help="override any parameter, e.g. --set nbv.sign_rule=paper (repeatable)")
+
+
+def load_npz(path: str | Path) -> dict[str, np.ndarray]:
+    """Read a ``plantnbv-edge filter`` .npz; raises PlannerInputError on missing keys."""
+    p = Path(path)
+    try:
+        data = np.load(p, allow_pickle=False)
+    except (OSError, ValueError) as exc:
+        raise PlannerInputError(f"cannot read {p}: {exc}") from exc
+    need = ("depth_m", "amplitude", "K", "T_world_camera", "flags")
+    missing = [k for k in need if k not in data.files]
+    if missing:
+        raise PlannerInputError(f"{p} lacks keys {missing}; it has {sorted(data.files)}")
+    out = {k: data[k] for k in data.files}
+    out.setdefault("distortion", None)
+    return out
+
+
+def _vec(v) -> list[float]:
+    return [float(x) for x in np.asarray(v).ravel()]
+
+
+def result_to_json(res: PlanResult) -> dict:
+    """The offline CLI's JSON object (world frame)."""
+    goal = None
+    if res.goal is not None:
+        g = res.goal
+        goal = {
+            "T_world_camera": [[float(x) for x in row] for row in g.T_world_camera],
+            "axis": _vec(g.axis_world),
+            "angle_deg": float(np.degrees(g.angle_rad)),
+            "pivot_m": _vec(g.pivot_world_m),
+            "reason": res.reason,
+        }
+    return {
+        "leaves": [
+            {"id": int(lf.id), "normal": _vec(lf.normal), "centroid_m": _vec(lf.centroid_m),
+             "area_m2": float(lf.area_m2), "n_pixels": int(lf.n_pixels)}
+            for lf in res.leaves_world
+        ],
+        "regions": [
+            {"kind": r.kind, "n_points": int(r.n_points), "median_point_m": _vec(r.median_point_m),
+             "leaf_ids": [int(i) for i in r.leaf_ids]}
+            for r in res.regions_world
+        ],
+        "goal": goal,
+        "reason": res.reason,
+    }
+
+
+def cmd_plan(ns: argparse.Namespace) -> int:
+    params = _params_from_args(ns)
+    d = load_npz(ns.file)
+    planner = Planner(params)
+    res = planner.plan(d["depth_m"], d["flags"], d["K"], d["T_world_camera"], d["distortion"])
+    out = result_to_json(res)
+    if ns.png:
+        from plantnbv.planner.figures import FigureRow, save_rows
+
+        save_rows(ns.png, [FigureRow(d["amplitude"], d["flags"], res.labels, res.points_m,
+                                     tuple(res.regions), Path(ns.file).name)])
+    if ns.json:
+        print(json.dumps(out))
+    else:
+        print(f"{len(out['leaves'])} leaves, {len(out['regions'])} regions; {res.reason}")
+    return 0
+
+
+def cmd_run(ns: argparse.Namespace) -> int:
+    from plantnbv.common.session import SessionConfig
+    from plantnbv.planner.node import PlannerNode
+
+    setup_logging(ns.log_level)
+    params = _params_from_args(ns)
+    node_cfg = PlannerNodeConfig()
+    if ns.config:
+        from plantnbv.common.cli_util import load_config_file
+
+        data = load_config_file(ns.config)
+        data = data.get("planner", data) if isinstance(data.get("planner"), dict) else data
+        if isinstance(data.get("node"), dict):
+            try:
+                node_cfg = PlannerNodeConfig(**data["node"])
+            except TypeError as exc:
+                raise PlannerConfigError(f"bad [node] table: {exc}") from exc
+    if ns.stop_when_done:
+        node_cfg = PlannerNodeConfig(**{**node_cfg.__dict__, "stop_when_done": True})
+    node = PlannerNode(SessionConfig.from_args(ns), params, node_cfg, cell=ns.cell)
+    try:
+        node.run()
+    finally:
+        node.close()
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="plantnbv-planner",
+        description="Planar leaf segmentation, jump-edge regions and the paper's next best view.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="run the planner node (frames in, goals out)")
+    _add_param_args(run)
+    run.add_argument("--max-views", type=int, default=None, help="view budget per plant")
+    run.add_argument("--stop-when-done", action="store_true",
+                     help="exit when the stop rule holds")
+    add_common_args(run)
+    run.set_defaults(func=cmd_run)
+    plan = sub.add_parser("plan", help="plan from one .npz written by plantnbv-edge filter")
+    plan.add_argument("file", metavar="FILE.npz")
+    plan.add_argument("--json", action="store_true", help="print one JSON object")
+    plan.add_argument("--png", metavar="FIG.png", help="write the figure panels")
+    _add_param_args(plan)
+    plan.set_defaults(func=cmd_plan)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``plantnbv-planner`` console script."""
+    ns = build_parser().parse_args(argv)
+    return run_main(ns.func, ns)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,253 @@
+"""The planner node: frames in, Segmentation and NBVGoal out (thin Zenoh shell around the core).
+
+Keys (cell prefix ``plantnbv/<cell>``, see planner/README.md):
+
+* in  ``Keys.frame``: ``Frame``, latest only (a ``RingChannel(1)`` subscriber: a planner slower
+  than the camera skips frames, never queues them; skipped frames are counted from seq gaps).
+* in  ``Keys.arm_state``: ``ArmState`` — the planner waits for ``reached``/``fault`` of the goal
+  it sent (or a refusal of it, or ``goal_timeout_s``) before it plans again.
+* query ``Keys.reachable``: ``ReachabilityQuery`` → ``ReachabilityReply`` for each candidate pose.
+* out ``Keys.segmentation``: ``Segmentation`` per planned frame.
+* out ``Keys.goal``: ``NBVGoal`` when there is one.
+* out ``Keys.status("planner")``: plan time, frames received / skipped / planned, last reason,
+  views used, done.
+
+Only frames with ``arm_settled`` true and taken after the last goal was reached are planned
+from. Bad input never raises out of the node: it becomes a null goal with the reason in status.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from plantnbv.common import codec
+from plantnbv.common.errors import MessageError
+from plantnbv.common.messages import (
+    ArmState,
+    Frame,
+    Leaf,
+    NBVGoal,
+    ReachabilityQuery,
+    ReachabilityReply,
+    Region,
+    Segmentation,
+)
+from plantnbv.common.node import Node
+from plantnbv.common.session import SessionConfig
+from plantnbv.common.timeutil import now_ns
+from plantnbv.planner.config import PlannerParams
+from plantnbv.planner.core import Planner, PlanResult
+from plantnbv.planner.errors import PlannerConfigError
+
+
+@dataclass(frozen=True)
+class PlannerNodeConfig:
+    """The node's own settings (the algorithm's are in :class:`PlannerParams`)."""
+
+    planner_id: str = "planner"  # identity written into every goal
+    reachability_timeout_s: float = 0.25  # wait for the arm bridge's reply per candidate [s]
+    bridge_absent_retry_s: float = 5.0  # after a query got no reply, assume no bridge this long
+    require_bridge: bool = False  # without a bridge reply: refuse (True) or accept (False) a pose
+    goal_timeout_s: float = 20.0  # stop waiting for the arm after this [s]
+    stop_when_done: bool = False  # exit the node when the stop rule holds
+
+    def __post_init__(self) -> None:
+        for name in ("reachability_timeout_s", "bridge_absent_retry_s", "goal_timeout_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and v > 0):
+                raise PlannerConfigError(f"node.{name}={v!r} is invalid: expected > 0 s")
+        if not self.planner_id:
+            raise PlannerConfigError("node.planner_id must not be empty")
+
+
+class PlannerNode(Node):
+    """The planner process."""
+
+    def __init__(
+        self,
+        session: SessionConfig,
+        params: PlannerParams | None = None,
+        node_config: PlannerNodeConfig | None = None,
+        cell: str = "default",
+    ) -> None:
+        self.params = params or PlannerParams()
+        self.node_config = node_config or PlannerNodeConfig()
+        super().__init__(
+            "planner", session, cell,
+            config={"planner": self.params.to_dict(),
+                    "node": dataclasses.asdict(self.node_config)},
+        )
+        import zenoh
+
+        self.planner = Planner(self.params, reachable=self._reachable)
+        self._frames = self.hold(
+            self.session.declare_subscriber(self.keys.frame, zenoh.handlers.RingChannel(1))
+        )
+        self.subscribe(self.keys.arm_state, ArmState, self._on_arm_state)
+        self._last_frame_seq: int | None = None
+        self._goal_seq = 0
+        self._waiting_goal: int | None = None
+        self._goal_sent_mono = 0.0
+        self._reached_state_seq = -1
+        self._reached_stamp_ns = 0
+        self._last_goal_stamp_ns = 0
+        self._seg_seq = 0
+        self._bridge_absent_until = 0.0
+        self.done = False
+        for k in ("frames", "frames_skipped", "frames_planned", "frames_ignored_moving",
+                  "goals", "views_used", "plan_time_ms", "plan_errors"):
+            self.counters[k] = 0
+        self.counters["done"] = 0
+
+    # -- arm ---------------------------------------------------------------------------------
+
+    def _on_arm_state(self, msg: ArmState, _sample) -> None:
+        g = self._waiting_goal
+        if g is None:
+            return
+        refused = msg.message.startswith(f"refused goal {g}:")
+        if (msg.goal_seq == g and msg.status in ("reached", "fault")) or refused:
+            self._reached_state_seq = msg.seq
+            self._reached_stamp_ns = msg.stamp_ns
+            self._waiting_goal = None
+            if msg.status == "fault" or refused:
+                self.message = f"goal {g}: arm {msg.status} {msg.message}".strip()
+
+    def _reachable(self, T: np.ndarray):
+        """Ask the arm bridge (``Keys.reachable``); no bridge → accept unless ``require_bridge``."""
+        cfg = self.node_config
+        if time.monotonic() < self._bridge_absent_until:
+            return not cfg.require_bridge
+        payload = codec.encode(ReachabilityQuery(T_world_camera=np.asarray(T, dtype=np.float64)))
+        got_reply = False
+        try:
+            for reply in self.session.get(self.keys.reachable, payload=payload,
+                                          timeout=cfg.reachability_timeout_s):
+                got_reply = True
+                if reply.ok is None:
+                    continue
+                try:
+                    return codec.decode(reply.ok.payload.to_bytes(), ReachabilityReply)
+                except MessageError as exc:
+                    self._bad(self.keys.reachable, exc)
+        except Exception as exc:  # noqa: BLE001 - a failed query is an unreachable pose
+            self.count("reachability_errors")
+            return ReachabilityReply(reachable=False, q_rad=np.full(7, np.nan),
+                                     joint_distance_rad=0.0, position_error_m=0.0,
+                                     rotation_error_rad=0.0, reason=f"query failed: {exc}")
+        if not got_reply:
+            self._bridge_absent_until = time.monotonic() + cfg.bridge_absent_retry_s
+            self.count("reachability_no_reply")
+        return not cfg.require_bridge
+
+    # -- frames ------------------------------------------------------------------------------
+
+    def _accept(self, frame: Frame) -> bool:
+        if not frame.arm_settled:
+            self.count("frames_ignored_moving")
+            return False
+        if self._waiting_goal is not None:
+            if time.monotonic() - self._goal_sent_mono > self.node_config.goal_timeout_s:
+                self.message = f"goal {self._waiting_goal}: no arm answer, timed out"
+                self._waiting_goal = None
+            else:
+                self.count("frames_ignored_moving")
+                return False
+        if self._reached_state_seq >= 0 and frame.arm_state_seq >= 0:
+            if frame.arm_state_seq < self._reached_state_seq:
+                self.count("frames_ignored_moving")
+                return False
+        elif frame.stamp_ns < max(self._reached_stamp_ns, self._last_goal_stamp_ns):
+            self.count("frames_ignored_moving")
+            return False
+        return True
+
+    def step(self) -> None:
+        """Take the newest frame (if any) and plan from it."""
+        sample = self._frames.try_recv()
+        if sample is None:
+            self.stop_event.wait(0.002)
+            return
+        try:
+            frame = codec.decode(sample.payload.to_bytes(), Frame)
+        except MessageError as exc:
+            self._bad(str(sample.key_expr), exc)
+            return
+        self.count("frames")
+        if self._last_frame_seq is not None and frame.seq > self._last_frame_seq + 1:
+            self.count("frames_skipped", frame.seq - self._last_frame_seq - 1)
+        self._last_frame_seq = frame.seq
+        if self.done or not self._accept(frame):
+            return
+        self.plan_frame(frame)
+
+    def plan_frame(self, frame: Frame) -> PlanResult | None:
+        """Plan from one frame and publish; never raises."""
+        try:
+            res = self.planner.plan(frame.depth_m, frame.flags, frame.K, frame.T_world_camera,
+                                    frame.distortion)
+        except Exception as exc:  # noqa: BLE001 - bad input must not kill the node
+            self.count("plan_errors")
+            self.message = f"frame {frame.seq}: no goal: {exc}"
+            self.publish_status()
+            return None
+        self.count("frames_planned")
+        self.set_counter("plan_time_ms", res.plan_time_s * 1e3)
+        self.set_counter("views_used", self.planner.views_used)
+        self.set_counter("leaves_fused", self.planner.fused.leaf_count)
+        self._publish_segmentation(frame, res)
+        if res.goal is not None:
+            self._publish_goal(frame, res)
+        else:
+            self.message = f"frame {frame.seq}: no goal: {res.reason}"
+            if res.done and self.node_config.stop_when_done:
+                self.done = True
+                self.stop_event.set()
+        self.set_counter("done", int(res.done))
+        self.publish_status()
+        return res
+
+    def _publish_segmentation(self, frame: Frame, res: PlanResult) -> None:
+        leaves = [
+            Leaf(id=lf.id, normal=lf.normal, offset_m=lf.offset_m, centroid_m=lf.centroid_m,
+                 area_m2=lf.area_m2, n_pixels=lf.n_pixels, rms_m=lf.rms_m, track_id=lf.track_id)
+            for lf in res.leaves_world
+        ]
+        regions = [
+            Region(kind=r.kind, n_points=r.n_points, median_point_m=r.median_point_m,
+                   leaf_ids=[int(i) for i in r.leaf_ids], normal=r.normal)
+            for r in res.regions_world
+        ]
+        seg = Segmentation(
+            seq=self._seg_seq, stamp_ns=now_ns(), frame_seq=frame.seq, labels=res.labels,
+            leaves=leaves, regions=regions, T_world_camera=frame.T_world_camera,
+            plan_time_s=res.plan_time_s, reason=res.reason,
+        )
+        self._seg_seq += 1
+        self.publish(self.keys.segmentation, seg)
+
+    def _publish_goal(self, frame: Frame, res: PlanResult) -> None:
+        g = res.goal
+        seq = self._goal_seq
+        self._goal_seq += 1
+        msg = NBVGoal(
+            seq=seq, stamp_ns=now_ns(), frame_seq=frame.seq,
+            planner_id=self.node_config.planner_id, reason=res.reason,
+            target_leaf=int(self.planner.target_track(res)), T_world_camera_goal=g.T_world_camera,
+            axis=g.axis_world, angle_rad=g.angle_rad, pivot_m=g.pivot_world_m,
+            expected_gain=float(g.region.n_points),
+        )
+        self._waiting_goal = seq
+        self._goal_sent_mono = time.monotonic()
+        self._last_goal_stamp_ns = frame.stamp_ns + 1
+        self.publish(self.keys.goal, msg, drop=False)
+        self.count("goals")
+        self.message = f"goal {seq}: {res.reason}"
+
+    def run(self) -> None:
+        """Spin until SIGINT/SIGTERM (or done with ``stop_when_done``)."""
+        self.spin(self.step)
