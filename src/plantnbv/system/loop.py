@@ -1,0 +1,513 @@
+"""The closed monitoring loop, in process: render → flags → plan → move → render … (pure core).
+
+This is the loop the nodes run over Zenoh (edge → planner → arm bridge → simulated WAM → edge),
+without the transport, so that hundreds of scenes can be evaluated in minutes and every view can
+be scored against the simulator's ground truth:
+
+1. the simulator renders a ToF frame from the camera pose (:class:`plantnbv.edge.sim.Renderer`);
+2. the edge's pure core flags it (:func:`plantnbv.edge.filters.compute_flags`, with the plant's
+   bounding box);
+3. the planner's core segments it, updates its fused model of the plant and proposes a goal or
+   stops (:class:`plantnbv.planner.core.Planner`), asking the arm bridge's IK whether candidate
+   poses are reachable when the strategy allows it;
+4. a *strategy* (:mod:`plantnbv.system.strategies`) decides where the camera goes next — the
+   planner's goal, or a baseline's choice — and the arm bridge's pure planning core
+   (:func:`plantnbv.arm_bridge.planning.plan_goal`: IK, joint trajectory, safety) moves the
+   simulated arm there; the new camera pose is the forward kinematics of the reached
+   configuration, so the arm's residuals are part of the loop.
+
+Every view records what the metrics need: the pose, the ground-truth visible surface samples of
+each leaf (for the union of observed area), the planner's labels, leaves, regions, its fused leaf
+count and the time each stage took.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from plantnbv.system.errors import ComponentMissingError, LoopConfigError, LoopError
+
+# --- components ------------------------------------------------------------------------------
+
+
+def import_sim():
+    """The simulator package, or a clear error naming what to install."""
+    try:
+        from plantnbv.edge.camera_sim import import_sim as _imp
+
+        return _imp()
+    except ImportError as exc:  # the edge itself is missing
+        raise ComponentMissingError(f"the edge package is not installed: {exc}") from None
+    except Exception as exc:  # MissingDependencyError from the edge
+        raise ComponentMissingError(str(exc)) from None
+
+
+def import_planner():
+    """``(Planner, PlannerParams)`` from the planner's core, or a clear error."""
+    try:
+        from plantnbv.planner.config import PlannerParams
+        from plantnbv.planner.core import Planner
+    except ImportError as exc:
+        raise ComponentMissingError(
+            f"the planner core (plantnbv.planner.core.Planner) is not available: {exc}"
+        ) from None
+    return Planner, PlannerParams
+
+
+@dataclass
+class PlantWorld:
+    """One plant of a simulated scene, with the renderer that sees it.
+
+    Attributes:
+        scene_kind: the scene's name (``occlusion``, ``ambiguity``, ``random``, ``tray``, ...).
+        seed: the scene seed.
+        scene: the simulator scene.
+        renderer: its renderer.
+        plant_index: which plant of the scene.
+    """
+
+    scene_kind: str
+    seed: int
+    scene: Any
+    renderer: Any
+    plant_index: int = 0
+
+    @classmethod
+    def make(cls, kind: str, seed: int, plant_index: int = 0, camera=None) -> PlantWorld:
+        """Build the scene ``kind`` with ``seed`` and its renderer (CamCube 3.0 by default)."""
+        sim = import_sim()
+        scene = sim.make_scene(kind, seed)
+        cam = camera if camera is not None else sim.CameraModel.camcube3()
+        world = cls(kind, int(seed), scene, sim.Renderer(scene, cam), 0)
+        return world.with_plant(plant_index)
+
+    def with_plant(self, plant_index: int) -> PlantWorld:
+        """The same scene and renderer, another plant."""
+        n = len(self.scene.plants)
+        if not 0 <= plant_index < n:
+            raise LoopConfigError(f"plant_index {plant_index} out of range: the scene has {n}")
+        return dataclasses.replace(self, plant_index=int(plant_index))
+
+    @property
+    def plant(self):
+        return self.scene.plants[self.plant_index]
+
+    @property
+    def start_pose(self) -> np.ndarray:
+        return np.asarray(self.plant.start_pose_world_camera, dtype=np.float64)
+
+    @property
+    def box_world(self) -> np.ndarray:
+        """(2, 3) min and max corners of the plant's box in the world [m]."""
+        return np.asarray(self.plant.box_world, dtype=np.float64).reshape(2, 3)
+
+    @property
+    def leaf_ids(self) -> list[int]:
+        return [int(i) for i in self.plant.leaf_ids]
+
+    @property
+    def target_leaf_id(self) -> int:
+        t = getattr(self.plant, "target_leaf_id", None)
+        return -1 if t is None else int(t)
+
+    @property
+    def merged_leaf_ids(self) -> tuple[int, ...]:
+        m = getattr(self.plant, "merged_leaf_ids", None) or ()
+        return tuple(int(i) for i in m)
+
+    def visible(self, T_world_camera: np.ndarray) -> dict[int, np.ndarray]:
+        """Ground truth: per leaf of this plant, which of its fixed surface samples are visible."""
+        vis = self.renderer.visible_samples(np.asarray(T_world_camera, dtype=np.float64))
+        ids = set(self.leaf_ids)
+        return {int(k): np.asarray(v, dtype=bool) for k, v in dict(vis).items() if int(k) in ids}
+
+    def sample_area_m2(self, leaf_id: int) -> float:
+        return float(self.renderer.sample_area_m2(int(leaf_id)))
+
+    def truth(self) -> dict[int, Any]:
+        """Per-leaf ground truth of the plant (``renderer.leaf_truth()``), keyed by leaf id."""
+        lt = self.renderer.leaf_truth()
+        items = lt.items() if isinstance(lt, dict) else ((int(t.leaf_id), t) for t in lt)
+        ids = set(self.leaf_ids)
+        return {int(k): v for k, v in items if int(k) in ids}
+
+
+# --- the arm ---------------------------------------------------------------------------------
+
+
+class MoveRefusedError(LoopError):
+    """The arm bridge refused or could not plan a move (unreachable, unsafe)."""
+
+    def __init__(self, reason: str, detail: str = "") -> None:
+        super().__init__(f"{reason}: {detail}" if detail else reason)
+        self.reason = reason
+
+
+@dataclass(frozen=True, eq=False)
+class Move:
+    """A move the arm executed."""
+
+    q_start_rad: np.ndarray
+    q_goal_rad: np.ndarray
+    T_world_camera: np.ndarray  # FK of the reached configuration
+    joint_travel_rad: float  # Σ_j |Δq_j| along the trajectory
+    duration_s: float  # trajectory duration (0 when teleported)
+    plan_time_s: float  # IK + trajectory + checks
+
+
+class InProcessArm:
+    """The arm bridge's pure cores (IK, trajectories, safety) driving a simulated WAM in process.
+
+    ``teleport=True`` skips the arm altogether: the camera jumps to the goal (for strategies
+    that must not be limited by the arm, or when the arm bridge is absent).
+    """
+
+    def __init__(self, teleport: bool = False, seed: int = 0, ik_budget_s: float = 0.03) -> None:
+        self.teleport = teleport
+        self.rng = np.random.default_rng(seed)
+        self.q: np.ndarray | None = None
+        self.T_world_camera: np.ndarray | None = None
+        if teleport:
+            return
+        try:
+            from plantnbv.arm_bridge.ik import IKConfig
+            from plantnbv.arm_bridge.model import WamModel
+            from plantnbv.arm_bridge.safety import SafetyConfig
+            from plantnbv.arm_bridge.trajectory import TrajectoryLimits
+        except ImportError as exc:
+            raise ComponentMissingError(f"the arm bridge is not available: {exc}") from None
+        self.wam = WamModel()
+        self.ik_config = IKConfig(time_budget_s=ik_budget_s)
+        self.start_ik_config = IKConfig(time_budget_s=max(0.2, ik_budget_s))
+        self.limits = TrajectoryLimits()
+        self.safety = SafetyConfig()
+
+    def _fk(self, q: np.ndarray) -> np.ndarray:
+        from plantnbv.arm_bridge.kinematics import camera_pose_world
+
+        return camera_pose_world(self.wam, q)
+
+    def start_at(self, T_world_camera: np.ndarray) -> np.ndarray:
+        """Put the arm at a configuration that holds the camera at ``T_world_camera``.
+
+        Returns:
+            The camera pose actually held (FK of the solution).
+
+        Raises:
+            MoveRefusedError: no IK solution for the start view.
+        """
+        T = np.asarray(T_world_camera, dtype=np.float64)
+        if self.teleport:
+            self.T_world_camera = T.copy()
+            return self.T_world_camera
+        from plantnbv.arm_bridge.errors import IKError
+        from plantnbv.arm_bridge.ik import solve_ik_world
+
+        seed = 0.5 * (self.wam.lower_rad + self.wam.upper_rad)
+        try:
+            res = solve_ik_world(self.wam, T, seed, self.start_ik_config, "camera", self.rng)
+        except IKError as exc:
+            raise MoveRefusedError("start_unreachable", str(exc)) from None
+        self.q = res.q
+        self.T_world_camera = self._fk(res.q)
+        return self.T_world_camera
+
+    def reachable(self, T_world_camera: np.ndarray) -> bool:
+        """Whether the camera can be brought to ``T_world_camera`` (the arm bridge's check)."""
+        if self.teleport:
+            return True
+        from plantnbv.arm_bridge.planning import check_reachability
+
+        r = check_reachability(
+            self.wam, self.q, T_world_camera, self.ik_config, self.safety, self.rng
+        )
+        return bool(r.reachable)
+
+    def move_to(self, T_world_camera_goal: np.ndarray, pivot_m=None) -> Move:
+        """Plan and execute a checked trajectory to the goal; the arm ends at its last sample."""
+        T_goal = np.asarray(T_world_camera_goal, dtype=np.float64)
+        t0 = time.perf_counter()
+        if self.teleport:
+            q0 = np.zeros(7)
+            self.T_world_camera = T_goal.copy()
+            return Move(q0, q0, T_goal.copy(), 0.0, 0.0, time.perf_counter() - t0)
+        from plantnbv.arm_bridge.errors import ArmBridgeError, SafetyError
+        from plantnbv.arm_bridge.planning import plan_goal
+
+        try:
+            plan = plan_goal(
+                self.wam,
+                self.q,
+                np.zeros(7),
+                T_goal,
+                None if pivot_m is None else np.asarray(pivot_m, dtype=np.float64),
+                self.ik_config,
+                self.limits,
+                self.safety,
+                self.rng,
+            )
+        except SafetyError as exc:
+            raise MoveRefusedError(exc.reason, str(exc)) from None
+        except ArmBridgeError as exc:
+            raise MoveRefusedError("arm_error", str(exc)) from None
+        dt = time.perf_counter() - t0
+        traj = plan.trajectory
+        travel = float(np.abs(np.diff(traj.q_rad, axis=0)).sum())
+        q0 = self.q
+        self.q = np.asarray(traj.q_end, dtype=np.float64)
+        self.T_world_camera = self._fk(self.q)
+        return Move(q0, self.q.copy(), self.T_world_camera.copy(), travel, traj.duration_s, dt)
+
+
+# --- records ---------------------------------------------------------------------------------
+
+
+@dataclass(eq=False)
+class ViewRecord:
+    """Everything the metrics need about one view of the loop.
+
+    Attributes:
+        index: 0 for the start view.
+        T_world_camera: pose the frame was rendered from.
+        visible: ground truth, per leaf of the plant, the visible surface samples (bool arrays).
+        gt_leaf_id: (H, W) ground-truth leaf id per pixel.
+        gt_mixed: (H, W) ground-truth mixed-pixel mask.
+        labels: (H, W) planner labels.
+        leaves: the planner's leaves of this view, world frame (``WorldLeaf``).
+        regions: the planner's jump-edge regions, world frame (``WorldRegion``).
+        fused: the planner's fused leaves after this view (``FusedModel.summary()`` dicts).
+        n_fused: the fused model's leaf count after this view.
+        label_to_track: this view's label → fused leaf id.
+        goal: the planner's goal (or None).
+        reason: the planner's reason for its goal / stop.
+        render_time_s, filter_time_s, plan_time_s: stage times [s].
+        move: the move that led from this view to the next (None for the last view).
+        images: depth, amplitude and flags when the loop keeps images (figures).
+    """
+
+    index: int
+    T_world_camera: np.ndarray
+    visible: dict[int, np.ndarray]
+    gt_leaf_id: np.ndarray
+    gt_mixed: np.ndarray
+    labels: np.ndarray
+    leaves: list
+    regions: list
+    fused: list
+    n_fused: int
+    label_to_track: dict[int, int]
+    goal: Any
+    reason: str
+    render_time_s: float
+    filter_time_s: float
+    plan_time_s: float
+    planner_timings_s: dict[str, float] = field(default_factory=dict)
+    move: Move | None = None
+    move_time_s: float = 0.0
+    images: dict[str, np.ndarray] | None = None
+
+
+@dataclass(eq=False)
+class LoopRun:
+    """One plant through the loop with one strategy."""
+
+    scene_kind: str
+    seed: int
+    plant_index: int
+    strategy: str
+    views: list[ViewRecord] = field(default_factory=list)
+    stop_reason: str = ""
+    truth: dict[int, Any] = field(default_factory=dict)
+    leaf_ids: list[int] = field(default_factory=list)
+    target_leaf_id: int = -1
+    merged_leaf_ids: tuple[int, ...] = ()
+    sample_area_m2: dict[int, float] = field(default_factory=dict)
+    refused_moves: int = 0
+
+    @property
+    def n_views(self) -> int:
+        return len(self.views)
+
+    def observed_area_m2(self, leaf_id: int, upto_view: int | None = None) -> float:
+        """Ground truth: area of the union of ``leaf_id``'s surface seen in views 0..upto_view."""
+        views = self.views if upto_view is None else self.views[: upto_view + 1]
+        union = None
+        for v in views:
+            s = v.visible.get(int(leaf_id))
+            if s is None:
+                continue
+            union = s.copy() if union is None else (union | s)
+        if union is None:
+            return 0.0
+        return float(union.sum()) * self.sample_area_m2.get(int(leaf_id), 0.0)
+
+
+# --- the loop --------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """Settings of one loop run.
+
+    Attributes:
+        max_views: frames per plant including the start view (the view budget).
+        noise: render with the simulator's phase noise.
+        teleport: move the camera without the arm (no IK, no joint travel).
+        keep_images: keep depth, amplitude and flags of every view (for figures).
+        box_margin_m: margin added around the plant's box for the edge's box filter [m].
+        ik_budget_s: IK time budget per query [s].
+    """
+
+    max_views: int = 4
+    noise: bool = True
+    teleport: bool = False
+    keep_images: bool = False
+    box_margin_m: float = 0.01
+    ik_budget_s: float = 0.03
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.max_views, int) and 1 <= self.max_views <= 50):
+            raise LoopConfigError(f"max_views={self.max_views!r}: expected an int in 1..50")
+        if not (0.0 <= self.box_margin_m <= 0.5):
+            raise LoopConfigError(f"box_margin_m={self.box_margin_m!r}: expected 0..0.5 m")
+        if not (0.0 < self.ik_budget_s <= 1.0):
+            raise LoopConfigError(f"ik_budget_s={self.ik_budget_s!r}: expected 0..1 s")
+
+
+def filter_params_for(world: PlantWorld, margin_m: float):
+    """The edge filter parameters with the plant's box (world frame) and the camera's limits."""
+    from plantnbv.edge.filters import FilterParams
+
+    box = world.box_world
+    cam = getattr(world.renderer, "camera", None) or getattr(world.renderer, "model", None)
+    low = float(getattr(cam, "low_amplitude_threshold", 0.0) or 0.0)
+    return FilterParams(
+        box_min_m=tuple((box[0] - margin_m).tolist()),
+        box_max_m=tuple((box[1] + margin_m).tolist()),
+        box_frame="world",
+        min_amplitude=low,
+    )
+
+
+def _attr(obj, *names, default=None):
+    for n in names:
+        if isinstance(obj, dict) and n in obj:
+            return obj[n]
+        if hasattr(obj, n):
+            return getattr(obj, n)
+    return default
+
+
+def run_loop(
+    world: PlantWorld, strategy, config: LoopConfig | None = None, seed: int = 0
+) -> LoopRun:
+    """Run one plant through the closed loop with one strategy.
+
+    Args:
+        world: the plant and its renderer.
+        strategy: a :class:`plantnbv.system.strategies.Strategy`.
+        config: loop settings.
+        seed: base of the render-noise seeds, the arm's IK restarts and the strategy's draws.
+
+    Returns:
+        :class:`LoopRun` with one :class:`ViewRecord` per view.
+    """
+    from plantnbv.edge.filters import compute_flags
+
+    cfg = config or LoopConfig()
+    fparams = filter_params_for(world, cfg.box_margin_m)
+    arm = InProcessArm(
+        teleport=cfg.teleport or strategy.teleport, seed=seed, ik_budget_s=cfg.ik_budget_s
+    )
+    run = LoopRun(
+        world.scene_kind,
+        world.seed,
+        world.plant_index,
+        strategy.name,
+        truth=world.truth(),
+        leaf_ids=world.leaf_ids,
+        target_leaf_id=world.target_leaf_id,
+        merged_leaf_ids=world.merged_leaf_ids,
+    )
+    run.sample_area_m2 = {lid: world.sample_area_m2(lid) for lid in run.leaf_ids}
+    try:
+        T = arm.start_at(world.start_pose)
+    except MoveRefusedError as exc:
+        run.stop_reason = f"start view unreachable: {exc}"
+        return run
+    planner = strategy.make_planner(reachable=arm.reachable, max_views=cfg.max_views)
+    rng = np.random.default_rng(seed + 7919)
+    for k in range(cfg.max_views):
+        t0 = time.perf_counter()
+        rr = world.renderer.render(
+            T, seed=(world.seed * 1_000_003 + seed * 101 + k) % (2**31), noise=cfg.noise
+        )
+        t1 = time.perf_counter()
+        flags = compute_flags(
+            rr.depth_m, rr.amplitude, rr.K, rr.distortion, T, fparams, rr.saturated
+        )
+        t2 = time.perf_counter()
+        res = planner.plan(rr.depth_m, flags, rr.K, T, distortion=rr.distortion)
+        t3 = time.perf_counter()
+        fused_model = getattr(planner, "fused", None)
+        fused = fused_model.summary() if fused_model is not None else []
+        n_fused = int(fused_model.leaf_count) if fused_model is not None else len(res.leaves)
+        view = ViewRecord(
+            index=k,
+            T_world_camera=T.copy(),
+            visible=world.visible(T),
+            gt_leaf_id=np.asarray(rr.gt_leaf_id),
+            gt_mixed=np.asarray(rr.gt_mixed, dtype=bool),
+            labels=np.asarray(res.labels),
+            leaves=list(getattr(res, "leaves_world", None) or res.leaves),
+            regions=list(getattr(res, "regions_world", None) or res.regions),
+            fused=fused,
+            n_fused=n_fused,
+            label_to_track={int(k): int(v) for k, v in dict(getattr(res, "track_ids", {})).items()},
+            goal=res.goal,
+            reason=str(res.reason),
+            render_time_s=t1 - t0,
+            filter_time_s=t2 - t1,
+            plan_time_s=t3 - t2,
+            planner_timings_s=dict(getattr(res, "timings_s", {}) or {}),
+        )
+        if cfg.keep_images:
+            view.images = {
+                "depth_m": np.asarray(rr.depth_m),
+                "amplitude": np.asarray(rr.amplitude),
+                "flags": flags,
+                "K": np.asarray(rr.K),
+                "distortion": np.asarray(rr.distortion),
+            }
+        run.views.append(view)
+        if k == cfg.max_views - 1:
+            run.stop_reason = "view budget spent"
+            break
+        moved = False
+        for attempt in range(3):
+            t4 = time.perf_counter()
+            choice = strategy.choose(
+                view=view, run=run, world=world, arm=arm, rng=rng, attempt=attempt
+            )
+            if choice is None:
+                run.stop_reason = strategy.stop_reason(view)
+                break
+            try:
+                move = arm.move_to(choice.T_world_camera, choice.pivot_m)
+            except MoveRefusedError as exc:
+                run.refused_moves += 1
+                run.stop_reason = f"move refused: {exc.reason}"
+                continue
+            view.move = move
+            view.move_time_s = time.perf_counter() - t4
+            T = move.T_world_camera
+            moved = True
+            break
+        if not moved:
+            break
+    return run

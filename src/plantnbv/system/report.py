@@ -1,0 +1,410 @@
+"""The evaluation report: markdown tables, goal verdicts and matplotlib plots (docs/evaluation.md).
+
+Everything here is computed from the score rows of :mod:`plantnbv.system.evaluate`; nothing is
+typed in by hand, so the report says what the last run measured.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from plantnbv.system import scoring
+
+ORDER = ("none", "paper45", "incr10", "ours", "random45", "orbit", "best_of_n", "broken")
+TITLES = {
+    "none": "no move",
+    "paper45": "paper NBV 45°",
+    "incr10": "paper NBV 10° steps",
+    "ours": "ours (sign, degenerate axis, distance, reachability)",
+    "random45": "random 45° move",
+    "orbit": "fixed orbit 45°",
+    "best_of_n": "best of N by ground truth (upper bound)",
+    "broken": "broken: looks away (sanity check)",
+}
+
+
+def _f(x, fmt="{:.2f}") -> str:
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return "–"
+    return fmt.format(x)
+
+
+def _pct(x) -> str:
+    return _f(100 * x if x is not None and math.isfinite(x) else math.nan, "{:.0f} %")
+
+
+def _strategies(summ, kind) -> list[str]:
+    present = [s for (k, s) in summ if k == kind]
+    return [s for s in ORDER if s in present] + sorted(set(present) - set(ORDER))
+
+
+def _table(header: list[str], rows: list[list[str]]) -> str:
+    out = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    out += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(out)
+
+
+# (key, column title, formatter, higher is better?)
+COLUMNS = {
+    "occlusion": [
+        ("target_gain_abs_1_cm2", "target area gain, 1 move [cm²]", "{:.2f}", True),
+        ("target_gain_abs_cm2", "target area gain, loop [cm²]", "{:.2f}", True),
+        ("target_gain_1_median", "rel. gain 1 move (median)", "pct", True),
+        ("target_share_end", "target seen at end", "pct", True),
+        ("count_error", "count error", "{:.2f}", False),
+        ("sbd", "SBD", "{:.3f}", True),
+        ("normal_err_deg", "normal err [°]", "{:.1f}", False),
+        ("centroid_err_mm", "centroid err [mm]", "{:.1f}", False),
+        ("views", "views", "{:.2f}", False),
+        ("joint_travel_rad", "joint travel [rad]", "{:.2f}", False),
+    ],
+    "ambiguity": [
+        ("resolved_0", "resolved at start", "pct", True),
+        ("resolved_1", "≤ 1 move", "pct", True),
+        ("resolved_2", "≤ 2 moves", "pct", True),
+        ("resolved_3", "≤ 3 moves", "pct", True),
+        ("target_gain_abs_cm2", "target area gain [cm²]", "{:.2f}", True),
+        ("count_error", "count error", "{:.2f}", False),
+        ("sbd", "SBD", "{:.3f}", True),
+        ("normal_err_deg", "normal err [°]", "{:.1f}", False),
+        ("centroid_err_mm", "centroid err [mm]", "{:.1f}", False),
+        ("views", "views", "{:.2f}", False),
+        ("joint_travel_rad", "joint travel [rad]", "{:.2f}", False),
+    ],
+    "random": [
+        ("plant_gain_1_median", "plant area gain 1 move (median)", "pct", True),
+        ("plant_gain_median", "plant area gain, loop (median)", "pct", True),
+        ("count_error", "count error", "{:.2f}", False),
+        ("leaves_true", "observable leaves", "{:.1f}", None),
+        ("sbd", "SBD", "{:.3f}", True),
+        ("abs_dic", "abs DiC (last view)", "{:.2f}", False),
+        ("normal_err_deg", "normal err [°]", "{:.1f}", False),
+        ("centroid_err_mm", "centroid err [mm]", "{:.1f}", False),
+        ("views", "views", "{:.2f}", False),
+        ("joint_travel_rad", "joint travel [rad]", "{:.2f}", False),
+    ],
+}
+
+
+def _fmt(v, fmt):
+    return _pct(v) if fmt == "pct" else _f(v, fmt)
+
+
+def kind_table(summ, kind: str) -> str:
+    cols = COLUMNS[kind]
+    header = ["strategy", "runs"] + [c[1] for c in cols] + ["plan [ms/view]"]
+    rows = []
+    for s in _strategies(summ, kind):
+        sm = summ[(kind, s)]
+        cells = [f"`{s}`", str(sm.n - sm.errors) + (f" ({sm.errors} failed)" if sm.errors else "")]
+        cells += [_fmt(sm.values.get(key), fmt) for key, _, fmt, _ in cols]
+        cells.append(_f(sm.values.get("plan_ms"), "{:.1f}"))
+        rows.append(cells)
+    return _table(header, rows)
+
+
+def comparisons(summ, a: str, b: str) -> list[tuple[str, str, str, str, bool | None]]:
+    """(kind, metric, a's value, b's value, a better?) for every scored metric of every kind."""
+    out = []
+    for kind, cols in COLUMNS.items():
+        if (kind, a) not in summ or (kind, b) not in summ:
+            continue
+        for key, title, fmt, higher in cols:
+            if higher is None or key in ("resolved_0",):
+                continue
+            va, vb = summ[(kind, a)].values.get(key), summ[(kind, b)].values.get(key)
+            if va is None or vb is None or not (math.isfinite(va) and math.isfinite(vb)):
+                better = None
+            elif key == "views" or key == "joint_travel_rad":
+                better = va <= vb
+            else:
+                better = va > vb if higher else va < vb
+            out.append((kind, title, _fmt(va, fmt), _fmt(vb, fmt), better))
+    return out
+
+
+def goals_section(summ, rows) -> str:
+    lines = ["## Goals of the issue, and what this run reached", ""]
+    table = []
+    for s in ("paper45", "ours", "incr10"):
+        sm = summ.get(("ambiguity", s))
+        if sm:
+            v = sm.values.get("resolved_3", math.nan)
+            table.append(
+                [
+                    f"ambiguity resolved within 3 views ≥ 95 % — `{s}`",
+                    _pct(v),
+                    "met" if math.isfinite(v) and v >= 0.95 else "**not met**",
+                ]
+            )
+    for ref in ("random45", "orbit"):
+        comp = comparisons(summ, "paper45", ref)
+        if comp:
+            wins = sum(1 for c in comp if c[4])
+            total = sum(1 for c in comp if c[4] is not None)
+            table.append(
+                [
+                    f"paper NBV beats `{ref}` on every metric",
+                    f"{wins} of {total} metrics",
+                    "met" if wins == total and total else "**not met**",
+                ]
+            )
+    for key, what in (
+        ("target_gain_abs_1_cm2", "after 1 move"),
+        ("target_gain_abs_cm2", "after the loop"),
+    ):
+        p = summ.get(("occlusion", "paper45"))
+        u = summ.get(("occlusion", "best_of_n"))
+        if p and u:
+            vp, vu = p.values.get(key, math.nan), u.values.get(key, math.nan)
+            ratio = vp / vu if vu and math.isfinite(vu) and vu > 0 else math.nan
+            table.append(
+                [
+                    f"paper NBV ≥ 80 % of the upper bound's target area gain ({what})",
+                    f"{_f(vp)} / {_f(vu)} cm² = {_pct(ratio)}",
+                    "met" if math.isfinite(ratio) and ratio >= 0.8 else "**not met**",
+                ]
+            )
+    per_view = []
+    for r in rows:
+        if r.get("strategy") == "ours" and "plan_ms" in r:
+            arm = r.get("arm_plan_ms")
+            per_view.append(
+                r["filter_ms"]
+                + r["plan_ms"]
+                + (arm if arm is not None and math.isfinite(arm) else 0)
+            )
+    if per_view:
+        pv = np.asarray(per_view)
+        table.append(
+            [
+                "loop per view (flags → plan → IK + trajectory) < 50 ms, `ours`, mean per run",
+                f"median {np.median(pv):.1f} ms, p95 {np.percentile(pv, 95):.1f} ms",
+                "met" if np.percentile(pv, 95) < 50 else "**not met**",
+            ]
+        )
+    lines.append(_table(["goal", "measured", "verdict"], table))
+    lines.append("")
+    lines.append(
+        "The per-view time above is measured inside the evaluation runs (two worker processes "
+        "sharing two cores, so it is pessimistic); `bench/bench_loop.py` measures it alone, see "
+        "docs/bench/loop.md."
+    )
+    for ref in ("random45", "orbit"):
+        comp = comparisons(summ, "paper45", ref)
+        if not comp:
+            continue
+        lines += ["", f"**`paper45` against `{ref}`**, metric by metric:", ""]
+        lines.append(
+            _table(
+                ["scene", "metric", "paper45", ref, "paper better"],
+                [
+                    [k, t, va, vb, {True: "yes", False: "**no**", None: "–"}[b]]
+                    for k, t, va, vb, b in comp
+                ],
+            )
+        )
+    return "\n".join(lines)
+
+
+def stop_reasons(rows, kind, strategy) -> str:
+    counts: dict[str, int] = {}
+    for r in rows:
+        if r.get("scene") == kind and r.get("strategy") == strategy:
+            reason = str(r.get("stop_reason", r.get("error", "")))
+            reason = (
+                reason.split(":")[0]
+                if reason.startswith(("planner", "move refused")) is False
+                else ":".join(reason.split(":")[:2])
+            )
+            counts[reason] = counts.get(reason, 0) + 1
+    return ", ".join(f"{k} ({v})" for k, v in sorted(counts.items(), key=lambda kv: -kv[1]))
+
+
+def make_plots(summ, rows, img_dir: Path, stem: str) -> list[tuple[str, str]]:
+    """Write the plots; returns (file name, caption) pairs."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    img_dir.mkdir(parents=True, exist_ok=True)
+    out = []
+    # 1. resolved within k
+    strategies = _strategies(summ, "ambiguity")
+    if strategies:
+        fig, ax = plt.subplots(figsize=(6.5, 4))
+        for s in strategies:
+            ys = [summ[("ambiguity", s)].values.get(f"resolved_{k}", math.nan) for k in range(4)]
+            ax.plot(range(4), [100 * y for y in ys], marker="o", label=s)
+        ax.set_xticks(range(4))
+        ax.set_xlabel("moves after the start view")
+        ax.set_ylabel("ambiguity scenes resolved [%]")
+        ax.set_ylim(-3, 103)
+        ax.axhline(95, color="grey", lw=0.8, ls="--")
+        ax.legend(fontsize=7, ncol=2)
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        name = f"{stem}_resolved.png"
+        fig.savefig(img_dir / name, dpi=110)
+        plt.close(fig)
+        out.append((name, "Share of ambiguity scenes whose merged pair is split within k moves."))
+    # 2. target area gain distribution (occlusion)
+    strategies = _strategies(summ, "occlusion")
+    if strategies:
+        fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
+        for ax, key, title in (
+            (axes[0], "target_gain_abs_1_cm2", "after 1 move"),
+            (axes[1], "target_gain_abs_cm2", "after the loop"),
+        ):
+            data = [
+                [
+                    r[key]
+                    for r in rows
+                    if r.get("scene") == "occlusion" and r.get("strategy") == s and key in r
+                ]
+                for s in strategies
+            ]
+            ax.boxplot(data, showmeans=True)
+            ax.set_xticks(range(1, len(strategies) + 1), strategies, rotation=35, fontsize=8)
+            ax.set_title(f"occlusion: hidden leaf's new observed area, {title}", fontsize=9)
+            ax.grid(alpha=0.3, axis="y")
+        axes[0].set_ylabel("observed area gain [cm²] (ground truth)")
+        fig.tight_layout()
+        name = f"{stem}_area_gain.png"
+        fig.savefig(img_dir / name, dpi=110)
+        plt.close(fig)
+        out.append(
+            (
+                name,
+                "Occlusion scenes: gain of the hidden leaf's observed area (box: quartiles, triangle: mean).",
+            )
+        )
+    # 3. SBD and count error per kind
+    kinds = [k for k in COLUMNS if any(kk == k for kk, _ in summ)]
+    if kinds:
+        fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+        strategies = [s for s in ORDER if any((k, s) in summ for k in kinds)]
+        w = 0.8 / max(len(kinds), 1)
+        for i, k in enumerate(kinds):
+            x = np.arange(len(strategies)) + (i - (len(kinds) - 1) / 2) * w
+            for ax, key in ((axes[0], "sbd"), (axes[1], "count_error")):
+                ys = [
+                    summ[(k, s)].values.get(key, math.nan) if (k, s) in summ else math.nan
+                    for s in strategies
+                ]
+                ax.bar(x, ys, w, label=k)
+        for ax, title in (
+            (axes[0], "SBD of the last view (higher is better)"),
+            (axes[1], "fused leaf count error (lower is better)"),
+        ):
+            ax.set_xticks(range(len(strategies)), strategies, rotation=35, fontsize=8)
+            ax.set_title(title, fontsize=9)
+            ax.grid(alpha=0.3, axis="y")
+            ax.legend(fontsize=7)
+        fig.tight_layout()
+        name = f"{stem}_segmentation.png"
+        fig.savefig(img_dir / name, dpi=110)
+        plt.close(fig)
+        out.append(
+            (name, "Segmentation after the loop: CVPPP SBD and leaf count error, per scene kind.")
+        )
+    # 4. per-view times
+    times = [
+        (r["filter_ms"], r["plan_ms"], r.get("arm_plan_ms"))
+        for r in rows
+        if r.get("strategy") == "ours" and "plan_ms" in r
+    ]
+    if times:
+        t = np.asarray(
+            [[a, b, c if c is not None and math.isfinite(c) else np.nan] for a, b, c in times]
+        )
+        fig, ax = plt.subplots(figsize=(6.5, 3.5))
+        bins = np.linspace(0, max(60.0, float(np.nanmax(t)) * 1.05), 40)
+        for j, lab in enumerate(
+            (
+                "edge flags",
+                "planner (seg + regions + NBV + fusion)",
+                "arm (IK + trajectory + checks)",
+            )
+        ):
+            col = t[:, j]
+            ax.hist(col[np.isfinite(col)], bins=bins, alpha=0.6, label=lab)
+        ax.axvline(50, color="grey", ls="--", lw=0.8)
+        ax.set_xlabel("time per view [ms] (mean per run, strategy `ours`)")
+        ax.set_ylabel("runs")
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        name = f"{stem}_timing.png"
+        fig.savefig(img_dir / name, dpi=110)
+        plt.close(fig)
+        out.append((name, "Stage times per view inside the evaluation runs."))
+    return out
+
+
+def write_report(summ, rows, meta: dict, out: Path) -> None:
+    """Write the markdown report ``out`` and its plots under ``out.parent / 'img'``."""
+    out = Path(out)
+    img_dir = out.parent / "img"
+    stem = out.stem
+    plots = make_plots(summ, rows, img_dir, stem)
+    cfg = meta.get("config", {})
+    L = [
+        "# Evaluation of the closed NBV loop",
+        "",
+        "Generated by `plantnbv eval` (`src/plantnbv/system/evaluate.py`); do not edit by hand — "
+        "rerun the command. Every number below is computed from the runs of this execution "
+        f"(per-run rows: `{meta.get('csv', '')}`).",
+        "",
+        f"- command: `{meta.get('command', '')}`",
+        f"- scenes per kind: {cfg.get('n_scenes')} (seeds {cfg.get('seed')}…"
+        f"{(cfg.get('seed') or 0) + (cfg.get('n_scenes') or 0) - 1}), kinds: {', '.join(cfg.get('kinds', ()))}",
+        f"- view budget: {cfg.get('max_views')} views per plant (start view + "
+        f"{(cfg.get('max_views') or 1) - 1} moves); noise: {cfg.get('noise')}; upper bound "
+        f"samples: {cfg.get('best_of_n')}; random plants: {cfg.get('random_leaves')} leaves",
+        f"- machine: {meta.get('machine', '')}; wall time: {_f(meta.get('wall_s'), '{:.0f}')} s; "
+        f"runs: {meta.get('runs')}, failed: {meta.get('errors')}",
+        "",
+        "## Strategies",
+        "",
+        "All strategies perceive with the same planner (segmentation, regions, fused model) and "
+        "stop by the same rule (the planner's); they differ only in where the camera goes when "
+        "the planner asks for another view. Moves are executed by the arm bridge's planning core "
+        "(IK, joint trajectory, safety checks) on the simulated WAM; the next view is rendered "
+        "from the forward kinematics of the reached configuration.",
+        "",
+        _table(["strategy", "what"], [[f"`{s}`", TITLES.get(s, s)] for s in ORDER]),
+        "",
+        goals_section(summ, rows),
+        "",
+    ]
+    for kind, title in (
+        ("occlusion", "Occlusion scenes (paper Fig. 6): a leaf half hidden behind another"),
+        (
+            "ambiguity",
+            "Ambiguity scenes (paper Fig. 7): two overlapping leaves merged by one plane fit",
+        ),
+        ("random", "Mixed random plants"),
+    ):
+        if not any(k == kind for k, _ in summ):
+            continue
+        L += [f"## {title}", "", kind_table(summ, kind), ""]
+        L.append(
+            "Why runs stopped: "
+            + "; ".join(
+                f"`{s}`: {stop_reasons(rows, kind, s)}"
+                for s in _strategies(summ, kind)
+                if s in ("paper45", "ours")
+            )
+        )
+        L.append("")
+    if plots:
+        L += ["## Plots", ""]
+        for name, caption in plots:
+            L += [f"![{caption}](img/{name})", "", f"*{caption}*", ""]
+    L += ["## Definitions", "", (scoring.__doc__ or "").strip().split("\n\n", 1)[1], ""]
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text("\n".join(L) + "\n")
