@@ -63,7 +63,6 @@ class ReplayCamera(TofCamera):
         self.camera_id = camera_id
         self.bad_messages = 0
         self.frames_read = 0
-        self._stream = None
         self._iter: Iterator[tuple[int, bytes]] | None = None
         self._t0_log: int | None = None
         self._t0_wall: float | None = None
@@ -78,25 +77,43 @@ class ReplayCamera(TofCamera):
         return self._rate_est or 0.0
 
     def _open(self) -> None:
-        from mcap.reader import NonSeekingReader
-
         if not self.path.is_file():
             raise CameraError(f"replay file {str(self.path)!r} does not exist")
-        self._stream = open(self.path, "rb")  # noqa: SIM115 - closed in _close
-        try:
-            reader = NonSeekingReader(self._stream, validate_crcs=True)
-            self._iter = self._messages(reader)
-        except Exception as exc:
-            self._stream.close()
-            raise CameraError(f"{self.path} is not a readable MCAP file: {exc}") from None
+        with open(self.path, "rb") as f:
+            magic = f.read(8)
+        if magic != b"\x89MCAP0\r\n":
+            raise CameraError(f"{str(self.path)!r} is not an MCAP file (starts with {magic!r})")
+        self._iter = self._messages()
         self._t0_log = self._t0_wall = None
         self._pending = None
 
-    def _messages(self, reader) -> Iterator[tuple[int, bytes]]:
+    def _messages(self) -> Iterator[tuple[int, bytes]]:
+        """(log_time_ns, payload) of the frame channels, in file order, to where the file breaks.
+
+        Uses the recorder's tolerant reader (:mod:`plantnbv.common.record.reader`, which also
+        recovers the complete messages of a truncated last chunk) when it is installed, else the
+        ``mcap`` package's streaming reader.
+        """
+        suffix = self.topic_suffix
         try:
-            for _schema, channel, message in reader.iter_messages():
-                if channel.topic.endswith(self.topic_suffix):
-                    yield int(message.log_time), bytes(message.data)
+            from plantnbv.common.record.reader import iter_messages
+        except ImportError:
+            iter_messages = None
+        try:
+            if iter_messages is not None:
+                for _topic, log_time, _pub, data in iter_messages(
+                    self.path, lambda t: t.endswith(suffix), warn=log.warning
+                ):
+                    yield int(log_time), bytes(data)
+                return
+            from mcap.reader import NonSeekingReader
+
+            with open(self.path, "rb") as f:
+                for _schema, channel, message in NonSeekingReader(
+                    f, validate_crcs=True
+                ).iter_messages():
+                    if channel.topic.endswith(suffix):
+                        yield int(message.log_time), bytes(message.data)
         except Exception as exc:  # truncated or damaged file: end of stream
             log.warning("replay of %s stopped at a damaged record: %s", self.path, exc)
 
@@ -105,31 +122,23 @@ class ReplayCamera(TofCamera):
         self._estimate_rate()
 
     def _estimate_rate(self) -> None:
-        from mcap.reader import NonSeekingReader
-
         times: list[int] = []
-        try:
-            with open(self.path, "rb") as f:
-                for _s, channel, message in NonSeekingReader(f).iter_messages():
-                    if channel.topic.endswith(self.topic_suffix):
-                        times.append(int(message.log_time))
-                        if len(times) >= 31:
-                            break
-        except Exception:
-            pass
-        if len(times) >= 2:
-            dt = np.median(np.diff(times)) / 1e9
-            if dt > 0:
-                self._rate_est = float(self.rate_scale / dt)
+        for log_time, _data in self._messages():
+            times.append(log_time)
+            if len(times) >= 31:
+                break
         if not times:
             raise CameraError(
                 f"{self.path} holds no frame channel (no topic ending in {self.topic_suffix!r})"
             )
+        if len(times) >= 2:
+            dt = float(np.median(np.diff(times))) / 1e9
+            if dt > 0:
+                self._rate_est = self.rate_scale / dt
 
     def _close(self) -> None:
-        if self._stream is not None:
-            self._stream.close()
-            self._stream = None
+        if self._iter is not None:
+            self._iter.close()
         self._iter = None
 
     def _next_message(self) -> tuple[int, bytes]:
@@ -205,3 +214,39 @@ def frame_from_message(msg: Frame, camera_id: str | None = None) -> CameraFrame:
         modulation_hz=float(msg.modulation_hz),
         source_seq=int(msg.seq),
     )
+
+
+def write_frames_mcap(
+    path: str | Path,
+    frames,
+    rate_hz: float = 30.0,
+    topic: str = "plantnbv/default/camera/frame",
+    start_ns: int | None = None,
+    chunk_size: int = 1024 * 1024,
+) -> int:
+    """Write Frame messages to an MCAP file as the recorder's raw channel would hold them.
+
+    For tests and benchmarks of the replay source when no recording exists: one msgpack channel,
+    log times ``1/rate_hz`` apart. Returns the number of frames written.
+    """
+    from mcap.writer import Writer
+
+    t0 = int(start_ns if start_ns is not None else time.time_ns())
+    n = 0
+    with open(path, "wb") as f:
+        w = Writer(f, chunk_size=chunk_size)
+        w.start(profile="", library="plantnbv-edge")
+        schema = w.register_schema(name=Frame.SCHEMA, encoding="jsonschema", data=b"{}")
+        ch = w.register_channel(
+            topic=topic,
+            message_encoding="msgpack",
+            schema_id=schema,
+            metadata={"schema_version": str(Frame.VERSION)},
+        )
+        for i, msg in enumerate(frames):
+            t = t0 + int(round(i * 1e9 / rate_hz))
+            data = msg if isinstance(msg, (bytes, bytearray)) else codec.encode(msg)
+            w.add_message(ch, log_time=t, data=bytes(data), publish_time=t, sequence=i)
+            n += 1
+        w.finish()
+    return n
