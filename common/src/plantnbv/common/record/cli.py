@@ -1,0 +1,182 @@
+"""``plantnbv-record``: record a session; ``info`` and ``recover`` subcommands.
+
+Usage::
+
+    plantnbv-record -o session.mcap [--keys 'plantnbv/**'] [--exclude KEYEXPR ...]
+        [--split-size MB] [--split-duration S] [--no-viewing] [--metadata KEY=VALUE ...]
+        [--foxglove-server HOST:PORT] [--duration S] [session flags]
+    plantnbv-record info session.mcap [--json]
+    plantnbv-record recover BROKEN.mcap -o FIXED.mcap
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from plantnbv.common.cli_util import add_common_args, run_main, setup_logging
+from plantnbv.common.errors import ConfigError
+from plantnbv.common.session import SessionConfig
+
+SUBCOMMANDS = ("info", "recover")
+
+
+def _record_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="plantnbv-record",
+        description=(
+            "Record every plantnbv Zenoh sample to MCAP (raw msgpack channels, bytes unchanged, "
+            "plus Foxglove viewing channels). Subcommands: `plantnbv-record info FILE [--json]`, "
+            "`plantnbv-record recover BROKEN.mcap -o FIXED.mcap`."
+        ),
+    )
+    p.add_argument("-o", "--output", required=True, metavar="FILE.mcap", help="output file")
+    p.add_argument(
+        "--keys",
+        action="append",
+        metavar="KEYEXPR",
+        help="key expression to record (repeatable; default: plantnbv/**)",
+    )
+    p.add_argument(
+        "--exclude",
+        action="append",
+        default=[],
+        metavar="KEYEXPR",
+        help="key expression not to record (repeatable)",
+    )
+    p.add_argument("--split-size", type=float, metavar="MB", help="start a new file at this size")
+    p.add_argument(
+        "--split-duration", type=float, metavar="S", help="start a new file after S seconds"
+    )
+    p.add_argument(
+        "--no-viewing", action="store_true", help="raw channels only, no Foxglove viewing channels"
+    )
+    p.add_argument(
+        "--metadata",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="file-level metadata, e.g. scene=occlusion seed=3 (repeatable)",
+    )
+    p.add_argument(
+        "--foxglove-server",
+        metavar="HOST:PORT",
+        help="serve the viewing channels live over WebSocket",
+    )
+    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    p.add_argument(
+        "--chunk-size",
+        type=int,
+        default=1024,
+        metavar="KB",
+        help="MCAP chunk size (default: 1024 KiB)",
+    )
+    p.add_argument(
+        "--view-max-rate",
+        type=float,
+        default=0.0,
+        metavar="HZ",
+        help="at most HZ frame views (point cloud, image) per second (default 0: every frame)",
+    )
+    p.add_argument(
+        "--flush-interval",
+        type=float,
+        default=0.5,
+        metavar="S",
+        help="close the chunk and flush at least this often: bounds what a crash loses (default: 0.5)",
+    )
+    p.add_argument(
+        "--compression", choices=("zstd", "lz4", "none"), default="zstd", help="chunk compression"
+    )
+    p.add_argument(
+        "--record-own-status", action="store_true", help="also record this recorder's own status"
+    )
+    add_common_args(p)
+    return p
+
+
+def _parse_metadata(items: list[str]) -> dict[str, str]:
+    out = {}
+    for it in items:
+        k, sep, v = it.partition("=")
+        if not sep or not k:
+            raise ConfigError(f"--metadata {it!r} must be KEY=VALUE")
+        out[k] = v
+    return out
+
+
+def _record(argv: list[str]) -> int:
+    ns = _record_parser().parse_args(argv)
+    setup_logging(ns.log_level)
+    from plantnbv.common.record.recorder import Recorder, RecorderConfig
+
+    cfg = RecorderConfig(
+        output=ns.output,
+        keys=tuple(ns.keys) if ns.keys else RecorderConfig.__dataclass_fields__["keys"].default,
+        exclude=tuple(ns.exclude),
+        viewing=not ns.no_viewing,
+        chunk_size_kb=ns.chunk_size,
+        flush_interval_s=ns.flush_interval,
+        compression=ns.compression,
+        split_size_mb=ns.split_size,
+        split_duration_s=ns.split_duration,
+        duration_s=ns.duration,
+        metadata=_parse_metadata(ns.metadata),
+        foxglove_server=ns.foxglove_server,
+        record_own_status=ns.record_own_status,
+        view_max_rate_hz=ns.view_max_rate,
+    )
+    rec = Recorder(cfg, SessionConfig.from_args(ns), cell=ns.cell)
+    try:
+        rec.run()
+    finally:
+        rec.close()
+    return 1 if rec.state == "error" else 0
+
+
+def _info(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog="plantnbv-record info", description="Summarise a recording.")
+    p.add_argument("file", help="the MCAP file")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    ns = p.parse_args(argv)
+    from plantnbv.common.record.info import format_info, session_info
+
+    info = session_info(ns.file)
+    print(json.dumps(info, indent=2) if ns.json else format_info(info))
+    return 0
+
+
+def _recover(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(
+        prog="plantnbv-record recover",
+        description="Rewrite a recording cut short (missing footer/summary, truncated chunk) into a valid file.",
+    )
+    p.add_argument("file", help="the damaged MCAP file")
+    p.add_argument("-o", "--output", required=True, metavar="FIXED.mcap", help="output file")
+    ns = p.parse_args(argv)
+    from plantnbv.common.record.recover import recover
+
+    rep = recover(ns.file, ns.output, warn=lambda m: print(f"warning: {m}", file=sys.stderr))
+    print(
+        f"recovered {rep.messages} messages on {rep.channels} channels"
+        f" ({rep.metadata} metadata records) into {ns.output}"
+    )
+    return 0
+
+
+def _main(argv: list[str]) -> int:
+    if argv and argv[0] == "info":
+        return _info(argv[1:])
+    if argv and argv[0] == "recover":
+        return _recover(argv[1:])
+    return _record(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console entry point of ``plantnbv-record``."""
+    return run_main(_main, list(sys.argv[1:] if argv is None else argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

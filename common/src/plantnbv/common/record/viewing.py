@@ -1,0 +1,601 @@
+"""Viewing channels: plantnbv messages turned into Foxglove's well-known protobuf schemas.
+
+Foxglove cannot render msgpack, so beside each raw channel the recorder writes what a 3-D and an
+image panel understand (encoded by ``foxglove-sdk``, optional extra ``plantnbv-common[foxglove]``):
+
+============================  =====================  ==============================================
+topic                         schema                 from
+============================  =====================  ==============================================
+``/view/<cell>/points``       foxglove.PointCloud    Frame: every finite-depth pixel back-projected
+                                                     in the camera frame; fields x y z amplitude
+                                                     flags jump_edge (1 = JUMP_EDGE, colour by it)
+``/view/<cell>/amplitude``    foxglove.RawImage      Frame amplitude, mono8 (99th percentile = 255)
+``/view/<cell>/calibration``  foxglove.CameraCalibration  Frame K, distortion
+``/tf``                       foxglove.FrameTransforms  world → base → flange → camera (ArmState;
+                                                     the flange when the arm's status config gives
+                                                     ``T_flange_camera``), else world → base →
+                                                     camera (Frame pose); ``goal_camera`` per goal
+``/view/<cell>/leaves``       foxglove.SceneUpdate   Segmentation: a disc per leaf, a sphere per
+                                                     jump-edge region, labels
+``/view/<cell>/goal``         foxglove.SceneUpdate   NBVGoal: goal camera arrow, pivot, axis
+``/view/<cell>/joints``       foxglove.JointStates   ArmState q, dq (JointState on ``joint_state``)
+============================  =====================  ==============================================
+
+Everything here is a pure function of the decoded message (plus what :class:`ViewBuilder`
+learnt from status configs); the recorder calls it on a worker thread.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+from plantnbv.common.geometry import backproject, invert_pose, pixel_rays
+from plantnbv.common.messages import (
+    WAM_JOINT_NAMES,
+    ArmState,
+    Frame,
+    JointState,
+    Message,
+    NBVGoal,
+    PixelFlag,
+    Segmentation,
+    Status,
+)
+
+try:  # optional extra
+    import foxglove.messages as fm
+
+    HAVE_FOXGLOVE = True
+except ImportError:  # pragma: no cover - exercised by the "without foxglove" test in a subprocess
+    fm = None
+    HAVE_FOXGLOVE = False
+
+FOXGLOVE_MISSING = (
+    "foxglove-sdk is not installed: recording raw channels only "
+    "(pip install 'plantnbv-common[foxglove]' for the Foxglove viewing channels)"
+)
+
+POINT_DTYPE = np.dtype(
+    [
+        ("x", "<f4"),
+        ("y", "<f4"),
+        ("z", "<f4"),
+        ("amplitude", "<f4"),
+        ("flags", "u1"),
+        ("jump_edge", "u1"),
+    ]
+)  # packed: 18 bytes per point
+
+
+@dataclass(frozen=True)
+class View:
+    """One encoded viewing message."""
+
+    topic: str
+    schema: str  # foxglove message class name, e.g. "PointCloud"
+    data: bytes
+    stamp_ns: int
+
+
+def foxglove_schema(name: str):
+    """The ``foxglove.Schema`` (name, encoding "protobuf", FileDescriptorSet) of a class name."""
+    return getattr(fm, name).get_schema()
+
+
+def quat_xyzw_from_matrix(R: np.ndarray) -> tuple[float, float, float, float]:
+    """Unit quaternion (x, y, z, w) of a rotation matrix.
+
+    Shepperd's method: pick the largest of the four squared-component expressions for numerical
+    stability (S. W. Shepperd, "Quaternion from rotation matrix", J. Guidance and Control 1(3),
+    1978).
+    """
+    m = np.asarray(R, dtype=np.float64)
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    if tr > 0:
+        s = math.sqrt(tr + 1.0) * 2
+        w, x, y, z = (
+            0.25 * s,
+            (m[2, 1] - m[1, 2]) / s,
+            (m[0, 2] - m[2, 0]) / s,
+            (m[1, 0] - m[0, 1]) / s,
+        )
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
+        w, x, y, z = (
+            (m[2, 1] - m[1, 2]) / s,
+            0.25 * s,
+            (m[0, 1] + m[1, 0]) / s,
+            (m[0, 2] + m[2, 0]) / s,
+        )
+    elif m[1, 1] > m[2, 2]:
+        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
+        w, x, y, z = (
+            (m[0, 2] - m[2, 0]) / s,
+            (m[0, 1] + m[1, 0]) / s,
+            0.25 * s,
+            (m[1, 2] + m[2, 1]) / s,
+        )
+    else:
+        s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
+        w, x, y, z = (
+            (m[1, 0] - m[0, 1]) / s,
+            (m[0, 2] + m[2, 0]) / s,
+            (m[1, 2] + m[2, 1]) / s,
+            0.25 * s,
+        )
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    return x / n, y / n, z / n, w / n
+
+
+def _ts(ns: int):
+    return fm.Timestamp(sec=int(ns // 1_000_000_000), nsec=int(ns % 1_000_000_000))
+
+
+def _pose(T: np.ndarray):
+    x, y, z, w = quat_xyzw_from_matrix(T[:3, :3])
+    p = T[:3, 3]
+    return fm.Pose(
+        position=fm.Vector3(x=float(p[0]), y=float(p[1]), z=float(p[2])),
+        orientation=fm.Quaternion(x=x, y=y, z=z, w=w),
+    )
+
+
+def _tf(ns: int, parent: str, child: str, T: np.ndarray):
+    x, y, z, w = quat_xyzw_from_matrix(T[:3, :3])
+    p = T[:3, 3]
+    return fm.FrameTransform(
+        timestamp=_ts(ns),
+        parent_frame_id=parent,
+        child_frame_id=child,
+        translation=fm.Vector3(x=float(p[0]), y=float(p[1]), z=float(p[2])),
+        rotation=fm.Quaternion(x=x, y=y, z=z, w=w),
+    )
+
+
+def _frame_with_x_along(direction: np.ndarray, position: np.ndarray) -> np.ndarray:
+    """A pose whose +x axis points along ``direction`` (Foxglove arrows point along +x)."""
+    d = np.asarray(direction, dtype=np.float64)
+    d = d / (np.linalg.norm(d) or 1.0)
+    helper = np.array([0.0, 0.0, 1.0]) if abs(d[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    y = np.cross(helper, d)
+    y /= np.linalg.norm(y)
+    z = np.cross(d, y)
+    T = np.eye(4)
+    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = d, y, z, position
+    return T
+
+
+_PALETTE = [
+    (0.12, 0.47, 0.71),
+    (1.0, 0.5, 0.05),
+    (0.17, 0.63, 0.17),
+    (0.84, 0.15, 0.16),
+    (0.58, 0.4, 0.74),
+    (0.55, 0.34, 0.29),
+    (0.89, 0.47, 0.76),
+    (0.5, 0.5, 0.5),
+    (0.74, 0.74, 0.13),
+    (0.09, 0.75, 0.81),
+]
+
+
+def _color(i: int, a: float = 0.8):
+    r, g, b = _PALETTE[i % len(_PALETTE)]
+    return fm.Color(r=r, g=g, b=b, a=a)
+
+
+VIEW_MANTISSA_BITS = 11  # float32 mantissa bits kept in viewing clouds (relative step 2^-11)
+
+
+def _truncate_mantissa(a: np.ndarray, keep_bits: int = VIEW_MANTISSA_BITS) -> None:
+    """Zero the low mantissa bits of a float32 array in place (so that zstd compresses it).
+
+    Keeping 11 of 23 bits bounds the relative error by 2^-11 ≈ 4.9e-4: 0.1 mm at 20 cm. Viewing
+    only; the raw channel keeps the exact bytes.
+    """
+    u = a.view("<u4")
+    u &= np.uint32((0xFFFFFFFF << (23 - keep_bits)) & 0xFFFFFFFF)
+
+
+def frame_points(frame: Frame, exact: bool = False) -> np.ndarray:
+    """The structured point array (:data:`POINT_DTYPE`) of a frame's finite-depth pixels.
+
+    Points are in the camera optical frame, back-projected through the same pixel rays as every
+    other stage (:func:`plantnbv.common.geometry.pixel_rays`, distortion included). Unless
+    ``exact``, coordinates and amplitude keep :data:`VIEW_MANTISSA_BITS` mantissa bits.
+    """
+    rays = pixel_rays(frame.K, frame.distortion, frame.height, frame.width)
+    pts = backproject(frame.depth_m, rays)
+    ok = np.isfinite(frame.depth_m)
+    out = np.empty(int(ok.sum()), dtype=POINT_DTYPE)
+    p = pts[ok]
+    out["x"], out["y"], out["z"] = p[:, 0], p[:, 1], p[:, 2]
+    out["amplitude"] = frame.amplitude[ok]
+    fl = frame.flags[ok]
+    out["flags"] = fl
+    out["jump_edge"] = (fl & int(PixelFlag.JUMP_EDGE)) != 0
+    if not exact:
+        for name in ("x", "y", "z", "amplitude"):
+            col = np.ascontiguousarray(out[name])
+            _truncate_mantissa(col)
+            out[name] = col
+    return out
+
+
+def point_cloud(frame: Frame, frame_id: str) -> bytes:
+    """A foxglove.PointCloud of the frame (see :func:`frame_points`)."""
+    pts = frame_points(frame)
+    types = {
+        "<f4": fm.PackedElementFieldNumericType.Float32,
+        "|u1": fm.PackedElementFieldNumericType.Uint8,
+    }
+    fields = [
+        fm.PackedElementField(
+            name=n, offset=POINT_DTYPE.fields[n][1], type=types[POINT_DTYPE[n].str]
+        )
+        for n in POINT_DTYPE.names
+    ]
+    return fm.PointCloud(
+        timestamp=_ts(frame.stamp_ns),
+        frame_id=frame_id,
+        pose=_pose(np.eye(4)),
+        point_stride=POINT_DTYPE.itemsize,
+        fields=fields,
+        data=pts.tobytes(),
+    ).encode()
+
+
+def amplitude_mono8(amplitude: np.ndarray) -> np.ndarray:
+    """Amplitude scaled to 0–255 by its 99th percentile (NaN → 0), for display."""
+    a = np.asarray(amplitude, dtype=np.float32)
+    finite = np.isfinite(a)
+    hi = float(np.percentile(a[finite], 99)) if finite.any() else 1.0
+    hi = hi if hi > 0 else 1.0
+    out = np.zeros(a.shape, dtype=np.uint8)
+    out[finite] = np.clip(a[finite] / hi * 255.0, 0, 255).astype(np.uint8)
+    return out
+
+
+def amplitude_image(frame: Frame, frame_id: str) -> bytes:
+    """A foxglove.RawImage (mono8, scaled by :func:`amplitude_mono8`) of the frame's amplitude."""
+    img = amplitude_mono8(frame.amplitude)
+    return fm.RawImage(
+        timestamp=_ts(frame.stamp_ns),
+        frame_id=frame_id,
+        width=frame.width,
+        height=frame.height,
+        encoding="mono8",
+        step=frame.width,
+        data=img.tobytes(),
+    ).encode()
+
+
+def calibration(frame: Frame, frame_id: str) -> bytes:
+    """A foxglove.CameraCalibration of the frame's intrinsics (plumb_bob k1 k2 p1 p2 k3)."""
+    K = np.asarray(frame.K, dtype=np.float64)
+    P = np.zeros((3, 4))
+    P[:, :3] = K
+    return fm.CameraCalibration(
+        timestamp=_ts(frame.stamp_ns),
+        frame_id=frame_id,
+        width=frame.width,
+        height=frame.height,
+        distortion_model="plumb_bob",
+        D=[float(v) for v in frame.distortion],
+        K=[float(v) for v in K.ravel()],
+        R=[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        P=[float(v) for v in P.ravel()],
+    ).encode()
+
+
+def joint_states(q, dq, stamp_ns: int) -> bytes:
+    """A foxglove.JointStates of the WAM joints."""
+    return fm.JointStates(
+        timestamp=_ts(stamp_ns),
+        joints=[
+            fm.JointState(name=n, position=float(p), velocity=float(v))
+            for n, p, v in zip(WAM_JOINT_NAMES, q, dq, strict=False)
+        ],
+    ).encode()
+
+
+def leaves_scene(seg: Segmentation, frame_id: str) -> bytes:
+    """A foxglove.SceneUpdate: one disc + label per leaf, one sphere + label per region."""
+    ts = _ts(seg.stamp_ns)
+    entities = []
+    for leaf in seg.leaves:
+        n = np.asarray(leaf.normal, dtype=np.float64)
+        c = np.asarray(leaf.centroid_m, dtype=np.float64)
+        T = _frame_with_x_along(n, c)
+        # the cylinder's axis is its local z: turn x→normal into z→normal
+        Tz = np.eye(4)
+        Tz[:3, 0], Tz[:3, 1], Tz[:3, 2], Tz[:3, 3] = T[:3, 1], T[:3, 2], T[:3, 0], c
+        d = 2.0 * math.sqrt(max(leaf.area_m2, 0.0) / math.pi)
+        label = np.eye(4)
+        label[:3, 3] = c + 0.01 * n
+        entities.append(
+            fm.SceneEntity(
+                timestamp=ts,
+                frame_id=frame_id,
+                id=f"leaf-{leaf.id}",
+                metadata=[
+                    fm.KeyValuePair(key="area_m2", value=f"{leaf.area_m2:.6f}"),
+                    fm.KeyValuePair(key="n_pixels", value=str(leaf.n_pixels)),
+                    fm.KeyValuePair(key="rms_m", value=f"{leaf.rms_m:.5f}"),
+                ],
+                cylinders=[
+                    fm.CylinderPrimitive(
+                        pose=_pose(Tz),
+                        size=fm.Vector3(x=d, y=d, z=0.001),
+                        bottom_scale=1.0,
+                        top_scale=1.0,
+                        color=_color(leaf.id, 0.5),
+                    )
+                ],
+                arrows=[
+                    fm.ArrowPrimitive(
+                        pose=_pose(T),
+                        shaft_length=0.02,
+                        shaft_diameter=0.001,
+                        head_length=0.005,
+                        head_diameter=0.003,
+                        color=_color(leaf.id, 1.0),
+                    )
+                ],
+                texts=[
+                    fm.TextPrimitive(
+                        pose=_pose(label),
+                        billboard=True,
+                        font_size=12.0,
+                        scale_invariant=True,
+                        color=fm.Color(r=1, g=1, b=1, a=1),
+                        text=f"leaf {leaf.id}: {leaf.area_m2 * 1e4:.1f} cm²",
+                    )
+                ],
+            )
+        )
+    for i, reg in enumerate(seg.regions):
+        T = np.eye(4)
+        T[:3, 3] = reg.median_point_m
+        col = (
+            fm.Color(r=1.0, g=0.1, b=0.1, a=0.9)
+            if reg.kind == "occlusion"
+            else fm.Color(r=1.0, g=0.6, b=0.0, a=0.9)
+        )
+        entities.append(
+            fm.SceneEntity(
+                timestamp=ts,
+                frame_id=frame_id,
+                id=f"region-{i}",
+                spheres=[
+                    fm.SpherePrimitive(
+                        pose=_pose(T), size=fm.Vector3(x=0.006, y=0.006, z=0.006), color=col
+                    )
+                ],
+                texts=[
+                    fm.TextPrimitive(
+                        pose=_pose(T),
+                        billboard=True,
+                        font_size=12.0,
+                        scale_invariant=True,
+                        color=col,
+                        text=f"{reg.kind} ({reg.n_points} pts) leaves {list(reg.leaf_ids)}",
+                    )
+                ],
+            )
+        )
+    return fm.SceneUpdate(
+        deletions=[fm.SceneEntityDeletion(timestamp=ts, type=fm.SceneEntityDeletionType.All)],
+        entities=entities,
+    ).encode()
+
+
+def goal_scene(goal: NBVGoal, frame_id: str) -> bytes:
+    """A foxglove.SceneUpdate of a goal: the goal camera's optical axis, the pivot, the axis."""
+    ts = _ts(goal.stamp_ns)
+    G = np.asarray(goal.T_world_camera_goal, dtype=np.float64)
+    pivot = np.asarray(goal.pivot_m, dtype=np.float64)
+    cam_arrow = _frame_with_x_along(G[:3, 2], G[:3, 3])
+    axis_arrow = _frame_with_x_along(goal.axis, pivot)
+    P = np.eye(4)
+    P[:3, 3] = pivot
+    green = fm.Color(r=0.1, g=0.9, b=0.2, a=1.0)
+    ent = fm.SceneEntity(
+        timestamp=ts,
+        frame_id=frame_id,
+        id="goal",
+        metadata=[
+            fm.KeyValuePair(key="seq", value=str(goal.seq)),
+            fm.KeyValuePair(key="frame_seq", value=str(goal.frame_seq)),
+            fm.KeyValuePair(key="angle_deg", value=f"{math.degrees(goal.angle_rad):.2f}"),
+            fm.KeyValuePair(key="target_leaf", value=str(goal.target_leaf)),
+        ],
+        arrows=[
+            fm.ArrowPrimitive(
+                pose=_pose(cam_arrow),
+                shaft_length=float(np.linalg.norm(pivot - G[:3, 3])) or 0.05,
+                shaft_diameter=0.002,
+                head_length=0.01,
+                head_diameter=0.006,
+                color=green,
+            ),
+            fm.ArrowPrimitive(
+                pose=_pose(axis_arrow),
+                shaft_length=0.04,
+                shaft_diameter=0.0015,
+                head_length=0.008,
+                head_diameter=0.004,
+                color=fm.Color(r=0.9, g=0.9, b=0.1, a=1.0),
+            ),
+        ],
+        spheres=[
+            fm.SpherePrimitive(
+                pose=_pose(P), size=fm.Vector3(x=0.008, y=0.008, z=0.008), color=green
+            )
+        ],
+        texts=[
+            fm.TextPrimitive(
+                pose=_pose(G),
+                billboard=True,
+                font_size=12.0,
+                scale_invariant=True,
+                color=green,
+                text=f"goal {goal.seq}: {goal.reason}",
+            )
+        ],
+    )
+    return fm.SceneUpdate(
+        deletions=[fm.SceneEntityDeletion(timestamp=ts, type=fm.SceneEntityDeletionType.All)],
+        entities=[ent],
+    ).encode()
+
+
+def _find_pose(obj, name: str, depth: int = 0) -> np.ndarray | None:
+    """A 4×4 matrix stored under key ``name`` anywhere in a nested config dict."""
+    if depth > 4 or not isinstance(obj, dict):
+        return None
+    for k, v in obj.items():
+        if k == name:
+            try:
+                T = np.asarray(v, dtype=np.float64)
+            except (TypeError, ValueError):
+                return None
+            if T.shape == (4, 4) and np.all(np.isfinite(T)):
+                return T
+        found = _find_pose(v, name, depth + 1)
+        if found is not None:
+            return found
+    return None
+
+
+class ViewBuilder:
+    """Turns decoded messages into :class:`View` items; remembers the arm's mounting transforms.
+
+    Args:
+        arm_tf_period_s: minimum spacing of transform / joint-state views from ArmState (≥ 100 Hz
+            input is thinned to what a viewer needs).
+        frame_period_s: minimum spacing of the frame views (0: every frame).
+    """
+
+    def __init__(self, arm_tf_period_s: float = 1.0 / 30.0, frame_period_s: float = 0.0) -> None:
+        self.arm_tf_period_ns = int(arm_tf_period_s * 1e9)
+        self.frame_period_ns = int(frame_period_s * 1e9)
+        self.T_flange_camera: dict[str, np.ndarray] = {}
+        self.T_world_base: dict[str, np.ndarray] = {}
+        self._arm_seen: set[str] = set()
+        self._last_arm_ns: dict[tuple[str, str], int] = {}
+
+    @staticmethod
+    def frame_ids(cell: str) -> dict[str, str]:
+        """Frame ids of a cell (bare names for the default cell, ``<cell>/...`` otherwise)."""
+        pre = "" if cell == "default" else f"{cell}/"
+        return {n: pre + n for n in ("base", "flange", "camera", "goal_camera")} | {
+            "world": "world"
+        }
+
+    def learn_status(self, status: Status) -> None:
+        """Pick up ``T_flange_camera`` / ``T_world_base`` from an arm node's status config."""
+        T = _find_pose(status.config, "T_flange_camera")
+        B = _find_pose(status.config, "T_world_base")
+        cell = status.config.get("cell", None) if isinstance(status.config, dict) else None
+        key = cell if isinstance(cell, str) else "*"
+        if T is not None:
+            self.T_flange_camera[key] = T
+        if B is not None:
+            self.T_world_base[key] = B
+
+    def _mount(self, table: dict[str, np.ndarray], cell: str) -> np.ndarray | None:
+        return table.get(cell, table.get("*"))
+
+    def _camera_tfs(self, cell: str, stamp_ns: int, T_world_camera: np.ndarray, via_arm: bool):
+        ids = self.frame_ids(cell)
+        B = self._mount(self.T_world_base, cell)
+        B = np.eye(4) if B is None else B
+        T_base_camera = invert_pose(B) @ T_world_camera
+        tfs = [_tf(stamp_ns, ids["world"], ids["base"], B)]
+        H = self._mount(self.T_flange_camera, cell) if via_arm else None
+        if H is not None:
+            T_base_flange = T_base_camera @ invert_pose(H)
+            tfs += [
+                _tf(stamp_ns, ids["base"], ids["flange"], T_base_flange),
+                _tf(stamp_ns, ids["flange"], ids["camera"], H),
+            ]
+        else:
+            tfs.append(_tf(stamp_ns, ids["base"], ids["camera"], T_base_camera))
+        return fm.FrameTransforms(transforms=tfs).encode()
+
+    def _due(self, cell: str, what: str, stamp_ns: int, period_ns: int | None = None) -> bool:
+        period = self.arm_tf_period_ns if period_ns is None else period_ns
+        last = self._last_arm_ns.get((cell, what))
+        if last is not None and 0 <= stamp_ns - last < period:
+            return False
+        self._last_arm_ns[(cell, what)] = stamp_ns
+        return True
+
+    def build(self, cell: str, msg: Message) -> Iterator[View]:
+        """The views of one message of ``cell`` (none for types without a view)."""
+        ids = self.frame_ids(cell)
+        base = f"/view/{cell}"
+        if isinstance(msg, Frame):
+            if self.frame_period_ns and not self._due(
+                cell, "frame", msg.stamp_ns, self.frame_period_ns
+            ):
+                return
+            yield View(
+                f"{base}/points", "PointCloud", point_cloud(msg, ids["camera"]), msg.stamp_ns
+            )
+            yield View(
+                f"{base}/amplitude", "RawImage", amplitude_image(msg, ids["camera"]), msg.stamp_ns
+            )
+            yield View(
+                f"{base}/calibration",
+                "CameraCalibration",
+                calibration(msg, ids["camera"]),
+                msg.stamp_ns,
+            )
+            if cell not in self._arm_seen:  # the arm's own pose stream is the better source
+                yield View(
+                    "/tf",
+                    "FrameTransforms",
+                    self._camera_tfs(cell, msg.stamp_ns, msg.T_world_camera, False),
+                    msg.stamp_ns,
+                )
+        elif isinstance(msg, ArmState):
+            self._arm_seen.add(cell)
+            if self._due(cell, "tf", msg.stamp_ns):
+                yield View(
+                    "/tf",
+                    "FrameTransforms",
+                    self._camera_tfs(cell, msg.stamp_ns, msg.T_world_camera, True),
+                    msg.stamp_ns,
+                )
+                yield View(
+                    f"{base}/joints",
+                    "JointStates",
+                    joint_states(msg.q_rad, msg.dq_rad_s, msg.stamp_ns),
+                    msg.stamp_ns,
+                )
+        elif isinstance(msg, JointState):
+            if self._due(cell, "joint_state", msg.stamp_ns):
+                yield View(
+                    f"{base}/joint_state",
+                    "JointStates",
+                    joint_states(msg.q_rad, msg.dq_rad_s, msg.stamp_ns),
+                    msg.stamp_ns,
+                )
+        elif isinstance(msg, Segmentation):
+            yield View(
+                f"{base}/leaves", "SceneUpdate", leaves_scene(msg, ids["world"]), msg.stamp_ns
+            )
+        elif isinstance(msg, NBVGoal):
+            yield View(f"{base}/goal", "SceneUpdate", goal_scene(msg, ids["world"]), msg.stamp_ns)
+            tf = fm.FrameTransforms(
+                transforms=[
+                    _tf(msg.stamp_ns, ids["world"], ids["goal_camera"], msg.T_world_camera_goal)
+                ]
+            )
+            yield View("/tf", "FrameTransforms", tf.encode(), msg.stamp_ns)
