@@ -53,7 +53,9 @@ def test_workspace_and_plant_distance_rules():
         check_camera_positions(cfg, np.array([[0.55, 0, 0.4], [0.55, 0, -0.1]]), pivot)
     assert info.value.reason == "workspace"
     with pytest.raises(SafetyError) as info:
-        check_camera_positions(cfg, np.array([[0.55, 0, 0.4], [0.55, 0, 0.3], [0.55, 0, 0.4]]), pivot)
+        check_camera_positions(
+            cfg, np.array([[0.55, 0, 0.4], [0.55, 0, 0.3], [0.55, 0, 0.4]]), pivot
+        )
     assert info.value.reason == "plant_distance" and "path sample 1" in str(info.value)
     # A start already closer than the minimum may move, but not closer still.
     check_camera_positions(cfg, np.array([[0.55, 0, 0.32], [0.55, 0, 0.33]]), pivot)
@@ -65,7 +67,11 @@ def test_workspace_and_plant_distance_rules():
 def _nbv_goal(rng, wam):
     """A start view looking down at a leaf and its 45° rotation about a horizontal axis."""
     p = np.array([rng.uniform(0.45, 0.65), rng.uniform(-0.2, 0.2), rng.uniform(0.10, 0.30)])
-    tilt, az, dist = np.radians(rng.uniform(0, 30)), rng.uniform(0, 2 * np.pi), rng.uniform(0.15, 0.2)
+    tilt, az, dist = (
+        np.radians(rng.uniform(0, 30)),
+        rng.uniform(0, 2 * np.pi),
+        rng.uniform(0.15, 0.2),
+    )
     view_dir = np.array([np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), -np.cos(tilt)])
     T0 = look_at(p - dist * view_dir, p, up_world=(1.0, 0.0, 0.0))
     th = rng.uniform(0, 2 * np.pi)

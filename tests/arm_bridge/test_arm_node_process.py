@@ -1,0 +1,260 @@
+"""The bridge as separate processes on loopback Zenoh (explicit tcp endpoints, scouting off).
+
+goal in → trajectory out → the simulated arm reaches it → ArmState ``reached`` with the camera
+within 1 mm / 0.01 rad; the reachability queryable answers; NaN and out-of-workspace goals are
+refused with a status; the same again with the robot in its own process (``--arm zenoh`` +
+``wam-sim``).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import threading
+import time
+
+import msgpack
+import numpy as np
+import pytest
+
+from plantnbv.arm_bridge.kinematics import camera_pose_world, pose_error
+from plantnbv.arm_bridge.model import DEFAULT_START_Q_RAD, WamModel
+from plantnbv.common import codec
+from plantnbv.common.keys import Keys
+from plantnbv.common.messages import (
+    ArmState,
+    JointTrajectory,
+    NBVGoal,
+    ReachabilityQuery,
+    ReachabilityReply,
+    Status,
+)
+from plantnbv.common.session import SessionConfig, free_tcp_port, open_session
+from plantnbv.common.timeutil import now_ns
+
+pytestmark = pytest.mark.slow
+KEYS = Keys("armtest")
+
+
+def _spawn(args: list[str]) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    return subprocess.Popen(
+        [sys.executable, "-m", "plantnbv.arm_bridge.cli", *args, "--cell", KEYS.cell],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        env=env,
+    )
+
+
+def _stop(proc: subprocess.Popen) -> str:
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+    return proc.stdout.read().decode(errors="replace") if proc.stdout else ""
+
+
+class _Listener:
+    def __init__(self, session):
+        self.lock = threading.Lock()
+        self.states: list[ArmState] = []
+        self.trajs: list[JointTrajectory] = []
+        self.status: list[Status] = []
+        self._subs = [
+            session.declare_subscriber(KEYS.arm_state, self._cb(ArmState, self.states)),
+            session.declare_subscriber(KEYS.arm_trajectory, self._cb(JointTrajectory, self.trajs)),
+            session.declare_subscriber(KEYS.status("arm"), self._cb(Status, self.status)),
+        ]
+
+    def _cb(self, cls, out):
+        def f(sample):
+            with self.lock:
+                out.append(codec.decode(sample.payload.to_bytes(), cls))
+
+        return f
+
+    def wait(self, pred, timeout_s: float, what: str):
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            with self.lock:
+                hit = pred(self)
+            if hit:
+                return hit
+            time.sleep(0.02)
+        pytest.fail(f"timed out waiting for {what}")
+
+
+def _goal(seq: int, T: np.ndarray, pivot: np.ndarray) -> NBVGoal:
+    return NBVGoal(
+        seq=seq,
+        stamp_ns=now_ns(),
+        frame_seq=seq,
+        planner_id="test",
+        reason="test",
+        target_leaf=-1,
+        T_world_camera_goal=T,
+        axis=np.array([0.0, 1.0, 0.0]),
+        angle_rad=0.0,
+        pivot_m=pivot,
+    )
+
+
+def _exercise_bridge(session, listener: _Listener) -> None:
+    wam = WamModel()
+    first = listener.wait(lambda s: s.states[-1] if s.states else None, 30, "first ArmState")
+    np.testing.assert_allclose(first.q_rad, DEFAULT_START_Q_RAD, atol=1e-6)
+    # State rate ≥ 100 Hz (nominal 100; allow for a loaded machine in the count window).
+    n0, t0 = len(listener.states), time.monotonic()
+    time.sleep(1.0)
+    rate = (len(listener.states) - n0) / (time.monotonic() - t0)
+    assert rate >= 80, f"ArmState at {rate:.0f} Hz"
+
+    q_goal = np.array(DEFAULT_START_Q_RAD) + np.array([0.15, -0.1, 0.2, 0.1, -0.2, 0.15, 0.3])
+    T_goal = camera_pose_world(wam, q_goal)
+    pivot = T_goal[:3, 3] + 0.2 * T_goal[:3, 2]  # a plant point 20 cm in front of the camera
+
+    # Reachability queryable.
+    replies = list(
+        session.get(
+            KEYS.reachable,
+            payload=codec.encode(ReachabilityQuery(T_world_camera=T_goal)),
+            timeout=10.0,
+        )
+    )
+    assert replies and replies[0].ok is not None
+    rep = codec.decode(replies[0].ok.payload.to_bytes(), ReachabilityReply)
+    assert rep.reachable and rep.joint_distance_rad > 0.05
+    far = np.eye(4)
+    far[:3, 3] = [0.9, 0.0, 1.15]
+    replies = list(
+        session.get(
+            KEYS.reachable,
+            payload=codec.encode(ReachabilityQuery(T_world_camera=far)),
+            timeout=10.0,
+        )
+    )
+    rep = codec.decode(replies[0].ok.payload.to_bytes(), ReachabilityReply)
+    assert not rep.reachable and rep.reason
+
+    pub = session.declare_publisher(KEYS.goal)
+    deadline = time.monotonic() + 10
+    while not pub.matching_status.matching and time.monotonic() < deadline:
+        time.sleep(0.01)
+
+    # NaN goal: built on the wire (the codec refuses to encode one).
+    body = msgpack.unpackb(codec.encode(_goal(1, T_goal, pivot)), raw=False)
+    nan_pose = T_goal.copy()
+    nan_pose[0, 3] = np.nan
+    body["T_world_camera_goal"]["data"] = nan_pose.astype("<f8").tobytes()
+    pub.put(msgpack.packb(body, use_bin_type=True))
+    listener.wait(
+        lambda s: any(
+            "refused goal 1" in m.message and "non_finite" in m.message for m in s.status
+        ),
+        10,
+        "status refusing the NaN goal",
+    )
+    # Out-of-workspace goal: below the table.
+    T_low = T_goal.copy()
+    T_low[2, 3] = -0.2
+    pub.put(codec.encode(_goal(2, T_low, pivot)))
+    listener.wait(
+        lambda s: any("refused goal 2" in m.message and "workspace" in m.message for m in s.status),
+        10,
+        "status refusing the out-of-workspace goal",
+    )
+
+    # A real goal.
+    pub.put(codec.encode(_goal(3, T_goal, pivot)))
+    traj = listener.wait(
+        lambda s: next((t for t in s.trajs if t.goal_seq == 3), None),
+        20,
+        "JointTrajectory for goal 3",
+    )
+    np.testing.assert_allclose(traj.positions_rad[0], DEFAULT_START_Q_RAD, atol=1e-4)
+    listener.wait(
+        lambda s: any(m.status == "moving" and m.goal_seq == 3 for m in s.states), 10, "moving"
+    )
+    reached = listener.wait(
+        lambda s: next((m for m in s.states if m.status == "reached" and m.goal_seq == 3), None),
+        traj.time_from_start_s[-1] + 20,
+        "ArmState reached for goal 3",
+    )
+    ep, er = pose_error(reached.T_world_camera, T_goal)
+    assert ep < 1e-3 and er < 0.01, (ep, er)
+    # The same seq again is refused, not executed twice.
+    pub.put(codec.encode(_goal(3, T_goal, pivot)))
+    listener.wait(
+        lambda s: any("refused goal 3" in m.message and "duplicate" in m.message for m in s.status),
+        10,
+        "duplicate goal refused",
+    )
+    assert len([t for t in listener.trajs if t.goal_seq == 3]) == 1
+    pub.undeclare()
+
+
+def test_bridge_process_with_in_process_sim():
+    port = free_tcp_port()
+    proc = _spawn(["run", "--arm", "sim", "--listen", f"tcp/127.0.0.1:{port}"])
+    session = None
+    try:
+        time.sleep(0.5)
+        session = open_session(SessionConfig.loopback(port))
+        listener = _Listener(session)
+        _exercise_bridge(session, listener)
+    finally:
+        if session is not None:
+            session.close()
+        out = _stop(proc)
+    assert proc.returncode in (0, -15), out
+
+
+def test_bridge_and_wam_sim_as_separate_processes():
+    port = free_tcp_port()
+    robot = _spawn(["wam-sim", "--listen", f"tcp/127.0.0.1:{port}"])
+    bridge = None
+    session = None
+    try:
+        time.sleep(0.5)
+        bridge = _spawn(["run", "--arm", "zenoh", "--connect", f"tcp/127.0.0.1:{port}"])
+        session = open_session(SessionConfig.loopback(port))
+        listener = _Listener(session)
+        _exercise_bridge(session, listener)
+        # Kill the bridge mid-motion: the robot process must fault on the missing heartbeat.
+        wam = WamModel()
+        js_status: list[str] = []
+        from plantnbv.common.messages import JointState
+
+        sub = session.declare_subscriber(
+            KEYS.joint_state,
+            lambda s: js_status.append(codec.decode(s.payload.to_bytes(), JointState).status),
+        )
+        q_far = np.array(DEFAULT_START_Q_RAD) + np.array([0.8, 0, 0, 0, 0, 0, 0])
+        T_far = camera_pose_world(wam, q_far)
+        pub = session.declare_publisher(KEYS.goal)
+        time.sleep(0.3)
+        pub.put(codec.encode(_goal(10, T_far, T_far[:3, 3] + 0.3 * T_far[:3, 2])))
+        listener.wait(
+            lambda s: any(m.goal_seq == 10 and m.status == "moving" for m in s.states),
+            20,
+            "moving 10",
+        )
+        bridge.kill()
+        bridge.wait(5)
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline and (not js_status or js_status[-1] != "fault"):
+            time.sleep(0.05)
+        assert js_status and js_status[-1] == "fault"
+        sub.undeclare()
+        pub.undeclare()
+    finally:
+        if session is not None:
+            session.close()
+        if bridge is not None:
+            _stop(bridge)
+        out = _stop(robot)
+    assert robot.returncode in (0, -15), out
