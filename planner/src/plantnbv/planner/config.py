@@ -76,12 +76,14 @@ class RegionParams:
     """Jump-edge regions of interest (paper Sec. 2.2–2.3)."""
 
     min_points: int = 20  # the paper's threshold: fewer jump-edge points are noise [-]
-    window_px: int = 3  # radius of the neighbourhood in which a jump-edge pixel sees leaves [px]
+    window_px: int = 6  # how far a jump-edge pixel looks for a leaf along each line [px]
+    link_gap_px: int = 2  # jump-edge pixels this close are one cluster (0: pure 8-connected)
     min_side_pixels: int = 3  # a leaf counts as a neighbour with at least this many pixels [px]
 
     def __post_init__(self) -> None:
         _check(self.min_points >= 1, "regions.min_points", self.min_points, ">= 1")
         _check(1 <= self.window_px <= 10, "regions.window_px", self.window_px, "1..10 px")
+        _check(0 <= self.link_gap_px <= 5, "regions.link_gap_px", self.link_gap_px, "0..5 px")
         _check(self.min_side_pixels >= 1, "regions.min_side_pixels", self.min_side_pixels, ">= 1")
 
 

@@ -1,10 +1,12 @@
 """Jump-edge regions of interest (paper Sec. 2.2–2.3; DESIGN.md §6).
 
 The jump-edge (mixed, flying) pixels are kept by the edge filter and are the NBV signal. They are
-grouped into 8-connected clusters; a cluster with at least ``min_points`` (the paper's 20) points
+grouped into 8-connected clusters (after linking pixels less than ``link_gap_px`` apart, since
+the filter flags a curtain with gaps); a cluster with at least ``min_points`` (the paper's 20) points
 is a candidate. Each jump-edge pixel looks along the four image lines through it (row, column,
 both diagonals), in both directions, for the first pixel that is not a jump edge within
-``window_px``: a leaf label, or background (anything unlabelled). Along one line it sees
+``window_px``: a leaf label, or background (invalid or OUT_OF_BOX); unlabelled pixels inside the
+box (leaf borders no plane took) are walked over like jump edges. Along one line it sees
 
 - two *different* leaves on its two sides: it lies **between two planes** (occlusion),
 - the *same* leaf on both sides: it lies **inside one plane** (ambiguity), unless some line
@@ -27,7 +29,7 @@ import numpy as np
 from scipy import ndimage
 
 from plantnbv.planner.config import RegionParams
-from plantnbv.planner.segmentation import JUMP_EDGE, LeafPlane
+from plantnbv.planner.segmentation import JUMP_EDGE, OUT_OF_BOX, VALID, LeafPlane
 
 OCCLUSION = "occlusion"
 AMBIGUITY = "ambiguity"
@@ -68,12 +70,16 @@ class JumpRegion:
         return int(len(self.points_m))
 
 
-def classify_pixels(labels: np.ndarray, jump: np.ndarray, window_px: int, ys=None, xs=None):
+def classify_pixels(
+    labels: np.ndarray, jump: np.ndarray, window_px: int, ys=None, xs=None, transparent=None
+):
     """Condition of jump-edge pixels and the leaf (pair) each refers to.
 
     Args:
         labels: (H, W) leaf labels.
         jump: (H, W) jump-edge mask (the pixels a search walks over).
+        transparent: (H, W) further pixels a search walks over (unlabelled pixels inside the
+            plant's box: border pixels no plane took); default none.
         window_px: search radius along each line [px].
         ys, xs: the pixels to classify (default: every jump-edge pixel).
 
@@ -86,7 +92,8 @@ def classify_pixels(labels: np.ndarray, jump: np.ndarray, window_px: int, ys=Non
         ys, xs = np.nonzero(jump)
     w = window_px
     lab = np.pad(labels.astype(np.int32), w, mode="constant", constant_values=-1)
-    jp = np.pad(jump.astype(bool), w, mode="constant", constant_values=True)
+    walk = jump.astype(bool) if transparent is None else (jump.astype(bool) | transparent)
+    jp = np.pad(walk, w, mode="constant", constant_values=True)
     py, px = ys + w, xs + w
     n = len(ys)
     two = np.zeros(n, bool)
@@ -169,7 +176,13 @@ def find_regions(
     jump = ((np.asarray(flags) & JUMP_EDGE) != 0) & np.all(np.isfinite(points_m), axis=-1)
     if jump.sum() < p.min_points:
         return []
-    clusters, n_clusters = ndimage.label(jump, structure=np.ones((3, 3), bool))
+    eight = np.ones((3, 3), bool)
+    if p.link_gap_px > 0:
+        linked = ndimage.binary_dilation(jump, structure=eight, iterations=p.link_gap_px)
+        lab_linked, n_clusters = ndimage.label(linked, structure=eight)
+        clusters = np.where(jump, lab_linked, 0)
+    else:
+        clusters, n_clusters = ndimage.label(jump, structure=eight)
     sizes = np.bincount(clusters.ravel(), minlength=n_clusters + 1)
     sizes[0] = 0
     good = sizes >= p.min_points
@@ -177,7 +190,10 @@ def find_regions(
         return []
     jump_all = (np.asarray(flags) & JUMP_EDGE) != 0
     ys, xs = np.nonzero(good[clusters] & jump)
-    ys, xs, k, a, b = classify_pixels(labels, jump_all, p.window_px, ys, xs)
+    fl = np.asarray(flags)
+    background = ((fl & VALID) == 0) | ((fl & OUT_OF_BOX) != 0)
+    transparent = (labels == 0) & ~background & ~jump_all
+    ys, xs, k, a, b = classify_pixels(labels, jump_all, p.window_px, ys, xs, transparent)
     w = p.window_px
     keep = k > 0
     ys, xs = ys[keep], xs[keep]
