@@ -132,7 +132,7 @@ def test_shipped_acl_covers_every_user_but_the_allowed_one():
     example = (REPO / "deploy/zenoh/users.txt.example").read_text().split()
     users = {line.split(":")[0] for line in example}
     for subject, allowed in (("not-planner", "planner"), ("not-arm", "arm")):
-        m = re.search(r'id: "%s", usernames: \[([^\]]*)\]' % subject, text)
+        m = re.search(rf'id: "{subject}", usernames: \[([^\]]*)\]', text)
         assert m, subject
         listed = set(re.findall(r'"([^"]+)"', m.group(1)))
         assert listed == users - {allowed}, (subject, listed)
