@@ -17,6 +17,7 @@ LEAF_SHAPES: dict[str, tuple[float, float]] = {
     "elliptic": (0.5, 0.5),
     "ovate": (0.45, 0.85),
     "lanceolate": (0.6, 1.4),
+    "rectangle": (0.0, 0.0),  # a flat card (calibration targets, tests): constant width
 }
 
 
@@ -44,6 +45,8 @@ def leaf_rotation(yaw_rad: float, pitch_rad: float, roll_rad: float) -> np.ndarr
 def half_width(u: np.ndarray, width_m: float, shape: str) -> np.ndarray:
     """Half-width of the blade at relative position ``u`` in [0, 1] along the midrib."""
     p, q = LEAF_SHAPES[shape]
+    if p == 0.0 and q == 0.0:
+        return np.full(np.shape(u), 0.5 * width_m)
     u_max = p / (p + q)
     g_max = u_max**p * (1.0 - u_max) ** q
     uc = np.clip(u, 0.0, 1.0)

@@ -53,7 +53,7 @@ class RenderResult:
     saturated: np.ndarray  # bool, amplitude above the saturation level
     low_amplitude: np.ndarray  # bool, amplitude below low_amplitude_threshold
     gt_leaf_id: np.ndarray  # int32 leaf id at the pixel centre, 0 = none
-    gt_mixed: np.ndarray  # bool, footprint spans surfaces more than mixed_depth_m apart
+    gt_mixed: np.ndarray  # bool, footprint spans surfaces more than mixed_depth_m apart (in z)
     K: np.ndarray  # (3,3)
     distortion: np.ndarray  # (5,) [k1 k2 p1 p2 k3] (zeros if distortion disabled)
     T_world_camera: np.ndarray  # (4,4)
@@ -292,6 +292,7 @@ class Renderer:
                 ph_s = ph_all[off:].reshape(n_px, S * S)
                 hit_s = hits["hit"][off:].reshape(n_px, S * S)
                 t_s = hits["t"][off:].reshape(n_px, S * S)
+                prim_s = hits["prim"][off:].reshape(n_px, S * S)
             else:
                 sub_idx = self._complex_pixels(hits, rays, n_px, R)
                 if sub_idx.size:
@@ -302,16 +303,21 @@ class Renderer:
                     ph_s = p2.reshape(-1, S * S)
                     hit_s = h2["hit"].reshape(-1, S * S)
                     t_s = h2["t"].reshape(-1, S * S)
+                    prim_s = h2["prim"].reshape(-1, S * S)
             if sub_idx.size:
                 k = np.argmax(a_s, axis=1)
                 ref = np.take_along_axis(ph_s, k[:, None], axis=1)[:, 0]
                 d_ph = ph_s - ref[:, None]
                 P[sub_idx] = (a_s * np.exp(1j * d_ph)).sum(axis=1) / (S * S)
                 ph_ref[sub_idx] = ref
+                # Ground truth: the footprint holds another surface more than mixed_depth_m
+                # away (in z) from the strongest return's surface.
                 zs = t_s * rays["sub"][sub_idx][:, :, 2]
-                zmax = np.where(hit_s, zs, -np.inf).max(axis=1)
-                zmin = np.where(hit_s, zs, np.inf).min(axis=1)
-                gt_mixed[sub_idx] = (zmax - zmin) > cam.mixed_depth_m
+                sid_s = np.where(hit_s, self._tri_surface[prim_s], -1)
+                sid_ref = np.take_along_axis(sid_s, k[:, None], axis=1)
+                z_ref = np.take_along_axis(zs, k[:, None], axis=1)
+                other = hit_s & (sid_s != sid_ref) & (np.abs(zs - z_ref) > cam.mixed_depth_m)
+                gt_mixed[sub_idx] = other.any(axis=1)
 
         signal = np.abs(P)
         if cam.scattering_enabled and cam.scattering_share > 0:
