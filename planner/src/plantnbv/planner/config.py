@@ -78,6 +78,7 @@ class RegionParams:
     min_points: int = 20  # the paper's threshold: fewer jump-edge points are noise [-]
     window_px: int = 6  # how far a jump-edge pixel looks for a leaf along each line [px]
     link_gap_px: int = 2  # jump-edge pixels this close are one cluster (0: pure 8-connected)
+    exclude_out_of_box: bool = True  # jump-edge pixels flagged OUT_OF_BOX are not candidates
     min_side_pixels: int = 3  # a leaf counts as a neighbour with at least this many pixels [px]
 
     def __post_init__(self) -> None:

@@ -173,7 +173,10 @@ def find_regions(
         group by decreasing size.
     """
     p = params or RegionParams()
-    jump = ((np.asarray(flags) & JUMP_EDGE) != 0) & np.all(np.isfinite(points_m), axis=-1)
+    fl = np.asarray(flags)
+    jump = ((fl & JUMP_EDGE) != 0) & np.all(np.isfinite(points_m), axis=-1)
+    if p.exclude_out_of_box:
+        jump &= (fl & OUT_OF_BOX) == 0
     if jump.sum() < p.min_points:
         return []
     eight = np.ones((3, 3), bool)
@@ -190,7 +193,6 @@ def find_regions(
         return []
     jump_all = (np.asarray(flags) & JUMP_EDGE) != 0
     ys, xs = np.nonzero(good[clusters] & jump)
-    fl = np.asarray(flags)
     background = ((fl & VALID) == 0) | ((fl & OUT_OF_BOX) != 0)
     transparent = (labels == 0) & ~background & ~jump_all
     ys, xs, k, a, b = classify_pixels(labels, jump_all, p.window_px, ys, xs, transparent)

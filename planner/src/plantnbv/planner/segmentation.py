@@ -20,7 +20,9 @@ Pipeline, every step vectorised over the 200×200 grid:
 6. **Merging of regions on one plane**: regions that are adjacent in the image (also across up
    to ``merge_gap_px`` excluded pixels) are merged greedily, best pair first, when their normals
    agree within ``merge_angle_deg`` and the plane fitted to their union has an RMS residual below
-   ``merge_dist_m``. This is the paper's rule: prefer merging two leaves to splitting one.
+   ``merge_dist_m`` (a small region whose own normal is unreliable merges when its points lie
+   within ``merge_dist_m/2`` of the larger region's plane). This is the paper's rule: prefer
+   merging two leaves to splitting one.
 7. **Border filling**: unlabelled usable pixels next to a leaf join it when within
    ``fill_dist_m`` of its plane (they lacked a normal because a neighbour was excluded).
 8. **Per leaf**: normal, offset, centroid, area (sum of pixel footprints), pixel count, RMS
@@ -195,6 +197,15 @@ def planes_from_moments(m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
     return n, d, c, rms
 
 
+def _rms_about(m: np.ndarray, n: np.ndarray, d: float) -> float:
+    """RMS distance of a region's points (moment row ``m``) to the plane ``n·x + d = 0``."""
+    cnt = max(m[0], 1.0)
+    mean = m[1:4] / cnt
+    S2 = np.array([[m[4], m[5], m[6]], [m[5], m[7], m[8]], [m[6], m[8], m[9]]]) / cnt
+    msq = float(n @ S2 @ n + 2.0 * d * (n @ mean) + d * d)
+    return float(np.sqrt(max(msq, 0.0)))
+
+
 def _find(parent: list[int], a: int) -> int:
     root = a
     while parent[root] != root:
@@ -249,9 +260,15 @@ def merge_regions(labels: np.ndarray, mom: np.ndarray, params: SegmentationParam
         if ra == rb:
             continue
         both = np.stack([acc[ra], acc[rb], acc[ra] + acc[rb]])
-        n, _, _, rms = planes_from_moments(both)
-        if abs(float(n[0] @ n[1])) < cos_thr or rms[2] > params.merge_dist_m:
+        n, d, _, rms = planes_from_moments(both)
+        if rms[2] > params.merge_dist_m:
             continue
+        if abs(float(n[0] @ n[1])) < cos_thr:
+            # A small noisy region has an unreliable normal: it still merges when its points
+            # lie on the larger region's plane.
+            big, small = (0, 1) if acc[ra, 0] >= acc[rb, 0] else (1, 0)
+            if _rms_about(acc[[ra, rb][small]], n[big], d[big]) > params.merge_dist_m / 2:
+                continue
         parent[rb] = ra
         acc[ra] += acc[rb]
     return np.array([_find(parent, k) for k in range(n_labels)])

@@ -1,0 +1,109 @@
+"""Jump-edge regions: the paper's two situations and the outline case."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from plantnbv.planner import synthetic as S
+from plantnbv.planner.config import PlannerParams, RegionParams
+from plantnbv.planner.core import Planner
+from plantnbv.planner.regions import find_regions
+from plantnbv.planner.segmentation import segment_leaves
+
+
+def _regions(f, **kw):
+    seg = segment_leaves(f.depth_m, f.flags, f.K)
+    return seg, find_regions(f.flags, seg.labels, seg.points_m, seg.leaves, **kw)
+
+
+def test_synthetic_occlusion_region_between_the_two_planes():
+    f = S.occlusion_scene()
+    seg, regs = _regions(f)
+    occ = [r for r in regs if r.kind == "occlusion"]
+    assert len(occ) == 1
+    r = occ[0]
+    assert r.n_points >= 20
+    front, back = r.leaf_ids
+    # The occluder is the nearer plane (leaf at 17 cm), the occluded one is at 20 cm.
+    assert seg.leaves[front - 1].centroid_m[2] < seg.leaves[back - 1].centroid_m[2]
+    assert np.allclose(r.normal, seg.leaves[front - 1].normal)
+    # The median lies between the two planes along its ray.
+    z = r.median_point_m[2]
+    assert 0.17 < z < 0.205
+    # The far side is the occluded leaf's side (+x in this scene).
+    assert r.far_direction[0] > 0.9
+    assert np.allclose(r.median_point_m, np.median(r.points_m, axis=0))
+
+
+def test_synthetic_ambiguity_region_inside_the_merged_plane():
+    f = S.ambiguity_scene()
+    seg, regs = _regions(f)
+    assert len(seg.leaves) == 1
+    amb = [r for r in regs if r.kind == "ambiguity"]
+    assert len(amb) == 1 and amb[0].leaf_ids == (1,)
+    assert amb[0].far_direction[0] > 0.9  # the deeper leaf is at +x
+
+
+def test_single_leaf_has_only_an_outline():
+    f = S.single_leaf_scene()
+    _, regs = _regions(f)
+    assert regs == []
+    _, regs = _regions(f, keep_outlines=True)
+    assert regs and all(r.kind == "outline" for r in regs)
+
+
+def test_min_points_threshold_is_a_parameter():
+    f = S.occlusion_scene()
+    _, regs = _regions(f)
+    n = max(r.n_points for r in regs)
+    _, none = _regions(f, params=RegionParams(min_points=n + 1))
+    assert none == []
+
+
+sim = pytest.importorskip("plantnbv.edge.sim")
+filters = pytest.importorskip("plantnbv.edge.filters")
+
+
+def _sim(name, seed=0):
+    scene = sim.make_scene(name, seed=seed)
+    rd = sim.Renderer(scene, sim.CameraModel.camcube3())
+    plant = scene.plants[0]
+    r = rd.render(plant.start_pose_world_camera, seed=seed)
+    box = plant.box_world
+    fp = filters.FilterParams(box_min_m=tuple(box[0]), box_max_m=tuple(box[1]))
+    fl = filters.compute_flags(r.depth_m, r.amplitude, r.K, r.distortion, r.T_world_camera, fp,
+                               saturated=r.saturated)
+    return plant, r, fl
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_sim_occlusion_scene_gives_occlusion_region_and_goal(seed):
+    plant, r, fl = _sim("occlusion", seed)
+    res = Planner().plan(r.depth_m, fl, r.K, r.T_world_camera, r.distortion)
+    occ = [g for g in res.regions if g.kind == "occlusion"]
+    assert occ, res.reason
+    assert res.goal is not None and res.goal.region.kind == "occlusion"
+    # The occluded leaf of the region is the scene's target leaf (ground truth at its pixels).
+    occluded = res.goal.region.leaf_ids[1]
+    ids, counts = np.unique(r.gt_leaf_id[res.labels == occluded], return_counts=True)
+    assert ids[np.argmax(counts)] == plant.target_leaf_id
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_sim_ambiguity_scene_gives_ambiguity_region_inside_merged_plane(seed):
+    plant, r, fl = _sim("ambiguity", seed)
+    res = Planner().plan(r.depth_m, fl, r.K, r.T_world_camera, r.distortion)
+    amb = [g for g in res.regions if g.kind == "ambiguity"]
+    assert amb, res.reason
+    leaf = amb[0].leaf_ids[0]
+    covered = set(np.unique(r.gt_leaf_id[res.labels == leaf])) - {0}
+    assert set(plant.merged_leaf_ids) <= covered
+    assert res.goal is not None
+
+
+def test_sim_single_leaf_gives_no_goal():
+    _, r, fl = _sim("single_leaf")
+    res = Planner(PlannerParams()).plan(r.depth_m, fl, r.K, r.T_world_camera, r.distortion)
+    assert res.goal is None and res.regions == []
+    assert "no candidate region" in res.reason

@@ -1,0 +1,125 @@
+"""Planar leaf segmentation: synthetic clouds with known planes, then simulator frames."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from plantnbv.planner import synthetic as S
+from plantnbv.planner.config import SegmentationParams
+from plantnbv.planner.errors import PlannerConfigError, PlannerInputError
+from plantnbv.planner.metrics import difference_in_count, match_to_truth, symmetric_best_dice
+from plantnbv.planner.segmentation import segment_leaves
+
+
+def _angle_deg(a, b):
+    return float(np.degrees(np.arccos(min(1.0, abs(float(np.dot(a, b)))))))
+
+
+def test_two_planes_with_a_step_are_two_leaves_with_their_planes():
+    f = S.occlusion_scene(noise_m=0.0005, seed=1)
+    r = segment_leaves(f.depth_m, f.flags, f.K)
+    assert len(r.leaves) == 2
+    truth = {1: np.array([0.0, 0.15, -1.0]), 2: np.array([0.2, 0.0, -1.0])}
+    match = match_to_truth(r.labels, f.gt_leaf_id)
+    for leaf in r.leaves:
+        n_true = truth[match[leaf.id]] / np.linalg.norm(truth[match[leaf.id]])
+        assert _angle_deg(leaf.normal, n_true) < 1.0
+        assert leaf.normal @ leaf.centroid_m < 0  # oriented towards the camera
+        assert abs(leaf.normal @ leaf.centroid_m + leaf.offset_m) < 1e-9
+        assert leaf.rms_m < 0.001
+        assert len(leaf.outline_m) > 50
+    assert symmetric_best_dice(r.labels, f.gt_leaf_id) > 0.95
+    # Jump-edge pixels are never part of a leaf.
+    assert not np.any(r.labels[(f.flags & 2) != 0])
+
+
+def test_area_of_a_frontal_and_a_tilted_ellipse():
+    for tilt in (0.0, 40.0):
+        n = S.tilted(tilt)
+        f = S.render([S.SynthLeaf((0.0, 0.0, 0.18), n, (0.03, 0.02))], noise_m=0.0)
+        r = segment_leaves(f.depth_m, f.flags, f.K)
+        assert len(r.leaves) == 1
+        true_area = np.pi * 0.03 * 0.02
+        # The flagged outline (1–2 px) is missing from the observed area: within 12 % below.
+        assert 0.88 * true_area < r.leaves[0].area_m2 <= 1.01 * true_area, tilt
+
+
+def test_defaults_merge_two_touching_parallel_leaves_but_strict_params_split():
+    f = S.ambiguity_scene()
+    merged = segment_leaves(f.depth_m, f.flags, f.K)
+    assert len(merged.leaves) == 1  # the paper's rule: prefer merging
+    strict = segment_leaves(
+        f.depth_m, f.flags, f.K, params=SegmentationParams(merge_dist_m=0.001)
+    )
+    assert len(strict.leaves) == 2
+
+
+def test_noise_does_not_split_a_single_leaf():
+    for seed in range(3):
+        f = S.single_leaf_scene(noise_m=0.0015, seed=seed)
+        r = segment_leaves(f.depth_m, f.flags, f.K)
+        assert len(r.leaves) == 1, seed
+
+
+def test_bad_inputs():
+    f = S.single_leaf_scene()
+    with pytest.raises(PlannerInputError):
+        segment_leaves(f.depth_m[0], f.flags, f.K)
+    with pytest.raises(PlannerInputError):
+        segment_leaves(f.depth_m, f.flags[:10], f.K)
+    with pytest.raises(PlannerInputError):
+        segment_leaves(f.depth_m, f.flags.astype(float), f.K)
+    with pytest.raises(PlannerInputError):
+        segment_leaves(f.depth_m, f.flags, np.eye(2))
+    nan = np.full_like(f.depth_m, np.nan)
+    assert segment_leaves(nan, f.flags, f.K).leaves == []
+    allj = np.full_like(f.flags, 3)
+    assert segment_leaves(f.depth_m, allj, f.K).leaves == []
+    with pytest.raises(PlannerConfigError):
+        SegmentationParams(normal_angle_deg=120)
+
+
+sim = pytest.importorskip("plantnbv.edge.sim")
+filters = pytest.importorskip("plantnbv.edge.filters")
+
+
+def _sim_frame(name: str, seed: int):
+    scene = sim.make_scene(name, seed=seed)
+    rd = sim.Renderer(scene, sim.CameraModel.camcube3())
+    plant = scene.plants[0]
+    r = rd.render(plant.start_pose_world_camera, seed=seed)
+    box = plant.box_world
+    fp = filters.FilterParams(box_min_m=tuple(box[0]), box_max_m=tuple(box[1]))
+    fl = filters.compute_flags(r.depth_m, r.amplitude, r.K, r.distortion, r.T_world_camera, fp,
+                               saturated=r.saturated)
+    return scene, rd, r, fl
+
+
+# Thresholds measured on seeds 0–4 (docs/planner.md): occlusion SBD 0.976–0.984, single leaf
+# 0.992–0.995, normal error ≤ 5°, centroid error ≤ 8.3 mm (the occluded leaf's centroid is
+# that of its visible part).
+@pytest.mark.parametrize("name,min_sbd", [("occlusion", 0.95), ("single_leaf", 0.97)])
+@pytest.mark.parametrize("seed", [0, 3])
+def test_sim_segmentation_against_ground_truth(name, min_sbd, seed):
+    from plantnbv.planner.core import Planner
+
+    _, rd, r, fl = _sim_frame(name, seed)
+    res = Planner().plan(r.depth_m, fl, r.K, r.T_world_camera, r.distortion)
+    gt = np.where((fl & 4) == 0, r.gt_leaf_id, 0)
+    assert symmetric_best_dice(res.labels, gt) >= min_sbd
+    assert abs(difference_in_count(res.labels, gt)) == 0
+    truth = rd.leaf_truth()
+    match = match_to_truth(res.labels, gt)
+    for lw in res.leaves_world:
+        t = truth[match[lw.id]]
+        assert _angle_deg(lw.normal, t.normal_world) < 7.0
+        assert np.linalg.norm(lw.centroid_m - t.centroid_world) < 0.012
+
+
+def test_sim_ambiguity_is_merged_into_one_plane():
+    _, _, r, fl = _sim_frame("ambiguity", 0)
+    res = segment_leaves(r.depth_m, fl, r.K, r.distortion)
+    gt = np.where((fl & 4) == 0, r.gt_leaf_id, 0)
+    assert len(res.leaves) == 1
+    assert difference_in_count(res.labels, gt) == -1
