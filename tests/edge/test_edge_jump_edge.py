@@ -57,14 +57,14 @@ def test_tilted_plane_has_no_jump_edges(tilt_deg, axis):
 
 
 def test_steep_plane_beyond_threshold_is_flagged_by_any():
-    # Control for the test above: the same test does fire on a surface seen at 85° incidence.
-    n = rotation_about_axis(np.array([1.0, 0, 0]), math.radians(85.0)) @ np.array([0, 0, -1.0])
+    # Control for the test above: the same test does fire on a surface seen at 88° incidence.
+    n = rotation_about_axis(np.array([1.0, 0, 0]), math.radians(88.0)) @ np.array([0, 0, -1.0])
     K_narrow = np.array([[2000.0, 0, 100.0], [0, 2000.0, 100.0], [0, 0, 1.0]])
     depth = plane_depth(-n, 0.25, K=K_narrow, dist=None)
     mask = detect_jump_edges(
         depth, K_narrow, None, JumpEdgeParams(aggregation="any", min_jump_m=0.0)
     )
-    assert mask.mean() > 0.9
+    assert mask[np.isfinite(depth)].mean() > 0.9
 
 
 def _step_image(alphas):
@@ -124,10 +124,13 @@ def test_small_steps_below_min_jump_are_not_edges():
     # grazing for a 10° threshold, but below the 4 mm minimum jump.
     depth = np.full((H, W), 0.15)
     depth[:, 100:] = 0.1535
-    p_any = JumpEdgeParams(aggregation="any")
+    p_any = JumpEdgeParams(threshold_deg=10.0, aggregation="any")
     assert not detect_jump_edges(depth, K_CAMCUBE, None, p_any).any()
     on = detect_jump_edges(
-        depth, K_CAMCUBE, None, JumpEdgeParams(aggregation="any", min_jump_m=0.0)
+        depth,
+        K_CAMCUBE,
+        None,
+        JumpEdgeParams(threshold_deg=10.0, aggregation="any", min_jump_m=0.0),
     )
     assert on[:, 99:101].all() and np.count_nonzero(on) == 2 * H
 

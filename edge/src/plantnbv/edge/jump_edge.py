@@ -72,8 +72,8 @@ class JumpEdgeParams:
             neighbour (no return behind the edge).
     """
 
-    threshold_deg: float = 10.0
-    neighbourhood: int = 8
+    threshold_deg: float = 6.0  # measured choice, docs/edge.md
+    neighbourhood: int = 4  # measured choice, docs/edge.md
     aggregation: str = "both"
     min_jump_m: float = 0.004
     isolated: bool = True
