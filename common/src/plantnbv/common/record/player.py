@@ -72,8 +72,8 @@ def _keyexpr(text: str):
         raise ConfigError(f"invalid key expression {text!r}: {exc}") from None
 
 
-def _summary_topics(path: str) -> list[tuple[str, str]] | None:
-    """(topic, encoding) of every channel from the file's summary, or None without one."""
+def _summary_topics(path: str) -> list[tuple[str, str, dict]] | None:
+    """(topic, encoding, metadata) of every channel from the file's summary, or None without one."""
     try:
         from mcap.reader import make_reader
 
@@ -81,7 +81,7 @@ def _summary_topics(path: str) -> list[tuple[str, str]] | None:
             summary = make_reader(f).get_summary()
         if summary is None:
             return None
-        return [(c.topic, c.message_encoding) for c in summary.channels.values()]
+        return [(c.topic, c.message_encoding, dict(c.metadata)) for c in summary.channels.values()]
     except Exception:  # no or damaged summary: channels are met while playing
         return None
 
@@ -160,14 +160,7 @@ class Player(Node):
         topics = _summary_topics(self.cfg.file)
         if not topics:
             return
-        keys = [
-            k
-            for k in (
-                self._route(t, e, {"viewing": "true"} if e != RAW_ENCODING else {})
-                for t, e in topics
-            )
-            if k
-        ]
+        keys = [k for k in (self._route(t, e, md) for t, e, md in topics) if k]
         for k in keys:
             self._publisher(k)
         deadline = time.monotonic() + self.cfg.wait_match_s
@@ -218,7 +211,8 @@ class Player(Node):
             key = self._route(ch.topic, ch.message_encoding, ch.metadata)
             if key is None:
                 continue
-            if first_pub_log is None:
+            first = first_pub_log is None
+            if first:
                 first_pub_log = msg.log_time
                 wall0 = time.monotonic()
             if self.controls is not None:
@@ -232,6 +226,10 @@ class Player(Node):
                 if not self._wait_until(target):
                     break
             self._publisher(key).put(msg.data)
+            if first:
+                # the first put on a link can take tens of ms (zenoh sets up its batch buffers);
+                # the schedule starts when it has gone out, so that the rest keep their spacing
+                wall0 = time.monotonic()
             n += 1
             self.published += 1
             if self.published % 256 == 0:
