@@ -20,7 +20,8 @@ def wam():
 def test_ik_success_rate_on_random_reachable_targets(wam, frame):
     rng = np.random.default_rng(1234)
     n, ok = 200, 0
-    cfg = IKConfig()
+    # Bounded by restarts, not wall-clock time, so the result does not depend on machine load.
+    cfg = IKConfig(time_budget_s=10.0, max_restarts=30)
     for _ in range(n):
         q_true = wam.random_q(rng)
         T = frame_pose(wam, q_true, frame)
