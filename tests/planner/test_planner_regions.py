@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from plantnbv.planner import synthetic as S
+from plantnbv.planner import synthetic as syn
 from plantnbv.planner.config import PlannerParams, RegionParams
 from plantnbv.planner.core import Planner
 from plantnbv.planner.regions import find_regions
@@ -18,7 +18,7 @@ def _regions(f, **kw):
 
 
 def test_synthetic_occlusion_region_between_the_two_planes():
-    f = S.occlusion_scene()
+    f = syn.occlusion_scene()
     seg, regs = _regions(f)
     occ = [r for r in regs if r.kind == "occlusion"]
     assert len(occ) == 1
@@ -37,7 +37,7 @@ def test_synthetic_occlusion_region_between_the_two_planes():
 
 
 def test_synthetic_ambiguity_region_inside_the_merged_plane():
-    f = S.ambiguity_scene()
+    f = syn.ambiguity_scene()
     seg, regs = _regions(f)
     assert len(seg.leaves) == 1
     amb = [r for r in regs if r.kind == "ambiguity"]
@@ -46,7 +46,7 @@ def test_synthetic_ambiguity_region_inside_the_merged_plane():
 
 
 def test_single_leaf_has_only_an_outline():
-    f = S.single_leaf_scene()
+    f = syn.single_leaf_scene()
     _, regs = _regions(f)
     assert regs == []
     _, regs = _regions(f, keep_outlines=True)
@@ -54,7 +54,7 @@ def test_single_leaf_has_only_an_outline():
 
 
 def test_min_points_threshold_is_a_parameter():
-    f = S.occlusion_scene()
+    f = syn.occlusion_scene()
     _, regs = _regions(f)
     n = max(r.n_points for r in regs)
     _, none = _regions(f, params=RegionParams(min_points=n + 1))
@@ -71,9 +71,14 @@ def _sim(name, seed=0):
     plant = scene.plants[0]
     r = rd.render(plant.start_pose_world_camera, seed=seed)
     box = plant.box_world
-    fp = filters.FilterParams(box_min_m=tuple(box[0]), box_max_m=tuple(box[1]))
-    fl = filters.compute_flags(r.depth_m, r.amplitude, r.K, r.distortion, r.T_world_camera, fp,
-                               saturated=r.saturated)
+    # The jump-edge settings these tests were measured with (10 deg, 8 neighbours; see
+    # docs/planner.md: the edge's stricter 6 deg / 4-neighbour default loses the ambiguity).
+    fp = filters.FilterParams(
+        box_min_m=tuple(box[0]), box_max_m=tuple(box[1]), threshold_deg=10.0, neighbourhood=8
+    )
+    fl = filters.compute_flags(
+        r.depth_m, r.amplitude, r.K, r.distortion, r.T_world_camera, fp, saturated=r.saturated
+    )
     return plant, r, fl
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from plantnbv.planner import synthetic as S
+from plantnbv.planner import synthetic as syn
 from plantnbv.planner.config import SegmentationParams
 from plantnbv.planner.errors import PlannerConfigError, PlannerInputError
 from plantnbv.planner.metrics import difference_in_count, match_to_truth, symmetric_best_dice
@@ -17,7 +17,7 @@ def _angle_deg(a, b):
 
 
 def test_two_planes_with_a_step_are_two_leaves_with_their_planes():
-    f = S.occlusion_scene(noise_m=0.0005, seed=1)
+    f = syn.occlusion_scene(noise_m=0.0005, seed=1)
     r = segment_leaves(f.depth_m, f.flags, f.K)
     assert len(r.leaves) == 2
     truth = {1: np.array([0.0, 0.15, -1.0]), 2: np.array([0.2, 0.0, -1.0])}
@@ -36,8 +36,8 @@ def test_two_planes_with_a_step_are_two_leaves_with_their_planes():
 
 def test_area_of_a_frontal_and_a_tilted_ellipse():
     for tilt in (0.0, 40.0):
-        n = S.tilted(tilt)
-        f = S.render([S.SynthLeaf((0.0, 0.0, 0.18), n, (0.03, 0.02))], noise_m=0.0)
+        n = syn.tilted(tilt)
+        f = syn.render([syn.SynthLeaf((0.0, 0.0, 0.18), n, (0.03, 0.02))], noise_m=0.0)
         r = segment_leaves(f.depth_m, f.flags, f.K)
         assert len(r.leaves) == 1
         true_area = np.pi * 0.03 * 0.02
@@ -46,24 +46,22 @@ def test_area_of_a_frontal_and_a_tilted_ellipse():
 
 
 def test_defaults_merge_two_touching_parallel_leaves_but_strict_params_split():
-    f = S.ambiguity_scene()
+    f = syn.ambiguity_scene()
     merged = segment_leaves(f.depth_m, f.flags, f.K)
     assert len(merged.leaves) == 1  # the paper's rule: prefer merging
-    strict = segment_leaves(
-        f.depth_m, f.flags, f.K, params=SegmentationParams(merge_dist_m=0.001)
-    )
+    strict = segment_leaves(f.depth_m, f.flags, f.K, params=SegmentationParams(merge_dist_m=0.001))
     assert len(strict.leaves) == 2
 
 
 def test_noise_does_not_split_a_single_leaf():
     for seed in range(3):
-        f = S.single_leaf_scene(noise_m=0.0015, seed=seed)
+        f = syn.single_leaf_scene(noise_m=0.0015, seed=seed)
         r = segment_leaves(f.depth_m, f.flags, f.K)
         assert len(r.leaves) == 1, seed
 
 
 def test_bad_inputs():
-    f = S.single_leaf_scene()
+    f = syn.single_leaf_scene()
     with pytest.raises(PlannerInputError):
         segment_leaves(f.depth_m[0], f.flags, f.K)
     with pytest.raises(PlannerInputError):
@@ -90,9 +88,14 @@ def _sim_frame(name: str, seed: int):
     plant = scene.plants[0]
     r = rd.render(plant.start_pose_world_camera, seed=seed)
     box = plant.box_world
-    fp = filters.FilterParams(box_min_m=tuple(box[0]), box_max_m=tuple(box[1]))
-    fl = filters.compute_flags(r.depth_m, r.amplitude, r.K, r.distortion, r.T_world_camera, fp,
-                               saturated=r.saturated)
+    # The jump-edge settings these tests were measured with (10 deg, 8 neighbours; see
+    # docs/planner.md: the edge's stricter 6 deg / 4-neighbour default loses the ambiguity).
+    fp = filters.FilterParams(
+        box_min_m=tuple(box[0]), box_max_m=tuple(box[1]), threshold_deg=10.0, neighbourhood=8
+    )
+    fl = filters.compute_flags(
+        r.depth_m, r.amplitude, r.K, r.distortion, r.T_world_camera, fp, saturated=r.saturated
+    )
     return scene, rd, r, fl
 
 

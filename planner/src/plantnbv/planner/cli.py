@@ -45,12 +45,24 @@ def _params_from_args(ns: argparse.Namespace) -> PlannerParams:
 
 
 def _add_param_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", metavar="FILE", help="planner config (TOML/JSON: [segmentation], "
-                   "[regions], [nbv], [fusion], [node]; or under [planner])")
-    p.add_argument("--angle-deg", type=float, default=None,
-                   help="NBV rotation angle: 45 (paper, default) or 10 (incremental)")
-    p.add_argument("--set", action="append", metavar="STAGE.FIELD=VALUE",
-                   help="override any parameter, e.g. --set nbv.sign_rule=paper (repeatable)")
+    p.add_argument(
+        "--config",
+        metavar="FILE",
+        help="planner config (TOML/JSON: [segmentation], "
+        "[regions], [nbv], [fusion], [node]; or under [planner])",
+    )
+    p.add_argument(
+        "--angle-deg",
+        type=float,
+        default=None,
+        help="NBV rotation angle: 45 (paper, default) or 10 (incremental)",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        metavar="STAGE.FIELD=VALUE",
+        help="override any parameter, e.g. --set nbv.sign_rule=paper (repeatable)",
+    )
 
 
 def load_npz(path: str | Path) -> dict[str, np.ndarray]:
@@ -87,13 +99,22 @@ def result_to_json(res: PlanResult) -> dict:
         }
     return {
         "leaves": [
-            {"id": int(lf.id), "normal": _vec(lf.normal), "centroid_m": _vec(lf.centroid_m),
-             "area_m2": float(lf.area_m2), "n_pixels": int(lf.n_pixels)}
+            {
+                "id": int(lf.id),
+                "normal": _vec(lf.normal),
+                "centroid_m": _vec(lf.centroid_m),
+                "area_m2": float(lf.area_m2),
+                "n_pixels": int(lf.n_pixels),
+            }
             for lf in res.leaves_world
         ],
         "regions": [
-            {"kind": r.kind, "n_points": int(r.n_points), "median_point_m": _vec(r.median_point_m),
-             "leaf_ids": [int(i) for i in r.leaf_ids]}
+            {
+                "kind": r.kind,
+                "n_points": int(r.n_points),
+                "median_point_m": _vec(r.median_point_m),
+                "leaf_ids": [int(i) for i in r.leaf_ids],
+            }
             for r in res.regions_world
         ],
         "goal": goal,
@@ -110,8 +131,19 @@ def cmd_plan(ns: argparse.Namespace) -> int:
     if ns.png:
         from plantnbv.planner.figures import FigureRow, save_rows
 
-        save_rows(ns.png, [FigureRow(d["amplitude"], d["flags"], res.labels, res.points_m,
-                                     tuple(res.regions), Path(ns.file).name)])
+        save_rows(
+            ns.png,
+            [
+                FigureRow(
+                    d["amplitude"],
+                    d["flags"],
+                    res.labels,
+                    res.points_m,
+                    tuple(res.regions),
+                    Path(ns.file).name,
+                )
+            ],
+        )
     if ns.json:
         print(json.dumps(out))
     else:
@@ -155,8 +187,7 @@ def build_parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="run the planner node (frames in, goals out)")
     _add_param_args(run)
     run.add_argument("--max-views", type=int, default=None, help="view budget per plant")
-    run.add_argument("--stop-when-done", action="store_true",
-                     help="exit when the stop rule holds")
+    run.add_argument("--stop-when-done", action="store_true", help="exit when the stop rule holds")
     add_common_args(run)
     run.set_defaults(func=cmd_run)
     plan = sub.add_parser("plan", help="plan from one .npz written by plantnbv-edge filter")

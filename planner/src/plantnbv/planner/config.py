@@ -47,28 +47,57 @@ class SegmentationParams:
     max_incidence_deg: float = 80.0  # clamp of the incidence angle in pixel footprints [deg]
 
     def __post_init__(self) -> None:
-        _check(0 <= self.smoothing_sigma_px <= 5, "segmentation.smoothing_sigma_px",
-               self.smoothing_sigma_px, "0..5 px")
-        _check(1 <= self.normal_step_px <= 5, "segmentation.normal_step_px",
-               self.normal_step_px, "1..5 px")
+        _check(
+            0 <= self.smoothing_sigma_px <= 5,
+            "segmentation.smoothing_sigma_px",
+            self.smoothing_sigma_px,
+            "0..5 px",
+        )
+        _check(
+            1 <= self.normal_step_px <= 5,
+            "segmentation.normal_step_px",
+            self.normal_step_px,
+            "1..5 px",
+        )
         for name in ("normal_angle_deg", "merge_angle_deg"):
             v = getattr(self, name)
             _check(0 < v < 90, f"segmentation.{name}", v, "0 < angle < 90 deg")
         for name in ("point_plane_dist_m", "merge_dist_m", "fill_dist_m"):
             v = getattr(self, name)
             _check(0 < v < 0.1, f"segmentation.{name}", v, "0 < distance < 0.1 m")
-        _check(0 <= self.merge_gap_px <= 10, "segmentation.merge_gap_px", self.merge_gap_px,
-               "0..10 px")
-        _check(0 <= self.fill_iterations <= 10, "segmentation.fill_iterations",
-               self.fill_iterations, "0..10")
-        _check(self.min_leaf_pixels >= 3, "segmentation.min_leaf_pixels", self.min_leaf_pixels,
-               ">= 3 px")
-        _check(self.min_leaf_area_m2 >= 0, "segmentation.min_leaf_area_m2",
-               self.min_leaf_area_m2, ">= 0 m²")
-        _check(0 <= self.exclude_flags <= 255, "segmentation.exclude_flags", self.exclude_flags,
-               "a uint8 bitmask")
-        _check(0 < self.max_incidence_deg < 90, "segmentation.max_incidence_deg",
-               self.max_incidence_deg, "0..90 deg")
+        _check(
+            0 <= self.merge_gap_px <= 10, "segmentation.merge_gap_px", self.merge_gap_px, "0..10 px"
+        )
+        _check(
+            0 <= self.fill_iterations <= 10,
+            "segmentation.fill_iterations",
+            self.fill_iterations,
+            "0..10",
+        )
+        _check(
+            self.min_leaf_pixels >= 3,
+            "segmentation.min_leaf_pixels",
+            self.min_leaf_pixels,
+            ">= 3 px",
+        )
+        _check(
+            self.min_leaf_area_m2 >= 0,
+            "segmentation.min_leaf_area_m2",
+            self.min_leaf_area_m2,
+            ">= 0 m²",
+        )
+        _check(
+            0 <= self.exclude_flags <= 255,
+            "segmentation.exclude_flags",
+            self.exclude_flags,
+            "a uint8 bitmask",
+        )
+        _check(
+            0 < self.max_incidence_deg < 90,
+            "segmentation.max_incidence_deg",
+            self.max_incidence_deg,
+            "0..90 deg",
+        )
 
 
 @dataclass(frozen=True)
@@ -116,24 +145,41 @@ class NBVParams:
 
     def __post_init__(self) -> None:
         _check(0 < self.angle_deg <= 90, "nbv.angle_deg", self.angle_deg, "0 < angle <= 90 deg")
-        object.__setattr__(self, "fallback_angles_deg",
-                           tuple(float(a) for a in self.fallback_angles_deg))
+        object.__setattr__(
+            self, "fallback_angles_deg", tuple(float(a) for a in self.fallback_angles_deg)
+        )
         for a in self.fallback_angles_deg:
             _check(0 < a <= 90, "nbv.fallback_angles_deg", a, "0 < angle <= 90 deg")
-        _check(self.sign_rule in SIGN_RULES, "nbv.sign_rule", self.sign_rule, f"one of {SIGN_RULES}")
-        _check(self.axis_rule in AXIS_RULES, "nbv.axis_rule", self.axis_rule, f"one of {AXIS_RULES}")
+        _check(
+            self.sign_rule in SIGN_RULES, "nbv.sign_rule", self.sign_rule, f"one of {SIGN_RULES}"
+        )
+        _check(
+            self.axis_rule in AXIS_RULES, "nbv.axis_rule", self.axis_rule, f"one of {AXIS_RULES}"
+        )
         _check(0 < self.degenerate_deg < 45, "nbv.degenerate_deg", self.degenerate_deg, "0..45 deg")
         wd = tuple(float(x) for x in self.working_distance_m)
         object.__setattr__(self, "working_distance_m", wd)
-        _check(len(wd) == 2 and 0 < wd[0] <= wd[1] and math.isfinite(wd[1]),
-               "nbv.working_distance_m", wd, "(min, max) with 0 < min <= max")
-        _check(self.min_plane_clearance_m >= 0, "nbv.min_plane_clearance_m",
-               self.min_plane_clearance_m, ">= 0 m")
+        _check(
+            len(wd) == 2 and 0 < wd[0] <= wd[1] and math.isfinite(wd[1]),
+            "nbv.working_distance_m",
+            wd,
+            "(min, max) with 0 < min <= max",
+        )
+        _check(
+            self.min_plane_clearance_m >= 0,
+            "nbv.min_plane_clearance_m",
+            self.min_plane_clearance_m,
+            ">= 0 m",
+        )
         _check(self.priority in PRIORITIES, "nbv.priority", self.priority, f"one of {PRIORITIES}")
         _check(self.max_views >= 0, "nbv.max_views", self.max_views, ">= 0")
         _check(self.served_radius_m >= 0, "nbv.served_radius_m", self.served_radius_m, ">= 0 m")
-        _check(self.max_serves_per_pivot >= 1, "nbv.max_serves_per_pivot",
-               self.max_serves_per_pivot, ">= 1")
+        _check(
+            self.max_serves_per_pivot >= 1,
+            "nbv.max_serves_per_pivot",
+            self.max_serves_per_pivot,
+            ">= 1",
+        )
 
 
 @dataclass(frozen=True)
@@ -150,14 +196,19 @@ class FusionParams:
 
     def __post_init__(self) -> None:
         _check(0 < self.cell_m < 0.05, "fusion.cell_m", self.cell_m, "0 < cell < 0.05 m")
-        _check(0 < self.match_angle_deg < 90, "fusion.match_angle_deg", self.match_angle_deg,
-               "0..90 deg")
+        _check(
+            0 < self.match_angle_deg < 90,
+            "fusion.match_angle_deg",
+            self.match_angle_deg,
+            "0..90 deg",
+        )
         _check(self.match_dist_m > 0, "fusion.match_dist_m", self.match_dist_m, "> 0 m")
         for name in ("match_overlap", "split_overlap", "seen_enough_gain"):
             v = getattr(self, name)
             _check(0 <= v <= 1, f"fusion.{name}", v, "0..1")
-        _check(self.min_track_area_m2 >= 0, "fusion.min_track_area_m2", self.min_track_area_m2,
-               ">= 0")
+        _check(
+            self.min_track_area_m2 >= 0, "fusion.min_track_area_m2", self.min_track_area_m2, ">= 0"
+        )
 
 
 @dataclass(frozen=True)

@@ -105,15 +105,28 @@ def leaf_to_world(leaf: LeafPlane, T_world_camera: np.ndarray, track_id: int = -
     """Express a camera-frame leaf in the world (n_w = R n, d_w = d − n_w·t)."""
     R, t = T_world_camera[:3, :3], T_world_camera[:3, 3]
     n = R @ leaf.normal
-    return WorldLeaf(leaf.id, n, float(leaf.offset_m - n @ t), R @ leaf.centroid_m + t,
-                     leaf.area_m2, leaf.n_pixels, leaf.rms_m, track_id)
+    return WorldLeaf(
+        leaf.id,
+        n,
+        float(leaf.offset_m - n @ t),
+        R @ leaf.centroid_m + t,
+        leaf.area_m2,
+        leaf.n_pixels,
+        leaf.rms_m,
+        track_id,
+    )
 
 
 def region_to_world(region: JumpRegion, T_world_camera: np.ndarray) -> WorldRegion:
     """Express a camera-frame region in the world."""
     R, t = T_world_camera[:3, :3], T_world_camera[:3, 3]
-    return WorldRegion(region.kind, region.n_points, R @ region.median_point_m + t,
-                       tuple(region.leaf_ids), R @ region.normal)
+    return WorldRegion(
+        region.kind,
+        region.n_points,
+        R @ region.median_point_m + t,
+        tuple(region.leaf_ids),
+        R @ region.normal,
+    )
 
 
 @dataclass
@@ -215,8 +228,16 @@ class Planner:
         timings["segmentation"] = t1 - t0
         if not seg.leaves:
             timings["regions"] = timings["nbv"] = 0.0
-            return PlanResult(seg.labels, [], [], None, "no planes", done=True, timings_s=timings,
-                              points_m=seg.points_m)
+            return PlanResult(
+                seg.labels,
+                [],
+                [],
+                None,
+                "no planes",
+                done=True,
+                timings_s=timings,
+                points_m=seg.points_m,
+            )
         regions = find_regions(fl, seg.labels, seg.points_m, seg.leaves, p.regions)
         t2 = time.perf_counter()
         timings["regions"] = t2 - t1
@@ -232,8 +253,15 @@ class Planner:
             for leaf in seg.leaves:
                 idx = order[bounds[leaf.id - 1] : bounds[leaf.id]]
                 wl = leaf_to_world(leaf, T)
-                obs.append(SegmentObservation(leaf.id, wl.normal, wl.offset_m, wl.centroid_m,
-                                              transform_points(T, pts[idx])))
+                obs.append(
+                    SegmentObservation(
+                        leaf.id,
+                        wl.normal,
+                        wl.offset_m,
+                        wl.centroid_m,
+                        transform_points(T, pts[idx]),
+                    )
+                )
             track_ids = self.fused.integrate(obs)
             for r in regions:
                 if r.kind == "ambiguity" and r.leaf_ids[0] in track_ids:
@@ -242,9 +270,16 @@ class Planner:
         timings["fusion"] = t3 - t2
 
         result = PlanResult(
-            seg.labels, seg.leaves, regions, None, "", track_ids=track_ids, timings_s=timings,
+            seg.labels,
+            seg.leaves,
+            regions,
+            None,
+            "",
+            track_ids=track_ids,
+            timings_s=timings,
             leaves_world=[leaf_to_world(lf, T, track_ids.get(lf.id, -1)) for lf in seg.leaves],
-            regions_world=[region_to_world(r, T) for r in regions], points_m=seg.points_m,
+            regions_world=[region_to_world(r, T) for r in regions],
+            points_m=seg.points_m,
         )
         t4 = time.perf_counter()
         goal, reason, done, notes = self._choose(regions, seg.leaves, T, track_ids, commit)

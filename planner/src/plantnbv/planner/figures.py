@@ -35,9 +35,7 @@ def _pyplot():
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError as exc:  # pragma: no cover - depends on the install
-        raise PlannerError(
-            "figures need matplotlib: pip install 'plantnbv-planner[viz]'"
-        ) from exc
+        raise PlannerError("figures need matplotlib: pip install 'plantnbv-planner[viz]'") from exc
     return plt
 
 

@@ -91,8 +91,20 @@ class TrackedLeaf:
 
 def _moments(p: np.ndarray) -> np.ndarray:
     x, y, z = p[:, 0], p[:, 1], p[:, 2]
-    return np.array([len(p), x.sum(), y.sum(), z.sum(), (x * x).sum(), (x * y).sum(),
-                     (x * z).sum(), (y * y).sum(), (y * z).sum(), (z * z).sum()])
+    return np.array(
+        [
+            len(p),
+            x.sum(),
+            y.sum(),
+            z.sum(),
+            (x * x).sum(),
+            (x * y).sum(),
+            (x * z).sum(),
+            (y * y).sum(),
+            (y * z).sum(),
+            (z * z).sum(),
+        ]
+    )
 
 
 def _basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -139,9 +151,15 @@ class FusedModel:
     def _new_track(self, obs: SegmentObservation, view: int, split_from: int = -1) -> TrackedLeaf:
         u, v = _basis(obs.normal)
         t = TrackedLeaf(
-            track_id=self._next_id, origin_m=obs.centroid_m.copy(), u=u, v=v,
-            moments=_moments(obs.points_m), cells=np.zeros(0, np.int64), cell_m=self.params.cell_m,
-            views=[view], split_from=split_from,
+            track_id=self._next_id,
+            origin_m=obs.centroid_m.copy(),
+            u=u,
+            v=v,
+            moments=_moments(obs.points_m),
+            cells=np.zeros(0, np.int64),
+            cell_m=self.params.cell_m,
+            views=[view],
+            split_from=split_from,
         )
         t.cells = t.cells_of(obs.points_m)
         self.tracks[t.track_id] = t
@@ -178,7 +196,8 @@ class FusedModel:
         # Splits: a track covered substantially by two or more segments.
         for t in live:
             parts = [
-                (lid, n) for (lid, tid), (n, _) in cov.items()
+                (lid, n)
+                for (lid, tid), (n, _) in cov.items()
                 if tid == t.track_id and n >= p.split_overlap * max(len(t.cells), 1)
             ]
             if len(parts) >= 2:
@@ -220,9 +239,15 @@ class FusedModel:
         out = []
         for t in self.live_tracks():
             n, d, c = t.plane()
-            out.append({
-                "track_id": t.track_id, "area_m2": t.area_m2, "normal": n.tolist(),
-                "offset_m": d, "centroid_m": c.tolist(), "views": list(t.views),
-                "split_from": t.split_from,
-            })
+            out.append(
+                {
+                    "track_id": t.track_id,
+                    "area_m2": t.area_m2,
+                    "normal": n.tolist(),
+                    "offset_m": d,
+                    "centroid_m": c.tolist(),
+                    "views": list(t.views),
+                    "split_from": t.split_from,
+                }
+            )
         return out

@@ -73,7 +73,10 @@ class NBVGoalPose:
 
 
 def rotate_about_pivot(
-    T_world_camera: np.ndarray, pivot_camera_m: np.ndarray, axis_camera: np.ndarray, angle_rad: float
+    T_world_camera: np.ndarray,
+    pivot_camera_m: np.ndarray,
+    axis_camera: np.ndarray,
+    angle_rad: float,
 ) -> np.ndarray:
     """Rotate a camera pose by ``angle_rad`` about ``axis_camera`` through ``pivot_camera_m``.
 
@@ -219,8 +222,10 @@ def plan_region(
             clearance = float(n_w @ T[:3, 3] + d_w)
             label = f"{'+' if s > 0 else '-'}{ang:g}deg"
             if clearance < params.min_plane_clearance_m:
-                notes.append(f"{label}: {clearance * 100:.1f} cm in front of the plane "
-                             f"(< {params.min_plane_clearance_m * 100:.1f} cm)")
+                notes.append(
+                    f"{label}: {clearance * 100:.1f} cm in front of the plane "
+                    f"(< {params.min_plane_clearance_m * 100:.1f} cm)"
+                )
                 continue
             if reachable is not None:
                 try:

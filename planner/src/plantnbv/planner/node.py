@@ -77,9 +77,10 @@ class PlannerNode(Node):
         self.params = params or PlannerParams()
         self.node_config = node_config or PlannerNodeConfig()
         super().__init__(
-            "planner", session, cell,
-            config={"planner": self.params.to_dict(),
-                    "node": dataclasses.asdict(self.node_config)},
+            "planner",
+            session,
+            cell,
+            config={"planner": self.params.to_dict(), "node": dataclasses.asdict(self.node_config)},
         )
         import zenoh
 
@@ -98,8 +99,16 @@ class PlannerNode(Node):
         self._seg_seq = 0
         self._bridge_absent_until = 0.0
         self.done = False
-        for k in ("frames", "frames_skipped", "frames_planned", "frames_ignored_moving",
-                  "goals", "views_used", "plan_time_ms", "plan_errors"):
+        for k in (
+            "frames",
+            "frames_skipped",
+            "frames_planned",
+            "frames_ignored_moving",
+            "goals",
+            "views_used",
+            "plan_time_ms",
+            "plan_errors",
+        ):
             self.counters[k] = 0
         self.counters["done"] = 0
 
@@ -125,8 +134,9 @@ class PlannerNode(Node):
         payload = codec.encode(ReachabilityQuery(T_world_camera=np.asarray(T, dtype=np.float64)))
         got_reply = False
         try:
-            for reply in self.session.get(self.keys.reachable, payload=payload,
-                                          timeout=cfg.reachability_timeout_s):
+            for reply in self.session.get(
+                self.keys.reachable, payload=payload, timeout=cfg.reachability_timeout_s
+            ):
                 got_reply = True
                 if reply.ok is None:
                     continue
@@ -136,9 +146,14 @@ class PlannerNode(Node):
                     self._bad(self.keys.reachable, exc)
         except Exception as exc:  # noqa: BLE001 - a failed query is an unreachable pose
             self.count("reachability_errors")
-            return ReachabilityReply(reachable=False, q_rad=np.full(7, np.nan),
-                                     joint_distance_rad=0.0, position_error_m=0.0,
-                                     rotation_error_rad=0.0, reason=f"query failed: {exc}")
+            return ReachabilityReply(
+                reachable=False,
+                q_rad=np.full(7, np.nan),
+                joint_distance_rad=0.0,
+                position_error_m=0.0,
+                rotation_error_rad=0.0,
+                reason=f"query failed: {exc}",
+            )
         if not got_reply:
             self._bridge_absent_until = time.monotonic() + cfg.bridge_absent_retry_s
             self.count("reachability_no_reply")
@@ -188,8 +203,9 @@ class PlannerNode(Node):
     def plan_frame(self, frame: Frame) -> PlanResult | None:
         """Plan from one frame and publish; never raises."""
         try:
-            res = self.planner.plan(frame.depth_m, frame.flags, frame.K, frame.T_world_camera,
-                                    frame.distortion)
+            res = self.planner.plan(
+                frame.depth_m, frame.flags, frame.K, frame.T_world_camera, frame.distortion
+            )
         except Exception as exc:  # noqa: BLE001 - bad input must not kill the node
             self.count("plan_errors")
             self.message = f"frame {frame.seq}: no goal: {exc}"
@@ -213,19 +229,38 @@ class PlannerNode(Node):
 
     def _publish_segmentation(self, frame: Frame, res: PlanResult) -> None:
         leaves = [
-            Leaf(id=lf.id, normal=lf.normal, offset_m=lf.offset_m, centroid_m=lf.centroid_m,
-                 area_m2=lf.area_m2, n_pixels=lf.n_pixels, rms_m=lf.rms_m, track_id=lf.track_id)
+            Leaf(
+                id=lf.id,
+                normal=lf.normal,
+                offset_m=lf.offset_m,
+                centroid_m=lf.centroid_m,
+                area_m2=lf.area_m2,
+                n_pixels=lf.n_pixels,
+                rms_m=lf.rms_m,
+                track_id=lf.track_id,
+            )
             for lf in res.leaves_world
         ]
         regions = [
-            Region(kind=r.kind, n_points=r.n_points, median_point_m=r.median_point_m,
-                   leaf_ids=[int(i) for i in r.leaf_ids], normal=r.normal)
+            Region(
+                kind=r.kind,
+                n_points=r.n_points,
+                median_point_m=r.median_point_m,
+                leaf_ids=[int(i) for i in r.leaf_ids],
+                normal=r.normal,
+            )
             for r in res.regions_world
         ]
         seg = Segmentation(
-            seq=self._seg_seq, stamp_ns=now_ns(), frame_seq=frame.seq, labels=res.labels,
-            leaves=leaves, regions=regions, T_world_camera=frame.T_world_camera,
-            plan_time_s=res.plan_time_s, reason=res.reason,
+            seq=self._seg_seq,
+            stamp_ns=now_ns(),
+            frame_seq=frame.seq,
+            labels=res.labels,
+            leaves=leaves,
+            regions=regions,
+            T_world_camera=frame.T_world_camera,
+            plan_time_s=res.plan_time_s,
+            reason=res.reason,
         )
         self._seg_seq += 1
         self.publish(self.keys.segmentation, seg)
@@ -235,10 +270,16 @@ class PlannerNode(Node):
         seq = self._goal_seq
         self._goal_seq += 1
         msg = NBVGoal(
-            seq=seq, stamp_ns=now_ns(), frame_seq=frame.seq,
-            planner_id=self.node_config.planner_id, reason=res.reason,
-            target_leaf=int(self.planner.target_track(res)), T_world_camera_goal=g.T_world_camera,
-            axis=g.axis_world, angle_rad=g.angle_rad, pivot_m=g.pivot_world_m,
+            seq=seq,
+            stamp_ns=now_ns(),
+            frame_seq=frame.seq,
+            planner_id=self.node_config.planner_id,
+            reason=res.reason,
+            target_leaf=int(self.planner.target_track(res)),
+            T_world_camera_goal=g.T_world_camera,
+            axis=g.axis_world,
+            angle_rad=g.angle_rad,
+            pivot_m=g.pivot_world_m,
             expected_gain=float(g.region.n_points),
         )
         self._waiting_goal = seq

@@ -227,13 +227,26 @@ def find_regions(
             la, lb = by_id[ra], by_id[rb]
             front, back = (la, lb) if _plane_range(la, mhat) <= _plane_range(lb, mhat) else (lb, la)
             far = _side_direction(labels, points_m, pix, front.id, back.id, w, mhat)
-            regions.append(JumpRegion(OCCLUSION, rc, pix, pts, m, (front.id, back.id),
-                                      front.normal.copy(), far))
+            regions.append(
+                JumpRegion(
+                    OCCLUSION, rc, pix, pts, m, (front.id, back.id), front.normal.copy(), far
+                )
+            )
         else:
             leaf = by_id[ra]
             far = _step_direction(labels, points_m, pix, leaf, w, mhat) if rk == 2 else np.zeros(3)
-            regions.append(JumpRegion(AMBIGUITY if rk == 2 else OUTLINE, rc, pix, pts, m,
-                                      (leaf.id,), leaf.normal.copy(), far))
+            regions.append(
+                JumpRegion(
+                    AMBIGUITY if rk == 2 else OUTLINE,
+                    rc,
+                    pix,
+                    pts,
+                    m,
+                    (leaf.id,),
+                    leaf.normal.copy(),
+                    far,
+                )
+            )
     order = {OCCLUSION: 0, AMBIGUITY: 0, OUTLINE: 1}
     regions.sort(key=lambda r: (order[r.kind], -r.n_points))
     return regions

@@ -40,8 +40,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import ndimage
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
 from plantnbv.common.geometry import pixel_rays
 from plantnbv.planner.config import SegmentationParams
@@ -104,7 +102,9 @@ def check_frame_arrays(depth_m, flags, K) -> tuple[np.ndarray, np.ndarray, np.nd
     """
     depth = np.asarray(depth_m)
     if depth.ndim != 2 or depth.shape[0] < 8 or depth.shape[1] < 8:
-        raise PlannerInputError(f"depth_m must be an (H, W) image with H, W >= 8, got {depth.shape}")
+        raise PlannerInputError(
+            f"depth_m must be an (H, W) image with H, W >= 8, got {depth.shape}"
+        )
     fl = np.asarray(flags)
     if fl.shape != depth.shape:
         raise PlannerInputError(f"flags shape {fl.shape} does not match depth_m {depth.shape}")
@@ -340,7 +340,6 @@ def segment_leaves(
     depth, fl, Km = check_frame_arrays(depth_m, flags, K)
     H, W = depth.shape
     rays = pixel_rays(Km, distortion, H, W)
-    rx, ry = rays[..., 0], rays[..., 1]
     with np.errstate(invalid="ignore"):
         usable = np.isfinite(depth) & (depth > 0) & ((fl & VALID) != 0)
         usable &= (fl & p.exclude_flags) == 0
@@ -353,11 +352,14 @@ def segment_leaves(
     rows = np.flatnonzero(usable.any(axis=1))
     cols = np.flatnonzero(usable.any(axis=0))
     m = p.normal_step_px + 1
-    crop = (slice(max(rows[0] - m, 0), min(rows[-1] + m + 1, H)),
-            slice(max(cols[0] - m, 0), min(cols[-1] + m + 1, W)))
+    crop = (
+        slice(max(rows[0] - m, 0), min(rows[-1] + m + 1, H)),
+        slice(max(cols[0] - m, 0), min(cols[-1] + m + 1, W)),
+    )
     jac = _jacobian_of(rays)[crop]
-    result = _segment_crop(depth[crop], usable[crop], rays[crop], jac, pts_full[crop], p,
-                           with_outlines)
+    result = _segment_crop(
+        depth[crop], usable[crop], rays[crop], jac, pts_full[crop], p, with_outlines
+    )
     labels_crop, leaves, normals_crop = result
     labels_full[crop] = labels_crop
     normals_full[crop] = normals_crop
@@ -376,8 +378,9 @@ def _segment_crop(depth, usable, rays, jac, pts, p: SegmentationParams, with_out
     Xs, Ys = zs * rx, zs * ry
     s = p.normal_step_px
     nx, ny, nz = grid_normals(Xs, Ys, zs, s)
-    win_ok = ndimage.binary_erosion(usable, structure=np.ones((2 * s + 1, 2 * s + 1), bool),
-                                    border_value=0)
+    win_ok = ndimage.binary_erosion(
+        usable, structure=np.ones((2 * s + 1, 2 * s + 1), bool), border_value=0
+    )
     has_n = win_ok & np.isfinite(nx)
     normals = np.stack([nx, ny, nz], axis=-1)
 

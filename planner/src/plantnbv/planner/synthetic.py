@@ -81,8 +81,12 @@ def render(
     off = (np.arange(s) + 0.5) / s - 0.5
     v, u = np.mgrid[0:size, 0:size].astype(np.float64)
     grid = (size, size, s, s)
-    us = np.broadcast_to(u[..., None, None] + off[None, None, None, :], grid).reshape(size, size, -1)
-    vs = np.broadcast_to(v[..., None, None] + off[None, None, :, None], grid).reshape(size, size, -1)
+    us = np.broadcast_to(u[..., None, None] + off[None, None, None, :], grid).reshape(
+        size, size, -1
+    )
+    vs = np.broadcast_to(v[..., None, None] + off[None, None, :, None], grid).reshape(
+        size, size, -1
+    )
     x = (us - K[0, 2]) / K[0, 0]
     y = (vs - K[1, 2]) / K[1, 1]
     r = np.stack([x, y, np.ones_like(x)], axis=-1)  # (H, W, S, 3), z = 1
@@ -127,8 +131,12 @@ def render(
     flags[depth > box_z_m] |= 4
     amplitude = (1.0 / depth**2).astype(np.float32)
     return SynthFrame(
-        depth_m=depth.astype(np.float32), amplitude=amplitude, flags=flags, K=K.copy(),
-        gt_leaf_id=gt, gt_mixed=mixed,
+        depth_m=depth.astype(np.float32),
+        amplitude=amplitude,
+        flags=flags,
+        K=K.copy(),
+        gt_leaf_id=gt,
+        gt_mixed=mixed,
     )
 
 
@@ -139,7 +147,8 @@ def occlusion_scene(noise_m: float = 0.0005, seed: int = 0) -> SynthFrame:
             SynthLeaf((-0.012, 0.0, 0.17), (0.0, 0.15, -1.0), (0.03, 0.022)),
             SynthLeaf((0.025, 0.005, 0.20), (0.2, 0.0, -1.0), (0.032, 0.022), 0.3),
         ],
-        noise_m=noise_m, seed=seed,
+        noise_m=noise_m,
+        seed=seed,
     )
 
 
@@ -150,14 +159,17 @@ def ambiguity_scene(noise_m: float = 0.0005, seed: int = 0) -> SynthFrame:
             SynthLeaf((-0.018, 0.0, 0.180), (0.0, 0.0, -1.0), (0.03, 0.02)),
             SynthLeaf((0.022, 0.003, 0.185), (0.0, 0.0, -1.0), (0.03, 0.02), 0.2),
         ],
-        noise_m=noise_m, seed=seed, edge_gap_m=0.003,
+        noise_m=noise_m,
+        seed=seed,
+        edge_gap_m=0.003,
     )
 
 
 def single_leaf_scene(noise_m: float = 0.0005, seed: int = 0) -> SynthFrame:
     """One frontal leaf in front of a wall: only its outline is a jump edge."""
-    return render([SynthLeaf((0.0, 0.0, 0.18), (0.0, 0.0, -1.0), (0.035, 0.025))],
-                  noise_m=noise_m, seed=seed)
+    return render(
+        [SynthLeaf((0.0, 0.0, 0.18), (0.0, 0.0, -1.0), (0.035, 0.025))], noise_m=noise_m, seed=seed
+    )
 
 
 def tilted(normal_deg: float, axis=(0.0, 1.0, 0.0)) -> tuple[float, float, float]:

@@ -1,0 +1,82 @@
+"""The core planner: bad inputs give a null goal with a reason; the stop rule."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from plantnbv.planner import synthetic as syn
+from plantnbv.planner.config import PlannerParams
+from plantnbv.planner.core import Planner
+from plantnbv.planner.errors import PlannerInputError
+
+
+def _params(**nbv):
+    return PlannerParams().with_overrides({f"nbv.{k}": v for k, v in nbv.items()})
+
+
+def test_bad_inputs_give_a_null_goal_with_the_reason():
+    f = syn.occlusion_scene()
+    p = Planner()
+    T = np.eye(4)
+    nan = np.full_like(f.depth_m, np.nan)
+    assert p.plan(nan, f.flags, f.K, T).reason == "no valid pixels"
+    assert p.plan(f.depth_m, np.zeros_like(f.flags), f.K, T).reason == "no valid pixels"
+    allj = np.full_like(f.flags, 3)
+    assert p.plan(f.depth_m, allj, f.K, T).reason == "every pixel a jump edge"
+    boxed = np.full_like(f.flags, 5)  # all out of box
+    r = p.plan(f.depth_m, boxed, f.K, T)
+    assert r.goal is None and r.reason == "no planes"
+    # A single leaf filling the view: one plane everywhere, no jump edges.
+    flat = np.full_like(f.depth_m, 0.18)
+    r = p.plan(flat, np.ones_like(f.flags), f.K, T)
+    assert r.goal is None and len(r.leaves) == 1 and "no candidate region" in r.reason
+    with pytest.raises(PlannerInputError):
+        p.plan(f.depth_m, f.flags, f.K, np.full((4, 4), np.nan))
+
+
+def test_goal_and_view_budget():
+    f = syn.occlusion_scene()
+    p = Planner(_params(max_views=1))
+    r1 = p.plan(f.depth_m, f.flags, f.K, np.eye(4))
+    assert r1.goal is not None and p.views_used == 1
+    r2 = p.plan(f.depth_m, f.flags, f.K, np.eye(4))
+    assert r2.goal is None and r2.done and "view budget spent" in r2.reason
+
+
+def test_a_pivot_is_served_at_most_max_serves_times():
+    f = syn.occlusion_scene()
+    p = Planner(_params(max_serves_per_pivot=2, max_views=10))
+    reasons = [p.plan(f.depth_m, f.flags, f.K, np.eye(4), fuse=False).reason for _ in range(3)]
+    assert reasons[0].startswith("occlusion") and reasons[1].startswith("occlusion")
+    assert reasons[2] == "all regions served"
+
+
+def test_target_seen_enough_is_decided_on_the_fused_model():
+    # The same view again adds no surface to the occluded leaf: it is seen enough.
+    f = syn.occlusion_scene()
+    p = Planner(_params(max_views=10))
+    first = p.plan(f.depth_m, f.flags, f.K, np.eye(4))
+    target = p.target_track(first)
+    assert first.goal is not None and p.fused.tracks[target].targeted == 1
+    again = p.plan(f.depth_m, f.flags, f.K, np.eye(4))
+    assert p.fused.seen_enough(target)
+    assert again.goal is None and again.reason == "target leaf seen enough" and again.done
+
+
+def test_unreachable_everything_gives_the_reason():
+    f = syn.occlusion_scene()
+    p = Planner(reachable=lambda T: False)
+    r = p.plan(f.depth_m, f.flags, f.K, np.eye(4))
+    assert r.goal is None and r.reason.startswith("unreachable") and r.notes
+    assert p.views_used == 0
+
+
+def test_angle_option_and_world_frame():
+    f = syn.occlusion_scene()
+    T = np.eye(4)
+    T[:3, 3] = [0.5, 0.1, 0.4]
+    r = Planner(_params(angle_deg=10.0)).plan(f.depth_m, f.flags, f.K, T)
+    assert np.isclose(abs(np.degrees(r.goal.angle_rad)), 10.0)
+    assert np.allclose(r.goal.pivot_world_m, r.goal.region.median_point_m + T[:3, 3])
+    assert np.allclose(r.leaves_world[0].centroid_m, r.leaves[0].centroid_m + T[:3, 3])
