@@ -219,7 +219,15 @@ class Node:
         signal.signal(signal.SIGTERM, handler)
 
     def spin(self, step: Callable[[], None] | None = None, period_s: float = 0.05) -> None:
-        """Run until stopped: call ``step`` every ``period_s`` and publish status periodically."""
+        """Run until stopped, publishing the status every ``status_period_s``.
+
+        Args:
+            step: called back to back; it must pace itself by blocking (e.g. on
+                :meth:`LatestSlot.take` with a timeout, or a camera read), since ``spin`` adds no
+                wait between successful calls. After a step that raises, ``spin`` waits
+                ``period_s`` before the next call.
+            period_s: without ``step``, how often to wake up; with it, the back-off after an error.
+        """
         self.install_signal_handlers()
         if self.state == "starting":
             self.set_state("ok")
