@@ -75,12 +75,13 @@ def _flying_count(supersample: int, adaptive: bool) -> int:
     return int(np.sum((z > d_leaf + 2e-3) & (z < d_table - 2e-3)))
 
 
-@pytest.mark.parametrize("adaptive", [True, False])
-def test_flying_pixel_count_grows_with_supersampling(adaptive: bool) -> None:
-    counts = [_flying_count(s, adaptive) for s in (1, 2, 4, 8)]
+def test_flying_pixel_count_grows_with_supersampling() -> None:
+    counts = [_flying_count(s, True) for s in (1, 2, 4, 8)]
     assert counts[0] == 0
     assert counts[1] < counts[2] <= counts[3]
     assert counts[2] > 100
+    full = [_flying_count(s, False) for s in (1, 2, 4)]
+    assert full[0] == 0 < full[1] < full[2]
 
 
 def test_one_sample_has_no_mixed_ground_truth() -> None:

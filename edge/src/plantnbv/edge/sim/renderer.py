@@ -33,7 +33,12 @@ from functools import lru_cache
 import numpy as np
 import open3d as o3d
 
-from plantnbv.common.geometry import check_pose, pixel_rays, undistort_points
+from plantnbv.common.geometry import (
+    check_pose,
+    distort_normalized,
+    pixel_rays,
+    undistort_points,
+)
 from plantnbv.common.geometry import project as project_points
 from plantnbv.edge.sim import mesh as leafmesh
 from plantnbv.edge.sim.camera_model import CameraModel
@@ -75,6 +80,40 @@ class LeafTruth:
     rms_m: float  # RMS distance of the blade from its plane (how far from planar)
 
 
+def _undistort_near(uv: np.ndarray, xy0: np.ndarray, K: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """Undistort pixel positions ``uv`` (N,2) starting from nearby solutions ``xy0`` (N,2).
+
+    Newton on the Brown–Conrady model with its analytic Jacobian; sub-pixel positions start
+    from their pixel centre's undistorted coordinates, so a few steps reach 1e-12. Any point
+    that does not converge falls back to :func:`plantnbv.common.geometry.undistort_points`.
+    """
+    k1, k2, p1, p2, k3 = dist
+    yd = (uv[:, 1] - K[1, 2]) / K[1, 1]
+    xd = (uv[:, 0] - K[0, 2] - K[0, 1] * yd) / K[0, 0]
+    x, y = xy0[:, 0].copy(), xy0[:, 1].copy()
+    for _ in range(8):
+        r2 = x * x + y * y
+        rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        drad = 2.0 * (k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2))  # d rad / d(r²) · 2
+        fx = x * rad + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x) - xd
+        fy = y * rad + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y - yd
+        if max(np.max(np.abs(fx)), np.max(np.abs(fy))) < 1e-13:
+            break
+        a = rad + x * x * drad + 2.0 * p1 * y + 6.0 * p2 * x
+        b = x * y * drad + 2.0 * p1 * x + 2.0 * p2 * y
+        d = rad + y * y * drad + 6.0 * p1 * y + 2.0 * p2 * x
+        det = a * d - b * b
+        x = x - (d * fx - b * fy) / det
+        y = y - (-b * fx + a * fy) / det
+    xy = np.stack([x, y], axis=-1)
+    bad = np.flatnonzero(
+        np.max(np.abs(distort_normalized(xy, dist) - np.stack([xd, yd], -1)), 1) > 1e-10
+    )
+    if bad.size:
+        xy[bad] = undistort_points(uv[bad], K, dist)
+    return xy
+
+
 @lru_cache(maxsize=8)
 def camera_rays(cam: CameraModel) -> dict[str, np.ndarray]:
     """Unit ray directions (camera frame) of pixel centres, corners and sub-pixel samples.
@@ -98,7 +137,8 @@ def camera_rays(cam: CameraModel) -> dict[str, np.ndarray]:
         uu = u.reshape(-1, 1, 1) + off[None, None, :]
         vv = v.reshape(-1, 1, 1) + off[None, :, None]
         uv = np.stack(np.broadcast_arrays(uu, vv), -1).reshape(-1, 2)
-        xy = undistort_points(uv, K, dist)
+        xy0 = np.repeat(centre[:, :2], S * S, axis=0)
+        xy = _undistort_near(uv, xy0, K, dist)
         sub = np.concatenate([xy, np.ones((len(xy), 1))], axis=1)
         sub /= np.linalg.norm(sub, axis=1, keepdims=True)
         out["sub"] = sub.reshape(H * W, S * S, 3).astype(np.float32)

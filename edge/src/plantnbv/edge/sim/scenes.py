@@ -123,8 +123,10 @@ def _two_leaf_scene(kind: str, seed: int, params: dict[str, Any]) -> Scene:
         pitch_A = _u(rng, -5.0, 15.0, 8.0) * _DEG
         roll_A = _u(rng, -10.0, 10.0, 4.0) * _DEG
         sep = params.get("step_m", _u(rng, 0.03, 0.07, 0.05))
-    else:
+    else:  # parallel blades with the same (mild) bending: one plane fits both
         pitch_A, roll_A = pitch_B, roll_B
+        droop = (droop[1] / 2.0, droop[1] / 2.0)
+        curl = (curl[1] / 2.0, curl[1] / 2.0)
         sep = params.get("gap_m", _u(rng, 0.01, 0.025, 0.015))
     if not (0.0 < cover < 1.0):
         raise SceneError(f"cover={cover!r}: expected a share in (0, 1)")
