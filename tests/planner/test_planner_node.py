@@ -1,0 +1,161 @@
+"""The planner node on loopback Zenoh: in-process with synthetic frames, and as a separate
+process fed by the edge process."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from plantnbv.common import codec
+from plantnbv.common.keys import Keys
+from plantnbv.common.messages import ArmState, Frame, NBVGoal, Segmentation, Status
+from plantnbv.common.session import SessionConfig, free_tcp_port, open_session
+from plantnbv.planner import synthetic as syn
+from plantnbv.planner.node import PlannerNode, PlannerNodeConfig
+
+KEYS = Keys("default")
+
+
+def _frame(seq, f, settled=True, arm_seq=-1, depth=None):
+    return Frame(seq=seq, stamp_ns=time.time_ns(), camera_id="syn", width=200, height=200,
+                 K=f.K, distortion=np.zeros(5), depth_m=f.depth_m if depth is None else depth,
+                 amplitude=f.amplitude, flags=f.flags, T_world_camera=np.eye(4),
+                 arm_settled=settled, arm_state_seq=arm_seq)
+
+
+class _Collector:
+    def __init__(self, session):
+        self.goals: list[NBVGoal] = []
+        self.segs: list[Segmentation] = []
+        self.status: list[Status] = []
+        self.lock = threading.Lock()
+        self._subs = [
+            session.declare_subscriber(KEYS.goal, lambda s: self._add(self.goals, s, NBVGoal)),
+            session.declare_subscriber(KEYS.segmentation,
+                                       lambda s: self._add(self.segs, s, Segmentation)),
+            session.declare_subscriber(KEYS.status("planner"),
+                                       lambda s: self._add(self.status, s, Status)),
+        ]
+
+    def _add(self, lst, sample, cls):
+        with self.lock:
+            lst.append(codec.decode(sample.payload.to_bytes(), cls))
+
+
+def _wait(cond, timeout=5.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.01)
+    return False
+
+
+def test_node_plans_waits_for_the_arm_and_survives_bad_input():
+    port = free_tcp_port()
+    node = PlannerNode(SessionConfig.loopback(port, listen=True),
+                       node_config=PlannerNodeConfig(goal_timeout_s=30.0))
+    t = threading.Thread(target=node.run, daemon=True)
+    t.start()
+    client = open_session(SessionConfig.loopback(port))
+    try:
+        col = _Collector(client)
+        pub_frame = client.declare_publisher(KEYS.frame)
+        pub_arm = client.declare_publisher(KEYS.arm_state)
+        assert _wait(lambda: pub_frame.matching_status.matching)
+        f = syn.occlusion_scene()
+        # A frame taken while the arm moves is not planned from.
+        pub_frame.put(codec.encode(_frame(0, f, settled=False)))
+        time.sleep(0.3)
+        assert col.goals == []
+        pub_frame.put(codec.encode(_frame(1, f)))
+        assert _wait(lambda: len(col.goals) == 1)
+        g = col.goals[0]
+        assert g.frame_seq == 1 and g.planner_id == "planner" and g.reason.startswith("occlusion")
+        assert _wait(lambda: len(col.segs) >= 1)
+        assert col.segs[-1].frame_seq == 1 and len(col.segs[-1].leaves) == 2
+        # While the arm executes the goal, settled frames are not planned from.
+        pub_frame.put(codec.encode(_frame(2, f)))
+        time.sleep(0.3)
+        assert len(col.goals) == 1
+        # Garbage and a frame with no valid pixels: counted / a null goal, the node lives.
+        pub_frame.put(b"\x00garbage")
+        arm = ArmState(seq=10, stamp_ns=time.time_ns(), q_rad=np.zeros(7), dq_rad_s=np.zeros(7),
+                       T_world_camera=np.eye(4), status="reached", goal_seq=g.seq)
+        pub_arm.put(codec.encode(arm))
+        time.sleep(0.2)
+        nan = np.full_like(f.depth_m, np.nan)
+        pub_frame.put(codec.encode(_frame(5, f, arm_seq=11, depth=nan)))
+        assert _wait(lambda: any("no valid pixels" in s.message for s in col.status))
+        # A frame after the arm reached is planned from again; the same view would add nothing
+        # to the fused model (target seen enough), a new situation gives the next goal.
+        pub_frame.put(codec.encode(_frame(6, syn.ambiguity_scene(), arm_seq=11)))
+        assert _wait(lambda: len(col.goals) == 2)
+        assert _wait(lambda: col.status and col.status[-1].counters.get("bad_messages", 0) >= 1)
+        last = col.status[-1].counters
+        assert last["frames_skipped"] >= 2  # seq 3, 4 never arrived
+        assert last["views_used"] == 2 and "plan_time_ms" in last
+    finally:
+        client.close()
+        node.stop_event.set()
+        t.join(5)
+        node.close()
+
+
+def _have_edge() -> bool:
+    try:
+        import plantnbv.edge.node  # noqa: F401
+        import plantnbv.edge.sim  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not _have_edge(), reason="plantnbv.edge (node + sim) not installed")
+def test_planner_process_fed_by_edge_process_publishes_a_goal_within_1s():
+    port = free_tcp_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    bin_dir = os.path.dirname(sys.executable)
+    edge = subprocess.Popen(
+        [os.path.join(bin_dir, "plantnbv-edge"), "run", "--camera", "sim", "--scene",
+         "occlusion", "--rate", "10", "--listen", ep], env=env,
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    client = open_session(SessionConfig(connect=(ep,)))
+    planner = None
+    try:
+        got_frame = threading.Event()
+        sub_f = client.declare_subscriber(KEYS.frame, lambda s: got_frame.set())
+        assert got_frame.wait(30), "edge produced no frame"
+        goals: list[tuple[float, NBVGoal]] = []
+        alive_at: list[float] = []
+        sub_g = client.declare_subscriber(
+            KEYS.goal, lambda s: goals.append((time.monotonic(),
+                                               codec.decode(s.payload.to_bytes(), NBVGoal))))
+        tok = client.liveliness().declare_subscriber(
+            KEYS.alive("planner"), lambda s: alive_at.append(time.monotonic()))
+        planner = subprocess.Popen(
+            [os.path.join(bin_dir, "plantnbv-planner"), "run", "--connect", ep], env=env,
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        assert _wait(lambda: goals, timeout=30), "no goal from the planner process"
+        assert alive_at, "planner never declared its liveliness token"
+        latency = goals[0][0] - alive_at[0]
+        assert latency < 1.0, f"first goal {latency:.2f} s after the planner started"
+        assert goals[0][1].reason.startswith("occlusion")
+        del sub_f, sub_g, tok
+    finally:
+        client.close()
+        for p in (planner, edge):
+            if p is not None:
+                p.terminate()
+                try:
+                    p.wait(10)
+                except subprocess.TimeoutExpired:
+                    p.kill()
