@@ -38,9 +38,14 @@ def session(lab: NetnsLab, host: str) -> list[str]:
     return ["--mode", "client", "--connect", f"tcp/{lab.router_ip(host)}:{PORT}", "--cfg", LEASE]
 
 
-def start_router(lab: NetnsLab, name: str = "router"):
+def start_router(lab: NetnsLab, name: str = "router", wait: bool = True):
     argv = [str(BIN / "plantnbv-router"), "--listen", f"tcp/0.0.0.0:{PORT}", "--cfg", LEASE]
-    return lab.start("router", argv, name)
+    proc = lab.start("router", argv, name)
+    deadline = time.monotonic() + 15
+    while wait and tcp_connect(lab, "edge", lab.router_ip("edge")) != "ok":
+        assert proc.alive() and time.monotonic() < deadline, proc.stderr_tail()
+        time.sleep(0.2)
+    return proc
 
 
 def router_watch(lab: NetnsLab):
@@ -176,6 +181,8 @@ def start_loop(lab: NetnsLab, arm_mode: str = "sim"):
         name="watch",
     )
     procs["watch"] = watch
+    watch.wait_for(lambda o: "watching" in o, 10)
+    time.sleep(0.5)  # the watcher's subscriptions reach the router before anyone publishes
     if arm_mode == "zenoh":
         procs["wam"] = lab.start(
             "planner",
@@ -185,7 +192,7 @@ def start_loop(lab: NetnsLab, arm_mode: str = "sim"):
     procs["arm"] = start_role(lab, "planner", "arm", ["run", "--arm", arm_mode])
     procs["planner"] = start_role(lab, "planner", "planner", ["run"])
     procs["edge"] = start_role(
-        lab, "edge", "edge", ["run", "--camera", "sim", "--scene", "occlusion"]
+        lab, "edge", "edge", ["run", "--camera", "sim", "--scene", "occlusion", "--rate", "10"]
     )
     return procs, watch
 
