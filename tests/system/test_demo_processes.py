@@ -21,7 +21,7 @@ def test_demo_exit_code_reflects_the_checks(tmp_path):
         [*DEMO, "--out", str(out)], capture_output=True, text=True, timeout=170, env=ENV
     )
     text = p.stdout + p.stderr
-    verdicts = re.findall(r"^(PASS|FAIL)  (.+?):", p.stdout, flags=re.M)
+    verdicts = re.findall(r"^(PASS|FAIL)  (.+)$", p.stdout, flags=re.M)
     assert verdicts, text
     names = [n for _, n in verdicts]
     assert any(n.startswith("occlusion") for n in names)
@@ -34,7 +34,7 @@ def test_demo_exit_code_reflects_the_checks(tmp_path):
     report = json.loads((out / "report.json").read_text())
     occl = next(r for r in report["plants"] if r["scene"] == "occlusion")
     areas = occl["ground_truth"]["target_area_cm2_per_view"]
-    occl_pass = dict((n, v) for v, n in verdicts)["occlusion: hidden leaf's observed area grew"]
+    (occl_pass,) = [v for v, n in verdicts if n.startswith("occlusion: hidden leaf's observed")]
     assert (occl_pass == "PASS") == (len(areas) > 1 and areas[-1] >= 1.1 * areas[0]), text
     assert (out / "fig-occlusion.png").stat().st_size > 10_000
     # one progress line per planned view

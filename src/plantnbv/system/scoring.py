@@ -14,7 +14,10 @@ Definitions (all from ground truth, never from the planner's own estimate of its
   observable when it covers at least ``min_leaf_pixels`` pixels (the planner's minimum leaf size)
   in at least one of the views taken.
 * **SBD** — CVPPP symmetric best Dice of the last view's labels against the ground-truth leaf ids,
-  mixed pixels excluded, leaves under ``min_leaf_pixels`` ignored.
+  mixed pixels excluded, leaves under ``min_leaf_pixels`` ignored; "last view" is the last view
+  that shows some leaf of the plant with ``min_leaf_pixels`` (a view of nothing scores nothing:
+  it neither helps nor hides the segmentation of the views before it). Pose errors use the same
+  view.
 * **pose error** — per leaf of the last view matched to a ground-truth leaf by its dominant label:
   the angle between the planner's plane normal and the true normal [deg] and the distance of the
   planner's centroid to the true leaf centroid [mm]; averaged over the matched leaves.
@@ -64,6 +67,17 @@ def observable_leaves(run: LoopRun, min_pixels: int = MIN_LEAF_PIXELS) -> set[in
             int(i) for i, c in zip(lab, cnt, strict=True) if c >= min_pixels and int(i) in ids
         )
     return out
+
+
+def last_view_with_leaves(run: LoopRun, min_pixels: int = MIN_LEAF_PIXELS) -> int:
+    """Index of the last view in which some leaf of the plant covers ``min_pixels`` (−1: none)."""
+    ids = np.asarray(run.leaf_ids)
+    for j in range(run.n_views - 1, -1, -1):
+        g = run.views[j].gt_leaf_id
+        _, cnt = np.unique(g[np.isin(g, ids)], return_counts=True)
+        if cnt.size and cnt.max() >= min_pixels:
+            return j
+    return -1
 
 
 def pose_errors(run: LoopRun, view_index: int = -1) -> tuple[float, float, int]:
@@ -141,14 +155,15 @@ def score_run(run: LoopRun) -> dict:
     out["leaves_true"] = len(obs)
     out["leaves_model"] = n_model
     out["count_error"] = abs(n_model - len(obs))
-    mask = ~last.gt_mixed
-    s_last = segmentation_score(last.gt_leaf_id, last.labels, mask, MIN_LEAF_PIXELS)
+    j = last_view_with_leaves(run)
+    sv = run.views[j] if j >= 0 else last
+    s_last = segmentation_score(sv.gt_leaf_id, sv.labels, ~sv.gt_mixed, MIN_LEAF_PIXELS)
     first = run.views[0]
     s_first = segmentation_score(first.gt_leaf_id, first.labels, ~first.gt_mixed, MIN_LEAF_PIXELS)
     out["sbd_start"] = s_first.sbd
     out["sbd"] = s_last.sbd
     out["abs_dic"] = s_last.abs_dic
-    ne, ce, nm = pose_errors(run, -1)
+    ne, ce, nm = pose_errors(run, j if j >= 0 else -1)
     out["normal_err_deg"] = ne
     out["centroid_err_mm"] = ce
     out["pose_matched"] = nm
