@@ -209,7 +209,7 @@ def arm_states(watch) -> list[dict]:
 def test_multihost_loop_runs_and_reaches_a_goal(lab):
     need_roles("edge", "planner", "arm")
     procs, watch = start_loop(lab)
-    goal = watch.wait_for(lambda o: o.get("schema") == "plantnbv.NBVGoal", 60)
+    goal = watch.wait_for(lambda o: o.get("schema") == "plantnbv.NBVGoal", 40)
     reached = watch.wait_for(
         lambda o: (
             o.get("schema") == "plantnbv.ArmState"
@@ -232,7 +232,7 @@ def _executed_goal_seqs(watch) -> list[int]:
 def test_planner_killed_and_restarted_mid_session(lab):
     need_roles("edge", "planner", "arm")
     procs, watch = start_loop(lab)
-    watch.wait_for(lambda o: o.get("schema") == "plantnbv.NBVGoal", 60)
+    watch.wait_for(lambda o: o.get("schema") == "plantnbv.NBVGoal", 40)
     procs["planner"].signal(signal.SIGKILL)
     procs["planner"].popen.wait(5)
     n = len(watch.snapshot())
@@ -246,7 +246,7 @@ def test_planner_killed_and_restarted_mid_session(lab):
     procs["planner2"] = start_role(lab, "planner", "planner", ["run"], name="planner2")
     watch.wait_for(
         lambda o: o.get("schema") == "plantnbv.NBVGoal" and o.get("stamp_ns", 0) > t_restart,
-        60,
+        40,
         since=n2,
     )
     time.sleep(3.0)
@@ -266,7 +266,7 @@ def test_arm_bridge_killed_while_moving_robot_stops_with_fault(lab):
     need_roles("edge", "planner", "arm")
     procs, watch = start_loop(lab, arm_mode="zenoh")
     moving = watch.wait_for(
-        lambda o: o.get("schema") == "plantnbv.JointState" and o.get("status") == "moving", 90
+        lambda o: o.get("schema") == "plantnbv.JointState" and o.get("status") == "moving", 40
     )
     assert moving
     procs["arm"].signal(signal.SIGKILL)
