@@ -38,10 +38,21 @@ def _frames(names, seeds):
             plant = scene.plants[0]
             r = rd.render(plant.start_pose_world_camera, seed=seed)
             box = plant.box_world
-            fp = FilterParams(box_min_m=tuple(box[0]), box_max_m=tuple(box[1]),
-                              threshold_deg=10.0, neighbourhood=8)
-            fl = compute_flags(r.depth_m, r.amplitude, r.K, r.distortion, r.T_world_camera, fp,
-                               saturated=r.saturated)
+            fp = FilterParams(
+                box_min_m=tuple(box[0]),
+                box_max_m=tuple(box[1]),
+                threshold_deg=10.0,
+                neighbourhood=8,
+            )
+            fl = compute_flags(
+                r.depth_m,
+                r.amplitude,
+                r.K,
+                r.distortion,
+                r.T_world_camera,
+                fp,
+                saturated=r.saturated,
+            )
             out.append(dict(name=name, seed=seed, r=r, flags=fl, rd=rd, plant=plant, fp=fp))
     return out
 
@@ -87,10 +98,14 @@ def o3d_planar_patches(fr):
     idx = np.flatnonzero(use.ravel())
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts.reshape(-1, 3)[idx]))
     pcd.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(knn=10))
-    boxes = pcd.detect_planar_patches(normal_variance_threshold_deg=60, coplanarity_deg=75,
-                                      outlier_ratio=0.75, min_plane_edge_length=0.0,
-                                      min_num_points=60,
-                                      search_param=o3d.geometry.KDTreeSearchParamKNN(knn=30))
+    boxes = pcd.detect_planar_patches(
+        normal_variance_threshold_deg=60,
+        coplanarity_deg=75,
+        outlier_ratio=0.75,
+        min_plane_edge_length=0.0,
+        min_num_points=60,
+        search_param=o3d.geometry.KDTreeSearchParamKNN(knn=30),
+    )
     labels = np.zeros(use.size, np.uint16)
     for k, box in enumerate(boxes, start=1):
         inside = np.asarray(box.get_point_indices_within_bounding_box(pcd.points))
@@ -111,17 +126,20 @@ def _timeit(fn, reps):
 
 
 def bench_segmentation(frames, reps):
-    rows = {"ours (segmentation + regions + NBV)": ([], []),
-            "Open3D normals + repeated segment_plane": ([], []),
-            "Open3D normals + detect_planar_patches": ([], [])}
+    rows = {
+        "ours (segmentation + regions + NBV)": ([], []),
+        "Open3D normals + repeated segment_plane": ([], []),
+        "Open3D normals + detect_planar_patches": ([], []),
+    }
     for fr in frames:
         r, fl = fr["r"], fr["flags"]
         gt = np.where((fl & 4) == 0, r.gt_leaf_id, 0)
         planner = Planner()
 
-        def ours():
-            res = planner.plan(r.depth_m, fl, r.K, r.T_world_camera, r.distortion, fuse=False,
-                               commit=False)
+        def ours(planner=planner, r=r, fl=fl):
+            res = planner.plan(
+                r.depth_m, fl, r.K, r.T_world_camera, r.distortion, fuse=False, commit=False
+            )
             return res.labels, res.plan_time_s
 
         (lab, _), _ = _timeit(ours, 1)  # warm-up (caches of rays)
@@ -131,9 +149,11 @@ def bench_segmentation(frames, reps):
             plan_times.append(t)
         rows["ours (segmentation + regions + NBV)"][0].extend(plan_times)
         rows["ours (segmentation + regions + NBV)"][1].append(symmetric_best_dice(lab, gt))
-        for key, fn in (("Open3D normals + repeated segment_plane", o3d_segment_plane),
-                        ("Open3D normals + detect_planar_patches", o3d_planar_patches)):
-            lab, ts = _timeit(lambda fn=fn: fn(fr), max(1, reps // 3))
+        for key, fn in (
+            ("Open3D normals + repeated segment_plane", o3d_segment_plane),
+            ("Open3D normals + detect_planar_patches", o3d_planar_patches),
+        ):
+            lab, ts = _timeit(lambda fn=fn, fr=fr: fn(fr), max(1, reps // 3))
             rows[key][0].extend(ts)
             rows[key][1].append(symmetric_best_dice(lab, gt))
     return rows
@@ -175,8 +195,15 @@ def bench_choices(occ_frames, amb_frames):
                 continue
             n_goal_amb += 1
             r2 = rd.render(res.goal.T_world_camera, seed=1)
-            fl2 = compute_flags(r2.depth_m, r2.amplitude, r2.K, r2.distortion, r2.T_world_camera,
-                                fr["fp"], saturated=r2.saturated)
+            fl2 = compute_flags(
+                r2.depth_m,
+                r2.amplitude,
+                r2.K,
+                r2.distortion,
+                r2.T_world_camera,
+                fr["fp"],
+                saturated=r2.saturated,
+            )
             p.plan(r2.depth_m, fl2, r2.K, r2.T_world_camera, r2.distortion)
             if p.fused.splits or p.fused.leaf_count >= 2:
                 resolved += 1
@@ -197,27 +224,42 @@ def main(argv=None) -> str:
     amb = _frames(["ambiguity"], occ_seeds)
     choices = bench_choices(occ, amb)
 
-    lines = ["## Planner", "",
-             f"Simulator frames: occlusion, ambiguity, single_leaf, random × seeds "
-             f"{list(seeds)} ({len(frames)} frames, 200×200, edge filter 10°/8-neighbour with the "
-             f"scene box); {reps} repetitions per frame for ours, {max(1, reps // 3)} for the "
-             "baselines; this machine (2 cores, shared with other work while measured).", "",
-             "| method | median ms | p95 ms | mean SBD | min SBD |", "|---|---|---|---|---|"]
+    lines = [
+        "## Planner",
+        "",
+        f"Simulator frames: occlusion, ambiguity, single_leaf, random × seeds "
+        f"{list(seeds)} ({len(frames)} frames, 200×200, edge filter 10°/8-neighbour with the "
+        f"scene box); {reps} repetitions per frame for ours, {max(1, reps // 3)} for the "
+        "baselines; this machine (2 cores, shared with other work while measured).",
+        "",
+        "| method | median ms | p95 ms | mean SBD | min SBD |",
+        "|---|---|---|---|---|",
+    ]
     for key, (ts, sbd) in seg.items():
         ts = np.array(ts) * 1e3
-        lines.append(f"| {key} | {np.median(ts):.2f} | {np.percentile(ts, 95):.2f} | "
-                     f"{np.mean(sbd):.3f} | {np.min(sbd):.3f} |")
-    lines += ["", "Ours excludes fusion (the fused model, ~1 ms) and includes segmentation, regions "
-              "and the NBV; the Open3D rows include normal estimation and label assignment.", "",
-              "### NBV choices (re-rendered at the goal)", "",
-              f"Occlusion scenes seeds {list(occ_seeds)}: occluded (target) leaf's visible pixels "
-              "after / before (1.0 when no goal). Ambiguity scenes: merged plane split (fused "
-              "model) in the next view.", "",
-              "| variant | goals (occl.) | median gain | mean gain | min gain | "
-              "ambiguity resolved |", "|---|---|---|---|---|---|"]
+        lines.append(
+            f"| {key} | {np.median(ts):.2f} | {np.percentile(ts, 95):.2f} | "
+            f"{np.mean(sbd):.3f} | {np.min(sbd):.3f} |"
+        )
+    lines += [
+        "",
+        "Ours excludes fusion (the fused model, ~1 ms) and includes segmentation, regions "
+        "and the NBV; the Open3D rows include normal estimation and label assignment.",
+        "",
+        "### NBV choices (re-rendered at the goal)",
+        "",
+        f"Occlusion scenes seeds {list(occ_seeds)}: occluded (target) leaf's visible pixels "
+        "after / before (1.0 when no goal). Ambiguity scenes: merged plane split (fused "
+        "model) in the next view.",
+        "",
+        "| variant | goals (occl.) | median gain | mean gain | min gain | ambiguity resolved |",
+        "|---|---|---|---|---|---|",
+    ]
     for label, (g, ng, res, nga, na) in choices.items():
-        lines.append(f"| {label} | {ng}/{len(g)} | {np.median(g):.2f} | {np.mean(g):.2f} | "
-                     f"{np.min(g):.2f} | {res}/{na} ({nga} goals) |")
+        lines.append(
+            f"| {label} | {ng}/{len(g)} | {np.median(g):.2f} | {np.mean(g):.2f} | "
+            f"{np.min(g):.2f} | {res}/{na} ({nga} goals) |"
+        )
     text = "\n".join(lines) + "\n"
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(text)
