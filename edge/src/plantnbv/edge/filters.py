@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -176,17 +177,41 @@ def box_mask(
         (H, W) bool, False on invalid pixels.
     """
     h, w = depth_m.shape
-    rays = pixel_rays(K, distortion, h, w)
+    rays = _rays32(K, distortion, h, w)  # (3, H, W) float32: rx, ry, 1
     with np.errstate(invalid="ignore"):
         valid = depth_m > 0
-        z = np.where(valid, depth_m, 0.0).astype(np.float64)
-    pts = z[..., None] * rays
+        z = np.where(valid, depth_m, 0.0).astype(np.float32)
     if box_frame == "world":
-        pts = pts @ T_world_camera[:3, :3].T + T_world_camera[:3, 3]
+        R = np.asarray(T_world_camera[:3, :3], dtype=np.float32)
+        t = np.asarray(T_world_camera[:3, 3], dtype=np.float64)
+    else:
+        R = np.eye(3, dtype=np.float32)
+        t = np.zeros(3)
     lo = np.asarray(box_min_m, dtype=np.float64)
     hi = np.asarray(box_max_m, dtype=np.float64)
-    inside = np.all((pts >= lo) & (pts <= hi), axis=-1)
-    return valid & ~inside
+    outside = np.zeros((h, w), dtype=bool)
+    for k in range(3):
+        # coordinate k of the point: z·(R_k · ray) + t_k, compared with the box edges
+        a = R[k, 0] * rays[0] + R[k, 1] * rays[1] + R[k, 2]
+        c = z * a
+        outside |= c < np.float32(lo[k] - t[k])
+        outside |= c > np.float32(hi[k] - t[k])
+    return valid & outside
+
+
+@lru_cache(maxsize=8)
+def _rays32_cached(key: tuple) -> np.ndarray:
+    K = np.array(key[0]).reshape(3, 3)
+    rays = pixel_rays(K, np.array(key[1]), key[2], key[3])
+    out = np.ascontiguousarray(np.moveaxis(rays, -1, 0).astype(np.float32))
+    out.setflags(write=False)
+    return out
+
+
+def _rays32(K, distortion, h: int, w: int) -> np.ndarray:
+    d = np.zeros(5) if distortion is None else np.asarray(distortion, dtype=np.float64).ravel()
+    Kf = np.asarray(K, dtype=np.float64)
+    return _rays32_cached((tuple(Kf.ravel().tolist()), tuple(d.tolist()), int(h), int(w)))
 
 
 def compute_flags(
