@@ -23,10 +23,21 @@ KEYS = Keys("default")
 
 
 def _frame(seq, f, settled=True, arm_seq=-1, depth=None):
-    return Frame(seq=seq, stamp_ns=time.time_ns(), camera_id="syn", width=200, height=200,
-                 K=f.K, distortion=np.zeros(5), depth_m=f.depth_m if depth is None else depth,
-                 amplitude=f.amplitude, flags=f.flags, T_world_camera=np.eye(4),
-                 arm_settled=settled, arm_state_seq=arm_seq)
+    return Frame(
+        seq=seq,
+        stamp_ns=time.time_ns(),
+        camera_id="syn",
+        width=200,
+        height=200,
+        K=f.K,
+        distortion=np.zeros(5),
+        depth_m=f.depth_m if depth is None else depth,
+        amplitude=f.amplitude,
+        flags=f.flags,
+        T_world_camera=np.eye(4),
+        arm_settled=settled,
+        arm_state_seq=arm_seq,
+    )
 
 
 class _Collector:
@@ -37,10 +48,12 @@ class _Collector:
         self.lock = threading.Lock()
         self._subs = [
             session.declare_subscriber(KEYS.goal, lambda s: self._add(self.goals, s, NBVGoal)),
-            session.declare_subscriber(KEYS.segmentation,
-                                       lambda s: self._add(self.segs, s, Segmentation)),
-            session.declare_subscriber(KEYS.status("planner"),
-                                       lambda s: self._add(self.status, s, Status)),
+            session.declare_subscriber(
+                KEYS.segmentation, lambda s: self._add(self.segs, s, Segmentation)
+            ),
+            session.declare_subscriber(
+                KEYS.status("planner"), lambda s: self._add(self.status, s, Status)
+            ),
         ]
 
     def _add(self, lst, sample, cls):
@@ -59,8 +72,10 @@ def _wait(cond, timeout=5.0):
 
 def test_node_plans_waits_for_the_arm_and_survives_bad_input():
     port = free_tcp_port()
-    node = PlannerNode(SessionConfig.loopback(port, listen=True),
-                       node_config=PlannerNodeConfig(goal_timeout_s=30.0))
+    node = PlannerNode(
+        SessionConfig.loopback(port, listen=True),
+        node_config=PlannerNodeConfig(goal_timeout_s=30.0),
+    )
     t = threading.Thread(target=node.run, daemon=True)
     t.start()
     client = open_session(SessionConfig.loopback(port))
@@ -86,8 +101,15 @@ def test_node_plans_waits_for_the_arm_and_survives_bad_input():
         assert len(col.goals) == 1
         # Garbage and a frame with no valid pixels: counted / a null goal, the node lives.
         pub_frame.put(b"\x00garbage")
-        arm = ArmState(seq=10, stamp_ns=time.time_ns(), q_rad=np.zeros(7), dq_rad_s=np.zeros(7),
-                       T_world_camera=np.eye(4), status="reached", goal_seq=g.seq)
+        arm = ArmState(
+            seq=10,
+            stamp_ns=time.time_ns(),
+            q_rad=np.zeros(7),
+            dq_rad_s=np.zeros(7),
+            T_world_camera=np.eye(4),
+            status="reached",
+            goal_seq=g.seq,
+        )
         pub_arm.put(codec.encode(arm))
         time.sleep(0.2)
         nan = np.full_like(f.depth_m, np.nan)
@@ -125,9 +147,22 @@ def test_planner_process_fed_by_edge_process_publishes_a_goal_within_1s():
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     bin_dir = os.path.dirname(sys.executable)
     edge = subprocess.Popen(
-        [os.path.join(bin_dir, "plantnbv-edge"), "run", "--camera", "sim", "--scene",
-         "occlusion", "--rate", "10", "--listen", ep], env=env,
-        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        [
+            os.path.join(bin_dir, "plantnbv-edge"),
+            "run",
+            "--camera",
+            "sim",
+            "--scene",
+            "occlusion",
+            "--rate",
+            "10",
+            "--listen",
+            ep,
+        ],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
     client = open_session(SessionConfig(connect=(ep,)))
     planner = None
     try:
@@ -137,13 +172,18 @@ def test_planner_process_fed_by_edge_process_publishes_a_goal_within_1s():
         goals: list[tuple[float, NBVGoal]] = []
         alive_at: list[float] = []
         sub_g = client.declare_subscriber(
-            KEYS.goal, lambda s: goals.append((time.monotonic(),
-                                               codec.decode(s.payload.to_bytes(), NBVGoal))))
+            KEYS.goal,
+            lambda s: goals.append((time.monotonic(), codec.decode(s.payload.to_bytes(), NBVGoal))),
+        )
         tok = client.liveliness().declare_subscriber(
-            KEYS.alive("planner"), lambda s: alive_at.append(time.monotonic()))
+            KEYS.alive("planner"), lambda s: alive_at.append(time.monotonic())
+        )
         planner = subprocess.Popen(
-            [os.path.join(bin_dir, "plantnbv-planner"), "run", "--connect", ep], env=env,
-            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+            [os.path.join(bin_dir, "plantnbv-planner"), "run", "--connect", ep],
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+        )
         assert _wait(lambda: goals, timeout=30), "no goal from the planner process"
         assert alive_at, "planner never declared its liveliness token"
         latency = goals[0][0] - alive_at[0]
