@@ -161,7 +161,7 @@ def test_planner_process_fed_by_edge_process_publishes_a_goal_within_1s():
         ],
         env=env,
         stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
     )
     client = open_session(SessionConfig(connect=(ep,)))
     planner = None
@@ -182,7 +182,7 @@ def test_planner_process_fed_by_edge_process_publishes_a_goal_within_1s():
             [os.path.join(bin_dir, "plantnbv-planner"), "run", "--connect", ep],
             env=env,
             stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
         )
         assert _wait(lambda: goals, timeout=30), "no goal from the planner process"
         assert alive_at, "planner never declared its liveliness token"
