@@ -515,3 +515,69 @@ def test_recorder_without_foxglove_records_raw_only(router, tmp_path):
     assert chans and set(chans.values()) == {"msgpack"}
     assert "plantnbv/default/camera/frame" in chans
     check_mcap_valid(out)
+
+
+def _ws_text_frames(sock, deadline: float):
+    """Yield text payloads of server→client WebSocket frames (RFC 6455 §5.2, unmasked)."""
+    buf = b""
+
+    def need(n):
+        nonlocal buf
+        while len(buf) < n:
+            if time.monotonic() > deadline:
+                raise TimeoutError
+            chunk = sock.recv(65536)
+            if not chunk:
+                raise ConnectionError("closed")
+            buf += chunk
+        out, buf = buf[:n], buf[n:]
+        return out
+
+    while True:
+        b0, b1 = need(2)
+        n = b1 & 0x7F
+        if n == 126:
+            n = int.from_bytes(need(2), "big")
+        elif n == 127:
+            n = int.from_bytes(need(8), "big")
+        payload = need(n)
+        if b0 & 0x0F == 1:
+            yield payload.decode()
+
+
+def test_live_foxglove_server_advertises_viewing_channels(router, tmp_path):
+    import base64
+    import socket
+
+    session, port = router
+    ws_port = free_tcp_port()
+    out = tmp_path / "live.mcap"
+    rec = start_recorder(session, port, out, "--foxglove-server", f"127.0.0.1:{ws_port}")
+    try:
+        publish(session, [it for it in synthetic.schedule(0.3, seed=6)])
+        s = socket.create_connection(("127.0.0.1", ws_port), timeout=5)
+        key = base64.b64encode(os.urandom(16)).decode()
+        s.sendall(
+            (
+                "GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+                f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
+                "Sec-WebSocket-Protocol: foxglove.sdk.v1\r\n\r\n"
+            ).encode()
+        )
+        head = b""
+        while b"\r\n\r\n" not in head:
+            head += s.recv(1)
+        assert head.startswith(b"HTTP/1.1 101")
+        topics = {}
+        for text in _ws_text_frames(s, time.monotonic() + 10):
+            msg = json.loads(text)
+            if msg.get("op") == "advertise":
+                topics.update({c["topic"]: c for c in msg["channels"]})
+            if "/view/default/points" in topics:
+                break
+        pc = topics["/view/default/points"]
+        assert pc["encoding"] == "protobuf" and pc["schemaName"] == "foxglove.PointCloud"
+        s.close()
+    finally:
+        rc, err = stop(rec)
+    assert rc == 0, err

@@ -191,10 +191,10 @@ def schedule(duration_s: float, cell: str = "default", seed: int = 0, frame_hz: 
     def ns(t: float) -> int:
         return base_ns + int(t * 1e9)
 
-    proto = frame(0, 0, rng)
+    pool = [frame(i, 0, rng) for i in range(6)]  # distinct noise: realistic compression
     for i in range(int(duration_s * frame_hz)):
         t = i / frame_hz
-        f = frame(i, ns(t), rng) if i < 4 else _restamp(proto, i, ns(t))
+        f = _restamp(pool[i % len(pool)], i, ns(t))
         items.append((t, k.frame, codec.encode(f)))
     for i in range(int(duration_s * 100)):
         t = i / 100 + 0.003
