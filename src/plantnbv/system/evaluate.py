@@ -202,6 +202,12 @@ def summarize(rows: list[dict]) -> dict[tuple[str, str], Summary]:
         v = s.values
         for k in range(0, 4):
             v[f"resolved_{k}"] = _share(ok, f"resolved_{k}")
+        merged = [r for r in ok if r.get("resolved_0") is False]
+        v["merged_at_start"] = (
+            float(len(merged)) if any("resolved_0" in r for r in ok) else math.nan
+        )
+        for k in range(1, 4):
+            v[f"resolved_{k}_given_merged"] = _share(merged, f"resolved_{k}")
         for key in ("target_gain", "target_gain_1", "plant_gain", "plant_gain_1"):
             v[f"{key}_median"] = _median(ok, key)
         for key in (
@@ -340,6 +346,7 @@ def run_eval(args) -> int:
         t0 = time.monotonic()
         if args.from_csv:
             rows = read_rows_csv(Path(args.from_csv))
+            csv_path = Path(args.from_csv)
             wall = math.nan
         else:
             rows = run_evaluation(cfg, progress=not args.no_progress)
