@@ -1,0 +1,294 @@
+"""Edge benchmarks: filter time per 200×200 frame and the node's sustained output rate.
+
+Run: ``python bench/bench_edge.py`` (writes docs/bench/edge.md). Measured in one run, side by side:
+
+* the vectorised jump-edge test and the full flags (jump edges + box + amplitude) against the
+  plain per-pixel loop reference (on a 50×50 crop, scaled by the pixel count) and Open3D's
+  statistical outlier removal (the usual way flying pixels are removed) on the same frames;
+* the edge node as a separate process streaming over loopback Zenoh: the simulator at a requested
+  30 fps, and a replay of a recording of simulated frames, unthrottled (``--fast``).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "docs" / "bench" / "edge.md"
+
+
+def timed(fn, repeats: int) -> np.ndarray:
+    fn()
+    out = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        out.append((time.perf_counter() - t) * 1e3)
+    return np.asarray(out)
+
+
+def sim_frames(n_per_kind: int = 3):
+    from plantnbv.edge.sim import CameraModel, Renderer, make_scene
+
+    cam = CameraModel.camcube3()
+    frames = []
+    for kind in ("occlusion", "ambiguity", "random"):
+        for seed in range(n_per_kind):
+            scene = make_scene(kind, seed)
+            r = Renderer(scene, cam)
+            res = r.render(scene.plants[0].start_pose_world_camera, seed=seed, noise=True)
+            frames.append((res, scene.plants[0].box_world))
+    return frames
+
+
+def bench_filter(frames) -> list[str]:
+    from plantnbv.edge.filters import FilterParams, compute_flags
+    from plantnbv.edge.jump_edge import JumpEdgeParams, detect_jump_edges, detect_jump_edges_loop
+
+    rows = []
+    je, full, loop, sor = [], [], [], []
+    for res, box in frames:
+        p = FilterParams(box_min_m=box[0], box_max_m=box[1])
+        je.append(timed(lambda r=res: detect_jump_edges(r.depth_m, r.K, r.distortion), 60))
+        full.append(
+            timed(
+                lambda r=res, p=p: compute_flags(
+                    r.depth_m, r.amplitude, r.K, r.distortion, r.T_world_camera, p, r.saturated
+                ),
+                60,
+            )
+        )
+        crop = np.ascontiguousarray(res.depth_m[75:125, 75:125])
+        scale = res.depth_m.size / crop.size
+        loop.append(
+            timed(lambda c=crop, r=res: detect_jump_edges_loop(c, r.K, r.distortion), 3) * scale
+        )
+    try:
+        import open3d as o3d
+
+        from plantnbv.common.geometry import backproject, pixel_rays
+
+        for res, _box in frames:
+            pts = backproject(res.depth_m, pixel_rays(res.K, res.distortion, 200, 200))
+            pts = pts[np.isfinite(res.depth_m)].reshape(-1, 3)
+
+            def run_sor(pts=pts):
+                pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+                pc.remove_statistical_outlier(nb_neighbors=20, std_ratio=2.0)
+
+            sor.append(timed(run_sor, 10))
+    except ImportError:
+        sor = []
+    cat = {k: np.concatenate(v) for k, v in (("je", je), ("full", full), ("loop", loop))}
+    rows.append("| method | median ms | p95 ms |")
+    rows.append("|---|---|---|")
+    rows.append(
+        f"| jump-edge test, vectorised (numpy, float32) | {np.median(cat['je']):.3f} | "
+        f"{np.percentile(cat['je'], 95):.3f} |"
+    )
+    rows.append(
+        f"| all flags (jump edges + world box + amplitude + validation) | "
+        f"{np.median(cat['full']):.3f} | {np.percentile(cat['full'], 95):.3f} |"
+    )
+    rows.append(
+        f"| jump-edge test, plain Python loop (50×50 crop × 16) — baseline | "
+        f"{np.median(cat['loop']):.1f} | {np.percentile(cat['loop'], 95):.1f} |"
+    )
+    if sor:
+        s = np.concatenate(sor)
+        rows.append(
+            f"| Open3D `remove_statistical_outlier` (20 nb, 2σ) — baseline, deletes points | "
+            f"{np.median(s):.2f} | {np.percentile(s, 95):.2f} |"
+        )
+    # does the vectorised test agree with the loop?
+    res = frames[0][0]
+    crop = np.ascontiguousarray(res.depth_m[60:140, 60:140])
+    a = detect_jump_edges(crop, res.K, res.distortion, JumpEdgeParams())
+    b = detect_jump_edges_loop(crop, res.K, res.distortion, JumpEdgeParams())
+    rows.append("")
+    rows.append(
+        f"Vectorised vs loop on an 80×80 crop of a noisy frame: {int((a != b).sum())} of "
+        f"{a.size} pixels differ (float32 rounding at the threshold)."
+    )
+    return rows
+
+
+class FrameCounter:
+    def __init__(self, port: int) -> None:
+        from plantnbv.common import codec
+        from plantnbv.common.keys import Keys
+        from plantnbv.common.messages import Frame, Status
+        from plantnbv.common.session import SessionConfig, open_session
+
+        self.codec, self.Frame, self.Status = codec, Frame, Status
+        self.session = open_session(SessionConfig.loopback(port))
+        self.times: list[float] = []
+        self.status = None
+        self.bad = 0
+        keys = Keys("default")
+        self.subs = [
+            self.session.declare_subscriber(keys.frame, self.on_frame),
+            self.session.declare_subscriber(keys.status("edge"), self.on_status),
+        ]
+
+    def on_frame(self, sample) -> None:
+        try:
+            self.codec.decode(sample.payload.to_bytes(), self.Frame)
+        except Exception:
+            self.bad += 1
+            return
+        self.times.append(time.monotonic())
+
+    def on_status(self, sample) -> None:
+        self.status = self.codec.decode(sample.payload.to_bytes(), self.Status)
+
+    def close(self) -> None:
+        for s in self.subs:
+            s.undeclare()
+        self.session.close()
+
+
+def run_node(args: list[str], seconds: float, warmup_frames: int = 5) -> dict:
+    from plantnbv.common.session import free_tcp_port
+
+    port = free_tcp_port()
+    cmd = [
+        sys.executable,
+        "-m",
+        "plantnbv.edge.cli",
+        "run",
+        *args,
+        "--listen",
+        f"tcp/127.0.0.1:{port}",
+        "--log-level",
+        "warning",
+    ]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    counter = FrameCounter(port)
+    try:
+        t_end = time.monotonic() + 90
+        while len(counter.times) < warmup_frames and time.monotonic() < t_end:
+            time.sleep(0.02)
+        start = len(counter.times)
+        time.sleep(seconds)
+        window = counter.times[start:]
+        rate = (len(window) - 1) / (window[-1] - window[0]) if len(window) > 1 else 0.0
+        time.sleep(1.1)
+        st = counter.status
+        return {
+            "rate": rate,
+            "frames": len(window),
+            "bad": counter.bad,
+            "node_fps": st.counters.get("fps", float("nan")) if st else float("nan"),
+            "dropped": st.counters.get("dropped", float("nan")) if st else float("nan"),
+            "filter_ms": st.counters.get("filter_ms", float("nan")) if st else float("nan"),
+        }
+    finally:
+        counter.close()
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+def bench_node(frames) -> list[str]:
+    from plantnbv.common.messages import Frame
+    from plantnbv.edge.camera_replay import write_frames_mcap
+    from plantnbv.edge.filters import compute_flags
+
+    rows = [
+        "| source | requested | sustained frames/s (subscriber) | node fps | dropped "
+        "(node) | filter ms (node) |",
+        "|---|---|---|---|---|---|",
+    ]
+    sim = run_node(["--camera", "sim", "--scene", "occlusion", "--rate", "30"], 6.0)
+    rows.append(
+        f"| simulator, occlusion scene | 30 fps | {sim['rate']:.1f} | {sim['node_fps']:.1f} | "
+        f"{sim['dropped']:.0f} | {sim['filter_ms']:.2f} |"
+    )
+    sim5 = run_node(["--camera", "sim", "--scene", "occlusion", "--rate", "5"], 6.0)
+    rows.append(
+        f"| simulator, occlusion scene | 5 fps | {sim5['rate']:.1f} | {sim5['node_fps']:.1f} | "
+        f"{sim5['dropped']:.0f} | {sim5['filter_ms']:.2f} |"
+    )
+    msgs = []
+    for i in range(300):
+        res, _ = frames[i % len(frames)]
+        flags = compute_flags(res.depth_m, res.amplitude, res.K, res.distortion, res.T_world_camera)
+        msgs.append(
+            Frame(
+                seq=i,
+                stamp_ns=res.stamp_ns + i,
+                camera_id="sim",
+                width=200,
+                height=200,
+                K=res.K,
+                distortion=res.distortion,
+                depth_m=res.depth_m,
+                amplitude=res.amplitude,
+                flags=flags,
+                T_world_camera=res.T_world_camera,
+                arm_settled=True,
+            )
+        )
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "sim_frames.mcap"
+        write_frames_mcap(path, msgs, rate_hz=30.0)
+        rec = run_node(["--camera", "replay", "--file", str(path), "--loop"], 5.0)
+        fast = run_node(["--camera", "replay", "--file", str(path), "--fast", "--loop"], 5.0)
+    rows.append(
+        f"| replay of 300 simulated frames (recorded at 30 fps) | recorded timing | "
+        f"{rec['rate']:.1f} | {rec['node_fps']:.1f} | {rec['dropped']:.0f} | "
+        f"{rec['filter_ms']:.2f} |"
+    )
+    rows.append(
+        f"| replay, unthrottled (`--fast`) | as fast as possible | {fast['rate']:.1f} | "
+        f"{fast['node_fps']:.1f} | {fast['dropped']:.0f} | {fast['filter_ms']:.2f} |"
+    )
+    rows.append("")
+    rows.append(
+        f"Undecodable frames at the subscriber: {sim['bad'] + sim5['bad'] + rec['bad'] + fast['bad']}."
+        " The replay file was written by this script from simulated frames with the `mcap` writer "
+        "(no session recording was in `recordings/` when this ran)."
+    )
+    return rows
+
+
+def main() -> None:
+    t0 = time.time()
+    frames = sim_frames()
+    lines = [
+        "## Edge: jump-edge filter and node rate",
+        "",
+        "`python bench/bench_edge.py` — 200×200 CamCube frames from the simulator (occlusion, "
+        f"ambiguity, random plant; 3 seeds each, noise on). Machine: {os.cpu_count()} cores, "
+        f"load average at start {os.getloadavg()[0]:.1f}. Target: filter < 1 ms per frame.",
+        "",
+    ]
+    lines += bench_filter(frames)
+    lines += [
+        "",
+        "Edge node as a separate process, frames counted by a subscriber in another process over "
+        "loopback Zenoh (TCP, explicit endpoints):",
+        "",
+    ]
+    lines += bench_node(frames)
+    lines += ["", f"(benchmark run took {time.time() - t0:.0f} s)"]
+    OUT.parent.mkdir(parents=True, exist_ok=True)
+    OUT.write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    threading.current_thread().name = "bench-edge"
+    main()
