@@ -43,7 +43,7 @@ from plantnbv.common.geometry import project as project_points
 from plantnbv.edge.sim import mesh as leafmesh
 from plantnbv.edge.sim.camera_model import CameraModel
 from plantnbv.edge.sim.errors import SimError
-from plantnbv.edge.sim.scene import Scene
+from plantnbv.edge.sim.scene import SURFACE_STEM, Scene
 
 _SAMPLE_SPACING_M = 0.0008  # pitch of the fixed leaf surface samples (≈ 0.64 mm² each)
 _VISIBLE_EPS_M = 1.0e-3  # a sample is visible if the first hit is at most this much in front
@@ -142,6 +142,8 @@ def camera_rays(cam: CameraModel) -> dict[str, np.ndarray]:
         sub = np.concatenate([xy, np.ones((len(xy), 1))], axis=1)
         sub /= np.linalg.norm(sub, axis=1, keepdims=True)
         out["sub"] = sub.reshape(H * W, S * S, 3).astype(np.float32)
+    out["pass1"] = np.concatenate([out["centre"], out["corner"]]) if S > 1 else out["centre"]
+    out["dz_pass1"] = np.ascontiguousarray(out["pass1"][:, 2])
     for a in out.values():
         a.setflags(write=False)
     return out
@@ -269,7 +271,9 @@ class Renderer:
         prim = ans["primitive_ids"].numpy()
         hit = np.isfinite(t)
         prim = np.where(hit, prim, 0).astype(np.int64)
-        cos = np.abs(np.einsum("ij,ij->i", ans["primitive_normals"].numpy(), dirs_world))
+        cos = np.abs(np.einsum("ij,ij->i", ans["primitive_normals"].numpy(), dirs_world)).astype(
+            np.float64
+        )
         return {"t": t.astype(np.float64), "prim": prim, "hit": hit, "cos": cos}
 
     def _returns(self, c: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -306,12 +310,10 @@ class Renderer:
         rays = camera_rays(cam)
         full = S > 1 and not cam.adaptive
         # --- pass 1: pixel centres (+ corners when adaptive)
-        dirs = [rays["centre"]]
-        if S > 1 and cam.adaptive:
-            dirs.append(rays["corner"])
         if full:
-            dirs.append(rays["sub"].reshape(-1, 3))
-        cam_dirs = np.concatenate(dirs) if len(dirs) > 1 else dirs[0]
+            cam_dirs = np.concatenate([rays["centre"], rays["sub"].reshape(-1, 3)])
+        else:
+            cam_dirs = rays["pass1"]
         hits = self._cast(o, cam_dirs @ R.T)
         a_all, ph_all = self._returns(hits)
         cen = slice(0, n_px)
@@ -336,8 +338,8 @@ class Renderer:
             else:
                 sub_idx = self._complex_pixels(hits, rays, n_px, R)
                 if sub_idx.size:
-                    sd = rays["sub"][sub_idx].reshape(-1, 3).astype(np.float64)
-                    h2 = self._cast(o, sd @ R.T)
+                    sub_dirs = rays["sub"][sub_idx]
+                    h2 = self._cast(o, sub_dirs.reshape(-1, 3) @ R.T.astype(np.float32))
                     a2, p2 = self._returns(h2)
                     a_s = a2.reshape(-1, S * S)
                     ph_s = p2.reshape(-1, S * S)
@@ -352,7 +354,7 @@ class Renderer:
                 ph_ref[sub_idx] = ref
                 # Ground truth: the footprint holds another surface more than mixed_depth_m
                 # away (in z) from the strongest return's surface.
-                zs = t_s * rays["sub"][sub_idx][:, :, 2]
+                zs = t_s * (rays["sub"][:, :, 2] if full else sub_dirs[:, :, 2])
                 sid_s = np.where(hit_s, self._tri_surface[prim_s], -1)
                 sid_ref = np.take_along_axis(sid_s, k[:, None], axis=1)
                 z_ref = np.take_along_axis(zs, k[:, None], axis=1)
@@ -403,8 +405,7 @@ class Renderer:
         cam = self.camera
         H, W = cam.height, cam.width
         sid = np.where(hits["hit"], self._tri_surface[hits["prim"]], -1)
-        dz = np.concatenate([rays["centre"][:, 2], rays["corner"][:, 2]])
-        z = np.where(hits["hit"], hits["t"] * dz[: len(hits["t"])], np.nan)
+        z = np.where(hits["hit"], hits["t"] * rays["dz_pass1"], np.nan)
         sc = sid[:n_px].reshape(H, W)
         zc = z[:n_px].reshape(H, W)
         sk = sid[n_px:].reshape(H + 1, W + 1)
@@ -421,6 +422,7 @@ class Renderer:
             zmin = np.minimum(zmin, np.where(np.isnan(zz), np.inf, zz))
         spread = np.where(np.isfinite(zmax) & np.isfinite(zmin), zmax - zmin, 0.0)
         differ |= spread > 0.5 * cam.mixed_depth_m
+        differ |= sc >= SURFACE_STEM  # thin, strongly curved stems and petioles: always sample
         return np.flatnonzero(differ.ravel())
 
     def _scatter(self, P: np.ndarray, ph_ref: np.ndarray) -> np.ndarray:
