@@ -103,6 +103,7 @@ class ArmBridgeNode(Node):
                     session=self.session,
                     keys=self.keys,
                     state_timeout_s=config.node.joint_state_timeout_s,
+                    on_bad_message=self._bad,
                 )
             else:
                 arm = make_arm(arm_kind)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import threading
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -36,7 +37,15 @@ class ZenohArm(Arm):
 
     kind = "zenoh"
 
-    def __init__(self, session, keys: Keys, state_timeout_s: float = 0.5) -> None:
+    def __init__(
+        self,
+        session,
+        keys: Keys,
+        state_timeout_s: float = 0.5,
+        on_bad_message: Callable[[str, Exception], None] | None = None,
+    ) -> None:
+        """Args: on_bad_message(key, error) is called for every undecodable JointState."""
+        self.on_bad_message = on_bad_message
         self.session = session
         self.keys = keys
         self.state_timeout_s = state_timeout_s
@@ -61,8 +70,10 @@ class ZenohArm(Arm):
     def _on_state(self, sample) -> None:
         try:
             msg = codec.decode(sample.payload.to_bytes(), JointState)
-        except MessageError:
+        except MessageError as exc:
             self.bad_messages += 1
+            if self.on_bad_message is not None:
+                self.on_bad_message(str(sample.key_expr), exc)
             return
         with self._lock:
             self._latest = msg

@@ -53,10 +53,16 @@ class PlannerNodeConfig:
     bridge_absent_retry_s: float = 5.0  # after a query got no reply, assume no bridge this long
     require_bridge: bool = False  # without a bridge reply: refuse (True) or accept (False) a pose
     goal_timeout_s: float = 20.0  # stop waiting for the arm after this [s]
+    goal_resend_s: float = 0.5  # re-send an unacknowledged goal (same seq and bytes) this often [s]
     stop_when_done: bool = False  # exit the node when the stop rule holds
 
     def __post_init__(self) -> None:
-        for name in ("reachability_timeout_s", "bridge_absent_retry_s", "goal_timeout_s"):
+        for name in (
+            "reachability_timeout_s",
+            "bridge_absent_retry_s",
+            "goal_timeout_s",
+            "goal_resend_s",
+        ):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v > 0):
                 raise PlannerConfigError(f"node.{name}={v!r} is invalid: expected > 0 s")
@@ -89,9 +95,18 @@ class PlannerNode(Node):
             self.session.declare_subscriber(self.keys.frame, zenoh.handlers.RingChannel(1))
         )
         self.subscribe(self.keys.arm_state, ArmState, self._on_arm_state)
+        # Declared up front: a put on a publisher declared a moment earlier can be lost while
+        # zenoh is still learning the matching subscribers (seen in client mode via a router).
+        self.publisher(self.keys.goal, drop=False)
+        self.publisher(self.keys.segmentation)
         self._last_frame_seq: int | None = None
-        self._goal_seq = 0
+        # Goal seqs start at the start time in ms, so a restarted planner's goals are never
+        # taken for the previous run's (the bridge refuses a (planner_id, seq) it has handled).
+        self._goal_seq = now_ns() // 1_000_000
         self._waiting_goal: int | None = None
+        self._waiting_bytes: bytes | None = None
+        self._goal_acked = False
+        self._goal_resent_mono = 0.0
         self._goal_sent_mono = 0.0
         self._reached_state_seq = -1
         self._reached_stamp_ns = 0
@@ -119,6 +134,10 @@ class PlannerNode(Node):
         if g is None:
             return
         refused = msg.message.startswith(f"refused goal {g}:")
+        if msg.goal_seq == g or refused:
+            self._goal_acked = True
+        if refused and "duplicate" in msg.message:
+            return  # the bridge already has this goal (a re-send crossed its first answer)
         if (msg.goal_seq == g and msg.status in ("reached", "fault")) or refused:
             self._reached_state_seq = msg.seq
             self._reached_stamp_ns = msg.stamp_ns
@@ -181,8 +200,19 @@ class PlannerNode(Node):
             return False
         return True
 
+    def _resend_goal(self) -> None:
+        """Re-send the goal being waited for until the bridge acknowledges it."""
+        if self._waiting_goal is None or self._goal_acked or self._waiting_bytes is None:
+            return
+        now = time.monotonic()
+        if now - self._goal_resent_mono >= self.node_config.goal_resend_s:
+            self._goal_resent_mono = now
+            self.publisher(self.keys.goal, drop=False).put(self._waiting_bytes)
+            self.count("goal_resends")
+
     def step(self) -> None:
         """Take the newest frame (if any) and plan from it."""
+        self._resend_goal()
         sample = self._frames.try_recv()
         if sample is None:
             self.stop_event.wait(0.002)
@@ -283,9 +313,11 @@ class PlannerNode(Node):
             expected_gain=float(g.region.n_points),
         )
         self._waiting_goal = seq
-        self._goal_sent_mono = time.monotonic()
+        self._waiting_bytes = codec.encode(msg)
+        self._goal_acked = False
+        self._goal_sent_mono = self._goal_resent_mono = time.monotonic()
         self._last_goal_stamp_ns = frame.stamp_ns + 1
-        self.publish(self.keys.goal, msg, drop=False)
+        self.publisher(self.keys.goal, drop=False).put(self._waiting_bytes)
         self.count("goals")
         self.message = f"goal {seq}: {res.reason}"
 
