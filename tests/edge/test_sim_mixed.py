@@ -195,5 +195,5 @@ def test_adaptive_matches_full_supersampling() -> None:
     agree = np.mean(a.gt_mixed == f.gt_mixed)
     assert agree > 0.999
     pure = ~(a.gt_mixed | f.gt_mixed)
-    assert np.nanmax(np.abs(a.depth_m[pure] - f.depth_m[pure])) < 5e-4
+    assert np.nanmax(np.abs(a.depth_m[pure] - f.depth_m[pure])) < 1e-4
     assert np.nanmedian(np.abs(a.depth_m - f.depth_m)) < 1e-5
