@@ -119,8 +119,9 @@ def test_random_plant(n: int) -> None:
     assert len(s.leaves) == n
     assert sorted(leaf.id for leaf in s.leaves) == list(range(1, n + 1))
     m = s.build_mesh()
-    leaf_v = m["vertices"][np.repeat(m["leaf_id"] > 0, 3)[:0]] if False else None
-    del leaf_v
+    leaf_tris = m["triangles"][m["leaf_id"] > 0]
+    z = m["vertices"][leaf_tris.ravel(), 2]
+    assert z.min() > 0.08 and z.max() < 0.36  # leaves roughly z 0.10–0.30 above the pot
     p = s.plants[0]
     assert p.box_world[0, 2] > 0.08 and p.box_world[1, 2] < 0.36
     assert p.target_leaf_id is None
