@@ -163,4 +163,4 @@ def test_bad_config_files(tmp_path):
 
 def test_default_config_is_valid():
     cfg = EdgeConfig()
-    assert cfg.camera == "sim" and cfg.rate_hz == 30.0 and cfg.filter.neighbourhood == 4
+    assert cfg.camera == "sim" and cfg.rate_hz == 30.0 and cfg.filter.neighbourhood == 8

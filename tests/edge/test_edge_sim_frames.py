@@ -1,12 +1,14 @@
 """JUMP_EDGE against the simulator's ground-truth mixed-pixel mask, and the snapshot command.
 
-The defaults (aggregation "both", 4-neighbourhood, 6°) were chosen on seeds 0–3 of each scene kind
-(docs/edge.md); these tests use other seeds. Thresholds sit a little below the measured values
-(noise off: P 0.97, R 0.68; noise on: P 0.90, R 0.70; recall of the mixed pixels that lie ≥ 1 cm
-from every adjacent pure surface: 0.98 / 0.98). Overall recall is far below the 0.9 target:
-about 30 % of the simulator's mixed pixels (footprint spanning > 5 mm) land within a few mm of
-one of the two surfaces, closer than the ~3 mm phase noise, and no depth-only test can tell them
-from pure pixels; docs/edge.md gives the breakdown.
+The defaults (aggregation "both", 8-neighbourhood, 8°) were chosen on seeds 0–5 of each scene kind
+for what the planner needs downstream (docs/edge.md, "System defaults": the 6°/4-neighbour
+setting is more precise but loses the step between two merged leaves, so the ambiguity scene
+gave a goal in 1 of 6 seeds instead of 6 of 6); these tests use other seeds. Thresholds sit a
+little below the measured values (noise off: P 0.94, R 0.76; noise on: P 0.80, R 0.79; recall of
+the mixed pixels that lie ≥ 1 cm from every adjacent pure surface: 0.99 / 0.99). Overall recall
+is below the 0.9 target: about a quarter of the simulator's mixed pixels (footprint spanning
+> 5 mm) land within a few mm of one of the two surfaces, closer than the ~3 mm phase noise, and
+no depth-only test can tell them from pure pixels; docs/edge.md gives the breakdown.
 """
 
 from __future__ import annotations
@@ -73,7 +75,7 @@ def scores(frames, params: JumpEdgeParams, noise: bool):
 
 
 @pytest.mark.parametrize(
-    "noise, p_min, r_min, r_sep_min", [(False, 0.93, 0.60, 0.95), (True, 0.85, 0.60, 0.93)]
+    "noise, p_min, r_min, r_sep_min", [(False, 0.90, 0.70, 0.95), (True, 0.75, 0.72, 0.95)]
 )
 def test_precision_and_recall_against_mixed_pixels(frames, noise, p_min, r_min, r_sep_min):
     precision, recall, recall_sep = scores(frames, JumpEdgeParams(), noise)

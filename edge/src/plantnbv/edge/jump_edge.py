@@ -72,8 +72,8 @@ class JumpEdgeParams:
             neighbour (no return behind the edge).
     """
 
-    threshold_deg: float = 6.0  # measured choice, docs/edge.md
-    neighbourhood: int = 4  # measured choice, docs/edge.md
+    threshold_deg: float = 8.0  # measured choice, docs/edge.md ("System defaults")
+    neighbourhood: int = 8  # measured choice, docs/edge.md ("System defaults")
     aggregation: str = "both"
     min_jump_m: float = 0.004
     isolated: bool = True
