@@ -8,11 +8,13 @@ reason, only while a role's console script is missing or its ``run`` subcommand 
 
 from __future__ import annotations
 
+import json
 import signal
 import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 from deploy_netns import BIN, NetnsLab, netns_unavailable, role_missing
 
@@ -161,8 +163,25 @@ def need_roles(*roles: str) -> None:
             pytest.skip(f"role {r}: {why}")
 
 
+def occlusion_start() -> tuple[list, list]:
+    """The occlusion scene's start view (the paper's initial placement, 15–20 cm from the leaves)
+    as a camera pose and as the WAM configuration that reaches it."""
+    from plantnbv.arm_bridge.ik import solve_ik_world
+    from plantnbv.arm_bridge.model import DEFAULT_START_Q_RAD, WamModel
+    from plantnbv.edge.sim import make_scene
+
+    T0 = make_scene("occlusion", seed=0).plants[0].start_pose_world_camera
+    q0 = solve_ik_world(WamModel(), T0, DEFAULT_START_Q_RAD, rng=np.random.default_rng(0)).q
+    return T0.tolist(), [float(x) for x in q0]
+
+
 def start_loop(lab: NetnsLab, arm_mode: str = "sim"):
-    """Router, edge (sim camera, occlusion scene), arm bridge and planner; a watcher."""
+    """Router, edge (sim camera, occlusion scene), arm bridge and planner; a watcher.
+
+    The arm starts at the scene's start view: without it the edge renders from the arm's own
+    default pose, which does not look at the occluded leaf.
+    """
+    T0, q0 = occlusion_start()
     procs = {"router": start_router(lab)}
     watch = lab.probe(
         "planner",
@@ -186,10 +205,17 @@ def start_loop(lab: NetnsLab, arm_mode: str = "sim"):
     if arm_mode == "zenoh":
         procs["wam"] = lab.start(
             "planner",
-            [str(BIN / "plantnbv-arm"), "wam-sim", *session(lab, "planner")],
+            [
+                str(BIN / "plantnbv-arm"),
+                "wam-sim",
+                "--start-q",
+                *[repr(x) for x in q0],
+                *session(lab, "planner"),
+            ],
             "wam-sim",
         )
-    procs["arm"] = start_role(lab, "planner", "arm", ["run", "--arm", arm_mode])
+    start = ["--start-camera-pose", json.dumps(T0)] if arm_mode == "sim" else []
+    procs["arm"] = start_role(lab, "planner", "arm", ["run", "--arm", arm_mode, *start])
     procs["planner"] = start_role(lab, "planner", "planner", ["run"])
     procs["edge"] = start_role(
         lab, "edge", "edge", ["run", "--camera", "sim", "--scene", "occlusion", "--rate", "10"]
@@ -244,8 +270,14 @@ def test_planner_killed_and_restarted_mid_session(lab):
     assert e2["seq"] > e1["seq"] and procs["edge"].alive()
     t_restart = time.time_ns()
     procs["planner2"] = start_role(lab, "planner", "planner", ["run"], name="planner2")
+    # The restarted planner resumes: it plans from the arm's current (already moved) view. A new
+    # goal is not required — the first NBV may have uncovered the leaf — but planning is.
     watch.wait_for(
-        lambda o: o.get("schema") == "plantnbv.NBVGoal" and o.get("stamp_ns", 0) > t_restart,
+        lambda o: (
+            o.get("node") == "planner"
+            and o.get("stamp_ns", 0) > t_restart
+            and o.get("counters", {}).get("frames_planned", 0) > 0
+        ),
         40,
         since=n2,
     )
@@ -279,10 +311,12 @@ def test_arm_bridge_killed_while_moving_robot_stops_with_fault(lab):
     )  # fmt: skip
     procs["arm2"] = start_role(lab, "planner", "arm", ["run", "--arm", "zenoh"], name="arm2")
     time.sleep(3.0)
-    later = [
+    states = [
         o
         for o in watch.snapshot()[n:]
         if o.get("schema") == "plantnbv.JointState" and o.get("t_ns")
     ]
+    first_fault = next(i for i, o in enumerate(states) if o["status"] == "fault")
+    later = states[first_fault:]  # before the fault the arm is still braking on its heartbeat
     assert later and all(o["status"] != "moving" for o in later), "a stale trajectory resumed"
     assert procs["wam"].alive()
