@@ -58,6 +58,7 @@ def one_view(w, rr, arm, flags_fn) -> dict:
     res = planner.plan(rr.depth_m, flags, rr.K, T, distortion=rr.distortion)
     t2 = time.perf_counter()
     move_ms = float("nan")
+    refused = False
     if res.goal is not None:
         from plantnbv.system.loop import MoveRefusedError
 
@@ -68,6 +69,7 @@ def one_view(w, rr, arm, flags_fn) -> dict:
             move_ms = (time.perf_counter() - t3) * 1e3
         except MoveRefusedError:
             move_ms = (time.perf_counter() - t3) * 1e3
+            refused = True
         arm.q = q0  # back to the start view for the next repetition
         arm.T_world_camera = T
     return {
@@ -75,6 +77,7 @@ def one_view(w, rr, arm, flags_fn) -> dict:
         "plan_ms": (t2 - t1) * 1e3,
         "move_ms": move_ms,
         "goal": res.goal is not None,
+        "refused": refused,
         "seg_ms": res.timings_s.get("segmentation", 0) * 1e3,
         "fusion_ms": res.timings_s.get("fusion", 0) * 1e3,
         "nbv_ms": res.timings_s.get("nbv", 0) * 1e3,
@@ -148,7 +151,9 @@ def run(n_per_kind: int = 6, reps: int = 5, n_baseline: int = 3) -> list[str]:
         "Planner stages (vectorised path, median ms): segmentation "
         f"{statistics.median(r['seg_ms'] for r in rs):.2f}, fusion {statistics.median(r['fusion_ms'] for r in rs):.2f}, "
         f"NBV incl. reachability IK {statistics.median(r['nbv_ms'] for r in rs):.2f}; views with a goal: "
-        f"{sum(r['goal'] for r in rs)} of {len(rs)}.",
+        f"{sum(r['goal'] for r in rs)} of {len(rs)}, of which the arm bridge refused "
+        f"{sum(r['refused'] for r in rs)} (their planning time is included: a refusal is also an "
+        "answer the loop waits for).",
         "",
     ]
     return lines

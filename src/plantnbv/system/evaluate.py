@@ -357,9 +357,19 @@ def run_eval(args) -> int:
         return 2
     errors = [r for r in rows if "error" in r]
     summ = summarize(rows)
+    conf = asdict(cfg)
+    if args.from_csv:  # describe what the CSV holds, not the defaults
+        seeds = sorted({int(r["seed"]) for r in rows})
+        conf["kinds"] = tuple(dict.fromkeys(r["scene"] for r in rows))
+        conf["n_scenes"] = len(seeds)
+        conf["seed"] = seeds[0] if seeds else 0
+        wall = float(sum(float(r.get("wall_s", 0) or 0) for r in rows)) / max(1, cfg.workers)
+    cmd = f"plantnbv eval --scenes {conf['n_scenes']} --seed {conf['seed']} --out {args.out}"
+    if args.quick:
+        cmd = f"plantnbv eval --quick --out {args.out}"
     meta = {
-        "command": "plantnbv eval " + " ".join(sys.argv[2:] if len(sys.argv) > 2 else []),
-        "config": asdict(cfg),
+        "command": cmd,
+        "config": conf,
         "machine": machine(),
         "wall_s": wall,
         "runs": len(rows),

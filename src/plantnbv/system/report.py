@@ -6,6 +6,7 @@ typed in by hand, so the report says what the last run measured.
 
 from __future__ import annotations
 
+import collections
 import math
 from pathlib import Path
 
@@ -226,12 +227,14 @@ def observations(rows) -> str:
             no_region = [r for r in unres if r.get("moves", 0) == 0]
             moved = [r for r in unres if r.get("moves", 0) > 0]
             res0 = [r for r in amb if r.get("resolved_0")]
+            why = collections.Counter(str(r.get("stop_reason", ""))[:60] for r in no_region)
+            why_s = "; ".join(f"{k!r} ×{v}" for k, v in why.most_common(4))
             out.append(
                 f"- ambiguity, `{s}`: {len(unres)} of {len(amb)} scenes not resolved within 3 moves; "
-                f"of these, {len(no_region)} had no ambiguity region at the start view (the planner "
-                f"did not move) and {len(moved)} moved but its segmentation still gave both leaves "
-                f"one label in every view. {len(res0)} scenes were already split at the start view "
-                "(the plane fit did not merge them: the scene's premise did not hold there)."
+                f"of these, {len(no_region)} never moved (stop reasons: {why_s}) and {len(moved)} "
+                "moved but the segmentation still gave both leaves one label in every view. "
+                f"{len(res0)} scenes were already split at the start view (the plane fit did not "
+                "merge them: the scene's premise did not hold there)."
             )
         occ = [r for r in rows if r.get("scene") == "occlusion" and r.get("strategy") == s]
         occ = [r for r in occ if "error" not in r]
