@@ -113,3 +113,30 @@ def test_wire_doc_is_current():
 
     doc = Path(__file__).resolve().parents[2] / "docs" / "wire.md"
     assert doc.read_text() == render(), "run: python -m plantnbv.common.wire_doc > docs/wire.md"
+
+
+def test_client_started_before_its_peer_waits_for_it(free_port):
+    """A process started before its router retries instead of dying (``connect_retry_s``)."""
+    import threading
+
+    result: dict = {}
+
+    def connect() -> None:
+        t0 = time.monotonic()
+        s = open_session(SessionConfig(mode="client", connect=(f"tcp/127.0.0.1:{free_port}",)))
+        result["waited_s"] = time.monotonic() - t0
+        s.close()
+
+    th = threading.Thread(target=connect)
+    th.start()
+    time.sleep(1.0)
+    router = open_session(SessionConfig(mode="router", listen=(f"tcp/127.0.0.1:{free_port}",)))
+    th.join(15)
+    router.close()
+    assert result.get("waited_s", 0) >= 0.9
+    with pytest.raises(ConfigError, match="could not open zenoh session"):
+        open_session(
+            SessionConfig(
+                mode="client", connect=(f"tcp/127.0.0.1:{free_port}",), connect_retry_s=0.3
+            )
+        )

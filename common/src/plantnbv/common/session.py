@@ -31,6 +31,8 @@ class SessionConfig:
         shared_memory: allow Zenoh's same-host shared-memory transport (None: Zenoh's default).
         config_file: a Zenoh JSON5 config file loaded first.
         overrides: ``KEY:VALUE`` pairs (VALUE is JSON5) applied last.
+        connect_retry_s: how long to keep retrying when no ``connect`` endpoint answers yet
+            (a client started before its router) before giving up [s].
     """
 
     mode: str = "peer"
@@ -40,6 +42,7 @@ class SessionConfig:
     shared_memory: bool | None = None
     config_file: str | None = None
     overrides: tuple[str, ...] = field(default_factory=tuple)
+    connect_retry_s: float = 30.0
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -62,6 +65,7 @@ class SessionConfig:
             shared_memory=ns.shm,
             config_file=ns.zenoh_config,
             overrides=tuple(ns.cfg or ()),
+            connect_retry_s=getattr(ns, "connect_retry_s", 30.0),
         )
 
     @classmethod
@@ -85,6 +89,8 @@ class SessionConfig:
             out += ["--zenoh-config", self.config_file]
         for ov in self.overrides:
             out += ["--cfg", ov]
+        if self.connect_retry_s != 30.0:
+            out += ["--connect-retry-s", repr(self.connect_retry_s)]
         return out
 
     def to_zenoh(self):
@@ -125,6 +131,7 @@ class SessionConfig:
             "shared_memory": self.shared_memory,
             "config_file": self.config_file,
             "overrides": list(self.overrides),
+            "connect_retry_s": self.connect_retry_s,
         }
 
 
@@ -166,6 +173,13 @@ def add_session_args(parser: argparse.ArgumentParser) -> None:
     )
     g.add_argument("--zenoh-config", metavar="FILE.json5", help="zenoh JSON5 configuration file")
     g.add_argument(
+        "--connect-retry-s",
+        type=float,
+        default=30.0,
+        metavar="S",
+        help="keep retrying unreachable --connect endpoints this long at start (default 30)",
+    )
+    g.add_argument(
         "--cfg",
         action="append",
         metavar="KEY:VALUE",
@@ -175,14 +189,25 @@ def add_session_args(parser: argparse.ArgumentParser) -> None:
 
 def open_session(cfg: SessionConfig):
     """Open a Zenoh session; use as a context manager or close it in ``finally``."""
+    import time
+
     import zenoh
 
-    try:
-        return zenoh.open(cfg.to_zenoh())
-    except ConfigError:
-        raise
-    except Exception as exc:
-        raise ConfigError(f"could not open zenoh session ({cfg.as_dict()}): {exc}") from None
+    deadline = time.monotonic() + max(0.0, cfg.connect_retry_s)
+    delay_s = 0.1
+    while True:
+        try:
+            return zenoh.open(cfg.to_zenoh())
+        except ConfigError:
+            raise
+        except Exception as exc:
+            # A client (or peer) whose endpoints are not up yet: wait for them, as a process
+            # started before its router must. Anything else fails at once.
+            if "Unable to connect" in str(exc) and time.monotonic() < deadline:
+                time.sleep(delay_s)
+                delay_s = min(1.0, delay_s * 2)
+                continue
+            raise ConfigError(f"could not open zenoh session ({cfg.as_dict()}): {exc}") from None
 
 
 def free_tcp_port() -> int:
