@@ -126,3 +126,50 @@ def test_sim_ambiguity_is_merged_into_one_plane():
     gt = np.where((fl & 4) == 0, r.gt_leaf_id, 0)
     assert len(res.leaves) == 1
     assert difference_in_count(res.labels, gt) == -1
+
+
+def test_an_earlier_ambiguity_pivot_makes_the_merge_strict_near_it_only():
+    """Split hints (pivots of ambiguity regions of earlier views) keep two parallel leaves at
+    different depths apart near the pivot; far from it, and for a single leaf, nothing changes."""
+    # two parallel overlapping leaves 15 mm apart (the sim's ambiguity gap is 10–25 mm)
+    f = syn.render(
+        [
+            syn.SynthLeaf((-0.018, 0.0, 0.180), (0.0, 0.0, -1.0), (0.03, 0.02)),
+            syn.SynthLeaf((0.022, 0.003, 0.195), (0.0, 0.0, -1.0), (0.03, 0.02), 0.2),
+        ],
+        noise_m=0.0005,
+        seed=0,
+        edge_gap_m=0.003,
+    )
+    base = segment_leaves(f.depth_m, f.flags, f.K)
+    assert len(base.leaves) == 1
+    # the pivot: the median of the jump-edge points between the two leaves (camera frame; the
+    # leaves' outlines against the wall 10 cm behind are left out)
+    jump = (f.flags & 2) != 0
+    z = base.points_m[..., 2]
+    pivot = np.median(base.points_m[jump & (z > 0.175) & (z < 0.2)], axis=0)
+    split = segment_leaves(f.depth_m, f.flags, f.K, split_hints=pivot[None])
+    assert len(split.leaves) == 2
+    normals = [lf.normal for lf in split.leaves]
+    assert _angle_deg(normals[0], normals[1]) < 3.0  # two parallel planes, not a tilted compromise
+    far = segment_leaves(f.depth_m, f.flags, f.K, split_hints=(pivot + [0.0, 0.0, 0.5])[None])
+    assert len(far.leaves) == 1
+    for seed in range(3):
+        s = syn.single_leaf_scene(noise_m=0.0015, seed=seed)
+        one = segment_leaves(s.depth_m, s.flags, s.K)
+        centre = np.nanmedian(one.points_m[one.labels > 0], axis=0)
+        hinted = segment_leaves(s.depth_m, s.flags, s.K, split_hints=centre[None])
+        assert len(hinted.leaves) == 1, seed
+
+
+def test_regions_with_background_between_them_are_not_merged():
+    """Merging bridges jump-edge curtains, not background (out-of-box) pixels."""
+    f = syn.ambiguity_scene()
+    flags = f.flags.copy()
+    jump = (flags & 2) != 0
+    grown = jump.copy()
+    for _ in range(2):  # widen the curtain, and mark it background
+        grown |= np.roll(grown, 1, 0) | np.roll(grown, -1, 0)
+    flags[grown & ((flags & 1) != 0)] |= 4
+    res = segment_leaves(f.depth_m, flags, f.K)
+    assert len(res.leaves) == 2

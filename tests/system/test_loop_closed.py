@@ -53,12 +53,6 @@ def test_no_move_and_broken_score_below_the_planner(occlusion):
     assert scores["broken"]["target_gain_abs_cm2"] < 0.5 * scores["ours"]["target_gain_abs_cm2"]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="planner (issue 9): after the NBV moves its plane segmentation still merges the two "
-    "parallel leaves of the ambiguity scene (measured: docs/evaluation.md); strict, so this "
-    "turns into a failure to remove the marker as soon as the planner splits them",
-)
 def test_ambiguity_leaf_count_reaches_true_count(ambiguity):
     run = run_loop(ambiguity, STRATEGIES["ours"], LoopConfig(max_views=4), seed=0)
     pair = run.merged_leaf_ids

@@ -45,8 +45,16 @@ class SegmentationParams:
     min_leaf_area_m2: float = 2e-5  # smaller segments are dropped [m²]
     exclude_flags: int = 2 | 4 | 8 | 16  # PixelFlag bits excluded from leaves (jump edge, box ...)
     max_incidence_deg: float = 80.0  # clamp of the incidence angle in pixel footprints [deg]
+    split_hint_radius_m: float = 0.05  # an ambiguity pivot of an earlier view within this of
+    #                                    both regions' centroids makes the merge test strict [m]
 
     def __post_init__(self) -> None:
+        _check(
+            0 < self.split_hint_radius_m <= 0.5,
+            "segmentation.split_hint_radius_m",
+            self.split_hint_radius_m,
+            "0 < r <= 0.5 m",
+        )
         _check(
             0 <= self.smoothing_sigma_px <= 5,
             "segmentation.smoothing_sigma_px",

@@ -155,12 +155,14 @@ class Planner:
         self.fused = FusedModel(self.params.fusion)
         self.views_used = 0
         self._served: list[_Served] = []
+        self._ambiguity_pivots_world: list[np.ndarray] = []
 
     def reset(self) -> None:
         """Forget the plant: a new fused model, no views used."""
         self.fused = FusedModel(self.params.fusion)
         self.views_used = 0
         self._served = []
+        self._ambiguity_pivots_world = []
 
     # -- helpers -----------------------------------------------------------------------------
 
@@ -223,7 +225,12 @@ class Planner:
             return PlanResult(empty, [], [], None, "every pixel a jump edge", done=True)
 
         t0 = time.perf_counter()
-        seg = segment_leaves(depth, fl, Km, distortion, p.segmentation, with_outlines=False)
+        hints = None
+        if self._ambiguity_pivots_world:  # earlier views' ambiguity pivots, in this camera frame
+            hints = (np.array(self._ambiguity_pivots_world) - T[:3, 3]) @ T[:3, :3]
+        seg = segment_leaves(
+            depth, fl, Km, distortion, p.segmentation, with_outlines=False, split_hints=hints
+        )
         t1 = time.perf_counter()
         timings["segmentation"] = t1 - t0
         if not seg.leaves:
@@ -316,6 +323,8 @@ class Planner:
             if commit:
                 self.views_used += 1
                 self._mark_served(pivot_w, (target_track,))
+                if r.kind == "ambiguity":
+                    self._ambiguity_pivots_world.append(pivot_w.copy())
                 if target_track in self.fused.tracks:
                     self.fused.tracks[target_track].targeted += 1
             sign = "+" if goal.angle_rad >= 0 else "-"

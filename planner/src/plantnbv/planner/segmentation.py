@@ -215,17 +215,35 @@ def _find(parent: list[int], a: int) -> int:
     return root
 
 
-def adjacent_pairs(labels: np.ndarray, gap_px: int) -> np.ndarray:
-    """Unique (a, b), a < b, of labels that both occur in some (2·gap+1)² window (0 excluded).
+def adjacent_pairs(
+    labels: np.ndarray, gap_px: int, passable: np.ndarray | None = None
+) -> np.ndarray:
+    """Unique (a, b), a < b, of labels that meet within ``gap_px`` steps of each other (0 excluded).
 
-    The smallest and the largest non-zero label in each window are paired, so two regions
-    separated by up to 2·gap excluded pixels (a jump-edge curtain) are found adjacent.
+    Each label is spread ``gap_px`` times to its 8-neighbours, through labelled pixels and the
+    ``passable`` ones only; two labels that reach a common pixel are adjacent. So two regions
+    separated by up to 2·gap excluded pixels of a jump-edge curtain (mixed pixels lie between the
+    two surfaces) are adjacent, but regions with background between them (invalid or out-of-box
+    pixels: a visible gap, as after an NBV move that separates two merged leaves) are not.
+    Without ``passable`` every pixel is passable, i.e. a plain (2·gap+1)² window.
     """
-    size = 2 * max(gap_px, 1) + 1
     big = np.iinfo(np.int32).max
     lab = labels.astype(np.int32)
-    mx = ndimage.maximum_filter(lab, size=size, mode="constant", cval=0)
-    mn = ndimage.minimum_filter(np.where(lab > 0, lab, big), size=size, mode="constant", cval=big)
+    if passable is None:
+        size = 2 * max(gap_px, 1) + 1
+        mx = ndimage.maximum_filter(lab, size=size, mode="constant", cval=0)
+        mn = ndimage.minimum_filter(
+            np.where(lab > 0, lab, big), size=size, mode="constant", cval=big
+        )
+    else:
+        through = passable | (lab > 0)
+        mx = lab.copy()
+        mn = np.where(lab > 0, lab, big)
+        for _ in range(max(gap_px, 1)):
+            mx = np.where(through, ndimage.maximum_filter(mx, size=3, mode="constant", cval=0), 0)
+            mn = np.where(
+                through, ndimage.minimum_filter(mn, size=3, mode="constant", cval=big), big
+            )
     m = (mx > 0) & (mn < big) & (mx != mn)
     if not m.any():
         return np.zeros((0, 2), dtype=np.int64)
@@ -234,19 +252,36 @@ def adjacent_pairs(labels: np.ndarray, gap_px: int) -> np.ndarray:
     return np.stack([u // (int(lab.max()) + 1), u % (int(lab.max()) + 1)], axis=1)
 
 
-def merge_regions(labels: np.ndarray, mom: np.ndarray, params: SegmentationParams) -> np.ndarray:
+def merge_regions(
+    labels: np.ndarray,
+    mom: np.ndarray,
+    params: SegmentationParams,
+    passable: np.ndarray | None = None,
+    split_hints: np.ndarray | None = None,
+) -> np.ndarray:
     """Greedy merge of adjacent coplanar regions, best pair first.
 
-    Two regions merge when their normals agree within ``merge_angle_deg`` and the plane through
-    their union has an RMS residual of at most ``merge_dist_m`` (moments are additive, so the
-    union's plane is exact and cheap).
+    Two regions merge when they are adjacent (:func:`adjacent_pairs`, through ``passable``
+    pixels), their normals agree within ``merge_angle_deg`` and the plane through their union
+    has an RMS residual of at most ``merge_dist_m`` (moments are additive, so the union's plane
+    is exact and cheap).
+
+    ``split_hints`` ((k, 3) camera-frame points) are the pivots of ambiguity regions that earlier
+    views of this plant found: a depth step hidden inside one plane, seen there as jump edges
+    (paper Sec. 2.3). Near such a pivot (within ``split_hint_radius_m`` of both centroids) the
+    merge test is strict: two large regions whose union plane is tilted away from *both* of their
+    own planes by more than ``merge_angle_deg`` — two parallel leaves at different depths, which
+    one compromise plane fits only by tilting — are not merged. A single leaf split by noise has
+    parts on its own plane and still merges. This is how the second view disambiguates: the same
+    permissive parameters merge the pair at first (the paper's preference), and the hypothesis
+    that the jump edges raised is tested from the new viewpoint.
 
     Returns:
         A map old label -> representative label (indexable by the label image).
     """
     n_labels = mom.shape[0]
     # Before filling, a band of normal_step_px pixels lacks normals on each side of a curtain.
-    pairs = adjacent_pairs(labels, params.merge_gap_px + params.normal_step_px)
+    pairs = adjacent_pairs(labels, params.merge_gap_px + params.normal_step_px, passable)
     if len(pairs) == 0:
         return np.arange(n_labels)
     cos_thr = np.cos(np.radians(params.merge_angle_deg))
@@ -260,8 +295,14 @@ def merge_regions(labels: np.ndarray, mom: np.ndarray, params: SegmentationParam
         if ra == rb:
             continue
         both = np.stack([acc[ra], acc[rb], acc[ra] + acc[rb]])
-        n, d, _, rms = planes_from_moments(both)
+        n, d, c, rms = planes_from_moments(both)
         if rms[2] > params.merge_dist_m:
+            continue
+        if (
+            split_hints is not None
+            and len(split_hints)
+            and _hinted_split(split_hints, n, c, acc[ra, 0], acc[rb, 0], params)
+        ):
             continue
         if abs(float(n[0] @ n[1])) < cos_thr:
             # A small noisy region has an unreliable normal: it still merges when its points
@@ -272,6 +313,20 @@ def merge_regions(labels: np.ndarray, mom: np.ndarray, params: SegmentationParam
         parent[rb] = ra
         acc[ra] += acc[rb]
     return np.array([_find(parent, k) for k in range(n_labels)])
+
+
+def _hinted_split(
+    hints: np.ndarray, n: np.ndarray, c: np.ndarray, count_a: float, count_b: float, params
+) -> bool:
+    """True when a pair near an earlier ambiguity pivot is two tilted-apart planes (see merge)."""
+    if min(count_a, count_b) < params.min_leaf_pixels:
+        return False
+    near = np.linalg.norm(hints - c[0], axis=1) <= params.split_hint_radius_m
+    near &= np.linalg.norm(hints - c[1], axis=1) <= params.split_hint_radius_m
+    if not near.any():
+        return False
+    cos_thr = np.cos(np.radians(params.merge_angle_deg))
+    return abs(float(n[2] @ n[0])) < cos_thr and abs(float(n[2] @ n[1])) < cos_thr
 
 
 def _relabel(labels: np.ndarray, keep: np.ndarray) -> np.ndarray:
@@ -319,6 +374,7 @@ def segment_leaves(
     distortion=None,
     params: SegmentationParams | None = None,
     with_outlines: bool = True,
+    split_hints: np.ndarray | None = None,
 ) -> SegmentationResult:
     """Segment leaves as planes on an organized ToF frame.
 
@@ -329,6 +385,8 @@ def segment_leaves(
         distortion: Brown–Conrady ``[k1, k2, p1, p2, k3]`` or None.
         params: segmentation parameters (defaults prefer merging).
         with_outlines: compute each leaf's 3-D outline (skip for speed when unused).
+        split_hints: (k, 3) camera-frame pivots of ambiguity regions found in earlier views
+            (see :func:`merge_regions`), or None.
 
     Returns:
         :class:`SegmentationResult` in the camera frame; no leaves when nothing is usable.
@@ -341,8 +399,11 @@ def segment_leaves(
     H, W = depth.shape
     rays = pixel_rays(Km, distortion, H, W)
     with np.errstate(invalid="ignore"):
-        usable = np.isfinite(depth) & (depth > 0) & ((fl & VALID) != 0)
-        usable &= (fl & p.exclude_flags) == 0
+        measured = np.isfinite(depth) & (depth > 0) & ((fl & VALID) != 0)
+        usable = measured & ((fl & p.exclude_flags) == 0)
+        # Regions may be merged across these (jump-edge curtains, unlabelled plant pixels), not
+        # across background: see adjacent_pairs.
+        passable = measured & ((fl & OUT_OF_BOX) == 0)
     pts_full = depth[..., None] * rays
     labels_full = np.zeros((H, W), np.uint16)
     normals_full = np.full((H, W, 3), np.nan)
@@ -358,15 +419,26 @@ def segment_leaves(
     )
     jac = _jacobian_of(rays)[crop]
     result = _segment_crop(
-        depth[crop], usable[crop], rays[crop], jac, pts_full[crop], p, with_outlines
-    )
+        depth[crop], usable[crop], rays[crop], jac, pts_full[crop], p, with_outlines,
+        passable[crop], split_hints,
+    )  # fmt: skip
     labels_crop, leaves, normals_crop = result
     labels_full[crop] = labels_crop
     normals_full[crop] = normals_crop
     return SegmentationResult(labels_full, leaves, pts_full, usable, normals_full)
 
 
-def _segment_crop(depth, usable, rays, jac, pts, p: SegmentationParams, with_outlines: bool):
+def _segment_crop(
+    depth,
+    usable,
+    rays,
+    jac,
+    pts,
+    p: SegmentationParams,
+    with_outlines: bool,
+    passable=None,
+    split_hints=None,
+):
     H, W = depth.shape
     rx, ry = rays[..., 0], rays[..., 1]
     X, Y, Z = pts[..., 0], pts[..., 1], depth
@@ -419,7 +491,7 @@ def _segment_crop(depth, usable, rays, jac, pts, p: SegmentationParams, with_out
     sel = lab.ravel() > 0
     Xf, Yf, Zf = X.ravel(), Y.ravel(), Z.ravel()
     mom = _moments(lab.ravel()[sel], Xf[sel], Yf[sel], Zf[sel], len(big) + 1)
-    lab = merge_regions(lab, mom, p)[lab]
+    lab = merge_regions(lab, mom, p, passable, split_hints)[lab]
     # Small leftovers (curtain-like bits at edges) are dropped before filling, so that they do
     # not capture the border pixels of a real leaf.
     cnt = np.bincount(lab.ravel(), minlength=int(lab.max()) + 1)
