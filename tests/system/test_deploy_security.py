@@ -92,6 +92,7 @@ def secure_router(pki, tmp_path_factory):
 
 
 def client(pki: Path, port: int, user: str | None, password: str | None = None, ep=None):
+    """A client session config; refusals must show at once, so no start-up retries."""
     ov = [f'transport/link/tls/root_ca_certificate:"{pki / "ca.pem"}"']
     if user is not None:
         ov += [
@@ -105,6 +106,7 @@ def client(pki: Path, port: int, user: str | None, password: str | None = None, 
         connect=(ep or f"tls/localhost:{port}",),
         config_file=str(CLIENT_CFG),
         overrides=tuple(ov),
+        connect_retry_s=0.0,
     )
 
 
@@ -153,7 +155,9 @@ def test_sessions_without_valid_credentials_cannot_join(pki, secure_router, user
 
 
 def test_plain_tcp_to_the_tls_port_is_refused(secure_router):
-    cfg = SessionConfig(mode="client", connect=(f"tcp/127.0.0.1:{secure_router}",))
+    cfg = SessionConfig(
+        mode="client", connect=(f"tcp/127.0.0.1:{secure_router}",), connect_retry_s=0.0
+    )
     with pytest.raises(ConfigError, match="Unable to connect"):
         open_session(cfg).close()
 
