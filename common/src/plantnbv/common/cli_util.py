@@ -6,6 +6,7 @@ import argparse
 import dataclasses
 import json
 import logging
+import os
 import sys
 import tomllib
 from pathlib import Path
@@ -45,23 +46,35 @@ def setup_logging(level: str = "info") -> None:
     )
 
 
-def load_config_file(path: str | Path | None) -> dict[str, Any]:
-    """Read a TOML or JSON config file into a dict (empty when ``path`` is None)."""
-    if path is None:
-        return {}
+def read_table_file(path: str | Path, what: str = "config") -> dict[str, Any]:
+    """Read a TOML (``.toml`` or any other suffix) or JSON (``.json``) file holding a table.
+
+    Args:
+        path: the file.
+        what: what the file is, for the error messages ("config", "scene", "camera", ...).
+
+    Raises:
+        ConfigError: missing or unreadable file, a parse error, or no table at the top level.
+    """
     p = Path(path)
     if not p.exists():
-        raise ConfigError(f"config file {str(p)!r} does not exist")
+        raise ConfigError(f"{what} file {str(p)!r} does not exist")
     try:
-        if p.suffix.lower() == ".json":
-            data = json.loads(p.read_text())
-        else:
-            data = tomllib.loads(p.read_text())
+        text = p.read_text()
+    except OSError as exc:
+        raise ConfigError(f"cannot read {what} file {str(p)!r}: {exc}") from None
+    try:
+        data = json.loads(text) if p.suffix.lower() == ".json" else tomllib.loads(text)
     except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise ConfigError(f"config file {str(p)!r} is not valid: {exc}") from None
+        raise ConfigError(f"{what} file {str(p)!r} is not valid (does not parse): {exc}") from None
     if not isinstance(data, dict):
-        raise ConfigError(f"config file {str(p)!r} must hold a table/object")
+        raise ConfigError(f"{what} file {str(p)!r} must hold a table/object at the top level")
     return data
+
+
+def load_config_file(path: str | Path | None) -> dict[str, Any]:
+    """Read a TOML or JSON config file into a dict (empty when ``path`` is None)."""
+    return {} if path is None else read_table_file(path, "config")
 
 
 def build_config(cls: type[C], data: dict[str, Any] | None = None, **overrides: Any) -> C:
@@ -97,3 +110,6 @@ def run_main(fn, *args, **kwargs) -> int:
         return 2
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:  # output piped into e.g. `head`, which closed early
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0

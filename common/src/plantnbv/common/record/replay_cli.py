@@ -9,7 +9,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 
 from plantnbv.common.cli_util import add_common_args, run_main, setup_logging
@@ -99,11 +98,7 @@ def _main(argv: list[str]) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Console entry point of ``plantnbv-replay``."""
-    try:
-        return run_main(_main, list(sys.argv[1:] if argv is None else argv))
-    except BrokenPipeError:  # `plantnbv-record info x | head`
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 0
+    return run_main(_main, list(sys.argv[1:] if argv is None else argv))
 
 
 if __name__ == "__main__":

@@ -9,15 +9,15 @@ operating point (21 MHz modulation, 0.2 ms integration, 15 cm minimum range).
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from plantnbv.common.cli_util import read_table_file
+from plantnbv.common.errors import ConfigError
 from plantnbv.edge.sim.errors import CameraModelError
 
 #: Speed of light in vacuum [m/s].
@@ -150,21 +150,12 @@ class CameraModel:
             CameraModelError: missing/unreadable file, unknown suffix, bad keys or values.
         """
         p = Path(path)
+        if p.suffix.lower() not in (".toml", ".json"):
+            raise CameraModelError(f"camera file {p}: expected a .toml or .json suffix")
         try:
-            text = p.read_text()
-        except OSError as exc:
-            raise CameraModelError(f"cannot read camera file {p}: {exc}") from exc
-        try:
-            if p.suffix.lower() == ".toml":
-                data = tomllib.loads(text)
-            elif p.suffix.lower() == ".json":
-                data = json.loads(text)
-            else:
-                raise CameraModelError(f"camera file {p}: expected a .toml or .json suffix")
-        except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
-            raise CameraModelError(f"camera file {p} does not parse: {exc}") from exc
-        if not isinstance(data, dict):
-            raise CameraModelError(f"camera file {p}: expected a table/object at top level")
+            data = read_table_file(p, "camera")
+        except ConfigError as exc:
+            raise CameraModelError(str(exc)) from exc
         return cls.from_dict(data)
 
     def to_dict(self) -> dict[str, Any]:

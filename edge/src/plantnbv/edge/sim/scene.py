@@ -28,13 +28,14 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from plantnbv.common.cli_util import read_table_file
+from plantnbv.common.errors import ConfigError
 from plantnbv.edge.sim import mesh as leafmesh
 from plantnbv.edge.sim.errors import SceneError
 
@@ -355,21 +356,12 @@ def load_scene(path: str | Path) -> Scene:
         SceneError: unreadable file, unknown suffix, bad keys or values.
     """
     p = Path(path)
+    if p.suffix.lower() not in (".toml", ".json"):
+        raise SceneError(f"scene file {p}: expected a .toml or .json suffix")
     try:
-        text = p.read_text()
-    except OSError as exc:
-        raise SceneError(f"cannot read scene file {p}: {exc}") from exc
-    try:
-        if p.suffix.lower() == ".toml":
-            data = tomllib.loads(text)
-        elif p.suffix.lower() == ".json":
-            data = json.loads(text)
-        else:
-            raise SceneError(f"scene file {p}: expected a .toml or .json suffix")
-    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
-        raise SceneError(f"scene file {p} does not parse: {exc}") from exc
-    if not isinstance(data, dict):
-        raise SceneError(f"scene file {p}: expected a table/object at the top level")
+        data = read_table_file(p, "scene")
+    except ConfigError as exc:
+        raise SceneError(str(exc)) from exc
     return Scene.from_dict(data)
 
 
