@@ -358,7 +358,9 @@ class Renderer:
                 sid_s = np.where(hit_s, self._tri_surface[prim_s], -1)
                 sid_ref = np.take_along_axis(sid_s, k[:, None], axis=1)
                 z_ref = np.take_along_axis(zs, k[:, None], axis=1)
-                other = hit_s & (sid_s != sid_ref) & (np.abs(zs - z_ref) > cam.mixed_depth_m)
+                with np.errstate(invalid="ignore"):  # sub-rays that miss have t = inf
+                    far = np.abs(zs - z_ref) > cam.mixed_depth_m
+                other = hit_s & (sid_s != sid_ref) & far
                 gt_mixed[sub_idx] = other.any(axis=1)
 
         signal = np.abs(P)
