@@ -7,7 +7,7 @@ count, and per leaf its observed area, plane normal, centroid and the views that
 a grower or plant scientist tracks over time. Reports are written as JSON (one object per round)
 and CSV (one row per leaf).
 
-Run: ``python -m plantnbv.system.rounds [--seed S] [--out DIR]``.
+Run: ``plantnbv rounds [--seed S] [--out DIR]``.
 """
 
 from __future__ import annotations
@@ -163,13 +163,25 @@ def run_rounds(
     return reports
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="plantnbv-rounds", description=__doc__.splitlines()[0])
+def fill_rounds_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="tray seed (0)")
-    p.add_argument("--out", default="plantnbv-rounds", help="output directory")
+    p.add_argument("--out", default="plantnbv-rounds", help="output directory (plantnbv-rounds)")
     p.add_argument("--strategy", default="ours", help="view strategy (ours)")
     p.add_argument("--max-views", type=int, default=4, help="views per plant incl. start (4)")
-    a = p.parse_args(argv)
+
+
+def add_rounds_parser(subparsers) -> argparse.ArgumentParser:
+    """Add ``rounds`` to the umbrella CLI (``plantnbv rounds``)."""
+    p = subparsers.add_parser(
+        "rounds", help="a monitoring round over the simulated tray → per-plant JSON/CSV reports",
+        description=__doc__.splitlines()[0],
+    )  # fmt: skip
+    fill_rounds_parser(p)
+    return p
+
+
+def run_rounds_command(a: argparse.Namespace) -> int:
+    """The ``plantnbv rounds`` command. Returns the exit code."""
     try:
         reports = run_rounds(a.seed, a.strategy, a.max_views)
     except LoopError as exc:
@@ -179,6 +191,12 @@ def main(argv=None) -> int:
     n = int(np.sum([r["leaf_count"] for r in reports]))
     print(f"wrote {jp} and {cp}: {len(reports)} plants, {n} leaves")
     return 0
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="plantnbv rounds", description=__doc__.splitlines()[0])
+    fill_rounds_parser(p)
+    return run_rounds_command(p.parse_args(argv))
 
 
 if __name__ == "__main__":
