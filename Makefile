@@ -16,12 +16,17 @@ test: $(STAMP)
 
 dev: $(STAMP)
 
-# open3d needs libusb-1.0 to import; installed when running as root, otherwise explained.
+# Debian packages: libusb-1.0-0 (open3d needs it to import), libgomp1 (open3d), iproute2 (the
+# multi-host tests' network namespaces), openssl (their TLS certificates). Installed when running
+# as root; otherwise the command to run is printed.
+DEB_PKGS := libusb-1.0-0 libgomp1 iproute2 openssl
 system-deps:
-	@if $(PYTHON) -c "import ctypes.util,sys; sys.exit(0 if ctypes.util.find_library('usb-1.0') else 1)"; then :; \
+	@missing=""; for p in $(DEB_PKGS); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	if [ -z "$$missing" ]; then :; \
 	elif [ "$$(id -u)" = "0" ]; then \
-	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libusb-1.0-0 libgomp1 iproute2 openssl) >/dev/null; \
-	else echo "open3d needs libusb-1.0: run 'sudo apt-get install libusb-1.0-0' and retry" >&2; exit 1; fi
+	  echo "installing Debian packages:$$missing"; \
+	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing) >/dev/null; \
+	else echo "missing Debian packages:$$missing — run: sudo apt-get install$$missing" >&2; exit 1; fi
 
 $(STAMP): pyproject.toml common/pyproject.toml edge/pyproject.toml planner/pyproject.toml arm_bridge/pyproject.toml
 	$(MAKE) system-deps
