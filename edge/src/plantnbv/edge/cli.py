@@ -139,7 +139,33 @@ def build_parser() -> argparse.ArgumentParser:
     snap.add_argument(
         "--log-level", default="warning", choices=["debug", "info", "warning", "error"]
     )
+    sp = sub.add_parser(
+        "start-pose",
+        help="print a simulated scene's start view (4x4 T_world_camera, JSON); needs [sim]",
+        description="The paper's initial placement for a simulated scene: the camera 15-20 cm "
+        "from the plant's region of interest, as a JSON 4x4 T_world_camera. Give it to the arm "
+        "bridge so that the arm starts there: plantnbv-arm run --arm sim --start-camera-pose "
+        '"$(plantnbv-edge start-pose --scene occlusion)".',
+    )
+    sp.add_argument("--scene", required=True, help="scene name (occlusion, ambiguity, ...)")
+    sp.add_argument("--seed", type=int, default=0, help="scene seed (0)")
+    sp.add_argument("--plant-index", type=int, default=0, help="plant of a tray (0)")
+    sp.add_argument("--log-level", default="warning", choices=["debug", "info", "warning", "error"])
     return parser
+
+
+def cmd_start_pose(ns: argparse.Namespace) -> int:
+    from plantnbv.edge.camera_sim import import_sim
+
+    sim = import_sim()
+    scene = sim.make_scene(ns.scene, seed=ns.seed)
+    if not 0 <= ns.plant_index < len(scene.plants):
+        raise InputError(
+            f"--plant-index {ns.plant_index}: scene {ns.scene!r} has {len(scene.plants)} plants"
+        )
+    T = scene.plants[ns.plant_index].start_pose_world_camera
+    print(json.dumps(np.asarray(T).tolist()))
+    return 0
 
 
 # --- filter ------------------------------------------------------------------------------------
@@ -254,7 +280,12 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     ns = parser.parse_args(argv)
     setup_logging(ns.log_level)
-    handler = {"run": cmd_run, "filter": cmd_filter, "snapshot": cmd_snapshot}[ns.command]
+    handler = {
+        "run": cmd_run,
+        "filter": cmd_filter,
+        "snapshot": cmd_snapshot,
+        "start-pose": cmd_start_pose,
+    }[ns.command]
     return run_main(handler, ns)
 
 
