@@ -120,17 +120,17 @@ def test_isolated_flying_pixel_is_flagged_alone():
 
 
 def test_small_steps_below_min_jump_are_not_edges():
-    # At 0.15 m neighbouring CamCube points are 0.55 mm apart: a 3.5 mm step is seen at ~9°,
-    # grazing for a 10° threshold, but below the 4 mm minimum jump.
+    # At 0.15 m neighbouring CamCube points are 0.55 mm apart: a 2.5 mm step is seen at ~12°,
+    # grazing for a 15° threshold, but below the (default) 3 mm minimum jump.
     depth = np.full((H, W), 0.15)
-    depth[:, 100:] = 0.1535
-    p_any = JumpEdgeParams(threshold_deg=10.0, aggregation="any")
+    depth[:, 100:] = 0.1525
+    p_any = JumpEdgeParams(threshold_deg=15.0, aggregation="any")
     assert not detect_jump_edges(depth, K_CAMCUBE, None, p_any).any()
     on = detect_jump_edges(
         depth,
         K_CAMCUBE,
         None,
-        JumpEdgeParams(threshold_deg=10.0, aggregation="any", min_jump_m=0.0),
+        JumpEdgeParams(threshold_deg=15.0, aggregation="any", min_jump_m=0.0),
     )
     assert on[:, 99:101].all() and np.count_nonzero(on) == 2 * H
 

@@ -25,14 +25,14 @@ NPZ_REQUIRED = ("depth_m", "amplitude", "K", "T_world_camera")
 
 def _add_filter_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("filters (override the config file)")
-    g.add_argument("--threshold-deg", type=float, help="jump-edge grazing threshold [deg] (6)")
-    g.add_argument("--neighbourhood", type=int, choices=[4, 8], help="neighbours tested (4)")
+    g.add_argument("--threshold-deg", type=float, help="jump-edge grazing threshold [deg] (10)")
+    g.add_argument("--neighbourhood", type=int, choices=[4, 8], help="neighbours tested (8)")
     g.add_argument(
         "--aggregation",
         choices=["both", "any", "all", "nearer", "farther"],
         help="how neighbours combine (both: a grazing neighbour nearer and one farther)",
     )
-    g.add_argument("--min-jump-m", type=float, help="minimum step along the ray [m] (0.004)")
+    g.add_argument("--min-jump-m", type=float, help="minimum step along the ray [m] (0.003)")
     g.add_argument("--no-isolated", action="store_true", help="do not flag lone flying pixels")
     g.add_argument(
         "--box",

@@ -72,10 +72,10 @@ class JumpEdgeParams:
             neighbour (no return behind the edge).
     """
 
-    threshold_deg: float = 8.0  # measured choice, docs/edge.md ("System defaults")
+    threshold_deg: float = 10.0  # measured choice, docs/edge.md ("System defaults")
     neighbourhood: int = 8  # measured choice, docs/edge.md ("System defaults")
     aggregation: str = "both"
-    min_jump_m: float = 0.004
+    min_jump_m: float = 0.003  # measured choice, docs/edge.md ("System defaults")
     isolated: bool = True
     invalid_as_far: bool = False
 
