@@ -233,7 +233,8 @@ def test_bridge_and_wam_sim_as_separate_processes():
             KEYS.joint_state,
             lambda s: js_status.append(codec.decode(s.payload.to_bytes(), JointState).status),
         )
-        q_far = np.array(DEFAULT_START_Q_RAD) + np.array([0.8, 0, 0, 0, 0, 0, 0])
+        # a long move (~3.4 s at 0.5 rad/s), so that the kill lands mid-motion on a loaded machine
+        q_far = np.array(DEFAULT_START_Q_RAD) + np.array([1.2, 0, 0, 0, 0, 0, 0])
         T_far = camera_pose_world(wam, q_far)
         pub = session.declare_publisher(KEYS.goal)
         time.sleep(0.3)
