@@ -172,7 +172,7 @@ def main() -> int:
         "## Arm bridge (IK, reachability of plant views)",
         "",
         f"Machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
-        f"pinocchio {pin.__version__}; load average at end {load:.1f} (other jobs were running). "
+        f"pinocchio {pin.__version__}; load average at end {load:.1f}. "
         f"{args.n} targets = flange poses FK(q), q uniform in the joint limits (seed 0). "
         "cold: seed uniform random; warm: seed = q + N(0, 0.1 rad). Tolerance 1e-5 m / 1e-4 rad. "
         "plantnbv IK budget 50 ms. scipy rows use the first 300 targets.",

@@ -175,8 +175,7 @@ def write_md(results: list[dict], duration_s: float, rate_hz: float) -> str:
         "on this 2-core machine. Latency is the frame's `stamp_ns` at the publisher to the "
         "subscriber's callback (one clock). CPU is % of one core. The publishers are synthetic "
         "(`deploy_probe.py pub`), not the simulator: 4 simulated ToF renders at 30 fps would "
-        "need more than the 2 cores alone. Other work shared the machine during the run: "
-        "read the figures as indicative (±10 % CPU). `missing` counts frames never received "
+        "need more than the 2 cores alone. Read CPU figures as indicative (±10 %). `missing` counts frames never received "
         "since the subscriber started (the publishers drop under congestion, by design).",
         "",
         "| scenario | cells | rate per cell (mean / min) [Hz] | missing frames | latency p50 / p99 [ms]"

@@ -343,7 +343,7 @@ def main() -> None:
         "## Record and replay (bench/bench_record.py)",
         "",
         f"Loopback Zenoh, TCP (router in the bench process, recorder/player as separate processes), "
-        f"2-core machine, load average {load:.1f} at start (other work was running: figures are "
+        f"2-core machine, load average {load:.1f} at start (with a load above ~2, the figures are "
         "upper bounds of the cost). "
         f"Traffic: {duration_s:.0f} s of synthetic plantnbv messages, {per_s:.0f} msg/s: 200×200 "
         "frames at 30 fps (≈360 KB each), ArmState, JointState and JointCommand at 100 Hz each, "

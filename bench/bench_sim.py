@@ -117,9 +117,8 @@ def main() -> int:
         "## ToF simulator (`plantnbv.edge.sim`)",
         "",
         f"Render time per 200×200 frame, noise on, {os.cpu_count()} cores, open3d {o3d.__version__}; "
-        f"load average {load0:.1f} at the start and {load[0]:.1f} at the end of the run (other "
-        "jobs shared the machine: wall times include waiting for a core; CPU time is the "
-        "load-robust figure, and wall ≈ CPU / 2 on an idle 2-core machine). "
+        f"load average {load0:.1f} at the start and {load[0]:.1f} at the end of the run (under "
+        "load, wall times include waiting for a core; CPU time is the load-robust figure). "
         "Target ≤ 33 ms at 4×4 (the camera's 30 fps).",
         "",
         "| scene | renderer | sub-rays | median wall ms | p90 wall ms | median CPU ms (all threads) |",
