@@ -160,7 +160,9 @@ def _check_pose(arr: np.ndarray, where: str) -> None:
     if not np.allclose(arr[3], [0.0, 0.0, 0.0, 1.0], atol=1e-6):
         raise MessageError(f"{where}: pose bottom row must be [0, 0, 0, 1], got {arr[3].tolist()}")
     R = arr[:3, :3]
-    if not np.allclose(R @ R.T, np.eye(3), atol=1e-4) or np.linalg.det(R) <= 0:
+    with np.errstate(over="ignore", invalid="ignore"):  # huge entries: simply not a rotation
+        rigid = np.allclose(R @ R.T, np.eye(3), atol=1e-4) and np.linalg.det(R) > 0
+    if not rigid:
         raise MessageError(f"{where}: pose rotation is not orthonormal with det +1")
 
 
