@@ -78,25 +78,10 @@ def test_bad_inputs():
         SegmentationParams(normal_angle_deg=120)
 
 
-sim = pytest.importorskip("plantnbv.edge.sim")
-filters = pytest.importorskip("plantnbv.edge.filters")
-
-
 def _sim_frame(name: str, seed: int):
-    scene = sim.make_scene(name, seed=seed)
-    rd = sim.Renderer(scene, sim.CameraModel.camcube3())
-    plant = scene.plants[0]
-    r = rd.render(plant.start_pose_world_camera, seed=seed)
-    box = plant.box_world
-    # The jump-edge settings these tests were measured with (10 deg, 8 neighbours; see
-    # docs/planner.md: the edge's stricter 6 deg / 4-neighbour default loses the ambiguity).
-    fp = filters.FilterParams(
-        box_min_m=tuple(box[0]), box_max_m=tuple(box[1]), threshold_deg=10.0, neighbourhood=8
-    )
-    fl = filters.compute_flags(
-        r.depth_m, r.amplitude, r.K, r.distortion, r.T_world_camera, fp, saturated=r.saturated
-    )
-    return scene, rd, r, fl
+    from planner_sim import sim_frame
+
+    return sim_frame(name, seed)
 
 
 # Thresholds measured on seeds 0–4 (docs/planner.md): occlusion SBD 0.976–0.984, single leaf
