@@ -138,3 +138,29 @@ def test_params_round_trip_as_dict():
     d = p.to_dict()
     assert d["box_min_m"] == [0.0, 0.0, 0.0]
     assert FilterParams(**d) == p
+
+
+def test_filter_command_uses_the_files_plant_box_unless_told_otherwise(tmp_path, capsys):
+    """`plantnbv-edge filter` on a snapshot: the file's box_world becomes the plant box (the
+    table behind the leaves is OUT_OF_BOX); `--box` or `--no-file-box` override it."""
+    from plantnbv.edge.cli import main
+
+    depth = np.full((40, 40), 0.30, np.float32)  # a far "table"
+    depth[10:30, 10:30] = 0.18  # a near "leaf"
+    K = np.array([[60.0, 0, 20], [0, 60.0, 20], [0, 0, 1]])
+    T = np.eye(4)  # world = camera: z is the depth
+    box = np.array([[-1.0, -1.0, 0.10], [1.0, 1.0, 0.25]])
+    src = tmp_path / "in.npz"
+    np.savez(
+        src, depth_m=depth, amplitude=np.ones_like(depth), K=K, T_world_camera=T, box_world=box
+    )
+    out = tmp_path / "out.npz"
+    assert main(["filter", str(src), "-o", str(out)]) == 0
+    assert "plant box from the file" in capsys.readouterr().out
+    flags = np.load(out)["flags"]
+    assert np.all(flags[12:28, 12:28] & 4 == 0)  # the leaf is in the box
+    assert np.all(flags[:5, :] & 4 == 4)  # the table is not
+    assert main(["filter", str(src), "-o", str(out), "--no-file-box"]) == 0
+    assert not np.any(np.load(out)["flags"] & 4)
+    assert main(["filter", str(src), "-o", str(out), "--box", "-1", "-1", "0", "1", "1", "1"]) == 0
+    assert not np.any(np.load(out)["flags"] & 4)

@@ -116,6 +116,11 @@ def build_parser() -> argparse.ArgumentParser:
     flt.add_argument("-o", "--output", required=True, metavar="OUT.npz")
     flt.add_argument("--config", metavar="FILE", help="config file with a [filter] table")
     flt.add_argument("--json", action="store_true", help="print the flag counts as JSON")
+    flt.add_argument(
+        "--no-file-box",
+        action="store_true",
+        help="ignore a box_world array in the file (used as the plant box when no --box is given)",
+    )
     _add_filter_args(flt)
     flt.add_argument(
         "--log-level", default="warning", choices=["debug", "info", "warning", "error"]
@@ -202,6 +207,14 @@ def cmd_filter(ns: argparse.Namespace) -> int:
     merged.update({k: v for k, v in _filter_overrides(ns).items() if v is not None})
     params = make_filter_params(merged)
     data = load_frame_npz(ns.input)
+    box_note = ""
+    if not params.has_box and not ns.no_file_box and "box_world" in data:
+        # A snapshot carries its plant's box (world frame): use it, as the live sim camera does.
+        b = np.asarray(data["box_world"], dtype=np.float64).reshape(2, 3)
+        d = params.to_dict()
+        d.update(box_min_m=b[0].tolist(), box_max_m=b[1].tolist(), box_frame="world")
+        params = make_filter_params(d)
+        box_note = " (plant box from the file's box_world)"
     flags = compute_flags(
         data["depth_m"],
         data["amplitude"],
@@ -223,7 +236,7 @@ def cmd_filter(ns: argparse.Namespace) -> int:
         print(
             f"wrote {out_path}: "
             + ", ".join(f"{k} {v}" for k, v in counts.items())
-            + f" of {flags.size} pixels"
+            + f" of {flags.size} pixels{box_note}"
         )
     return 0
 
