@@ -259,7 +259,7 @@ def bench_node(frames) -> list[str]:
     rows.append(
         f"Undecodable frames at the subscriber: {sim['bad'] + sim5['bad'] + rec['bad'] + fast['bad']}."
         " The replay file was written by this script from simulated frames with the `mcap` writer "
-        "(no session recording was in `recordings/` when this ran)."
+        "(300 frames at 30 fps: longer than the sample sessions in `recordings/`)."
     )
     return rows
 
