@@ -355,7 +355,13 @@ class Demo:
         self.logs = self.out / "logs"
         self.children: list[Child] = []
         self.current: dict[str, Child] = {}
-        self.print = lambda s: print(s, flush=True)
+        self._print_lock = threading.Lock()
+
+    def print(self, line: str) -> None:
+        """One whole line to stdout: zenoh's callback threads print concurrently."""
+        with self._print_lock:
+            sys.stdout.write(line + "\n")
+            sys.stdout.flush()
 
     def spawn(self, role: str, args: list[str], tag: str) -> Child | None:
         if role in self.args.without:
