@@ -16,6 +16,7 @@ import warnings
 import msgpack
 import numpy as np
 import pytest
+import zenoh
 from deploy_netns import BIN, PROBE, ProcGroup, role_missing
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -243,7 +244,10 @@ def fuzzed(system):
     before = {t: board.bad_count(*t) for t in targets}
     seq_before = {t: board.get(*t).seq for t in targets}
     sent_bad: dict[str, int] = dict.fromkeys(keys, 0)
-    pubs = {k: s.declare_publisher(k) for k in keys}
+    # BLOCK: under load a DROP publisher may drop a fuzz sample locally, and the count below is exact
+    pubs = {
+        k: s.declare_publisher(k, congestion_control=zenoh.CongestionControl.BLOCK) for k in keys
+    }
     time.sleep(0.5)
 
     @settings(
@@ -297,7 +301,11 @@ def test_each_node_counts_the_bad_messages_in_its_status(system, fuzzed):
             sent = fuzzed["sent_bad"][key]
             assert sent > 0, key
             expected += min(sent, 1) if latest_only else sent
-        got = board.bad_count(cell, node) - fuzzed["before"][(cell, node)]
+        before = fuzzed["before"][(cell, node)]
+        deadline = time.monotonic() + 8.0  # statuses are periodic (1 Hz): wait for the last one
+        while board.bad_count(cell, node) - before < expected and time.monotonic() < deadline:
+            time.sleep(0.2)
+        got = board.bad_count(cell, node) - before
         if got < expected:
             counters = board.get(cell, node).counters
             short.append(
