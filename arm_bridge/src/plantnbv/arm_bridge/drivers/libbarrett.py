@@ -2,8 +2,7 @@
 
 from __future__ import annotations
 
-from plantnbv.arm_bridge.arm import Arm, ArmReading
-from plantnbv.arm_bridge.errors import ArmDriverError
+from plantnbv.arm_bridge.drivers.sdk_adapter import SdkAdapterArm
 
 INSTALL_HINT = (
     "the libbarrett Python bindings are not installed: build libbarrett "
@@ -12,33 +11,9 @@ INSTALL_HINT = (
 )
 
 
-class LibbarrettArm(Arm):
-    """Streams setpoints into libbarrett's ``trackReferenceSignal`` (not implemented here).
-
-    Raises:
-        ArmDriverError: at construction when the ``barrett`` module is missing (the message says
-            what to install), or at ``connect`` because the streaming glue is not written yet.
-    """
+class LibbarrettArm(SdkAdapterArm):
+    """Streams setpoints into libbarrett's ``trackReferenceSignal`` (not implemented here)."""
 
     kind = "libbarrett"
-
-    def __init__(self, **_kwargs) -> None:
-        try:
-            import barrett  # noqa: F401  (SDK imported only when this driver is chosen)
-        except ImportError:
-            raise ArmDriverError(INSTALL_HINT) from None
-
-    def connect(self) -> None:
-        raise ArmDriverError(
-            "LibbarrettArm: the streaming glue is not implemented; see docs/arm_bridge.md "
-            "§Driver contract"
-        )
-
-    def close(self) -> None:
-        pass
-
-    def state(self) -> ArmReading:
-        raise ArmDriverError("LibbarrettArm is not connected")
-
-    def command(self, q_rad, dq_rad_s, goal_seq: int = -1) -> None:
-        raise ArmDriverError("LibbarrettArm is not connected")
+    sdk_module = "barrett"
+    install_hint = INSTALL_HINT
