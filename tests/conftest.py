@@ -85,3 +85,47 @@ def wait_for(predicate, timeout_s: float, period_s: float = 0.05) -> bool:
             return True
         time.sleep(period_s)
     return bool(predicate())
+
+
+class FakeTime:
+    """A stand-in for the ``time`` module whose clock moves only when code sleeps.
+
+    Timing logic (pacers, replay schedules) is tested against it deterministically, so that the
+    tests assert the schedule a component asks for, not how loaded the machine is. ``work(s)``
+    models time spent computing between calls. Anything else falls through to ``time``.
+    """
+
+    def __init__(self, start_s: float = 1000.0) -> None:
+        self.now_s = start_s
+        self.sleeps: list[float] = []
+
+    def monotonic(self) -> float:
+        return self.now_s
+
+    def perf_counter(self) -> float:
+        return self.now_s
+
+    def sleep(self, seconds: float) -> None:
+        if seconds < 0:
+            raise ValueError("sleep length must be non-negative")
+        self.sleeps.append(seconds)
+        self.now_s += seconds
+
+    def work(self, seconds: float) -> None:
+        self.now_s += seconds
+
+    def __getattr__(self, name: str):
+        return getattr(time, name)
+
+
+@pytest.fixture
+def fake_time(monkeypatch):
+    """``fake_time(module, ...)`` replaces those modules' ``time`` with one :class:`FakeTime`."""
+
+    def _install(*modules) -> FakeTime:
+        ft = FakeTime()
+        for m in modules:
+            monkeypatch.setattr(m, "time", ft)
+        return ft
+
+    return _install

@@ -72,24 +72,35 @@ def test_replay_reads_frames_in_order_with_recorded_content(tmp_path):
     assert not cam.connected
 
 
-def test_replay_keeps_recorded_timing_unless_fast(tmp_path):
+def test_replay_keeps_recorded_timing_unless_fast(tmp_path, fake_time):
+    from plantnbv.edge import camera_replay
+
     path = tmp_path / "rec.mcap"
     write_frames_mcap(path, [make_frame(i) for i in range(6)], rate_hz=20.0)
+    clock = fake_time(camera_replay)
     cam = ReplayCamera(path)
     with cam:
         assert cam.rate_hz == pytest.approx(20.0, rel=1e-6)
-        t0 = time.monotonic()
-        for _ in range(6):
+        t0 = clock.monotonic()
+        due = []
+        for i in range(6):
             cam.read()
-        elapsed = time.monotonic() - t0
-    assert 0.2 < elapsed < 0.5  # 5 intervals of 50 ms
+            due.append(clock.monotonic() - t0)
+            clock.work(0.01 if i != 2 else 0.08)  # frame 3 is handled late: no catch-up sleep
+    # each frame is delivered at its recorded time (50 ms apart), or at once when already late
+    assert due == pytest.approx([0.0, 0.05, 0.10, 0.18, 0.20, 0.25], abs=1e-6)
     fast = ReplayCamera(path, fast=True)
     with fast:
-        t0 = time.monotonic()
-        for _ in range(6):
-            fast.read()
-        assert time.monotonic() - t0 < 0.2
+        n_sleeps = len(clock.sleeps)
+        got = [fast.read().source_seq for _ in range(6)]
+        assert got == list(range(6)) and len(clock.sleeps) == n_sleeps  # never waits
         assert fast.rate_hz == 0.0
+    half = ReplayCamera(path, rate_scale=2.0)
+    with half:
+        t0 = clock.monotonic()
+        for _ in range(6):
+            half.read()
+        assert clock.monotonic() - t0 == pytest.approx(0.125, abs=1e-6)  # twice as fast
 
 
 def test_replay_timeout_keeps_the_pending_frame(tmp_path):
@@ -240,18 +251,27 @@ def test_sim_camera_without_the_extra_names_the_extra(monkeypatch):
         camera_sim.SimCamera()
 
 
-def test_pacer_paces_and_counts_missed_ticks():
+def test_pacer_paces_and_counts_missed_ticks(fake_time):
+    from plantnbv.edge import camera_sim
     from plantnbv.edge.camera_sim import Pacer
 
+    clock = fake_time(camera_sim)
     p = Pacer(50.0)
-    t0 = time.monotonic()
+    ticks = []
     for _ in range(6):
         assert p.wait()
-    assert 0.09 < time.monotonic() - t0 < 0.2  # 5 periods of 20 ms
-    time.sleep(0.07)  # the consumer stalls for 3+ periods
-    p.wait()
-    assert p.missed >= 2
-    assert not Pacer(1.0).wait(0.0) or True  # first tick is immediate
+        ticks.append(clock.monotonic())
+        clock.work(0.005)  # each frame takes 5 ms to render
+    assert np.diff(ticks) == pytest.approx([0.02] * 5, abs=1e-9)  # 20 ms apart, work absorbed
+    assert p.missed == 0
+    clock.work(0.07)  # the consumer stalls: 3.5 periods late
+    t_late = clock.monotonic()
+    assert p.wait() and clock.monotonic() == t_late  # no sleep: serve the late tick at once
+    assert p.missed == 2  # 3 ticks fell due in the stall: one served now, 2 counted, not burst
+    assert p.wait() and clock.monotonic() == pytest.approx(t_late + 0.02)  # schedule restarted
     slow = Pacer(1.0)
-    slow.wait()
-    assert slow.wait(timeout_s=0.01) is False
+    t0 = clock.monotonic()
+    assert slow.wait() and clock.monotonic() == t0  # the first tick is immediate
+    assert slow.wait(timeout_s=0.01) is False  # the next is 1 s away: give up after the timeout
+    assert clock.monotonic() == pytest.approx(t0 + 0.01)
+    assert slow.wait() and clock.monotonic() == pytest.approx(t0 + 1.0)

@@ -92,8 +92,10 @@ class Collector:
         with self.lock:
             window = self.frames[start:]
         assert len(window) >= 2
-        span = window[-1][0] - window[0][0]
-        return (len(window) - 1) / span, [f for _, f in window]
+        # the rate of the camera, from the frames' capture stamps: delivery jitter on a loaded
+        # machine (frames arriving in bunches) is not the camera's rate
+        span_s = (window[-1][1].stamp_ns - window[0][1].stamp_ns) / 1e9
+        return (len(window) - 1) / span_s, [f for _, f in window]
 
     def close(self) -> None:
         for s in self._subs:
