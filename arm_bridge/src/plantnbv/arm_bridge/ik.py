@@ -30,10 +30,11 @@ import time
 
 import numpy as np
 import pinocchio as pin
+from scipy.linalg.lapack import dposv as _dposv
 
 from plantnbv.arm_bridge.errors import ArmConfigError, IKError
 from plantnbv.arm_bridge.kinematics import pose_error
-from plantnbv.arm_bridge.model import N_JOINTS, WamModel
+from plantnbv.arm_bridge.model import WamModel
 
 
 @dataclasses.dataclass(frozen=True)
@@ -121,7 +122,6 @@ def _solve_from(
     model = wam.model
     lo, hi = wam.lower_rad, wam.upper_rad
     q = np.clip(q0, lo, hi)
-    eye7 = np.eye(N_JOINTS)
     best_norm = np.inf
     best_q = q
     best_e = None
@@ -130,9 +130,10 @@ def _solve_from(
     tol_r2 = cfg.tol_rotation_rad**2
     it = 0
     for it in range(1, cfg.max_iters + 1):
-        pin.forwardKinematics(model, data, q)
+        # one forward pass (computeJointJacobians updates data.oMi) for the pose and the Jacobian
+        pin.computeJointJacobians(model, data, q)
         M = pin.updateFramePlacement(model, data, fid)
-        J = pin.computeFrameJacobian(model, data, q, fid, pin.ReferenceFrame.LOCAL)
+        J = pin.getFrameJacobian(model, data, fid, pin.ReferenceFrame.LOCAL)
         dM = M.actInv(M_target)  # T(q)^-1 T_target
         e = pin.log6(dM).vector
         # Convergence: test the actual position / rotation residuals (cheap on dM).
@@ -150,19 +151,26 @@ def _solve_from(
         # d e / d q = −Jlog6(dM⁻¹)·J (pinocchio IK example); Je is its negative, so the DLS step
         # Δq = −(de/dq)ᵀ(…)⁻¹ e becomes +Jeᵀ(…)⁻¹ e.
         Je = pin.Jlog6(dM.inverse()) @ J
-        lam = cfg.damping + n2
         JJt = Je @ Je.T
-        JJt[np.diag_indices(6)] += lam
-        y = np.linalg.solve(JJt, e)
-        dq = Je.T @ y
+        JJt.flat[::7] += cfg.damping + n2  # + λI
+        # (JeJeᵀ + λI) is symmetric positive definite: LAPACK's Cholesky solver (dposv) takes a
+        # quarter of numpy.linalg.solve's per-call time at this size, which dominates here
+        grad = -(q - mid) * inv_range2  # ascent direction of "away from limits"
+        rhs = np.empty((6, 2))
+        rhs[:, 0] = e
+        rhs[:, 1] = Je @ grad
+        _c, y, info = _dposv(JJt, rhs)
+        if info != 0:
+            y = np.linalg.solve(JJt, rhs)
+        # the step, plus the nullspace projection (I − Jeᵀ(JeJeᵀ+λI)⁻¹Je)·grad of the gradient
+        # (from the same solve, without forming the 7×7 projector)
+        dq = Je.T @ y[:, 0]
         if cfg.nullspace_gain > 0.0:
-            grad = -(q - mid) * inv_range2  # ascent direction of "away from limits"
-            N = eye7 - Je.T @ np.linalg.solve(JJt, Je)
-            dq += cfg.nullspace_gain * (N @ grad)
-        m = float(np.max(np.abs(dq)))
+            dq += cfg.nullspace_gain * (grad - Je.T @ y[:, 1])
+        m = float(np.abs(dq).max())
         if m > cfg.max_step_rad:
             dq *= cfg.max_step_rad / m
-        q = np.clip(q + dq, lo, hi)
+        q = (q + dq).clip(lo, hi)
     if best_e is None:
         return False, q, np.inf, np.inf, it
     return False, best_q, np.sqrt(best_e[0]), np.sqrt(best_e[1]), it
