@@ -200,3 +200,40 @@ def test_sim_threaded_rate():
         time.sleep(0.5)
         steps = sim.steps
     assert steps >= 50  # ≥ 100 Hz even on a loaded 2-core machine (nominal 250 Hz)
+
+
+def test_reachability_with_the_pivot_answers_what_the_bridge_will_do(wam):
+    """Given the goal's pivot, "reachable" means the bridge plans the move (path included)."""
+    rng = np.random.default_rng(11)
+    cfg, lim, ik = SafetyConfig(), TrajectoryLimits(), IKConfig()
+    pose_only_ok_path_refused = agreed = 0
+    for i in range(60):
+        T0, G, p = _nbv_goal(rng, wam)
+        r0 = check_reachability(wam, Q0, T0, ik, cfg, np.random.default_rng(0))
+        if not r0.reachable:
+            continue
+        pose = check_reachability(wam, r0.q_rad, G, ik, cfg, np.random.default_rng(i))
+        full = check_reachability(
+            wam, r0.q_rad, G, ik, cfg, np.random.default_rng(i), pivot_m=p, limits=lim
+        )
+        try:
+            plan_goal(wam, r0.q_rad, np.zeros(7), G, p, ik, lim, cfg, np.random.default_rng(i))
+            planned = True
+        except SafetyError:
+            planned = False
+        assert full.reachable == planned, (i, full.reason)
+        agreed += 1
+        if pose.reachable and not full.reachable:
+            assert "plant_distance" in full.reason, full.reason
+            pose_only_ok_path_refused += 1
+        if full.reachable:
+            assert pose.reachable
+    assert agreed >= 30
+    assert pose_only_ok_path_refused >= 1  # the path check changes the answer for some goals
+    # a NaN pivot means "the pose only"
+    T0, G, p = _nbv_goal(np.random.default_rng(3), wam)
+    a = check_reachability(wam, Q0, G, ik, cfg, np.random.default_rng(0))
+    b = check_reachability(
+        wam, Q0, G, ik, cfg, np.random.default_rng(0), pivot_m=np.full(3, np.nan)
+    )
+    assert a.reachable == b.reachable and a.reason == b.reason

@@ -66,7 +66,7 @@ def test_target_seen_enough_is_decided_on_the_fused_model():
 
 def test_unreachable_everything_gives_the_reason():
     f = syn.occlusion_scene()
-    p = Planner(reachable=lambda T: False)
+    p = Planner(reachable=lambda T, pivot: False)
     r = p.plan(f.depth_m, f.flags, f.K, np.eye(4))
     assert r.goal is None and r.reason.startswith("unreachable") and r.notes
     assert p.views_used == 0

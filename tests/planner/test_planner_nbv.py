@@ -137,8 +137,11 @@ def test_reachability_alternatives_other_sign_then_smaller_angle():
     r = _region(m, (-0.4, 0.0, -1.0), far=(1.0, 0.0, 0.0))
     calls = []
 
-    def only_small_negative(T):
+    pivot_w = transform_points(T0, m)
+
+    def only_small_negative(T, pivot):
         calls.append(T)
+        np.testing.assert_allclose(pivot, pivot_w)  # the bridge is told the goal's pivot
         R_rel = T0[:3, :3].T @ T[:3, :3]
         ang = np.degrees(np.arccos(np.clip((np.trace(R_rel) - 1) / 2, -1, 1)))
         c = transform_points(invert_pose(T0), T[:3, 3])
@@ -149,7 +152,7 @@ def test_reachability_alternatives_other_sign_then_smaller_angle():
     assert len(calls) == 4 and len(notes) == 3
 
     # An exception from the bridge counts as unreachable; nothing reachable -> None.
-    def boom(T):
+    def boom(T, pivot):
         raise RuntimeError("bridge down")
 
     g2, notes2 = plan_region(r, T0, NBVParams(), boom)
@@ -166,7 +169,7 @@ def test_clearance_rejects_a_goal_behind_the_plane():
     # +80 deg turns the view towards the plane's front (accepted); -80 deg would end behind
     # the plane (53 + 80 > 90 deg): refused before the arm is even asked.
     asked = []
-    g, notes = plan_region(r, T0, params, lambda T: asked.append(T) and False)
+    g, notes = plan_region(r, T0, params, lambda T, pivot: asked.append(T) and False)
     assert g is None
     assert len(asked) == 1
     assert any("in front of the plane" in note for note in notes)

@@ -217,15 +217,17 @@ class InProcessArm:
         self.T_world_camera = self._fk(res.q)
         return self.T_world_camera
 
-    def reachable(self, T_world_camera: np.ndarray) -> bool:
-        """Whether the camera can be brought to ``T_world_camera`` (the arm bridge's check)."""
+    def reachable(self, T_world_camera: np.ndarray, pivot_m: np.ndarray | None = None) -> bool:
+        """Whether the camera can be brought to ``T_world_camera`` (the arm bridge's check; with
+        the goal's pivot, the whole move is planned and its path checked, as the bridge does)."""
         if self.teleport:
             return True
         from plantnbv.arm_bridge.planning import check_reachability
 
         r = check_reachability(
-            self.wam, self.q, T_world_camera, self.ik_config, self.safety, self.rng
-        )
+            self.wam, self.q, T_world_camera, self.ik_config, self.safety, self.rng,
+            pivot_m=pivot_m, limits=self.limits,
+        )  # fmt: skip
         return bool(r.reachable)
 
     def move_to(self, T_world_camera_goal: np.ndarray, pivot_m=None) -> Move:

@@ -405,6 +405,8 @@ class ArmBridgeNode(Node):
                 self.cfg.ik,
                 self.cfg.safety,
                 np.random.default_rng(),
+                pivot_m=q_msg.pivot_m,
+                limits=self.cfg.trajectory,
             )
             reply = ReachabilityReply(
                 reachable=ans.reachable,

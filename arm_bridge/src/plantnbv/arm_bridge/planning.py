@@ -155,12 +155,17 @@ def check_reachability(
     ik_config: IKConfig,
     safety: SafetyConfig,
     rng: np.random.Generator | None = None,
+    pivot_m=None,
+    limits: TrajectoryLimits | None = None,
 ) -> Reachability:
     """Whether the camera can be brought to ``T_world_camera`` safely from ``q_now``.
 
     Checks the pose (finite, workspace box, plant keep-out box) and solves IK seeded from
-    ``q_now``; ``joint_distance_rad`` is ``max_i |q_i − q_now_i|``. Never raises for a bad pose:
-    the reason is in the answer.
+    ``q_now``; ``joint_distance_rad`` is ``max_i |q_i − q_now_i|``. Given a finite ``pivot_m``
+    (the goal's pivot, world), the move is planned as :func:`plan_goal` would plan the goal —
+    trajectory, path clearance from the pivot, retreat paths — so that "reachable" means the
+    bridge will execute it (a pose reachable by IK alone may still be refused for its path).
+    Never raises for a bad pose: the reason is in the answer.
     """
     nan7 = np.full(7, np.nan)
     T = np.asarray(T_world_camera, dtype=np.float64)
@@ -169,10 +174,20 @@ def check_reachability(
             False, nan7, float("nan"), float("nan"), float("nan"), "non_finite: pose"
         )
     q_now = wam.check_q(q_now, "q_now")
+    pivot = None if pivot_m is None else np.asarray(pivot_m, dtype=np.float64)
+    if pivot is not None and (pivot.shape != (3,) or not np.all(np.isfinite(pivot))):
+        pivot = None
     try:
-        p_now = camera_positions_world(wam, q_now[None])[0]
-        check_camera_positions(safety, np.vstack([p_now, T[:3, 3]]), None)
-        ik = solve_ik_world(wam, T, q_now, ik_config, "camera", rng)
+        if pivot is not None:
+            plan = plan_goal(
+                wam, q_now, np.zeros(7), T, pivot, ik_config, limits or TrajectoryLimits(),
+                safety, rng,
+            )  # fmt: skip
+            ik = plan.ik
+        else:
+            p_now = camera_positions_world(wam, q_now[None])[0]
+            check_camera_positions(safety, np.vstack([p_now, T[:3, 3]]), None)
+            ik = solve_ik_world(wam, T, q_now, ik_config, "camera", rng)
     except SafetyError as exc:
         return Reachability(False, nan7, float("nan"), float("nan"), float("nan"), str(exc))
     except IKError as exc:

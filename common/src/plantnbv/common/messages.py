@@ -273,6 +273,12 @@ class ReachabilityQuery(Message):
 
     SCHEMA = "plantnbv.ReachabilityQuery"
     T_world_camera: np.ndarray = field(POSE, doc="candidate camera pose")
+    pivot_m: np.ndarray = field(
+        _arr("float64", 3, unit="m"),
+        np.full(3, np.nan),
+        doc="the goal's pivot (world): when finite, the whole move is planned and its path "
+        "checked against the plant clearance, as for a goal; NaN: the pose only",
+    )
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)
@@ -280,7 +286,7 @@ class ReachabilityReply(Message):
     """Reply of ``plantnbv/<cell>/arm/reachable``."""
 
     SCHEMA = "plantnbv.ReachabilityReply"
-    reachable: bool = field(B, doc="IK found a safe solution")
+    reachable: bool = field(B, doc="IK found a safe solution (and a safe path, given a pivot)")
     q_rad: np.ndarray = field(
         _arr("float64", 7, unit="rad"), doc="the solution (NaN when unreachable)"
     )

@@ -141,14 +141,14 @@ class Planner:
 
     Args:
         params: planner parameters.
-        reachable: ``reachable(T_world_camera) -> bool`` or a reply with ``.reachable`` (the node
-            asks the arm bridge); None: every pose is reachable.
+        reachable: ``reachable(T_world_camera, pivot_world_m) -> bool`` or a reply with
+            ``.reachable`` (the node asks the arm bridge); None: every pose is reachable.
     """
 
     def __init__(
         self,
         params: PlannerParams | None = None,
-        reachable: Callable[[np.ndarray], object] | None = None,
+        reachable: Callable[[np.ndarray, np.ndarray], object] | None = None,
     ) -> None:
         self.params = params or PlannerParams()
         self.reachable = reachable

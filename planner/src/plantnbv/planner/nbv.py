@@ -167,7 +167,7 @@ def plan_region(
     region: JumpRegion,
     T_world_camera: np.ndarray,
     params: NBVParams,
-    reachable: Callable[[np.ndarray], object] | None = None,
+    reachable: Callable[[np.ndarray, np.ndarray], object] | None = None,
     plane_world: tuple[np.ndarray, float] | None = None,
 ) -> tuple[NBVGoalPose | None, list[str]]:
     """Goal for one region, trying the candidates in order.
@@ -176,8 +176,9 @@ def plan_region(
         region: the region (camera frame).
         T_world_camera: current camera pose.
         params: NBV parameters.
-        reachable: ``reachable(T_world_camera) -> bool`` or a reply with ``.reachable`` and
-            ``.reason``; exceptions count as unreachable. None: every pose is reachable.
+        reachable: ``reachable(T_world_camera, pivot_world_m) -> bool`` or a reply with
+            ``.reachable`` and ``.reason``; exceptions count as unreachable. None: every pose
+            is reachable. The pivot lets the arm side check the move's path, not only the pose.
         plane_world: (n, d) of the reference plane in the world, for the clearance check
             (default: the region's plane through its median point).
 
@@ -229,7 +230,7 @@ def plan_region(
                 continue
             if reachable is not None:
                 try:
-                    ok, why = _as_bool(reachable(T))
+                    ok, why = _as_bool(reachable(T, R_wc @ m + t_wc))
                 except Exception as exc:  # noqa: BLE001 - the bridge may fail in any way
                     ok, why = False, f"reachability query failed: {exc}"
                 if not ok:

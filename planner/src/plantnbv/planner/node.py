@@ -145,12 +145,19 @@ class PlannerNode(Node):
             if msg.status == "fault" or refused:
                 self.message = f"goal {g}: arm {msg.status} {msg.message}".strip()
 
-    def _reachable(self, T: np.ndarray):
-        """Ask the arm bridge (``Keys.reachable``); no bridge → accept unless ``require_bridge``."""
+    def _reachable(self, T: np.ndarray, pivot_m: np.ndarray | None = None):
+        """Ask the arm bridge (``Keys.reachable``); no bridge → accept unless ``require_bridge``.
+
+        With the goal's pivot the bridge plans the whole move (path clearance included), so a
+        pose it would refuse for its path is answered unreachable and the next candidate tried.
+        """
         cfg = self.node_config
         if time.monotonic() < self._bridge_absent_until:
             return not cfg.require_bridge
-        payload = codec.encode(ReachabilityQuery(T_world_camera=np.asarray(T, dtype=np.float64)))
+        pivot = np.full(3, np.nan) if pivot_m is None else np.asarray(pivot_m, dtype=np.float64)
+        payload = codec.encode(
+            ReachabilityQuery(T_world_camera=np.asarray(T, dtype=np.float64), pivot_m=pivot)
+        )
         got_reply = False
         try:
             for reply in self.session.get(
