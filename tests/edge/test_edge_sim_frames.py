@@ -1,11 +1,12 @@
 """JUMP_EDGE against the simulator's ground-truth mixed-pixel mask, and the snapshot command.
 
-The defaults (aggregation "both", 8-neighbourhood, 10°, minimum jump 3 mm) were chosen on other
+The defaults (aggregation "both", 8-neighbourhood, 12°, minimum jump 3 mm) were chosen on other
 seeds for what the planner needs downstream (docs/edge.md, "System defaults": the more precise
 4-neighbour 6° setting loses most of the small depth steps between two merged leaves, so the
-ambiguity scene rarely gave a goal); these tests use held-out seeds. Thresholds sit a little
-below the measured values (noise off: P 0.93, R 0.81; noise on: P 0.66, R 0.84; recall of the
-mixed pixels that lie ≥ 1 cm from every adjacent pure surface: 0.99 / 0.99). Recall is below the
+ambiguity scene rarely gave a goal, and 12° against 10° raised the resolved ambiguity scenes from
+93 to 95 of 100); these tests use held-out seeds. Thresholds sit a little below the measured
+values (noise off: P 0.91, R 0.84; noise on: P 0.49, R 0.88; recall of the mixed pixels that lie
+≥ 1 cm from every adjacent pure surface: 0.99 / 0.99). Recall is below the
 0.9 target: part of the simulator's mixed pixels (footprint spanning > 5 mm) land within a few mm
 of one of the two surfaces, closer than the ~3 mm phase noise, and no depth-only test can tell
 them from pure pixels; docs/edge.md gives the breakdown.
@@ -75,7 +76,7 @@ def scores(frames, params: JumpEdgeParams, noise: bool):
 
 
 @pytest.mark.parametrize(
-    "noise, p_min, r_min, r_sep_min", [(False, 0.88, 0.76, 0.95), (True, 0.60, 0.79, 0.95)]
+    "noise, p_min, r_min, r_sep_min", [(False, 0.88, 0.80, 0.95), (True, 0.45, 0.84, 0.95)]
 )
 def test_precision_and_recall_against_mixed_pixels(frames, noise, p_min, r_min, r_sep_min):
     precision, recall, recall_sep = scores(frames, JumpEdgeParams(), noise)

@@ -130,6 +130,17 @@ def comparisons(summ, a: str, b: str) -> list[tuple[str, str, str, str, bool | N
     return out
 
 
+def _verdict_resolved(v_all: float, v_merged: float) -> str:
+    """The issue counts scenes; the stricter reading counts the scenes merged at the start view."""
+    ok_all = math.isfinite(v_all) and v_all >= 0.95
+    ok_merged = math.isfinite(v_merged) and v_merged >= 0.95
+    if ok_all and ok_merged:
+        return "met"
+    if ok_all:
+        return "met for all scenes; **not met** for those merged at the start view"
+    return "**not met**"
+
+
 def goals_section(summ, rows) -> str:
     lines = ["## Goals of the issue, and what this run reached", ""]
     table = []
@@ -143,7 +154,7 @@ def goals_section(summ, rows) -> str:
                     f"ambiguity resolved within 3 views ≥ 95 % — `{s}`",
                     f"{_pct(v)} of all scenes; {_pct(vm)} of the "
                     f"{_f(sm.values.get('merged_at_start'), '{:.0f}')} merged at the start view",
-                    "met" if math.isfinite(vm) and vm >= 0.95 else "**not met**",
+                    _verdict_resolved(v, vm),
                 ]
             )
     for ref in ("random45", "orbit"):

@@ -25,7 +25,7 @@ NPZ_REQUIRED = ("depth_m", "amplitude", "K", "T_world_camera")
 
 def _add_filter_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("filters (override the config file)")
-    g.add_argument("--threshold-deg", type=float, help="jump-edge grazing threshold [deg] (10)")
+    g.add_argument("--threshold-deg", type=float, help="jump-edge grazing threshold [deg] (12)")
     g.add_argument("--neighbourhood", type=int, choices=[4, 8], help="neighbours tested (8)")
     g.add_argument(
         "--aggregation",

@@ -8,7 +8,7 @@ File layout (TOML; JSON the same as an object)::
     rate_hz = 30.0
 
     [filter]                # FilterParams fields
-    threshold_deg = 10.0
+    threshold_deg = 12.0
     neighbourhood = 8
 """
 

@@ -72,7 +72,7 @@ class JumpEdgeParams:
             neighbour (no return behind the edge).
     """
 
-    threshold_deg: float = 10.0  # measured choice, docs/edge.md ("System defaults")
+    threshold_deg: float = 12.0  # measured choice, docs/edge.md ("System defaults")
     neighbourhood: int = 8  # measured choice, docs/edge.md ("System defaults")
     aggregation: str = "both"
     min_jump_m: float = 0.003  # measured choice, docs/edge.md ("System defaults")
