@@ -90,6 +90,24 @@ def test_camera_mount_and_world_transform_are_applied():
     np.testing.assert_allclose(camera_pose_world(wam, q), T_wb @ _hand_fk(q) @ T_fc, atol=1e-12)
 
 
+def test_batched_camera_poses_equal_the_hand_written_dh_product():
+    from plantnbv.arm_bridge.planning import camera_poses_world, camera_positions_world
+
+    T_fc = np.eye(4)
+    T_fc[:3, :3] = _rx(-0.2)[:3, :3]
+    T_fc[:3, 3] = [0.02, 0.01, 0.05]
+    T_wb = _rz(-0.4) @ _tx(0.3)
+    wam = WamModel(ArmModelConfig(T_flange_camera=T_fc.tolist(), T_world_base=T_wb.tolist()))
+    rng = np.random.default_rng(9)
+    q = np.stack([wam.random_q(rng) for _ in range(50)])
+    batched = camera_poses_world(wam, q)
+    assert batched.shape == (50, 4, 4)
+    for qi, Ti in zip(q, batched, strict=True):
+        np.testing.assert_allclose(Ti, T_wb @ _hand_fk(qi) @ T_fc, atol=1e-12)
+    np.testing.assert_allclose(camera_positions_world(wam, q), batched[:, :3, 3])
+    np.testing.assert_allclose(camera_poses_world(wam, q[0])[0], batched[0])  # one configuration
+
+
 @pytest.mark.parametrize("frame", ["flange", "camera"])
 def test_jacobian_matches_finite_differences(wam, frame):
     rng = np.random.default_rng(2)

@@ -171,6 +171,18 @@ def _exercise_bridge(session, listener: _Listener) -> None:
         "status refusing the out-of-workspace goal",
     )
 
+    # The planner's query carries the goal's pivot: the bridge plans the whole move, and the goal
+    # that follows reuses that plan.
+    replies = list(
+        session.get(
+            KEYS.reachable,
+            payload=codec.encode(ReachabilityQuery(T_world_camera=T_goal, pivot_m=pivot)),
+            timeout=10.0,
+        )
+    )
+    rep_path = codec.decode(replies[0].ok.payload.to_bytes(), ReachabilityReply)
+    assert rep_path.reachable, rep_path.reason
+
     # A real goal.
     pub.put(codec.encode(_goal(3, T_goal, pivot)))
     traj = listener.wait(
@@ -189,6 +201,14 @@ def _exercise_bridge(session, listener: _Listener) -> None:
     )
     ep, er = pose_error(reached.T_world_camera, T_goal)
     assert ep < 1e-3 and er < 0.01, (ep, er)
+    np.testing.assert_allclose(
+        traj.positions_rad[-1], rep_path.q_rad, atol=1e-9
+    )  # the queried plan
+    listener.wait(
+        lambda s: any(m.counters.get("plan_cache_hits", 0) >= 1 for m in s.status),
+        10,
+        "status counting the reused plan",
+    )
     # The same seq again is refused, not executed twice.
     pub.put(codec.encode(_goal(3, T_goal, pivot)))
     listener.wait(

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -9,7 +11,12 @@ from plantnbv.arm_bridge.errors import ArmDriverError, SafetyError
 from plantnbv.arm_bridge.ik import IKConfig
 from plantnbv.arm_bridge.kinematics import camera_pose_world
 from plantnbv.arm_bridge.model import DEFAULT_START_Q_RAD, WamModel
-from plantnbv.arm_bridge.planning import camera_positions_world, check_reachability, plan_goal
+from plantnbv.arm_bridge.planning import (
+    PlanCache,
+    camera_positions_world,
+    check_reachability,
+    plan_goal,
+)
 from plantnbv.arm_bridge.safety import SafetyConfig, check_camera_positions, check_goal_fields
 from plantnbv.arm_bridge.sim_wam import SimWAM, SimWAMConfig
 from plantnbv.arm_bridge.trajectory import TrajectoryLimits, plan_joint_trajectory
@@ -237,3 +244,37 @@ def test_reachability_with_the_pivot_answers_what_the_bridge_will_do(wam):
         wam, Q0, G, ik, cfg, np.random.default_rng(0), pivot_m=np.full(3, np.nan)
     )
     assert a.reachable == b.reachable and a.reason == b.reason
+
+
+def test_plan_cache_reuses_the_queried_plan_only_for_the_same_move(wam):
+    rng = np.random.default_rng(5)
+    cfg, lim, ik = SafetyConfig(), TrajectoryLimits(), IKConfig()
+    for _ in range(40):
+        T0, G, p = _nbv_goal(rng, wam)
+        r0 = check_reachability(wam, Q0, T0, ik, cfg, rng)
+        if not r0.reachable:
+            continue
+        cache = PlanCache(max_age_s=5.0)
+        r = check_reachability(wam, r0.q_rad, G, ik, cfg, rng, pivot_m=p, limits=lim, cache=cache)
+        if r.reachable:
+            break
+    else:
+        pytest.fail("no reachable NBV goal among 40")
+    q = r0.q_rad
+    plan = cache.get(q, np.zeros(7), G, p)
+    assert plan is not None and cache.hits == 1
+    np.testing.assert_allclose(plan.trajectory.q_rad[0], q, atol=1e-12)  # starts where we are
+    np.testing.assert_allclose(camera_pose_world(wam, plan.trajectory.q_end), G, atol=1e-4)
+    # any difference in the move means a fresh plan
+    assert cache.get(q + 1e-3, np.zeros(7), G, p) is None  # the arm has moved
+    assert cache.get(q, np.full(7, 0.01), G, p) is None  # the arm is moving
+    G2 = G.copy()
+    G2[0, 3] += 1e-4
+    assert cache.get(q, np.zeros(7), G2, p) is None  # another pose
+    assert cache.get(q, np.zeros(7), G, p + 1e-4) is None  # another pivot
+    assert cache.get(q, np.zeros(7), G, None) is None  # no pivot: not the queried move
+    stale = PlanCache(max_age_s=0.0)
+    stale.put(q, G, p, plan)
+    time.sleep(0.001)
+    assert stale.get(q, np.zeros(7), G, p) is None  # too old
+    assert cache.hits == 1

@@ -22,6 +22,7 @@ import zenoh
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
+from conftest import wait_for
 from plantnbv.common import codec
 from plantnbv.common.messages import Frame
 from plantnbv.common.record import synthetic
@@ -406,7 +407,8 @@ def test_bad_files_clear_errors_and_the_rest_replays(router, tmp_path):
     r = subprocess.run([REPLAY, str(mixed), *fast], capture_output=True, text=True, timeout=30)
     assert r.returncode == 0, r.stderr
     assert "'cdr'" in r.stderr and "not replayed" in r.stderr and "Traceback" not in r.stderr
-    time.sleep(0.3)
+    # delivery to this process's subscriber is asynchronous: wait for it, then compare
+    wait_for(lambda: sum(k == "plantnbv/default/edge/status" for k, _ in got) >= n, 10)
     replayed = [d for k, d in got if k == "plantnbv/default/edge/status"]
     assert len(replayed) == n
 
@@ -429,7 +431,7 @@ def test_bad_files_clear_errors_and_the_rest_replays(router, tmp_path):
     r = subprocess.run([REPLAY, str(cut), *fast], capture_output=True, text=True, timeout=30)
     assert r.returncode == 0, r.stderr
     assert "truncated" in r.stderr and "Traceback" not in r.stderr
-    time.sleep(0.3)
+    wait_for(lambda: sum(k.endswith("camera/frame") for k, _ in got) >= len(readable), 10)
     assert [d for k, d in got if k.endswith("camera/frame")] == readable
     sub.undeclare()
 

@@ -186,6 +186,9 @@ class InProcessArm:
         self.start_ik_config = IKConfig(time_budget_s=max(0.2, ik_budget_s))
         self.limits = TrajectoryLimits()
         self.safety = SafetyConfig()
+        from plantnbv.arm_bridge.planning import PlanCache
+
+        self.plan_cache = PlanCache(max_age_s=float("inf"))  # the loop has no wall-clock goals
 
     def _fk(self, q: np.ndarray) -> np.ndarray:
         from plantnbv.arm_bridge.kinematics import camera_pose_world
@@ -226,7 +229,7 @@ class InProcessArm:
 
         r = check_reachability(
             self.wam, self.q, T_world_camera, self.ik_config, self.safety, self.rng,
-            pivot_m=pivot_m, limits=self.limits,
+            pivot_m=pivot_m, limits=self.limits, cache=self.plan_cache,
         )  # fmt: skip
         return bool(r.reachable)
 
@@ -241,18 +244,22 @@ class InProcessArm:
         from plantnbv.arm_bridge.errors import ArmBridgeError, SafetyError
         from plantnbv.arm_bridge.planning import plan_goal
 
+        pivot = None if pivot_m is None else np.asarray(pivot_m, dtype=np.float64)
         try:
-            plan = plan_goal(
-                self.wam,
-                self.q,
-                np.zeros(7),
-                T_goal,
-                None if pivot_m is None else np.asarray(pivot_m, dtype=np.float64),
-                self.ik_config,
-                self.limits,
-                self.safety,
-                self.rng,
-            )
+            # the reachability check of this very goal planned it already (same pose, pivot, q)
+            plan = self.plan_cache.get(self.q, np.zeros(7), T_goal, pivot)
+            if plan is None:
+                plan = plan_goal(
+                    self.wam,
+                    self.q,
+                    np.zeros(7),
+                    T_goal,
+                    pivot,
+                    self.ik_config,
+                    self.limits,
+                    self.safety,
+                    self.rng,
+                )
         except SafetyError as exc:
             raise MoveRefusedError(exc.reason, str(exc)) from None
         except ArmBridgeError as exc:

@@ -31,7 +31,7 @@ from plantnbv.arm_bridge.errors import ArmBridgeError, ArmDriverError, IKError, 
 from plantnbv.arm_bridge.ik import solve_ik_world
 from plantnbv.arm_bridge.kinematics import camera_pose_world
 from plantnbv.arm_bridge.model import JOINT_NAMES, WamModel
-from plantnbv.arm_bridge.planning import check_reachability, plan_goal
+from plantnbv.arm_bridge.planning import PlanCache, check_reachability, plan_goal
 from plantnbv.arm_bridge.safety import check_goal_fields
 from plantnbv.arm_bridge.trajectory import Trajectory
 from plantnbv.common import codec
@@ -110,6 +110,7 @@ class ArmBridgeNode(Node):
         self.arm = arm
         self._lock = threading.Lock()
         self._goal_slot = LatestSlot()
+        self._plan_cache = PlanCache(max_age_s=config.safety.goal_timeout_s)
         self._active: _Active | None = None
         self._pending: _Active | None = None
         self._last_setpoint: tuple[np.ndarray, np.ndarray] | None = None
@@ -252,17 +253,21 @@ class ArmBridgeNode(Node):
                 switch = now
                 q0, dq0 = (reading.q_rad, np.zeros(7))
             t0 = time.perf_counter()
-            plan = plan_goal(
-                self.wam,
-                q0,
-                dq0,
-                goal.T_world_camera_goal,
-                goal.pivot_m,
-                self.cfg.ik,
-                self.cfg.trajectory,
-                self.cfg.safety,
-                self.rng,
-            )
+            # the planner's reachability query for this goal already planned it from here
+            plan = self._plan_cache.get(q0, dq0, goal.T_world_camera_goal, goal.pivot_m)
+            if plan is None:
+                plan = plan_goal(
+                    self.wam,
+                    q0,
+                    dq0,
+                    goal.T_world_camera_goal,
+                    goal.pivot_m,
+                    self.cfg.ik,
+                    self.cfg.trajectory,
+                    self.cfg.safety,
+                    self.rng,
+                )
+            self.set_counter("plan_cache_hits", self._plan_cache.hits)
             self.set_counter("ik_ms_last", (time.perf_counter() - t0) * 1e3)
             with self._lock:
                 if active is None or active.done(now) or time.monotonic() < switch:
@@ -407,6 +412,7 @@ class ArmBridgeNode(Node):
                 np.random.default_rng(),
                 pivot_m=q_msg.pivot_m,
                 limits=self.cfg.trajectory,
+                cache=self._plan_cache,
             )
             reply = ReachabilityReply(
                 reachable=ans.reachable,

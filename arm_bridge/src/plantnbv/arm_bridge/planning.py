@@ -7,10 +7,12 @@ the ``arm/reachable`` queryable. Neither touches Zenoh or a driver.
 from __future__ import annotations
 
 import dataclasses
+import threading
+import time
 
 import numpy as np
 
-from plantnbv.arm_bridge.errors import IKError, SafetyError
+from plantnbv.arm_bridge.errors import ArmConfigError, IKError, SafetyError
 from plantnbv.arm_bridge.ik import IKConfig, IKResult, solve_ik_world
 from plantnbv.arm_bridge.kinematics import frame_pose
 from plantnbv.arm_bridge.model import WamModel
@@ -43,12 +45,34 @@ class PlanResult:
     min_plant_distance_m: float
 
 
+def camera_poses_world(wam: WamModel, q_path: np.ndarray) -> np.ndarray:
+    """Camera poses (N, 4, 4) in the world for configurations (N, 7), batched.
+
+    The same product pinocchio forms for the serial chain — per joint its placement in the parent,
+    then the rotation about its z axis, then the camera frame's placement on joint 7 — evaluated
+    for all N configurations at once with numpy, since a path check needs the camera at every
+    trajectory sample (hundreds per move) and one pinocchio call per sample costs ~6 µs of
+    Python overhead each. Equal to :func:`frame_pose` to rounding (tested).
+    """
+    q = np.atleast_2d(np.asarray(q_path, dtype=np.float64))
+    model = wam.model
+    n = len(q)
+    T = np.broadcast_to(wam.T_world_base, (n, 4, 4)).copy()
+    rz = np.zeros((n, 4, 4))
+    rz[:, 2, 2] = rz[:, 3, 3] = 1.0
+    for j in range(1, model.njoints):
+        c, s_ = np.cos(q[:, j - 1]), np.sin(q[:, j - 1])
+        rz[:, 0, 0], rz[:, 0, 1], rz[:, 1, 0], rz[:, 1, 1] = c, -s_, s_, c
+        T = T @ model.jointPlacements[j].homogeneous @ rz
+    frame = model.frames[wam.frame_id("camera")]
+    if frame.parentJoint != model.njoints - 1:
+        raise ArmConfigError("the camera frame must hang on the last joint")
+    return T @ frame.placement.homogeneous
+
+
 def camera_positions_world(wam: WamModel, q_path: np.ndarray) -> np.ndarray:
     """Camera origins (N, 3) in the world for configurations (N, 7)."""
-    out = np.empty((len(q_path), 3))
-    for i, q in enumerate(q_path):
-        out[i] = (wam.T_world_base @ frame_pose(wam, q, "camera"))[:3, 3]
-    return out
+    return camera_poses_world(wam, q_path)[:, :3, 3]
 
 
 def _check_path(wam, traj, limits, safety, pivot_m) -> float:
@@ -148,6 +172,57 @@ class Reachability:
     reason: str
 
 
+class PlanCache:
+    """The plan made for the last path-checked reachability query, for the goal that follows it.
+
+    The planner asks ``arm/reachable`` with the goal's pose and pivot and then publishes that very
+    goal, so the bridge would plan the same move twice. A plan is reused only for the same pose
+    and pivot (exactly: the goal carries the queried values), from a configuration within
+    ``q_tol_rad`` of the one it was planned from, with the arm at rest, and within ``max_age_s``.
+
+    Args:
+        q_tol_rad: largest joint difference from the planned start [rad].
+        max_age_s: how long a plan stays valid [s].
+    """
+
+    def __init__(self, q_tol_rad: float = 1e-6, max_age_s: float = 5.0) -> None:
+        self.q_tol_rad = float(q_tol_rad)
+        self.max_age_s = float(max_age_s)
+        self.hits = 0
+        self._lock = threading.Lock()
+        self._entry: tuple[float, np.ndarray, np.ndarray, np.ndarray, PlanResult] | None = None
+
+    def put(self, q_start, T_world_camera, pivot_m, plan: PlanResult) -> None:
+        """Remember ``plan`` (from ``q_start`` at rest to ``T_world_camera`` about ``pivot_m``)."""
+        entry = (
+            time.monotonic(),
+            np.array(q_start, dtype=np.float64),
+            np.array(T_world_camera, dtype=np.float64),
+            np.array(pivot_m, dtype=np.float64),
+            plan,
+        )
+        with self._lock:
+            self._entry = entry
+
+    def get(self, q_start, dq_start, T_world_camera, pivot_m) -> PlanResult | None:
+        """The remembered plan if it is valid for this start state and goal, else None."""
+        with self._lock:
+            entry = self._entry
+        if entry is None or pivot_m is None:
+            return None
+        t, q0, T0, p0, plan = entry
+        if time.monotonic() - t > self.max_age_s or np.any(np.asarray(dq_start) != 0.0):
+            return None
+        if not (
+            np.array_equal(T0, np.asarray(T_world_camera, dtype=np.float64))
+            and np.array_equal(p0, np.asarray(pivot_m, dtype=np.float64))
+            and float(np.max(np.abs(q0 - np.asarray(q_start, dtype=np.float64)))) <= self.q_tol_rad
+        ):
+            return None
+        self.hits += 1
+        return plan
+
+
 def check_reachability(
     wam: WamModel,
     q_now,
@@ -157,6 +232,7 @@ def check_reachability(
     rng: np.random.Generator | None = None,
     pivot_m=None,
     limits: TrajectoryLimits | None = None,
+    cache: PlanCache | None = None,
 ) -> Reachability:
     """Whether the camera can be brought to ``T_world_camera`` safely from ``q_now``.
 
@@ -165,7 +241,8 @@ def check_reachability(
     (the goal's pivot, world), the move is planned as :func:`plan_goal` would plan the goal —
     trajectory, path clearance from the pivot, retreat paths — so that "reachable" means the
     bridge will execute it (a pose reachable by IK alone may still be refused for its path).
-    Never raises for a bad pose: the reason is in the answer.
+    Never raises for a bad pose: the reason is in the answer. A successful path-checked plan is
+    kept in ``cache`` for the goal that follows.
     """
     nan7 = np.full(7, np.nan)
     T = np.asarray(T_world_camera, dtype=np.float64)
@@ -184,6 +261,8 @@ def check_reachability(
                 safety, rng,
             )  # fmt: skip
             ik = plan.ik
+            if cache is not None:
+                cache.put(q_now, T, pivot, plan)
         else:
             p_now = camera_positions_world(wam, q_now[None])[0]
             check_camera_positions(safety, np.vstack([p_now, T[:3, 3]]), None)

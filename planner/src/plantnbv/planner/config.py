@@ -195,7 +195,9 @@ class FusionParams:
     """Leaves tracked across views (world frame) and their union of observed surface."""
 
     cell_m: float = 0.002  # side of the in-plane occupancy cells of a tracked leaf [m]
-    match_angle_deg: float = 40.0  # max angle between a segment's and a track's normal [deg]; measured, docs/planner.md
+    match_angle_deg: float = (
+        40.0  # max angle between a segment's and a track's normal [deg]; measured, docs/planner.md
+    )
     match_dist_m: float = 0.01  # max distance of a segment's centroid to a track's plane [m]
     match_overlap: float = 0.2  # min share of a segment's cells on a track's cells [-]
     split_overlap: float = 0.15  # a track covered ≥ this share by each of two segments: split
