@@ -261,8 +261,8 @@ def test_plan_cache_reuses_the_queried_plan_only_for_the_same_move(wam):
     else:
         pytest.fail("no reachable NBV goal among 40")
     q = r0.q_rad
-    plan = cache.get(q, np.zeros(7), G, p)
-    assert plan is not None and cache.hits == 1
+    plan = plan_goal(wam, q, np.zeros(7), G, p, ik, lim, cfg, rng, reuse=cache)
+    assert plan is cache.get(q, np.zeros(7), G, p) and cache.hits == 2  # the queried plan
     np.testing.assert_allclose(plan.trajectory.q_rad[0], q, atol=1e-12)  # starts where we are
     np.testing.assert_allclose(camera_pose_world(wam, plan.trajectory.q_end), G, atol=1e-4)
     # any difference in the move means a fresh plan
@@ -277,4 +277,4 @@ def test_plan_cache_reuses_the_queried_plan_only_for_the_same_move(wam):
     stale.put(q, G, p, plan)
     time.sleep(0.001)
     assert stale.get(q, np.zeros(7), G, p) is None  # too old
-    assert cache.hits == 1
+    assert cache.hits == 2

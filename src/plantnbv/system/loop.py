@@ -246,20 +246,18 @@ class InProcessArm:
 
         pivot = None if pivot_m is None else np.asarray(pivot_m, dtype=np.float64)
         try:
-            # the reachability check of this very goal planned it already (same pose, pivot, q)
-            plan = self.plan_cache.get(self.q, np.zeros(7), T_goal, pivot)
-            if plan is None:
-                plan = plan_goal(
-                    self.wam,
-                    self.q,
-                    np.zeros(7),
-                    T_goal,
-                    pivot,
-                    self.ik_config,
-                    self.limits,
-                    self.safety,
-                    self.rng,
-                )
+            plan = plan_goal(
+                self.wam,
+                self.q,
+                np.zeros(7),
+                T_goal,
+                pivot,
+                self.ik_config,
+                self.limits,
+                self.safety,
+                self.rng,
+                reuse=self.plan_cache,  # the reachability check of this goal planned it already
+            )
         except SafetyError as exc:
             raise MoveRefusedError(exc.reason, str(exc)) from None
         except ArmBridgeError as exc:

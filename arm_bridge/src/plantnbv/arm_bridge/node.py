@@ -253,20 +253,18 @@ class ArmBridgeNode(Node):
                 switch = now
                 q0, dq0 = (reading.q_rad, np.zeros(7))
             t0 = time.perf_counter()
-            # the planner's reachability query for this goal already planned it from here
-            plan = self._plan_cache.get(q0, dq0, goal.T_world_camera_goal, goal.pivot_m)
-            if plan is None:
-                plan = plan_goal(
-                    self.wam,
-                    q0,
-                    dq0,
-                    goal.T_world_camera_goal,
-                    goal.pivot_m,
-                    self.cfg.ik,
-                    self.cfg.trajectory,
-                    self.cfg.safety,
-                    self.rng,
-                )
+            plan = plan_goal(
+                self.wam,
+                q0,
+                dq0,
+                goal.T_world_camera_goal,
+                goal.pivot_m,
+                self.cfg.ik,
+                self.cfg.trajectory,
+                self.cfg.safety,
+                self.rng,
+                reuse=self._plan_cache,  # the planner's reachability query planned it already
+            )
             self.set_counter("plan_cache_hits", self._plan_cache.hits)
             self.set_counter("ik_ms_last", (time.perf_counter() - t0) * 1e3)
             with self._lock:

@@ -109,13 +109,16 @@ def plan_goal(
     safety: SafetyConfig,
     rng: np.random.Generator | None = None,
     retreats_m: tuple[float, ...] = (0.08, 0.16),
+    reuse: PlanCache | None = None,
 ) -> PlanResult:
     """Plan a checked trajectory that brings the camera to ``T_world_camera_goal``.
 
     The trajectory starts at the current state (braking first when the arm is moving, so a goal
     may preempt a running motion). The direct joint-space path is tried first; when it comes too
     close to the plant, paths through camera poses backed off by each of ``retreats_m`` along their
-    optical axes (start → backed-off start → backed-off goal → goal) are tried in turn.
+    optical axes (start → backed-off start → backed-off goal → goal) are tried in turn. A plan in
+    ``reuse`` made by :func:`check_reachability` for this very move (see :class:`PlanCache`) is
+    returned as it is.
 
     Raises:
         SafetyError: the goal or every path violates a rule (``workspace``, ``plant_distance``,
@@ -124,6 +127,10 @@ def plan_goal(
     T_goal = np.asarray(T_world_camera_goal, dtype=np.float64)
     q_now = wam.check_q(q_now, "q_now")
     dq_now = wam.check_q(dq_now, "dq_now")
+    if reuse is not None:
+        planned = reuse.get(q_now, dq_now, T_goal, pivot_m)
+        if planned is not None:
+            return planned
     # Cheap check of the goal pose itself before any IK.
     p_now = camera_positions_world(wam, q_now[None])[0]
     check_camera_positions(safety, np.vstack([p_now, T_goal[:3, 3]]), pivot_m)
