@@ -174,6 +174,8 @@ def assert_same(a, b) -> None:
             assert len(x) == len(y)
             for u, v in zip(x, y, strict=True):
                 assert_same(u, v)
+        elif isinstance(x, float) and np.isnan(x):
+            assert isinstance(y, float) and np.isnan(y), f.name
         else:
             assert x == y, f.name
 

@@ -44,6 +44,37 @@ class RegionKind(enum.StrEnum):
     AMBIGUITY = "ambiguity"
 
 
+class ReasonCode(enum.StrEnum):
+    """Why a goal or a query was refused, or why an arm is not moving: the typed cause.
+
+    Carried as ``reason_code`` next to the human text (``message`` / ``reason``). Receivers
+    branch on the code, never on the text. ``NONE`` ("") means no refusal.
+    """
+
+    NONE = ""
+    BAD_GOAL = "bad_goal"  # malformed or non-rigid pose, wrong shape, undecodable payload
+    NON_FINITE = "non_finite"  # NaN or inf in a pose, pivot or joint value
+    STALE = "stale"  # stamped older than the goal timeout
+    FUTURE = "future"  # stamped later than now plus the allowed clock skew
+    UNKNOWN_SENDER = "unknown_sender"  # planner_id not allowed
+    DUPLICATE = "duplicate"  # this (planner_id, seq) goal was already accepted
+    BUSY = "busy"  # another goal is executing and may not be preempted
+    PREEMPTED = "preempted"  # replaced by a newer goal while executing
+    FAULT = "fault"  # the arm is faulted: clear the fault first
+    UNREACHABLE = "unreachable"  # no IK solution within the budget
+    WORKSPACE = "workspace"  # the camera (or a path sample) leaves the workspace box
+    PLANT_DISTANCE = "plant_distance"  # the camera comes closer to the plant than allowed
+    PIVOT = "pivot"  # the pivot is not in front of the goal camera within the working range
+    JOINT_LIMITS = "joint_limits"
+    VELOCITY_LIMITS = "velocity_limits"
+    ACCELERATION_LIMITS = "acceleration_limits"
+    TIMEOUT = "timeout"  # the arm did not reach the goal in time
+    ERROR = "error"  # an internal error of the bridge (see the text)
+
+
+REASON_CODES: tuple[str, ...] = tuple(c.value for c in ReasonCode)
+
+
 # --- field specifications --------------------------------------------------------------------
 
 
@@ -193,7 +224,9 @@ class NBVGoal(Message):
     frame_seq: int = field(I, doc="seq of the Frame it was computed from")
     planner_id: str = field(S, doc="identity of the sending planner")
     reason: str = field(S, doc="occlusion|ambiguity|... and a short explanation")
-    target_leaf: int = field(I, doc="id of the leaf to see better (-1: none)")
+    target_leaf: int = field(
+        I, doc="deprecated alias of target_track_id, kept for one version (-1: none)"
+    )
     T_world_camera_goal: np.ndarray = field(POSE, doc="goal pose of the camera optical frame")
     axis: np.ndarray = field(DIR3, doc="unit rotation axis (world)")
     angle_rad: float = field(F, doc="signed rotation angle about axis [rad]")
@@ -201,7 +234,25 @@ class NBVGoal(Message):
         VEC3, doc="median jump-edge point the rotation is about (world) [m]"
     )
     expected_gain: float = field(
-        F, 0.0, doc="planner's estimate of the information gain (unitless)"
+        F, 0.0, doc="deprecated, kept for one version: equals region_points"
+    )
+    target_track_id: int = field(
+        I, -1, doc="fused-leaf track id of the leaf to see better (-1: none)"
+    )
+    region_kind: str = field(
+        Spec("str", choices=("", *(k.value for k in RegionKind))),
+        "",
+        doc="kind of the jump-edge region served: occlusion|ambiguity ('' : none)",
+    )
+    region_points: int = field(I, 0, doc="jump-edge points in the served region")
+    strategy: str = field(S, "", doc="NBV rule that chose the pose (ours, paper45, incr10, ...)")
+    score: float = field(
+        F,
+        float("nan"),
+        doc="predicted score of the chosen view (unitless, higher is better; NaN: not scored)",
+    )
+    score_terms: dict = field(
+        Spec("dict"), {}, doc="named parts of the score (e.g. unknown_seen_m3, target_seen_m2)"
     )
 
 
@@ -265,6 +316,11 @@ class ArmState(Message):
     status: str = field(Spec("str", choices=tuple(s.value for s in ArmStatus)), doc="arm status")
     goal_seq: int = field(I, -1, doc="seq of the goal being executed or last reached (-1: none)")
     message: str = field(S, "", doc="refusal / fault reason")
+    refused_goal_seq: int = field(I, -1, doc="seq of the goal last refused (-1: none)")
+    refused_planner_id: str = field(S, "", doc="planner_id of the goal last refused")
+    reason_code: str = field(
+        Spec("str", choices=REASON_CODES), "", doc="typed cause of the last refusal or fault"
+    )
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)
@@ -294,6 +350,9 @@ class ReachabilityReply(Message):
     position_error_m: float = field(F, doc="IK residual, position [m]")
     rotation_error_rad: float = field(F, doc="IK residual, rotation [rad]")
     reason: str = field(S, "", doc="why unreachable")
+    reason_code: str = field(
+        Spec("str", choices=REASON_CODES), "", doc="typed cause when unreachable"
+    )
 
 
 # --- status ----------------------------------------------------------------------------------

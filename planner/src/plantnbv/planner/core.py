@@ -93,6 +93,9 @@ class PlanResult:
     timings_s: dict[str, float] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
     points_m: np.ndarray | None = field(default=None, repr=False)
+    strategy: str = ""  # the NBV rule that chose the goal ("" : no goal)
+    score: float = float("nan")  # predicted score of the goal (NaN: not scored)
+    score_terms: dict[str, float] = field(default_factory=dict)
 
     @property
     def plan_time_s(self) -> float:

@@ -304,6 +304,7 @@ class PlannerNode(Node):
 
     def _publish_goal(self, frame: Frame, res: PlanResult) -> None:
         g = res.goal
+        track = int(self.planner.target_track(res))
         seq = self._goal_seq
         self._goal_seq += 1
         msg = NBVGoal(
@@ -312,12 +313,18 @@ class PlannerNode(Node):
             frame_seq=frame.seq,
             planner_id=self.node_config.planner_id,
             reason=res.reason,
-            target_leaf=int(self.planner.target_track(res)),
+            target_leaf=track,
             T_world_camera_goal=g.T_world_camera,
             axis=g.axis_world,
             angle_rad=g.angle_rad,
             pivot_m=g.pivot_world_m,
             expected_gain=float(g.region.n_points),
+            target_track_id=track,
+            region_kind=str(g.region.kind),
+            region_points=int(g.region.n_points),
+            strategy=res.strategy,
+            score=float(res.score),
+            score_terms={k: float(v) for k, v in res.score_terms.items()},
         )
         self._waiting_goal = seq
         self._waiting_bytes = codec.encode(msg)
