@@ -236,6 +236,31 @@ def rotation_about_axis(axis: np.ndarray, angle_rad: float) -> np.ndarray:
     return np.eye(3) + np.sin(angle_rad) * Kx + (1.0 - np.cos(angle_rad)) * (Kx @ Kx)
 
 
+def rotate_pose_about(
+    T_world_camera: np.ndarray, axis_world: np.ndarray, angle_rad: float, pivot_world_m: np.ndarray
+) -> np.ndarray:
+    """Rotate a pose by ``angle_rad`` about the world axis ``axis_world`` through ``pivot_world_m``.
+
+    The one rotation helper of the project (the NBV of the paper, Sec. 2.3, and every baseline
+    move). The pivot keeps its coordinates in the rotated camera frame.
+
+    Args:
+        T_world_camera: (4, 4) pose to rotate.
+        axis_world: rotation axis in the world frame (normalised here).
+        angle_rad: right-handed angle [rad].
+        pivot_world_m: (3,) point the axis passes through, world frame [m].
+
+    Returns:
+        The rotated (4, 4) ``T_world_camera``.
+    """
+    R = rotation_about_axis(np.asarray(axis_world, dtype=np.float64), float(angle_rad))
+    p = np.asarray(pivot_world_m, dtype=np.float64)
+    T = np.eye(4)
+    T[:3, :3] = R @ np.asarray(T_world_camera, dtype=np.float64)[:3, :3]
+    T[:3, 3] = R @ (np.asarray(T_world_camera, dtype=np.float64)[:3, 3] - p) + p
+    return T
+
+
 def look_at(
     eye_world: np.ndarray, target_world: np.ndarray, up_world=(0.0, 0.0, 1.0)
 ) -> np.ndarray:
