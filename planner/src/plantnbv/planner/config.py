@@ -47,8 +47,31 @@ class SegmentationParams:
     max_incidence_deg: float = 80.0  # clamp of the incidence angle in pixel footprints [deg]
     split_hint_radius_m: float = 0.05  # an ambiguity pivot of an earlier view within this of
     #                                    both regions' centroids makes the merge test strict [m]
+    split_on_evidence: bool = False  # never merge two regions across a jump-edge curtain whose
+    #                                 two sides differ in depth by more than the noise
+    split_noise_sigmas: float = 3.0  # the step must exceed this many σ of the measured noise [-]
+    split_band_px: int = 8  # each side's local plane is fitted within this of the curtain [px]
+    split_min_curtain_px: int = 5  # fewer curtain pixels between two regions: no split test [px]
 
     def __post_init__(self) -> None:
+        _check(
+            self.split_noise_sigmas > 0,
+            "segmentation.split_noise_sigmas",
+            self.split_noise_sigmas,
+            "> 0",
+        )
+        _check(
+            2 <= self.split_band_px <= 30,
+            "segmentation.split_band_px",
+            self.split_band_px,
+            "2..30 px",
+        )
+        _check(
+            self.split_min_curtain_px >= 1,
+            "segmentation.split_min_curtain_px",
+            self.split_min_curtain_px,
+            ">= 1 px",
+        )
         _check(
             0 < self.split_hint_radius_m <= 0.5,
             "segmentation.split_hint_radius_m",

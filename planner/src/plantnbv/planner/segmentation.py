@@ -116,20 +116,47 @@ def check_frame_arrays(depth_m, flags, K) -> tuple[np.ndarray, np.ndarray, np.nd
     return depth.astype(np.float64), fl.astype(np.uint8), Km
 
 
+def _gauss_weights(sigma_px: float) -> np.ndarray:
+    r = max(int(np.ceil(2.0 * sigma_px)), 1)
+    w = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma_px) ** 2)
+    return w / w.sum()
+
+
+def _correlate_sep(a: np.ndarray, w: np.ndarray, axes=(-2, -1)) -> np.ndarray:
+    """Separable correlation of ``a`` with the odd kernel ``w`` along ``axes``, zero outside."""
+    r = len(w) // 2
+    for axis in axes:
+        out = a * w[r]
+        n = a.shape[axis]
+        for k in range(1, r + 1):
+            if k >= n:
+                break
+            lo = [slice(None)] * a.ndim
+            hi = [slice(None)] * a.ndim
+            lo[axis], hi[axis] = slice(0, n - k), slice(k, n)
+            out[tuple(lo)] += w[r + k] * a[tuple(hi)]
+            out[tuple(hi)] += w[r - k] * a[tuple(lo)]
+        a = out
+    return a
+
+
 def smooth_depth(depth: np.ndarray, usable: np.ndarray, sigma_px: float) -> np.ndarray:
     """Normalized-convolution Gaussian smoothing of ``depth`` over ``usable`` pixels only.
 
-    Returns the smoothed depth, NaN outside ``usable``.
+    The Gaussian is truncated at 2σ; outside the image counts as not usable (which the
+    normalization makes exact). Computed in float32 (depth resolution far below the noise).
+
+    Returns the smoothed depth (float32), NaN outside ``usable``.
     """
     if sigma_px <= 0:
-        return np.where(usable, depth, np.nan)
-    w = usable.astype(np.float64)
-    z = np.where(usable, depth, 0.0)
-    num = ndimage.gaussian_filter(z, sigma_px, truncate=2.0, mode="nearest")
-    den = ndimage.gaussian_filter(w, sigma_px, truncate=2.0, mode="nearest")
+        return np.where(usable, depth, np.nan).astype(np.float32)
+    both = np.empty((2,) + depth.shape, np.float32)
+    both[0] = np.where(usable, depth, 0.0)
+    both[1] = usable
+    num, den = _correlate_sep(both, _gauss_weights(sigma_px).astype(np.float32))
     with np.errstate(invalid="ignore", divide="ignore"):
         zs = num / den
-    return np.where(usable & (den > 1e-6), zs, np.nan)
+    return np.where(usable & (den > 1e-6), zs, np.float32(np.nan))
 
 
 def grid_normals(
@@ -147,7 +174,7 @@ def grid_normals(
     """
     s = step
     H, W = Z.shape
-    out = [np.full((H, W), np.nan) for _ in range(3)]
+    out = [np.full((H, W), np.nan, dtype=Z.dtype) for _ in range(3)]
     c = (slice(s, H - s), slice(s, W - s))
     du = [A[s : H - s, 2 * s :] - A[s : H - s, : W - 2 * s] for A in (X, Y, Z)]
     dv = [A[2 * s :, s : W - s] - A[: H - 2 * s, s : W - s] for A in (X, Y, Z)]
@@ -197,6 +224,18 @@ def planes_from_moments(m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
     return n, d, c, rms
 
 
+def _plane_of(m: np.ndarray) -> tuple[np.ndarray, float, np.ndarray, float]:
+    """:func:`planes_from_moments` for one moment row: (normal, offset, centroid, rms)."""
+    cnt = max(m[0], 1.0)
+    c = m[1:4] / cnt
+    S2 = np.array([[m[4], m[5], m[6]], [m[5], m[7], m[8]], [m[6], m[8], m[9]]]) / cnt
+    w, v = np.linalg.eigh(S2 - np.outer(c, c))
+    n = v[:, 0]
+    if n @ c > 0:
+        n = -n
+    return n, float(-n @ c), c, float(np.sqrt(max(w[0], 0.0)))
+
+
 def _rms_about(m: np.ndarray, n: np.ndarray, d: float) -> float:
     """RMS distance of a region's points (moment row ``m``) to the plane ``n·x + d = 0``."""
     cnt = max(m[0], 1.0)
@@ -215,41 +254,228 @@ def _find(parent: list[int], a: int) -> int:
     return root
 
 
+def _max3(a: np.ndarray) -> np.ndarray:
+    """3×3 maximum filter (zero outside the image) by array slicing (faster than ndimage here)."""
+    o = a.copy()
+    np.maximum(o[1:], a[:-1], out=o[1:])
+    np.maximum(o[:-1], a[1:], out=o[:-1])
+    p = o.copy()
+    np.maximum(p[:, 1:], o[:, :-1], out=p[:, 1:])
+    np.maximum(p[:, :-1], o[:, 1:], out=p[:, :-1])
+    return p
+
+
+def _min3(a: np.ndarray) -> np.ndarray:
+    """3×3 minimum filter (pixels outside the image ignored) by array slicing."""
+    o = a.copy()
+    np.minimum(o[1:], a[:-1], out=o[1:])
+    np.minimum(o[:-1], a[1:], out=o[:-1])
+    p = o.copy()
+    np.minimum(p[:, 1:], o[:, :-1], out=p[:, 1:])
+    np.minimum(p[:, :-1], o[:, 1:], out=p[:, :-1])
+    return p
+
+
+def erode_square(mask: np.ndarray, radius_px: int) -> np.ndarray:
+    """Binary erosion by a (2r+1)² square, zero outside the image (separable, by slicing)."""
+    out = mask.copy()
+    for axis in (0, 1):
+        src = out
+        out = src.copy()
+        n = src.shape[axis]
+        for k in range(1, radius_px + 1):
+            lo = [slice(None), slice(None)]
+            hi = [slice(None), slice(None)]
+            lo[axis], hi[axis] = slice(0, n - k), slice(k, n)
+            out[tuple(lo)] &= src[tuple(hi)]
+            out[tuple(hi)] &= src[tuple(lo)]
+            edge = [slice(None), slice(None)]
+            edge[axis] = slice(0, k)
+            out[tuple(edge)] = False
+            edge[axis] = slice(n - k, n)
+            out[tuple(edge)] = False
+    return out
+
+
+def spread_labels(labels: np.ndarray, through: np.ndarray, steps: int) -> np.ndarray:
+    """Grow every label ``steps`` times into unlabelled 8-neighbours inside ``through``.
+
+    Fronts advance together, so each reached pixel takes (up to ties, which the larger label
+    wins) the label nearest to it in chessboard steps through ``through``: a geodesic Voronoi
+    partition of the gaps between regions, limited to ``steps``.
+    """
+    s = labels.copy()
+    free = through & (labels == 0)
+    for _ in range(steps):
+        grown = _max3(s)
+        take = free & (s == 0) & (grown > 0)
+        if not take.any():
+            break
+        s[take] = grown[take]
+    return s
+
+
+_NEIGHBOURS = ((0, 1), (1, 0), (1, 1), (1, -1))
+
+
+def meeting_pixels(spread: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where two grown labels touch (8-neighbours): pair codes and the two pixels' flat indices.
+
+    Returns:
+        ``(code, idx_p, idx_q)``: one entry per touching pixel pair, ``code = lo·(L+1) + hi`` of
+        the two labels (``lo < hi``, ``L`` the largest label), ``idx_p`` / ``idx_q`` the flat
+        indices of the pixel of label ``lo`` / ``hi``.
+    """
+    H, W = spread.shape
+    L = int(spread.max()) + 1
+    flat_idx = np.arange(H * W).reshape(H, W)
+    codes, ps, qs = [], [], []
+    for dy, dx in _NEIGHBOURS:
+        a = (slice(0, H - dy), slice(max(-dx, 0), W - max(dx, 0)))
+        b = (slice(dy, H), slice(max(dx, 0), W - max(-dx, 0)))
+        la, lb = spread[a], spread[b]
+        m = (la > 0) & (lb > 0) & (la != lb)
+        if not m.any():
+            continue
+        va, vb = la[m].astype(np.int64), lb[m].astype(np.int64)
+        ia, ib = flat_idx[a][m], flat_idx[b][m]
+        swap = va > vb
+        codes.append(np.where(swap, vb, va) * L + np.where(swap, va, vb))
+        ps.append(np.where(swap, ib, ia))
+        qs.append(np.where(swap, ia, ib))
+    if not codes:
+        z = np.zeros(0, np.int64)
+        return z, z, z
+    return np.concatenate(codes), np.concatenate(ps), np.concatenate(qs)
+
+
 def adjacent_pairs(
     labels: np.ndarray, gap_px: int, passable: np.ndarray | None = None
 ) -> np.ndarray:
     """Unique (a, b), a < b, of labels that meet within ``gap_px`` steps of each other (0 excluded).
 
-    Each label is spread ``gap_px`` times to its 8-neighbours, through labelled pixels and the
-    ``passable`` ones only; two labels that reach a common pixel are adjacent. So two regions
-    separated by up to 2·gap excluded pixels of a jump-edge curtain (mixed pixels lie between the
-    two surfaces) are adjacent, but regions with background between them (invalid or out-of-box
-    pixels: a visible gap, as after an NBV move that separates two merged leaves) are not.
-    Without ``passable`` every pixel is passable, i.e. a plain (2·gap+1)² window.
+    Each label is grown ``gap_px`` times into its unlabelled 8-neighbours, through the
+    ``passable`` pixels only (:func:`spread_labels`); two labels whose grown areas touch are
+    adjacent. So two regions separated by up to about 2·gap excluded pixels of a jump-edge
+    curtain (mixed pixels lie between the two surfaces) are adjacent, but regions with
+    background between them (invalid or out-of-box pixels: a visible gap, as after an NBV move
+    that separates two merged leaves) are not. Without ``passable`` every pixel is passable.
     """
-    big = np.iinfo(np.int32).max
     lab = labels.astype(np.int32)
-    if passable is None:
-        size = 2 * max(gap_px, 1) + 1
-        mx = ndimage.maximum_filter(lab, size=size, mode="constant", cval=0)
-        mn = ndimage.minimum_filter(
-            np.where(lab > 0, lab, big), size=size, mode="constant", cval=big
-        )
-    else:
-        through = passable | (lab > 0)
-        mx = lab.copy()
-        mn = np.where(lab > 0, lab, big)
-        for _ in range(max(gap_px, 1)):
-            mx = np.where(through, ndimage.maximum_filter(mx, size=3, mode="constant", cval=0), 0)
-            mn = np.where(
-                through, ndimage.minimum_filter(mn, size=3, mode="constant", cval=big), big
-            )
-    m = (mx > 0) & (mn < big) & (mx != mn)
-    if not m.any():
+    through = np.ones(lab.shape, bool) if passable is None else passable
+    code, _, _ = meeting_pixels(spread_labels(lab, through, max(gap_px, 1)))
+    if len(code) == 0:
         return np.zeros((0, 2), dtype=np.int64)
-    code = mn[m].astype(np.int64) * (int(lab.max()) + 1) + mx[m]
+    L = int(lab.max()) + 1
     u = np.unique(code)
-    return np.stack([u // (int(lab.max()) + 1), u % (int(lab.max()) + 1)], axis=1)
+    return np.stack([u // L, u % L], axis=1)
+
+
+@dataclass(frozen=True)
+class CurtainStep:
+    """The depth step across a jump-edge curtain between two regions (camera frame).
+
+    Attributes:
+        step_m: median over the curtain of the depth difference of the two sides' local planes
+            extrapolated along the curtain pixels' rays [m].
+        noise_m: the larger of the two sides' robust depth-noise estimates (1.4826 × MAD of the
+            depth residuals about their local plane) [m].
+        n_a, n_b: points in each side's local fit.
+    """
+
+    step_m: float
+    noise_m: float
+    n_a: int
+    n_b: int
+
+
+def _local_plane(pts: np.ndarray) -> tuple[np.ndarray, float, float]:
+    """TLS plane of ``pts`` (N, 3) and the robust σ of the depth residuals about it."""
+    c = pts.mean(axis=0)
+    _, _, vt = np.linalg.svd(pts - c, full_matrices=False)
+    n = vt[2]
+    d = -float(n @ c)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        z_plane = -d * pts[:, 2] / (pts @ n)
+    res = pts[:, 2] - z_plane
+    res = res[np.isfinite(res)]
+    sigma = 1.4826 * float(np.median(np.abs(res - np.median(res)))) if len(res) else np.inf
+    return n, d, sigma
+
+
+def curtain_step(
+    pts_a: np.ndarray, pts_b: np.ndarray, curtain_rays: np.ndarray
+) -> CurtainStep | None:
+    """How far apart two surfaces are across a curtain, against the depth noise.
+
+    Each side's points near the curtain get their own plane (a local fit, so a curved leaf is
+    approximated by its tangent planes on both sides, which meet at the curtain); both planes are
+    intersected with the rays of the curtain pixels and the depth difference is taken there. On
+    one leaf (noise, a false jump-edge line, a bend) the two tangent planes agree at the curtain
+    to within the fit uncertainty; on two stacked leaves they differ by the gap between them.
+
+    Args:
+        pts_a, pts_b: (N, 3) camera-frame points of the two sides next to the curtain [m].
+        curtain_rays: (M, 3) rays (any scale) of the curtain pixels between them.
+
+    Returns:
+        The step and the noise, or None when a side has fewer than 10 points.
+    """
+    if len(pts_a) < 10 or len(pts_b) < 10 or len(curtain_rays) == 0:
+        return None
+    na, da, sa = _local_plane(pts_a)
+    nb, db, sb = _local_plane(pts_b)
+    r = curtain_rays / curtain_rays[:, 2:3]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        za = -da / (r @ na)
+        zb = -db / (r @ nb)
+    dz = np.abs(za - zb)
+    dz = dz[np.isfinite(dz)]
+    if len(dz) == 0:
+        return None
+    return CurtainStep(float(np.median(dz)), max(sa, sb), len(pts_a), len(pts_b))
+
+
+@dataclass
+class _Curtains:
+    """Meeting pixels of pairs of regions, for the split test (flat indices into the crop)."""
+
+    code: np.ndarray  # pair code per meeting pixel pair (sorted)
+    idx_p: np.ndarray
+    idx_q: np.ndarray
+    n_labels: int  # L in code = lo·L + hi
+    jump: np.ndarray  # (H, W) jump-edge mask
+    pts: np.ndarray  # (H, W, 3) points
+    labels: np.ndarray  # (H, W) region labels before merging
+    band_px: int
+    min_curtain_px: int
+
+    def step(self, a: int, b: int) -> CurtainStep | None:
+        """The step across the jump-edge curtain between regions ``a < b`` (None: no curtain)."""
+        code = a * self.n_labels + b
+        lo, hi = np.searchsorted(self.code, [code, code + 1])
+        if hi <= lo:
+            return None
+        meet = np.unique(np.concatenate([self.idx_p[lo:hi], self.idx_q[lo:hi]]))
+        jflat = self.jump.ravel()
+        on_curtain = meet[jflat[meet]]
+        if len(on_curtain) < self.min_curtain_px or len(on_curtain) < 0.5 * len(meet):
+            return None
+        H, W = self.labels.shape
+        my, mx = np.divmod(on_curtain, W)
+        r = self.band_px
+        box = (
+            slice(max(my.min() - r, 0), min(my.max() + r + 1, H)),
+            slice(max(mx.min() - r, 0), min(mx.max() + r + 1, W)),
+        )
+        near = np.zeros((box[0].stop - box[0].start, box[1].stop - box[1].start), bool)
+        near[my - box[0].start, mx - box[1].start] = True
+        for _ in range(r):
+            near = _max3(near)
+        lab = self.labels[box]
+        pts = self.pts[box]
+        flat = self.pts.reshape(-1, 3)
+        return curtain_step(pts[near & (lab == a)], pts[near & (lab == b)], flat[on_curtain])
 
 
 def merge_regions(
@@ -258,67 +484,115 @@ def merge_regions(
     params: SegmentationParams,
     passable: np.ndarray | None = None,
     split_hints: np.ndarray | None = None,
+    jump: np.ndarray | None = None,
+    points_m: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Greedy merge of adjacent coplanar regions, best pair first.
+    """Greedy merge of adjacent coplanar regions, best pair first, unless evidence splits them.
 
     Two regions merge when they are adjacent (:func:`adjacent_pairs`, through ``passable``
     pixels), their normals agree within ``merge_angle_deg`` and the plane through their union
     has an RMS residual of at most ``merge_dist_m`` (moments are additive, so the union's plane
-    is exact and cheap).
+    is exact and cheap). This is the paper's permissive rule (two leaves merged rather than one
+    split), and it alone merges two nearly parallel stacked leaves.
+
+    **Split on evidence** (with ``jump`` and ``points_m``, when ``split_on_evidence``): two
+    regions that meet across a jump-edge curtain (at least ``split_min_curtain_px`` curtain
+    pixels, and most of the pixels where they meet) are two leaves when their surfaces differ
+    across the curtain by more than ``split_noise_sigmas`` times the depth noise
+    (:func:`curtain_step`: local planes of both sides within ``split_band_px`` of the curtain,
+    extrapolated to it; the noise estimated from the same fits). The pair is then never merged,
+    not even through a third region (a cannot-link constraint). This holds in any view. One leaf
+    split by noise or crossed by a false jump-edge line has no step at the curtain and merges.
 
     ``split_hints`` ((k, 3) camera-frame points) are the pivots of ambiguity regions that earlier
-    views of this plant found: a depth step hidden inside one plane, seen there as jump edges
-    (paper Sec. 2.3). Near such a pivot (within ``split_hint_radius_m`` of both centroids) the
-    merge test is strict: two large regions whose union plane is tilted away from *both* of their
-    own planes by more than ``merge_angle_deg`` — two parallel leaves at different depths, which
-    one compromise plane fits only by tilting — are not merged. A single leaf split by noise has
-    parts on its own plane and still merges. This is how the second view disambiguates: the same
-    permissive parameters merge the pair at first (the paper's preference), and the hypothesis
-    that the jump edges raised is tested from the new viewpoint.
+    views of this plant found. Near such a pivot (within ``split_hint_radius_m`` of both
+    centroids) two large regions whose union plane is tilted away from *both* of their own
+    planes by more than ``merge_angle_deg`` are not merged either.
 
     Returns:
         A map old label -> representative label (indexable by the label image).
     """
     n_labels = mom.shape[0]
     # Before filling, a band of normal_step_px pixels lacks normals on each side of a curtain.
-    pairs = adjacent_pairs(labels, params.merge_gap_px + params.normal_step_px, passable)
-    if len(pairs) == 0:
+    gap = params.merge_gap_px + params.normal_step_px
+    through = np.ones(labels.shape, bool) if passable is None else passable
+    code, idx_p, idx_q = meeting_pixels(spread_labels(labels.astype(np.int32), through, gap))
+    if len(code) == 0:
         return np.arange(n_labels)
+    order = np.argsort(code, kind="stable")
+    code, idx_p, idx_q = code[order], idx_p[order], idx_q[order]
+    L = int(labels.max()) + 1
+    u = np.unique(code)
+    pairs = np.stack([u // L, u % L], axis=1)
+    curtains = None
+    if params.split_on_evidence and jump is not None and points_m is not None:
+        curtains = _Curtains(
+            code, idx_p, idx_q, L, jump, points_m, labels, params.split_band_px,
+            params.split_min_curtain_px,
+        )  # fmt: skip
     cos_thr = np.cos(np.radians(params.merge_angle_deg))
     parent = list(range(n_labels))
     acc = mom.copy()
+    n0, d0, c0, _ = planes_from_moments(mom)
+    planes = {k: (n0[k], d0[k], c0[k]) for k in range(n_labels)}
     _, _, _, jrms = planes_from_moments(mom[pairs[:, 0]] + mom[pairs[:, 1]])
+    merged_into = np.zeros(n_labels, bool)
+    fragment = max(3, params.min_leaf_pixels // 2)
+    cannot: dict[int, set[int]] = {}
     for i in np.argsort(jrms):
         if jrms[i] > params.merge_dist_m:
             break
-        ra, rb = _find(parent, int(pairs[i, 0])), _find(parent, int(pairs[i, 1]))
-        if ra == rb:
+        a, b = int(pairs[i, 0]), int(pairs[i, 1])
+        ra, rb = _find(parent, a), _find(parent, b)
+        if ra == rb or rb in cannot.get(ra, ()):
             continue
-        both = np.stack([acc[ra], acc[rb], acc[ra] + acc[rb]])
-        n, d, c, rms = planes_from_moments(both)
-        if rms[2] > params.merge_dist_m:
+        if max(acc[ra, 0], acc[rb, 0]) < fragment:
+            continue  # two fragments do not make a leaf; each may still join a larger region
+        if (merged_into[ra] or merged_into[rb]) and _plane_of(acc[ra] + acc[rb])[
+            3
+        ] > params.merge_dist_m:
             continue
-        if (
-            split_hints is not None
-            and len(split_hints)
-            and _hinted_split(split_hints, n, c, acc[ra, 0], acc[rb, 0], params)
-        ):
-            continue
-        if abs(float(n[0] @ n[1])) < cos_thr:
+        (na, da, ca), (nb, db, cb) = planes[ra], planes[rb]
+        if split_hints is not None and len(split_hints):
+            nu = _plane_of(acc[ra] + acc[rb])[0]
+            if _hinted_split(
+                split_hints, np.stack([na, nb, nu]), np.stack([ca, cb]), acc[ra, 0],
+                acc[rb, 0], params,
+            ):  # fmt: skip
+                continue
+        if abs(float(na @ nb)) < cos_thr:
             # A small noisy region has an unreliable normal: it still merges when its points
             # lie on the larger region's plane.
-            big, small = (0, 1) if acc[ra, 0] >= acc[rb, 0] else (1, 0)
-            if _rms_about(acc[[ra, rb][small]], n[big], d[big]) > params.merge_dist_m / 2:
+            big_a = acc[ra, 0] >= acc[rb, 0]
+            small_m = acc[rb] if big_a else acc[ra]
+            nn, dd = (na, da) if big_a else (nb, db)
+            if _rms_about(small_m, nn, dd) > params.merge_dist_m / 2:
+                continue
+        if curtains is not None and min(acc[ra, 0], acc[rb, 0]) >= params.min_leaf_pixels:
+            st = curtains.step(a, b)
+            if st is not None and st.step_m > params.split_noise_sigmas * st.noise_m:
+                cannot.setdefault(ra, set()).add(rb)
+                cannot.setdefault(rb, set()).add(ra)
                 continue
         parent[rb] = ra
         acc[ra] += acc[rb]
+        merged_into[ra] = True
+        planes[ra] = _plane_of(acc[ra])[:3]
+        if rb in cannot:
+            for other in cannot.pop(rb):
+                cannot[other].discard(rb)
+                cannot[other].add(ra)
+                cannot.setdefault(ra, set()).add(other)
     return np.array([_find(parent, k) for k in range(n_labels)])
 
 
 def _hinted_split(
     hints: np.ndarray, n: np.ndarray, c: np.ndarray, count_a: float, count_b: float, params
 ) -> bool:
-    """True when a pair near an earlier ambiguity pivot is two tilted-apart planes (see merge)."""
+    """True when a pair near an earlier ambiguity pivot is two tilted-apart planes (see merge).
+
+    ``n`` holds the normals of the two regions and of their union, ``c`` their centroids.
+    """
     if min(count_a, count_b) < params.min_leaf_pixels:
         return False
     near = np.linalg.norm(hints - c[0], axis=1) <= params.split_hint_radius_m
@@ -404,6 +678,7 @@ def segment_leaves(
         # Regions may be merged across these (jump-edge curtains, unlabelled plant pixels), not
         # across background: see adjacent_pairs.
         passable = measured & ((fl & OUT_OF_BOX) == 0)
+        jump = measured & ((fl & JUMP_EDGE) != 0)
     pts_full = depth[..., None] * rays
     labels_full = np.zeros((H, W), np.uint16)
     normals_full = np.full((H, W, 3), np.nan)
@@ -420,7 +695,7 @@ def segment_leaves(
     jac = _jacobian_of(rays)[crop]
     result = _segment_crop(
         depth[crop], usable[crop], rays[crop], jac, pts_full[crop], p, with_outlines,
-        passable[crop], split_hints,
+        passable[crop], split_hints, jump[crop],
     )  # fmt: skip
     labels_crop, leaves, normals_crop = result
     labels_full[crop] = labels_crop
@@ -438,6 +713,7 @@ def _segment_crop(
     with_outlines: bool,
     passable=None,
     split_hints=None,
+    jump=None,
 ):
     H, W = depth.shape
     rx, ry = rays[..., 0], rays[..., 1]
@@ -447,12 +723,10 @@ def _segment_crop(
     # Smoothing and normals; a normal needs its whole (2s+1)² window usable, so that the
     # differences never reach across an excluded jump-edge curtain into another surface.
     zs = smooth_depth(depth, usable, p.smoothing_sigma_px)
-    Xs, Ys = zs * rx, zs * ry
+    Xs, Ys = zs * rx.astype(np.float32), zs * ry.astype(np.float32)
     s = p.normal_step_px
     nx, ny, nz = grid_normals(Xs, Ys, zs, s)
-    win_ok = ndimage.binary_erosion(
-        usable, structure=np.ones((2 * s + 1, 2 * s + 1), bool), border_value=0
-    )
+    win_ok = erode_square(usable, s)
     has_n = win_ok & np.isfinite(nx)
     normals = np.stack([nx, ny, nz], axis=-1)
 
@@ -483,7 +757,7 @@ def _segment_crop(
     big = np.flatnonzero(sizes >= seed_min)
     if len(big) == 0:
         return labels, [], normals
-    lut = np.zeros(n_comp + 1, dtype=np.int64)
+    lut = np.zeros(n_comp + 1, dtype=np.int32)
     lut[big] = np.arange(1, len(big) + 1)
     lab = lut[comp]
 
@@ -491,7 +765,7 @@ def _segment_crop(
     sel = lab.ravel() > 0
     Xf, Yf, Zf = X.ravel(), Y.ravel(), Z.ravel()
     mom = _moments(lab.ravel()[sel], Xf[sel], Yf[sel], Zf[sel], len(big) + 1)
-    lab = merge_regions(lab, mom, p, passable, split_hints)[lab]
+    lab = merge_regions(lab, mom, p, passable, split_hints, jump, pts)[lab]
     # Small leftovers (curtain-like bits at edges) are dropped before filling, so that they do
     # not capture the border pixels of a real leaf.
     cnt = np.bincount(lab.ravel(), minlength=int(lab.max()) + 1)
@@ -574,8 +848,8 @@ def _fill(lab: np.ndarray, usable, X, Y, Z, p: SegmentationParams) -> np.ndarray
     big = n_lab  # sentinel above every label
     for _ in range(p.fill_iterations):
         # The largest and the smallest neighbouring label are both tried: the nearer plane wins.
-        hi = ndimage.maximum_filter(lab, size=3, mode="constant", cval=0)
-        lo = ndimage.minimum_filter(np.where(lab > 0, lab, big), size=3, mode="constant", cval=big)
+        hi = _max3(lab)
+        lo = _min3(np.where(lab > 0, lab, big).astype(lab.dtype))
         cand = usable & (lab == 0) & (hi > 0)
         if not cand.any():
             break

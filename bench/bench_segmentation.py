@@ -1,0 +1,130 @@
+"""Segmentation benchmark → docs/bench/segmentation.md.
+
+Our planar segmentation (:func:`plantnbv.planner.segmentation.segment_leaves`) against Open3D's
+RANSAC ``segment_plane`` (normals + repeated ``segment_plane``, as in bench/bench_planner.py) on
+the same 200×200 simulator start frames of held-out seeds: time per frame (median, p95) and the
+CVPPP quality measures (SBD, |DiC|) against the renderer's ground truth.
+
+Run: ``.venv/bin/python bench/bench_segmentation.py [--quick] [--kinds random,occlusion]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bench_planner import o3d_segment_plane  # noqa: E402
+
+from plantnbv.planner.metrics import difference_in_count, symmetric_best_dice  # noqa: E402
+from plantnbv.planner.segmentation import segment_leaves  # noqa: E402
+
+OUT = Path(__file__).resolve().parents[1] / "docs" / "bench" / "segmentation.md"
+SEEDS = tuple(range(201, 211))
+
+
+def sim_frames(kinds, seeds):
+    """Start frames of ``kinds`` × ``seeds``, rendered with noise and filtered like the edge."""
+    from plantnbv.edge.filters import FilterParams, compute_flags
+    from plantnbv.edge.sim import CameraModel, Renderer, make_scene
+
+    cam = CameraModel.camcube3()
+    out = []
+    for kind in kinds:
+        for seed in seeds:
+            scene = make_scene(kind, seed=seed)
+            plant = scene.plants[0]
+            r = Renderer(scene, cam).render(plant.start_pose_world_camera, seed=seed)
+            box = plant.box_world
+            fp = FilterParams(
+                box_min_m=tuple(box[0]), box_max_m=tuple(box[1]), threshold_deg=10.0,
+                neighbourhood=8,
+            )  # fmt: skip
+            fl = compute_flags(
+                r.depth_m, r.amplitude, r.K, r.distortion, r.T_world_camera, fp,
+                saturated=r.saturated,
+            )  # fmt: skip
+            out.append(dict(kind=kind, seed=seed, r=r, flags=fl))
+    return out
+
+
+def _stats_ms(ts):
+    a = np.asarray(ts) * 1e3
+    return float(np.median(a)), float(np.percentile(a, 95))
+
+
+def run(frames, reps):
+    """Per kind and method: times, SBD and |DiC| lists."""
+    rows: dict[tuple[str, str], dict[str, list]] = {}
+    for fr in frames:
+        r, fl = fr["r"], fr["flags"]
+        gt = np.where((fl & 4) == 0, r.gt_leaf_id, 0)
+        gt = np.where(np.isin(gt, np.unique(gt[gt > 0])), gt, 0)
+
+        def ours(r=r, fl=fl):
+            return segment_leaves(r.depth_m, fl, r.K, r.distortion, with_outlines=False).labels
+
+        ours()  # warm the caches of rays
+        for name, fn, n in (
+            ("ours", ours, reps),
+            ("Open3D segment_plane", lambda fr=fr: o3d_segment_plane(fr), max(1, reps // 3)),
+        ):
+            row = rows.setdefault((fr["kind"], name), {"t": [], "sbd": [], "dic": []})
+            for _ in range(n):
+                t0 = time.perf_counter()
+                lab = fn()
+                row["t"].append(time.perf_counter() - t0)
+            row["sbd"].append(symmetric_best_dice(lab, gt))
+            row["dic"].append(abs(difference_in_count(lab, gt)))
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="3 seeds, 3 repetitions, no report")
+    ap.add_argument("--kinds", default="random,occlusion,ambiguity")
+    ap.add_argument("--out", type=Path, default=None, help="report path (default: docs/bench)")
+    a = ap.parse_args()
+    kinds = a.kinds.split(",")
+    seeds = SEEDS[:3] if a.quick else SEEDS
+    reps = 3 if a.quick else 15
+    rows = run(sim_frames(kinds, seeds), reps)
+    lines = [
+        "# Segmentation: ours vs Open3D segment_plane",
+        "",
+        f"200×200 CamCube start frames of seeds {seeds[0]}–{seeds[-1]} per kind (noise on, edge",
+        f"filter 10°/8 neighbours), {reps} repetitions per frame for ours, {max(1, reps // 3)} for",
+        "Open3D (normals + repeated `segment_plane`, 3 mm, 200 iterations). Quality against the",
+        "renderer's ground truth (out-of-box pixels removed): SBD and |DiC| (CVPPP).",
+        "",
+        "Command: `.venv/bin/python bench/bench_segmentation.py`",
+        "",
+        "| scene | method | median [ms] | p95 [ms] | SBD (mean) | |DiC| (mean) |",
+        "|---|---|---:|---:|---:|---:|",
+    ]
+    for (kind, name), row in rows.items():
+        med, p95 = _stats_ms(row["t"])
+        lines.append(
+            f"| {kind} | {name} | {med:.2f} | {p95:.2f} | {statistics.fmean(row['sbd']):.3f} | "
+            f"{statistics.fmean(row['dic']):.2f} |"
+        )
+    for name in ("ours", "Open3D segment_plane"):
+        ts = [t for (k, n), row in rows.items() if n == name for t in row["t"]]
+        med, p95 = _stats_ms(ts)
+        lines.append(f"| all | {name} | {med:.2f} | {p95:.2f} | | |")
+    text = "\n".join(lines) + "\n"
+    print(text)
+    if a.out or not a.quick:
+        out = a.out or OUT
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text)
+
+
+if __name__ == "__main__":
+    main()
