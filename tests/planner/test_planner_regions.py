@@ -11,9 +11,13 @@ from plantnbv.planner.core import Planner
 from plantnbv.planner.regions import find_regions
 from plantnbv.planner.segmentation import segment_leaves
 
+# The plane test alone (no split on curtain evidence): the paper's merged pair, which the
+# ambiguity classification is about.
+PLANES_ONLY = PlannerParams().with_overrides({"segmentation.split_on_evidence": False})
 
-def _regions(f, **kw):
-    seg = segment_leaves(f.depth_m, f.flags, f.K)
+
+def _regions(f, seg_params=None, **kw):
+    seg = segment_leaves(f.depth_m, f.flags, f.K, params=seg_params)
     return seg, find_regions(f.flags, seg.labels, seg.points_m, seg.leaves, **kw)
 
 
@@ -38,11 +42,16 @@ def test_synthetic_occlusion_region_between_the_two_planes():
 
 def test_synthetic_ambiguity_region_inside_the_merged_plane():
     f = syn.ambiguity_scene()
-    seg, regs = _regions(f)
+    seg, regs = _regions(f, PLANES_ONLY.segmentation)
     assert len(seg.leaves) == 1
     amb = [r for r in regs if r.kind == "ambiguity"]
     assert len(amb) == 1 and amb[0].leaf_ids == (1,)
     assert amb[0].far_direction[0] > 0.9  # the deeper leaf is at +x
+    # The 5 mm step across that curtain is ten times the noise: with the split on evidence
+    # (default) the pair is two leaves and the curtain an occlusion between them.
+    seg, regs = _regions(f)
+    assert len(seg.leaves) == 2
+    assert [r.kind for r in regs] == ["occlusion"]
 
 
 def test_single_leaf_has_only_an_outline():
@@ -84,12 +93,30 @@ def test_sim_occlusion_scene_gives_occlusion_region_and_goal(seed):
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
 def test_sim_ambiguity_scene_gives_ambiguity_region_inside_merged_plane(seed):
     plant, r, fl = _sim("ambiguity", seed)
-    res = Planner().plan(r.depth_m, fl, r.K, r.T_world_camera, r.distortion)
+    res = Planner(PLANES_ONLY).plan(r.depth_m, fl, r.K, r.T_world_camera, r.distortion)
     amb = [g for g in res.regions if g.kind == "ambiguity"]
     assert amb, res.reason
     leaf = amb[0].leaf_ids[0]
     covered = set(np.unique(r.gt_leaf_id[res.labels == leaf])) - {0}
     assert set(plant.merged_leaf_ids) <= covered
+    assert res.goal is not None
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_sim_ambiguity_pair_split_on_evidence_at_the_start_view(seed):
+    """The simulator's pairs are 10–25 mm apart, far above the ~1 mm noise: the curtain between
+    them is a step, so the start view already has two leaves, unless a side is too thin to fit
+    (then the pair stays merged and its ambiguity region is served as before)."""
+    plant, r, fl = _sim("ambiguity", seed)
+    res = Planner().plan(r.depth_m, fl, r.K, r.T_world_camera, r.distortion)
+    gt = np.where((fl & 4) == 0, r.gt_leaf_id, 0)
+    covered = [set(np.unique(gt[res.labels == lf.id])) - {0} for lf in res.leaves]
+    pair = set(plant.merged_leaf_ids)
+    if any(pair <= c for c in covered):
+        assert any(g.kind == "ambiguity" for g in res.regions), res.reason
+    else:
+        assert len(res.leaves) >= 2
+        assert any(g.kind == "occlusion" for g in res.regions), res.reason
     assert res.goal is not None
 
 

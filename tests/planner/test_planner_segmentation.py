@@ -45,12 +45,22 @@ def test_area_of_a_frontal_and_a_tilted_ellipse():
         assert 0.88 * true_area < r.leaves[0].area_m2 <= 1.01 * true_area, tilt
 
 
-def test_defaults_merge_two_touching_parallel_leaves_but_strict_params_split():
+PLANES_ONLY = SegmentationParams(split_on_evidence=False)
+
+
+def test_plane_test_merges_two_touching_parallel_leaves_but_strict_params_or_evidence_split():
     f = syn.ambiguity_scene()
-    merged = segment_leaves(f.depth_m, f.flags, f.K)
+    merged = segment_leaves(f.depth_m, f.flags, f.K, params=PLANES_ONLY)
     assert len(merged.leaves) == 1  # the paper's rule: prefer merging
-    strict = segment_leaves(f.depth_m, f.flags, f.K, params=SegmentationParams(merge_dist_m=0.001))
+    strict = segment_leaves(
+        f.depth_m,
+        f.flags,
+        f.K,
+        params=SegmentationParams(merge_dist_m=0.001, split_on_evidence=False),
+    )
     assert len(strict.leaves) == 2
+    # the curtain between them is a 5 mm step at 0.5 mm noise: two leaves by default
+    assert len(segment_leaves(f.depth_m, f.flags, f.K).leaves) == 2
 
 
 def test_noise_does_not_split_a_single_leaf():
@@ -105,12 +115,15 @@ def test_sim_segmentation_against_ground_truth(name, min_sbd, seed):
         assert np.linalg.norm(lw.centroid_m - t.centroid_world) < 0.012
 
 
-def test_sim_ambiguity_is_merged_into_one_plane():
+def test_sim_ambiguity_is_merged_by_the_plane_test_and_split_by_the_curtain_step():
     _, _, r, fl = _sim_frame("ambiguity", 0)
-    res = segment_leaves(r.depth_m, fl, r.K, r.distortion)
     gt = np.where((fl & 4) == 0, r.gt_leaf_id, 0)
+    res = segment_leaves(r.depth_m, fl, r.K, r.distortion, params=PLANES_ONLY)
     assert len(res.leaves) == 1
     assert difference_in_count(res.labels, gt) == -1
+    res = segment_leaves(r.depth_m, fl, r.K, r.distortion)
+    assert difference_in_count(res.labels, gt) == 0
+    assert symmetric_best_dice(res.labels, gt) > 0.95
 
 
 def test_an_earlier_ambiguity_pivot_makes_the_merge_strict_near_it_only():
@@ -126,18 +139,21 @@ def test_an_earlier_ambiguity_pivot_makes_the_merge_strict_near_it_only():
         seed=0,
         edge_gap_m=0.003,
     )
-    base = segment_leaves(f.depth_m, f.flags, f.K)
+    P = PLANES_ONLY  # the hint mechanism alone (the curtain evidence would split anyway)
+    base = segment_leaves(f.depth_m, f.flags, f.K, params=P)
     assert len(base.leaves) == 1
     # the pivot: the median of the jump-edge points between the two leaves (camera frame; the
     # leaves' outlines against the wall 10 cm behind are left out)
     jump = (f.flags & 2) != 0
     z = base.points_m[..., 2]
     pivot = np.median(base.points_m[jump & (z > 0.175) & (z < 0.2)], axis=0)
-    split = segment_leaves(f.depth_m, f.flags, f.K, split_hints=pivot[None])
+    split = segment_leaves(f.depth_m, f.flags, f.K, params=P, split_hints=pivot[None])
     assert len(split.leaves) == 2
     normals = [lf.normal for lf in split.leaves]
     assert _angle_deg(normals[0], normals[1]) < 3.0  # two parallel planes, not a tilted compromise
-    far = segment_leaves(f.depth_m, f.flags, f.K, split_hints=(pivot + [0.0, 0.0, 0.5])[None])
+    far = segment_leaves(
+        f.depth_m, f.flags, f.K, params=P, split_hints=(pivot + [0.0, 0.0, 0.5])[None]
+    )
     assert len(far.leaves) == 1
     for seed in range(3):
         s = syn.single_leaf_scene(noise_m=0.0015, seed=seed)

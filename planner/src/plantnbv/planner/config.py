@@ -47,7 +47,7 @@ class SegmentationParams:
     max_incidence_deg: float = 80.0  # clamp of the incidence angle in pixel footprints [deg]
     split_hint_radius_m: float = 0.05  # an ambiguity pivot of an earlier view within this of
     #                                    both regions' centroids makes the merge test strict [m]
-    split_on_evidence: bool = False  # never merge two regions across a jump-edge curtain whose
+    split_on_evidence: bool = True  # never merge two regions across a jump-edge curtain whose
     #                                 two sides differ in depth by more than the noise
     split_noise_sigmas: float = 3.0  # the step must exceed this many σ of the measured noise [-]
     split_band_px: int = 8  # each side's local plane is fitted within this of the curtain [px]

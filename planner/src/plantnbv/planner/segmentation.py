@@ -318,6 +318,11 @@ def spread_labels(labels: np.ndarray, through: np.ndarray, steps: int) -> np.nda
 _NEIGHBOURS = ((0, 1), (1, 0), (1, 1), (1, -1))
 
 
+def _label_dtype(labels: np.ndarray) -> type:
+    """The smallest unsigned type for the labels (narrow arrays make the filters faster)."""
+    return np.uint16 if int(labels.max(initial=0)) < np.iinfo(np.uint16).max else np.int32
+
+
 def meeting_pixels(spread: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Where two grown labels touch (8-neighbours): pair codes and the two pixels' flat indices.
 
@@ -376,31 +381,61 @@ class CurtainStep:
     """The depth step across a jump-edge curtain between two regions (camera frame).
 
     Attributes:
-        step_m: median over the curtain of the depth difference of the two sides' local planes
-            extrapolated along the curtain pixels' rays [m].
-        noise_m: the larger of the two sides' robust depth-noise estimates (1.4826 × MAD of the
-            depth residuals about their local plane) [m].
+        step_m: median over the curtain pixels of the depth difference of the two sides' local
+            planes, extrapolated along the curtain pixels' rays [m].
+        noise_m: the depth noise there: robust σ of the sides' residuals (1.4826 × MAD) [m].
+        z_score: median over the curtain pixels of the step divided by the noise combined with
+            the two planes' own prediction errors (large errors when a side is a sliver, whose
+            tilt is undetermined) [-].
         n_a, n_b: points in each side's local fit.
     """
 
     step_m: float
     noise_m: float
+    z_score: float
     n_a: int
     n_b: int
 
 
-def _local_plane(pts: np.ndarray) -> tuple[np.ndarray, float, float]:
-    """TLS plane of ``pts`` (N, 3) and the robust σ of the depth residuals about it."""
-    c = pts.mean(axis=0)
-    _, _, vt = np.linalg.svd(pts - c, full_matrices=False)
-    n = vt[2]
-    d = -float(n @ c)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        z_plane = -d * pts[:, 2] / (pts @ n)
-    res = pts[:, 2] - z_plane
-    res = res[np.isfinite(res)]
-    sigma = 1.4826 * float(np.median(np.abs(res - np.median(res)))) if len(res) else np.inf
-    return n, d, sigma
+_MAX_SIDE_POINTS = 300
+
+
+def _median(x: np.ndarray) -> float:
+    """Median (lower middle for even sizes) by partial sort: cheaper than ``np.median``."""
+    k = (len(x) - 1) // 2
+    return float(np.partition(x, k)[k])
+
+
+def _inverse_depth_plane(pts: np.ndarray):
+    """Least-squares plane in inverse depth, refitted once without the outliers beyond 3σ.
+
+    A plane ``n·p + d = 0`` seen along the ray ``r = (x/z, y/z, 1)`` has an inverse depth linear
+    in the ray, ``1/z = −(n·r)/d``, so the fit is ordinary least squares of ``w = 1/z`` on
+    ``(r_x, r_y, 1)`` (normal equations; 3×3).
+
+    Returns:
+        (coefficients (3,), inverse normal matrix (3, 3), robust σ of w, points used).
+    """
+    w = 1.0 / pts[:, 2]
+    A = pts * w[:, None]  # (x/z, y/z, 1)
+    keep = None
+    for _ in range(2):
+        Ak, wk = (A, w) if keep is None else (A[keep], w[keep])
+        AtA = Ak.T @ Ak
+        try:
+            inv = np.linalg.inv(AtA)
+        except np.linalg.LinAlgError:
+            return np.zeros(3), np.full((3, 3), np.inf), np.inf, len(wk)
+        coef = inv @ (Ak.T @ wk)
+        res = w - A @ coef
+        rk = res if keep is None else res[keep]
+        med = _median(rk)
+        sigma = 1.4826 * _median(np.abs(rk - med))
+        new = np.abs(res - med) <= 3.0 * max(sigma, 1e-12)
+        if keep is not None or new.all() or new.sum() < 10:
+            break
+        keep = new
+    return coef, inv, sigma, len(w) if keep is None else int(keep.sum())
 
 
 def curtain_step(
@@ -408,32 +443,52 @@ def curtain_step(
 ) -> CurtainStep | None:
     """How far apart two surfaces are across a curtain, against the depth noise.
 
-    Each side's points near the curtain get their own plane (a local fit, so a curved leaf is
+    Each side's points next to the curtain get their own plane (a local fit, so a curved leaf is
     approximated by its tangent planes on both sides, which meet at the curtain); both planes are
-    intersected with the rays of the curtain pixels and the depth difference is taken there. On
-    one leaf (noise, a false jump-edge line, a bend) the two tangent planes agree at the curtain
-    to within the fit uncertainty; on two stacked leaves they differ by the gap between them.
+    extrapolated along the rays of the curtain pixels and their depths compared there. On one
+    leaf (noise, a false jump-edge line, a bend) the two local planes agree at the curtain to
+    within the noise; on two stacked leaves they differ by the gap between them. The noise is
+    measured, not assumed: the robust spread of the sides' residuals (ToF noise grows with
+    distance and falls with amplitude; the residuals carry both), combined with the planes'
+    least-squares prediction errors at the curtain (``σ² rᵀ(AᵀA)⁻¹ r``).
 
     Args:
         pts_a, pts_b: (N, 3) camera-frame points of the two sides next to the curtain [m].
-        curtain_rays: (M, 3) rays (any scale) of the curtain pixels between them.
+        curtain_rays: (M, 3) rays (any scale, z > 0) of the curtain pixels between them.
 
     Returns:
-        The step and the noise, or None when a side has fewer than 10 points.
+        The step and its z-score, or None when a side has fewer than 10 usable points.
     """
+    pts_a = pts_a[np.all(np.isfinite(pts_a), axis=1) & (pts_a[:, 2] > 0)]
+    pts_b = pts_b[np.all(np.isfinite(pts_b), axis=1) & (pts_b[:, 2] > 0)]
     if len(pts_a) < 10 or len(pts_b) < 10 or len(curtain_rays) == 0:
         return None
-    na, da, sa = _local_plane(pts_a)
-    nb, db, sb = _local_plane(pts_b)
+    # A few hundred points per side fix a plane well; more only cost time.
+    pts_a = pts_a[:: max(1, len(pts_a) // _MAX_SIDE_POINTS)]
+    pts_b = pts_b[:: max(1, len(pts_b) // _MAX_SIDE_POINTS)]
+    ca, inv_a, sa, na = _inverse_depth_plane(pts_a)
+    cb, inv_b, sb, nb = _inverse_depth_plane(pts_b)
     r = curtain_rays / curtain_rays[:, 2:3]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        za = -da / (r @ na)
-        zb = -db / (r @ nb)
-    dz = np.abs(za - zb)
-    dz = dz[np.isfinite(dz)]
-    if len(dz) == 0:
+    wa, wb = r @ ca, r @ cb
+    noise_w = max(sa, sb)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        za, zb = 1.0 / wa, 1.0 / wb
+        zc = 0.5 * (za + zb)
+        var_a = sa**2 * np.einsum("ij,jk,ik->i", r, inv_a, r)
+        var_b = sb**2 * np.einsum("ij,jk,ik->i", r, inv_b, r)
+        dz = np.abs(za - zb)
+        # Inverse-depth errors to depth errors: |dz| = z² |dw|.
+        t = dz / (zc**2 * np.sqrt(noise_w**2 + var_a + var_b))
+    good = np.isfinite(t) & (wa > 0) & (wb > 0)
+    if not good.any():
         return None
-    return CurtainStep(float(np.median(dz)), max(sa, sb), len(pts_a), len(pts_b))
+    return CurtainStep(
+        _median(dz[good]),
+        float(noise_w * _median(zc[good] ** 2)),
+        _median(t[good]),
+        na,
+        nb,
+    )
 
 
 @dataclass
@@ -459,7 +514,7 @@ class _Curtains:
         meet = np.unique(np.concatenate([self.idx_p[lo:hi], self.idx_q[lo:hi]]))
         jflat = self.jump.ravel()
         on_curtain = meet[jflat[meet]]
-        if len(on_curtain) < self.min_curtain_px or len(on_curtain) < 0.5 * len(meet):
+        if len(on_curtain) < self.min_curtain_px:
             return None
         H, W = self.labels.shape
         my, mx = np.divmod(on_curtain, W)
@@ -474,8 +529,7 @@ class _Curtains:
             near = _max3(near)
         lab = self.labels[box]
         pts = self.pts[box]
-        flat = self.pts.reshape(-1, 3)
-        return curtain_step(pts[near & (lab == a)], pts[near & (lab == b)], flat[on_curtain])
+        return curtain_step(pts[near & (lab == a)], pts[near & (lab == b)], self.pts[my, mx])
 
 
 def merge_regions(
@@ -516,7 +570,9 @@ def merge_regions(
     # Before filling, a band of normal_step_px pixels lacks normals on each side of a curtain.
     gap = params.merge_gap_px + params.normal_step_px
     through = np.ones(labels.shape, bool) if passable is None else passable
-    code, idx_p, idx_q = meeting_pixels(spread_labels(labels.astype(np.int32), through, gap))
+    code, idx_p, idx_q = meeting_pixels(
+        spread_labels(labels.astype(_label_dtype(labels)), through, gap)
+    )
     if len(code) == 0:
         return np.arange(n_labels)
     order = np.argsort(code, kind="stable")
@@ -539,6 +595,17 @@ def merge_regions(
     merged_into = np.zeros(n_labels, bool)
     fragment = max(3, params.min_leaf_pixels // 2)
     cannot: dict[int, set[int]] = {}
+    if curtains is not None:
+        # Evidence first, for every pair that the plane test could merge: a pair cut by a step
+        # must not be joined later through a third region (a bridge of mixed pixels).
+        for i in np.flatnonzero(jrms <= params.merge_dist_m):
+            a, b = int(pairs[i, 0]), int(pairs[i, 1])
+            if min(mom[a, 0], mom[b, 0]) < fragment:
+                continue
+            st = curtains.step(a, b)
+            if st is not None and st.z_score > params.split_noise_sigmas:
+                cannot.setdefault(a, set()).add(b)
+                cannot.setdefault(b, set()).add(a)
     for i in np.argsort(jrms):
         if jrms[i] > params.merge_dist_m:
             break
@@ -567,12 +634,6 @@ def merge_regions(
             small_m = acc[rb] if big_a else acc[ra]
             nn, dd = (na, da) if big_a else (nb, db)
             if _rms_about(small_m, nn, dd) > params.merge_dist_m / 2:
-                continue
-        if curtains is not None and min(acc[ra, 0], acc[rb, 0]) >= params.min_leaf_pixels:
-            st = curtains.step(a, b)
-            if st is not None and st.step_m > params.split_noise_sigmas * st.noise_m:
-                cannot.setdefault(ra, set()).add(rb)
-                cannot.setdefault(rb, set()).add(ra)
                 continue
         parent[rb] = ra
         acc[ra] += acc[rb]
@@ -765,16 +826,19 @@ def _segment_crop(
     sel = lab.ravel() > 0
     Xf, Yf, Zf = X.ravel(), Y.ravel(), Z.ravel()
     mom = _moments(lab.ravel()[sel], Xf[sel], Yf[sel], Zf[sel], len(big) + 1)
-    lab = merge_regions(lab, mom, p, passable, split_hints, jump, pts)[lab]
+    rep = merge_regions(lab, mom, p, passable, split_hints, jump, pts)
+    lab = rep[lab].astype(np.int32)
+    merged = np.zeros_like(mom)
+    np.add.at(merged, rep, mom)
     # Small leftovers (curtain-like bits at edges) are dropped before filling, so that they do
     # not capture the border pixels of a real leaf.
-    cnt = np.bincount(lab.ravel(), minlength=int(lab.max()) + 1)
-    small = cnt < max(3, p.min_leaf_pixels // 2)
+    small = merged[:, 0] < max(3, p.min_leaf_pixels // 2)
     small[0] = False
     lab[small[lab]] = 0
+    merged[small] = 0.0
 
     # Border filling: unlabelled usable pixels next to a leaf, on its plane.
-    lab = _fill(lab, usable, X, Y, Z, p)
+    lab = _fill(lab, usable, X, Y, Z, p, merged)
 
     # Final planes, area, size filter, ordering by size.
     flat = lab.ravel()
@@ -836,29 +900,43 @@ def _jacobian_uncached(rays: np.ndarray) -> np.ndarray:
     return np.linalg.norm(np.cross(ru, rv), axis=-1)
 
 
-def _fill(lab: np.ndarray, usable, X, Y, Z, p: SegmentationParams) -> np.ndarray:
+_OFFSETS_8 = ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1))
+
+
+def _fill(lab: np.ndarray, usable, X, Y, Z, p: SegmentationParams, mom: np.ndarray) -> np.ndarray:
+    """Border filling, one pixel ring per round, on the unlabelled usable pixels only.
+
+    ``mom`` holds the moments of every label of ``lab`` (the planes the pixels are tested on).
+    """
     if p.fill_iterations == 0 or lab.max() == 0:
         return lab
-    flat = lab.ravel()
-    sel = flat > 0
-    n_lab = int(lab.max()) + 1
-    Xf, Yf, Zf = X.ravel(), Y.ravel(), Z.ravel()
-    nrm, off, _, _ = planes_from_moments(_moments(flat[sel], Xf[sel], Yf[sel], Zf[sel], n_lab))
-    lab = lab.copy()
-    big = n_lab  # sentinel above every label
+    nrm, off, _, _ = planes_from_moments(mom)
+    H, W = lab.shape
+    Wp = W + 2
+    pad = np.zeros((H + 2, W + 2), np.int32)
+    pad[1:-1, 1:-1] = lab
+    pflat = pad.ravel()
+    near = (lab > 0).view(np.uint8)
     for _ in range(p.fill_iterations):
-        # The largest and the smallest neighbouring label are both tried: the nearer plane wins.
-        hi = _max3(lab)
-        lo = _min3(np.where(lab > 0, lab, big).astype(lab.dtype))
-        cand = usable & (lab == 0) & (hi > 0)
-        if not cand.any():
+        near = _max3(near)
+    free = np.flatnonzero((usable & (lab == 0) & (near > 0)).ravel())
+    fy, fx = np.divmod(free, W)
+    pidx = (fy + 1) * Wp + fx + 1
+    x, y, z = X.ravel()[free], Y.ravel()[free], Z.ravel()[free]
+    offs = np.array([dy * Wp + dx for dy, dx in _OFFSETS_8])
+    big = np.int32(np.iinfo(np.int32).max)
+    for _ in range(p.fill_iterations):
+        nb = pflat[pidx[:, None] + offs]
+        hi = nb.max(axis=1)
+        has = hi > 0
+        if not has.any():
             break
-        ys, xs = np.nonzero(cand)
-        x, y, z = X[ys, xs], Y[ys, xs], Z[ys, xs]
-        best = np.zeros(len(ys), dtype=lab.dtype)
-        best_d = np.full(len(ys), np.inf)
-        for li in (hi[ys, xs], lo[ys, xs]):
-            li = np.where(li == big, 0, li)
+        # The largest and the smallest neighbouring label are both tried: the nearer plane wins.
+        lo = np.where(nb > 0, nb, big).min(axis=1)
+        lo = np.where(lo == big, 0, lo)
+        best = np.zeros(len(pidx), np.int32)
+        best_d = np.full(len(pidx), np.inf)
+        for li in (hi, lo):
             d = np.abs(nrm[li, 0] * x + nrm[li, 1] * y + nrm[li, 2] * z + off[li])
             better = (li > 0) & (d < best_d)
             best[better] = li[better]
@@ -866,5 +944,7 @@ def _fill(lab: np.ndarray, usable, X, Y, Z, p: SegmentationParams) -> np.ndarray
         acc = best_d <= p.fill_dist_m
         if not acc.any():
             break
-        lab[ys[acc], xs[acc]] = best[acc]
-    return lab
+        pflat[pidx[acc]] = best[acc]
+        keep = ~acc
+        pidx, x, y, z = pidx[keep], x[keep], y[keep], z[keep]
+    return pad[1:-1, 1:-1].copy()
