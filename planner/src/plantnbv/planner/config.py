@@ -52,8 +52,30 @@ class SegmentationParams:
     split_noise_sigmas: float = 3.0  # the step must exceed this many σ of the measured noise [-]
     split_band_px: int = 8  # each side's local plane is fitted within this of the curtain [px]
     split_min_curtain_px: int = 5  # fewer curtain pixels between two regions: no split test [px]
+    min_valid_pixels: int = 60  # a frame with fewer valid in-box pixels is not a plant [px]
+    max_relative_noise: float = 0.03  # neighbour depth noise / depth above this: not a plant [-]
+    min_plane_support: float = 0.25  # share of usable pixels on leaf planes below this: not a
+    #                                  plant (random depths, a sensor fault) [-]
 
     def __post_init__(self) -> None:
+        _check(
+            self.min_valid_pixels >= 1,
+            "segmentation.min_valid_pixels",
+            self.min_valid_pixels,
+            ">= 1 px",
+        )
+        _check(
+            0 < self.max_relative_noise <= 1,
+            "segmentation.max_relative_noise",
+            self.max_relative_noise,
+            "0 < share <= 1",
+        )
+        _check(
+            0 <= self.min_plane_support <= 1,
+            "segmentation.min_plane_support",
+            self.min_plane_support,
+            "0..1",
+        )
         _check(
             self.split_noise_sigmas > 0,
             "segmentation.split_noise_sigmas",
@@ -226,8 +248,11 @@ class FusionParams:
     split_overlap: float = 0.15  # a track covered ≥ this share by each of two segments: split
     seen_enough_gain: float = 0.05  # relative area gain below which a leaf is seen enough [-]
     min_track_area_m2: float = 2e-5  # tracks smaller than this are not counted as leaves [m²]
+    max_tracks: int = 200  # bound of the fused model (a plant has 10–60 leaves): beyond it the
+    #                        weakest tracks are evicted (docs/planner.md) [-]
 
     def __post_init__(self) -> None:
+        _check(self.max_tracks >= 1, "fusion.max_tracks", self.max_tracks, ">= 1")
         _check(0 < self.cell_m < 0.05, "fusion.cell_m", self.cell_m, "0 < cell < 0.05 m")
         _check(
             0 < self.match_angle_deg < 90,

@@ -29,6 +29,7 @@ from plantnbv.planner.config import PlannerParams
 from plantnbv.planner.errors import PlannerInputError
 from plantnbv.planner.fusion import FusedModel, SegmentObservation
 from plantnbv.planner.nbv import NBVGoalPose, order_regions, plan_region
+from plantnbv.planner.plausibility import implausible_frame, implausible_segmentation
 from plantnbv.planner.regions import JumpRegion, find_regions
 from plantnbv.planner.segmentation import (
     JUMP_EDGE,
@@ -226,6 +227,8 @@ class Planner:
         n_jump = int((valid & ((fl & JUMP_EDGE) != 0)).sum())
         if n_jump >= 0.95 * n_valid:
             return PlanResult(empty, [], [], None, "every pixel a jump edge", done=True)
+        if why := implausible_frame(depth, fl, p.segmentation):
+            return PlanResult(empty, [], [], None, why)
 
         t0 = time.perf_counter()
         hints = None
@@ -248,6 +251,9 @@ class Planner:
                 timings_s=timings,
                 points_m=seg.points_m,
             )
+        if why := implausible_segmentation(seg, p.segmentation):
+            timings["regions"] = timings["nbv"] = 0.0
+            return PlanResult(empty, [], [], None, why, timings_s=timings, points_m=seg.points_m)
         regions = find_regions(fl, seg.labels, seg.points_m, seg.leaves, p.regions)
         t2 = time.perf_counter()
         timings["regions"] = t2 - t1

@@ -16,6 +16,10 @@ Decisions taken on the fused model, not on the last frame:
 - **seen enough**: a track's observed area grew by less than ``seen_enough_gain`` (relative) in
   its last update after it was the target of a goal.
 - the fused **leaf count** is the number of live tracks of at least ``min_track_area_m2``.
+
+The model is bounded: at most ``max_tracks`` tracks are kept; beyond that the weakest are
+evicted (replaced ones first, then the least observed area, fewest views, oldest), so that a
+stream of garbage frames cannot grow it (and the per-frame matching cost) without limit.
 """
 
 from __future__ import annotations
@@ -63,6 +67,7 @@ class TrackedLeaf:
     ambiguous: bool = False
     split_from: int = -1
     alive: bool = True
+    _plane: tuple | None = field(default=None, repr=False)
 
     @property
     def area_m2(self) -> float:
@@ -73,13 +78,18 @@ class TrackedLeaf:
         """(unit normal, offset d in n·x + d = 0, centroid) from the accumulated moments."""
         from plantnbv.planner.segmentation import planes_from_moments
 
+        # Points are only ever added, so the count identifies the moments (cached fit).
+        if self._plane is not None and self._plane[0] == self.moments[0]:
+            return self._plane[1]
         n, d, c, _ = planes_from_moments(self.moments[None])
         nn = n[0]
         # Keep the orientation of the grid's normal (towards the first camera).
         ref = np.cross(self.u, self.v)
         if nn @ ref < 0:
             nn = -nn
-        return nn, float(-nn @ c[0]), c[0]
+        out = (nn, float(-nn @ c[0]), c[0])
+        self._plane = (float(self.moments[0]), out)
+        return out
 
     def cells_of(self, points_world: np.ndarray) -> np.ndarray:
         """Cell keys of ``points_world`` on this track's grid (unique, sorted)."""
@@ -132,6 +142,7 @@ class FusedModel:
     tracks: dict[int, TrackedLeaf] = field(default_factory=dict)
     n_views: int = 0
     splits: list[tuple[int, tuple[int, ...]]] = field(default_factory=list)
+    evicted: int = 0
     _next_id: int = 1
 
     def live_tracks(self) -> list[TrackedLeaf]:
@@ -232,7 +243,25 @@ class FusedModel:
                 assignment[o.leaf_id] = best.track_id
             else:
                 assignment[o.leaf_id] = self._new_track(o, view).track_id
+        self._evict()
         return assignment
+
+    def _evict(self) -> None:
+        """Keep at most ``max_tracks`` tracks: replaced (split) ones go first, then the weakest.
+
+        The weakest track has the least observed area, then the fewest views, then the oldest
+        last view: the least evidence of being a leaf. A targeted track is evicted last.
+        """
+        excess = len(self.tracks) - self.params.max_tracks
+        if excess <= 0:
+            return
+        order = sorted(
+            self.tracks.values(),
+            key=lambda t: (t.alive, t.targeted > 0, len(t.cells), len(t.views), t.views[-1]),
+        )
+        for t in order[:excess]:
+            del self.tracks[t.track_id]
+        self.evicted += excess
 
     def summary(self) -> list[dict]:
         """Per live track: id, area, normal, centroid, views (JSON-friendly)."""
