@@ -16,7 +16,7 @@ from plantnbv.edge.sim import (
     make_scene,
 )
 
-KINDS = ["occlusion", "ambiguity", "single_leaf", "random", "tray"]
+KINDS = ["occlusion", "ambiguity", "single_leaf", "random", "tray", "plant"]
 
 
 def _dilate(mask: np.ndarray, r: int = 2) -> np.ndarray:

@@ -20,7 +20,8 @@ File format (TOML or JSON, same keys; see ``docs/simulator.md``)::
                    stem_top_world, stem_radius_m, roi_world, start_pose_world_camera (4×4),
                    box_world (2×3), leaf_ids, target_leaf_id, merged_leaf_ids, has_pot
     [[leaves]]     id, plant_index, base_world, yaw_rad, pitch_rad, roll_rad, length_m, width_m,
-                   shape, droop_per_m, curl_per_m, albedo, petiole_from_world
+                   shape, droop_per_m, curl_per_m, albedo, petiole_from_world, lobes,
+                   leaflet_pairs
 """
 
 from __future__ import annotations
@@ -79,6 +80,8 @@ class LeafSpec:
     curl_per_m: float = 0.0  # [1/m] curvature across the blade (cupped > 0)
     albedo: float = 0.55  # NIR reflectance of a leaf (~0.5 at 850 nm)
     petiole_from_world: tuple[float, float, float] | None = None  # stem point; None = no petiole
+    lobes: int | None = None  # lobed: lobes per side (None = mesh.DEFAULT_LOBES)
+    leaflet_pairs: int | None = None  # compound: lateral leaflet pairs (None = the default)
 
     def __post_init__(self) -> None:
         if not (isinstance(self.id, int) and self.id >= 1):
@@ -100,6 +103,10 @@ class LeafSpec:
                 raise SceneError(f"leaf {self.id} {name}={v!r}: expected 0 < value < 1 m")
         if not (0.0 < self.albedo <= 1.0):
             raise SceneError(f"leaf {self.id} albedo={self.albedo!r}: expected (0, 1]")
+        for name, hi in (("lobes", 8), ("leaflet_pairs", 5)):
+            v = getattr(self, name)
+            if v is not None and not (isinstance(v, int) and 1 <= v <= hi):
+                raise SceneError(f"leaf {self.id} {name}={v!r}: expected None or an int 1..{hi}")
 
 
 @dataclass(frozen=True)
@@ -237,6 +244,8 @@ class Scene:
             if leaf.petiole_from_world is not None:
                 v, t = leafmesh.cylinder_mesh(leaf.petiole_from_world, leaf.base_world, 0.0012, 6)
                 parts.append((v, t, SURFACE_PETIOLE + leaf.id, 0, env.stem_albedo))
+            v, t = leafmesh.rachis_mesh(leaf)  # compound leaves: the rachis is not blade surface
+            parts.append((v, t, SURFACE_PETIOLE + leaf.id, 0, env.stem_albedo))
         verts, tris, surf, lid, alb = [], [], [], [], []
         offset = 0
         for v, t, sid, leaf_id, a in parts:

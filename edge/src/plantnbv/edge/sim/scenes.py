@@ -1,4 +1,5 @@
-"""Named and random scenes: ``occlusion``, ``ambiguity``, ``single_leaf``, ``random``, ``tray``.
+"""Named and random scenes: ``plant``, ``occlusion``, ``ambiguity``, ``single_leaf``, ``random``,
+``tray``.
 
 Every generator is a pure function of ``(seed, params)``: ``make_scene(kind, seed)`` gives the same
 scene bit for bit on every call. Seed 0 of ``occlusion``/``ambiguity``/``single_leaf`` is the
@@ -320,7 +321,14 @@ def _check_params(kind: str, params: dict[str, Any], allowed: set[str]) -> None:
                          f"expected some of {sorted(allowed)}")  # fmt: skip
 
 
+def _plant(seed: int, **params: Any) -> Scene:
+    from plantnbv.edge.sim.plant import make_plant
+
+    return make_plant(seed, **params)
+
+
 SCENES: dict[str, Callable[..., Scene]] = {
+    "plant": _plant,
     "occlusion": _occlusion,
     "ambiguity": _ambiguity,
     "single_leaf": _single_leaf,
@@ -333,11 +341,14 @@ def make_scene(kind: str, seed: int = 0, **params: Any) -> Scene:
     """Generate a named scene.
 
     Args:
-        kind: ``occlusion`` | ``ambiguity`` | ``single_leaf`` | ``random`` | ``tray``.
+        kind: ``plant`` | ``occlusion`` | ``ambiguity`` | ``single_leaf`` | ``random`` |
+            ``tray``.
         seed: 0 is the canonical scene of a named kind; any other int a valid variant.
         **params: per kind — occlusion: ``step_m, cover, tilt_deg, distance_m``; ambiguity:
             ``gap_m, cover, tilt_deg, distance_m``; single_leaf: ``height_m, distance_m,
-            length_m``; random: ``n_leaves``; tray: ``n_leaves_min, n_leaves_max``.
+            length_m``; random: ``n_leaves``; tray: ``n_leaves_min, n_leaves_max``; plant:
+            ``n_leaves`` or ``n_leaves_min, n_leaves_max``, ``leaf_type, distance_m, tilt_deg``
+            (see :func:`plantnbv.edge.sim.plant.make_plant`).
 
     Raises:
         SceneError: unknown kind or parameter, or a bad value.
