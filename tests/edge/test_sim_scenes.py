@@ -15,6 +15,7 @@ from plantnbv.edge.sim import (
     load_scene,
     make_scene,
 )
+from plantnbv.edge.sim.scenes import ambiguity_family
 
 KINDS = ["occlusion", "ambiguity", "single_leaf", "random", "tray", "plant"]
 
@@ -168,3 +169,33 @@ def test_camera_model_files(tmp_path) -> None:
     assert np.array_equal(
         CameraModel.camcube3(distortion_enabled=False).distortion_coeffs, np.zeros(5)
     )
+
+
+def test_ambiguity_stacked_family_near_parallel_tilted_and_overlapping() -> None:
+    families = [make_scene("ambiguity", seed).leaves for seed in range(1, 61)]
+    stacked = [
+        seed
+        for seed, (a, b) in enumerate(families, start=1)
+        if (a.pitch_rad, a.roll_rad) != (b.pitch_rad, b.roll_rad)
+    ]
+    assert 8 <= len(stacked) <= 30  # a share of the default distribution (~30 %)
+    assert stacked == [s for s in range(1, 61) if ambiguity_family(s) == "stacked"]
+    explicit = make_scene("ambiguity", 3, family="stacked")
+    assert explicit.to_dict() != make_scene("ambiguity", 3, family="offset").to_dict()
+    for seed in stacked[:8]:
+        scene = make_scene("ambiguity", seed)
+        same = make_scene("ambiguity", seed, family="stacked")
+        assert scene.leaves == same.leaves
+        rend = Renderer(scene)
+        truth = rend.leaf_truth()
+        T = scene.plants[0].start_pose_world_camera
+        n1, n2 = truth[1].normal_world, truth[2].normal_world
+        assert np.degrees(np.arccos(min(1.0, float(n1 @ n2)))) < 3.0, seed
+        for n in (n1, n2):  # both tilted ~10–20° to the optical axis (bending adds a little)
+            assert 7.0 < np.degrees(np.arccos(abs(float(n @ T[:3, 2])))) < 24.0, seed
+        gap = abs(truth[1].offset_m - float(n1 @ truth[2].centroid_world))
+        assert 0.008 < gap < 0.022, (seed, gap)
+        share = rend.visible_share(T)
+        assert share[1] > 0.95 and 0.15 < share[2] < 0.7, (seed, share)  # A overlaps B
+    with pytest.raises(SceneError, match="family"):
+        make_scene("ambiguity", 1, family="twisted")

@@ -28,6 +28,11 @@ TRAY_Y = (-0.2, 0.0, 0.2)
 #: Nearest a start view may come to any leaf [m] (min range 0.15 m + margin).
 MIN_CLEARANCE_M = 0.16
 
+#: Sub-families of the ``ambiguity`` kind (see :func:`_two_leaf_scene`).
+AMBIGUITY_FAMILIES = ("offset", "stacked")
+#: Share of ambiguity seeds (≥ 1) drawn as ``stacked`` pairs when ``family`` is not given.
+STACKED_SHARE = 0.3
+
 _DEG = math.pi / 180.0
 
 
@@ -85,6 +90,18 @@ def _blade_base(center: np.ndarray, yaw: float, pitch: float, length: float) -> 
 
 
 # ---------------------------------------------------------------------- two-leaf scenes
+def ambiguity_family(seed: int, family: str | None = None) -> str:
+    """The sub-family of ``make_scene("ambiguity", seed)``: ``family`` if given, else ``offset``
+    for seed 0 and, for other seeds, ``stacked`` with probability :data:`STACKED_SHARE` (a
+    stream of its own, so the offset seeds are the scenes they always were)."""
+    if family is not None:
+        return family
+    if seed == 0:
+        return "offset"
+    pick = np.random.default_rng(np.random.SeedSequence([seed, 29]))
+    return "stacked" if pick.random() < STACKED_SHARE else "offset"
+
+
 def _two_leaf_scene(kind: str, seed: int, params: dict[str, Any]) -> Scene:
     """The occlusion (Fig. 6) and ambiguity (Fig. 7) situations of the paper.
 
@@ -92,6 +109,11 @@ def _two_leaf_scene(kind: str, seed: int, params: dict[str, Any]) -> Scene:
     the start view's direction covers a share ``cover`` of B's width. For ``occlusion`` A lies a
     step of several cm above B (both nearly horizontal, tilts independent); for ``ambiguity`` A is
     parallel to B, ``gap_m`` (1–2.5 cm) away along the common normal.
+
+    Ambiguity ``family="stacked"`` (a share :data:`STACKED_SHARE` of the seeds ≥ 1 by default,
+    drawn from a stream of its own so the other seeds are unchanged): A's normal is turned
+    0–2.8° from B's, the pair is 1–2 cm apart along the normal, both blades are tilted 10–20°
+    to the start view's optical axis and A hides 45–80 % of B's width.
     """
     rng = (
         None
@@ -101,6 +123,10 @@ def _two_leaf_scene(kind: str, seed: int, params: dict[str, Any]) -> Scene:
         )
     )
     occl = kind == "occlusion"
+    family = params.get("family") or ("offset" if occl else ambiguity_family(seed))
+    if family not in AMBIGUITY_FAMILIES or (occl and family != "offset"):
+        raise SceneError(f"family={family!r}: expected one of {AMBIGUITY_FAMILIES} (ambiguity)")
+    stacked = family == "stacked"
     pot = np.array(POT_CENTER)
     yaw = _u(rng, -math.pi, math.pi, math.pi / 2)  # both blades point this way
     tilt = params.get("tilt_deg", _u(rng, 0.0, 25.0, 15.0)) * _DEG
@@ -129,6 +155,22 @@ def _two_leaf_scene(kind: str, seed: int, params: dict[str, Any]) -> Scene:
         droop = (droop[1] / 2.0, droop[1] / 2.0)
         curl = (curl[1] / 2.0, curl[1] / 2.0)
         sep = params.get("gap_m", _u(rng, 0.01, 0.025, 0.015))
+    if stacked:
+        srng = rng if rng is not None else np.random.default_rng(np.random.SeedSequence([0, 29]))
+        sep = params.get("gap_m", float(srng.uniform(0.01, 0.02)))
+        if "cover" not in params:
+            cover = float(srng.uniform(0.45, 0.8))
+        dn, chi = srng.uniform(0.0, 2.8) * _DEG, srng.uniform(-math.pi, math.pi)
+        pitch_A, roll_A = pitch_B + dn * math.cos(chi), roll_B + dn * math.sin(chi)
+        n_B = leafmesh.leaf_rotation(yaw, pitch_B, roll_B)[:, 2]
+        beta = params.get("tilt_deg", float(srng.uniform(10.0, 20.0))) * _DEG
+        psi = srng.uniform(-math.pi, math.pi)
+        e1 = np.cross(n_B, [0.0, 0.0, 1.0]) if abs(n_B[2]) < 0.999 else np.array([1.0, 0, 0])
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(n_B, e1)
+        up = math.cos(beta) * n_B + math.sin(beta) * (math.cos(psi) * e1 + math.sin(psi) * e2)
+        if up[2] < math.cos(32.0 * _DEG):  # the other side: a view the arm reaches
+            up = math.cos(beta) * n_B - math.sin(beta) * (math.cos(psi) * e1 + math.sin(psi) * e2)
     if not (0.0 < cover < 1.0):
         raise SceneError(f"cover={cover!r}: expected a share in (0, 1)")
     C_B = pot + (0.015 + 0.5 * L_B) * m + np.array([0.0, 0.0, z_B])
@@ -183,7 +225,7 @@ def _occlusion(seed: int, **params: Any) -> Scene:
 
 
 def _ambiguity(seed: int, **params: Any) -> Scene:
-    _check_params("ambiguity", params, {"gap_m", "cover", "tilt_deg", "distance_m"})
+    _check_params("ambiguity", params, {"gap_m", "cover", "tilt_deg", "distance_m", "family"})
     return _two_leaf_scene("ambiguity", seed, params)
 
 
@@ -345,7 +387,8 @@ def make_scene(kind: str, seed: int = 0, **params: Any) -> Scene:
             ``tray``.
         seed: 0 is the canonical scene of a named kind; any other int a valid variant.
         **params: per kind — occlusion: ``step_m, cover, tilt_deg, distance_m``; ambiguity:
-            ``gap_m, cover, tilt_deg, distance_m``; single_leaf: ``height_m, distance_m,
+            ``gap_m, cover, tilt_deg, distance_m, family`` (``offset`` | ``stacked``; default
+            drawn per seed); single_leaf: ``height_m, distance_m,
             length_m``; random: ``n_leaves``; tray: ``n_leaves_min, n_leaves_max``; plant:
             ``n_leaves`` or ``n_leaves_min, n_leaves_max``, ``leaf_type, distance_m, tilt_deg``
             (see :func:`plantnbv.edge.sim.plant.make_plant`).
