@@ -388,6 +388,7 @@ class CurtainStep:
             the two planes' own prediction errors (large errors when a side is a sliver, whose
             tilt is undetermined) [-].
         n_a, n_b: points in each side's local fit.
+        angle_deg: angle between the two local planes [deg].
     """
 
     step_m: float
@@ -395,6 +396,7 @@ class CurtainStep:
     z_score: float
     n_a: int
     n_b: int
+    angle_deg: float = float("nan")
 
 
 _MAX_SIDE_POINTS = 300
@@ -482,12 +484,15 @@ def curtain_step(
     good = np.isfinite(t) & (wa > 0) & (wb > 0)
     if not good.any():
         return None
+    # 1/z = −(n·r)/d: the inverse-depth coefficients are the plane normal up to scale.
+    cos = abs(float(ca @ cb)) / max(float(np.linalg.norm(ca) * np.linalg.norm(cb)), 1e-300)
     return CurtainStep(
         _median(dz[good]),
         float(noise_w * _median(zc[good] ** 2)),
         _median(t[good]),
         na,
         nb,
+        float(np.degrees(np.arccos(min(cos, 1.0)))),
     )
 
 
@@ -512,8 +517,7 @@ class _Curtains:
         if hi <= lo:
             return None
         meet = np.unique(np.concatenate([self.idx_p[lo:hi], self.idx_q[lo:hi]]))
-        jflat = self.jump.ravel()
-        on_curtain = meet[jflat[meet]]
+        on_curtain = meet[self.jump.ravel()[meet]]
         if len(on_curtain) < self.min_curtain_px:
             return None
         H, W = self.labels.shape
@@ -596,9 +600,16 @@ def merge_regions(
     fragment = max(3, params.min_leaf_pixels // 2)
     cannot: dict[int, set[int]] = {}
     if curtains is not None:
-        # Evidence first, for every pair that the plane test could merge: a pair cut by a step
-        # must not be joined later through a third region (a bridge of mixed pixels).
-        for i in np.flatnonzero(jrms <= params.merge_dist_m):
+        # Evidence first, for every pair that the plane test could merge and that meets across
+        # a jump-edge curtain: a pair cut by a step must not be joined later through a third
+        # region (a bridge of mixed pixels).
+        n_jump = np.add.reduceat(
+            (curtains.jump.ravel()[idx_p] | curtains.jump.ravel()[idx_q]).astype(np.int64),
+            np.searchsorted(code, u),
+        )
+        for i in np.flatnonzero(
+            (n_jump >= params.split_min_curtain_px) & (jrms <= params.merge_dist_m)
+        ):
             a, b = int(pairs[i, 0]), int(pairs[i, 1])
             if min(mom[a, 0], mom[b, 0]) < fragment:
                 continue
