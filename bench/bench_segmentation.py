@@ -11,6 +11,7 @@ Run: ``.venv/bin/python bench/bench_segmentation.py [--quick] [--kinds random,oc
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import time
@@ -75,11 +76,12 @@ def run(frames, reps):
             ("ours", ours, reps),
             ("Open3D segment_plane", lambda fr=fr: o3d_segment_plane(fr), max(1, reps // 3)),
         ):
-            row = rows.setdefault((fr["kind"], name), {"t": [], "sbd": [], "dic": []})
+            row = rows.setdefault((fr["kind"], name), {"t": [], "cpu": [], "sbd": [], "dic": []})
             for _ in range(n):
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.thread_time()
                 lab = fn()
                 row["t"].append(time.perf_counter() - t0)
+                row["cpu"].append(time.thread_time() - c0)
             row["sbd"].append(symmetric_best_dice(lab, gt))
             row["dic"].append(abs(difference_in_count(lab, gt)))
     return rows
@@ -88,7 +90,7 @@ def run(frames, reps):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="3 seeds, 3 repetitions, no report")
-    ap.add_argument("--kinds", default="random,occlusion,ambiguity")
+    ap.add_argument("--kinds", default="plant,random,occlusion,ambiguity")
     ap.add_argument("--out", type=Path, default=None, help="report path (default: docs/bench)")
     a = ap.parse_args()
     kinds = a.kinds.split(",")
@@ -105,19 +107,27 @@ def main() -> None:
         "",
         "Command: `.venv/bin/python bench/bench_segmentation.py`",
         "",
-        "| scene | method | median [ms] | p95 [ms] | SBD (mean) | |DiC| (mean) |",
-        "|---|---|---:|---:|---:|---:|",
+        f"Machine load (1-min average) at the start: {os.getloadavg()[0]:.1f} on "
+        f"{os.cpu_count()} CPUs. Wall time and the thread's CPU time (less sensitive to other",
+        "processes on a shared machine) are both given.",
+        "",
+        "| scene | method | median [ms] | p95 [ms] | CPU median [ms] | CPU p95 [ms] | SBD (mean) "
+        "| |DiC| (mean) |",
+        "|---|---|---:|---:|---:|---:|---:|---:|",
     ]
     for (kind, name), row in rows.items():
         med, p95 = _stats_ms(row["t"])
+        cmed, cp95 = _stats_ms(row["cpu"])
         lines.append(
-            f"| {kind} | {name} | {med:.2f} | {p95:.2f} | {statistics.fmean(row['sbd']):.3f} | "
-            f"{statistics.fmean(row['dic']):.2f} |"
+            f"| {kind} | {name} | {med:.2f} | {p95:.2f} | {cmed:.2f} | {cp95:.2f} | "
+            f"{statistics.fmean(row['sbd']):.3f} | {statistics.fmean(row['dic']):.2f} |"
         )
     for name in ("ours", "Open3D segment_plane"):
         ts = [t for (k, n), row in rows.items() if n == name for t in row["t"]]
+        cs = [t for (k, n), row in rows.items() if n == name for t in row["cpu"]]
         med, p95 = _stats_ms(ts)
-        lines.append(f"| all | {name} | {med:.2f} | {p95:.2f} | | |")
+        cmed, cp95 = _stats_ms(cs)
+        lines.append(f"| all | {name} | {med:.2f} | {p95:.2f} | {cmed:.2f} | {cp95:.2f} | | |")
     text = "\n".join(lines) + "\n"
     print(text)
     if a.out or not a.quick:

@@ -231,7 +231,9 @@ class FusedModel:
                 if (o.leaf_id, t.track_id) not in cov:
                     continue
                 n, c = cov[(o.leaf_id, t.track_id)]
-                share = n / max(len(c), 1)
+                # Overlap of the smaller support: a leaf first seen in part, then whole, is
+                # one leaf (the part lies inside the whole, on the same plane).
+                share = n / max(min(len(c), len(t.cells)), 1)
                 if share > best_share:
                     best, best_share, best_cells = t, share, c
             if best is not None and best_share >= p.match_overlap:
@@ -243,8 +245,58 @@ class FusedModel:
                 assignment[o.leaf_id] = best.track_id
             else:
                 assignment[o.leaf_id] = self._new_track(o, view).track_id
+        merged = self._merge_duplicates(view)
+        for lid, tid in assignment.items():
+            assignment[lid] = merged.get(tid, tid)
         self._evict()
         return assignment
+
+    def cell_centres(self, t: TrackedLeaf) -> np.ndarray:
+        """World coordinates of the centres of a track's observed cells (N, 3) [m]."""
+        i = t.cells // (1 << 21) - _OFF
+        j = t.cells % (1 << 21) - _OFF
+        return (
+            t.origin_m
+            + ((i + 0.5) * t.cell_m)[:, None] * t.u
+            + ((j + 0.5) * t.cell_m)[:, None] * t.v
+        )
+
+    def _merge_duplicates(self, view: int) -> dict[int, int]:
+        """Join live tracks that are one leaf: coplanar, and the smaller's observed surface lies
+        on the larger's (a share ``match_overlap`` of its cells), never seen apart in one view
+        (two segments of one view are two leaves by the segmentation's evidence).
+
+        Returns ``{removed track id: surviving track id}``.
+        """
+        p = self.params
+        out: dict[int, int] = {}
+        live = sorted(self.live_tracks(), key=lambda t: -len(t.cells))
+        for k, small in enumerate(reversed(live)):
+            for big in live[: len(live) - 1 - k]:
+                if not big.alive or big is small or set(big.views) & set(small.views):
+                    continue
+                n, d, c = big.plane()
+                ns, ds, cs = small.plane()
+                if abs(float(n @ ns)) < np.cos(np.radians(p.match_angle_deg)):
+                    continue
+                if abs(float(n @ cs + d)) > p.match_dist_m or abs(float(ns @ c + ds)) > (
+                    p.match_dist_m
+                ):
+                    continue
+                on_big = big.cells_of(self.cell_centres(small))
+                inter = np.intersect1d(on_big, big.cells, assume_unique=True)
+                if len(inter) < p.match_overlap * max(len(small.cells), 1):
+                    continue
+                big.cells = np.union1d(big.cells, on_big)
+                big.moments = big.moments + small.moments
+                big.views = sorted(set(big.views) | set(small.views))
+                big.targeted += small.targeted
+                big.ambiguous = big.ambiguous or small.ambiguous
+                del self.tracks[small.track_id]
+                small.alive = False
+                out[small.track_id] = big.track_id
+                break
+        return out
 
     def _evict(self) -> None:
         """Keep at most ``max_tracks`` tracks: replaced (split) ones go first, then the weakest.

@@ -521,19 +521,36 @@ class _Curtains:
         if len(on_curtain) < self.min_curtain_px:
             return None
         H, W = self.labels.shape
+        # A few dozen curtain pixels along it describe the step; the sides are the pixels of
+        # each region within band_px of them (gathered through window offsets, no image-wide
+        # operation, so the cost does not grow with the curtain's bounding box).
+        on_curtain = on_curtain[:: max(1, len(on_curtain) // _MAX_CURTAIN_SAMPLES)]
         my, mx = np.divmod(on_curtain, W)
         r = self.band_px
-        box = (
-            slice(max(my.min() - r, 0), min(my.max() + r + 1, H)),
-            slice(max(mx.min() - r, 0), min(mx.max() + r + 1, W)),
+        dy, dx = _window_offsets(r)
+        yy = np.clip(my[:, None] + dy, 0, H - 1)
+        xx = np.clip(mx[:, None] + dx, 0, W - 1)
+        mark = np.zeros(H * W, bool)
+        mark[yy * W + xx] = True
+        near = np.flatnonzero(mark)
+        lab = self.labels.ravel()[near]
+        ny, nx = np.divmod(near, W)
+        side_a, side_b = lab == a, lab == b
+        return curtain_step(
+            self.pts[ny[side_a], nx[side_a]], self.pts[ny[side_b], nx[side_b]], self.pts[my, mx]
         )
-        near = np.zeros((box[0].stop - box[0].start, box[1].stop - box[1].start), bool)
-        near[my - box[0].start, mx - box[1].start] = True
-        for _ in range(r):
-            near = _max3(near)
-        lab = self.labels[box]
-        pts = self.pts[box]
-        return curtain_step(pts[near & (lab == a)], pts[near & (lab == b)], self.pts[my, mx])
+
+
+_MAX_CURTAIN_SAMPLES = 40
+_WINDOWS: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _window_offsets(r: int) -> tuple[np.ndarray, np.ndarray]:
+    """Row and column offsets of a (2r+1)² window (cached)."""
+    if r not in _WINDOWS:
+        dy, dx = np.mgrid[-r : r + 1, -r : r + 1]
+        _WINDOWS[r] = (dy.ravel(), dx.ravel())
+    return _WINDOWS[r]
 
 
 def merge_regions(
