@@ -71,7 +71,10 @@ def main() -> None:
             f"| {kind} | {seed} | {nv} | {fused} | {true} | {seen} | {fused / true - 1:+.0%} | "
             f"{fused / max(seen, 1) - 1:+.0%} |"
         )
-    lines += ["", "| scene | median error vs true | median |error| vs true | median error vs seen |"]
+    lines += [
+        "",
+        "| scene | median error vs true | median |error| vs true | median error vs seen |",
+    ]
     lines.append("|---|---:|---:|---:|")
     for kind in a.kinds.split(","):
         sub = [r for r in rows if r[0] == kind]

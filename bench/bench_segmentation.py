@@ -60,7 +60,17 @@ def _stats_ms(ts):
     return float(np.median(a)), float(np.percentile(a, 95))
 
 
-def run(frames, reps):
+def load_baseline(path: Path):
+    """``segment_leaves`` of another version of segmentation.py (e.g. ``git show main:…``)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("segmentation_baseline", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.segment_leaves
+
+
+def run(frames, reps, baseline=None):
     """Per kind and method: times, SBD and |DiC| lists."""
     rows: dict[tuple[str, str], dict[str, list]] = {}
     for fr in frames:
@@ -72,10 +82,18 @@ def run(frames, reps):
             return segment_leaves(r.depth_m, fl, r.K, r.distortion, with_outlines=False).labels
 
         ours()  # warm the caches of rays
-        for name, fn, n in (
-            ("ours", ours, reps),
-            ("Open3D segment_plane", lambda fr=fr: o3d_segment_plane(fr), max(1, reps // 3)),
-        ):
+        methods = [("ours", ours, reps)]
+        if baseline is not None:
+
+            def base(r=r, fl=fl):
+                return baseline(r.depth_m, fl, r.K, r.distortion, with_outlines=False).labels
+
+            base()
+            methods.append(("baseline", base, reps))
+        methods.append(
+            ("Open3D segment_plane", lambda fr=fr: o3d_segment_plane(fr), max(1, reps // 3))
+        )
+        for name, fn, n in methods:
             row = rows.setdefault((fr["kind"], name), {"t": [], "cpu": [], "sbd": [], "dic": []})
             for _ in range(n):
                 t0, c0 = time.perf_counter(), time.thread_time()
@@ -91,12 +109,21 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="3 seeds, 3 repetitions, no report")
     ap.add_argument("--kinds", default="plant,random,occlusion,ambiguity")
+    ap.add_argument("--seeds", type=int, default=len(SEEDS), help="seeds from 201")
+    ap.add_argument("--reps", type=int, default=15, help="repetitions per frame (ours)")
+    ap.add_argument(
+        "--baseline",
+        type=Path,
+        default=None,
+        help="another segmentation.py to time on the same frames (git show main:… > FILE)",
+    )
     ap.add_argument("--out", type=Path, default=None, help="report path (default: docs/bench)")
     a = ap.parse_args()
     kinds = a.kinds.split(",")
-    seeds = SEEDS[:3] if a.quick else SEEDS
-    reps = 3 if a.quick else 15
-    rows = run(sim_frames(kinds, seeds), reps)
+    seeds = SEEDS[:3] if a.quick else tuple(range(201, 201 + a.seeds))
+    reps = 3 if a.quick else a.reps
+    baseline = load_baseline(a.baseline) if a.baseline else None
+    rows = run(sim_frames(kinds, seeds), reps, baseline)
     lines = [
         "# Segmentation: ours vs Open3D segment_plane",
         "",
@@ -105,7 +132,14 @@ def main() -> None:
         "Open3D (normals + repeated `segment_plane`, 3 mm, 200 iterations). Quality against the",
         "renderer's ground truth (out-of-box pixels removed): SBD and |DiC| (CVPPP).",
         "",
-        "Command: `.venv/bin/python bench/bench_segmentation.py`",
+        "Command: `.venv/bin/python bench/bench_segmentation.py "
+        f"--seeds {len(seeds)} --reps {reps}"
+        + (" --baseline main_segmentation.py`" if baseline else "`")
+        + (
+            " (baseline = `git show main:planner/src/plantnbv/planner/segmentation.py`)"
+            if baseline
+            else ""
+        ),
         "",
         f"Machine load (1-min average) at the start: {os.getloadavg()[0]:.1f} on "
         f"{os.cpu_count()} CPUs. Wall time and the thread's CPU time (less sensitive to other",
@@ -122,7 +156,9 @@ def main() -> None:
             f"| {kind} | {name} | {med:.2f} | {p95:.2f} | {cmed:.2f} | {cp95:.2f} | "
             f"{statistics.fmean(row['sbd']):.3f} | {statistics.fmean(row['dic']):.2f} |"
         )
-    for name in ("ours", "Open3D segment_plane"):
+    for name in ("ours", "baseline", "Open3D segment_plane"):
+        if not any(n == name for _, n in rows):
+            continue
         ts = [t for (k, n), row in rows.items() if n == name for t in row["t"]]
         cs = [t for (k, n), row in rows.items() if n == name for t in row["cpu"]]
         med, p95 = _stats_ms(ts)
