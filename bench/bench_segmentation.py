@@ -21,7 +21,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_planner import o3d_segment_plane  # noqa: E402
+from bench_planner import _frames, o3d_segment_plane  # noqa: E402
 
 from plantnbv.planner.metrics import difference_in_count, symmetric_best_dice  # noqa: E402
 from plantnbv.planner.segmentation import segment_leaves  # noqa: E402
@@ -32,27 +32,7 @@ SEEDS = tuple(range(201, 211))
 
 def sim_frames(kinds, seeds):
     """Start frames of ``kinds`` × ``seeds``, rendered with noise and filtered like the edge."""
-    from plantnbv.edge.filters import FilterParams, compute_flags
-    from plantnbv.edge.sim import CameraModel, Renderer, make_scene
-
-    cam = CameraModel.camcube3()
-    out = []
-    for kind in kinds:
-        for seed in seeds:
-            scene = make_scene(kind, seed=seed)
-            plant = scene.plants[0]
-            r = Renderer(scene, cam).render(plant.start_pose_world_camera, seed=seed)
-            box = plant.box_world
-            fp = FilterParams(
-                box_min_m=tuple(box[0]), box_max_m=tuple(box[1]), threshold_deg=10.0,
-                neighbourhood=8,
-            )  # fmt: skip
-            fl = compute_flags(
-                r.depth_m, r.amplitude, r.K, r.distortion, r.T_world_camera, fp,
-                saturated=r.saturated,
-            )  # fmt: skip
-            out.append(dict(kind=kind, seed=seed, r=r, flags=fl))
-    return out
+    return [dict(fr, kind=fr["name"]) for fr in _frames(kinds, seeds)]
 
 
 def _stats_ms(ts):

@@ -254,26 +254,25 @@ def _find(parent: list[int], a: int) -> int:
     return root
 
 
-def _max3(a: np.ndarray) -> np.ndarray:
-    """3×3 maximum filter (zero outside the image) by array slicing (faster than ndimage here)."""
+def _filter3(a: np.ndarray, op) -> np.ndarray:
+    """3×3 ``op`` (np.maximum / np.minimum) filter by array slicing; pixels outside are ignored."""
     o = a.copy()
-    np.maximum(o[1:], a[:-1], out=o[1:])
-    np.maximum(o[:-1], a[1:], out=o[:-1])
+    op(o[1:], a[:-1], out=o[1:])
+    op(o[:-1], a[1:], out=o[:-1])
     p = o.copy()
-    np.maximum(p[:, 1:], o[:, :-1], out=p[:, 1:])
-    np.maximum(p[:, :-1], o[:, 1:], out=p[:, :-1])
+    op(p[:, 1:], o[:, :-1], out=p[:, 1:])
+    op(p[:, :-1], o[:, 1:], out=p[:, :-1])
     return p
+
+
+def _max3(a: np.ndarray) -> np.ndarray:
+    """3×3 maximum filter (zero outside the image for non-negative labels)."""
+    return _filter3(a, np.maximum)
 
 
 def _min3(a: np.ndarray) -> np.ndarray:
-    """3×3 minimum filter (pixels outside the image ignored) by array slicing."""
-    o = a.copy()
-    np.minimum(o[1:], a[:-1], out=o[1:])
-    np.minimum(o[:-1], a[1:], out=o[:-1])
-    p = o.copy()
-    np.minimum(p[:, 1:], o[:, :-1], out=p[:, 1:])
-    np.minimum(p[:, :-1], o[:, 1:], out=p[:, :-1])
-    return p
+    """3×3 minimum filter (pixels outside the image ignored)."""
+    return _filter3(a, np.minimum)
 
 
 def erode_square(mask: np.ndarray, radius_px: int) -> np.ndarray:
