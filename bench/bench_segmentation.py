@@ -46,6 +46,7 @@ def load_baseline(path: Path):
 
     spec = importlib.util.spec_from_file_location("segmentation_baseline", path)
     mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # its dataclasses look their module up
     spec.loader.exec_module(mod)
     return mod.segment_leaves
 
