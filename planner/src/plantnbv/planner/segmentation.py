@@ -1,4 +1,4 @@
-"""Leaves as planes on the organized ToF cloud (paper Sec. 2.1; DESIGN.md §6).
+"""Leaves as planes on the organized ToF cloud (paper Sec. 2.1; docs/planner.md, "Algorithm").
 
 Pipeline, every step vectorised over the 200×200 grid:
 
@@ -22,7 +22,10 @@ Pipeline, every step vectorised over the 200×200 grid:
    agree within ``merge_angle_deg`` and the plane fitted to their union has an RMS residual below
    ``merge_dist_m`` (a small region whose own normal is unreliable merges when its points lie
    within ``merge_dist_m/2`` of the larger region's plane). This is the paper's rule: prefer
-   merging two leaves to splitting one.
+   merging two leaves to splitting one — unless there is evidence of two: **split on
+   evidence**, two regions that meet across a jump-edge curtain whose two sides' local planes
+   differ there by more than ``split_noise_sigmas`` times the measured depth noise are never
+   merged (:func:`curtain_step`, :func:`merge_regions`).
 7. **Border filling**: unlabelled usable pixels next to a leaf join it when within
    ``fill_dist_m`` of its plane (they lacked a normal because a neighbour was excluded).
 8. **Per leaf**: normal, offset, centroid, area (sum of pixel footprints), pixel count, RMS
