@@ -5,10 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from plantnbv.planner import synthetic as syn
 from plantnbv.planner.config import SegmentationParams
-from plantnbv.planner.metrics import symmetric_best_dice
+from plantnbv.planner.metrics import difference_in_count, symmetric_best_dice
 from plantnbv.planner.segmentation import curtain_step, segment_leaves
+
+try:  # the hand-built clouds move to tests/helpers
+    from helpers import planner_synthetic as syn
+except ImportError:
+    from plantnbv.planner import synthetic as syn
 
 LOOSE = dict(merge_dist_m=0.008)  # a merge tolerance loose enough to swallow the pair
 
@@ -149,3 +153,31 @@ def test_curtain_step_measures_the_gap_against_the_measured_noise():
     st = curtain_step(sliver, pb, curtain)
     assert st is None or st.z_score < 3.0 or np.isfinite(st.z_score)
     assert curtain_step(pa[:5], pb, curtain) is None
+
+
+@pytest.mark.parametrize("seed", [202, 204])
+def test_sim_stacked_pairs_merged_by_the_plane_test_are_split_at_the_start_view(seed):
+    sim = pytest.importorskip("plantnbv.edge.sim")
+    filters = pytest.importorskip("plantnbv.edge.filters")
+    scene = sim.make_scene("ambiguity", seed=seed, family="stacked")
+    plant = scene.plants[0]
+    r = sim.Renderer(scene, sim.CameraModel.camcube3()).render(
+        plant.start_pose_world_camera, seed=seed
+    )
+    fp = filters.FilterParams(
+        box_min_m=tuple(plant.box_world[0]),
+        box_max_m=tuple(plant.box_world[1]),
+        threshold_deg=10.0,
+        neighbourhood=8,
+    )
+    fl = filters.compute_flags(
+        r.depth_m, r.amplitude, r.K, r.distortion, r.T_world_camera, fp, saturated=r.saturated
+    )
+    gt = np.where((fl & 4) == 0, r.gt_leaf_id, 0)
+    planes_only = segment_leaves(
+        r.depth_m, fl, r.K, r.distortion, params=SegmentationParams(split_on_evidence=False)
+    )
+    assert difference_in_count(planes_only.labels, gt) == -1  # one plane swallows the pair
+    split = segment_leaves(r.depth_m, fl, r.K, r.distortion)
+    assert difference_in_count(split.labels, gt) == 0
+    assert symmetric_best_dice(split.labels, gt) > 0.9
