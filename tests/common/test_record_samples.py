@@ -43,6 +43,7 @@ def test_sample_recording_holds_a_full_nbv_move(name):
 
 def test_the_planner_replans_a_recorded_frame_like_the_live_node():
     """A recorded frame through the planner core gives the region the live planner found."""
+    from plantnbv.planner.config import PlannerParams
     from plantnbv.planner.core import Planner
 
     path = REC / "ambiguity.mcap"
@@ -56,7 +57,10 @@ def test_the_planner_replans_a_recorded_frame_like_the_live_node():
         elif isinstance(m, Segmentation) and first_seg is None:
             first_seg = m
     f = frames[first_seg.frame_seq]
-    res = Planner().plan(f.depth_m, f.flags, f.K, f.T_world_camera, f.distortion)
+    # The sample was recorded before the split on evidence (docs/planner.md), which now splits
+    # this pair at once: replay the planner it was recorded with.
+    params = PlannerParams().with_overrides({"segmentation.split_on_evidence": False})
+    res = Planner(params).plan(f.depth_m, f.flags, f.K, f.T_world_camera, f.distortion)
     assert [r.kind for r in res.regions] == [r.kind for r in first_seg.regions]
     assert len(res.leaves) == len(first_seg.leaves)
     assert res.goal is not None
