@@ -91,7 +91,7 @@ def test_camera_mount_and_world_transform_are_applied():
 
 
 def test_batched_camera_poses_equal_the_hand_written_dh_product():
-    from plantnbv.arm_bridge.planning import camera_poses_world, camera_positions_world
+    from plantnbv.arm_bridge.kinematics import camera_poses_world, camera_positions_world
 
     T_fc = np.eye(4)
     T_fc[:3, :3] = _rx(-0.2)[:3, :3]

@@ -9,15 +9,10 @@ import pytest
 
 from plantnbv.arm_bridge.errors import ArmDriverError, SafetyError
 from plantnbv.arm_bridge.ik import IKConfig
-from plantnbv.arm_bridge.kinematics import camera_pose_world
+from plantnbv.arm_bridge.kinematics import camera_pose_world, camera_positions_world
 from plantnbv.arm_bridge.model import DEFAULT_START_Q_RAD, WamModel
-from plantnbv.arm_bridge.planning import (
-    PlanCache,
-    camera_positions_world,
-    check_reachability,
-    plan_goal,
-)
-from plantnbv.arm_bridge.safety import SafetyConfig, check_camera_positions, check_goal_fields
+from plantnbv.arm_bridge.planning import PlanCache, check_reachability, plan_goal
+from plantnbv.arm_bridge.safety import SafetyConfig, check_camera_positions, check_goal
 from plantnbv.arm_bridge.sim_wam import SimWAM, SimWAMConfig
 from plantnbv.arm_bridge.trajectory import TrajectoryLimits, plan_joint_trajectory
 from plantnbv.common.geometry import look_at, rotation_about_axis
@@ -33,7 +28,7 @@ def wam():
 def test_goal_field_rules():
     cfg = SafetyConfig(allowed_planners=("planner-a",), goal_timeout_s=1.0)
     T = np.eye(4)
-    check_goal_fields(cfg, T, np.zeros(3), "planner-a", 10**9, 10**9 + 5 * 10**8)
+    check_goal(cfg, T, np.zeros(3), "planner-a", 10**9, 10**9 + 5 * 10**8)
     bad = T.copy()
     bad[0, 3] = np.nan
     cases = [
@@ -45,10 +40,10 @@ def test_goal_field_rules():
     ]
     for args, reason in cases:
         with pytest.raises(SafetyError) as info:
-            check_goal_fields(cfg, *args)
+            check_goal(cfg, *args)
         assert info.value.reason == reason
     # Default: any sender.
-    check_goal_fields(SafetyConfig(), T, None, "anyone", 0, 0)
+    check_goal(SafetyConfig(), T, None, "anyone", 0, 0)
 
 
 def test_workspace_and_plant_distance_rules():

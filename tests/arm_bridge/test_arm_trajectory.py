@@ -73,7 +73,7 @@ def test_preempt_from_moving_state_within_limits(a, b, v, lim):
     if np.all(q_stop >= LO) and np.all(q_stop <= HI):
         _independent_check(traj, lim)
     else:  # braking alone would leave the limits: the checker must say so (planning refuses)
-        assert any("position" in p for p in check_trajectory_limits(traj, lim, LO, HI))
+        assert any(p.code == "joint_limits" for p in check_trajectory_limits(traj, lim, LO, HI))
 
 
 def test_duration_of_a_known_move():
@@ -92,10 +92,10 @@ def test_checker_detects_violations():
     q1 = np.zeros(7)
     q1[0] = 1.0
     traj = plan_joint_trajectory(np.zeros(7), q1, TrajectoryLimits(max_velocity_rad_s=1.0))
-    assert any("velocity" in p for p in check_trajectory_limits(traj, lim, LO, HI))
+    assert any(p.code == "velocity_limits" for p in check_trajectory_limits(traj, lim, LO, HI))
     fast = plan_joint_trajectory(np.zeros(7), q1, TrajectoryLimits(max_acceleration_rad_s2=2.0))
-    assert any("acceleration" in p for p in check_trajectory_limits(fast, lim, LO, HI))
-    assert any("position" in p for p in check_trajectory_limits(traj, lim, LO, LO + 0.5))
+    assert any(p.code == "acceleration_limits" for p in check_trajectory_limits(fast, lim, LO, HI))
+    assert any(p.code == "joint_limits" for p in check_trajectory_limits(traj, lim, LO, LO + 0.5))
 
 
 def test_bad_inputs():

@@ -1,27 +1,31 @@
-"""The arm interface: one ABC, a simulated WAM, and a factory that picks a driver by name.
+"""The arm interface every driver implements, and the registry that picks a driver by name.
 
-Drivers (``make_arm(kind)``):
+Drivers register themselves with :data:`ARMS` (``@ARMS.register("sim")``) in their own modules;
+this module only declares where each built-in kind lives, so that it imports no driver:
 
 * ``sim`` — :class:`~plantnbv.arm_bridge.sim_wam.SimWAM` in-process (the default, used by the demo);
 * ``zenoh`` — :class:`~plantnbv.arm_bridge.zenoh_arm.ZenohArm`: streams ``JointCommand`` to a
-  separate driver process (``plantnbv-arm wam-sim`` or a real WAM PC) and reads its ``JointState``;
-* ``libbarrett`` / ``ros`` — adapters for a real WAM (:mod:`plantnbv.arm_bridge.drivers`); their
-  SDKs are imported only when chosen.
+  separate driver process (``plantnbv-arm wam-sim`` or a real WAM PC) and reads its ``JointState``.
 
-Contract every driver keeps (docs/arm_bridge.md §Driver contract): ``command(q, dq)`` takes streamed
-position setpoints (with feed-forward velocity) that already passed the bridge's limits; the driver
-enforces its own rate limits too, and stops the arm (status ``fault``) when setpoints stop arriving
-for more than ``heartbeat_timeout_s`` (0.3 s) while a motion is active.
+Contract every driver keeps (docs/arm_bridge.md, "Driver contract"): ``command(q, dq)`` takes
+streamed position setpoints (with feed-forward velocity) that already passed the bridge's limits;
+the driver enforces its own rate limits too, and stops the arm (status ``fault``) when setpoints
+stop arriving for more than its heartbeat timeout (0.3 s) while a motion is active.
 """
 
 from __future__ import annotations
 
 import abc
 import dataclasses
+import time
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
-from plantnbv.arm_bridge.errors import ArmConfigError
+from plantnbv.arm_bridge.errors import ArmDriverError
+from plantnbv.common.messages import ArmStatus
+from plantnbv.common.registry import Registry
 
 
 @dataclasses.dataclass(frozen=True)
@@ -31,7 +35,7 @@ class ArmReading:
     Attributes:
         q_rad: (7,) joint positions [rad].
         dq_rad_s: (7,) joint velocities [rad/s].
-        status: ``idle``, ``moving``, ``reached`` or ``fault``.
+        status: the driver's :class:`ArmStatus`.
         message: fault reason or note.
         stamp_ns: time of the sample [ns].
         goal_seq: goal seq of the last setpoint received (-1: none).
@@ -39,16 +43,43 @@ class ArmReading:
 
     q_rad: np.ndarray
     dq_rad_s: np.ndarray
-    status: str
+    status: ArmStatus
     message: str
     stamp_ns: int
     goal_seq: int = -1
+
+
+@dataclasses.dataclass(frozen=True)
+class DriverContext:
+    """What the bridge hands a driver factory (:meth:`Arm.from_context`).
+
+    Attributes:
+        config: the bridge configuration (``ArmBridgeConfig``).
+        q0_rad: the start configuration (simulated arms start there) [rad].
+        lower_rad, upper_rad: joint limits of the model [rad].
+        session: the bridge's open Zenoh session (drivers reached over Zenoh).
+        keys: the cell's key expressions.
+        on_bad_message: ``(key, error)`` callback for undecodable driver messages.
+    """
+
+    config: Any
+    q0_rad: np.ndarray
+    lower_rad: np.ndarray
+    upper_rad: np.ndarray
+    session: Any = None
+    keys: Any = None
+    on_bad_message: Callable[[str, Exception], None] | None = None
 
 
 class Arm(abc.ABC):
     """A 7-DoF arm that takes streamed joint setpoints."""
 
     kind: str = "abstract"
+
+    @classmethod
+    @abc.abstractmethod
+    def from_context(cls, ctx: DriverContext) -> Arm:
+        """Construct the driver from the bridge's context (the registry's factory)."""
 
     @abc.abstractmethod
     def connect(self) -> None:
@@ -70,8 +101,31 @@ class Arm(abc.ABC):
     def command(self, q_rad, dq_rad_s, goal_seq: int = -1) -> None:
         """Stream one joint setpoint (position + feed-forward velocity); also the heartbeat."""
 
-    def clear_fault(self) -> None:  # noqa: B027 - optional in drivers
-        """Acknowledge a fault so that new motions are accepted (no-op by default)."""
+    @abc.abstractmethod
+    def clear_fault(self) -> str:
+        """Acknowledge a latched fault so that new motions are accepted.
+
+        Returns:
+            What was done, for people ("fault cleared", "no fault").
+
+        Raises:
+            ArmDriverError: the fault could not be cleared (the driver did not answer, ...).
+        """
+
+    def wait_for_state(self, timeout_s: float, poll_s: float = 0.01) -> ArmReading:
+        """Block until the driver has a first state.
+
+        Raises:
+            ArmDriverError: none within ``timeout_s``.
+        """
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                return self.state()
+            except ArmDriverError:
+                if time.monotonic() >= deadline:
+                    raise
+            time.sleep(poll_s)
 
     def __enter__(self) -> Arm:
         self.connect()
@@ -81,34 +135,15 @@ class Arm(abc.ABC):
         self.close()
 
 
-ARM_KINDS = ("sim", "zenoh", "libbarrett", "ros")
+ARMS: Registry[Arm] = Registry("arm")
+ARMS.declare("sim", "plantnbv.arm_bridge.sim_wam")
+ARMS.declare("zenoh", "plantnbv.arm_bridge.zenoh_arm")
 
 
-def make_arm(kind: str, **kwargs) -> Arm:
-    """Create a driver by name; vendor SDKs are imported only in their branch.
-
-    Args:
-        kind: one of ``sim``, ``zenoh``, ``libbarrett``, ``ros``.
-        **kwargs: passed to the driver's constructor.
+def make_arm(kind: str, ctx: DriverContext) -> Arm:
+    """The driver registered as ``kind``, built from ``ctx``.
 
     Raises:
-        ArmConfigError: unknown kind.
-        ArmDriverError: the driver's SDK is missing (the message says what to install).
+        RegistryError: unknown kind (a ``ConfigError``; the message lists the known kinds).
     """
-    if kind == "sim":
-        from plantnbv.arm_bridge.sim_wam import SimWAM
-
-        return SimWAM(**kwargs)
-    if kind == "zenoh":
-        from plantnbv.arm_bridge.zenoh_arm import ZenohArm
-
-        return ZenohArm(**kwargs)
-    if kind == "libbarrett":
-        from plantnbv.arm_bridge.drivers.libbarrett import LibbarrettArm
-
-        return LibbarrettArm(**kwargs)
-    if kind == "ros":
-        from plantnbv.arm_bridge.drivers.ros_wam import RosWamArm
-
-        return RosWamArm(**kwargs)
-    raise ArmConfigError(f"arm kind {kind!r} is not one of {list(ARM_KINDS)}")
+    return ARMS.get(kind).from_context(ctx)

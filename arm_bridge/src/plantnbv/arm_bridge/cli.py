@@ -7,7 +7,13 @@ Subcommands:
   (JointCommand in on ``arm/command``, JointState out on ``arm/joint_state``).
 * ``fk Q1 … Q7 --json`` — prints ``{"T_base_flange": 4×4, "T_base_camera": 4×4}``.
 * ``ik --targets FILE.json --json [--frame flange|camera]`` — per target
-  ``{"ok", "q", "position_error_m", "rotation_error_rad", "time_ms"}``.
+  ``{"ok", "q", "position_error_m", "rotation_error_rad", "time_ms"}``; ``FILE.json`` is a JSON
+  list of 4×4 poses (base frame), e.g. ``arm_bridge/examples/targets.json``.
+* ``clear-fault [session args]`` — clear the arm's latched fault (operator action, the
+  ``arm/clear_fault`` queryable); prints the answer, exits 1 when no arm answered or it failed.
+
+Each subcommand is one ``_cmd_<name>(ns)`` plus its parser in :func:`build_parser`, registered in
+``COMMANDS``.
 """
 
 from __future__ import annotations
@@ -36,10 +42,14 @@ def _parse_pose_json(text: str) -> list:
 
 
 def _cmd_fk(ns) -> int:
-    cfg = load_bridge_config(ns.config)
-    wam = WamModel(cfg.model)
     from plantnbv.arm_bridge.kinematics import fk
 
+    if len(ns.q) != N_JOINTS:
+        raise ArmConfigError(
+            f"fk needs {N_JOINTS} joint values Q1 … Q{N_JOINTS} [rad], got {len(ns.q)}"
+        )
+    cfg = load_bridge_config(ns.config)
+    wam = WamModel(cfg.model)
     q = np.array(ns.q, dtype=np.float64)
     T_f, T_c = fk(wam, q)
     out = {"T_base_flange": T_f.tolist(), "T_base_camera": T_c.tolist()}
@@ -152,6 +162,36 @@ def _cmd_wam_sim(ns) -> int:
     return 0
 
 
+def _cmd_clear_fault(ns) -> int:
+    from plantnbv.common import codec
+    from plantnbv.common.errors import MessageError
+    from plantnbv.common.keys import Keys
+    from plantnbv.common.messages import Status
+    from plantnbv.common.session import SessionConfig, open_session
+
+    setup_logging(ns.log_level)
+    key = Keys(ns.cell).arm_clear_fault
+    session = open_session(SessionConfig.from_args(ns))
+    try:
+        replies = list(session.get(key, timeout=ns.timeout_s))
+    finally:
+        session.close()
+    answers = []
+    for reply in replies:
+        if reply.ok is None:
+            continue
+        try:
+            answers.append(codec.decode(reply.ok.payload.to_bytes(), Status))
+        except MessageError as exc:
+            print(f"bad reply on {key}: {exc}", file=sys.stderr)
+    if not answers:
+        print(f"no arm bridge answered on {key} within {ns.timeout_s:g} s", file=sys.stderr)
+        return 1
+    for st in answers:
+        print(f"{st.node}: {st.state}: {st.message}")
+    return 0 if all(st.state != "error" for st in answers) else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="plantnbv-arm", description="plantnbv arm bridge (Barrett WAM)"
@@ -189,12 +229,18 @@ def build_parser() -> argparse.ArgumentParser:
     add_common_args(sim)
 
     f = sub.add_parser("fk", help="forward kinematics of flange and camera")
-    f.add_argument("q", type=float, nargs=N_JOINTS, metavar="Q", help="joint positions [rad]")
+    f.add_argument(
+        "q", type=float, nargs="*", metavar="Q", help=f"the {N_JOINTS} joint positions [rad]"
+    )
     f.add_argument("--json", action="store_true", help="print JSON")
     f.add_argument("--config", help="config file (model section: camera mount)")
 
     ik = sub.add_parser("ik", help="inverse kinematics of targets from a JSON file")
-    ik.add_argument("--targets", required=True, help="JSON list of 4x4 target poses (base frame)")
+    ik.add_argument(
+        "--targets",
+        required=True,
+        help="JSON list of 4x4 target poses (base frame), e.g. arm_bridge/examples/targets.json",
+    )
     ik.add_argument("--json", action="store_true", help="print JSON")
     ik.add_argument(
         "--frame",
@@ -210,13 +256,29 @@ def build_parser() -> argparse.ArgumentParser:
         help="IK seed [rad] (default: start pose)",
     )
     ik.add_argument("--config", help="config file (model, ik, node sections)")
+
+    cf = sub.add_parser(
+        "clear-fault", help="clear the arm's latched fault (operator action over Zenoh)"
+    )
+    cf.add_argument(
+        "--timeout-s", type=float, default=10.0, help="wait this long for the answer [s]"
+    )
+    add_common_args(cf)
     return p
+
+
+COMMANDS = {
+    "run": _cmd_run,
+    "wam-sim": _cmd_wam_sim,
+    "fk": _cmd_fk,
+    "ik": _cmd_ik,
+    "clear-fault": _cmd_clear_fault,
+}
 
 
 def main(argv: list[str] | None = None) -> int:
     ns = build_parser().parse_args(argv)
-    handlers = {"run": _cmd_run, "wam-sim": _cmd_wam_sim, "fk": _cmd_fk, "ik": _cmd_ik}
-    return run_main(handlers[ns.cmd], ns)
+    return run_main(COMMANDS[ns.cmd], ns)
 
 
 if __name__ == "__main__":

@@ -37,10 +37,15 @@ class BridgeNodeConfig:
         start_q_rad: start configuration of the simulated arm [rad].
         start_camera_pose: optional 4×4 ``T_world_camera`` start pose, solved by IK from
             ``start_q_rad`` (overrides it when given).
-        auto_clear_fault: clear a driver fault when a new goal arrives (simulation convenience;
-            keep False on a real arm, where an operator acknowledges faults).
+        auto_clear_fault: clear a fault automatically once the arm is at rest and nothing is
+            streaming, and when a new goal arrives (simulation convenience; keep False on a
+            real arm, where an operator clears faults with ``plantnbv-arm clear-fault``).
         joint_state_timeout_s: remote driver: state older than this counts as lost [s].
         ik_seed: seed of the IK restarts' random generator (reproducible runs).
+        goal_tolerance_rad: a goal counts as reached when every measured joint is within this
+            of the goal and the arm is at rest [rad].
+        reach_timeout_s: a goal not reached this long after its trajectory ended is reported
+            ``fault`` with reason ``timeout`` [s].
     """
 
     state_rate_hz: float = 100.0
@@ -49,6 +54,8 @@ class BridgeNodeConfig:
     auto_clear_fault: bool = True
     joint_state_timeout_s: float = 0.5
     ik_seed: int = 0
+    goal_tolerance_rad: float = 1e-3
+    reach_timeout_s: float = 3.0
 
     def __post_init__(self) -> None:
         if not (isinstance(self.state_rate_hz, int | float) and 100 <= self.state_rate_hz <= 1000):
@@ -70,9 +77,10 @@ class BridgeNodeConfig:
                     f"start_camera_pose must be a finite 4x4 matrix, got {self.start_camera_pose!r}"
                 )
             object.__setattr__(self, "start_camera_pose", tuple(map(tuple, T.tolist())))
-        t = self.joint_state_timeout_s
-        if not (isinstance(t, int | float) and math.isfinite(t) and t > 0):
-            raise ArmConfigError(f"joint_state_timeout_s must be > 0 [s], got {t!r}")
+        for name in ("joint_state_timeout_s", "goal_tolerance_rad", "reach_timeout_s"):
+            t = getattr(self, name)
+            if not (isinstance(t, int | float) and math.isfinite(t) and t > 0):
+                raise ArmConfigError(f"{name} must be a finite number > 0, got {t!r}")
 
 
 @dataclasses.dataclass(frozen=True)

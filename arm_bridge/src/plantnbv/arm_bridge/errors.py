@@ -7,10 +7,18 @@ Every error raised by :mod:`plantnbv.arm_bridge` derives from :class:`ArmBridgeE
 from __future__ import annotations
 
 from plantnbv.common.errors import ConfigError, PlantNBVError
+from plantnbv.common.messages import ReasonCode
 
 
 class ArmBridgeError(PlantNBVError):
-    """Base class of every error raised by the arm bridge."""
+    """Base class of every error raised by the arm bridge.
+
+    Attributes:
+        code: the typed cause (:class:`~plantnbv.common.messages.ReasonCode`) a refusal built from
+            this error carries on the wire; ``error`` unless a subclass knows better.
+    """
+
+    code: ReasonCode = ReasonCode.ERROR
 
 
 class ArmConfigError(ArmBridgeError, ConfigError):
@@ -30,6 +38,8 @@ class IKError(ArmBridgeError):
         q_best: the configuration with the smallest residual (7,) [rad].
         attempts: number of starts tried (seed + random restarts).
     """
+
+    code = ReasonCode.UNREACHABLE
 
     def __init__(
         self,
@@ -51,17 +61,29 @@ class TrajectoryError(ArmBridgeError):
 
 
 class SafetyError(ArmBridgeError):
-    """A goal, pose or path violates a safety rule; ``reason`` is a short machine-readable code.
+    """A goal, pose or path violates a safety rule.
 
-    Reason codes: ``non_finite``, ``stale``, ``unknown_sender``, ``workspace``, ``plant_distance``,
-    ``joint_limits``, ``velocity_limits``, ``acceleration_limits``, ``unreachable``, ``bad_goal``.
+    Args:
+        code: the rule that refused it (a :class:`ReasonCode` or its value).
+        message: what was wrong, for people.
+
+    Attributes:
+        code: the :class:`ReasonCode`; ``reason`` is the same value (older name).
+        detail: ``message`` without the code.
     """
 
-    def __init__(self, reason: str, message: str) -> None:
-        super().__init__(f"{reason}: {message}")
-        self.reason = reason
+    def __init__(self, code: ReasonCode | str, message: str) -> None:
+        self.code = ReasonCode(code)
         self.detail = message
+        super().__init__(f"{self.code.value}: {message}")
+
+    @property
+    def reason(self) -> ReasonCode:
+        """The same as :attr:`code` (a ``StrEnum``, so it compares equal to its string value)."""
+        return self.code
 
 
 class ArmDriverError(ArmBridgeError):
-    """An arm driver failed: not connected, SDK missing, the arm reports a fault, ..."""
+    """An arm driver failed: not connected, the arm reports a fault, a setpoint was refused, ..."""
+
+    code = ReasonCode.FAULT

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from plantnbv.arm_bridge.errors import KinematicsError
+from plantnbv.arm_bridge.errors import ArmConfigError, KinematicsError
 from plantnbv.arm_bridge.model import WamModel
 
 _REFERENCES = {
@@ -87,3 +87,33 @@ def pose_error(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
     R = T_a[:3, :3].T @ T_b[:3, :3]
     c = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
     return dp, float(np.arccos(c))
+
+
+def camera_poses_world(wam: WamModel, q_path: np.ndarray) -> np.ndarray:
+    """Camera poses (N, 4, 4) in the world for configurations (N, 7), batched.
+
+    The same product pinocchio forms for the serial chain — per joint its placement in the parent,
+    then the rotation about its z axis, then the camera frame's placement on joint 7 — evaluated
+    for all N configurations at once with numpy, since a path check needs the camera at every
+    trajectory sample (hundreds per move) and one pinocchio call per sample costs ~6 µs of
+    Python overhead each. Equal to :func:`frame_pose` to rounding (tested).
+    """
+    q = np.atleast_2d(np.asarray(q_path, dtype=np.float64))
+    model = wam.model
+    n = len(q)
+    T = np.broadcast_to(wam.T_world_base, (n, 4, 4)).copy()
+    rz = np.zeros((n, 4, 4))
+    rz[:, 2, 2] = rz[:, 3, 3] = 1.0
+    for j in range(1, model.njoints):
+        c, s_ = np.cos(q[:, j - 1]), np.sin(q[:, j - 1])
+        rz[:, 0, 0], rz[:, 0, 1], rz[:, 1, 0], rz[:, 1, 1] = c, -s_, s_, c
+        T = T @ model.jointPlacements[j].homogeneous @ rz
+    frame = model.frames[wam.frame_id("camera")]
+    if frame.parentJoint != model.njoints - 1:
+        raise ArmConfigError("the camera frame must hang on the last joint")
+    return T @ frame.placement.homogeneous
+
+
+def camera_positions_world(wam: WamModel, q_path: np.ndarray) -> np.ndarray:
+    """Camera origins (N, 3) in the world for configurations (N, 7)."""
+    return camera_poses_world(wam, q_path)[:, :3, 3]

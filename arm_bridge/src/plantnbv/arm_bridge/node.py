@@ -1,4 +1,4 @@
-"""The arm-bridge node: NBV goals in, checked joint motion out.
+"""The arm-bridge node: NBV goals in, checked joint motion out (a thin Zenoh shell).
 
 Keys (cell prefix ``plantnbv/<cell>``; see arm_bridge/README.md):
 
@@ -10,11 +10,13 @@ Keys (cell prefix ``plantnbv/<cell>``; see arm_bridge/README.md):
 * out ``Keys.arm_state`` (``arm/state``): ``ArmState`` at ``state_rate_hz`` (≥ 100 Hz).
 * out ``Keys.status("arm")``: ``Status`` at 1 Hz and on every refusal / fault.
 * queryable ``Keys.reachable`` (``arm/reachable``): ``ReachabilityQuery`` → ``ReachabilityReply``.
+* queryable ``Keys.arm_clear_fault`` (``arm/clear_fault``): the operator clears a fault → ``Status``.
 
-Threads: a state publisher, a streamer (setpoints at the command rate), a planner (IK and
-trajectory for the newest goal), and Zenoh's callback threads (goals, queries). A goal arriving
-during a motion preempts it: the planner plans from the state the running trajectory will have
-``preempt_margin_s`` later, and the streamer switches there without a jump.
+The node decodes, calls its cores — :mod:`~plantnbv.arm_bridge.safety` (every rule),
+:mod:`~plantnbv.arm_bridge.planning` (IK and trajectories), :mod:`~plantnbv.arm_bridge.lifecycle`
+(accept, preempt, execute, refuse, reached, fault) — encodes and publishes. Threads: a state
+publisher and a setpoint streamer (both :func:`~plantnbv.common.rate.run_at_rate`), a planner
+(newest goal only; also clears faults automatically when configured), and Zenoh's callbacks.
 """
 
 from __future__ import annotations
@@ -22,57 +24,54 @@ from __future__ import annotations
 import threading
 import time
 
-import msgpack
 import numpy as np
 
-from plantnbv.arm_bridge.arm import Arm, make_arm
+from plantnbv.arm_bridge.arm import Arm, DriverContext, make_arm
 from plantnbv.arm_bridge.config import ArmBridgeConfig
 from plantnbv.arm_bridge.errors import ArmBridgeError, ArmDriverError, IKError, SafetyError
 from plantnbv.arm_bridge.ik import solve_ik_world
 from plantnbv.arm_bridge.kinematics import camera_pose_world
+from plantnbv.arm_bridge.lifecycle import GoalLifecycle, LifecycleConfig
 from plantnbv.arm_bridge.model import JOINT_NAMES, WamModel
 from plantnbv.arm_bridge.planning import PlanCache, check_reachability, plan_goal
-from plantnbv.arm_bridge.safety import check_goal_fields
-from plantnbv.arm_bridge.trajectory import Trajectory
+from plantnbv.arm_bridge.safety import check_goal, classify_undecodable_goal
+from plantnbv.arm_bridge.zenoh_arm import status_reply
 from plantnbv.common import codec
 from plantnbv.common.errors import MessageError
 from plantnbv.common.messages import (
     ArmState,
+    ArmStatus,
     JointTrajectory,
     NBVGoal,
     ReachabilityQuery,
     ReachabilityReply,
+    ReasonCode,
 )
 from plantnbv.common.node import LatestSlot, Node
+from plantnbv.common.rate import run_at_rate
 from plantnbv.common.session import SessionConfig
 from plantnbv.common.timeutil import now_ns
 
-PREEMPT_MARGIN_S = 0.25
-HOLD_AFTER_END_S = 0.2  # keep sending the final setpoint this long after a trajectory ends
-
-
-class _Active:
-    def __init__(self, traj: Trajectory, start_mono: float, goal_seq: int) -> None:
-        self.traj = traj
-        self.start_mono = start_mono
-        self.goal_seq = goal_seq
-
-    def t(self, now: float) -> float:
-        return now - self.start_mono
-
-    def done(self, now: float) -> bool:
-        return self.t(now) > self.traj.duration_s
+PLAN_ATTEMPTS = (
+    3  # plans of one goal before it is refused as busy (planning slower than the margin)
+)
 
 
 class ArmBridgeNode(Node):
     """The bridge (see module docstring).
 
+    Counters: ``goals`` (samples on the goal key), ``bad_messages`` (undecodable goals, queries
+    and driver states), ``goals_refused`` (valid goals a rule refused), ``goals_executed``
+    (accepted), ``goals_reached``, ``goals_aborted``, ``goals_timed_out``, ``queries``,
+    ``bad_queries``, ``faults_cleared``, ``command_errors``, ``state_errors``,
+    ``plan_cache_hits``, ``ik_ms_last``.
+
     Args:
         config: the bridge configuration.
         session: Zenoh session settings.
-        arm_kind: ``sim`` (in-process SimWAM) or ``zenoh`` (remote driver) — or pass ``arm``.
+        arm_kind: a kind of :data:`~plantnbv.arm_bridge.arm.ARMS` (``sim``, ``zenoh``, ...).
         cell: key cell.
-        arm: an already-constructed driver (tests).
+        arm: an already-constructed driver (tests); ``arm_kind`` is then only reported.
     """
 
     def __init__(
@@ -89,38 +88,41 @@ class ArmBridgeNode(Node):
         self.rng = np.random.default_rng(config.node.ik_seed)
         self.arm_kind = arm_kind
         if arm is None:
-            if arm_kind == "sim":
-                arm = make_arm(
-                    "sim",
-                    q0_rad=self._start_q(),
-                    config=config.sim,
-                    lower_rad=self.wam.lower_rad,
-                    upper_rad=self.wam.upper_rad,
-                )
-            elif arm_kind == "zenoh":
-                arm = make_arm(
-                    "zenoh",
-                    session=self.session,
-                    keys=self.keys,
-                    state_timeout_s=config.node.joint_state_timeout_s,
-                    on_bad_message=self._bad,
-                )
-            else:
-                arm = make_arm(arm_kind)
+            ctx = DriverContext(
+                config=config,
+                q0_rad=self._start_q(),
+                lower_rad=self.wam.lower_rad,
+                upper_rad=self.wam.upper_rad,
+                session=self.session,
+                keys=self.keys,
+                on_bad_message=self._bad,
+            )
+            arm = make_arm(arm_kind, ctx)
         self.arm = arm
-        self._lock = threading.Lock()
+        self.lifecycle = GoalLifecycle(
+            LifecycleConfig(
+                goal_tolerance_rad=config.node.goal_tolerance_rad,
+                reach_timeout_s=config.node.reach_timeout_s,
+            )
+        )
         self._goal_slot = LatestSlot()
         self._plan_cache = PlanCache(max_age_s=config.safety.goal_timeout_s)
-        self._active: _Active | None = None
-        self._pending: _Active | None = None
-        self._last_setpoint: tuple[np.ndarray, np.ndarray] | None = None
-        self._goal_seq = -1
-        self._seen: set[tuple[str, int]] = set()
-        self._refusal = ""
         self._traj_seq = 0
         self._state_seq = 0
+        self._faulted = False
         self.counters.update(
-            {"goals": 0, "goals_refused": 0, "goals_executed": 0, "queries": 0, "ik_ms_last": 0.0}
+            {
+                "goals": 0,
+                "goals_refused": 0,
+                "goals_executed": 0,
+                "goals_reached": 0,
+                "goals_aborted": 0,
+                "goals_timed_out": 0,
+                "queries": 0,
+                "bad_queries": 0,
+                "faults_cleared": 0,
+                "ik_ms_last": 0.0,
+            }
         )
         self._threads: list[threading.Thread] = []
 
@@ -137,22 +139,31 @@ class ArmBridgeNode(Node):
             raise ArmBridgeError(f"start_camera_pose is not reachable: {exc}") from exc
 
     def start(self) -> None:
-        """Connect the arm, declare subscribers/queryable, start the worker threads."""
+        """Connect the arm, declare subscribers/queryables, start the worker threads."""
         self.arm.connect()
-        if self.arm_kind == "zenoh":
-            self.arm.wait_for_state(5.0)  # type: ignore[attr-defined]
+        self.arm.wait_for_state(5.0)
         self.hold(self.session.declare_subscriber(self.keys.goal, self._on_goal_sample))
         self.hold(self.session.declare_queryable(self.keys.reachable, self._on_query))
+        self.hold(self.session.declare_queryable(self.keys.arm_clear_fault, self._on_clear_fault))
         self.publisher(self.keys.arm_state, express=True)
         self.publisher(self.keys.arm_trajectory, drop=False)
-        for target, name in (
-            (self._state_loop, "arm-state"),
-            (self._stream_loop, "arm-stream"),
-            (self._plan_loop, "arm-plan"),
-        ):
-            t = threading.Thread(target=target, name=name, daemon=True)
+        loops = (
+            (self._state_step, self.cfg.node.state_rate_hz, "arm-state"),
+            (self._stream_step, self.cfg.trajectory.command_rate_hz, "arm-stream"),
+        )
+        for step, rate_hz, name in loops:
+            t = threading.Thread(
+                target=run_at_rate,
+                args=(step, rate_hz, self.stop_event),
+                kwargs={"on_error": self._loop_error},
+                name=name,
+                daemon=True,
+            )
             t.start()
             self._threads.append(t)
+        t = threading.Thread(target=self._plan_loop, name="arm-plan", daemon=True)
+        t.start()
+        self._threads.append(t)
         self.set_state("ok", f"arm bridge up, arm={self.arm_kind}")
 
     def run(self) -> None:
@@ -172,16 +183,17 @@ class ArmBridgeNode(Node):
         finally:
             super().close()
 
+    def _loop_error(self, exc: Exception) -> None:
+        self.count("loop_errors")
+        self.message = f"loop error: {exc}"
+        self.log.error("loop error: %s", exc)
+
     # --- goals ---------------------------------------------------------------------------------
 
-    def refuse(self, reason: str, goal_seq: int = -1) -> None:
-        """Record a refusal: counters, status message (published at once), ArmState message."""
-        text = f"refused goal {goal_seq}: {reason}"
-        self.log.warning(text)
-        self.count("goals_refused")
-        with self._lock:
-            self._refusal = text
-        self.message = text
+    def _refuse(self, planner_id: str, seq: int, code: ReasonCode, detail: str) -> None:
+        refusal = self.lifecycle.refuse(planner_id, seq, code, detail)
+        self.log.warning(refusal.text)
+        self.message = refusal.text
         self.publish_status()
 
     def _on_goal_sample(self, sample) -> None:
@@ -190,42 +202,30 @@ class ArmBridgeNode(Node):
         try:
             goal = codec.decode(raw, NBVGoal)
         except MessageError as exc:
-            seq = -1
-            try:
-                body = msgpack.unpackb(raw, raw=False)
-                seq = int(body.get("seq", -1)) if isinstance(body, dict) else -1
-            except Exception:  # noqa: BLE001 - garbage payload: report it as such
-                pass
-            code = "non_finite" if "finite" in str(exc) else "bad_goal"
-            self.refuse(f"{code}: {exc}", seq)
+            self._bad(str(sample.key_expr), exc)
+            seq, planner_id, code = classify_undecodable_goal(raw)
+            self._refuse(planner_id, seq, code, str(exc))
             return
-        self._goal_slot.put((goal, time.monotonic()))
+        self._goal_slot.put(goal)
 
     def _plan_loop(self) -> None:
         while not self.stop_event.is_set():
-            item = self._goal_slot.take(timeout_s=0.1)
-            if item is None:
+            goal = self._goal_slot.take(timeout_s=0.1)
+            if goal is None:
+                self._maybe_auto_clear()
                 continue
-            goal, _t = item
             try:
                 self._handle_goal(goal)
-            except SafetyError as exc:
-                self.refuse(str(exc), goal.seq)
             except ArmBridgeError as exc:
-                self.refuse(f"error: {exc}", goal.seq)
+                self.count("goals_refused")
+                self._refuse(goal.planner_id, goal.seq, exc.code, getattr(exc, "detail", str(exc)))
             except Exception as exc:  # a node never dies on one bad goal
                 self.log.exception("planning failed")
-                self.refuse(f"internal error: {exc}", goal.seq)
+                self.count("goals_refused")
+                self._refuse(goal.planner_id, goal.seq, ReasonCode.ERROR, f"internal error: {exc}")
 
     def _handle_goal(self, goal: NBVGoal) -> None:
-        key = (goal.planner_id, int(goal.seq))
-        with self._lock:
-            if key in self._seen:
-                raise SafetyError(
-                    "duplicate", f"goal seq {goal.seq} from {goal.planner_id!r} was already handled"
-                )
-            self._seen.add(key)
-        check_goal_fields(
+        check_goal(
             self.cfg.safety,
             goal.T_world_camera_goal,
             goal.pivot_m,
@@ -234,24 +234,12 @@ class ArmBridgeNode(Node):
             now_ns(),
         )
         reading = self.arm.state()
-        if reading.status == "fault":
-            if not self.cfg.node.auto_clear_fault:
-                raise SafetyError("fault", f"arm is in fault ({reading.message}); clear it first")
-            self.arm.clear_fault()
-            with self._lock:
-                self._active = self._pending = None
-                self._last_setpoint = None
+        if self.cfg.node.auto_clear_fault and self.lifecycle.faulted(reading):
+            self._clear_fault("a new goal arrived")
             reading = self.arm.state()
-        for _attempt in range(3):
-            now = time.monotonic()
-            with self._lock:
-                active = self._pending or self._active
-            if active is not None and not active.done(now):
-                switch = now + PREEMPT_MARGIN_S
-                q0, dq0 = active.traj.sample(active.t(switch))
-            else:
-                switch = now
-                q0, dq0 = (reading.q_rad, np.zeros(7))
+        self.lifecycle.admit(goal.planner_id, goal.seq, reading)
+        for _attempt in range(PLAN_ATTEMPTS):
+            q0, dq0, switch_s = self.lifecycle.start_state(time.monotonic(), reading)
             t0 = time.perf_counter()
             plan = plan_goal(
                 self.wam,
@@ -267,26 +255,20 @@ class ArmBridgeNode(Node):
             )
             self.set_counter("plan_cache_hits", self._plan_cache.hits)
             self.set_counter("ik_ms_last", (time.perf_counter() - t0) * 1e3)
-            with self._lock:
-                if active is None or active.done(now) or time.monotonic() < switch:
-                    new = _Active(plan.trajectory, max(switch, time.monotonic()), int(goal.seq))
-                    if active is not None and not active.done(now):
-                        self._pending = new
-                    else:
-                        self._active, self._pending = new, None
-                    self._goal_seq = int(goal.seq)
-                    self._refusal = ""
-                    break
+            if self.lifecycle.accept(
+                goal.planner_id, goal.seq, plan.trajectory, switch_s, time.monotonic()
+            ):
+                break
         else:
             raise SafetyError(
-                "busy", "could not switch to the new goal in time (planning too slow)"
+                ReasonCode.BUSY, "could not switch to the new goal in time (planning too slow)"
             )
         self.count("goals_executed")
+        traj = plan.trajectory
         self.message = (
-            f"goal {goal.seq}: {plan.via} path, {plan.trajectory.duration_s:.2f} s, "
+            f"goal {goal.seq}: {plan.via} path, {traj.duration_s:.2f} s, "
             f"IK {plan.ik.attempts} start(s)"
         )
-        traj = plan.trajectory
         self.publish(
             self.keys.arm_trajectory,
             JointTrajectory(
@@ -302,79 +284,66 @@ class ArmBridgeNode(Node):
         )
         self._traj_seq += 1
 
+    # --- faults --------------------------------------------------------------------------------
+
+    def _clear_fault(self, why: str) -> str:
+        """Clear the driver's latched fault and the lifecycle's; raises ArmDriverError."""
+        text = self.arm.clear_fault()
+        self.lifecycle.cleared()
+        self.count("faults_cleared")
+        self.log.warning("fault cleared (%s): %s", why, text)
+        return text
+
+    def _maybe_auto_clear(self) -> None:
+        if not self.cfg.node.auto_clear_fault:
+            return
+        try:
+            reading = self.arm.state()
+            if self.lifecycle.should_auto_clear(reading, time.monotonic()):
+                self._clear_fault("automatic, arm at rest")
+        except ArmDriverError as exc:
+            self.message = f"automatic fault clear failed: {exc}"
+
+    def _on_clear_fault(self, query) -> None:
+        try:
+            text = self._clear_fault("operator request")
+            ok = True
+        except ArmDriverError as exc:
+            text, ok = f"could not clear the fault: {exc}", False
+        self.message = text
+        query.reply(self.keys.arm_clear_fault, status_reply(self.name, ok, text))
+
     # --- streaming -----------------------------------------------------------------------------
 
-    def _stream_loop(self) -> None:
-        period = 1.0 / self.cfg.trajectory.command_rate_hz
-        next_t = time.monotonic()
-        while not self.stop_event.is_set():
-            now = time.monotonic()
-            with self._lock:
-                if self._pending is not None and now >= self._pending.start_mono:
-                    self._active, self._pending = self._pending, None
-                active = self._active
-            if active is not None and active.t(now) <= active.traj.duration_s + HOLD_AFTER_END_S:
-                q, dq = active.traj.sample(active.t(now))
-                try:
-                    self.arm.command(q, dq, active.goal_seq)
-                    self._last_setpoint = (q, dq)
-                except ArmDriverError as exc:
-                    # The driver refuses (fault, limits): drop the motion, never retry blindly.
-                    self.count("command_errors")
-                    self.message = f"driver refused setpoint, motion aborted: {exc}"
-                    with self._lock:
-                        self._active = self._pending = None
-            next_t += period
-            delay = next_t - time.monotonic()
-            if delay < -0.1:
-                next_t = time.monotonic()
-            elif delay > 0:
-                self.stop_event.wait(delay)
+    def _stream_step(self) -> None:
+        sp = self.lifecycle.setpoint(time.monotonic())
+        if sp is None:
+            return
+        q, dq, goal_seq = sp
+        try:
+            self.arm.command(q, dq, goal_seq)
+        except ArmDriverError as exc:
+            # The driver refuses (fault, limits): drop the motion, never retry blindly.
+            self.count("command_errors")
+            self.lifecycle.abort(exc.code, f"driver refused setpoint: {exc}")
+            self.message = f"driver refused setpoint, motion aborted: {exc}"
 
     # --- state ---------------------------------------------------------------------------------
 
-    def _state_loop(self) -> None:
-        period = 1.0 / self.cfg.node.state_rate_hz
-        next_t = time.monotonic()
-        last_status = ""
-        while not self.stop_event.is_set():
-            try:
-                self._publish_state()
-                st = self._last_status
-                if st != last_status:
-                    last_status = st
-                    if st == "fault":
-                        self.set_state("degraded", f"arm fault: {self._last_message}")
-                    elif self.state == "degraded":
-                        self.set_state("ok", "arm fault cleared")
-            except ArmDriverError as exc:
-                self.count("state_errors")
-                self.message = str(exc)
-            next_t += period
-            delay = next_t - time.monotonic()
-            if delay < -0.1:
-                next_t = time.monotonic()
-            elif delay > 0:
-                self.stop_event.wait(delay)
-
-    _last_status = ""
-    _last_message = ""
-
-    def _publish_state(self) -> None:
-        r = self.arm.state()
-        now = time.monotonic()
-        with self._lock:
-            active = self._pending or self._active
-            executing = active is not None and not active.done(now)
-            goal_seq = self._goal_seq
-            refusal = self._refusal
-        status = r.status
-        if status != "fault" and executing:
-            status = "moving"
-        elif status == "reached" and active is None:
-            status = "idle"
-        message = r.message if status == "fault" else refusal
-        T = camera_pose_world(self.wam, r.q_rad)
+    def _state_step(self) -> None:
+        try:
+            r = self.arm.state()
+        except ArmDriverError as exc:
+            self.count("state_errors")
+            self.message = str(exc)
+            return
+        view = self.lifecycle.observe(r, time.monotonic())
+        for name, key in (
+            ("goals_reached", "reached"),
+            ("goals_aborted", "aborted"),
+            ("goals_timed_out", "timeouts"),
+        ):
+            self.set_counter(name, self.lifecycle.counts[key])
         self.publish(
             self.keys.arm_state,
             ArmState(
@@ -382,14 +351,23 @@ class ArmBridgeNode(Node):
                 stamp_ns=r.stamp_ns,
                 q_rad=r.q_rad,
                 dq_rad_s=r.dq_rad_s,
-                T_world_camera=T,
-                status=status,
-                goal_seq=goal_seq,
-                message=message,
+                T_world_camera=camera_pose_world(self.wam, r.q_rad),
+                status=view.status,
+                goal_seq=view.goal_seq,
+                message=view.message,
+                refused_goal_seq=view.refused_goal_seq,
+                refused_planner_id=view.refused_planner_id,
+                reason_code=view.reason_code,
             ),
         )
         self._state_seq += 1
-        self._last_status, self._last_message = status, message
+        faulted = view.status == ArmStatus.FAULT
+        if faulted != self._faulted:
+            self._faulted = faulted
+            if faulted:
+                self.set_state("degraded", f"arm fault ({view.reason_code}): {view.message}")
+            else:
+                self.set_state("ok", "arm fault cleared")
 
     # --- reachability --------------------------------------------------------------------------
 
@@ -400,10 +378,17 @@ class ArmBridgeNode(Node):
             if payload is None:
                 raise MessageError("query has no payload (expected a ReachabilityQuery)")
             q_msg = codec.decode(payload.to_bytes(), ReachabilityQuery)
-            q_now = self.arm.state().q_rad
+        except MessageError as exc:
+            self.count("bad_queries")
+            self._bad(str(query.key_expr), exc)
+            query.reply(
+                self.keys.reachable, _refused_reply(ReasonCode.BAD_GOAL, f"bad query: {exc}")
+            )
+            return
+        try:
             ans = check_reachability(
                 self.wam,
-                q_now,
+                self.arm.state().q_rad,
                 q_msg.T_world_camera,
                 self.cfg.ik,
                 self.cfg.safety,
@@ -412,22 +397,31 @@ class ArmBridgeNode(Node):
                 limits=self.cfg.trajectory,
                 cache=self._plan_cache,
             )
-            reply = ReachabilityReply(
-                reachable=ans.reachable,
-                q_rad=ans.q_rad,
-                joint_distance_rad=ans.joint_distance_rad,
-                position_error_m=ans.position_error_m,
-                rotation_error_rad=ans.rotation_error_rad,
-                reason=ans.reason,
-            )
-        except (MessageError, ArmBridgeError) as exc:
-            nan7 = np.full(7, np.nan)
-            reply = ReachabilityReply(
-                reachable=False,
-                q_rad=nan7,
-                joint_distance_rad=float("nan"),
-                position_error_m=float("nan"),
-                rotation_error_rad=float("nan"),
-                reason=f"bad query: {exc}",
-            )
+        except ArmBridgeError as exc:
+            query.reply(self.keys.reachable, _refused_reply(exc.code, str(exc)))
+            return
+        reply = ReachabilityReply(
+            reachable=ans.reachable,
+            q_rad=ans.q_rad,
+            joint_distance_rad=ans.joint_distance_rad,
+            position_error_m=ans.position_error_m,
+            rotation_error_rad=ans.rotation_error_rad,
+            reason=ans.reason,
+            reason_code=ans.reason_code,
+        )
         query.reply(self.keys.reachable, codec.encode(reply))
+
+
+def _refused_reply(code: ReasonCode, text: str) -> bytes:
+    nan = float("nan")
+    return codec.encode(
+        ReachabilityReply(
+            reachable=False,
+            q_rad=np.full(7, np.nan),
+            joint_distance_rad=nan,
+            position_error_m=nan,
+            rotation_error_rad=nan,
+            reason=text,
+            reason_code=code,
+        )
+    )

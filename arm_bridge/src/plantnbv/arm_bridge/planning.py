@@ -1,29 +1,39 @@
-"""Goal → joint trajectory: IK, trajectory, and every safety check (a pure core).
+"""Goal → checked joint trajectory (a pure core): IK, trajectory, retreat paths, every safety rule.
 
 :func:`plan_goal` is what the node calls for an ``NBVGoal``; :func:`check_reachability` answers
-the ``arm/reachable`` queryable. Neither touches Zenoh or a driver.
+the ``arm/reachable`` queryable by planning the same way. Neither touches Zenoh or a driver. The
+batched FK of the path check lives in :mod:`~plantnbv.arm_bridge.kinematics`, the rules in
+:mod:`~plantnbv.arm_bridge.safety`, the reuse of a queried plan in
+:mod:`~plantnbv.arm_bridge.plan_cache`.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import threading
-import time
 
 import numpy as np
 
-from plantnbv.arm_bridge.errors import ArmConfigError, IKError, SafetyError
+from plantnbv.arm_bridge.errors import IKError, SafetyError
 from plantnbv.arm_bridge.ik import IKConfig, IKResult, solve_ik_world
-from plantnbv.arm_bridge.kinematics import frame_pose
+from plantnbv.arm_bridge.kinematics import camera_positions_world, frame_pose
 from plantnbv.arm_bridge.model import WamModel
-from plantnbv.arm_bridge.safety import SafetyConfig, check_camera_positions
+from plantnbv.arm_bridge.plan_cache import PlanCache
+from plantnbv.arm_bridge.safety import (
+    SafetyConfig,
+    check_camera_positions,
+    check_path,
+    check_pivot,
+    pivot_query,
+)
 from plantnbv.arm_bridge.trajectory import (
     Trajectory,
     TrajectoryLimits,
-    check_trajectory_limits,
     plan_joint_trajectory,
     plan_stop,
 )
+from plantnbv.common.messages import ReasonCode
+
+__all__ = ["PlanCache", "PlanResult", "Reachability", "check_reachability", "plan_goal"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,51 +55,9 @@ class PlanResult:
     min_plant_distance_m: float
 
 
-def camera_poses_world(wam: WamModel, q_path: np.ndarray) -> np.ndarray:
-    """Camera poses (N, 4, 4) in the world for configurations (N, 7), batched.
-
-    The same product pinocchio forms for the serial chain — per joint its placement in the parent,
-    then the rotation about its z axis, then the camera frame's placement on joint 7 — evaluated
-    for all N configurations at once with numpy, since a path check needs the camera at every
-    trajectory sample (hundreds per move) and one pinocchio call per sample costs ~6 µs of
-    Python overhead each. Equal to :func:`frame_pose` to rounding (tested).
-    """
-    q = np.atleast_2d(np.asarray(q_path, dtype=np.float64))
-    model = wam.model
-    n = len(q)
-    T = np.broadcast_to(wam.T_world_base, (n, 4, 4)).copy()
-    rz = np.zeros((n, 4, 4))
-    rz[:, 2, 2] = rz[:, 3, 3] = 1.0
-    for j in range(1, model.njoints):
-        c, s_ = np.cos(q[:, j - 1]), np.sin(q[:, j - 1])
-        rz[:, 0, 0], rz[:, 0, 1], rz[:, 1, 0], rz[:, 1, 1] = c, -s_, s_, c
-        T = T @ model.jointPlacements[j].homogeneous @ rz
-    frame = model.frames[wam.frame_id("camera")]
-    if frame.parentJoint != model.njoints - 1:
-        raise ArmConfigError("the camera frame must hang on the last joint")
-    return T @ frame.placement.homogeneous
-
-
-def camera_positions_world(wam: WamModel, q_path: np.ndarray) -> np.ndarray:
-    """Camera origins (N, 3) in the world for configurations (N, 7)."""
-    return camera_poses_world(wam, q_path)[:, :3, 3]
-
-
-def _check_path(wam, traj, limits, safety, pivot_m) -> float:
-    problems = check_trajectory_limits(traj, limits, wam.lower_rad, wam.upper_rad)
-    if problems:
-        kind = problems[0].split(":")[0]
-        reason = {
-            "position limit": "joint_limits",
-            "velocity limit": "velocity_limits",
-            "acceleration limit": "acceleration_limits",
-        }.get(kind, "joint_limits")
-        raise SafetyError(reason, "; ".join(problems))
+def _check_path(wam: WamModel, traj: Trajectory, limits, safety, pivot_m) -> float:
     p = camera_positions_world(wam, traj.q_rad)
-    check_camera_positions(safety, p, pivot_m)
-    from plantnbv.arm_bridge.safety import plant_distance
-
-    return float(np.min(plant_distance(safety, p, pivot_m)))
+    return check_path(safety, traj, limits, wam.lower_rad, wam.upper_rad, p, pivot_m)
 
 
 def _backed_off(T_world_camera: np.ndarray, retreat_m: float) -> np.ndarray:
@@ -114,38 +82,43 @@ def plan_goal(
     """Plan a checked trajectory that brings the camera to ``T_world_camera_goal``.
 
     The trajectory starts at the current state (braking first when the arm is moving, so a goal
-    may preempt a running motion). The direct joint-space path is tried first; when it comes too
-    close to the plant, paths through camera poses backed off by each of ``retreats_m`` along their
-    optical axes (start → backed-off start → backed-off goal → goal) are tried in turn. A plan in
-    ``reuse`` made by :func:`check_reachability` for this very move (see :class:`PlanCache`) is
-    returned as it is.
+    may preempt a running motion). A given pivot must lie in front of the goal camera
+    (:func:`~plantnbv.arm_bridge.safety.check_pivot`). The direct joint-space path is tried
+    first; when it comes too close to the plant, paths through camera poses backed off by each
+    of ``retreats_m`` along their optical axes (start → backed-off start → backed-off goal →
+    goal) are tried in turn. A plan in ``reuse`` made by :func:`check_reachability` for this
+    very move is returned as it is.
 
     Raises:
-        SafetyError: the goal or every path violates a rule (``workspace``, ``plant_distance``,
-            ``unreachable`` (wrapping the IK error), limits).
+        SafetyError: the goal or every path violates a rule (``pivot``, ``workspace``,
+            ``plant_distance``, ``unreachable`` (wrapping the IK error), limits).
     """
     T_goal = np.asarray(T_world_camera_goal, dtype=np.float64)
     q_now = wam.check_q(q_now, "q_now")
     dq_now = wam.check_q(dq_now, "dq_now")
+    if pivot_m is not None:
+        pivot_m = np.asarray(pivot_m, dtype=np.float64)
     if reuse is not None:
         planned = reuse.get(q_now, dq_now, T_goal, pivot_m)
         if planned is not None:
             return planned
-    # Cheap check of the goal pose itself before any IK.
+    # Cheap checks of the goal pose itself before any IK.
     p_now = camera_positions_world(wam, q_now[None])[0]
     check_camera_positions(safety, np.vstack([p_now, T_goal[:3, 3]]), pivot_m)
+    if pivot_m is not None:
+        check_pivot(safety, T_goal, pivot_m)
     stop = plan_stop(q_now, dq_now, limits)
     q_start = stop.q_end
     try:
         ik = solve_ik_world(wam, T_goal, q_start, ik_config, "camera", rng)
     except IKError as exc:
-        raise SafetyError("unreachable", str(exc)) from exc
+        raise SafetyError(ReasonCode.UNREACHABLE, str(exc)) from exc
     traj = stop.concat(plan_joint_trajectory(q_start, ik.q, limits))
     try:
         dmin = _check_path(wam, traj, limits, safety, pivot_m)
         return PlanResult(ik.q, traj, ik, "direct", dmin)
     except SafetyError as exc:
-        if exc.reason != "plant_distance" or not retreats_m:
+        if exc.code != ReasonCode.PLANT_DISTANCE or not retreats_m:
             raise
         first = exc
     # Retreat paths: back off along the optical axis, move, approach.
@@ -177,57 +150,11 @@ class Reachability:
     position_error_m: float
     rotation_error_rad: float
     reason: str
+    reason_code: ReasonCode = ReasonCode.NONE
 
 
-class PlanCache:
-    """The plan made for the last path-checked reachability query, for the goal that follows it.
-
-    The planner asks ``arm/reachable`` with the goal's pose and pivot and then publishes that very
-    goal, so the bridge would plan the same move twice. A plan is reused only for the same pose
-    and pivot (exactly: the goal carries the queried values), from a configuration within
-    ``q_tol_rad`` of the one it was planned from, with the arm at rest, and within ``max_age_s``.
-
-    Args:
-        q_tol_rad: largest joint difference from the planned start [rad].
-        max_age_s: how long a plan stays valid [s].
-    """
-
-    def __init__(self, q_tol_rad: float = 1e-6, max_age_s: float = 5.0) -> None:
-        self.q_tol_rad = float(q_tol_rad)
-        self.max_age_s = float(max_age_s)
-        self.hits = 0
-        self._lock = threading.Lock()
-        self._entry: tuple[float, np.ndarray, np.ndarray, np.ndarray, PlanResult] | None = None
-
-    def put(self, q_start, T_world_camera, pivot_m, plan: PlanResult) -> None:
-        """Remember ``plan`` (from ``q_start`` at rest to ``T_world_camera`` about ``pivot_m``)."""
-        entry = (
-            time.monotonic(),
-            np.array(q_start, dtype=np.float64),
-            np.array(T_world_camera, dtype=np.float64),
-            np.array(pivot_m, dtype=np.float64),
-            plan,
-        )
-        with self._lock:
-            self._entry = entry
-
-    def get(self, q_start, dq_start, T_world_camera, pivot_m) -> PlanResult | None:
-        """The remembered plan if it is valid for this start state and goal, else None."""
-        with self._lock:
-            entry = self._entry
-        if entry is None or pivot_m is None:
-            return None
-        t, q0, T0, p0, plan = entry
-        if time.monotonic() - t > self.max_age_s or np.any(np.asarray(dq_start) != 0.0):
-            return None
-        if not (
-            np.array_equal(T0, np.asarray(T_world_camera, dtype=np.float64))
-            and np.array_equal(p0, np.asarray(pivot_m, dtype=np.float64))
-            and float(np.max(np.abs(q0 - np.asarray(q_start, dtype=np.float64)))) <= self.q_tol_rad
-        ):
-            return None
-        self.hits += 1
-        return plan
+def _unreachable(code: ReasonCode, text: str, ep=float("nan"), er=float("nan")) -> Reachability:
+    return Reachability(False, np.full(7, np.nan), float("nan"), ep, er, text, code)
 
 
 def check_reachability(
@@ -246,22 +173,17 @@ def check_reachability(
     Checks the pose (finite, workspace box, plant keep-out box) and solves IK seeded from
     ``q_now``; ``joint_distance_rad`` is ``max_i |q_i − q_now_i|``. Given a finite ``pivot_m``
     (the goal's pivot, world), the move is planned as :func:`plan_goal` would plan the goal —
-    trajectory, path clearance from the pivot, retreat paths — so that "reachable" means the
-    bridge will execute it (a pose reachable by IK alone may still be refused for its path).
-    Never raises for a bad pose: the reason is in the answer. A successful path-checked plan is
-    kept in ``cache`` for the goal that follows.
+    pivot in front of the camera, trajectory, path clearance, retreat paths — so that
+    "reachable" means the bridge will execute it. An all-NaN pivot means "the pose only"; inf or
+    a partly NaN pivot is refused (``non_finite``). Never raises for a bad pose: the cause is in
+    the answer's ``reason_code``. A successful path-checked plan is kept in ``cache``.
     """
-    nan7 = np.full(7, np.nan)
     T = np.asarray(T_world_camera, dtype=np.float64)
     if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-        return Reachability(
-            False, nan7, float("nan"), float("nan"), float("nan"), "non_finite: pose"
-        )
+        return _unreachable(ReasonCode.NON_FINITE, "non_finite: pose")
     q_now = wam.check_q(q_now, "q_now")
-    pivot = None if pivot_m is None else np.asarray(pivot_m, dtype=np.float64)
-    if pivot is not None and (pivot.shape != (3,) or not np.all(np.isfinite(pivot))):
-        pivot = None
     try:
+        pivot = pivot_query(pivot_m)
         if pivot is not None:
             plan = plan_goal(
                 wam, q_now, np.zeros(7), T, pivot, ik_config, limits or TrajectoryLimits(),
@@ -275,15 +197,15 @@ def check_reachability(
             check_camera_positions(safety, np.vstack([p_now, T[:3, 3]]), None)
             ik = solve_ik_world(wam, T, q_now, ik_config, "camera", rng)
     except SafetyError as exc:
-        return Reachability(False, nan7, float("nan"), float("nan"), float("nan"), str(exc))
+        cause = exc.__cause__
+        if isinstance(cause, IKError):
+            return _unreachable(
+                exc.code, str(exc), cause.position_error_m, cause.rotation_error_rad
+            )
+        return _unreachable(exc.code, str(exc))
     except IKError as exc:
-        return Reachability(
-            False,
-            nan7,
-            float("nan"),
-            exc.position_error_m,
-            exc.rotation_error_rad,
-            f"unreachable: {exc}",
+        return _unreachable(
+            exc.code, f"unreachable: {exc}", exc.position_error_m, exc.rotation_error_rad
         )
     return Reachability(
         True,

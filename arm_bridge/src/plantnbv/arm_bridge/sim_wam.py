@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 
-from plantnbv.arm_bridge.arm import Arm, ArmReading
+from plantnbv.arm_bridge.arm import ARMS, Arm, ArmReading, DriverContext
 from plantnbv.arm_bridge.errors import ArmConfigError, ArmDriverError
 from plantnbv.arm_bridge.model import (
     DEFAULT_START_Q_RAD,
@@ -27,6 +27,8 @@ from plantnbv.arm_bridge.model import (
     WAM7_LOWER_RAD,
     WAM7_UPPER_RAD,
 )
+from plantnbv.common.messages import ArmStatus
+from plantnbv.common.rate import Rate
 from plantnbv.common.timeutil import now_ns
 
 
@@ -63,6 +65,7 @@ class SimWAMConfig:
                 raise ArmConfigError(f"SimWAMConfig.{f.name} must be > 0, got {v!r}")
 
 
+@ARMS.register("sim")
 class SimWAM(Arm):
     """Simulated WAM (see module docstring).
 
@@ -74,8 +77,6 @@ class SimWAM(Arm):
             ``False`` the owner calls :meth:`step` (deterministic tests).
         clock: monotonic clock in seconds (injectable for tests).
     """
-
-    kind = "sim"
 
     def __init__(
         self,
@@ -103,13 +104,18 @@ class SimWAM(Arm):
         self._sp_dq = np.zeros(N_JOINTS)
         self._sp_time = 0.0
         self._goal_seq = -1
-        self._status = "idle"
+        self._status = ArmStatus.IDLE
         self._message = ""
         self._fault = False
         self._last_step: float | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self.steps = 0
+
+    @classmethod
+    def from_context(cls, ctx: DriverContext) -> SimWAM:
+        """An in-process simulated WAM at the bridge's start configuration."""
+        return cls(ctx.q0_rad, ctx.config.sim, ctx.lower_rad, ctx.upper_rad)
 
     # --- Arm API -------------------------------------------------------------------------------
 
@@ -158,15 +164,19 @@ class SimWAM(Arm):
             self._sp_dq = dq.copy()
             self._sp_time = self.clock()
             self._goal_seq = int(goal_seq)
-            if self._status in ("idle", "reached"):
-                self._status = "moving"
+            if self._status in (ArmStatus.IDLE, ArmStatus.REACHED):
+                self._status = ArmStatus.MOVING
 
-    def clear_fault(self) -> None:
+    def clear_fault(self) -> str:
+        """Unlatch a fault; the arm holds where it stopped until the next setpoint."""
         with self._lock:
+            was = self._message if self._fault else ""
             self._fault = False
             self._message = ""
             self._sp_q = None
-            self._status = "idle"
+            if self._status == ArmStatus.FAULT:
+                self._status = ArmStatus.IDLE
+        return f"fault cleared ({was})" if was else "no fault"
 
     @property
     def q(self) -> np.ndarray:
@@ -178,19 +188,15 @@ class SimWAM(Arm):
 
     def _run(self) -> None:
         period = 1.0 / self.config.rate_hz
-        next_t = self.clock()
-        while not self._stop.is_set():
+        rate = Rate(self.config.rate_hz, stop_event=self._stop, clock=self.clock)
+        while True:
             now = self.clock()
             dt = min(now - (self._last_step or now), 5 * period)
             self._last_step = now
             if dt > 0:
                 self.step(dt, now)
-            next_t += period
-            delay = next_t - self.clock()
-            if delay < -0.1:  # fell far behind (loaded machine): resynchronise
-                next_t = self.clock()
-            elif delay > 0:
-                self._stop.wait(delay)
+            if not rate.sleep():
+                break
 
     def step(self, dt_s: float, now_s: float | None = None) -> None:
         """Advance the simulation by ``dt_s`` seconds (``now_s``: clock time at the end)."""
@@ -211,7 +217,7 @@ class SimWAM(Arm):
                 )
                 if active and age > cfg.heartbeat_timeout_s:
                     self._fault = True
-                    self._status = "fault"
+                    self._status = ArmStatus.FAULT
                     self._message = (
                         f"heartbeat lost: no setpoint for {age:.2f} s "
                         f"(> {cfg.heartbeat_timeout_s} s) during motion; stopped"
@@ -235,6 +241,6 @@ class SimWAM(Arm):
                 err = float(np.max(np.abs(self._sp_q - self._q)))
                 still = float(np.max(np.abs(self._dq))) <= cfg.still_velocity_rad_s
                 if err <= cfg.reach_tolerance_rad and still and not np.any(self._sp_dq):
-                    self._status = "reached"
-                elif self._status != "idle" or err > cfg.reach_tolerance_rad:
-                    self._status = "moving"
+                    self._status = ArmStatus.REACHED
+                elif self._status != ArmStatus.IDLE or err > cfg.reach_tolerance_rad:
+                    self._status = ArmStatus.MOVING

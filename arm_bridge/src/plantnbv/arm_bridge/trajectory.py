@@ -18,11 +18,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import NamedTuple
 
 import numpy as np
 
 from plantnbv.arm_bridge.errors import ArmConfigError, TrajectoryError
 from plantnbv.arm_bridge.model import N_JOINTS
+from plantnbv.common.messages import ReasonCode
 
 
 def _vec7(value, name: str) -> tuple[float, ...]:
@@ -238,45 +240,74 @@ def plan_from_state(q, dq, q_goal, limits: TrajectoryLimits) -> Trajectory:
     return stop.concat(plan_joint_trajectory(stop.q_end, q_goal, limits))
 
 
+class LimitViolation(NamedTuple):
+    """One way a trajectory breaks its limits: the typed cause and the text for people."""
+
+    code: ReasonCode
+    text: str
+
+    def __str__(self) -> str:
+        return self.text
+
+
 def check_trajectory_limits(
     traj: Trajectory,
     limits: TrajectoryLimits,
     lower_rad: np.ndarray,
     upper_rad: np.ndarray,
     tol: float = 1e-6,
-) -> list[str]:
+) -> list[LimitViolation]:
     """Independent check of a sampled trajectory against position, velocity and acceleration limits.
 
     Velocities are checked on the samples and on finite differences of the positions; the
     accelerations on finite differences of the velocity samples.
 
     Returns:
-        A list of violations (empty when the trajectory is within limits).
+        The violations, position first (empty when the trajectory is within limits).
     """
-    out: list[str] = []
+    out: list[LimitViolation] = []
     q, dq, t = traj.q_rad, traj.dq_rad_s, traj.t_s
     if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq)) and np.all(np.isfinite(t))):
-        return ["non-finite values in trajectory"]
+        return [LimitViolation(ReasonCode.NON_FINITE, "non-finite values in trajectory")]
     if np.any(q < lower_rad - tol) or np.any(q > upper_rad + tol):
         j = int(np.argmax(np.max(np.maximum(lower_rad - q, q - upper_rad), axis=0)))
-        out.append(f"position limit: joint J{j + 1} leaves [{lower_rad[j]}, {upper_rad[j]}]")
+        out.append(
+            LimitViolation(
+                ReasonCode.JOINT_LIMITS,
+                f"position limit: joint J{j + 1} leaves [{lower_rad[j]}, {upper_rad[j]}]",
+            )
+        )
     v = limits.v
     a = limits.a
     if np.any(np.abs(dq) > v * (1 + tol) + tol):
         out.append(
-            f"velocity limit: max |dq| {np.max(np.abs(dq), axis=0).round(4).tolist()} > {list(v)}"
+            LimitViolation(
+                ReasonCode.VELOCITY_LIMITS,
+                f"velocity limit: max |dq| {np.max(np.abs(dq), axis=0).round(4).tolist()} > {list(v)}",
+            )
         )
     if len(t) > 1:
         dt = np.diff(t)
         if np.any(dt <= 0):
-            out.append("sample times are not strictly increasing")
+            out.append(
+                LimitViolation(ReasonCode.BAD_GOAL, "sample times are not strictly increasing")
+            )
             return out
         vfd = np.diff(q, axis=0) / dt[:, None]
         if np.any(np.abs(vfd) > v * (1 + tol) + tol):
-            out.append("velocity limit exceeded between samples (finite difference of positions)")
+            out.append(
+                LimitViolation(
+                    ReasonCode.VELOCITY_LIMITS,
+                    "velocity limit exceeded between samples (finite difference of positions)",
+                )
+            )
         afd = np.diff(dq, axis=0) / dt[:, None]
         if np.any(np.abs(afd) > a * (1 + tol) + tol):
             out.append(
-                f"acceleration limit: max |ddq| {np.max(np.abs(afd), axis=0).round(4).tolist()} > {list(a)}"
+                LimitViolation(
+                    ReasonCode.ACCELERATION_LIMITS,
+                    f"acceleration limit: max |ddq| {np.max(np.abs(afd), axis=0).round(4).tolist()}"
+                    f" > {list(a)}",
+                )
             )
     return out

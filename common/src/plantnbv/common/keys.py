@@ -75,6 +75,16 @@ class Keys:
         """Queryable: ReachabilityQuery → ReachabilityReply, served by the arm bridge."""
         return f"{self.prefix}/arm/reachable"
 
+    @property
+    def arm_clear_fault(self) -> str:
+        """Queryable: an operator clears the arm's latched fault (reply: Status), arm bridge."""
+        return f"{self.prefix}/arm/clear_fault"
+
+    @property
+    def driver_clear_fault(self) -> str:
+        """Queryable: the arm bridge clears a remote driver's latched fault (reply: Status)."""
+        return f"{self.prefix}/arm/driver/clear_fault"
+
     def status(self, node: str) -> str:
         """Status (Status) of one node."""
         return f"{self.prefix}/{check_segment(node, 'node')}/status"

@@ -40,7 +40,7 @@ class Registry(Generic[T]):
 
     def __init__(self, family: str) -> None:
         self.family = family
-        self._classes: dict[str, Callable[..., T]] = {}
+        self._classes: dict[str, type[T]] = {}
         self._lazy: dict[str, str] = {}
 
     def register(self, kind: str) -> Callable[[type], type]:
@@ -80,7 +80,7 @@ class Registry(Generic[T]):
     def __contains__(self, kind: object) -> bool:
         return kind in self._classes or kind in self._lazy
 
-    def get(self, kind: str) -> Callable[..., T]:
+    def get(self, kind: str) -> type[T]:
         """The class registered under ``kind`` (importing its module if it was declared).
 
         Raises:
