@@ -152,7 +152,7 @@ def run_views(n: int, seed: int = 1) -> dict:
                     out["plan45"][0] += 1
                     out["retreat"] += plan.via == "retreat"
                 except SafetyError as exc:
-                    reasons[exc.reason] = reasons.get(exc.reason, 0) + 1
+                    reasons[exc.code.value] = reasons.get(exc.code.value, 0) + 1
                 plan_ms.append((time.perf_counter() - t0) * 1e3)
     out["reasons"] = reasons
     out["plan_ms_median"] = float(np.median(plan_ms))
@@ -160,11 +160,97 @@ def run_views(n: int, seed: int = 1) -> dict:
     return out
 
 
+def run_heartbeat(trials: int = 10) -> dict:
+    """Heartbeat fault latency of ``wam-sim`` over loopback Zenoh, as a bridge sees it.
+
+    A client streams JointCommand setpoints of a 1 rad move at 100 Hz for 0.5 s, then stops; the
+    latency is the time from its last setpoint sent to the first JointState with ``fault``
+    received (so it includes the sim's 250 Hz step, its 200 Hz JointState and the transport).
+    """
+    import threading
+
+    from plantnbv.arm_bridge.sim_wam import SimWAM
+    from plantnbv.arm_bridge.trajectory import plan_joint_trajectory
+    from plantnbv.arm_bridge.zenoh_arm import run_wam_sim
+    from plantnbv.common import codec
+    from plantnbv.common.messages import JointCommand, JointState
+    from plantnbv.common.node import Node
+    from plantnbv.common.session import SessionConfig, free_tcp_port, open_session
+    from plantnbv.common.timeutil import now_ns
+
+    q0 = np.array(DEFAULT_START_Q_RAD)
+    q1 = q0.copy()
+    q1[0] += 1.0
+    traj = plan_joint_trajectory(q0, q1, TrajectoryLimits())
+    lat = []
+    for _ in range(trials):
+        port = free_tcp_port()
+        node = Node("wam_sim", SessionConfig.loopback(port, listen=True), "hb")
+        sim = SimWAM(q0, threaded=True)
+        t = threading.Thread(target=run_wam_sim, args=(node, sim), daemon=True)
+        t.start()
+        client = open_session(SessionConfig.loopback(port))
+        fault_at: list[float] = []
+
+        def on_js(sample, fault_at=fault_at):
+            if (
+                not fault_at
+                and codec.decode(sample.payload.to_bytes(), JointState).status == "fault"
+            ):
+                fault_at.append(time.monotonic())
+
+        sub = client.declare_subscriber(node.keys.joint_state, on_js)
+        pub = client.declare_publisher(node.keys.arm_command)
+        while not pub.matching_status.matching:
+            time.sleep(0.01)
+        t0 = time.monotonic()
+        last = t0
+        k = 0
+        while time.monotonic() - t0 < 0.5:
+            q, dq = traj.sample(time.monotonic() - t0)
+            pub.put(codec.encode(JointCommand(
+                seq=k, stamp_ns=now_ns(), goal_seq=1, q_rad=q, dq_rad_s=dq
+            )))  # fmt: skip
+            last = time.monotonic()
+            k += 1
+            time.sleep(0.01)
+        deadline = time.monotonic() + 5.0
+        while not fault_at and time.monotonic() < deadline:
+            time.sleep(0.001)
+        if fault_at:
+            lat.append(fault_at[0] - last)
+        sub.undeclare()
+        pub.undeclare()
+        client.close()
+        node.stop_event.set()
+        t.join(5)
+        node.close()
+    arr = np.array(lat) * 1e3
+    return {
+        "trials": trials,
+        "faulted": len(lat),
+        "median_ms": float(np.median(arr)) if len(arr) else float("nan"),
+        "max_ms": float(np.max(arr)) if len(arr) else float("nan"),
+        "min_ms": float(np.min(arr)) if len(arr) else float("nan"),
+    }
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=1000, help="IK targets (default 1000)")
     ap.add_argument("--views", type=int, default=400, help="plant start views (default 400)")
+    ap.add_argument(
+        "--heartbeat-only",
+        type=int,
+        metavar="TRIALS",
+        help="only measure the wam-sim heartbeat fault latency (print, do not write the doc)",
+    )
     args = ap.parse_args()
+    if args.heartbeat_only:
+        hb = run_heartbeat(args.heartbeat_only)
+        load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+        print(f"heartbeat fault latency: {hb} (load average {load:.1f})")
+        return 0
     rows = run_ik(args.n)
     views = run_views(args.views)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")

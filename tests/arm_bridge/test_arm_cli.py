@@ -48,3 +48,17 @@ def test_bad_targets_file_is_a_clear_error(tmp_path, capsys):
     p.write_text("{not json")
     assert main(["ik", "--targets", str(p), "--json"]) == 2
     assert "cannot read a JSON list" in capsys.readouterr().err
+
+
+def test_fk_with_too_few_values_says_it_needs_seven(capsys):
+    assert main(["fk", "0", "0", "0"]) == 2
+    assert "fk needs 7 joint values" in capsys.readouterr().err
+
+
+def test_the_shipped_example_targets_solve(capsys):
+    from pathlib import Path
+
+    example = Path(__file__).resolve().parents[2] / "arm_bridge" / "examples" / "targets.json"
+    assert main(["ik", "--targets", str(example), "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert len(res) == 3 and all(r["ok"] and r["position_error_m"] < 1e-5 for r in res)

@@ -25,6 +25,7 @@ import time
 
 import numpy as np
 
+from plantnbv.arm_bridge.arm import ARMS
 from plantnbv.arm_bridge.config import load_bridge_config
 from plantnbv.arm_bridge.errors import ArmConfigError, IKError
 from plantnbv.arm_bridge.model import N_JOINTS, WamModel
@@ -199,9 +200,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="cmd", required=True)
 
     run = sub.add_parser("run", help="run the arm-bridge node")
-    run.add_argument(
-        "--arm", choices=["sim", "zenoh"], default="sim", help="arm driver (default: sim)"
-    )
+    run.add_argument("--arm", choices=ARMS.kinds(), default="sim", help="arm driver (default: sim)")
     run.add_argument(
         "--config",
         help="TOML/JSON config file (sections: node, model, ik, trajectory, safety, sim)",

@@ -1,26 +1,10 @@
-"""Inverse kinematics: damped least squares on the SE(3) log error with restarts.
+"""Inverse kinematics: damped least squares on the SE(3) log error, with random restarts.
 
-Algorithm (per start):
-
-1. error ``e = log6(T(q)⁻¹ · T_target)`` — the body-frame twist that moves the current frame onto
-   the target (Murray, Li & Sastry 1994, ch. 2; Solà et al., "A micro Lie theory", 2018);
-2. its Jacobian, following pinocchio's IK example, ``∂e/∂q = −Jlog6(T_target⁻¹ T(q)) · J_body(q)``;
-3. a damped least-squares step ``Δq = −J_eᵀ (J_e J_eᵀ + λ I)⁻¹ e`` (Wampler 1986; Nakamura &
-   Hanafusa 1986; survey: Buss, "Introduction to inverse kinematics with Jacobian transpose,
-   pseudoinverse and damped least squares methods", 2004) with the Levenberg–Marquardt damping
-   ``λ = λ₀ + ‖e‖²`` of Sugihara ("Solvability-unconcerned inverse kinematics by the
-   Levenberg–Marquardt method", IEEE T-RO 2011), which is large far from the target (robust) and
-   vanishes at it (fast, quadratic-like convergence);
-4. a nullspace term ``(I − J_e⁺J_e) · k ∇h(q)`` with ``h`` the squared normalised distance from
-   the middle of the joint ranges (Liégeois 1977), so the redundant DoF drifts away from limits;
-5. the step is capped (max |Δq_i|) and the result clipped into the joint limits (projection).
-
-The first start is the seed (the current configuration), so the solution found is the one the
-arm reaches with the least motion when the seed's basin contains one; when it fails (stall at a
-limit or a singularity) the solver restarts from uniformly random in-limit configurations until a
-time budget runs out — the approach TRAC-IK's KDL thread takes (Beeson & Ames, "TRAC-IK: An
-open-source library for improved solving of generic inverse kinematics", Humanoids 2015, which
-reports 99.6–99.99 % success at 0.27–0.46 ms mean for 7-DoF arms in C++).
+Per start: error ``e = log6(T(q)⁻¹ · T_target)``, its Jacobian ``−Jlog6 · J_body``, a
+Levenberg–Marquardt step with damping ``λ₀ + ‖e‖²``, a joint-limit-avoidance nullspace term, a
+capped step projected into the limits. The first start is the seed (the current configuration);
+on a stall the solver restarts from random in-limit configurations until the time budget runs
+out. The method, its sources and its measured figures: docs/arm_bridge.md, "IK".
 """
 
 from __future__ import annotations
