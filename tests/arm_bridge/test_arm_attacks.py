@@ -15,6 +15,7 @@ import threading
 import msgpack
 import numpy as np
 import pytest
+from arm_watch import WAIT_S, Watch, goal
 
 from conftest import wait_for
 from plantnbv.arm_bridge.arm import Arm, ArmReading, DriverContext
@@ -26,15 +27,12 @@ from plantnbv.arm_bridge.sim_wam import SimWAM
 from plantnbv.arm_bridge.zenoh_arm import run_wam_sim
 from plantnbv.common import codec
 from plantnbv.common.messages import (
-    ArmState,
     ArmStatus,
     JointCommand,
-    JointState,
     NBVGoal,
     ReachabilityQuery,
     ReachabilityReply,
     ReasonCode,
-    Status,
 )
 from plantnbv.common.node import Node
 from plantnbv.common.session import SessionConfig, open_session
@@ -42,73 +40,7 @@ from plantnbv.common.timeutil import now_ns
 
 pytestmark = pytest.mark.slow
 Q0 = np.array(DEFAULT_START_Q_RAD)
-WAIT_S = 60.0  # generous: the suite must pass on a busy machine
 WAM = WamModel()
-
-
-class Watch:
-    """Collects what the bridge publishes (ArmState, its Status, JointState)."""
-
-    def __init__(self, session, keys) -> None:
-        self.lock = threading.Lock()
-        self.states: list[ArmState] = []
-        self.status: list[Status] = []
-        self.joints: list[JointState] = []
-        self._subs = [
-            session.declare_subscriber(keys.arm_state, self._cb(ArmState, self.states)),
-            session.declare_subscriber(keys.status("arm"), self._cb(Status, self.status)),
-            session.declare_subscriber(keys.joint_state, self._cb(JointState, self.joints)),
-        ]
-
-    def _cb(self, cls, out):
-        def f(sample):
-            msg = codec.decode(sample.payload.to_bytes(), cls)
-            with self.lock:
-                out.append(msg)
-                if len(out) > 5000:
-                    del out[:1000]
-
-        return f
-
-    def until(self, pred, what: str, timeout_s: float = WAIT_S):
-        """Wait until ``pred(self)`` is truthy and return it."""
-        box = []
-
-        def check():
-            with self.lock:
-                v = pred(self)
-            if v:
-                box.append(v)
-            return bool(v)
-
-        assert wait_for(check, timeout_s, 0.02), f"timed out waiting for {what}"
-        return box[-1]
-
-    def state(self, pred):
-        return next((m for m in reversed(self.states) if pred(m)), None)
-
-    def counter(self, name: str) -> float:
-        return self.status[-1].counters.get(name, 0) if self.status else 0
-
-    def close(self) -> None:
-        for s in self._subs:
-            with contextlib.suppress(Exception):
-                s.undeclare()
-
-
-def goal(seq, T, pivot, stamp_ns=None, planner_id="planner") -> NBVGoal:
-    return NBVGoal(
-        seq=seq,
-        stamp_ns=now_ns() if stamp_ns is None else stamp_ns,
-        frame_seq=seq,
-        planner_id=planner_id,
-        reason="test",
-        target_leaf=-1,
-        T_world_camera_goal=T,
-        axis=np.array([0.0, 1.0, 0.0]),
-        angle_rad=0.0,
-        pivot_m=pivot,
-    )
 
 
 def a_goal_pose(dq=(0.15, -0.1, 0.2, 0.1, -0.2, 0.15, 0.3)):

@@ -11,27 +11,23 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-import threading
 import time
 
 import msgpack
 import numpy as np
 import pytest
+from arm_watch import Watch, goal
 
 from plantnbv.arm_bridge.kinematics import camera_pose_world, pose_error
 from plantnbv.arm_bridge.model import DEFAULT_START_Q_RAD, WamModel
 from plantnbv.common import codec
 from plantnbv.common.keys import Keys
 from plantnbv.common.messages import (
-    ArmState,
-    JointTrajectory,
     NBVGoal,
     ReachabilityQuery,
     ReachabilityReply,
-    Status,
 )
 from plantnbv.common.session import SessionConfig, free_tcp_port, open_session
-from plantnbv.common.timeutil import now_ns
 
 pytestmark = pytest.mark.slow
 KEYS = Keys("armtest")
@@ -58,49 +54,12 @@ def _stop(proc: subprocess.Popen) -> str:
     return proc.stdout.read().decode(errors="replace") if proc.stdout else ""
 
 
-class _Listener:
-    def __init__(self, session):
-        self.lock = threading.Lock()
-        self.states: list[ArmState] = []
-        self.trajs: list[JointTrajectory] = []
-        self.status: list[Status] = []
-        self._subs = [
-            session.declare_subscriber(KEYS.arm_state, self._cb(ArmState, self.states)),
-            session.declare_subscriber(KEYS.arm_trajectory, self._cb(JointTrajectory, self.trajs)),
-            session.declare_subscriber(KEYS.status("arm"), self._cb(Status, self.status)),
-        ]
-
-    def _cb(self, cls, out):
-        def f(sample):
-            with self.lock:
-                out.append(codec.decode(sample.payload.to_bytes(), cls))
-
-        return f
-
-    def wait(self, pred, timeout_s: float, what: str):
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            with self.lock:
-                hit = pred(self)
-            if hit:
-                return hit
-            time.sleep(0.02)
-        pytest.fail(f"timed out waiting for {what}")
+def _Listener(session) -> Watch:
+    return Watch(session, KEYS)
 
 
 def _goal(seq: int, T: np.ndarray, pivot: np.ndarray) -> NBVGoal:
-    return NBVGoal(
-        seq=seq,
-        stamp_ns=now_ns(),
-        frame_seq=seq,
-        planner_id="test",
-        reason="test",
-        target_leaf=-1,
-        T_world_camera_goal=T,
-        axis=np.array([0.0, 1.0, 0.0]),
-        angle_rad=0.0,
-        pivot_m=pivot,
-    )
+    return goal(seq, T, pivot, planner_id="test")
 
 
 def _exercise_bridge(session, listener: _Listener) -> None:

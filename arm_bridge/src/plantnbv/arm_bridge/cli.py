@@ -173,18 +173,24 @@ def _cmd_clear_fault(ns) -> int:
     setup_logging(ns.log_level)
     key = Keys(ns.cell).arm_clear_fault
     session = open_session(SessionConfig.from_args(ns))
+    answers: list[Status] = []
+    deadline = time.monotonic() + ns.timeout_s
     try:
-        replies = list(session.get(key, timeout=ns.timeout_s))
+        # A fresh session may ask before its routes reach the bridge: ask again until answered
+        # (clearing is idempotent) or the timeout.
+        while not answers and time.monotonic() < deadline:
+            wait_s = max(0.1, min(5.0, deadline - time.monotonic()))
+            for reply in session.get(key, timeout=wait_s):
+                if reply.ok is None:
+                    continue
+                try:
+                    answers.append(codec.decode(reply.ok.payload.to_bytes(), Status))
+                except MessageError as exc:
+                    print(f"bad reply on {key}: {exc}", file=sys.stderr)
+            if not answers:
+                time.sleep(0.2)
     finally:
         session.close()
-    answers = []
-    for reply in replies:
-        if reply.ok is None:
-            continue
-        try:
-            answers.append(codec.decode(reply.ok.payload.to_bytes(), Status))
-        except MessageError as exc:
-            print(f"bad reply on {key}: {exc}", file=sys.stderr)
     if not answers:
         print(f"no arm bridge answered on {key} within {ns.timeout_s:g} s", file=sys.stderr)
         return 1

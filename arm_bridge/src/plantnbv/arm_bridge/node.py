@@ -21,6 +21,7 @@ publisher and a setpoint streamer (both :func:`~plantnbv.common.rate.run_at_rate
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 
@@ -33,7 +34,13 @@ from plantnbv.arm_bridge.ik import solve_ik_world
 from plantnbv.arm_bridge.kinematics import camera_pose_world
 from plantnbv.arm_bridge.lifecycle import GoalLifecycle, LifecycleConfig
 from plantnbv.arm_bridge.model import JOINT_NAMES, WamModel
-from plantnbv.arm_bridge.planning import PlanCache, check_reachability, plan_goal
+from plantnbv.arm_bridge.planning import (
+    PlanCache,
+    Reachability,
+    check_reachability,
+    plan_goal,
+    unreachable,
+)
 from plantnbv.arm_bridge.safety import check_goal, classify_undecodable_goal
 from plantnbv.arm_bridge.zenoh_arm import status_reply
 from plantnbv.common import codec
@@ -352,12 +359,7 @@ class ArmBridgeNode(Node):
                 q_rad=r.q_rad,
                 dq_rad_s=r.dq_rad_s,
                 T_world_camera=camera_pose_world(self.wam, r.q_rad),
-                status=view.status,
-                goal_seq=view.goal_seq,
-                message=view.message,
-                refused_goal_seq=view.refused_goal_seq,
-                refused_planner_id=view.refused_planner_id,
-                reason_code=view.reason_code,
+                **dataclasses.asdict(view),  # status, goal_seq, message, reason_code, refused_*
             ),
         )
         self._state_seq += 1
@@ -400,28 +402,13 @@ class ArmBridgeNode(Node):
         except ArmBridgeError as exc:
             query.reply(self.keys.reachable, _refused_reply(exc.code, str(exc)))
             return
-        reply = ReachabilityReply(
-            reachable=ans.reachable,
-            q_rad=ans.q_rad,
-            joint_distance_rad=ans.joint_distance_rad,
-            position_error_m=ans.position_error_m,
-            rotation_error_rad=ans.rotation_error_rad,
-            reason=ans.reason,
-            reason_code=ans.reason_code,
-        )
-        query.reply(self.keys.reachable, codec.encode(reply))
+        query.reply(self.keys.reachable, _reply(ans))
+
+
+def _reply(ans: Reachability) -> bytes:
+    """The wire reply of a reachability answer (the same fields)."""
+    return codec.encode(ReachabilityReply(**dataclasses.asdict(ans)))
 
 
 def _refused_reply(code: ReasonCode, text: str) -> bytes:
-    nan = float("nan")
-    return codec.encode(
-        ReachabilityReply(
-            reachable=False,
-            q_rad=np.full(7, np.nan),
-            joint_distance_rad=nan,
-            position_error_m=nan,
-            rotation_error_rad=nan,
-            reason=text,
-            reason_code=code,
-        )
-    )
+    return _reply(unreachable(code, text))

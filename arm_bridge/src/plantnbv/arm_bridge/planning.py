@@ -33,7 +33,14 @@ from plantnbv.arm_bridge.trajectory import (
 )
 from plantnbv.common.messages import ReasonCode
 
-__all__ = ["PlanCache", "PlanResult", "Reachability", "check_reachability", "plan_goal"]
+__all__ = [
+    "PlanCache",
+    "PlanResult",
+    "Reachability",
+    "check_reachability",
+    "plan_goal",
+    "unreachable",
+]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -153,7 +160,8 @@ class Reachability:
     reason_code: ReasonCode = ReasonCode.NONE
 
 
-def _unreachable(code: ReasonCode, text: str, ep=float("nan"), er=float("nan")) -> Reachability:
+def unreachable(code: ReasonCode, text: str, ep=float("nan"), er=float("nan")) -> Reachability:
+    """A "not reachable" answer with its cause (NaN solution and distances)."""
     return Reachability(False, np.full(7, np.nan), float("nan"), ep, er, text, code)
 
 
@@ -180,7 +188,7 @@ def check_reachability(
     """
     T = np.asarray(T_world_camera, dtype=np.float64)
     if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-        return _unreachable(ReasonCode.NON_FINITE, "non_finite: pose")
+        return unreachable(ReasonCode.NON_FINITE, "non_finite: pose")
     q_now = wam.check_q(q_now, "q_now")
     try:
         pivot = pivot_query(pivot_m)
@@ -199,12 +207,10 @@ def check_reachability(
     except SafetyError as exc:
         cause = exc.__cause__
         if isinstance(cause, IKError):
-            return _unreachable(
-                exc.code, str(exc), cause.position_error_m, cause.rotation_error_rad
-            )
-        return _unreachable(exc.code, str(exc))
+            return unreachable(exc.code, str(exc), cause.position_error_m, cause.rotation_error_rad)
+        return unreachable(exc.code, str(exc))
     except IKError as exc:
-        return _unreachable(
+        return unreachable(
             exc.code, f"unreachable: {exc}", exc.position_error_m, exc.rotation_error_rad
         )
     return Reachability(
