@@ -173,7 +173,7 @@ def run_heartbeat(trials: int = 10) -> dict:
     from plantnbv.arm_bridge.trajectory import plan_joint_trajectory
     from plantnbv.arm_bridge.zenoh_arm import run_wam_sim
     from plantnbv.common import codec
-    from plantnbv.common.messages import JointCommand, JointState
+    from plantnbv.common.messages import ArmStatus, JointCommand, JointState
     from plantnbv.common.node import Node
     from plantnbv.common.session import SessionConfig, free_tcp_port, open_session
     from plantnbv.common.timeutil import now_ns
@@ -195,7 +195,7 @@ def run_heartbeat(trials: int = 10) -> dict:
         def on_js(sample, fault_at=fault_at):
             if (
                 not fault_at
-                and codec.decode(sample.payload.to_bytes(), JointState).status == "fault"
+                and codec.decode(sample.payload.to_bytes(), JointState).status == ArmStatus.FAULT
             ):
                 fault_at.append(time.monotonic())
 
