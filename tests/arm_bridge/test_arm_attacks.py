@@ -263,6 +263,13 @@ def test_a_latched_wam_sim_fault_refuses_goals_until_the_operator_clears_it(cell
     c.put_goal(goal(11, T, pivot))
     st = c.refused(11, ReasonCode.FAULT)
     assert "clear" in st.message
+    # A wildcard query (someone browsing the keys) is not the operator's action.
+    for ke in ("plantnbv/**", f"plantnbv/{c.cell}/arm/*", f"plantnbv/{c.cell}/arm/**"):
+        list(c.client.get(ke, timeout=10.0))
+    c.watch.until(lambda w: w.counter("wildcard_clear_queries") >= 3, "wildcard queries ignored")
+    assert c.wam_node.counters.get("wildcard_clear_queries", 0) >= 2
+    with c.watch.lock:
+        assert c.watch.joints[-1].status == ArmStatus.FAULT
     # The documented operator action: plantnbv-arm clear-fault.
     out = subprocess.run(
         [sys.executable, "-m", "plantnbv.arm_bridge.cli", "clear-fault", "--cell", c.cell,

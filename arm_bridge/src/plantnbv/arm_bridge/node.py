@@ -312,6 +312,10 @@ class ArmBridgeNode(Node):
             self.message = f"automatic fault clear failed: {exc}"
 
     def _on_clear_fault(self, query) -> None:
+        if str(query.key_expr) != self.keys.arm_clear_fault:
+            # A wildcard query (plantnbv/**, arm/*) is a browse, not the operator's action.
+            self.count("wildcard_clear_queries")
+            return
         try:
             text = self._clear_fault("operator request")
             ok = True

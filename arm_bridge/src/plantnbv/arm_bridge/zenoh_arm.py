@@ -166,7 +166,7 @@ class ZenohArm(Arm):
         except MessageError as exc:
             raise ArmDriverError(f"cannot send setpoint: {exc}") from None
 
-    def clear_fault(self, timeout_s: float = 5.0) -> str:
+    def clear_fault(self, timeout_s: float = 2.0) -> str:
         """Ask the driver to clear its fault (``Keys.driver_clear_fault``).
 
         Raises:
@@ -223,6 +223,9 @@ def run_wam_sim(node, sim: SimWAM, rate_hz: float = 200.0) -> None:
             node.message = f"rejected setpoint: {exc}"
 
     def on_clear_fault(query) -> None:
+        if str(query.key_expr) != node.keys.driver_clear_fault:
+            node.count("wildcard_clear_queries")  # a browse (plantnbv/**), not a clear
+            return
         text = sim.clear_fault()
         node.count("faults_cleared")
         node.log.warning("clear-fault request: %s", text)
