@@ -207,7 +207,8 @@ def test_sim_threaded_rate():
 def test_reachability_with_the_pivot_answers_what_the_bridge_will_do(wam):
     """Given the goal's pivot, "reachable" means the bridge plans the move (path included)."""
     rng = np.random.default_rng(11)
-    cfg, lim, ik = SafetyConfig(), TrajectoryLimits(), IKConfig()
+    # IK's budget is wall-clock time: a generous one keeps the answers independent of the load.
+    cfg, lim, ik = SafetyConfig(), TrajectoryLimits(), IKConfig(time_budget_s=1.0)
     pose_only_ok_path_refused = agreed = 0
     for i in range(60):
         T0, G, p = _nbv_goal(rng, wam)

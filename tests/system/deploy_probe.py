@@ -237,7 +237,7 @@ def cmd_goal(args, session: SessionConfig) -> None:
                 T_world_camera_goal=T,
                 axis=np.array([0.0, 0.0, 1.0]),
                 angle_rad=0.0,
-                pivot_m=np.zeros(3),
+                pivot_m=T[:3, 3] + 0.2 * T[:3, 2],  # the plant 20 cm in front of the camera
             )
             pub.put(codec.encode(g))
             emit({"sent_goal": g.seq})

@@ -116,7 +116,7 @@ def goal(seq: int) -> NBVGoal:
     return NBVGoal(
         seq=seq, stamp_ns=now_ns(), frame_seq=0, planner_id="test", reason="acl test",
         target_leaf=-1, T_world_camera_goal=T, axis=np.array([0.0, 0.0, 1.0]),
-        angle_rad=0.0, pivot_m=np.zeros(3),
+        angle_rad=0.0, pivot_m=T[:3, 3] + 0.2 * T[:3, 2],  # the plant 20 cm in front
     )  # fmt: skip
 
 
@@ -228,11 +228,12 @@ def test_unauthorised_goal_is_not_executed_by_the_arm_bridge(pki, secure_router,
             T = states[-1].T_world_camera.copy()
             T[:3, 3] += [0.0, 0.0, 0.03]  # a small, reachable move
 
+            pivot = T[:3, 3] + 0.2 * T[:3, 2]  # the plant 20 cm in front of the camera
+
             def goal_at(seq: int) -> bytes:
                 g = goal(seq)
-                return codec.encode(
-                    NBVGoal(**{**g.__dict__, "T_world_camera_goal": T, "planner_id": "planner"})
-                )
+                fields = {"T_world_camera_goal": T, "planner_id": "planner", "pivot_m": pivot}
+                return codec.encode(NBVGoal(**{**g.__dict__, **fields}))
 
             with open_session(client(pki, secure_router, "edge")) as intruder:
                 time.sleep(1.0)
