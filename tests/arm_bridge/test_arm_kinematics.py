@@ -38,7 +38,7 @@ def _tx(a):
     return T
 
 
-# The DH table typed in again from DESIGN.md §7 (not imported), so a typo in model.py shows.
+# The DH table typed in again from the Barrett WAM manual (not imported), so a typo in model.py shows.
 _DH = [
     (0, -math.pi / 2, 0),
     (0, math.pi / 2, 0),
