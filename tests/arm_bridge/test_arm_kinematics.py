@@ -38,7 +38,7 @@ def _tx(a):
     return T
 
 
-# The DH table typed in again from DESIGN.md §7 (not imported), so a typo in model.py shows.
+# The DH table typed in again from the Barrett WAM manual (not imported), so a typo in model.py shows.
 _DH = [
     (0, -math.pi / 2, 0),
     (0, math.pi / 2, 0),
@@ -91,7 +91,7 @@ def test_camera_mount_and_world_transform_are_applied():
 
 
 def test_batched_camera_poses_equal_the_hand_written_dh_product():
-    from plantnbv.arm_bridge.planning import camera_poses_world, camera_positions_world
+    from plantnbv.arm_bridge.kinematics import camera_poses_world, camera_positions_world
 
     T_fc = np.eye(4)
     T_fc[:3, :3] = _rx(-0.2)[:3, :3]
