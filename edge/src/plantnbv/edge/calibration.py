@@ -1,0 +1,519 @@
+"""Camera intrinsics calibration from a ChArUco board seen in the ToF amplitude images.
+
+Pure core (arrays in, arrays out) around OpenCV's ``cv2.aruco`` (``CharucoBoard``,
+``CharucoDetector``, OpenCV ≥ 4.7 API) and ``cv2.calibrateCamera`` (Zhang, "A flexible new
+technique for camera calibration", IEEE TPAMI 22(11), 2000; Brown–Conrady distortion
+``k1 k2 p1 p2 k3``), plus the session reader and the camera-file writer used by
+``plantnbv-edge calibrate-intrinsics`` (procedure and tolerances: docs/calibration.md).
+
+The amplitude image of a 200×200 ToF camera is small: the detector runs on a copy upsampled by
+``upsample`` (bicubic) and the corners are mapped back to the original pixel grid with
+``u = (u_up + 0.5) / s − 0.5`` (pixel centres at integer coordinates, OpenCV's convention), so
+no bias enters the principal point.
+
+Needs ``opencv-python-headless`` (the ``calib`` extra: ``pip install plantnbv-edge[calib]``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from plantnbv.common.errors import ConfigError
+from plantnbv.edge.errors import InputError, MissingDependencyError
+
+CV2_MISSING = (
+    "calibration needs OpenCV: pip install 'plantnbv-edge[calib]' (opencv-python-headless)"
+)
+
+#: Metadata record of a calibration session that holds the board (JSON of :class:`BoardSpec`).
+BOARD_METADATA = "plantnbv.calibration"
+
+
+def import_cv2():
+    """``cv2``, or :class:`MissingDependencyError` naming the extra to install."""
+    try:
+        import cv2
+    except ImportError as exc:
+        raise MissingDependencyError(CV2_MISSING) from exc
+    return cv2
+
+
+class CalibrationError(InputError):
+    """Too few usable views, a board that is never found, a degenerate solution."""
+
+
+@dataclass(frozen=True)
+class BoardSpec:
+    """A ChArUco board: a chessboard with an ArUco marker in every white square.
+
+    The defaults suit a 200×200 ToF camera (f ≈ 273 px) at 0.2–0.4 m: 5×5 squares of 32 mm
+    (a 16 cm board, 16 inner corners), 4×4-bit markers of 24 mm, i.e. 4 mm modules, 2.7–5.5 px
+    in the image before upsampling.
+
+    Board frame (OpenCV's): origin at the outer corner of square (0, 0), x along the columns,
+    y along the rows, z into the board (the board's front faces −z).
+
+    Attributes:
+        squares_x: squares along x (columns).
+        squares_y: squares along y (rows).
+        square_m: side of a square [m].
+        marker_m: side of a marker, its black border included [m].
+        dictionary: an OpenCV predefined dictionary name (``DICT_4X4_50``, ``DICT_5X5_100``, …).
+        legacy_pattern: the pre-4.6 layout for even row counts (boards printed by older tools).
+    """
+
+    squares_x: int = 5
+    squares_y: int = 5
+    square_m: float = 0.032
+    marker_m: float = 0.024
+    dictionary: str = "DICT_4X4_50"
+    legacy_pattern: bool = False
+
+    def __post_init__(self) -> None:
+        for name in ("squares_x", "squares_y"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and 2 <= v <= 50):
+                raise ConfigError(f"board {name}={v!r}: expected an int in 2..50")
+        if not (math.isfinite(self.square_m) and 0.0 < self.square_m < 1.0):
+            raise ConfigError(f"board square_m={self.square_m!r}: expected 0 < value < 1 m")
+        if not (math.isfinite(self.marker_m) and 0.0 < self.marker_m < self.square_m):
+            raise ConfigError(
+                f"board marker_m={self.marker_m!r}: expected 0 < marker_m < square_m "
+                f"({self.square_m} m)"
+            )
+        if not (isinstance(self.dictionary, str) and self.dictionary.startswith("DICT_")):
+            raise ConfigError(f"board dictionary={self.dictionary!r}: expected e.g. DICT_4X4_50")
+
+    @property
+    def size_m(self) -> tuple[float, float]:
+        """Board width (x) and height (y) [m]."""
+        return self.squares_x * self.square_m, self.squares_y * self.square_m
+
+    @property
+    def n_corners(self) -> int:
+        """Inner chessboard corners (the ChArUco corners)."""
+        return (self.squares_x - 1) * (self.squares_y - 1)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Field names → values (JSON friendly)."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> BoardSpec:
+        """Inverse of :meth:`to_dict`; unknown keys raise :class:`ConfigError`."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise ConfigError(f"board: unknown keys {unknown}; known: {sorted(names)}")
+        return cls(**data)
+
+    def make_board(self):
+        """The ``cv2.aruco.CharucoBoard``."""
+        cv2 = import_cv2()
+        code = getattr(cv2.aruco, self.dictionary, None)
+        if not isinstance(code, int):
+            raise ConfigError(f"board dictionary {self.dictionary!r} is not an OpenCV dictionary")
+        d = cv2.aruco.getPredefinedDictionary(code)
+        b = cv2.aruco.CharucoBoard((self.squares_x, self.squares_y), self.square_m, self.marker_m, d)
+        b.setLegacyPattern(self.legacy_pattern)
+        return b
+
+    def corner_points_board(self) -> np.ndarray:
+        """(n_corners, 3) ChArUco corner positions in the board frame [m], by corner id."""
+        return np.asarray(self.make_board().getChessboardCorners(), dtype=np.float64)
+
+    def albedo_grid(self, px_per_square: int = 48) -> np.ndarray:
+        """The printed pattern as a (squares_y·n, squares_x·n) uint8 image, 0 black, 255 white.
+
+        Row r, column c covers board-frame ``x ∈ [c, c+1)·square/n``, ``y ∈ [r, r+1)·square/n``.
+        OpenCV draws it (``CharucoBoard.generateImage``), so the layout is the detector's own.
+        """
+        n = int(px_per_square)
+        if n < 8:
+            raise ConfigError(f"px_per_square={n}: expected >= 8")
+        w, h = self.squares_x * n, self.squares_y * n
+        img = self.make_board().generateImage((w, h), marginSize=0, borderBits=1)
+        return np.asarray(img, dtype=np.uint8)
+
+
+@dataclass(frozen=True)
+class Detection:
+    """The ChArUco corners found in one image.
+
+    Attributes:
+        ids: (N,) corner ids.
+        image_points: (N, 2) corner positions [px] in the original image (pixel centres at
+            integer coordinates).
+        board_points: (N, 3) the same corners in the board frame [m].
+        n_markers: ArUco markers decoded.
+    """
+
+    ids: np.ndarray
+    image_points: np.ndarray
+    board_points: np.ndarray
+    n_markers: int
+
+    @property
+    def n_corners(self) -> int:
+        return len(self.ids)
+
+
+def amplitude_to_u8(amplitude: np.ndarray, percentile: float = 99.0) -> np.ndarray:
+    """Scale an amplitude image to uint8 (its ``percentile`` maps to 255; NaN/≤0 to 0)."""
+    a = np.asarray(amplitude, dtype=np.float64)
+    a = np.where(np.isfinite(a) & (a > 0), a, 0.0)
+    top = float(np.percentile(a, percentile)) if a.size else 0.0
+    if top <= 0:
+        return np.zeros(a.shape, dtype=np.uint8)
+    return np.clip(a * (255.0 / top), 0, 255).astype(np.uint8)
+
+
+def _detector(spec: BoardSpec):
+    cv2 = import_cv2()
+    params = cv2.aruco.DetectorParameters()
+    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    params.minMarkerPerimeterRate = 0.01  # small markers in a small image
+    cp = cv2.aruco.CharucoParameters()
+    cp.minMarkers = 1  # interpolate a corner from one adjacent marker
+    return cv2.aruco.CharucoDetector(spec.make_board(), cp, params)
+
+
+def detect_board(
+    amplitude: np.ndarray,
+    spec: BoardSpec,
+    upsample: int = 4,
+    min_corners: int = 6,
+    detector=None,
+) -> Detection | None:
+    """Find the ChArUco corners of ``spec`` in an amplitude image.
+
+    Args:
+        amplitude: (H, W) amplitude (any scale; NaN allowed).
+        spec: the board.
+        upsample: integer factor of the bicubic upsampling before detection (1: none).
+        min_corners: fewer corners than this count as not found.
+        detector: a reusable ``cv2.aruco.CharucoDetector`` for ``spec`` (built when None).
+
+    Returns:
+        The detection, or None when fewer than ``min_corners`` corners are found.
+    """
+    cv2 = import_cv2()
+    if int(upsample) < 1:
+        raise InputError(f"upsample={upsample!r}: expected an int >= 1")
+    s = int(upsample)
+    img = amplitude_to_u8(amplitude)
+    if s > 1:
+        img = cv2.resize(img, None, fx=s, fy=s, interpolation=cv2.INTER_CUBIC)
+    det = detector if detector is not None else _detector(spec)
+    corners, ids, _mc, mids = det.detectBoard(img)
+    if ids is None or corners is None or len(ids) < min_corners:
+        return None
+    ids = np.asarray(ids, dtype=np.int64).ravel()
+    uv = np.asarray(corners, dtype=np.float64).reshape(-1, 2)
+    uv = (uv + 0.5) / s - 0.5
+    obj = spec.corner_points_board()[ids]
+    return Detection(ids, uv, obj, 0 if mids is None else len(mids))
+
+
+@dataclass(frozen=True)
+class IntrinsicsResult:
+    """Output of :func:`calibrate_intrinsics`.
+
+    Attributes:
+        K: 3×3 camera matrix [px].
+        distortion: (5,) ``k1 k2 p1 p2 k3``.
+        rms_px: overall RMS reprojection error [px] (OpenCV's return value).
+        per_view_rms_px: (V,) RMS per view [px].
+        T_camera_board: (V, 4, 4) board pose in each view (camera optical frame).
+        view_indices: (V,) index of each used view in the input list.
+        image_size: (width, height).
+        n_corners: corners used in total.
+        std_intrinsics: (fx, fy, cx, cy) standard deviations OpenCV estimates [px].
+    """
+
+    K: np.ndarray
+    distortion: np.ndarray
+    rms_px: float
+    per_view_rms_px: np.ndarray
+    T_camera_board: np.ndarray
+    view_indices: np.ndarray
+    image_size: tuple[int, int]
+    n_corners: int
+    std_intrinsics: tuple[float, float, float, float]
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-friendly summary (no per-view poses)."""
+        return {
+            "K": self.K.tolist(),
+            "fx": float(self.K[0, 0]),
+            "fy": float(self.K[1, 1]),
+            "cx": float(self.K[0, 2]),
+            "cy": float(self.K[1, 2]),
+            "distortion": self.distortion.tolist(),
+            "rms_px": self.rms_px,
+            "per_view_rms_px": self.per_view_rms_px.tolist(),
+            "views_used": len(self.view_indices),
+            "corners_used": self.n_corners,
+            "image_size": list(self.image_size),
+            "std_fx_fy_cx_cy_px": list(self.std_intrinsics),
+        }
+
+
+def rt_to_pose(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
+    """4×4 pose from an OpenCV rotation vector and translation."""
+    cv2 = import_cv2()
+    T = np.eye(4)
+    T[:3, :3] = cv2.Rodrigues(np.asarray(rvec, dtype=np.float64).reshape(3))[0]
+    T[:3, 3] = np.asarray(tvec, dtype=np.float64).reshape(3)
+    return T
+
+
+def calibrate_intrinsics(
+    detections: list[Detection | None],
+    image_size: tuple[int, int],
+    K_guess: np.ndarray | None = None,
+    fix_k3: bool = True,
+    min_views: int = 5,
+) -> IntrinsicsResult:
+    """``cv2.calibrateCamera`` on the ChArUco corners of several views.
+
+    Args:
+        detections: one per view; None entries (board not found) are skipped.
+        image_size: (width, height) [px].
+        K_guess: a start for K (e.g. the data sheet's); None lets OpenCV initialise from the
+            board homographies.
+        fix_k3: keep k3 = 0 (the 6th-order term is poorly determined by a small board; fitting
+            it trades k2 against k3 without a better image model).
+        min_views: fewer usable views raise :class:`CalibrationError`.
+
+    Raises:
+        CalibrationError: too few views, or OpenCV fails.
+    """
+    cv2 = import_cv2()
+    used = [i for i, d in enumerate(detections) if d is not None and d.n_corners >= 6]
+    if len(used) < min_views:
+        raise CalibrationError(
+            f"only {len(used)} views with the board found (>= 6 corners); need {min_views}"
+        )
+    obj = [detections[i].board_points.astype(np.float32).reshape(-1, 1, 3) for i in used]
+    img = [detections[i].image_points.astype(np.float32).reshape(-1, 1, 2) for i in used]
+    flags = cv2.CALIB_FIX_K3 if fix_k3 else 0
+    K0 = None
+    if K_guess is not None:
+        K0 = np.asarray(K_guess, dtype=np.float64).copy()
+        flags |= cv2.CALIB_USE_INTRINSIC_GUESS
+    crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 200, 1e-12)
+    try:
+        out = cv2.calibrateCameraExtended(
+            obj, img, tuple(int(v) for v in image_size), K0, None, flags=flags, criteria=crit
+        )
+    except cv2.error as exc:
+        raise CalibrationError(f"cv2.calibrateCamera failed: {exc}") from None
+    rms, K, dist, rvecs, tvecs, std_int, _std_ext, per_view = out
+    poses = np.stack([rt_to_pose(r, t) for r, t in zip(rvecs, tvecs, strict=True)])
+    std = np.asarray(std_int, dtype=np.float64).ravel()
+    return IntrinsicsResult(
+        K=np.asarray(K, dtype=np.float64),
+        distortion=np.asarray(dist, dtype=np.float64).ravel()[:5],
+        rms_px=float(rms),
+        per_view_rms_px=np.asarray(per_view, dtype=np.float64).ravel(),
+        T_camera_board=poses,
+        view_indices=np.asarray(used),
+        image_size=(int(image_size[0]), int(image_size[1])),
+        n_corners=int(sum(len(o) for o in obj)),
+        std_intrinsics=tuple(float(v) for v in std[:4]),
+    )
+
+
+def board_pose(
+    detection: Detection, K: np.ndarray, distortion: np.ndarray
+) -> tuple[np.ndarray, float]:
+    """``T_camera_board`` of one detection (``cv2.solvePnP``: IPPE, then Levenberg–Marquardt).
+
+    IPPE (Collins & Bartoli, "Infinitesimal plane-based pose estimation", IJCV 2014) is OpenCV's
+    solver for planar targets; the LM refinement minimises the reprojection error.
+
+    Returns:
+        (4×4 pose, RMS reprojection error [px]).
+    """
+    cv2 = import_cv2()
+    obj = detection.board_points.astype(np.float64)
+    img = detection.image_points.astype(np.float64)
+    K = np.asarray(K, dtype=np.float64)
+    d = np.asarray(distortion, dtype=np.float64).ravel()
+    ok, rvec, tvec = cv2.solvePnP(obj, img, K, d, flags=cv2.SOLVEPNP_IPPE)
+    if not ok:
+        raise CalibrationError("cv2.solvePnP found no board pose")
+    rvec, tvec = cv2.solvePnPRefineLM(obj, img, K, d, rvec, tvec)
+    proj, _ = cv2.projectPoints(obj, rvec, tvec, K, d)
+    rms = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - img) ** 2, axis=1))))
+    return rt_to_pose(rvec, tvec), rms
+
+
+def distortion_displacement_px(
+    K_a: np.ndarray, dist_a: np.ndarray, K_b: np.ndarray, dist_b: np.ndarray, size: tuple[int, int]
+) -> np.ndarray:
+    """Image distance [px] between where two camera models put the same rays, per pixel.
+
+    For every pixel centre the ray of model b is projected with model a; the result is the
+    (H, W) displacement, a comparison of two calibrations that does not depend on how the
+    distortion coefficients trade off against each other.
+    """
+    from plantnbv.common.geometry import project, undistort_points
+
+    w, h = int(size[0]), int(size[1])
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    uv = np.stack([u.ravel(), v.ravel()], -1)
+    xy = undistort_points(uv, np.asarray(K_b, dtype=np.float64), dist_b)
+    pts = np.concatenate([xy, np.ones((len(xy), 1))], axis=1)
+    proj = project(pts, np.asarray(K_a, dtype=np.float64), dist_a)
+    return np.linalg.norm(proj - uv, axis=1).reshape(h, w)
+
+
+# ------------------------------------------------------------------------ sessions and files
+@dataclass(frozen=True)
+class SessionFrames:
+    """The frames and arm states of a calibration session, with its recorded metadata."""
+
+    frames: list  # plantnbv.common.messages.Frame, settled only
+    arm_states: dict  # ArmState seq → ArmState
+    metadata: dict[str, dict[str, str]]
+    board: BoardSpec | None  # from the session's metadata, if recorded
+
+
+def read_session(path: str | Path, settled_only: bool = True) -> SessionFrames:
+    """Decode the Frames and ArmStates of a recording (any cell).
+
+    Args:
+        path: the MCAP session.
+        settled_only: keep only frames taken with the arm at rest (a moving camera blurs the
+            board and its pose would not match the arm state's).
+
+    Raises:
+        InputError: missing file, or no frame in it.
+    """
+    from plantnbv.common import codec
+    from plantnbv.common.messages import ArmState, Frame
+    from plantnbv.common.record.reader import SessionEvents, iter_channel_messages
+
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"session {str(p)!r} does not exist")
+    frames, states = [], {}
+    ev = SessionEvents()
+    for ch, msg in iter_channel_messages(p, ev, warn=lambda _m: None):
+        if ch.message_encoding != "msgpack":
+            continue
+        if ch.topic.endswith("/camera/frame"):
+            f = codec.decode(msg.data, Frame)
+            if f.arm_settled or not settled_only:
+                frames.append(f)
+        elif ch.topic.endswith("/arm/state"):
+            s = codec.decode(msg.data, ArmState)
+            states[s.seq] = s
+    if not frames:
+        raise InputError(f"session {str(p)!r} holds no {'settled ' if settled_only else ''}frame")
+    meta = {m.name: dict(m.metadata) for m in ev.metadata}
+    board = None
+    if BOARD_METADATA in meta and "board" in meta[BOARD_METADATA]:
+        board = BoardSpec.from_dict(json.loads(meta[BOARD_METADATA]["board"]))
+    return SessionFrames(frames, states, meta, board)
+
+
+def load_board(path: str | Path | None, session: SessionFrames | None = None) -> BoardSpec:
+    """The board: from a TOML/JSON file (a ``[board]`` table or top-level keys), else the
+    session's metadata, else the default :class:`BoardSpec`."""
+    if path is not None:
+        from plantnbv.common.cli_util import read_table_file
+
+        data = read_table_file(path, "board")
+        return BoardSpec.from_dict(data.get("board", data))
+    if session is not None and session.board is not None:
+        return session.board
+    return BoardSpec()
+
+
+def detect_frames(frames: list, spec: BoardSpec, upsample: int = 4) -> list[Detection | None]:
+    """:func:`detect_board` on the amplitude of every frame."""
+    det = _detector(spec)
+    return [detect_board(f.amplitude, spec, upsample, detector=det) for f in frames]
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return repr(float(v))
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise ConfigError(f"cannot write {v!r} to a camera TOML file")
+
+
+def write_camera_file(
+    path: str | Path,
+    result: IntrinsicsResult,
+    base: dict[str, Any] | None = None,
+    comment: str = "",
+) -> dict[str, Any]:
+    """Write the edge's camera TOML (a ``[camera]`` table, edge/data/camcube3.toml's keys).
+
+    ``base`` (e.g. the data-sheet camera file's table) supplies every key calibration does not
+    set; ``width``, ``height``, ``fx``, ``fy``, ``cx``, ``cy``, ``distortion`` and
+    ``distortion_enabled`` come from ``result``. A ``.json`` suffix writes JSON instead.
+
+    Returns:
+        The table written.
+    """
+    table = dict(base or {})
+    table.update(
+        width=int(result.image_size[0]),
+        height=int(result.image_size[1]),
+        fx=float(result.K[0, 0]),
+        fy=float(result.K[1, 1]),
+        cx=float(result.K[0, 2]),
+        cy=float(result.K[1, 2]),
+        distortion=[float(v) for v in result.distortion],
+        distortion_enabled=True,
+    )
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    if p.suffix.lower() == ".json":
+        p.write_text(json.dumps({"camera": table}, indent=2) + "\n")
+        return table
+    lines = [f"# {line}" for line in comment.splitlines()] if comment else []
+    lines.append("[camera]")
+    lines += [f"{k} = {_toml_value(v)}" for k, v in table.items()]
+    p.write_text("\n".join(lines) + "\n")
+    return table
+
+
+__all__ = [
+    "BOARD_METADATA",
+    "BoardSpec",
+    "CalibrationError",
+    "Detection",
+    "IntrinsicsResult",
+    "SessionFrames",
+    "amplitude_to_u8",
+    "board_pose",
+    "calibrate_intrinsics",
+    "detect_board",
+    "detect_frames",
+    "distortion_displacement_px",
+    "import_cv2",
+    "load_board",
+    "read_session",
+    "rt_to_pose",
+    "write_camera_file",
+]
