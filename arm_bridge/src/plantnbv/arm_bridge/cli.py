@@ -8,6 +8,8 @@ Subcommands:
 * ``fk Q1 … Q7 --json`` — prints ``{"T_base_flange": 4×4, "T_base_camera": 4×4}``.
 * ``ik --targets FILE.json --json [--frame flange|camera]`` — per target
   ``{"ok", "q", "position_error_m", "rotation_error_rad", "time_ms"}``.
+* ``calibrate-hand-eye SESSION.mcap [--camera CAM.toml] [--json]`` — ``T_flange_camera`` per
+  hand-eye method with residuals (needs ``[calib]``; see docs/calibration.md).
 """
 
 from __future__ import annotations
@@ -152,6 +154,12 @@ def _cmd_wam_sim(ns) -> int:
     return 0
 
 
+def _cmd_calibrate_hand_eye(ns) -> int:
+    from plantnbv.arm_bridge.hand_eye import cmd_calibrate_hand_eye
+
+    return cmd_calibrate_hand_eye(ns)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="plantnbv-arm", description="plantnbv arm bridge (Barrett WAM)"
@@ -210,12 +218,16 @@ def build_parser() -> argparse.ArgumentParser:
         help="IK seed [rad] (default: start pose)",
     )
     ik.add_argument("--config", help="config file (model, ik, node sections)")
+    from plantnbv.arm_bridge.hand_eye import add_hand_eye_parser
+
+    add_hand_eye_parser(sub)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     ns = build_parser().parse_args(argv)
     handlers = {"run": _cmd_run, "wam-sim": _cmd_wam_sim, "fk": _cmd_fk, "ik": _cmd_ik}
+    handlers["calibrate-hand-eye"] = _cmd_calibrate_hand_eye
     return run_main(handlers[ns.cmd], ns)
 
 

@@ -301,7 +301,133 @@ def session_views(
     )  # fmt: skip
 
 
+def add_hand_eye_parser(sub) -> None:
+    """The ``calibrate-hand-eye`` subcommand of ``plantnbv-arm``."""
+    p = sub.add_parser(
+        "calibrate-hand-eye",
+        help="camera mount T_flange_camera from a ChArUco session (MCAP); needs [calib]",
+        description="Board poses (cv2.solvePnP on the ChArUco corners of each settled frame, "
+        "with the calibrated intrinsics) and flange poses (WAM FK of the joint angles of the "
+        "frame's arm state) into cv2.calibrateHandEye with each method; prints T_flange_camera "
+        "per method, the residuals and the methods' disagreement. See docs/calibration.md.",
+    )
+    p.add_argument("session", metavar="SESSION.mcap")
+    p.add_argument(
+        "--camera",
+        metavar="CAMERA.toml",
+        help="calibrated camera file (plantnbv-edge calibrate-intrinsics); default: calibrate "
+        "the intrinsics from this session first",
+    )
+    p.add_argument("--config", help="arm bridge config file (model section: limits, base)")
+    p.add_argument("--board", metavar="FILE", help="board TOML/JSON (default: the session's)")
+    p.add_argument(
+        "--methods",
+        default=",".join(METHODS),
+        help=f"comma-separated methods (default: {','.join(METHODS)})",
+    )
+    p.add_argument("--upsample", type=int, default=2, help="detection upsampling factor (2)")
+    p.add_argument(
+        "-o", "--output", metavar="ARM.toml", help="write [model] T_flange_camera (best method)"
+    )
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--log-level", default="warning", choices=["debug", "info", "warning", "error"])
+
+
+def cmd_calibrate_hand_eye(ns) -> int:
+    """``plantnbv-arm calibrate-hand-eye``: see :func:`add_hand_eye_parser`."""
+    import json
+    from pathlib import Path
+
+    try:
+        from plantnbv.edge import calibration as cal
+    except ImportError as exc:
+        raise HandEyeError(CV2_MISSING) from exc
+    from plantnbv.arm_bridge.config import load_bridge_config
+    from plantnbv.arm_bridge.model import WamModel
+
+    session = cal.read_session(ns.session)
+    board = cal.load_board(ns.board, session)
+    intr_note = ""
+    if ns.camera:
+        from plantnbv.common.cli_util import read_table_file
+
+        t = read_table_file(ns.camera, "camera")
+        t = t.get("camera", t)
+        try:
+            K = np.array([[t["fx"], 0.0, t["cx"]], [0.0, t["fy"], t["cy"]], [0.0, 0.0, 1.0]])
+            dist = np.asarray(t.get("distortion", [0.0] * 5), dtype=np.float64)
+        except KeyError as exc:
+            raise HandEyeError(f"camera file {ns.camera!r} lacks {exc}") from None
+        if not t.get("distortion_enabled", True):
+            dist = np.zeros(5)
+        intr_note = f"intrinsics from {ns.camera}"
+    else:
+        f0 = session.frames[0]
+        dets = cal.detect_frames(session.frames, board, ns.upsample)
+        r = cal.calibrate_intrinsics(dets, (f0.width, f0.height))
+        K, dist = r.K, r.distortion
+        intr_note = f"intrinsics calibrated from the session (RMS {r.rms_px:.3f} px)"
+    wam = WamModel(load_bridge_config(ns.config).model)
+    views = session_views(session, wam, K, dist, board, ns.upsample)
+    methods = tuple(m.strip() for m in ns.methods.split(",") if m.strip())
+    res = calibrate_hand_eye(views.T_base_flange, views.T_camera_board, methods)
+    report = res.to_dict()
+    report.update(
+        intrinsics=intr_note,
+        views_total=len(session.frames),
+        skipped=views.skipped,
+        pnp_rms_px_max=float(views.pnp_rms_px.max()),
+    )
+    truth = cal.sim_truth(session)
+    if truth is not None and "T_flange_camera" in truth:
+        report["truth_errors"] = {}
+        for m, X in res.T_flange_camera.items():
+            dp, dr = pose_distance(X, truth["T_flange_camera"])
+            report["truth_errors"][m] = {"position_mm": dp * 1e3, "rotation_deg": math.degrees(dr)}
+    if ns.output:
+        X = res.T_flange_camera[res.best]
+        rows = ",\n".join("  [" + ", ".join(repr(float(v)) for v in row) + "]" for row in X)
+        Path(ns.output).parent.mkdir(parents=True, exist_ok=True)
+        Path(ns.output).write_text(
+            f"# plantnbv-arm calibrate-hand-eye {ns.session}: method {res.best}, board spread "
+            f"{res.residuals[res.best].board_position_rms_m * 1e3:.3f} mm RMS\n"
+            f"[model]\nT_flange_camera = [\n{rows},\n]\n"
+        )
+        report["output"] = str(ns.output)
+    if ns.json:
+        print(json.dumps(report))
+        return 0
+    print(f"{res.n_views}/{len(session.frames)} views; {intr_note}")
+    for s in views.skipped:
+        print(f"  skipped {s}")
+    for m, X in res.T_flange_camera.items():
+        r = res.residuals[m].to_dict()
+        line = (
+            f"{m:>10}: t = [{X[0, 3] * 1e3:+8.3f} {X[1, 3] * 1e3:+8.3f} {X[2, 3] * 1e3:+8.3f}] mm"
+            f"  board spread {r['board_position_rms_mm']:.3f} mm / "
+            f"{r['board_rotation_rms_deg']:.3f}°  AX=XB {r['axxb_translation_rms_mm']:.3f} mm / "
+            f"{r['axxb_rotation_rms_deg']:.3f}°"
+        )
+        if "truth_errors" in report:
+            e = report["truth_errors"][m]
+            line += f"  vs truth {e['position_mm']:.3f} mm / {e['rotation_deg']:.3f}°"
+        print(line)
+    print(
+        f"methods disagree by up to {res.disagreement_m * 1e3:.3f} mm / "
+        f"{math.degrees(res.disagreement_rad):.3f}°; best: {res.best}"
+    )
+    print("T_flange_camera =")
+    print(np.array2string(res.T_flange_camera[res.best], precision=6, suppress_small=True))
+    for n in res.notes:
+        print(f"note: {n}")
+    if ns.output:
+        print(f"wrote {ns.output}")
+    return 0
+
+
 __all__ = [
+    "add_hand_eye_parser",
+    "cmd_calibrate_hand_eye",
     "SessionViews",
     "session_views",
     "METHODS",

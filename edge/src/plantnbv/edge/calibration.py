@@ -498,7 +498,109 @@ def write_camera_file(
     return table
 
 
+# ------------------------------------------------------------------------ ground truth, CLI
+def sim_truth(session: SessionFrames) -> dict[str, np.ndarray] | None:
+    """The simulator's truth recorded in a simulated session (None for a real one)."""
+    raw = session.metadata.get("plantnbv.sim_truth")
+    if not raw:
+        return None
+    return {k: np.asarray(json.loads(v), dtype=np.float64) for k, v in raw.items()}
+
+
+def intrinsics_errors(
+    result: IntrinsicsResult, K_true: np.ndarray, dist_true: np.ndarray
+) -> dict[str, float]:
+    """Calibration vs truth: relative focal errors, principal point errors [px], and the image
+    displacement between the two lens models (:func:`distortion_displacement_px`)."""
+    K = result.K
+    disp = distortion_displacement_px(K, result.distortion, K_true, dist_true, result.image_size)
+    return {
+        "fx_rel": float(K[0, 0] / K_true[0, 0] - 1.0),
+        "fy_rel": float(K[1, 1] / K_true[1, 1] - 1.0),
+        "cx_px": float(K[0, 2] - K_true[0, 2]),
+        "cy_px": float(K[1, 2] - K_true[1, 2]),
+        "model_displacement_max_px": float(disp.max()),
+        "model_displacement_mean_px": float(disp.mean()),
+    }
+
+
+def add_intrinsics_parser(sub) -> None:
+    """The ``calibrate-intrinsics`` subcommand of ``plantnbv-edge``."""
+    p = sub.add_parser(
+        "calibrate-intrinsics",
+        help="camera K and distortion from a ChArUco session (MCAP); needs [calib]",
+        description="Find the ChArUco board in the amplitude images of a recorded session "
+        "(settled Frames), run cv2.calibrateCamera, print the reprojection RMS and write K "
+        "and the distortion into a camera file (the [camera] table of edge/data/camcube3.toml; "
+        "every other key from --base-camera). See docs/calibration.md.",
+    )
+    p.add_argument("session", metavar="SESSION.mcap")
+    p.add_argument(
+        "-o", "--output", metavar="CAMERA.toml", help="camera file to write (<session>_camera.toml)"
+    )
+    p.add_argument(
+        "--base-camera", metavar="FILE", help="camera file for the other keys (CamCube 3.0)"
+    )
+    p.add_argument("--board", metavar="FILE", help="board TOML/JSON (default: the session's)")
+    p.add_argument("--upsample", type=int, default=2, help="detection upsampling factor (2)")
+    p.add_argument("--fit-k3", action="store_true", help="also fit k3 (default: k3 = 0)")
+    p.add_argument("--min-views", type=int, default=5, help="fewest views with the board (5)")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--log-level", default="warning", choices=["debug", "info", "warning", "error"])
+
+
+def cmd_calibrate_intrinsics(ns) -> int:
+    """``plantnbv-edge calibrate-intrinsics``: see :func:`add_intrinsics_parser`."""
+    from plantnbv.common.cli_util import read_table_file
+
+    session = read_session(ns.session)
+    board = load_board(ns.board, session)
+    f0 = session.frames[0]
+    dets = detect_frames(session.frames, board, ns.upsample)
+    res = calibrate_intrinsics(
+        dets, (f0.width, f0.height), fix_k3=not ns.fit_k3, min_views=ns.min_views
+    )
+    base_path = ns.base_camera or Path(__file__).parent / "data" / "camcube3.toml"
+    base = read_table_file(base_path, "camera")
+    base = dict(base.get("camera", base))
+    out = Path(ns.output or f"{Path(ns.session).stem}_camera.toml")
+    write_camera_file(
+        out,
+        res,
+        base,
+        comment=f"calibrated by plantnbv-edge calibrate-intrinsics from {ns.session}\n"
+        f"{len(res.view_indices)} views, {res.n_corners} corners, RMS {res.rms_px:.4f} px",
+    )
+    report = res.to_dict()
+    report.update(output=str(out), views_total=len(dets), board=board.to_dict())
+    truth = sim_truth(session)
+    if truth is not None:
+        report["truth_errors"] = intrinsics_errors(res, truth["K"], truth["distortion"])
+    if ns.json:
+        print(json.dumps(report))
+        return 0
+    print(
+        f"board found in {len(res.view_indices)}/{len(dets)} frames ({res.n_corners} corners)\n"
+        f"reprojection RMS {res.rms_px:.4f} px\n"
+        f"fx {res.K[0, 0]:.3f}  fy {res.K[1, 1]:.3f}  cx {res.K[0, 2]:.3f}  cy {res.K[1, 2]:.3f} px\n"
+        f"distortion k1 k2 p1 p2 k3 = {np.array2string(res.distortion, precision=5)}\n"
+        f"wrote {out}"
+    )
+    if truth is not None:
+        e = report["truth_errors"]
+        print(
+            f"vs simulator truth: fx {100 * e['fx_rel']:+.3f} %  fy {100 * e['fy_rel']:+.3f} %  "
+            f"cx {e['cx_px']:+.3f} px  cy {e['cy_px']:+.3f} px  lens model within "
+            f"{e['model_displacement_max_px']:.3f} px (mean {e['model_displacement_mean_px']:.3f})"
+        )
+    return 0
+
+
 __all__ = [
+    "add_intrinsics_parser",
+    "cmd_calibrate_intrinsics",
+    "intrinsics_errors",
+    "sim_truth",
     "BOARD_METADATA",
     "BoardSpec",
     "CalibrationError",

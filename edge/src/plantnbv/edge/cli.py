@@ -5,6 +5,7 @@ Subcommands:
 * ``run``      — the edge node: a camera source → flags → Frames on Zenoh.
 * ``filter``   — flags for a frame stored in an .npz file (offline, no Zenoh).
 * ``snapshot`` — render one simulated frame to .npz and PNG (needs ``plantnbv-edge[sim]``).
+* ``calibrate-intrinsics`` — K and distortion from a ChArUco session (needs ``[calib]``).
 """
 
 from __future__ import annotations
@@ -156,6 +157,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--seed", type=int, default=0, help="scene seed (0)")
     sp.add_argument("--plant-index", type=int, default=0, help="plant of a tray (0)")
     sp.add_argument("--log-level", default="warning", choices=["debug", "info", "warning", "error"])
+    from plantnbv.edge.calibration import add_intrinsics_parser
+
+    add_intrinsics_parser(sub)
     return parser
 
 
@@ -289,6 +293,12 @@ def cmd_run(ns: argparse.Namespace) -> int:
     return EdgeNode(cfg, session, ns.cell).run()
 
 
+def _cmd_calibrate_intrinsics(ns: argparse.Namespace) -> int:
+    from plantnbv.edge.calibration import cmd_calibrate_intrinsics
+
+    return cmd_calibrate_intrinsics(ns)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     ns = parser.parse_args(argv)
@@ -298,6 +308,7 @@ def main(argv: list[str] | None = None) -> int:
         "filter": cmd_filter,
         "snapshot": cmd_snapshot,
         "start-pose": cmd_start_pose,
+        "calibrate-intrinsics": _cmd_calibrate_intrinsics,
     }[ns.command]
     return run_main(handler, ns)
 

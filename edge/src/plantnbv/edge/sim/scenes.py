@@ -17,6 +17,7 @@ import numpy as np
 from plantnbv.common.geometry import look_at
 from plantnbv.edge.sim import mesh as leafmesh
 from plantnbv.edge.sim.errors import SceneError
+from plantnbv.edge.sim.board import make_board_scene
 from plantnbv.edge.sim.scene import LeafSpec, PlantSpec, Scene
 
 #: Pot centre of single-plant scenes (world, on the table) [m].
@@ -326,6 +327,7 @@ SCENES: dict[str, Callable[..., Scene]] = {
     "single_leaf": _single_leaf,
     "random": _random,
     "tray": _tray,
+    "board": make_board_scene,  # ChArUco calibration board (edge/sim/board.py)
 }
 
 
