@@ -128,7 +128,9 @@ def test_fresh_session_without_a_camera_file(tmp_path, capsys):
 
     path = tmp_path / "s.mcap"
     record_session(path, SessionSpec(n_views=12, seed=3))
-    rc = arm_main(["calibrate-hand-eye", str(path), "--json", "--methods", "tsai,park,horaud,daniilidis"])
+    rc = arm_main(
+        ["calibrate-hand-eye", str(path), "--json", "--methods", "tsai,park,horaud,daniilidis"]
+    )
     assert rc == 0
     rep = json.loads(capsys.readouterr().out)
     assert "calibrated from the session" in rep["intrinsics"]

@@ -97,7 +97,9 @@ def _view(rng: np.random.Generator, center: np.ndarray, spec: SessionSpec) -> np
     tilt = math.radians(rng.uniform(0.0, spec.max_tilt_deg))
     az = rng.uniform(-math.pi, math.pi)
     aim = center + np.array([*rng.uniform(-spec.aim_offset_m, spec.aim_offset_m, 2), 0.0])
-    eye = aim + d * np.array([math.sin(tilt) * math.cos(az), math.sin(tilt) * math.sin(az), math.cos(tilt)])
+    eye = aim + d * np.array(
+        [math.sin(tilt) * math.cos(az), math.sin(tilt) * math.sin(az), math.cos(tilt)]
+    )
     T = look_at(eye, aim, up_world=(1.0, 0.0, 0.0))  # image "up" towards +x: away from the arm
     roll = math.radians(rng.uniform(-spec.max_roll_deg, spec.max_roll_deg))
     T[:3, :3] = T[:3, :3] @ rotation_about_axis(np.array([0.0, 0.0, 1.0]), roll)
@@ -154,7 +156,9 @@ def _channel(key: str, cls) -> ChannelDef:
         "schema_version": str(cls.VERSION),
         "zenoh_encoding": "application/msgpack",
     }
-    return ChannelDef(key, RAW_ENCODING, cls.SCHEMA, "jsonschema", message_jsonschema(cls.SCHEMA), meta)
+    return ChannelDef(
+        key, RAW_ENCODING, cls.SCHEMA, "jsonschema", message_jsonschema(cls.SCHEMA), meta
+    )
 
 
 def record_session(out: str | Path, spec: SessionSpec | None = None, cell: str = "default") -> dict:
@@ -190,7 +194,9 @@ def record_session(out: str | Path, spec: SessionSpec | None = None, cell: str =
     )
     cfg = {"T_flange_camera": NOMINAL_T_FLANGE_CAMERA.tolist(), "T_world_base": np.eye(4).tolist()}
     t0 = _BASE_STAMP_NS
-    st = Status(seq=0, stamp_ns=t0, node="arm", state="ok", message="calibration session", config=cfg)
+    st = Status(
+        seq=0, stamp_ns=t0, node="arm", state="ok", message="calibration session", config=cfg
+    )
     w.write(h_status, t0, t0, codec.encode(st))
     params = FilterParams()
     for i, (q, T_true) in enumerate(views):
@@ -201,7 +207,12 @@ def record_session(out: str | Path, spec: SessionSpec | None = None, cell: str =
             T_world_camera=camera_pose_world(wam_nominal, q_meas), status="reached", goal_seq=i,
         )  # fmt: skip
         w.write(h_arm, stamp, stamp, codec.encode(arm))
-        res = renderer.render(T_true, seed=int(noise_rng.integers(2**31)), noise=spec.noise, stamp_ns=stamp + 50_000_000)
+        res = renderer.render(
+            T_true,
+            seed=int(noise_rng.integers(2**31)),
+            noise=spec.noise,
+            stamp_ns=stamp + 50_000_000,
+        )
         flags = compute_flags(
             res.depth_m, res.amplitude, camera.K, camera.distortion_coeffs, arm.T_world_camera,
             params, saturated=res.saturated,

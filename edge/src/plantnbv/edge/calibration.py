@@ -121,7 +121,9 @@ class BoardSpec:
         if not isinstance(code, int):
             raise ConfigError(f"board dictionary {self.dictionary!r} is not an OpenCV dictionary")
         d = cv2.aruco.getPredefinedDictionary(code)
-        b = cv2.aruco.CharucoBoard((self.squares_x, self.squares_y), self.square_m, self.marker_m, d)
+        b = cv2.aruco.CharucoBoard(
+            (self.squares_x, self.squares_y), self.square_m, self.marker_m, d
+        )
         b.setLegacyPattern(self.legacy_pattern)
         return b
 

@@ -89,7 +89,12 @@ def board_quads(
     w, h = spec.size_m
     m = float(margin_m)
     if m > 0:  # the white border: four strips around the pattern
-        rects += [[-m, -m, w + m, 0.0], [-m, h, w + m, h + m], [-m, 0.0, 0.0, h], [w, 0.0, w + m, h]]
+        rects += [
+            [-m, -m, w + m, 0.0],
+            [-m, h, w + m, h + m],
+            [-m, 0.0, 0.0, h],
+            [w, 0.0, w + m, h],
+        ]
         light += [True] * 4
     return np.asarray(rects, dtype=np.float64), np.asarray(light, dtype=bool)
 
@@ -193,7 +198,9 @@ def make_board_scene(seed: int = 0, **params: Any) -> BoardScene:
         spec = BoardSpec(**{k: params[k] for k in spec_keys if k in params})
     except Exception as exc:  # ConfigError from BoardSpec: a scene parameter here
         raise SceneError(f"scene 'board': {exc}") from None
-    dx, dy, dyaw = (0.0, 0.0, 0.0) if rng is None else rng.uniform([-0.03, -0.03, -20], [0.03, 0.03, 20])
+    dx, dy, dyaw = (
+        (0.0, 0.0, 0.0) if rng is None else rng.uniform([-0.03, -0.03, -20], [0.03, 0.03, 20])
+    )
     cx = float(params.get("center_x_m", BOARD_CENTER[0])) + dx
     cy = float(params.get("center_y_m", BOARD_CENTER[1])) + dy
     h = float(params.get("height_m", 0.004))

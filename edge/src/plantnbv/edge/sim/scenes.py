@@ -16,8 +16,8 @@ import numpy as np
 
 from plantnbv.common.geometry import look_at
 from plantnbv.edge.sim import mesh as leafmesh
-from plantnbv.edge.sim.errors import SceneError
 from plantnbv.edge.sim.board import make_board_scene
+from plantnbv.edge.sim.errors import SceneError
 from plantnbv.edge.sim.scene import LeafSpec, PlantSpec, Scene
 
 #: Pot centre of single-plant scenes (world, on the table) [m].
