@@ -349,17 +349,7 @@ def cmd_calibrate_hand_eye(ns) -> int:
     board = cal.load_board(ns.board, session)
     intr_note = ""
     if ns.camera:
-        from plantnbv.common.cli_util import read_table_file
-
-        t = read_table_file(ns.camera, "camera")
-        t = t.get("camera", t)
-        try:
-            K = np.array([[t["fx"], 0.0, t["cx"]], [0.0, t["fy"], t["cy"]], [0.0, 0.0, 1.0]])
-            dist = np.asarray(t.get("distortion", [0.0] * 5), dtype=np.float64)
-        except KeyError as exc:
-            raise HandEyeError(f"camera file {ns.camera!r} lacks {exc}") from None
-        if not t.get("distortion_enabled", True):
-            dist = np.zeros(5)
+        K, dist = cal.read_camera_intrinsics(ns.camera)
         intr_note = f"intrinsics from {ns.camera}"
     else:
         f0 = session.frames[0]

@@ -448,6 +448,27 @@ def detect_frames(frames: list, spec: BoardSpec, upsample: int = 4) -> list[Dete
     return [detect_board(f.amplitude, spec, upsample, detector=det) for f in frames]
 
 
+def read_camera_intrinsics(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """``(K, distortion)`` of a camera file (the ``[camera]`` table :func:`write_camera_file`
+    writes); zeros for the distortion when ``distortion_enabled`` is false.
+
+    Raises:
+        ConfigError: unreadable file, or fx/fy/cx/cy missing.
+    """
+    from plantnbv.common.cli_util import read_table_file
+
+    t = read_table_file(path, "camera")
+    t = t.get("camera", t)
+    try:
+        K = np.array([[t["fx"], 0.0, t["cx"]], [0.0, t["fy"], t["cy"]], [0.0, 0.0, 1.0]], float)
+    except KeyError as exc:
+        raise ConfigError(f"camera file {str(path)!r} lacks {exc}") from None
+    dist = np.asarray(t.get("distortion", [0.0] * 5), dtype=np.float64).ravel()
+    if not t.get("distortion_enabled", True):
+        dist = np.zeros(5)
+    return K, dist
+
+
 def _toml_value(v: Any) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
@@ -617,6 +638,7 @@ __all__ = [
     "distortion_displacement_px",
     "import_cv2",
     "load_board",
+    "read_camera_intrinsics",
     "read_session",
     "rt_to_pose",
     "write_camera_file",
