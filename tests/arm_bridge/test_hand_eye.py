@@ -96,7 +96,14 @@ def _check_report(rep, tol_m=MOUNT_TOL_M, tol_rad=MOUNT_TOL_RAD):
         assert e["rotation_deg"] < math.degrees(tol_rad), (m, e)
         res = rep["methods"][m]["residuals"]
         assert res["board_position_rms_mm"] < 1.0
+    if "andreff" in rep["truth_errors"]:  # linear: looser
+        assert rep["truth_errors"]["andreff"]["position_mm"] < 1.5 * tol_m * 1e3
     assert rep["disagreement_mm"] < 5.0 and rep["disagreement_deg"] < 0.5
+    # end to end: board corners imaged through FK · mount · camera land where the truth puts them
+    pp = rep["pointing_px"]
+    assert pp["points"] > 100
+    assert pp["calibrated_rms"] < 0.6 and pp["calibrated_max"] < 2.0
+    assert pp["uncalibrated_rms"] > 10 * pp["calibrated_rms"]
 
 
 def test_cli_on_the_committed_recording(tmp_path, capsys):

@@ -29,16 +29,24 @@ from plantnbv.edge.sim.board import (  # noqa: E402
 #: The documented tolerances (docs/calibration.md).
 FOCAL_REL_TOL = 0.01
 PRINCIPAL_TOL_PX = 2.0
-LENS_MODEL_TOL_PX = 1.5
+#: Lens model (K + distortion) up to a camera rotation: image displacement mean / max [px].
+LENS_MEAN_TOL_PX = 0.5
+LENS_MAX_TOL_PX = 2.5
+
+
+#: A camera unit that differs from the CamCube 3.0 data sheet the frames carry: the calibration
+#: must find this one, not return the prior.
+UNIT = {"fx": 266.0, "fy": 267.1, "cx": 103.2, "cy": 101.9,
+        "distortion": (-0.45, 0.48, 0.0015, -0.002, 0.0)}  # fmt: skip
 
 
 @pytest.fixture(scope="module")
 def small_session(tmp_path_factory):
-    """A fresh 12-view session (seconds to render), seed 3: not the committed recording."""
+    """A fresh 12-view session (seconds to render) of the camera unit :data:`UNIT`, seed 3."""
     from plantnbv.system.calib_session import SessionSpec, record_session
 
     path = tmp_path_factory.mktemp("calib") / "session.mcap"
-    summary = record_session(path, SessionSpec(n_views=12, seed=3))
+    summary = record_session(path, SessionSpec(n_views=12, seed=3, camera_overrides=UNIT))
     assert summary["views"] == 12
     return path, summary
 
@@ -114,6 +122,10 @@ def test_calibrate_intrinsics_cli_recovers_simulator_truth(small_session, tmp_pa
     assert rc == 0
     rep = json.loads(capsys.readouterr().out)
     K_true = np.asarray(summary["truth"]["K"])
+    assert K_true[0, 0] == UNIT["fx"] and K_true[1, 2] == UNIT["cy"]
+    # the frames carry the data sheet's K, 7 px and 3 % away from this unit's
+    frame_K = cal.read_session(path).frames[0].K
+    assert abs(frame_K[0, 0] / K_true[0, 0] - 1) > 0.02
     assert rep["views_used"] >= 11
     assert abs(rep["fx"] / K_true[0, 0] - 1) < FOCAL_REL_TOL
     assert abs(rep["fy"] / K_true[1, 1] - 1) < FOCAL_REL_TOL
@@ -129,17 +141,24 @@ def test_calibrate_intrinsics_cli_recovers_simulator_truth(small_session, tmp_pa
     d_cal = cal.distortion_displacement_px(
         cm.K, cm.distortion_coeffs, K_true, summary["truth"]["distortion"], (200, 200)
     )
-    d_off = cal.distortion_displacement_px(
-        K_true * [[1.02], [1.02], [1]], np.zeros(5), K_true, summary["truth"]["distortion"],
+    d_sheet = cal.distortion_displacement_px(
+        frame_K, CameraModel.camcube3().distortion_coeffs, K_true, summary["truth"]["distortion"],
         (200, 200),
     )  # fmt: skip
-    assert d_cal.mean() < 0.2 * d_off.mean()
+    assert d_cal.mean() < 0.2 * d_sheet.mean()
+    assert rep["truth_errors"]["model_displacement_rotation_free_mean_px"] < LENS_MEAN_TOL_PX
+    assert rep["truth_errors"]["model_displacement_rotation_free_max_px"] < LENS_MAX_TOL_PX
 
 
-def test_committed_calibration_recording_within_tolerance(capsys):
+def test_committed_calibration_recording_within_tolerance():
     from pathlib import Path
 
+    from mcap.reader import make_reader
+
     rec = Path(__file__).resolve().parents[2] / "recordings" / "calibration.mcap"
+    assert rec.stat().st_size <= 5 * 1024 * 1024
+    with rec.open("rb") as f:  # the mcap library's own reader, CRCs checked
+        assert make_reader(f, validate_crcs=True).get_summary() is not None
     session = cal.read_session(rec)
     assert 15 <= len(session.frames) <= 30
     assert session.board is not None
@@ -149,7 +168,27 @@ def test_committed_calibration_recording_within_tolerance(capsys):
     e = cal.intrinsics_errors(res, truth["K"], truth["distortion"])
     assert abs(e["fx_rel"]) < FOCAL_REL_TOL and abs(e["fy_rel"]) < FOCAL_REL_TOL
     assert abs(e["cx_px"]) < PRINCIPAL_TOL_PX and abs(e["cy_px"]) < PRINCIPAL_TOL_PX
-    assert e["model_displacement_max_px"] < LENS_MODEL_TOL_PX
+    assert e["model_displacement_rotation_free_mean_px"] < LENS_MEAN_TOL_PX
+    assert e["model_displacement_rotation_free_max_px"] < LENS_MAX_TOL_PX
+
+
+def test_rotation_free_displacement_ignores_a_pure_principal_point_shift():
+    cam = CameraModel.camcube3()
+    K2 = cam.K.copy()
+    K2[0, 2] += 1.5  # ≈ a 0.3° turn of the camera
+    raw = cal.distortion_displacement_px(K2, np.zeros(5), cam.K, np.zeros(5), (200, 200))
+    free = cal.distortion_displacement_px(
+        K2, np.zeros(5), cam.K, np.zeros(5), (200, 200), align_rotation=True
+    )
+    assert raw.min() == pytest.approx(1.5, abs=1e-6)
+    assert free.max() < 0.25 * raw.min()  # a rotation only to first order
+    # a focal length error is no rotation: it stays
+    K3 = cam.K.copy()
+    K3[0, 0] *= 1.02
+    free3 = cal.distortion_displacement_px(
+        K3, np.zeros(5), cam.K, np.zeros(5), (200, 200), align_rotation=True
+    )
+    assert free3.max() > 1.0
 
 
 def test_cli_errors_are_one_line(tmp_path, capsys):
@@ -158,6 +197,48 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
     assert "does not exist" in capsys.readouterr().err
     with pytest.raises(InputError):
         cal.read_session(tmp_path / "missing.mcap")
+
+
+def test_a_session_without_the_board_fails_clearly(capsys):
+    from pathlib import Path
+
+    rec = Path(__file__).resolve().parents[2] / "recordings" / "occlusion.mcap"
+    rc = edge_main(["calibrate-intrinsics", str(rec), "-o", "/dev/null"])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "views with the board found" in err and "Traceback" not in err
+
+
+def test_missing_opencv_names_the_extra(monkeypatch):
+    import sys
+
+    from plantnbv.edge.errors import MissingDependencyError
+
+    monkeypatch.setitem(sys.modules, "cv2", None)  # import cv2 raises ImportError
+    with pytest.raises(MissingDependencyError, match=r"plantnbv-edge\[calib\]"):
+        cal.BoardSpec().make_board()
+
+
+def test_session_views_are_reachable_and_inside_the_workspace(small_session):
+    from plantnbv.arm_bridge.kinematics import camera_pose_world
+    from plantnbv.arm_bridge.model import ArmModelConfig, WamModel
+    from plantnbv.arm_bridge.safety import SafetyConfig
+
+    path, summary = small_session
+    session = cal.read_session(path)
+    wam_true = WamModel(ArmModelConfig(T_flange_camera=summary["truth"]["T_flange_camera"]))
+    wam_nominal = WamModel()
+    lo, hi = SafetyConfig().workspace_min_m, SafetyConfig().workspace_max_m
+    tilts = []
+    for f in session.frames:
+        st = session.arm_states[f.arm_state_seq]
+        assert wam_nominal.within_limits(st.q_rad, tol_rad=1e-3)
+        # the recorded pose is the arm bridge's (nominal mount), not the true one
+        assert np.allclose(f.T_world_camera, camera_pose_world(wam_nominal, st.q_rad))
+        T = camera_pose_world(wam_true, st.q_rad)
+        assert np.all(T[:3, 3] > lo) and np.all(T[:3, 3] < hi)
+        tilts.append(np.degrees(np.arccos(-T[2, 2])))
+    assert max(tilts) - min(tilts) > 15.0  # varied views, not one repeated pose
 
 
 def test_write_camera_file_json_and_toml(tmp_path):

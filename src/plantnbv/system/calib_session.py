@@ -10,9 +10,10 @@ board geometry and the truth go into the file's metadata (``plantnbv.calibration
 ``plantnbv-arm calibrate-hand-eye`` read it (docs/calibration.md).
 
 Views: distance, tilt, azimuth, roll and the aim point on the board are drawn at random within
-ranges that keep most of the board in the image; each view's camera pose is solved by the arm's
-IK (the camera frame of a WAM model with the true mount) from the previous configuration, and
-views the arm cannot reach are drawn again.
+ranges that keep most of the board in the image and the camera inside the arm bridge's default
+workspace box; each view's camera pose is solved by the arm's IK (the camera frame of a WAM model
+with the true mount) from the previous configuration, and views the arm cannot reach are drawn
+again.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from plantnbv.arm_bridge.errors import IKError
 from plantnbv.arm_bridge.ik import IKConfig, solve_ik_world
 from plantnbv.arm_bridge.kinematics import camera_pose_world
 from plantnbv.arm_bridge.model import DEFAULT_START_Q_RAD, ArmModelConfig, WamModel
+from plantnbv.arm_bridge.safety import SafetyConfig
 from plantnbv.common import codec
 from plantnbv.common.geometry import look_at, project, rotation_about_axis
 from plantnbv.common.keys import Keys
@@ -74,13 +76,16 @@ class SessionSpec:
         joint_noise_rad: std of the noise on the recorded joint angles (encoder error) [rad].
         noise: shot noise and phase jitter in the images.
         T_flange_camera_true: the mount the simulator uses (default: nominal, perturbed).
+        camera_overrides: CameraModel fields of the simulated camera unit that differ from the
+            CamCube 3.0 data sheet (default none: the data sheet is the truth). The Frames
+            always carry the data sheet's K and distortion, as an uncalibrated edge would.
         scene_params: parameters of the ``board`` scene.
     """
 
     n_views: int = 20
     seed: int = 0
-    distance_m: tuple[float, float] = (0.22, 0.38)
-    max_tilt_deg: float = 40.0
+    distance_m: tuple[float, float] = (0.2, 0.36)
+    max_tilt_deg: float = 50.0
     max_roll_deg: float = 45.0
     aim_offset_m: float = 0.04
     min_corners_visible: float = 0.6
@@ -89,6 +94,7 @@ class SessionSpec:
     T_flange_camera_true: np.ndarray = field(
         default_factory=lambda: perturbed_mount(NOMINAL_T_FLANGE_CAMERA)
     )
+    camera_overrides: dict = field(default_factory=dict)
     scene_params: dict = field(default_factory=dict)
 
 
@@ -115,9 +121,12 @@ def plan_views(
         LoopError: not enough reachable views after many draws.
     """
     rng = np.random.default_rng(np.random.SeedSequence([spec.seed, 71]))
+    ik_rng = np.random.default_rng(np.random.SeedSequence([spec.seed, 72]))  # restarts only
     center = np.asarray(scene.plants[0].roi_world)
     corners = scene.board_corners_world()
     ik = IKConfig(time_budget_s=0.3, max_restarts=50)
+    safety = SafetyConfig()
+    lo, hi = np.asarray(safety.workspace_min_m), np.asarray(safety.workspace_max_m)
     q = np.array(DEFAULT_START_Q_RAD)
     views: list[tuple[np.ndarray, np.ndarray]] = []
     tries = 0
@@ -137,8 +146,10 @@ def plan_views(
         )
         if inside.mean() < spec.min_corners_visible:
             continue
+        if not (np.all(T[:3, 3] > lo) and np.all(T[:3, 3] < hi)):
+            continue  # the arm bridge would refuse a goal outside its workspace box
         try:
-            r = solve_ik_world(wam_true, T, q, ik, "camera", rng)
+            r = solve_ik_world(wam_true, T, q, ik, "camera", ik_rng)
         except IKError:
             continue
         if r.q[1] < 0.0:  # keep the elbow-up family: the arm reaches over, not under, the table
@@ -169,7 +180,8 @@ def record_session(out: str | Path, spec: SessionSpec | None = None, cell: str =
     """
     spec = spec or SessionSpec()
     scene = make_board_scene(0, **spec.scene_params)
-    camera = CameraModel.camcube3()
+    camera = CameraModel.camcube3(**spec.camera_overrides)
+    sheet = CameraModel.camcube3()  # what the edge believes before calibration
     wam_true = WamModel(ArmModelConfig(T_flange_camera=spec.T_flange_camera_true))
     wam_nominal = WamModel(ArmModelConfig())
     views = plan_views(scene, camera, wam_true, spec)
@@ -214,12 +226,12 @@ def record_session(out: str | Path, spec: SessionSpec | None = None, cell: str =
             stamp_ns=stamp + 50_000_000,
         )
         flags = compute_flags(
-            res.depth_m, res.amplitude, camera.K, camera.distortion_coeffs, arm.T_world_camera,
+            res.depth_m, res.amplitude, sheet.K, sheet.distortion_coeffs, arm.T_world_camera,
             params, saturated=res.saturated,
         )  # fmt: skip
         fr = Frame(
             seq=i, stamp_ns=res.stamp_ns, camera_id="sim-camcube3", width=camera.width,
-            height=camera.height, K=camera.K, distortion=camera.distortion_coeffs,
+            height=camera.height, K=sheet.K, distortion=sheet.distortion_coeffs,
             depth_m=res.depth_m, amplitude=res.amplitude, flags=flags,
             T_world_camera=arm.T_world_camera, arm_settled=True, arm_state_seq=i,
             modulation_hz=camera.modulation_hz, filter_params=params.to_dict(),

@@ -241,6 +241,49 @@ def calibrate_hand_eye(
     return HandEyeResult(sols, res, best, dm, dr, len(Tg), T_base_board, notes)
 
 
+def pointing_errors_px(
+    T_base_flange: np.ndarray,
+    points_base: np.ndarray,
+    model_a: tuple[np.ndarray, np.ndarray, np.ndarray],
+    model_b: tuple[np.ndarray, np.ndarray, np.ndarray],
+    image_size: tuple[int, int] | None = None,
+) -> np.ndarray:
+    """Where two (mount, K, distortion) chains image the same base-frame points, per view.
+
+    The end-to-end check of a calibration: a principal point error and a mount rotation error
+    that cancel leave the pixels where they belong, so this is what the system gets wrong.
+
+    Args:
+        T_base_flange: (V, 4, 4) flange poses.
+        points_base: (N, 3) points in the arm base frame [m].
+        model_a, model_b: ``(T_flange_camera, K, distortion)`` each.
+        image_size: (width, height): points that model b images outside it (or behind the
+            camera) are NaN, so that the lens models are not compared where they extrapolate.
+
+    Returns:
+        (V, N) image distance [px] between the two projections.
+    """
+    from plantnbv.common.geometry import project
+
+    out = np.empty((len(T_base_flange), len(points_base)))
+    P = np.asarray(points_base, dtype=np.float64)
+    for i, Tg in enumerate(T_base_flange):
+        uv, z = [], None
+        for X, K, d in (model_a, model_b):
+            T = Tg @ np.asarray(X, dtype=np.float64)
+            pc = (P - T[:3, 3]) @ T[:3, :3]
+            z = pc[:, 2]
+            uv.append(project(np.where(z[:, None] > 1e-6, pc, [0.0, 0.0, 1.0]), K, d))
+        e = np.linalg.norm(uv[0] - uv[1], axis=1)
+        if image_size is not None:
+            u, v = uv[1][:, 0], uv[1][:, 1]
+            ok = (z > 1e-6) & (u >= -0.5) & (v >= -0.5)
+            ok &= (u < image_size[0] - 0.5) & (v < image_size[1] - 0.5)
+            e = np.where(ok, e, np.nan)
+        out[i] = e
+    return out
+
+
 @dataclass(frozen=True)
 class SessionViews:
     """The views of a calibration session ready for :func:`calibrate_hand_eye`."""
@@ -374,6 +417,24 @@ def cmd_calibrate_hand_eye(ns) -> int:
         for m, X in res.T_flange_camera.items():
             dp, dr = pose_distance(X, truth["T_flange_camera"])
             report["truth_errors"][m] = {"position_mm": dp * 1e3, "rotation_deg": math.degrees(dr)}
+        if "T_world_board" in truth:
+            corners = board.corner_points_board()
+            Tb = wam.T_base_world @ truth["T_world_board"]
+            pts = corners @ Tb[:3, :3].T + Tb[:3, 3]
+            true_chain = (truth["T_flange_camera"], truth["K"], truth["distortion"])
+            f0 = session.frames[0]
+            size = (f0.width, f0.height)
+            cal_chain = (res.T_flange_camera[res.best], K, dist)
+            e = pointing_errors_px(views.T_base_flange, pts, cal_chain, true_chain, size)
+            nominal = (wam.T_flange_camera, f0.K, f0.distortion)
+            e0 = pointing_errors_px(views.T_base_flange, pts, nominal, true_chain, size)
+            report["pointing_px"] = {
+                "calibrated_rms": float(np.sqrt(np.nanmean(e**2))),
+                "calibrated_max": float(np.nanmax(e)),
+                "uncalibrated_rms": float(np.sqrt(np.nanmean(e0**2))),
+                "uncalibrated_max": float(np.nanmax(e0)),
+                "points": int(np.isfinite(e).sum()),
+            }
     if ns.output:
         X = res.T_flange_camera[res.best]
         rows = ",\n".join("  [" + ", ".join(repr(float(v)) for v in row) + "]" for row in X)
@@ -406,6 +467,14 @@ def cmd_calibrate_hand_eye(ns) -> int:
         f"methods disagree by up to {res.disagreement_m * 1e3:.3f} mm / "
         f"{math.degrees(res.disagreement_rad):.3f}°; best: {res.best}"
     )
+    if "pointing_px" in report:
+        pp = report["pointing_px"]
+        print(
+            f"vs simulator truth, board corners imaged through FK · mount · camera: "
+            f"{pp['calibrated_rms']:.3f} px RMS ({pp['calibrated_max']:.3f} max) calibrated, "
+            f"{pp['uncalibrated_rms']:.2f} px RMS ({pp['uncalibrated_max']:.2f} max) with the "
+            "configured mount and the frames' intrinsics"
+        )
     print("T_flange_camera =")
     print(np.array2string(res.T_flange_camera[res.best], precision=6, suppress_small=True))
     for n in res.notes:

@@ -360,22 +360,43 @@ def board_pose(
 
 
 def distortion_displacement_px(
-    K_a: np.ndarray, dist_a: np.ndarray, K_b: np.ndarray, dist_b: np.ndarray, size: tuple[int, int]
+    K_a: np.ndarray,
+    dist_a: np.ndarray,
+    K_b: np.ndarray,
+    dist_b: np.ndarray,
+    size: tuple[int, int],
+    align_rotation: bool = False,
 ) -> np.ndarray:
     """Image distance [px] between where two camera models put the same rays, per pixel.
 
     For every pixel centre the ray of model b is projected with model a; the result is the
     (H, W) displacement, a comparison of two calibrations that does not depend on how the
     distortion coefficients trade off against each other.
+
+    Args:
+        align_rotation: first turn model b's rays by the rotation that best aligns them with
+            model a's (Kabsch, least squares over all pixels). What remains is the difference
+            no camera rotation can absorb; a principal point offset, which is to first order a
+            small rotation of the camera (taken up by the mount in the hand-eye step), drops out.
     """
     from plantnbv.common.geometry import project, undistort_points
 
     w, h = int(size[0]), int(size[1])
     v, u = np.mgrid[0:h, 0:w].astype(np.float64)
     uv = np.stack([u.ravel(), v.ravel()], -1)
-    xy = undistort_points(uv, np.asarray(K_b, dtype=np.float64), dist_b)
-    pts = np.concatenate([xy, np.ones((len(xy), 1))], axis=1)
-    proj = project(pts, np.asarray(K_a, dtype=np.float64), dist_a)
+
+    def rays(K, d):
+        xy = undistort_points(uv, np.asarray(K, dtype=np.float64), d)
+        r = np.concatenate([xy, np.ones((len(xy), 1))], axis=1)
+        return r / np.linalg.norm(r, axis=1, keepdims=True)
+
+    rb = rays(K_b, dist_b)
+    if align_rotation:
+        ra = rays(K_a, dist_a)
+        U, _s, Vt = np.linalg.svd(ra.T @ rb)  # Kabsch: R = argmin Σ‖ra − R rb‖²
+        R = U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))]) @ Vt
+        rb = rb @ R.T
+    proj = project(rb, np.asarray(K_a, dtype=np.float64), dist_a)
     return np.linalg.norm(proj - uv, axis=1).reshape(h, w)
 
 
@@ -537,6 +558,9 @@ def intrinsics_errors(
     displacement between the two lens models (:func:`distortion_displacement_px`)."""
     K = result.K
     disp = distortion_displacement_px(K, result.distortion, K_true, dist_true, result.image_size)
+    free = distortion_displacement_px(
+        K, result.distortion, K_true, dist_true, result.image_size, align_rotation=True
+    )
     return {
         "fx_rel": float(K[0, 0] / K_true[0, 0] - 1.0),
         "fy_rel": float(K[1, 1] / K_true[1, 1] - 1.0),
@@ -544,6 +568,8 @@ def intrinsics_errors(
         "cy_px": float(K[1, 2] - K_true[1, 2]),
         "model_displacement_max_px": float(disp.max()),
         "model_displacement_mean_px": float(disp.mean()),
+        "model_displacement_rotation_free_max_px": float(free.max()),
+        "model_displacement_rotation_free_mean_px": float(free.mean()),
     }
 
 
@@ -614,7 +640,8 @@ def cmd_calibrate_intrinsics(ns) -> int:
         print(
             f"vs simulator truth: fx {100 * e['fx_rel']:+.3f} %  fy {100 * e['fy_rel']:+.3f} %  "
             f"cx {e['cx_px']:+.3f} px  cy {e['cy_px']:+.3f} px  lens model within "
-            f"{e['model_displacement_max_px']:.3f} px (mean {e['model_displacement_mean_px']:.3f})"
+            f"{e['model_displacement_max_px']:.3f} px (mean {e['model_displacement_mean_px']:.3f}; "
+            f"{e['model_displacement_rotation_free_max_px']:.3f} px up to a camera rotation)"
         )
     return 0
 
