@@ -241,6 +241,40 @@ def test_session_views_are_reachable_and_inside_the_workspace(small_session):
     assert max(tilts) - min(tilts) > 15.0  # varied views, not one repeated pose
 
 
+def test_many_frames_per_stop_count_as_one_view(small_session, tmp_path):
+    """A real camera sends tens of settled frames per stop: one per view is kept (the last)."""
+    import dataclasses
+
+    from plantnbv.common import codec
+    from plantnbv.common.record.reader import iter_channel_messages
+    from plantnbv.common.record.writer import ChannelDef, SessionWriter
+
+    path, _ = small_session
+    out = tmp_path / "dup.mcap"
+    w = SessionWriter(out)
+    handles: dict = {}
+    n_frames = 0
+    for ch, msg in iter_channel_messages(path):
+        h = handles.get(ch.topic)
+        if h is None:
+            h = handles[ch.topic] = w.add_channel(
+                ChannelDef(ch.topic, ch.message_encoding, "", "", b"", dict(ch.metadata))
+            )
+        w.write(h, msg.log_time, msg.publish_time, msg.data)
+        if ch.topic.endswith("/camera/frame"):  # 3 more frames at the same stop
+            f = codec.decode(msg.data)
+            for k in range(1, 4):
+                g = dataclasses.replace(f, seq=f.seq * 10 + k, stamp_ns=f.stamp_ns + k)
+                w.write(h, msg.log_time + k, msg.publish_time + k, codec.encode(g))
+            n_frames += 4
+    w.close()
+    every = cal.read_session(out, one_per_view=False)
+    assert len(every.frames) == n_frames
+    views = cal.read_session(out)
+    assert len(views.frames) == n_frames // 4
+    assert all(f.seq % 10 == 3 for f in views.frames)  # the last of each stop
+
+
 def test_write_camera_file_json_and_toml(tmp_path):
     res = cal.IntrinsicsResult(
         K=np.array([[250.0, 0, 99.5], [0, 251.0, 100.5], [0, 0, 1]]),

@@ -124,7 +124,8 @@ def plan_views(
     ik_rng = np.random.default_rng(np.random.SeedSequence([spec.seed, 72]))  # restarts only
     center = np.asarray(scene.plants[0].roi_world)
     corners = scene.board_corners_world()
-    ik = IKConfig(time_budget_s=0.3, max_restarts=50)
+    # bounded by the restart count, not the clock (5 s is never reached): reproducible views
+    ik = IKConfig(time_budget_s=5.0, max_restarts=30)
     safety = SafetyConfig()
     lo, hi = np.asarray(safety.workspace_min_m), np.asarray(safety.workspace_max_m)
     q = np.array(DEFAULT_START_Q_RAD)

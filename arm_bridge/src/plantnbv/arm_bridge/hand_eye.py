@@ -325,7 +325,7 @@ def session_views(
             skipped.append(f"frame {f.seq}: no arm state seq {f.arm_state_seq} in the session")
             continue
         if det is None:
-            det = cal._detector(board)
+            det = cal.charuco_detector(board)
         d = cal.detect_board(f.amplitude, board, upsample, detector=det)
         if d is None:
             skipped.append(f"frame {f.seq}: board not found")

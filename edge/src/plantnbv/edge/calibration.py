@@ -177,7 +177,9 @@ def amplitude_to_u8(amplitude: np.ndarray, percentile: float = 99.0) -> np.ndarr
     return np.clip(a * (255.0 / top), 0, 255).astype(np.uint8)
 
 
-def _detector(spec: BoardSpec):
+def charuco_detector(spec: BoardSpec):
+    """A ``cv2.aruco.CharucoDetector`` for ``spec``, set up for small images (sub-pixel marker
+    corners, small markers allowed, a corner interpolated from one adjacent marker)."""
     cv2 = import_cv2()
     params = cv2.aruco.DetectorParameters()
     params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
@@ -213,7 +215,7 @@ def detect_board(
     img = amplitude_to_u8(amplitude)
     if s > 1:
         img = cv2.resize(img, None, fx=s, fy=s, interpolation=cv2.INTER_CUBIC)
-    det = detector if detector is not None else _detector(spec)
+    det = detector if detector is not None else charuco_detector(spec)
     corners, ids, _mc, mids = det.detectBoard(img)
     if ids is None or corners is None or len(ids) < min_corners:
         return None
@@ -411,13 +413,30 @@ class SessionFrames:
     board: BoardSpec | None  # from the session's metadata, if recorded
 
 
-def read_session(path: str | Path, settled_only: bool = True) -> SessionFrames:
+def _same_view(a, b, move_m: float, turn_rad: float) -> bool:
+    Ta, Tb = np.asarray(a.T_world_camera), np.asarray(b.T_world_camera)
+    R = Ta[:3, :3].T @ Tb[:3, :3]
+    turn = math.acos(float(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
+    return float(np.linalg.norm(Ta[:3, 3] - Tb[:3, 3])) < move_m and turn < turn_rad
+
+
+def read_session(
+    path: str | Path,
+    settled_only: bool = True,
+    one_per_view: bool = True,
+    view_move_m: float = 0.005,
+    view_turn_deg: float = 1.0,
+) -> SessionFrames:
     """Decode the Frames and ArmStates of a recording (any cell).
 
     Args:
         path: the MCAP session.
         settled_only: keep only frames taken with the arm at rest (a moving camera blurs the
             board and its pose would not match the arm state's).
+        one_per_view: of consecutive kept frames whose camera pose (``Frame.T_world_camera``)
+            moved less than ``view_move_m`` and turned less than ``view_turn_deg``, keep the
+            last only: a real camera sends tens of frames per stop, which add no information
+            and would weigh the views unequally. Memory stays bounded by the number of views.
 
     Raises:
         InputError: missing file, or no frame in it.
@@ -430,13 +449,18 @@ def read_session(path: str | Path, settled_only: bool = True) -> SessionFrames:
     if not p.is_file():
         raise InputError(f"session {str(p)!r} does not exist")
     frames, states = [], {}
+    turn = math.radians(view_turn_deg)
     ev = SessionEvents()
     for ch, msg in iter_channel_messages(p, ev, warn=lambda _m: None):
         if ch.message_encoding != "msgpack":
             continue
         if ch.topic.endswith("/camera/frame"):
             f = codec.decode(msg.data, Frame)
-            if f.arm_settled or not settled_only:
+            if not (f.arm_settled or not settled_only):
+                continue
+            if one_per_view and frames and _same_view(frames[-1], f, view_move_m, turn):
+                frames[-1] = f
+            else:
                 frames.append(f)
         elif ch.topic.endswith("/arm/state"):
             s = codec.decode(msg.data, ArmState)
@@ -465,7 +489,7 @@ def load_board(path: str | Path | None, session: SessionFrames | None = None) ->
 
 def detect_frames(frames: list, spec: BoardSpec, upsample: int = 4) -> list[Detection | None]:
     """:func:`detect_board` on the amplitude of every frame."""
-    det = _detector(spec)
+    det = charuco_detector(spec)
     return [detect_board(f.amplitude, spec, upsample, detector=det) for f in frames]
 
 
@@ -660,6 +684,7 @@ __all__ = [
     "amplitude_to_u8",
     "board_pose",
     "calibrate_intrinsics",
+    "charuco_detector",
     "detect_board",
     "detect_frames",
     "distortion_displacement_px",
