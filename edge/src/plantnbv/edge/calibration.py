@@ -192,7 +192,7 @@ def charuco_detector(spec: BoardSpec):
 def detect_board(
     amplitude: np.ndarray,
     spec: BoardSpec,
-    upsample: int = 4,
+    upsample: int = 2,
     min_corners: int = 6,
     detector=None,
 ) -> Detection | None:
@@ -487,7 +487,7 @@ def load_board(path: str | Path | None, session: SessionFrames | None = None) ->
     return BoardSpec()
 
 
-def detect_frames(frames: list, spec: BoardSpec, upsample: int = 4) -> list[Detection | None]:
+def detect_frames(frames: list, spec: BoardSpec, upsample: int = 2) -> list[Detection | None]:
     """:func:`detect_board` on the amplitude of every frame."""
     det = charuco_detector(spec)
     return [detect_board(f.amplitude, spec, upsample, detector=det) for f in frames]
