@@ -11,6 +11,8 @@ Subcommands:
   list of 4×4 poses (base frame), e.g. ``arm_bridge/examples/targets.json``.
 * ``clear-fault [session args]`` — clear the arm's latched fault (operator action, the
   ``arm/clear_fault`` queryable); prints the answer, exits 1 when no arm answered or it failed.
+* ``calibrate-hand-eye SESSION.mcap [--camera CAM.toml] [--json]`` — ``T_flange_camera`` per
+  hand-eye method with residuals (needs ``[calib]``; see docs/calibration.md).
 
 Each subcommand is one ``_cmd_<name>(ns)`` plus its parser in :func:`build_parser`, registered in
 ``COMMANDS``.
@@ -199,6 +201,12 @@ def _cmd_clear_fault(ns) -> int:
     return 0 if all(st.state != "error" for st in answers) else 1
 
 
+def _cmd_calibrate_hand_eye(ns) -> int:
+    from plantnbv.arm_bridge.hand_eye import cmd_calibrate_hand_eye
+
+    return cmd_calibrate_hand_eye(ns)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="plantnbv-arm", description="plantnbv arm bridge (Barrett WAM)"
@@ -269,6 +277,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--timeout-s", type=float, default=10.0, help="wait this long for the answer [s]"
     )
     add_common_args(cf)
+
+    from plantnbv.arm_bridge.hand_eye import add_hand_eye_parser
+
+    add_hand_eye_parser(sub)
     return p
 
 
@@ -278,6 +290,7 @@ COMMANDS = {
     "fk": _cmd_fk,
     "ik": _cmd_ik,
     "clear-fault": _cmd_clear_fault,
+    "calibrate-hand-eye": _cmd_calibrate_hand_eye,
 }
 
 
