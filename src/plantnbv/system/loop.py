@@ -30,33 +30,23 @@ from typing import Any
 
 import numpy as np
 
-from plantnbv.system.errors import ComponentMissingError, LoopConfigError, LoopError
-
-# --- components ------------------------------------------------------------------------------
-
-
-def import_sim():
-    """The simulator package, or a clear error naming what to install."""
-    try:
-        from plantnbv.edge.camera_sim import import_sim as _imp
-
-        return _imp()
-    except ImportError as exc:  # the edge itself is missing
-        raise ComponentMissingError(f"the edge package is not installed: {exc}") from None
-    except Exception as exc:  # MissingDependencyError from the edge
-        raise ComponentMissingError(str(exc)) from None
-
-
-def import_planner():
-    """``(Planner, PlannerParams)`` from the planner's core, or a clear error."""
-    try:
-        from plantnbv.planner.config import PlannerParams
-        from plantnbv.planner.core import Planner
-    except ImportError as exc:
-        raise ComponentMissingError(
-            f"the planner core (plantnbv.planner.core.Planner) is not available: {exc}"
-        ) from None
-    return Planner, PlannerParams
+from plantnbv.arm_bridge.errors import ArmBridgeError, IKError, SafetyError
+from plantnbv.arm_bridge.ik import IKConfig, solve_ik_world
+from plantnbv.arm_bridge.kinematics import camera_pose_world
+from plantnbv.arm_bridge.model import WamModel
+from plantnbv.arm_bridge.planning import (
+    PlanCache,
+    camera_positions_world,
+    check_reachability,
+    plan_goal,
+)
+from plantnbv.arm_bridge.safety import SafetyConfig
+from plantnbv.arm_bridge.trajectory import TrajectoryLimits
+from plantnbv.edge.filters import FilterParams, compute_flags
+from plantnbv.edge.sim import CameraModel, LeafTruth, Renderer, make_scene
+from plantnbv.planner.core import Planner, WorldLeaf, WorldRegion
+from plantnbv.planner.nbv import NBVGoalPose
+from plantnbv.system.errors import LoopConfigError, LoopError
 
 
 @dataclass
@@ -64,7 +54,8 @@ class PlantWorld:
     """One plant of a simulated scene, with the renderer that sees it.
 
     Attributes:
-        scene_kind: the scene's name (``occlusion``, ``ambiguity``, ``random``, ``tray``, ...).
+        scene_kind: the scene's name (``plant``, ``occlusion``, ``ambiguity``, ``random``,
+            ``tray``, ...).
         seed: the scene seed.
         scene: the simulator scene.
         renderer: its renderer.
@@ -74,16 +65,21 @@ class PlantWorld:
     scene_kind: str
     seed: int
     scene: Any
-    renderer: Any
+    renderer: Renderer
     plant_index: int = 0
+    _foliage_m: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     @classmethod
-    def make(cls, kind: str, seed: int, plant_index: int = 0, camera=None) -> PlantWorld:
-        """Build the scene ``kind`` with ``seed`` and its renderer (CamCube 3.0 by default)."""
-        sim = import_sim()
-        scene = sim.make_scene(kind, seed)
-        cam = camera if camera is not None else sim.CameraModel.camcube3()
-        world = cls(kind, int(seed), scene, sim.Renderer(scene, cam), 0)
+    def make(
+        cls, kind: str, seed: int, plant_index: int = 0, camera: CameraModel | None = None, **params
+    ) -> PlantWorld:
+        """Build the scene ``kind`` with ``seed`` (and generator ``params``) and its renderer.
+
+        The camera is the CamCube 3.0 model unless ``camera`` is given.
+        """
+        scene = make_scene(kind, seed, **params)
+        cam = camera if camera is not None else CameraModel.camcube3()
+        world = cls(kind, int(seed), scene, Renderer(scene, cam), 0)
         return world.with_plant(plant_index)
 
     def with_plant(self, plant_index: int) -> PlantWorld:
@@ -112,29 +108,38 @@ class PlantWorld:
 
     @property
     def target_leaf_id(self) -> int:
-        t = getattr(self.plant, "target_leaf_id", None)
+        t = self.plant.target_leaf_id
         return -1 if t is None else int(t)
 
     @property
     def merged_leaf_ids(self) -> tuple[int, ...]:
-        m = getattr(self.plant, "merged_leaf_ids", None) or ()
-        return tuple(int(i) for i in m)
+        return tuple(int(i) for i in (self.plant.merged_leaf_ids or ()))
 
     def visible(self, T_world_camera: np.ndarray) -> dict[int, np.ndarray]:
         """Ground truth: per leaf of this plant, which of its fixed surface samples are visible."""
         vis = self.renderer.visible_samples(np.asarray(T_world_camera, dtype=np.float64))
         ids = set(self.leaf_ids)
-        return {int(k): np.asarray(v, dtype=bool) for k, v in dict(vis).items() if int(k) in ids}
+        return {int(k): np.asarray(v, dtype=bool) for k, v in vis.items() if int(k) in ids}
 
     def sample_area_m2(self, leaf_id: int) -> float:
         return float(self.renderer.sample_area_m2(int(leaf_id)))
 
-    def truth(self) -> dict[int, Any]:
+    def leaf_samples_m(self, leaf_id: int) -> np.ndarray:
+        """(N, 3) the fixed surface samples of a leaf, world frame [m] (the ``visible`` order)."""
+        return np.asarray(self.renderer.leaf_samples(int(leaf_id)), dtype=np.float64)
+
+    def foliage_points_m(self) -> np.ndarray:
+        """(N, 3) surface samples of every leaf of the scene (every plant), world frame [m]."""
+        if self._foliage_m is None:
+            ids = [int(leaf.id) for leaf in self.scene.leaves]
+            pts = [self.leaf_samples_m(i) for i in ids]
+            self._foliage_m = np.concatenate(pts) if pts else np.zeros((0, 3))
+        return self._foliage_m
+
+    def truth(self) -> dict[int, LeafTruth]:
         """Per-leaf ground truth of the plant (``renderer.leaf_truth()``), keyed by leaf id."""
-        lt = self.renderer.leaf_truth()
-        items = lt.items() if isinstance(lt, dict) else ((int(t.leaf_id), t) for t in lt)
         ids = set(self.leaf_ids)
-        return {int(k): v for k, v in items if int(k) in ids}
+        return {int(k): v for k, v in self.renderer.leaf_truth().items() if int(k) in ids}
 
 
 # --- the arm ---------------------------------------------------------------------------------
@@ -145,26 +150,42 @@ class MoveRefusedError(LoopError):
 
     def __init__(self, reason: str, detail: str = "") -> None:
         super().__init__(f"{reason}: {detail}" if detail else reason)
-        self.reason = reason
+        self.reason = str(reason)
 
 
 @dataclass(frozen=True, eq=False)
 class Move:
-    """A move the arm executed."""
+    """A move the arm executed.
+
+    Attributes:
+        q_start_rad, q_goal_rad: configurations before and after [rad].
+        T_world_camera: FK of the reached configuration.
+        joint_travel_rad: Σ_j |Δq_j| along the trajectory.
+        duration_s: trajectory duration (0 when teleported).
+        plan_time_s: IK + trajectory + checks.
+        path_camera_m: (N, 3) camera centre along the executed trajectory, world [m] (the goal
+            included; start and goal only when teleported).
+        T_world_camera_goal: the pose that was asked for.
+    """
 
     q_start_rad: np.ndarray
     q_goal_rad: np.ndarray
-    T_world_camera: np.ndarray  # FK of the reached configuration
-    joint_travel_rad: float  # Σ_j |Δq_j| along the trajectory
-    duration_s: float  # trajectory duration (0 when teleported)
-    plan_time_s: float  # IK + trajectory + checks
+    T_world_camera: np.ndarray
+    joint_travel_rad: float
+    duration_s: float
+    plan_time_s: float
+    path_camera_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    T_world_camera_goal: np.ndarray | None = None
+
+
+PATH_SAMPLES = 40  # camera positions kept along an executed trajectory (clearance metric)
 
 
 class InProcessArm:
     """The arm bridge's pure cores (IK, trajectories, safety) driving a simulated WAM in process.
 
     ``teleport=True`` skips the arm altogether: the camera jumps to the goal (for strategies
-    that must not be limited by the arm, or when the arm bridge is absent).
+    that must not be limited by the arm).
     """
 
     def __init__(self, teleport: bool = False, seed: int = 0, ik_budget_s: float = 0.03) -> None:
@@ -174,26 +195,12 @@ class InProcessArm:
         self.T_world_camera: np.ndarray | None = None
         if teleport:
             return
-        try:
-            from plantnbv.arm_bridge.ik import IKConfig
-            from plantnbv.arm_bridge.model import WamModel
-            from plantnbv.arm_bridge.safety import SafetyConfig
-            from plantnbv.arm_bridge.trajectory import TrajectoryLimits
-        except ImportError as exc:
-            raise ComponentMissingError(f"the arm bridge is not available: {exc}") from None
         self.wam = WamModel()
         self.ik_config = IKConfig(time_budget_s=ik_budget_s)
         self.start_ik_config = IKConfig(time_budget_s=max(0.2, ik_budget_s))
         self.limits = TrajectoryLimits()
         self.safety = SafetyConfig()
-        from plantnbv.arm_bridge.planning import PlanCache
-
         self.plan_cache = PlanCache(max_age_s=float("inf"))  # the loop has no wall-clock goals
-
-    def _fk(self, q: np.ndarray) -> np.ndarray:
-        from plantnbv.arm_bridge.kinematics import camera_pose_world
-
-        return camera_pose_world(self.wam, q)
 
     def start_at(self, T_world_camera: np.ndarray) -> np.ndarray:
         """Put the arm at a configuration that holds the camera at ``T_world_camera``.
@@ -208,16 +215,13 @@ class InProcessArm:
         if self.teleport:
             self.T_world_camera = T.copy()
             return self.T_world_camera
-        from plantnbv.arm_bridge.errors import IKError
-        from plantnbv.arm_bridge.ik import solve_ik_world
-
         seed = 0.5 * (self.wam.lower_rad + self.wam.upper_rad)
         try:
             res = solve_ik_world(self.wam, T, seed, self.start_ik_config, "camera", self.rng)
         except IKError as exc:
             raise MoveRefusedError("start_unreachable", str(exc)) from None
         self.q = res.q
-        self.T_world_camera = self._fk(res.q)
+        self.T_world_camera = camera_pose_world(self.wam, res.q)
         return self.T_world_camera
 
     def reachable(self, T_world_camera: np.ndarray, pivot_m: np.ndarray | None = None) -> bool:
@@ -225,8 +229,6 @@ class InProcessArm:
         the goal's pivot, the whole move is planned and its path checked, as the bridge does)."""
         if self.teleport:
             return True
-        from plantnbv.arm_bridge.planning import check_reachability
-
         r = check_reachability(
             self.wam, self.q, T_world_camera, self.ik_config, self.safety, self.rng,
             pivot_m=pivot_m, limits=self.limits, cache=self.plan_cache,
@@ -239,39 +241,56 @@ class InProcessArm:
         t0 = time.perf_counter()
         if self.teleport:
             q0 = np.zeros(7)
+            path = np.vstack([self.T_world_camera[:3, 3], T_goal[:3, 3]])
             self.T_world_camera = T_goal.copy()
-            return Move(q0, q0, T_goal.copy(), 0.0, 0.0, time.perf_counter() - t0)
-        from plantnbv.arm_bridge.errors import ArmBridgeError, SafetyError
-        from plantnbv.arm_bridge.planning import plan_goal
-
+            dt = time.perf_counter() - t0
+            return Move(q0, q0, T_goal.copy(), 0.0, 0.0, dt, path, T_goal.copy())
         pivot = None if pivot_m is None else np.asarray(pivot_m, dtype=np.float64)
         try:
             plan = plan_goal(
-                self.wam,
-                self.q,
-                np.zeros(7),
-                T_goal,
-                pivot,
-                self.ik_config,
-                self.limits,
-                self.safety,
-                self.rng,
+                self.wam, self.q, np.zeros(7), T_goal, pivot, self.ik_config, self.limits,
+                self.safety, self.rng,
                 reuse=self.plan_cache,  # the reachability check of this goal planned it already
-            )
+            )  # fmt: skip
         except SafetyError as exc:
             raise MoveRefusedError(exc.reason, str(exc)) from None
         except ArmBridgeError as exc:
             raise MoveRefusedError("arm_error", str(exc)) from None
         dt = time.perf_counter() - t0
         traj = plan.trajectory
-        travel = float(np.abs(np.diff(traj.q_rad, axis=0)).sum())
+        q_path = np.asarray(traj.q_rad, dtype=np.float64)
+        travel = float(np.abs(np.diff(q_path, axis=0)).sum())
+        pick = np.unique(np.linspace(0, len(q_path) - 1, PATH_SAMPLES).round().astype(int))
+        path = camera_positions_world(self.wam, q_path[pick])
         q0 = self.q
         self.q = np.asarray(traj.q_end, dtype=np.float64)
-        self.T_world_camera = self._fk(self.q)
-        return Move(q0, self.q.copy(), self.T_world_camera.copy(), travel, traj.duration_s, dt)
+        self.T_world_camera = camera_pose_world(self.wam, self.q)
+        return Move(
+            q0, self.q.copy(), self.T_world_camera.copy(), travel, traj.duration_s, dt,
+            path, T_goal.copy(),
+        )  # fmt: skip
 
 
 # --- records ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class Attempt:
+    """One pose a strategy asked for, and what the arm made of it.
+
+    Attributes:
+        T_world_camera_goal: the asked-for camera pose.
+        pivot_m: the pivot it turns about (None: none).
+        reachable: the arm bridge's reachability answer before the move.
+        executed: the move was planned and executed.
+        reason: the refusal's reason ("" when executed).
+    """
+
+    T_world_camera_goal: np.ndarray
+    pivot_m: np.ndarray | None
+    reachable: bool
+    executed: bool
+    reason: str = ""
 
 
 @dataclass(eq=False)
@@ -285,15 +304,18 @@ class ViewRecord:
         gt_leaf_id: (H, W) ground-truth leaf id per pixel.
         gt_mixed: (H, W) ground-truth mixed-pixel mask.
         labels: (H, W) planner labels.
-        leaves: the planner's leaves of this view, world frame (``WorldLeaf``).
-        regions: the planner's jump-edge regions, world frame (``WorldRegion``).
+        leaves: the planner's leaves of this view, world frame.
+        regions: the planner's jump-edge regions, world frame.
         fused: the planner's fused leaves after this view (``FusedModel.summary()`` dicts).
         n_fused: the fused model's leaf count after this view.
         label_to_track: this view's label → fused leaf id.
         goal: the planner's goal (or None).
         reason: the planner's reason for its goal / stop.
         render_time_s, filter_time_s, plan_time_s: stage times [s].
+        planner_timings_s: the planner's own stage times [s].
         move: the move that led from this view to the next (None for the last view).
+        move_time_s: strategy choice + arm planning of that move [s].
+        attempts: the poses asked for after this view, in order, with the arm's answers.
         images: depth, amplitude and flags when the loop keeps images (figures).
     """
 
@@ -303,12 +325,12 @@ class ViewRecord:
     gt_leaf_id: np.ndarray
     gt_mixed: np.ndarray
     labels: np.ndarray
-    leaves: list
-    regions: list
-    fused: list
+    leaves: list[WorldLeaf]
+    regions: list[WorldRegion]
+    fused: list[dict]
     n_fused: int
     label_to_track: dict[int, int]
-    goal: Any
+    goal: NBVGoalPose | None
     reason: str
     render_time_s: float
     filter_time_s: float
@@ -316,12 +338,17 @@ class ViewRecord:
     planner_timings_s: dict[str, float] = field(default_factory=dict)
     move: Move | None = None
     move_time_s: float = 0.0
+    attempts: list[Attempt] = field(default_factory=list)
     images: dict[str, np.ndarray] | None = None
 
 
 @dataclass(eq=False)
 class LoopRun:
-    """One plant through the loop with one strategy."""
+    """One plant through the loop with one strategy.
+
+    ``foliage_m`` holds the surface samples of every leaf of the scene (for goal clearance) and
+    ``leaf_samples_m`` those of the plant's leaves, in the order of ``ViewRecord.visible``.
+    """
 
     scene_kind: str
     seed: int
@@ -329,19 +356,22 @@ class LoopRun:
     strategy: str
     views: list[ViewRecord] = field(default_factory=list)
     stop_reason: str = ""
-    truth: dict[int, Any] = field(default_factory=dict)
+    truth: dict[int, LeafTruth] = field(default_factory=dict)
     leaf_ids: list[int] = field(default_factory=list)
     target_leaf_id: int = -1
     merged_leaf_ids: tuple[int, ...] = ()
     sample_area_m2: dict[int, float] = field(default_factory=dict)
     refused_moves: int = 0
+    family: str = ""
+    foliage_m: np.ndarray | None = field(default=None, repr=False)
+    leaf_samples_m: dict[int, np.ndarray] = field(default_factory=dict, repr=False)
 
     @property
     def n_views(self) -> int:
         return len(self.views)
 
-    def observed_area_m2(self, leaf_id: int, upto_view: int | None = None) -> float:
-        """Ground truth: area of the union of ``leaf_id``'s surface seen in views 0..upto_view."""
+    def seen_mask(self, leaf_id: int, upto_view: int | None = None) -> np.ndarray | None:
+        """Union of ``leaf_id``'s visible samples over views 0..upto_view (None: never cast)."""
         views = self.views if upto_view is None else self.views[: upto_view + 1]
         union = None
         for v in views:
@@ -349,9 +379,23 @@ class LoopRun:
             if s is None:
                 continue
             union = s.copy() if union is None else (union | s)
+        return union
+
+    def observed_area_m2(self, leaf_id: int, upto_view: int | None = None) -> float:
+        """Ground truth: area of the union of ``leaf_id``'s surface seen in views 0..upto_view."""
+        union = self.seen_mask(leaf_id, upto_view)
         if union is None:
             return 0.0
         return float(union.sum()) * self.sample_area_m2.get(int(leaf_id), 0.0)
+
+    def observed_points_m(self, upto_view: int | None = None) -> np.ndarray:
+        """(N, 3) the plant's surface samples seen in views 0..upto_view, world frame [m]."""
+        pts = []
+        for lid, samples in self.leaf_samples_m.items():
+            m = self.seen_mask(lid, upto_view)
+            if m is not None and m.any():
+                pts.append(samples[m])
+        return np.concatenate(pts) if pts else np.zeros((0, 3))
 
 
 # --- the loop --------------------------------------------------------------------------------
@@ -368,6 +412,7 @@ class LoopConfig:
         keep_images: keep depth, amplitude and flags of every view (for figures).
         box_margin_m: margin added around the plant's box for the edge's box filter [m].
         ik_budget_s: IK time budget per query [s].
+        max_attempts: poses a strategy may ask for after one view when the arm refuses.
     """
 
     max_views: int = 4
@@ -376,6 +421,7 @@ class LoopConfig:
     keep_images: bool = False
     box_margin_m: float = 0.01
     ik_budget_s: float = 0.03
+    max_attempts: int = 3
 
     def __post_init__(self) -> None:
         if not (isinstance(self.max_views, int) and 1 <= self.max_views <= 50):
@@ -384,30 +430,25 @@ class LoopConfig:
             raise LoopConfigError(f"box_margin_m={self.box_margin_m!r}: expected 0..0.5 m")
         if not (0.0 < self.ik_budget_s <= 1.0):
             raise LoopConfigError(f"ik_budget_s={self.ik_budget_s!r}: expected 0..1 s")
+        if not (isinstance(self.max_attempts, int) and 1 <= self.max_attempts <= 10):
+            raise LoopConfigError(f"max_attempts={self.max_attempts!r}: expected an int in 1..10")
 
 
-def filter_params_for(world: PlantWorld, margin_m: float):
+def filter_params_for(world: PlantWorld, margin_m: float) -> FilterParams:
     """The edge filter parameters with the plant's box (world frame) and the camera's limits."""
-    from plantnbv.edge.filters import FilterParams
-
     box = world.box_world
-    cam = getattr(world.renderer, "camera", None) or getattr(world.renderer, "model", None)
-    low = float(getattr(cam, "low_amplitude_threshold", 0.0) or 0.0)
     return FilterParams(
         box_min_m=tuple((box[0] - margin_m).tolist()),
         box_max_m=tuple((box[1] + margin_m).tolist()),
         box_frame="world",
-        min_amplitude=low,
+        min_amplitude=float(world.renderer.camera.low_amplitude_threshold),
     )
 
 
-def _attr(obj, *names, default=None):
-    for n in names:
-        if isinstance(obj, dict) and n in obj:
-            return obj[n]
-        if hasattr(obj, n):
-            return getattr(obj, n)
-    return default
+def scene_family(world: PlantWorld) -> str:
+    """The scene family of the plant (e.g. ``stacked`` pairs in ``ambiguity``), "" if unnamed."""
+    fam = getattr(world.plant, "family", None) or getattr(world.scene, "family", None)
+    return str(fam or "")
 
 
 def run_loop(
@@ -424,8 +465,6 @@ def run_loop(
     Returns:
         :class:`LoopRun` with one :class:`ViewRecord` per view.
     """
-    from plantnbv.edge.filters import compute_flags
-
     cfg = config or LoopConfig()
     fparams = filter_params_for(world, cfg.box_margin_m)
     arm = InProcessArm(
@@ -440,14 +479,17 @@ def run_loop(
         leaf_ids=world.leaf_ids,
         target_leaf_id=world.target_leaf_id,
         merged_leaf_ids=world.merged_leaf_ids,
+        family=scene_family(world),
+        foliage_m=world.foliage_points_m(),
     )
     run.sample_area_m2 = {lid: world.sample_area_m2(lid) for lid in run.leaf_ids}
+    run.leaf_samples_m = {lid: world.leaf_samples_m(lid) for lid in run.leaf_ids}
     try:
         T = arm.start_at(world.start_pose)
     except MoveRefusedError as exc:
         run.stop_reason = f"start view unreachable: {exc}"
         return run
-    planner = strategy.make_planner(reachable=arm.reachable, max_views=cfg.max_views)
+    planner: Planner = strategy.make_planner(reachable=arm.reachable, max_views=cfg.max_views)
     rng = np.random.default_rng(seed + 7919)
     for k in range(cfg.max_views):
         t0 = time.perf_counter()
@@ -461,9 +503,6 @@ def run_loop(
         t2 = time.perf_counter()
         res = planner.plan(rr.depth_m, flags, rr.K, T, distortion=rr.distortion)
         t3 = time.perf_counter()
-        fused_model = getattr(planner, "fused", None)
-        fused = fused_model.summary() if fused_model is not None else []
-        n_fused = int(fused_model.leaf_count) if fused_model is not None else len(res.leaves)
         view = ViewRecord(
             index=k,
             T_world_camera=T.copy(),
@@ -471,17 +510,17 @@ def run_loop(
             gt_leaf_id=np.asarray(rr.gt_leaf_id),
             gt_mixed=np.asarray(rr.gt_mixed, dtype=bool),
             labels=np.asarray(res.labels),
-            leaves=list(getattr(res, "leaves_world", None) or res.leaves),
-            regions=list(getattr(res, "regions_world", None) or res.regions),
-            fused=fused,
-            n_fused=n_fused,
-            label_to_track={int(k): int(v) for k, v in dict(getattr(res, "track_ids", {})).items()},
+            leaves=list(res.leaves_world),
+            regions=list(res.regions_world),
+            fused=planner.fused.summary(),
+            n_fused=int(planner.fused.leaf_count),
+            label_to_track={int(a): int(b) for a, b in res.track_ids.items()},
             goal=res.goal,
             reason=str(res.reason),
             render_time_s=t1 - t0,
             filter_time_s=t2 - t1,
             plan_time_s=t3 - t2,
-            planner_timings_s=dict(getattr(res, "timings_s", {}) or {}),
+            planner_timings_s=dict(res.timings_s),
         )
         if cfg.keep_images:
             view.images = {
@@ -496,7 +535,7 @@ def run_loop(
             run.stop_reason = "view budget spent"
             break
         moved = False
-        for attempt in range(3):
+        for attempt in range(cfg.max_attempts):
             t4 = time.perf_counter()
             choice = strategy.choose(
                 view=view, run=run, world=world, arm=arm, rng=rng, attempt=attempt
@@ -504,12 +543,17 @@ def run_loop(
             if choice is None:
                 run.stop_reason = strategy.stop_reason(view)
                 break
+            reachable = arm.reachable(choice.T_world_camera, choice.pivot_m)
             try:
                 move = arm.move_to(choice.T_world_camera, choice.pivot_m)
             except MoveRefusedError as exc:
+                view.attempts.append(
+                    Attempt(choice.T_world_camera, choice.pivot_m, reachable, False, exc.reason)
+                )
                 run.refused_moves += 1
                 run.stop_reason = f"move refused: {exc.reason}"
                 continue
+            view.attempts.append(Attempt(choice.T_world_camera, choice.pivot_m, reachable, True))
             view.move = move
             view.move_time_s = time.perf_counter() - t4
             T = move.T_world_camera

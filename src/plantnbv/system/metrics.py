@@ -225,3 +225,61 @@ def relative_gain(after: float, before: float) -> float:
     if before > 0:
         return (after - before) / before
     return math.inf if after > 0 else 0.0
+
+
+def nearest_distance_m(
+    queries_m: np.ndarray, points_m: np.ndarray, chunk: int = 200_000
+) -> np.ndarray:
+    """Euclidean distance from each query point to the nearest of ``points_m`` (brute force).
+
+    Uses ``|p − q|² = |p|² + |q|² − 2 p·q`` in chunks of ``points_m``, so a few dozen queries
+    against millions of surface samples stay one matrix product per chunk.
+
+    Args:
+        queries_m: (M, 3) points [m].
+        points_m: (N, 3) points [m].
+        chunk: points per block.
+
+    Returns:
+        (M,) distances [m]; ``inf`` for every query when ``points_m`` is empty.
+    """
+    q = np.asarray(queries_m, dtype=np.float64).reshape(-1, 3)
+    p = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
+    best = np.full(len(q), np.inf)
+    if len(q) == 0 or len(p) == 0:
+        return best
+    qq = (q * q).sum(axis=1)
+    for i in range(0, len(p), chunk):
+        b = p[i : i + chunk]
+        d2 = (b * b).sum(axis=1)[:, None] + qq[None, :] - 2.0 * (b @ q.T)
+        np.minimum(best, d2.min(axis=0), out=best)
+    return np.sqrt(np.maximum(best, 0.0))
+
+
+def coverage_curve(
+    visible_per_view: list[dict[int, np.ndarray]],
+    sample_area_m2: dict[int, float],
+    true_area_m2: float,
+) -> list[float]:
+    """Share of a plant's surface seen so far, after each view (union over the views).
+
+    Args:
+        visible_per_view: per view, per leaf id, which of the leaf's fixed surface samples are
+            visible (the renderer's ``visible_samples``).
+        sample_area_m2: per leaf id, the area one of its samples stands for [m²].
+        true_area_m2: the plant's true leaf area [m²] (the denominator).
+
+    Returns:
+        One share in [0, 1] per view, non-decreasing; element k is the union of views 0..k.
+    """
+    if not true_area_m2 > 0:
+        raise LoopError(f"true_area_m2={true_area_m2!r}: expected > 0")
+    union: dict[int, np.ndarray] = {}
+    out: list[float] = []
+    for vis in visible_per_view:
+        for lid, m in vis.items():
+            m = np.asarray(m, dtype=bool)
+            union[lid] = m.copy() if lid not in union else (union[lid] | m)
+        seen = sum(float(m.sum()) * sample_area_m2.get(lid, 0.0) for lid, m in union.items())
+        out.append(seen / true_area_m2)
+    return out

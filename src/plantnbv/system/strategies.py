@@ -10,15 +10,16 @@ So a comparison measures the choice of view, nothing else.
 ``paper45``        the paper's NBV exactly (Sec. 2.3): rotate 45° about n × m̂ through the median
                    jump-edge point, sign as written, no reachability question, no fallbacks.
 ``incr10``         the same at 10° (the paper's advice: "incremental NBV is more adaptive").
-``ours``           the planner's defaults: the sign that reveals the hidden side, the degenerate
-                   axis fallback, working distance kept, reachability asked of the arm bridge
-                   with the alternatives (other sign, smaller angle).
-``random45``       45° about a random axis ⟂ the view direction, through the same pivot.
+``ours``           the planner's default NBV (its scored candidates), reachability asked of the
+                   arm bridge.
+``random45``       45° about a random axis ⟂ the view direction, through the same pivot as
+                   ``ours`` (the planner's goal pivot).
 ``orbit``          45° steps about the world's vertical axis through the same pivot (a fixed
                    orbit around the plant).
-``best_of_n``      the best of N sampled views by ground truth (45° about N random axes ⟂ the
-                   view direction through the pivot, the one that reveals most new surface of
-                   the target leaves): an upper bound, not a method.
+``best_of_n``      the best of N rotations by ground truth (45° about N axes ⟂ the view
+                   direction, evenly spaced, through the same pivot): on ``plant`` scenes the
+                   one that adds most plant surface, elsewhere most new surface of the target
+                   leaves. An upper bound of the random move, not a method.
 ``broken``         deliberately wrong: turns the camera 70° away about its own centre. Used by a
                    test to show the metrics tell a bad strategy from a good one.
 =================  ==========================================================================
@@ -26,14 +27,16 @@ So a comparison measures the choice of view, nothing else.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from plantnbv.common.geometry import rotation_about_axis
+from plantnbv.common.geometry import rotate_pose_about
+from plantnbv.planner.config import NBVParams, PlannerParams
+from plantnbv.planner.core import Planner
 from plantnbv.system.errors import LoopConfigError
-from plantnbv.system.loop import _attr, import_planner
 
 
 @dataclass(frozen=True, eq=False)
@@ -43,16 +46,6 @@ class Choice:
     T_world_camera: np.ndarray
     pivot_m: np.ndarray | None
     note: str = ""
-
-
-def rotate_pose_about(T_world_camera: np.ndarray, axis, angle_rad: float, pivot_m) -> np.ndarray:
-    """Rotate a camera pose by ``angle_rad`` about ``axis`` through ``pivot_m`` (world frame)."""
-    R = rotation_about_axis(np.asarray(axis, dtype=np.float64), float(angle_rad))
-    p = np.asarray(pivot_m, dtype=np.float64)
-    T = np.eye(4)
-    T[:3, :3] = R @ T_world_camera[:3, :3]
-    T[:3, 3] = R @ (T_world_camera[:3, 3] - p) + p
-    return T
 
 
 def random_perpendicular(direction: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -67,12 +60,37 @@ def random_perpendicular(direction: np.ndarray, rng: np.random.Generator) -> np.
             return u / n
 
 
-def goal_pose(goal) -> np.ndarray:
-    return np.asarray(_attr(goal, "T_world_camera", "T_world_camera_goal"), dtype=np.float64)
+def perpendicular_fan(direction: np.ndarray, n: int, phase_rad: float) -> np.ndarray:
+    """(n, 3) unit axes ⟂ ``direction``, evenly spaced by 2π/n, starting at ``phase_rad``."""
+    d = np.asarray(direction, dtype=np.float64)
+    d = d / np.linalg.norm(d)
+    a = np.eye(3)[int(np.argmin(np.abs(d)))]
+    u = np.cross(d, a)
+    u /= np.linalg.norm(u)
+    v = np.cross(d, u)
+    t = phase_rad + 2.0 * np.pi * np.arange(n) / n
+    return np.cos(t)[:, None] * u + np.sin(t)[:, None] * v
 
 
-def goal_pivot(goal) -> np.ndarray:
-    return np.asarray(_attr(goal, "pivot_world_m", "pivot_m"), dtype=np.float64)
+# The planner's NBV settings behind each planner-driven strategy: the one place that maps a
+# strategy name to the planner. Once the planner's NBVParams has a ``strategy`` field, the name
+# is passed through; until then the paper's rules are spelled out with the older fields.
+_PLANNER_HAS_STRATEGY = "strategy" in {f.name for f in dataclasses.fields(NBVParams)}
+PAPER_NBV = {
+    "angle_deg": 45.0,
+    "sign_rule": "paper",
+    "fallback_angles_deg": (),
+    "keep_working_distance": False,
+}
+PLANNER_RULES: dict[str, dict[str, Any]] = (
+    {
+        "ours": {"strategy": "ours"},
+        "paper45": {"strategy": "paper45"},
+        "incr10": {"strategy": "incr10"},
+    }
+    if _PLANNER_HAS_STRATEGY
+    else {"ours": {}, "paper45": dict(PAPER_NBV), "incr10": {**PAPER_NBV, "angle_deg": 10.0}}
+)
 
 
 @dataclass(eq=False)
@@ -93,9 +111,8 @@ class Strategy:
     use_reachability: bool = False
     teleport: bool = False
 
-    def make_planner(self, reachable=None, max_views: int = 4):
+    def make_planner(self, reachable=None, max_views: int = 4) -> Planner:
         """A fresh planner (empty fused model) for one plant."""
-        Planner, PlannerParams = import_planner()
         overrides = {f"nbv.{k}": v for k, v in self.nbv.items()}
         overrides.setdefault("nbv.max_views", max(0, max_views - 1))
         params = PlannerParams().with_overrides(overrides)
@@ -125,7 +142,7 @@ class PlannerGoal(Strategy):
     def choose(self, *, view, run, world, arm, rng, attempt: int) -> Choice | None:
         if view.goal is None or attempt > 0:
             return None
-        return Choice(goal_pose(view.goal), goal_pivot(view.goal), "planner goal")
+        return Choice(view.goal.T_world_camera, view.goal.pivot_world_m, "planner goal")
 
 
 @dataclass(eq=False)
@@ -137,9 +154,8 @@ class RandomMove(Strategy):
     def choose(self, *, view, run, world, arm, rng, attempt: int) -> Choice | None:
         if view.goal is None:
             return None
-        pivot = goal_pivot(view.goal)
-        m = pivot - view.T_world_camera[:3, 3]
-        axis = random_perpendicular(m, rng)
+        pivot = view.goal.pivot_world_m
+        axis = random_perpendicular(pivot - view.T_world_camera[:3, 3], rng)
         T = rotate_pose_about(view.T_world_camera, axis, np.radians(self.angle_deg), pivot)
         return Choice(T, pivot, "random axis")
 
@@ -153,7 +169,7 @@ class Orbit(Strategy):
     def choose(self, *, view, run, world, arm, rng, attempt: int) -> Choice | None:
         if view.goal is None:
             return None
-        pivot = goal_pivot(view.goal)
+        pivot = view.goal.pivot_world_m
         sign = 1.0 if attempt == 0 else -1.0  # the other way round if the arm refuses
         T = rotate_pose_about(
             view.T_world_camera, [0.0, 0.0, 1.0], sign * np.radians(self.angle_deg), pivot
@@ -163,46 +179,44 @@ class Orbit(Strategy):
 
 @dataclass(eq=False)
 class BestOfN(Strategy):
-    """The sampled view that reveals the most new ground-truth surface of the target leaves."""
+    """The rotation through the pivot that reveals the most new ground-truth surface.
+
+    ``by_coverage`` kinds rank by the plant's new surface; the others by the target leaves'
+    (the merged pair and the hidden leaf), ties broken by the plant's.
+    """
 
     n_samples: int = 24
     angle_deg: float = 45.0
+    by_coverage: tuple[str, ...] = ("plant",)
 
     def targets(self, run) -> list[int]:
         ids = list(run.merged_leaf_ids)
         if run.target_leaf_id >= 0 and run.target_leaf_id not in ids:
             ids.append(run.target_leaf_id)
-        return ids or list(run.leaf_ids)
+        return ids
 
     def choose(self, *, view, run, world, arm, rng, attempt: int) -> Choice | None:
         if view.goal is None or attempt > 0:
             return None
-        pivot = goal_pivot(view.goal)
-        m = pivot - view.T_world_camera[:3, 3]
-        targets = self.targets(run)
-        seen = {}
-        for lid in targets:
-            for v in run.views:
-                s = v.visible.get(lid)
-                if s is not None:
-                    seen[lid] = s.copy() if lid not in seen else (seen[lid] | s)
+        pivot = view.goal.pivot_world_m
+        axes = perpendicular_fan(
+            pivot - view.T_world_camera[:3, 3], self.n_samples, rng.uniform(0, 2 * np.pi)
+        )
+        targets = [] if run.scene_kind in self.by_coverage else self.targets(run)
+        seen = {lid: run.seen_mask(lid) for lid in run.leaf_ids}
         cands = []
-        for _ in range(self.n_samples):
-            axis = random_perpendicular(m, rng)
+        for axis in axes:
             T = rotate_pose_about(view.T_world_camera, axis, np.radians(self.angle_deg), pivot)
-            vis = world.visible(T)
-            gain = 0.0
-            for lid in targets:
-                s = vis.get(lid)
-                if s is None:
-                    continue
-                new = s & ~seen[lid] if lid in seen else s
-                gain += float(new.sum()) * run.sample_area_m2.get(lid, 0.0)
-            cands.append((gain, T))
-        cands.sort(key=lambda c: -c[0])
-        for _gain, T in cands:
-            if arm.reachable(T):
-                return Choice(T, pivot, "best sampled view (ground truth)")
+            new = {
+                lid: float((s & ~seen[lid]).sum() if seen[lid] is not None else s.sum())
+                * run.sample_area_m2.get(lid, 0.0)
+                for lid, s in world.visible(T).items()
+            }
+            cands.append((sum(new.get(i, 0.0) for i in targets), sum(new.values()), T))
+        cands.sort(key=lambda c: (-c[0], -c[1]))
+        for _gain, _cov, T in cands:
+            if arm.reachable(T, pivot):
+                return Choice(T, pivot, "best rotation (ground truth)")
         return None
 
 
@@ -222,30 +236,30 @@ class LookAway(Strategy):
         return Choice(T, None, "look away (broken)")
 
 
-PAPER_NBV = {
-    "angle_deg": 45.0,
-    "sign_rule": "paper",
-    "fallback_angles_deg": (),
-    "keep_working_distance": False,
-}
+STRATEGY_NAMES = ("none", "paper45", "incr10", "ours", "random45", "orbit", "best_of_n", "broken")
 
 
 def all_strategies(best_of_n: int = 24) -> dict[str, Strategy]:
-    """Every strategy of the evaluation, by name."""
+    """Every strategy of the evaluation, by name (``STRATEGY_NAMES``, in that order).
+
+    The baselines perceive with the planner's defaults, as ``ours`` does, so that they turn
+    about the same pivot; they ignore its goal pose.
+    """
+    ours = PLANNER_RULES["ours"]
     strategies: list[Strategy] = [
-        NoMove("none", "no move"),
-        PlannerGoal("paper45", "paper's NBV, 45°", dict(PAPER_NBV)),
-        PlannerGoal("incr10", "paper's NBV, 10° steps", {**PAPER_NBV, "angle_deg": 10.0}),
-        PlannerGoal("ours", "ours: sign, degenerate axis, distance, reachability", {}, True),
-        RandomMove("random45", "random 45° move", dict(PAPER_NBV)),
-        Orbit("orbit", "fixed orbit, 45° steps", dict(PAPER_NBV)),
+        NoMove("none", "no move", dict(ours)),
+        PlannerGoal("paper45", "paper's NBV, 45°", dict(PLANNER_RULES["paper45"])),
+        PlannerGoal("incr10", "paper's NBV, 10° steps", dict(PLANNER_RULES["incr10"])),
+        PlannerGoal("ours", "ours: the planner's scored NBV, reachability asked", dict(ours), True),
+        RandomMove("random45", "random 45° rotation through the same pivot", dict(ours)),
+        Orbit("orbit", "fixed orbit, 45° steps about the vertical", dict(ours)),
         BestOfN(
             "best_of_n",
-            f"best of {best_of_n} sampled views by ground truth (upper bound)",
-            dict(PAPER_NBV),
+            f"best of {best_of_n} 45° rotations through the pivot by ground truth (upper bound)",
+            dict(ours),
             n_samples=best_of_n,
         ),
-        LookAway("broken", "broken: looks away (sanity check)", dict(PAPER_NBV)),
+        LookAway("broken", "broken: looks away (sanity check)", dict(ours)),
     ]
     return {s.name: s for s in strategies}
 
