@@ -68,6 +68,7 @@ class PlantWorld:
     renderer: Renderer
     plant_index: int = 0
     _foliage_m: np.ndarray | None = field(default=None, repr=False, compare=False)
+    _frames: dict = field(default_factory=dict, repr=False, compare=False)
 
     @classmethod
     def make(
@@ -115,9 +116,14 @@ class PlantWorld:
     def merged_leaf_ids(self) -> tuple[int, ...]:
         return tuple(int(i) for i in (self.plant.merged_leaf_ids or ()))
 
-    def visible(self, T_world_camera: np.ndarray) -> dict[int, np.ndarray]:
-        """Ground truth: per leaf of this plant, which of its fixed surface samples are visible."""
-        vis = self.renderer.visible_samples(np.asarray(T_world_camera, dtype=np.float64))
+    def visible(self, T_world_camera: np.ndarray, stride: int = 1) -> dict[int, np.ndarray]:
+        """Ground truth: per leaf of this plant, which of its fixed surface samples are visible.
+
+        ``stride`` > 1 tests every stride-th sample only (the others read not visible): a cheap
+        estimate for ranking candidate poses, not a metric.
+        """
+        T = np.asarray(T_world_camera, dtype=np.float64)
+        vis = self.renderer.visible_samples(T, stride=stride)
         ids = set(self.leaf_ids)
         return {int(k): np.asarray(v, dtype=bool) for k, v in vis.items() if int(k) in ids}
 
@@ -135,6 +141,40 @@ class PlantWorld:
             pts = [self.leaf_samples_m(i) for i in ids]
             self._foliage_m = np.concatenate(pts) if pts else np.zeros((0, 3))
         return self._foliage_m
+
+    def observe(
+        self, T_world_camera: np.ndarray, seed: int, noise: bool, fparams: FilterParams
+    ) -> tuple[Any, np.ndarray, dict[int, np.ndarray], float, float]:
+        """Render a frame, flag it with the edge's filters and cast the ground-truth visibility.
+
+        Every strategy starts from the same view with the same noise seed, so the last few
+        observations are kept and served again (the frame, flags and masks are not modified
+        by the loop).
+
+        Returns:
+            ``(render result, flags, visible, render time [s], filter time [s])``; the times are
+            those measured when the frame was first made.
+        """
+        T = np.asarray(T_world_camera, dtype=np.float64)
+        key = (T.tobytes(), int(seed), bool(noise), fparams)
+        hit = self._frames.get(key)
+        if hit is not None:
+            return hit
+        t0 = time.perf_counter()
+        rr = self.renderer.render(T, seed=seed, noise=noise)
+        t1 = time.perf_counter()
+        flags = compute_flags(
+            rr.depth_m, rr.amplitude, rr.K, rr.distortion, T, fparams, rr.saturated
+        )
+        t2 = time.perf_counter()
+        visible = self.visible(T)
+        for a in (rr.depth_m, rr.amplitude, flags, *visible.values()):
+            a.setflags(write=False)  # shared between runs: an in-place change must fail loudly
+        out = (rr, flags, visible, t1 - t0, t2 - t1)
+        if len(self._frames) >= 4:
+            self._frames.pop(next(iter(self._frames)))
+        self._frames[key] = out
+        return out
 
     def truth(self) -> dict[int, LeafTruth]:
         """Per-leaf ground truth of the plant (``renderer.leaf_truth()``), keyed by leaf id."""
@@ -492,21 +532,15 @@ def run_loop(
     planner: Planner = strategy.make_planner(reachable=arm.reachable, max_views=cfg.max_views)
     rng = np.random.default_rng(seed + 7919)
     for k in range(cfg.max_views):
-        t0 = time.perf_counter()
-        rr = world.renderer.render(
-            T, seed=(world.seed * 1_000_003 + seed * 101 + k) % (2**31), noise=cfg.noise
-        )
-        t1 = time.perf_counter()
-        flags = compute_flags(
-            rr.depth_m, rr.amplitude, rr.K, rr.distortion, T, fparams, rr.saturated
-        )
+        noise_seed = (world.seed * 1_000_003 + seed * 101 + k) % (2**31)
+        rr, flags, visible, render_s, filter_s = world.observe(T, noise_seed, cfg.noise, fparams)
         t2 = time.perf_counter()
         res = planner.plan(rr.depth_m, flags, rr.K, T, distortion=rr.distortion)
         t3 = time.perf_counter()
         view = ViewRecord(
             index=k,
             T_world_camera=T.copy(),
-            visible=world.visible(T),
+            visible=visible,
             gt_leaf_id=np.asarray(rr.gt_leaf_id),
             gt_mixed=np.asarray(rr.gt_mixed, dtype=bool),
             labels=np.asarray(res.labels),
@@ -517,8 +551,8 @@ def run_loop(
             label_to_track={int(a): int(b) for a, b in res.track_ids.items()},
             goal=res.goal,
             reason=str(res.reason),
-            render_time_s=t1 - t0,
-            filter_time_s=t2 - t1,
+            render_time_s=render_s,
+            filter_time_s=filter_s,
             plan_time_s=t3 - t2,
             planner_timings_s=dict(res.timings_s),
         )

@@ -13,18 +13,15 @@ from pathlib import Path
 import numpy as np
 
 from plantnbv.system import scoring
+from plantnbv.system.strategies import STRATEGY_NAMES, all_strategies
 
-ORDER = ("none", "paper45", "incr10", "ours", "random45", "orbit", "best_of_n", "broken")
-TITLES = {
-    "none": "no move",
-    "paper45": "paper NBV 45°",
-    "incr10": "paper NBV 10° steps",
-    "ours": "ours (sign, degenerate axis, distance, reachability)",
-    "random45": "random 45° move",
-    "orbit": "fixed orbit 45°",
-    "best_of_n": "best of N by ground truth (upper bound)",
-    "broken": "broken: looks away (sanity check)",
-}
+ORDER = STRATEGY_NAMES
+TITLES = {name: st.title for name, st in all_strategies().items()}
+TARGET_GAP_SHARE = 0.6  # ours must close this share of the gap from random45 to best_of_n
+LOOP_COVERAGE_GAIN = 0.25  # after the loop, ours covers this much more (relative) than random45
+AMBIGUITY_ALL = 0.97  # resolved within 3 views: share of all ambiguity scenes
+AMBIGUITY_MERGED = 0.95  # ... and of those merged at the start view
+COUNT_REL_ERROR = 0.10  # fused leaf count within this of the truth (median, plant scenes)
 
 
 def _f(x, fmt="{:.2f}") -> str:
@@ -50,7 +47,31 @@ def _table(header: list[str], rows: list[list[str]]) -> str:
 
 # (key, column title, formatter, higher is better?)
 COLUMNS = {
+    "plant": [
+        ("coverage_0_median", "coverage at start (median)", "pct", None),
+        ("coverage_added_1_median", "coverage added, 1st move (median)", "pct1", True),
+        ("coverage_added_per_move_median", "coverage added per move (median)", "pct1", True),
+        ("coverage_end_median", "coverage after the loop (median)", "pct", True),
+        (
+            "target_revealed_1_cm2_median",
+            "target revealed, 1st move [cm²] (median)",
+            "{:.2f}",
+            True,
+        ),
+        ("count_rel_error_median", "rel. count error (median)", "pct", False),
+        ("leaves_true", "observable leaves", "{:.1f}", None),
+        ("leaves_model", "fused leaves", "{:.1f}", None),
+        ("sbd", "SBD", "{:.3f}", True),
+        ("views", "views", "{:.2f}", False),
+        ("joint_travel_rad", "joint travel [rad]", "{:.2f}", False),
+    ],
     "occlusion": [
+        (
+            "target_revealed_1_cm2_median",
+            "target revealed, 1st move [cm²] (median)",
+            "{:.2f}",
+            True,
+        ),
         ("target_gain_abs_1_cm2", "target area gain, 1 move [cm²]", "{:.2f}", True),
         ("target_gain_abs_cm2", "target area gain, loop [cm²]", "{:.2f}", True),
         ("target_gain_1_median", "rel. gain 1 move (median)", "pct", True),
@@ -79,6 +100,8 @@ COLUMNS = {
         ("joint_travel_rad", "joint travel [rad]", "{:.2f}", False),
     ],
     "random": [
+        ("coverage_added_1_median", "coverage added, 1st move (median)", "pct1", True),
+        ("coverage_end_median", "coverage after the loop (median)", "pct", True),
         ("plant_gain_1_median", "plant area gain 1 move (median)", "pct", True),
         ("plant_gain_median", "plant area gain, loop (median)", "pct", True),
         ("count_error", "count error", "{:.2f}", False),
@@ -94,6 +117,8 @@ COLUMNS = {
 
 
 def _fmt(v, fmt):
+    if fmt == "pct1":
+        return _f(100 * v if v is not None and math.isfinite(v) else math.nan, "{:.1f} %")
     return _pct(v) if fmt == "pct" else _f(v, fmt)
 
 
@@ -141,9 +166,195 @@ def _verdict_resolved(v_all: float, v_merged: float) -> str:
     return "**not met**"
 
 
+def _val(summ, kind: str, strategy: str, key: str) -> float:
+    sm = summ.get((kind, strategy))
+    v = sm.values.get(key, math.nan) if sm else math.nan
+    return float(v) if v is not None else math.nan
+
+
+def gap_verdict(ours: float, rnd: float, best: float, share: float = TARGET_GAP_SHARE):
+    """``(measured text, verdict)`` of the rule ``ours ≥ rnd + share × (best − rnd)``."""
+    if not all(math.isfinite(x) for x in (ours, rnd, best)):
+        return "not measured (a strategy is missing from the runs)", "**not measured**"
+    need = rnd + share * (best - rnd)
+    closed = (ours - rnd) / (best - rnd) if best > rnd else math.nan
+    text = (
+        f"need ≥ {need:.4g}; closes {_pct(closed)} of the gap"
+        if best > rnd
+        else ("best_of_n does not beat random45 here: no gap to close")
+    )
+    return text, "met" if ours >= need else "**not met**"
+
+
+def _family_rows(rows, kind: str, strategy: str, family: str | None) -> list[dict]:
+    return [
+        r
+        for r in rows
+        if r.get("scene") == kind
+        and r.get("strategy") == strategy
+        and "error" not in r
+        and (family is None or str(r.get("family") or "") == family)
+    ]
+
+
+def ambiguity_shares(rows, strategy: str, family: str | None = None, views: int = 3):
+    """(resolved within ``views`` views among all, among those merged at the start, n, n merged)."""
+    rs = [r for r in _family_rows(rows, "ambiguity", strategy, family) if "resolved_0" in r]
+    key = f"resolved_{views - 1}"
+    merged = [r for r in rs if r.get("resolved_0") is False]
+    share = lambda xs: float(np.mean([bool(r.get(key)) for r in xs])) if xs else math.nan  # noqa: E731
+    return share(rs), share(merged), len(rs), len(merged)
+
+
+def issue_goals(summ, rows, strategy: str = "ours") -> list[list[str]]:
+    """The done-when rules of the NBV work, each computed from the runs: [goal, measured, verdict]."""
+    out: list[list[str]] = []
+    s, r, b = strategy, "random45", "best_of_n"
+    for kind, key, what in (
+        ("plant", "coverage_added_1_median", "coverage added by a move (1st move, median)"),
+        ("plant", "coverage_added_per_move_median", "coverage added per move (every move, median)"),
+        (
+            "plant",
+            "target_revealed_1_cm2_median",
+            "target leaves' revealed area, 1st move (median)",
+        ),
+        (
+            "occlusion",
+            "target_revealed_1_cm2_median",
+            "target leaf's revealed area, 1st move (median)",
+        ),
+    ):
+        vo, vr, vb = (_val(summ, kind, x, key) for x in (s, r, b))
+        text, verdict = gap_verdict(vo, vr, vb)
+        unit = " cm²" if key.endswith("cm2_median") else ""
+        fmt = (lambda x: _f(x)) if unit else (lambda x: _f(100 * x, "{:.2f} %"))
+        out.append(
+            [
+                f"`{kind}`: {what}: `{s}` ≥ `{r}` + {TARGET_GAP_SHARE:.0%} × (`{b}` − `{r}`)",
+                f"`{s}` {fmt(vo)}{unit}, `{r}` {fmt(vr)}{unit}, `{b}` {fmt(vb)}{unit}; {text}",
+                verdict,
+            ]
+        )
+    vo, vr = (
+        _val(summ, "plant", s, "coverage_end_median"),
+        _val(summ, "plant", r, "coverage_end_median"),
+    )
+    gain = vo / vr - 1 if math.isfinite(vo) and math.isfinite(vr) and vr > 0 else math.nan
+    out.append(
+        [
+            f"`plant`: after the loop `{s}` covers ≥ {LOOP_COVERAGE_GAIN:.0%} more than `{r}` "
+            "(median coverage, relative)",
+            f"`{s}` {_pct(vo)}, `{r}` {_pct(vr)}: {_f(100 * gain, '{:+.1f} %') if math.isfinite(gain) else '–'}",
+            "**not measured**"
+            if not math.isfinite(gain)
+            else ("met" if gain >= LOOP_COVERAGE_GAIN else "**not met**"),
+        ]
+    )
+    fams = sorted({str(x.get("family") or "") for x in _family_rows(rows, "ambiguity", s, None)})
+    for fam in [None] + [f for f in fams if f]:
+        a, m, n, nm = ambiguity_shares(rows, s, fam)
+        label = "all families" if fam is None else f"family `{fam}`"
+        ok = (
+            math.isfinite(a)
+            and a >= AMBIGUITY_ALL
+            and (nm == 0 or (math.isfinite(m) and m >= AMBIGUITY_MERGED))
+        )
+        out.append(
+            [
+                f"`ambiguity` ({label}): resolved within 3 views (start + 2 moves) in "
+                f"≥ {AMBIGUITY_ALL:.0%} of the scenes and ≥ {AMBIGUITY_MERGED:.0%} of those merged "
+                "at the start view",
+                f"{_pct(a)} of {n}; {_pct(m)} of the {nm} merged at the start view",
+                "**not measured**" if n == 0 else ("met" if ok else "**not met**"),
+            ]
+        )
+    under = [x for x in rows if x.get("strategy") == s and "error" not in x]
+    n_goal = int(sum(int(x.get("goal_clear_observed_under_5cm", 0) or 0) for x in under))
+    n_path = int(sum(int(x.get("path_clear_observed_under_5cm", 0) or 0) for x in under))
+    n_exec = int(sum(int(x.get("goals_executed", 0) or 0) for x in under))
+    mins = [
+        x["goal_clear_observed_min_cm"]
+        for x in under
+        if _finite(x.get("goal_clear_observed_min_cm"))
+    ]
+    out.append(
+        [
+            f"no executed goal of `{s}` within 5 cm of observed foliage (every kind)",
+            f"{n_goal} of {n_exec} executed goals under 5 cm (closest "
+            f"{_f(min(mins) if mins else math.nan, '{:.1f}')} cm); paths passing under 5 cm: {n_path}",
+            "**not measured**" if not n_exec else ("met" if n_goal == 0 else "**not met**"),
+        ]
+    )
+    ce = _val(summ, "plant", s, "count_rel_error_median")
+    out.append(
+        [
+            f"`plant`: fused leaf count within {COUNT_REL_ERROR:.0%} of the truth (median over seeds, `{s}`)",
+            f"median relative error {_pct(ce)} (fused {_f(_val(summ, 'plant', s, 'leaves_model'), '{:.1f}')} "
+            f"vs {_f(_val(summ, 'plant', s, 'leaves_true'), '{:.1f}')} observable leaves, means)",
+            "**not measured**"
+            if not math.isfinite(ce)
+            else ("met" if ce <= COUNT_REL_ERROR else "**not met**"),
+        ]
+    )
+    return out
+
+
+def _finite(x) -> bool:
+    return isinstance(x, (int, float)) and math.isfinite(x)
+
+
+def safety_table(summ) -> str:
+    """Goal clearance and feasibility per (kind, strategy)."""
+    rows = []
+    for kind in COLUMNS:
+        for s in _strategies(summ, kind):
+            v = summ[(kind, s)].values
+            if not v.get("goals_proposed_sum"):
+                continue
+            rows.append(
+                [kind, f"`{s}`"]
+                + [
+                    _f(v.get(f"{k}_sum"), "{:.0f}")
+                    for k in (
+                        "goals_proposed",
+                        "goals_reachable",
+                        "goals_refused",
+                        "goals_executed",
+                    )
+                ]
+                + [
+                    f"{_f(v.get(f'{k}_min_cm_min'), '{:.1f}')} ({_f(v.get(f'{k}_under_5cm_sum'), '{:.0f}')})"
+                    for k in (
+                        "goal_clear_observed",
+                        "path_clear_observed",
+                        "goal_clear_foliage",
+                        "path_clear_foliage",
+                    )
+                ]
+            )
+    header = [
+        "scene", "strategy", "asked", "reachable", "refused", "executed",
+        "goal ↔ observed: min cm (< 5 cm)", "path ↔ observed", "goal ↔ foliage", "path ↔ foliage",
+    ]  # fmt: skip
+    return _table(header, rows)
+
+
+def timing_table(summ) -> str:
+    """Wall time of one run (scene built, loop, scores) per kind and strategy, for budgeting."""
+    kinds = [k for k in COLUMNS if any(kk == k for kk, _ in summ)]
+    strategies = [s for s in ORDER if any((k, s) in summ for k in kinds)]
+    rows = []
+    for k in kinds:
+        cells = [k]
+        for s in strategies:
+            cells.append(_f(summ[(k, s)].values.get("wall_s"), "{:.2f}") if (k, s) in summ else "–")
+        rows.append(cells)
+    return _table(["scene"] + [f"`{s}` [s/run]" for s in strategies], rows)
+
+
 def goals_section(summ, rows) -> str:
     lines = ["## Goals of the issue, and what this run reached", ""]
-    table = []
+    table = issue_goals(summ, rows)
     for s in ("paper45", "ours", "incr10"):
         sm = summ.get(("ambiguity", s))
         if sm:
@@ -151,7 +362,7 @@ def goals_section(summ, rows) -> str:
             vm = sm.values.get("resolved_3_given_merged", math.nan)
             table.append(
                 [
-                    f"ambiguity resolved within 3 views ≥ 95 % — `{s}`",
+                    f"ambiguity resolved within 3 moves ≥ 95 % — `{s}`",
                     f"{_pct(v)} of all scenes; {_pct(vm)} of the "
                     f"{_f(sm.values.get('merged_at_start'), '{:.0f}')} merged at the start view",
                     _verdict_resolved(v, vm),
@@ -344,6 +555,38 @@ def make_plots(summ, rows, img_dir: Path, stem: str) -> list[tuple[str, str]]:
                 "Occlusion scenes: gain of the hidden leaf's observed area (box: quartiles, triangle: mean).",
             )
         )
+    # 2b. coverage on realistic plants
+    strategies = _strategies(summ, "plant")
+    if strategies:
+        fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+        data = [
+            [100 * r["coverage_added_1"] for r in rows
+             if r.get("scene") == "plant" and r.get("strategy") == s and "coverage_added_1" in r]
+            for s in strategies
+        ]  # fmt: skip
+        axes[0].boxplot(data, showmeans=True)
+        axes[0].set_xticks(range(1, len(strategies) + 1), strategies, rotation=35, fontsize=8)
+        axes[0].set_ylabel("plant surface added by the 1st move [%]")
+        axes[0].grid(alpha=0.3, axis="y")
+        for s in strategies:
+            ys = [summ[("plant", s)].values.get("coverage_0_median", math.nan)]
+            for k in range(1, 4):
+                rs = [r for r in rows if r.get("scene") == "plant" and r.get("strategy") == s]
+                v = [r[f"coverage_{k}"] for r in rs if _finite(r.get(f"coverage_{k}"))]
+                ys.append(float(np.median(v)) if v else math.nan)
+            axes[1].plot(range(4), [100 * y for y in ys], marker="o", label=s)
+        axes[1].set_xticks(range(4))
+        axes[1].set_xlabel("moves after the start view")
+        axes[1].set_ylabel("plant surface seen (median) [%]")
+        axes[1].legend(fontsize=7, ncol=2)
+        axes[1].grid(alpha=0.3)
+        fig.tight_layout()
+        name = f"{stem}_coverage.png"
+        fig.savefig(img_dir / name, dpi=110)
+        plt.close(fig)
+        out.append(
+            (name, "Plant scenes: surface added by the first move, and coverage after k moves.")
+        )
     # 3. SBD and count error per kind
     kinds = [k for k in COLUMNS if any(kk == k for kk, _ in summ)]
     if kinds:
@@ -443,6 +686,7 @@ def write_report(summ, rows, meta: dict, out: Path) -> None:
         "",
     ]
     for kind, title in (
+        ("plant", "Realistic plants: curved, cupped leaves on petioles, stems, pot and table"),
         ("occlusion", "Occlusion scenes (paper Fig. 6): a leaf half hidden behind another"),
         (
             "ambiguity",
@@ -462,7 +706,26 @@ def write_report(summ, rows, meta: dict, out: Path) -> None:
             )
         )
         L.append("")
-    L += [observations(rows), ""]
+    L += [
+        "## Goal clearance and feasibility",
+        "",
+        "Per scene kind and strategy: the poses asked for, those the arm bridge's check called "
+        "reachable, refused and executed; then the smallest clearance over all executed goals "
+        "(and along their paths) to the surface observed before the move and to the true "
+        "foliage, with the number of goals (paths) under 5 cm in brackets.",
+        "",
+        safety_table(summ),
+        "",
+        "## Time per run",
+        "",
+        "Mean wall time of one run (loop and scores; the scene is built once per seed) in the "
+        "worker processes, for budgeting a full evaluation.",
+        "",
+        timing_table(summ),
+        "",
+        observations(rows),
+        "",
+    ]
     if plots:
         L += ["## Plots", ""]
         for name, caption in plots:

@@ -188,6 +188,7 @@ class BestOfN(Strategy):
     n_samples: int = 24
     angle_deg: float = 45.0
     by_coverage: tuple[str, ...] = ("plant",)
+    rank_stride: int = 4  # candidates are ranked on every 4th surface sample (cheap casts)
 
     def targets(self, run) -> list[int]:
         ids = list(run.merged_leaf_ids)
@@ -210,7 +211,7 @@ class BestOfN(Strategy):
             new = {
                 lid: float((s & ~seen[lid]).sum() if seen[lid] is not None else s.sum())
                 * run.sample_area_m2.get(lid, 0.0)
-                for lid, s in world.visible(T).items()
+                for lid, s in world.visible(T, stride=self.rank_stride).items()
             }
             cands.append((sum(new.get(i, 0.0) for i in targets), sum(new.values()), T))
         cands.sort(key=lambda c: (-c[0], -c[1]))

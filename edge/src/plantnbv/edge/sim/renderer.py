@@ -221,18 +221,23 @@ class Renderer:
         """The fixed surface samples (N,3) of a leaf, world frame (read-only)."""
         return self._samples[leaf_id]
 
-    def visible_samples(self, T_world_camera: np.ndarray) -> dict[int, np.ndarray]:
+    def visible_samples(self, T_world_camera: np.ndarray, stride: int = 1) -> dict[int, np.ndarray]:
         """Which fixed surface samples of each leaf the camera sees from this pose.
 
         A sample is visible if it projects into the image, lies beyond the minimum range, and
         the first surface along the ray from the camera centre to it is the sample itself
         (within 1 mm). Union the masks over views and multiply by :meth:`sample_area_m2` for
-        the observed area.
+        the observed area. ``stride`` > 1 tests every stride-th sample only (the same subset
+        on every call; the others are reported not visible), for cheap ranking of many
+        candidate poses.
         """
         T = check_pose(T_world_camera, "T_world_camera")
+        if not (isinstance(stride, int) and stride >= 1):
+            raise SimError(f"stride={stride!r}: expected an int >= 1")
         cam = self.camera
         R, o = T[:3, :3], T[:3, 3]
-        pc = (self._sample_pts - o) @ R
+        sample_pts = self._sample_pts[::stride]
+        pc = (sample_pts - o) @ R
         z = pc[:, 2]
         ok = z > 1e-6
         zz = np.where(ok, z, 1.0)
@@ -248,13 +253,15 @@ class Renderer:
         ok &= dist >= cam.min_range_m
         idx = np.flatnonzero(ok)
         if idx.size:
-            d = (self._sample_pts[idx] - o) / dist[idx, None]
+            d = (sample_pts[idx] - o) / dist[idx, None]
             rays6 = np.concatenate([np.broadcast_to(o, d.shape), d], axis=1).astype(np.float32)
             t_hit = self._rc.cast_rays(o3d.core.Tensor(rays6))["t_hit"].numpy()
             ok[idx] = t_hit >= dist[idx] - _VISIBLE_EPS_M
+        tested = np.zeros(len(self._sample_pts), dtype=bool)
+        tested[::stride] = ok
         out = {}
         for leaf_id in self._samples:
-            out[leaf_id] = ok[self._sample_ids == leaf_id]
+            out[leaf_id] = tested[self._sample_ids == leaf_id]
         return out
 
     def visible_share(self, T_world_camera: np.ndarray) -> dict[int, float]:
