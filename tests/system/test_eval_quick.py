@@ -6,11 +6,19 @@ import math
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from plantnbv.system.evaluate import main, read_rows_csv, summarize
+from plantnbv.system.evaluate import (
+    KINDS,
+    SHIPPED_REPORT,
+    STRATEGIES,
+    main,
+    read_rows_csv,
+    summarize,
+)
 
 
 def _mean(rows, strategy, key):
@@ -55,10 +63,38 @@ def test_eval_quick_command(tmp_path):
     assert p.returncode == 0, p.stdout + p.stderr
     rows = read_rows_csv(tmp_path / "evaluation_runs.csv")
     kinds = {r["scene"] for r in rows}
-    assert kinds == {"occlusion", "ambiguity", "random"}
-    assert len(rows) == 3 * 8 * 8  # kinds × scenes × strategies
+    assert kinds == set(KINDS)
+    assert len(rows) == len(KINDS) * 8 * len(STRATEGIES)  # kinds × scenes × strategies
     for kind, key in (("occlusion", "target_gain_abs_cm2"), ("random", "plant_gain")):
         sub = [r for r in rows if r["scene"] == kind]
         good = _mean(sub, "paper45", key)
         bad = _mean(sub, "broken", key)
         assert bad < good, (kind, key, good, bad)
+
+
+def test_quick_never_writes_the_shipped_report(tmp_path, monkeypatch, capsys):
+    """``--quick`` without ``--out`` writes to a temporary directory, not docs/evaluation.md."""
+    before = SHIPPED_REPORT.read_bytes() if SHIPPED_REPORT.exists() else None
+    mtime = SHIPPED_REPORT.stat().st_mtime_ns if before is not None else None
+    # aimed at the shipped report explicitly: refused before anything runs
+    assert main(["--quick", "--out", str(SHIPPED_REPORT), "--no-progress"]) == 2
+    assert "shipped full report" in capsys.readouterr().err
+    # from a working directory that has its own docs/evaluation.md: that one is left alone too
+    local = tmp_path / "docs" / "evaluation.md"
+    local.parent.mkdir()
+    local.write_text("the full report\n")
+    monkeypatch.chdir(tmp_path)
+    args = ["--quick", "--kinds", "occlusion", "--scenes", "1", "--strategies", "none,ours"]
+    assert main([*args, "--workers", "1", "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    wrote = Path(printed.split("wrote ", 1)[1].split(" (", 1)[0])
+    assert wrote.name == "evaluation.md" and wrote.exists()
+    assert wrote.resolve().parent != local.resolve().parent
+    assert wrote.resolve() != SHIPPED_REPORT
+    assert (wrote.parent / "evaluation_runs.csv").exists()
+    assert local.read_text() == "the full report\n"
+    assert not (tmp_path / "docs" / "evaluation_runs.csv").exists()
+    assert not (tmp_path / "docs" / "img").exists()
+    if before is not None:
+        assert SHIPPED_REPORT.read_bytes() == before
+        assert SHIPPED_REPORT.stat().st_mtime_ns == mtime

@@ -12,7 +12,7 @@ import pytest
 from plantnbv.system.loop import LoopConfig, PlantWorld, run_loop
 from plantnbv.system.metrics import pair_resolved
 from plantnbv.system.scoring import score_run
-from plantnbv.system.strategies import all_strategies, rotate_pose_about
+from plantnbv.system.strategies import all_strategies
 
 STRATEGIES = all_strategies(best_of_n=8)
 
@@ -67,9 +67,10 @@ def test_ambiguity_leaf_count_reaches_true_count(ambiguity):
 
 
 def test_rotate_pose_about_keeps_the_pivot_distance():
-    rng = np.random.default_rng(3)
-    from plantnbv.common.geometry import look_at
+    """The strategies' moves use the common rotation helper: a pure rotation about the pivot."""
+    from plantnbv.common.geometry import look_at, rotate_pose_about
 
+    rng = np.random.default_rng(3)
     T = look_at([0.3, 0.1, 0.4], [0.55, 0.0, 0.15])
     pivot = np.array([0.55, 0.0, 0.15])
     for _ in range(20):

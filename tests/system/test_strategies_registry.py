@@ -1,0 +1,59 @@
+"""The strategy registry: exactly the named strategies, one mapping to the planner's rules."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from plantnbv.planner.config import PlannerParams
+from plantnbv.system.errors import LoopConfigError
+from plantnbv.system.evaluate import STRATEGIES
+from plantnbv.system.strategies import (
+    PLANNER_RULES,
+    BestOfN,
+    PlannerGoal,
+    all_strategies,
+    get_strategies,
+    perpendicular_fan,
+)
+
+NAMED = {"none", "paper45", "incr10", "ours", "random45", "orbit", "best_of_n"}
+
+
+def test_registry_holds_exactly_the_named_strategies_and_the_sanity_check():
+    table = all_strategies()
+    assert set(table) == NAMED | {"broken"}
+    assert tuple(table) == STRATEGIES  # the evaluation runs them all, in the report's order
+    assert all(s.name == n for n, s in table.items())
+    with pytest.raises(LoopConfigError, match="unknown strategy 'paper90'"):
+        get_strategies(["ours", "paper90"])
+
+
+def test_planner_driven_strategies_take_their_rules_from_one_mapping():
+    table = all_strategies()
+    assert set(PLANNER_RULES) == {"ours", "paper45", "incr10"}
+    for name in PLANNER_RULES:
+        st = table[name]
+        assert isinstance(st, PlannerGoal) and st.nbv == PLANNER_RULES[name]
+        # the planner accepts the rule (a wrong field or value would raise here)
+        st.make_planner(max_views=4)
+    assert table["ours"].use_reachability and not table["paper45"].use_reachability
+    # the baselines perceive (and pick their pivot) as ours does
+    for name in ("random45", "orbit", "best_of_n", "none"):
+        assert table[name].nbv == PLANNER_RULES["ours"]
+    p45 = table["paper45"].make_planner(max_views=4).params.nbv
+    p10 = table["incr10"].make_planner(max_views=4).params.nbv
+    assert p45 != p10 and p45 != PlannerParams().nbv
+
+
+def test_best_of_n_size_and_its_fan_of_axes():
+    b = all_strategies(best_of_n=24)["best_of_n"]
+    assert isinstance(b, BestOfN) and b.n_samples == 24
+    d = np.array([0.3, -0.2, 0.9])
+    axes = perpendicular_fan(d, 24, 0.7)
+    assert axes.shape == (24, 3)
+    assert np.allclose(np.linalg.norm(axes, axis=1), 1.0)
+    assert np.allclose(axes @ d, 0.0)
+    # evenly spaced: consecutive axes 15° apart, all distinct
+    ang = np.degrees(np.arccos(np.clip(np.sum(axes * np.roll(axes, -1, 0), axis=1), -1, 1)))
+    assert np.allclose(ang, 15.0)
