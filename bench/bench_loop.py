@@ -8,13 +8,20 @@ the camera), then the loop's pure cores run as the nodes run them: the edge's fl
 reachability question answered by the arm bridge's IK), and the arm bridge's goal planning
 (:func:`plantnbv.arm_bridge.planning.plan_goal`: IK, joint trajectory, limit and distance checks).
 
-Baseline, same frames in the same run: the same loop with the edge's plain per-pixel jump-edge
+Side by side on the same frames: Open3D's RANSAC plane segmentation
+(``PointCloud.segment_plane``, sequential: up to five planes, each one's inliers removed before
+the next) on the points the planner segments (valid, not jump-edge pixels), against the
+planner's own segmentation stage; and the same loop with the edge's plain per-pixel jump-edge
 loop (:func:`plantnbv.edge.jump_edge.detect_jump_edges_loop`, the unvectorised path) in place of
 the vectorised filter, on a subset of the frames (it is slow).
+
+Options: ``--scenes N`` start views per kind (6), ``--reps R`` repetitions per frame (5),
+``--kinds plant,occlusion,...`` (every kind the simulator has of ``KINDS``), ``--out FILE``.
 """
 
 from __future__ import annotations
 
+import argparse
 import os
 import platform
 import statistics
@@ -23,20 +30,30 @@ import time
 from pathlib import Path
 
 import numpy as np
+import open3d as o3d
+
+import plantnbv.edge.filters as filters_mod
+from plantnbv.edge.filters import compute_flags
+from plantnbv.edge.jump_edge import detect_jump_edges_loop
+from plantnbv.edge.sim import SCENES
+from plantnbv.planner.segmentation import JUMP_EDGE, VALID
+from plantnbv.system.loop import InProcessArm, MoveRefusedError, PlantWorld, filter_params_for
+from plantnbv.system.strategies import get_strategies
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "bench" / "loop.md"
-KINDS = ("occlusion", "ambiguity", "random")
+KINDS = ("plant", "occlusion", "ambiguity", "random")
+RANSAC_PLANES = 5  # planes extracted in turn (the leaves of a start view are a handful)
+RANSAC_DISTANCE_M = 0.003  # inlier band, about the depth noise at working distance
+RANSAC_ITERATIONS = 100  # Open3D's documented default
 
 
 def pct(xs, q):
     return float(np.percentile(np.asarray(xs), q)) if xs else float("nan")
 
 
-def frames(n_per_kind: int):
-    from plantnbv.system.loop import PlantWorld
-
+def frames(n_per_kind: int, kinds=KINDS):
     out = []
-    for kind in KINDS:
+    for kind in kinds:
         for seed in range(1, n_per_kind + 1):
             w = PlantWorld.make(kind, seed)
             rr = w.renderer.render(w.start_pose, seed=seed, noise=True)
@@ -44,10 +61,22 @@ def frames(n_per_kind: int):
     return out
 
 
-def one_view(w, rr, arm, flags_fn) -> dict:
-    from plantnbv.system.loop import filter_params_for
-    from plantnbv.system.strategies import get_strategies
+def ransac_ms(points_m: np.ndarray) -> tuple[float, int]:
+    """Open3D's sequential RANSAC plane segmentation of ``points_m``: (time [ms], planes found)."""
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points_m))
+    o3d.utility.random.seed(0)
+    t0 = time.perf_counter()
+    planes = 0
+    for _ in range(RANSAC_PLANES):
+        if len(pcd.points) < 50:
+            break
+        _, inliers = pcd.segment_plane(RANSAC_DISTANCE_M, 3, RANSAC_ITERATIONS)
+        planes += 1
+        pcd = pcd.select_by_index(inliers, invert=True)
+    return (time.perf_counter() - t0) * 1e3, planes
 
+
+def one_view(w, rr, arm, flags_fn) -> dict:
     fp = filter_params_for(w, 0.01)
     (strat,) = get_strategies(["ours"])
     planner = strat.make_planner(reachable=arm.reachable, max_views=4)
@@ -60,8 +89,6 @@ def one_view(w, rr, arm, flags_fn) -> dict:
     move_ms = float("nan")
     refused = False
     if res.goal is not None:
-        from plantnbv.system.loop import MoveRefusedError
-
         q0 = arm.q.copy()
         t3 = time.perf_counter()
         try:
@@ -81,20 +108,18 @@ def one_view(w, rr, arm, flags_fn) -> dict:
         "seg_ms": res.timings_s.get("segmentation", 0) * 1e3,
         "fusion_ms": res.timings_s.get("fusion", 0) * 1e3,
         "nbv_ms": res.timings_s.get("nbv", 0) * 1e3,
+        "regions_ms": res.timings_s.get("regions", 0) * 1e3,
+        "flags": flags,
+        "points_m": res.points_m,
     }
 
 
 def vectorised(rr, fp, T):
-    from plantnbv.edge.filters import compute_flags
-
     return compute_flags(rr.depth_m, rr.amplitude, rr.K, rr.distortion, T, fp, rr.saturated)
 
 
 def plain_loop(rr, fp, T):
     """compute_flags with the plain per-pixel jump-edge loop in place of the vectorised test."""
-    import plantnbv.edge.filters as filters_mod
-    from plantnbv.edge.jump_edge import detect_jump_edges_loop
-
     orig = filters_mod.detect_jump_edges
     filters_mod.detect_jump_edges = detect_jump_edges_loop
     try:
@@ -103,66 +128,116 @@ def plain_loop(rr, fp, T):
         filters_mod.detect_jump_edges = orig
 
 
-def run(n_per_kind: int = 6, reps: int = 5, n_baseline: int = 3) -> list[str]:
-    from plantnbv.system.loop import InProcessArm
+def _row(name: str, rs: list[dict]) -> str:
+    tot = [
+        r["flags_ms"] + r["plan_ms"] + (0 if np.isnan(r["move_ms"]) else r["move_ms"]) for r in rs
+    ]
+    moves = [r["move_ms"] for r in rs if not np.isnan(r["move_ms"])]
+    return (
+        f"| {name} | {len(rs)} | {statistics.median(r['flags_ms'] for r in rs):.2f} | "
+        f"{statistics.median(r['seg_ms'] for r in rs):.2f} | "
+        f"{statistics.median(r['plan_ms'] for r in rs):.2f} | "
+        f"{statistics.median(moves) if moves else float('nan'):.2f} | "
+        f"{statistics.median(tot):.2f} | {pct(tot, 95):.2f} |"
+    )
 
-    data = frames(n_per_kind)
-    rows = {"vectorised": [], "plain-loop jump edges (baseline)": []}
-    for i, (_kind, seed, w, rr) in enumerate(data):
+
+def run(n_per_kind: int = 6, reps: int = 5, n_baseline: int = 3, kinds=KINDS) -> list[str]:
+    kinds = tuple(k for k in kinds if k in SCENES)
+    data = frames(n_per_kind, kinds)
+    by_kind: dict[str, list[dict]] = {k: [] for k in kinds}
+    ransac: dict[str, list[tuple[float, int]]] = {k: [] for k in kinds}
+    baseline: list[dict] = []
+    for i, (kind, seed, w, rr) in enumerate(data):
         arm = InProcessArm(seed=seed)
         arm.start_at(w.start_pose)
         # the rendered frame is from the scene's start pose; the arm holds it to < 0.01 mm
         for r in range(reps):
-            rows["vectorised"].append(one_view(w, rr, arm, vectorised) | {"warm": r > 0})
-        if (
-            i % max(1, len(data) // n_baseline) == 0
-            and len(rows["plain-loop jump edges (baseline)"]) < n_baseline
-        ):
-            rows["plain-loop jump edges (baseline)"].append(one_view(w, rr, arm, plain_loop))
+            v = one_view(w, rr, arm, vectorised)
+            by_kind[kind].append(v | {"warm": r > 0})
+            fl = v["flags"]
+            use = ((fl & VALID) != 0) & ((fl & JUMP_EDGE) == 0)
+            pts = v["points_m"][use]
+            ransac[kind].append(ransac_ms(pts[np.all(np.isfinite(pts), axis=1)]))
+        if i % max(1, len(data) // n_baseline) == 0 and len(baseline) < n_baseline:
+            baseline.append(one_view(w, rr, arm, plain_loop))
+    rs_all = [r for rs in by_kind.values() for r in rs]
+    tot_all = [
+        r["flags_ms"] + r["plan_ms"] + (0 if np.isnan(r["move_ms"]) else r["move_ms"])
+        for r in rs_all
+    ]
+    p95 = pct(tot_all, 95)
     lines = [
         "## Closed loop per view (frame → goal → commanded trajectory)",
         "",
         f"`python bench/bench_loop.py` — {platform.machine()}, {os.cpu_count()} cores, Python "
-        f"{platform.python_version()}; load average at the end {os.getloadavg()[0]:.1f}. "
-        f"Start views of {n_per_kind} seeded scenes each of {', '.join(KINDS)} "
-        f"({len(data)} frames, {reps} repetitions each, a fresh planner per repetition so that "
-        "every frame is planned from scratch). Arm motion is excluded (the trajectory is "
-        "planned, not executed). Target: < 50 ms per view.",
+        f"{platform.python_version()}, Open3D {o3d.__version__}; load average at the end "
+        f"{os.getloadavg()[0]:.1f}. Start views of {n_per_kind} seeded scenes each of "
+        f"{', '.join(kinds)} ({len(data)} frames, {reps} repetitions each, a fresh planner per "
+        "repetition so that every frame is planned from scratch). Arm motion is excluded (the "
+        "trajectory is planned, not executed). Target: ≤ 50 ms p95 per view; measured "
+        f"**{p95:.1f} ms p95** ({'met' if p95 <= 50 else 'not met'}).",
         "",
-        "| path | views | flags median ms | planner median ms | arm plan median ms (views with a goal) | total median ms | total p95 ms |",
+        "| path | views | flags median ms | segmentation median ms | planner median ms | "
+        "arm plan median ms (views with a goal) | total median ms | total p95 ms |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for kind, rs in by_kind.items():
+        if rs:
+            lines.append(_row(f"vectorised, `{kind}`", rs))
+    lines.append(_row("vectorised, every kind", rs_all))
+    if baseline:
+        lines.append(_row("plain-loop jump edges (baseline)", baseline))
+    lines += [
+        "",
+        "### Side by side: Open3D RANSAC plane segmentation on the same frames",
+        "",
+        f"`PointCloud.segment_plane(distance_threshold={RANSAC_DISTANCE_M}, ransac_n=3, "
+        f"num_iterations={RANSAC_ITERATIONS})` run up to {RANSAC_PLANES} times in turn (each "
+        "plane's inliers removed), on the points the planner segments (valid pixels that are not "
+        "jump edges, camera frame). RANSAC gives planes only: no leaf labels, no regions, no "
+        "goal, so it is a lower bound of what a segmentation stage costs, not a replacement.",
+        "",
+        "| scene | frames | planner segmentation median ms | p95 ms | Open3D RANSAC median ms | "
+        "p95 ms | planes found (median) |",
         "|---|---|---|---|---|---|---|",
     ]
-    for name, rs in rows.items():
-        if not rs:
+    for kind in kinds:
+        seg = [r["seg_ms"] for r in by_kind[kind]]
+        rr_ms = [t for t, _ in ransac[kind]]
+        if not seg:
             continue
-        tot = [
-            r["flags_ms"] + r["plan_ms"] + (0 if np.isnan(r["move_ms"]) else r["move_ms"])
-            for r in rs
-        ]
-        moves = [r["move_ms"] for r in rs if not np.isnan(r["move_ms"])]
         lines.append(
-            f"| {name} | {len(rs)} | {statistics.median(r['flags_ms'] for r in rs):.2f} | "
-            f"{statistics.median(r['plan_ms'] for r in rs):.2f} | "
-            f"{statistics.median(moves) if moves else float('nan'):.2f} | {statistics.median(tot):.2f} | {pct(tot, 95):.2f} |"
+            f"| `{kind}` | {len(seg)} | {statistics.median(seg):.2f} | {pct(seg, 95):.2f} | "
+            f"{statistics.median(rr_ms):.2f} | {pct(rr_ms, 95):.2f} | "
+            f"{statistics.median(n for _, n in ransac[kind]):.0f} |"
         )
-    rs = rows["vectorised"]
     lines += [
         "",
         "Planner stages (vectorised path, median ms): segmentation "
-        f"{statistics.median(r['seg_ms'] for r in rs):.2f}, fusion {statistics.median(r['fusion_ms'] for r in rs):.2f}, "
-        f"NBV incl. reachability IK {statistics.median(r['nbv_ms'] for r in rs):.2f}; views with a goal: "
-        f"{sum(r['goal'] for r in rs)} of {len(rs)}, of which the arm bridge refused "
-        f"{sum(r['refused'] for r in rs)} (their planning time is included: a refusal is also an "
-        "answer the loop waits for).",
+        f"{statistics.median(r['seg_ms'] for r in rs_all):.2f}, regions "
+        f"{statistics.median(r['regions_ms'] for r in rs_all):.2f}, fusion "
+        f"{statistics.median(r['fusion_ms'] for r in rs_all):.2f}, NBV incl. reachability IK "
+        f"{statistics.median(r['nbv_ms'] for r in rs_all):.2f}; views with a goal: "
+        f"{sum(r['goal'] for r in rs_all)} of {len(rs_all)}, of which the arm bridge refused "
+        f"{sum(r['refused'] for r in rs_all)} (their planning time is included: a refusal is also "
+        "an answer the loop waits for).",
         "",
     ]
     return lines
 
 
-def main() -> int:
-    lines = run()
-    OUT.parent.mkdir(parents=True, exist_ok=True)
-    OUT.write_text("\n".join(lines) + "\n")
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--scenes", type=int, default=6, help="start views per kind (6)")
+    p.add_argument("--reps", type=int, default=5, help="repetitions per frame (5)")
+    p.add_argument("--kinds", default=",".join(KINDS), help="comma-separated scene kinds")
+    p.add_argument("--out", default=str(OUT), help="markdown to write (docs/bench/loop.md)")
+    a = p.parse_args(argv)
+    lines = run(a.scenes, a.reps, kinds=tuple(k for k in a.kinds.split(",") if k))
+    out = Path(a.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
 
