@@ -44,6 +44,7 @@ from plantnbv.arm_bridge.safety import SafetyConfig
 from plantnbv.arm_bridge.trajectory import TrajectoryLimits
 from plantnbv.edge.filters import FilterParams, compute_flags
 from plantnbv.edge.sim import CameraModel, LeafTruth, Renderer, make_scene
+from plantnbv.edge.sim.scenes import ambiguity_family
 from plantnbv.planner.core import Planner, WorldLeaf, WorldRegion
 from plantnbv.planner.nbv import NBVGoalPose
 from plantnbv.system.errors import LoopConfigError, LoopError
@@ -60,6 +61,7 @@ class PlantWorld:
         scene: the simulator scene.
         renderer: its renderer.
         plant_index: which plant of the scene.
+        family: the scene's sub-family (``ambiguity``: ``offset`` or ``stacked`` pairs; "").
     """
 
     scene_kind: str
@@ -67,6 +69,7 @@ class PlantWorld:
     scene: Any
     renderer: Renderer
     plant_index: int = 0
+    family: str = ""
     _foliage_m: np.ndarray | None = field(default=None, repr=False, compare=False)
     _frames: dict = field(default_factory=dict, repr=False, compare=False)
 
@@ -80,7 +83,8 @@ class PlantWorld:
         """
         scene = make_scene(kind, seed, **params)
         cam = camera if camera is not None else CameraModel.camcube3()
-        world = cls(kind, int(seed), scene, Renderer(scene, cam), 0)
+        family = ambiguity_family(int(seed), params.get("family")) if kind == "ambiguity" else ""
+        world = cls(kind, int(seed), scene, Renderer(scene, cam), 0, family)
         return world.with_plant(plant_index)
 
     def with_plant(self, plant_index: int) -> PlantWorld:
@@ -485,12 +489,6 @@ def filter_params_for(world: PlantWorld, margin_m: float) -> FilterParams:
     )
 
 
-def scene_family(world: PlantWorld) -> str:
-    """The scene family of the plant (e.g. ``stacked`` pairs in ``ambiguity``), "" if unnamed."""
-    fam = getattr(world.plant, "family", None) or getattr(world.scene, "family", None)
-    return str(fam or "")
-
-
 def run_loop(
     world: PlantWorld, strategy, config: LoopConfig | None = None, seed: int = 0
 ) -> LoopRun:
@@ -519,7 +517,7 @@ def run_loop(
         leaf_ids=world.leaf_ids,
         target_leaf_id=world.target_leaf_id,
         merged_leaf_ids=world.merged_leaf_ids,
-        family=scene_family(world),
+        family=world.family,
         foliage_m=world.foliage_points_m(),
     )
     run.sample_area_m2 = {lid: world.sample_area_m2(lid) for lid in run.leaf_ids}
