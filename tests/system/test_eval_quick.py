@@ -48,7 +48,7 @@ def test_small_eval_scores_from_runs(tmp_path):
     summ = summarize(rows)
     assert summ[("occlusion", "ours")].values["target_gain_abs_cm2"] == pytest.approx(ours)
     text = out.read_text()
-    assert f"{ours:.2f}" in text and "## Goals of the issue" in text
+    assert f"{ours:.2f}" in text and "## Goals, and what this run reached" in text
     assert (tmp_path / "img" / "evaluation_area_gain.png").stat().st_size > 5000
 
 

@@ -1,4 +1,4 @@
-"""Monitoring rounds over the simulated tray: the per-plant report a grower reads (issue 7)."""
+"""Monitoring rounds over the simulated tray: the per-plant report a grower reads."""
 
 from __future__ import annotations
 

@@ -11,6 +11,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+from matplotlib.figure import Figure
 
 from plantnbv.system import scoring
 from plantnbv.system.strategies import STRATEGY_NAMES, all_strategies
@@ -46,42 +47,42 @@ def _table(header: list[str], rows: list[list[str]]) -> str:
 
 
 # (key, column title, formatter, higher is better?)
+_TARGET_REVEALED = ("target_revealed_1_cm2_median", "target revealed, 1st move [cm²] (median)", "{:.2f}", True)  # fmt: skip
+_COVERAGE_1 = ("coverage_added_1_median", "coverage added, 1st move (median)", "pct1", True)
+_COVERAGE_END = ("coverage_end_median", "coverage after the loop (median)", "pct", True)
+_COUNT = ("count_error", "count error", "{:.2f}", False)
+_SBD = ("sbd", "SBD", "{:.3f}", True)
+_POSE = [
+    ("normal_err_deg", "normal err [°]", "{:.1f}", False),
+    ("centroid_err_mm", "centroid err [mm]", "{:.1f}", False),
+]
+_COST = [
+    ("views", "views", "{:.2f}", False),
+    ("joint_travel_rad", "joint travel [rad]", "{:.2f}", False),
+]
 COLUMNS = {
     "plant": [
         ("coverage_0_median", "coverage at start (median)", "pct", None),
-        ("coverage_added_1_median", "coverage added, 1st move (median)", "pct1", True),
+        _COVERAGE_1,
         ("coverage_added_per_move_median", "coverage added per move (median)", "pct1", True),
-        ("coverage_end_median", "coverage after the loop (median)", "pct", True),
-        (
-            "target_revealed_1_cm2_median",
-            "target revealed, 1st move [cm²] (median)",
-            "{:.2f}",
-            True,
-        ),
+        _COVERAGE_END,
+        _TARGET_REVEALED,
         ("count_rel_error_median", "rel. count error (median)", "pct", False),
         ("leaves_true", "observable leaves", "{:.1f}", None),
         ("leaves_model", "fused leaves", "{:.1f}", None),
-        ("sbd", "SBD", "{:.3f}", True),
-        ("views", "views", "{:.2f}", False),
-        ("joint_travel_rad", "joint travel [rad]", "{:.2f}", False),
+        _SBD,
+        *_COST,
     ],
     "occlusion": [
-        (
-            "target_revealed_1_cm2_median",
-            "target revealed, 1st move [cm²] (median)",
-            "{:.2f}",
-            True,
-        ),
+        _TARGET_REVEALED,
         ("target_gain_abs_1_cm2", "target area gain, 1 move [cm²]", "{:.2f}", True),
         ("target_gain_abs_cm2", "target area gain, loop [cm²]", "{:.2f}", True),
         ("target_gain_1_median", "rel. gain 1 move (median)", "pct", True),
         ("target_share_end", "target seen at end", "pct", True),
-        ("count_error", "count error", "{:.2f}", False),
-        ("sbd", "SBD", "{:.3f}", True),
-        ("normal_err_deg", "normal err [°]", "{:.1f}", False),
-        ("centroid_err_mm", "centroid err [mm]", "{:.1f}", False),
-        ("views", "views", "{:.2f}", False),
-        ("joint_travel_rad", "joint travel [rad]", "{:.2f}", False),
+        _COUNT,
+        _SBD,
+        *_POSE,
+        *_COST,
     ],
     "ambiguity": [
         ("resolved_0", "resolved at start", "pct", True),
@@ -92,26 +93,22 @@ COLUMNS = {
         ("resolved_1_given_merged", "of those: ≤ 1 move", "pct", True),
         ("resolved_3_given_merged", "of those: ≤ 3 moves", "pct", True),
         ("target_gain_abs_cm2", "target area gain [cm²]", "{:.2f}", True),
-        ("count_error", "count error", "{:.2f}", False),
-        ("sbd", "SBD", "{:.3f}", True),
-        ("normal_err_deg", "normal err [°]", "{:.1f}", False),
-        ("centroid_err_mm", "centroid err [mm]", "{:.1f}", False),
-        ("views", "views", "{:.2f}", False),
-        ("joint_travel_rad", "joint travel [rad]", "{:.2f}", False),
+        _COUNT,
+        _SBD,
+        *_POSE,
+        *_COST,
     ],
     "random": [
-        ("coverage_added_1_median", "coverage added, 1st move (median)", "pct1", True),
-        ("coverage_end_median", "coverage after the loop (median)", "pct", True),
+        _COVERAGE_1,
+        _COVERAGE_END,
         ("plant_gain_1_median", "plant area gain 1 move (median)", "pct", True),
         ("plant_gain_median", "plant area gain, loop (median)", "pct", True),
-        ("count_error", "count error", "{:.2f}", False),
+        _COUNT,
         ("leaves_true", "observable leaves", "{:.1f}", None),
-        ("sbd", "SBD", "{:.3f}", True),
+        _SBD,
         ("abs_dic", "abs DiC (last view)", "{:.2f}", False),
-        ("normal_err_deg", "normal err [°]", "{:.1f}", False),
-        ("centroid_err_mm", "centroid err [mm]", "{:.1f}", False),
-        ("views", "views", "{:.2f}", False),
-        ("joint_travel_rad", "joint travel [rad]", "{:.2f}", False),
+        *_POSE,
+        *_COST,
     ],
 }
 
@@ -156,7 +153,7 @@ def comparisons(summ, a: str, b: str) -> list[tuple[str, str, str, str, bool | N
 
 
 def _verdict_resolved(v_all: float, v_merged: float) -> str:
-    """The issue counts scenes; the stricter reading counts the scenes merged at the start view."""
+    """Met for all scenes, and for the stricter reading: the scenes merged at the start view."""
     ok_all = math.isfinite(v_all) and v_all >= 0.95
     ok_merged = math.isfinite(v_merged) and v_merged >= 0.95
     if ok_all and ok_merged:
@@ -206,7 +203,7 @@ def ambiguity_shares(rows, strategy: str, family: str | None = None, views: int 
     return share(rs), share(merged), len(rs), len(merged)
 
 
-def issue_goals(summ, rows, strategy: str = "ours") -> list[list[str]]:
+def done_when_goals(summ, rows, strategy: str = "ours") -> list[list[str]]:
     """The done-when rules of the NBV work, each computed from the runs: [goal, measured, verdict]."""
     out: list[list[str]] = []
     s, r, b = strategy, "random45", "best_of_n"
@@ -353,8 +350,8 @@ def timing_table(summ) -> str:
 
 
 def goals_section(summ, rows) -> str:
-    lines = ["## Goals of the issue, and what this run reached", ""]
-    table = issue_goals(summ, rows)
+    lines = ["## Goals, and what this run reached", ""]
+    table = done_when_goals(summ, rows)
     for s in ("paper45", "ours", "incr10"):
         sm = summ.get(("ambiguity", s))
         if sm:
@@ -496,19 +493,27 @@ def stop_reasons(rows, kind, strategy) -> str:
     return ", ".join(f"{k} ({v})" for k, v in sorted(counts.items(), key=lambda kv: -kv[1]))
 
 
+def _save(fig, path: Path, caption: str) -> tuple[str, str]:
+    """Lay out, write and close a figure; returns (file name, caption)."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    return path.name, caption
+
+
+def _subplots(nrows: int = 1, ncols: int = 1, figsize=(6.5, 4), **kw):
+    """A figure that needs no pyplot state or display backend (it renders with Agg)."""
+    fig = Figure(figsize=figsize)
+    return fig, fig.subplots(nrows, ncols, **kw)
+
+
 def make_plots(summ, rows, img_dir: Path, stem: str) -> list[tuple[str, str]]:
     """Write the plots; returns (file name, caption) pairs."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     img_dir.mkdir(parents=True, exist_ok=True)
     out = []
     # 1. resolved within k
     strategies = _strategies(summ, "ambiguity")
     if strategies:
-        fig, ax = plt.subplots(figsize=(6.5, 4))
+        fig, ax = _subplots(figsize=(6.5, 4))
         for s in strategies:
             ys = [summ[("ambiguity", s)].values.get(f"resolved_{k}", math.nan) for k in range(4)]
             ax.plot(range(4), [100 * y for y in ys], marker="o", label=s)
@@ -519,15 +524,17 @@ def make_plots(summ, rows, img_dir: Path, stem: str) -> list[tuple[str, str]]:
         ax.axhline(95, color="grey", lw=0.8, ls="--")
         ax.legend(fontsize=7, ncol=2)
         ax.grid(alpha=0.3)
-        fig.tight_layout()
-        name = f"{stem}_resolved.png"
-        fig.savefig(img_dir / name, dpi=110)
-        plt.close(fig)
-        out.append((name, "Share of ambiguity scenes whose merged pair is split within k moves."))
+        out.append(
+            _save(
+                fig,
+                img_dir / f"{stem}_resolved.png",
+                "Share of ambiguity scenes whose merged pair is split within k moves.",
+            )
+        )
     # 2. target area gain distribution (occlusion)
     strategies = _strategies(summ, "occlusion")
     if strategies:
-        fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
+        fig, axes = _subplots(1, 2, figsize=(10, 4), sharey=True)
         for ax, key, title in (
             (axes[0], "target_gain_abs_1_cm2", "after 1 move"),
             (axes[1], "target_gain_abs_cm2", "after the loop"),
@@ -545,20 +552,17 @@ def make_plots(summ, rows, img_dir: Path, stem: str) -> list[tuple[str, str]]:
             ax.set_title(f"occlusion: hidden leaf's new observed area, {title}", fontsize=9)
             ax.grid(alpha=0.3, axis="y")
         axes[0].set_ylabel("observed area gain [cm²] (ground truth)")
-        fig.tight_layout()
-        name = f"{stem}_area_gain.png"
-        fig.savefig(img_dir / name, dpi=110)
-        plt.close(fig)
         out.append(
-            (
-                name,
+            _save(
+                fig,
+                img_dir / f"{stem}_area_gain.png",
                 "Occlusion scenes: gain of the hidden leaf's observed area (box: quartiles, triangle: mean).",
             )
         )
     # 2b. coverage on realistic plants
     strategies = _strategies(summ, "plant")
     if strategies:
-        fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+        fig, axes = _subplots(1, 2, figsize=(10, 4))
         data = [
             [100 * r["coverage_added_1"] for r in rows
              if r.get("scene") == "plant" and r.get("strategy") == s and "coverage_added_1" in r]
@@ -580,17 +584,17 @@ def make_plots(summ, rows, img_dir: Path, stem: str) -> list[tuple[str, str]]:
         axes[1].set_ylabel("plant surface seen (median) [%]")
         axes[1].legend(fontsize=7, ncol=2)
         axes[1].grid(alpha=0.3)
-        fig.tight_layout()
-        name = f"{stem}_coverage.png"
-        fig.savefig(img_dir / name, dpi=110)
-        plt.close(fig)
         out.append(
-            (name, "Plant scenes: surface added by the first move, and coverage after k moves.")
+            _save(
+                fig,
+                img_dir / f"{stem}_coverage.png",
+                "Plant scenes: surface added by the first move, and coverage after k moves.",
+            )
         )
     # 3. SBD and count error per kind
     kinds = [k for k in COLUMNS if any(kk == k for kk, _ in summ)]
     if kinds:
-        fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+        fig, axes = _subplots(1, 2, figsize=(10, 4))
         strategies = [s for s in ORDER if any((k, s) in summ for k in kinds)]
         w = 0.8 / max(len(kinds), 1)
         for i, k in enumerate(kinds):
@@ -609,12 +613,12 @@ def make_plots(summ, rows, img_dir: Path, stem: str) -> list[tuple[str, str]]:
             ax.set_title(title, fontsize=9)
             ax.grid(alpha=0.3, axis="y")
             ax.legend(fontsize=7)
-        fig.tight_layout()
-        name = f"{stem}_segmentation.png"
-        fig.savefig(img_dir / name, dpi=110)
-        plt.close(fig)
         out.append(
-            (name, "Segmentation after the loop: CVPPP SBD and leaf count error, per scene kind.")
+            _save(
+                fig,
+                img_dir / f"{stem}_segmentation.png",
+                "Segmentation after the loop: CVPPP SBD and leaf count error, per scene kind.",
+            )
         )
     # 4. per-view times
     times = [
@@ -626,7 +630,7 @@ def make_plots(summ, rows, img_dir: Path, stem: str) -> list[tuple[str, str]]:
         t = np.asarray(
             [[a, b, c if c is not None and math.isfinite(c) else np.nan] for a, b, c in times]
         )
-        fig, ax = plt.subplots(figsize=(6.5, 3.5))
+        fig, ax = _subplots(figsize=(6.5, 3.5))
         bins = np.linspace(0, max(60.0, float(np.nanmax(t)) * 1.05), 40)
         for j, lab in enumerate(
             (
@@ -641,11 +645,13 @@ def make_plots(summ, rows, img_dir: Path, stem: str) -> list[tuple[str, str]]:
         ax.set_xlabel("time per view [ms] (mean per run, strategy `ours`)")
         ax.set_ylabel("runs")
         ax.legend(fontsize=7)
-        fig.tight_layout()
-        name = f"{stem}_timing.png"
-        fig.savefig(img_dir / name, dpi=110)
-        plt.close(fig)
-        out.append((name, "Stage times per view inside the evaluation runs."))
+        out.append(
+            _save(
+                fig,
+                img_dir / f"{stem}_timing.png",
+                "Stage times per view inside the evaluation runs.",
+            )
+        )
     return out
 
 
