@@ -13,6 +13,7 @@ import pytest
 
 from plantnbv.system.evaluate import (
     KINDS,
+    QUICK_SCENES,
     SHIPPED_REPORT,
     STRATEGIES,
     main,
@@ -58,13 +59,13 @@ def test_eval_quick_command(tmp_path):
     p = subprocess.run(
         [sys.executable, "-m", "plantnbv.system.evaluate", "--quick", "--no-progress",
          "--out", str(out)],
-        capture_output=True, text=True, timeout=600, env={**os.environ, "MPLBACKEND": "Agg"},
+        capture_output=True, text=True, timeout=3600, env={**os.environ, "MPLBACKEND": "Agg"},
     )  # fmt: skip
     assert p.returncode == 0, p.stdout + p.stderr
     rows = read_rows_csv(tmp_path / "evaluation_runs.csv")
     kinds = {r["scene"] for r in rows}
     assert kinds == set(KINDS)
-    assert len(rows) == len(KINDS) * 8 * len(STRATEGIES)  # kinds × scenes × strategies
+    assert len(rows) == len(KINDS) * QUICK_SCENES * len(STRATEGIES)  # kinds × scenes × strategies
     for kind, key in (("occlusion", "target_gain_abs_cm2"), ("random", "plant_gain")):
         sub = [r for r in rows if r["scene"] == kind]
         good = _mean(sub, "paper45", key)

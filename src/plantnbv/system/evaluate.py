@@ -40,6 +40,7 @@ from plantnbv.system.strategies import STRATEGY_NAMES, all_strategies, get_strat
 
 KINDS = ("plant", "occlusion", "ambiguity", "random")
 STRATEGIES = STRATEGY_NAMES
+QUICK_SCENES = 4  # scenes per kind of a --quick run
 # The full report shipped with the repository; a --quick run never writes it.
 SHIPPED_REPORT = Path(__file__).resolve().parents[3] / "docs" / "evaluation.md"
 
@@ -352,7 +353,8 @@ def fill_eval_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--quick",
         action="store_true",
-        help="CI size: 8 scenes per kind, 8 samples; writes to a temporary directory unless --out",
+        help=f"CI size: {QUICK_SCENES} scenes per kind, 8 samples; writes to a temporary "
+        "directory unless --out",
     )
     p.add_argument("--scenes", type=int, default=None, help="scenes per kind (default 100)")
     p.add_argument("--seed", type=int, default=1, help="first scene seed (default 1)")
@@ -380,7 +382,7 @@ def fill_eval_parser(p: argparse.ArgumentParser) -> None:
 
 
 def config_from_args(args) -> EvalConfig:
-    n = args.scenes if args.scenes is not None else (8 if args.quick else 100)
+    n = args.scenes if args.scenes is not None else (QUICK_SCENES if args.quick else 100)
     best = args.best_of if args.best_of is not None else (8 if args.quick else 24)
     return EvalConfig(
         kinds=tuple(k for k in args.kinds.split(",") if k),

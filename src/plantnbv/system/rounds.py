@@ -22,6 +22,9 @@ from pathlib import Path
 import numpy as np
 
 from plantnbv.system.errors import LoopError
+from plantnbv.system.loop import LoopConfig, PlantWorld, run_loop
+from plantnbv.system.scoring import observable_leaves, score_run
+from plantnbv.system.strategies import get_strategies
 
 CSV_FIELDS = (
     "scene",
@@ -132,10 +135,6 @@ def run_rounds(
     scene: str = "tray",
 ) -> list[dict]:
     """One monitoring round over every plant of a tray scene; returns the plant reports."""
-    from plantnbv.system.loop import LoopConfig, PlantWorld, run_loop
-    from plantnbv.system.scoring import observable_leaves, score_run
-    from plantnbv.system.strategies import get_strategies
-
     (strat,) = get_strategies([strategy])
     world = PlantWorld.make(scene, seed)
     idx = plants if plants is not None else list(range(len(world.scene.plants)))
