@@ -125,7 +125,60 @@ class RegionParams:
         _check(self.min_side_pixels >= 1, "regions.min_side_pixels", self.min_side_pixels, ">= 1")
 
 
+@dataclass(frozen=True)
+class VolumeParams:
+    """The occupancy grid of seen and unseen space (docs/planner.md, "Volume").
+
+    Voxel size: at the paper's working range (0.15–0.40 m) a CamCube pixel covers 0.5–1.5 mm
+    and the depth noise is a few mm, so the grid, not the sensor, limits the resolution. Two
+    stacked leaves 1.5 cm apart must stay two surfaces with free space between them (≥ 2 voxels
+    per gap), and the camera's 5 cm clearance must be resolved: 6 mm does both at ≈ 85³ voxels
+    for a 0.5 m box. The sensor model is OctoMap's (p_hit 0.7, p_miss 0.4, clamp 0.12–0.97).
+    """
+
+    voxel_m: float = 0.006  # voxel side [m]
+    margin_m: float = 0.06  # margin around the first frame's leaf points when no box is given [m]
+    max_voxels: int = 2_000_000  # memory bound; the voxel coarsens beyond it [-]
+    log_odds_hit: float = 0.85  # log(0.7/0.3)
+    log_odds_miss: float = -0.41  # log(0.4/0.6)
+    log_odds_min: float = -2.0  # log(0.12/0.88)
+    log_odds_max: float = 3.5  # log(0.97/0.03)
+    free_margin_voxels: float = 1.0  # half-width of the surface band: nearer is free [voxels]
+    jump_window_px: int = 3  # half-width of the window a mixed pixel takes its foreground from
+
+    def __post_init__(self) -> None:
+        _check(0.001 <= self.voxel_m <= 0.05, "volume.voxel_m", self.voxel_m, "1..50 mm")
+        _check(0 <= self.margin_m <= 0.5, "volume.margin_m", self.margin_m, "0..0.5 m")
+        _check(
+            1000 <= self.max_voxels <= 50_000_000,
+            "volume.max_voxels",
+            self.max_voxels,
+            "1e3..5e7",
+        )
+        _check(self.log_odds_hit > 0, "volume.log_odds_hit", self.log_odds_hit, "> 0")
+        _check(self.log_odds_miss < 0, "volume.log_odds_miss", self.log_odds_miss, "< 0")
+        _check(
+            self.log_odds_min < 0 < self.log_odds_max,
+            "volume.log_odds_min/max",
+            (self.log_odds_min, self.log_odds_max),
+            "min < 0 < max",
+        )
+        _check(
+            0 <= self.free_margin_voxels <= 5,
+            "volume.free_margin_voxels",
+            self.free_margin_voxels,
+            "0..5",
+        )
+        _check(
+            0 <= self.jump_window_px <= 10,
+            "volume.jump_window_px",
+            self.jump_window_px,
+            "0..10 px",
+        )
+
+
 SIGN_RULES = ("paper", "reveal")
+STRATEGIES = ("ours", "paper45", "incr10", "rule")
 AXIS_RULES = ("paper", "far_side")
 PRIORITIES = ("n_points", "ambiguity_first", "occlusion_first", "center")
 
@@ -150,8 +203,61 @@ class NBVParams:
     max_views: int = 5  # view budget per plant (goals sent) [-]
     served_radius_m: float = 0.01  # a region within this of a served pivot counts as served [m]
     max_serves_per_pivot: int = 2  # a pivot is given up after this many goals [-]
+    strategy: str = "ours"  # "ours": scored candidates (nbv.py); "paper45" / "incr10": the
+    #                         paper's rule at 45° / 10°; "rule": the fields above, unscored
+    score_angles_deg: tuple[float, ...] = (10.0, 45.0)  # ours: rotation angles scored [deg]
+    score_ring_axes: int = 6  # ours: axes ⟂ the view ray scored besides n × m̂ and far side [-]
+    score_rays: int = 16  # ours: candidate view rays per image side (16×16 grid) [-]
+    score_max_regions: int = 3  # ours: regions scored per view (in priority order) [-]
+    score_refine: int = 3  # ours: best directions whose other angles and distances are scored
+    clearance_m: float = 0.05  # ours: goal camera and its path keep this from observed surface [m]
+    max_range_m: float = 0.6  # ours: the camera's useful range for the prediction [m]
+    min_range_m: float = 0.1  # ours: nearer unknown space is not seen (and blocks the view) [m]
+    target_radius_m: float = 0.06  # ours: target patch radius about the pivot [m]
+    target_plane_tol_m: float = 0.015  # ours: target patch half-thickness about its plane [m]
+    frontier_radius_m: float = 0.03  # ours: unknown space this near observed surface [m]
+    shadow_depth_m: float = 0.04  # ours: depth of the unknown space behind a curtain [m]
+    weight_target: float = 1.0  # ours: weight of the target leaf's expected area [-]
+    weight_frontier: float = 1.0  # ours: weight of the plant's frontier area [-]
 
     def __post_init__(self) -> None:
+        _check(self.strategy in STRATEGIES, "nbv.strategy", self.strategy, f"one of {STRATEGIES}")
+        object.__setattr__(self, "score_angles_deg", tuple(float(a) for a in self.score_angles_deg))
+        _check(
+            len(self.score_angles_deg) >= 1 and all(0 < a <= 90 for a in self.score_angles_deg),
+            "nbv.score_angles_deg",
+            self.score_angles_deg,
+            "one or more angles in (0, 90] deg",
+        )
+        _check(
+            0 <= self.score_ring_axes <= 32, "nbv.score_ring_axes", self.score_ring_axes, "0..32"
+        )
+        _check(4 <= self.score_rays <= 64, "nbv.score_rays", self.score_rays, "4..64")
+        _check(
+            1 <= self.score_max_regions <= 32,
+            "nbv.score_max_regions",
+            self.score_max_regions,
+            "1..32",
+        )
+        _check(0 <= self.score_refine <= 64, "nbv.score_refine", self.score_refine, "0..64")
+        _check(self.clearance_m >= 0, "nbv.clearance_m", self.clearance_m, ">= 0 m")
+        _check(
+            0 <= self.min_range_m < self.max_range_m,
+            "nbv.min_range_m/max_range_m",
+            (self.min_range_m, self.max_range_m),
+            "0 <= min < max",
+        )
+        for name in (
+            "target_radius_m",
+            "target_plane_tol_m",
+            "frontier_radius_m",
+            "shadow_depth_m",
+        ):
+            v = getattr(self, name)
+            _check(0 < v <= 0.5, f"nbv.{name}", v, "0 < d <= 0.5 m")
+        for name in ("weight_target", "weight_frontier"):
+            v = getattr(self, name)
+            _check(v >= 0, f"nbv.{name}", v, ">= 0")
         _check(0 < self.angle_deg <= 90, "nbv.angle_deg", self.angle_deg, "0 < angle <= 90 deg")
         object.__setattr__(
             self, "fallback_angles_deg", tuple(float(a) for a in self.fallback_angles_deg)
@@ -229,6 +335,7 @@ class PlannerParams:
     regions: RegionParams = field(default_factory=RegionParams)
     nbv: NBVParams = field(default_factory=NBVParams)
     fusion: FusionParams = field(default_factory=FusionParams)
+    volume: VolumeParams = field(default_factory=VolumeParams)
 
     @classmethod
     def from_dict(cls, data: dict) -> PlannerParams:
@@ -271,7 +378,11 @@ class PlannerParams:
             raise PlannerConfigError(f"cannot parse planner config {p}: {exc}") from exc
         if "planner" in data and isinstance(data["planner"], dict):
             data = data["planner"]
-        data = {k: v for k, v in data.items() if k in ("segmentation", "regions", "nbv", "fusion")}
+        data = {
+            k: v
+            for k, v in data.items()
+            if k in ("segmentation", "regions", "nbv", "fusion", "volume")
+        }
         return cls.from_dict(data)
 
     def with_overrides(self, overrides: dict[str, Any]) -> PlannerParams:

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -30,6 +30,7 @@ from plantnbv.planner.errors import PlannerInputError
 from plantnbv.planner.fusion import FusedModel, SegmentObservation
 from plantnbv.planner.nbv import NBVGoalPose, order_regions, plan_region
 from plantnbv.planner.regions import JumpRegion, find_regions
+from plantnbv.planner.scoring import ViewScorer, choose_scored
 from plantnbv.planner.segmentation import (
     JUMP_EDGE,
     VALID,
@@ -37,6 +38,10 @@ from plantnbv.planner.segmentation import (
     check_frame_arrays,
     segment_leaves,
 )
+from plantnbv.planner.volume import OccupancyVolume, plant_box_from_points
+
+# The paper's rule exactly (Sec. 2.3): +angle about n × m̂, no slide, no re-aim, no fallback angle.
+PAPER_RULES = {"paper45": 45.0, "incr10": 10.0}
 
 
 @dataclass(frozen=True, eq=False)
@@ -77,7 +82,7 @@ class PlanResult:
         leaves_world, regions_world: the same in the world frame.
         track_ids: ``{leaf id: fused track id}`` (empty without fusion).
         done: the stop rule holds (no goal and nothing left to do for this plant).
-        timings_s: seconds per stage ("segmentation", "regions", "nbv", "fusion").
+        timings_s: seconds per stage ("segmentation", "regions", "fusion", "volume", "nbv").
         notes: rejected candidates and other remarks.
     """
 
@@ -99,9 +104,9 @@ class PlanResult:
 
     @property
     def plan_time_s(self) -> float:
-        """Segmentation + regions + NBV time (fusion excluded) [s]."""
+        """Segmentation + regions + volume update + NBV time (fusion excluded) [s]."""
         t = self.timings_s
-        return t.get("segmentation", 0.0) + t.get("regions", 0.0) + t.get("nbv", 0.0)
+        return sum(t.get(k, 0.0) for k in ("segmentation", "regions", "volume", "nbv"))
 
 
 def leaf_to_world(leaf: LeafPlane, T_world_camera: np.ndarray, track_id: int = -1) -> WorldLeaf:
@@ -132,6 +137,20 @@ def region_to_world(region: JumpRegion, T_world_camera: np.ndarray) -> WorldRegi
     )
 
 
+@dataclass(eq=False)
+class _FrameContext:
+    """What the NBV choice needs of the frame, and what it reports back."""
+
+    K: np.ndarray
+    distortion: object
+    shape: tuple[int, int]
+    points_m: np.ndarray
+    flags: np.ndarray
+    strategy: str = ""
+    score: float = float("nan")
+    score_terms: dict[str, float] = field(default_factory=dict)
+
+
 @dataclass
 class _Served:
     pivot_world_m: np.ndarray
@@ -159,13 +178,15 @@ class Planner:
         self.views_used = 0
         self._served: list[_Served] = []
         self._ambiguity_pivots_world: list[np.ndarray] = []
+        self.volume: OccupancyVolume | None = None
 
     def reset(self) -> None:
-        """Forget the plant: a new fused model, no views used."""
+        """Forget the plant: a new fused model and volume, no views used."""
         self.fused = FusedModel(self.params.fusion)
         self.views_used = 0
         self._served = []
         self._ambiguity_pivots_world = []
+        self.volume = None
 
     # -- helpers -----------------------------------------------------------------------------
 
@@ -195,6 +216,7 @@ class Planner:
         distortion=None,
         fuse: bool = True,
         commit: bool = True,
+        box_world_m: np.ndarray | None = None,
     ) -> PlanResult:
         """Plan from one frame.
 
@@ -206,6 +228,9 @@ class Planner:
             distortion: Brown–Conrady coefficients or None.
             fuse: add the frame's leaves to the fused model.
             commit: count a returned goal as a view used and its pivot as served.
+            box_world_m: (2, 3) min/max corners of the plant's box (the edge's box filter), for
+                the volume made at the first frame; default: the first frame's leaf points with
+                ``volume.margin_m``.
 
         Returns:
             :class:`PlanResult`; bad frames give ``goal=None`` with the reason, never raise
@@ -279,6 +304,10 @@ class Planner:
         t3 = time.perf_counter()
         timings["fusion"] = t3 - t2
 
+        t_vol = time.perf_counter()
+        self._integrate(depth, fl, Km, T, distortion, seg, box_world_m)
+        timings["volume"] = time.perf_counter() - t_vol
+
         result = PlanResult(
             seg.labels,
             seg.leaves,
@@ -292,12 +321,31 @@ class Planner:
             points_m=seg.points_m,
         )
         t4 = time.perf_counter()
-        goal, reason, done, notes = self._choose(regions, seg.leaves, T, track_ids, commit)
+        ctx = _FrameContext(Km, distortion, depth.shape, seg.points_m, fl)
+        goal, reason, done, notes = self._choose(regions, seg.leaves, T, track_ids, commit, ctx)
         timings["nbv"] = time.perf_counter() - t4
         result.goal, result.reason, result.done, result.notes = goal, reason, done, notes
+        result.strategy = ctx.strategy if goal is not None else ""
+        result.score, result.score_terms = ctx.score, ctx.score_terms
         return result
 
-    def _choose(self, regions, leaves, T, track_ids, commit):
+    def _integrate(self, depth, fl, K, T, distortion, seg, box_world_m) -> None:
+        """Add the frame to the volume (made at the first frame of the plant)."""
+        if self.volume is None:
+            vp = self.params.volume
+            box = None
+            if box_world_m is not None:
+                b = np.asarray(box_world_m, dtype=np.float64).reshape(2, 3)
+                box = np.stack([b[0] - vp.voxel_m, b[1] + vp.voxel_m])
+            else:
+                pts = seg.points_m[seg.labels > 0]
+                box = plant_box_from_points(transform_points(T, pts), vp.margin_m)
+            if box is None:
+                return
+            self.volume = OccupancyVolume(box[0], box[1], vp)
+        self.volume.integrate(depth, fl, K, T, distortion)
+
+    def _choose(self, regions, leaves, T, track_ids, commit, ctx: _FrameContext):
         p = self.params.nbv
         notes: list[str] = []
         if self.views_used >= p.max_views:
@@ -309,6 +357,7 @@ class Planner:
             return None, "no candidate region", True, notes
         R, t = T[:3, :3], T[:3, 3]
         skipped_seen = skipped_served = 0
+        eligible: list[tuple[JumpRegion, np.ndarray, int]] = []
         for r in cands:
             pivot_w = R @ r.median_point_m + t
             target = r.leaf_ids[1] if r.kind == "occlusion" else r.leaf_ids[0]
@@ -319,28 +368,104 @@ class Planner:
             if self._served_count(pivot_w) >= p.max_serves_per_pivot:
                 skipped_served += 1
                 continue
+            eligible.append((r, pivot_w, target_track))
+        if not eligible:
+            if skipped_seen and not skipped_served and skipped_seen == len(cands):
+                return None, "target leaf seen enough", True, notes
+            return None, "all regions served", True, notes
+        if p.strategy == "ours" and self.volume is not None:
+            goal, reason = self._choose_scored(eligible, leaves, T, ctx, notes)
+        else:
+            goal, reason = self._choose_rule(eligible, T, ctx, notes)
+        if goal is None:
+            return None, "unreachable: every candidate pose was refused", True, notes
+        r = goal.region
+        pivot_w = goal.pivot_world_m
+        target_track = next(tt for rr, _, tt in eligible if rr is r)
+        if commit:
+            self.views_used += 1
+            self._mark_served(pivot_w, (target_track,))
+            if r.kind == "ambiguity":
+                self._ambiguity_pivots_world.append(pivot_w.copy())
+            if target_track in self.fused.tracks:
+                self.fused.tracks[target_track].targeted += 1
+        return goal, reason, False, notes
+
+    def _choose_rule(self, eligible, T, ctx: _FrameContext, notes: list[str]):
+        """The first region whose unscored rule gives an acceptable pose (paper45, incr10, rule)."""
+        p = self.params.nbv
+        strategy = p.strategy if p.strategy in PAPER_RULES else "rule"
+        if strategy in PAPER_RULES:
+            p = replace(
+                p,
+                angle_deg=PAPER_RULES[strategy],
+                fallback_angles_deg=(),
+                sign_rule="paper",
+                axis_rule="paper",
+                keep_working_distance=False,
+                reaim=False,
+            )
+        for r, pivot_w, _ in eligible:
             goal, rej = plan_region(r, T, p, self.reachable)
             notes += [f"{r.kind}@{np.round(pivot_w, 3).tolist()} {n}" for n in rej]
             if goal is None:
                 continue
-            if commit:
-                self.views_used += 1
-                self._mark_served(pivot_w, (target_track,))
-                if r.kind == "ambiguity":
-                    self._ambiguity_pivots_world.append(pivot_w.copy())
-                if target_track in self.fused.tracks:
-                    self.fused.tracks[target_track].targeted += 1
             sign = "+" if goal.angle_rad >= 0 else "-"
             reason = (
                 f"{r.kind}: {r.n_points} jump-edge points, leaves {list(r.leaf_ids)}, "
                 f"rotate {sign}{abs(np.degrees(goal.angle_rad)):.0f} deg ({goal.axis_rule} axis)"
             )
-            return goal, reason, False, notes
-        if skipped_seen and not skipped_served and skipped_seen == len(cands):
-            return None, "target leaf seen enough", True, notes
-        if skipped_seen + skipped_served == len(cands):
-            return None, "all regions served", True, notes
-        return None, "unreachable: every candidate pose was refused", True, notes
+            if strategy != "rule":
+                reason = f"{strategy}: {reason}"
+            ctx.strategy = strategy
+            return goal, reason
+        return None, ""
+
+    def _choose_scored(self, eligible, leaves, T, ctx: _FrameContext, notes: list[str]):
+        """The best predicted view over the eligible regions (strategy ``ours``)."""
+        p = self.params.nbv
+        H, W = ctx.shape
+        pts = ctx.points_m[::3, ::3]
+        ok = np.all(np.isfinite(pts), axis=-1) & ((ctx.flags[::3, ::3] & JUMP_EDGE) == 0)
+        scorer = ViewScorer(
+            self.volume, ctx.K, ctx.distortion, H, W, p, transform_points(T, pts[ok])
+        )
+        scorer.mark_looked(T, 3 * p.score_rays)
+        best, rej, n_scored = choose_scored(
+            [r for r, _, _ in eligible],
+            T,
+            scorer,
+            p,
+            self.reachable,
+            leaves_by_id={lf.id: lf for lf in leaves},
+        )
+        notes += rej
+        if best is None:
+            return None, ""
+        r = best.region
+        tm = best.terms
+        goal = NBVGoalPose(
+            T_world_camera=best.T_world_camera,
+            axis_world=best.axis_world,
+            angle_rad=best.angle_rad,
+            pivot_world_m=best.pivot_world_m,
+            axis_rule=best.axis_rule,
+            distance_shift_m=best.distance_shift_m,
+            region=r,
+        )
+        dist = float(np.linalg.norm(r.median_point_m)) - best.distance_shift_m
+        sign = "+" if best.angle_rad >= 0 else "-"
+        reason = (
+            f"ours: {r.kind}, score {best.score * 1e4:.2f} cm² "
+            f"(unknown {tm['unknown_m3'] * 1e6:.1f} cm³, target {tm['target_m2'] * 1e4:.2f} cm², "
+            f"frontier {tm['frontier_m2'] * 1e4:.2f} cm²), {r.n_points} jump-edge points, "
+            f"leaves {list(r.leaf_ids)}, rotate {sign}{abs(np.degrees(best.angle_rad)):.0f} deg "
+            f"({best.axis_rule} axis) at {dist:.2f} m; best of {n_scored} candidates"
+        )
+        ctx.strategy = "ours"
+        ctx.score = float(best.score)
+        ctx.score_terms = {k: float(v) for k, v in tm.items()}
+        return goal, reason
 
     def target_track(self, result: PlanResult) -> int:
         """Track id of the leaf the result's goal aims at (-1: none)."""

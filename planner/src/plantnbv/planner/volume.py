@@ -1,0 +1,355 @@
+"""What has been seen and what has not: a dense log-odds occupancy grid over the plant's box.
+
+Why a dense numpy grid (docs/planner.md, "Volume"): the next best view needs to tell *free*
+space (a ray passed through it) from *unknown* space (no ray has reached it) everywhere in the
+plant's box, not only near surfaces. A TSDF (Open3D's VoxelBlockGrid) allocates blocks only
+around measured surfaces, so it cannot answer "unknown" far from them, and the planner host
+carries numpy and scipy only. The box of a plant (≈ 0.3–0.5 m) at 6 mm voxels is 50–85³ voxels,
+a few MB.
+
+Every voxel holds a log-odds of occupancy and an "observed" bit. Per frame, each voxel is
+updated at most once (a hit wins over a miss, as in OctoMap: Hornung et al., "OctoMap: an
+efficient probabilistic 3D mapping framework based on octrees", Autonomous Robots 34, 2013;
+their sensor model: p_hit = 0.7, p_miss = 0.4, clamped to [0.12, 0.97]).
+
+Rays, per pixel class:
+
+- **surface** (VALID, finite depth, none of JUMP_EDGE, LOW_AMPLITUDE, SATURATED): the endpoint
+  voxel is a hit; the ray is free up to one voxel before it (every ``carve_stride_px``-th pixel
+  carves: at 0.2 m a pixel is 0.7 mm, so a stride of 2 still samples each 6 mm voxel many times).
+  OUT_OF_BOX pixels are surfaces outside the box: their rays carve the box, their hits fall
+  outside it.
+- **jump edge** (mixed pixel): its depth lies between a foreground edge and what is behind it,
+  so it is no surface, and the space behind the foreground edge is not known to be free. The ray
+  is free only up to the nearest surface in a small window around the pixel (the foreground
+  edge it grazed), one voxel short of it; nothing is marked occupied. So the curtain of flying
+  points leaves unknown space behind it, which is what the next best view should look into.
+- **invalid / low amplitude / saturated**: no information.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+from scipy import ndimage
+
+from plantnbv.common.geometry import distort_normalized, pixel_rays
+from plantnbv.planner.config import VolumeParams
+from plantnbv.planner.errors import PlannerInputError
+
+VALID = 1
+JUMP_EDGE = 2
+OUT_OF_BOX = 4
+LOW_AMPLITUDE = 8
+SATURATED = 16
+
+FREE = 0
+OCCUPIED = 1
+UNKNOWN = 2
+
+
+class OccupancyVolume:
+    """Dense log-odds occupancy grid over an axis-aligned world box.
+
+    Args:
+        box_min_m, box_max_m: (3,) world corners of the box [m].
+        params: volume parameters (voxel size, sensor model, memory bound).
+    """
+
+    def __init__(self, box_min_m, box_max_m, params: VolumeParams | None = None) -> None:
+        self.params = p = params or VolumeParams()
+        lo = np.asarray(box_min_m, dtype=np.float64).reshape(3)
+        hi = np.asarray(box_max_m, dtype=np.float64).reshape(3)
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(hi > lo)):
+            raise PlannerInputError(f"volume box must be finite with max > min, got {lo}, {hi}")
+        voxel = p.voxel_m
+        extent = hi - lo
+        # Bounded memory: coarsen the voxel rather than exceed max_voxels.
+        if np.prod(np.ceil(extent / voxel)) > p.max_voxels:
+            voxel = float((np.prod(extent) / p.max_voxels) ** (1.0 / 3.0)) * 1.01
+        self.voxel_m = float(voxel)
+        self.shape = tuple(int(x) for x in np.maximum(np.ceil(extent / voxel), 1))
+        self.origin_m = lo
+        self.box_max_m = lo + np.array(self.shape) * voxel
+        n = int(np.prod(self.shape))
+        self.log_odds = np.zeros(n, np.float32)
+        self.observed = np.zeros(n, bool)
+        self.looked = np.zeros(n, bool)  # unknown voxels a past view met first (no gain left)
+        self.frames = 0
+        self._all_centers: np.ndarray | None = None
+        self._strides = np.array([self.shape[1] * self.shape[2], self.shape[2], 1], np.int64)
+
+    # -- indexing ----------------------------------------------------------------------------
+
+    @property
+    def n_voxels(self) -> int:
+        """Number of voxels."""
+        return int(self.log_odds.size)
+
+    def flat_index(self, points_world_m: np.ndarray) -> np.ndarray:
+        """Flat voxel index of each point, -1 outside the grid."""
+        g = (np.asarray(points_world_m, dtype=np.float64) - self.origin_m) / self.voxel_m
+        return self._grid_index(g)
+
+    def _grid_index(self, g: np.ndarray) -> np.ndarray:
+        """Flat index of points in grid units (N, 3), -1 outside."""
+        i = np.floor(g[..., 0]).astype(np.int64)
+        j = np.floor(g[..., 1]).astype(np.int64)
+        k = np.floor(g[..., 2]).astype(np.int64)
+        nx, ny, nz = self.shape
+        inside = (i >= 0) & (i < nx) & (j >= 0) & (j < ny) & (k >= 0) & (k < nz)
+        return np.where(inside, (i * ny + j) * nz + k, -1)
+
+    def centers(self, flat: np.ndarray) -> np.ndarray:
+        """World centres of the voxels with flat indices ``flat`` [m]."""
+        flat = np.asarray(flat, dtype=np.int64)
+        i = flat // self._strides[0]
+        j = (flat // self._strides[1]) % self.shape[1]
+        k = flat % self.shape[2]
+        return self.origin_m + (np.stack([i, j, k], axis=-1) + 0.5) * self.voxel_m
+
+    def states(self) -> np.ndarray:
+        """(n_voxels,) uint8 FREE / OCCUPIED / UNKNOWN."""
+        s = np.full(self.n_voxels, UNKNOWN, np.uint8)
+        s[self.observed] = FREE
+        s[self.observed & (self.log_odds > 0)] = OCCUPIED
+        return s
+
+    def counts(self) -> dict[str, int]:
+        """Voxels per state."""
+        s = self.states()
+        return {
+            "free": int((s == FREE).sum()),
+            "occupied": int((s == OCCUPIED).sum()),
+            "unknown": int((s == UNKNOWN).sum()),
+        }
+
+    def occupied_centers(self) -> np.ndarray:
+        """World centres of the occupied voxels (M, 3) [m]."""
+        return self.voxel_centers()[self.observed & (self.log_odds > 0)].astype(np.float64)
+
+    # -- integration -------------------------------------------------------------------------
+
+    def voxel_centers(self) -> np.ndarray:
+        """(n_voxels, 3) float32 world centres of every voxel (computed once) [m]."""
+        if self._all_centers is None:
+            self._all_centers = self.centers(np.arange(self.n_voxels)).astype(np.float32)
+        return self._all_centers
+
+    def integrate(
+        self,
+        depth_m: np.ndarray,
+        flags: np.ndarray,
+        K: np.ndarray,
+        T_world_camera: np.ndarray,
+        distortion=None,
+    ) -> dict[str, int]:
+        """Integrate one frame with its pose.
+
+        Hits come from the surface points (each point's voxel). Free space is decided per voxel
+        by projecting its centre into the frame (as TSDF integration does: Curless & Levoy,
+        "A volumetric method for building complex models from range images", SIGGRAPH 1996):
+        a voxel nearer than the pixel's free-space limit by ``free_margin_voxels`` is a miss.
+
+        Args:
+            depth_m: (H, W) z-depth [m], NaN = invalid.
+            flags: (H, W) PixelFlag bitmask.
+            K: 3×3 camera matrix.
+            T_world_camera: the frame's pose.
+            distortion: Brown–Conrady coefficients or None.
+
+        Returns:
+            Voxels updated this frame: ``{"hit": n, "miss": n}``.
+        """
+        p = self.params
+        depth = np.asarray(depth_m, dtype=np.float64)
+        fl = np.asarray(flags).astype(np.uint8)
+        H, W = depth.shape
+        rays = pixel_rays(K, distortion, H, W)
+        with np.errstate(invalid="ignore"):
+            valid = ((fl & VALID) != 0) & np.isfinite(depth) & (depth > 0)
+        bad = (fl & (LOW_AMPLITUDE | SATURATED)) != 0
+        jump = valid & ((fl & JUMP_EDGE) != 0) & ~bad
+        surface = valid & ~jump & ~bad
+        R, t = T_world_camera[:3, :3], T_world_camera[:3, 3]
+
+        hit = np.zeros(self.n_voxels, bool)
+        pts = (depth[surface, None] * rays[surface]) @ R.T + t
+        fi = self.flat_index(pts)
+        hit[fi[fi >= 0]] = True
+
+        # Free-space limit per pixel (z-depth): its surface, or for a mixed pixel the nearest
+        # surface it grazed (the window's minimum over surface pixels); NaN: no information.
+        z_surf = np.where(surface, depth, np.inf)
+        w = 2 * p.jump_window_px + 1
+        fg = ndimage.minimum_filter(z_surf, size=w, mode="nearest")
+        limit = np.where(surface, depth, np.where(jump, np.minimum(fg, depth), np.inf))
+        limit = np.where(np.isfinite(limit), limit, np.nan).astype(np.float32).ravel()
+        surf = np.where(surface, depth, np.nan).astype(np.float32).ravel()
+
+        pix, z, ok = self._project(self.voxel_centers(), T_world_camera, K, distortion, H, W)
+        lim = np.full(self.n_voxels, np.nan, np.float32)
+        lim[ok] = limit[pix[ok]]
+        surf_lim = np.full(self.n_voxels, np.nan, np.float32)
+        surf_lim[ok] = surf[pix[ok]]
+        band = p.free_margin_voxels * self.voxel_m
+        with np.errstate(invalid="ignore"):
+            miss = z < lim - band
+            # The voxels within the band about a measured surface hold it (a thick surface, as
+            # a TSDF's truncation band): so the unknown space behind a surface starts a band
+            # behind it and is hidden behind it from the view that measured it.
+            hit |= np.abs(z - surf_lim) <= band
+        miss &= ~hit
+        self.log_odds[hit] += p.log_odds_hit
+        self.log_odds[miss] += p.log_odds_miss
+        np.clip(self.log_odds, p.log_odds_min, p.log_odds_max, out=self.log_odds)
+        self.observed |= hit | miss
+        self.frames += 1
+        return {"hit": int(hit.sum()), "miss": int(miss.sum())}
+
+    @staticmethod
+    def _project(points_world, T_world_camera, K, distortion, H, W):
+        """Pixel (flat index v·W + u), z-depth and in-image mask of world points in a camera."""
+        R = np.asarray(T_world_camera[:3, :3], dtype=np.float32)
+        t = np.asarray(T_world_camera[:3, 3], dtype=np.float32)
+        pc = (np.asarray(points_world, dtype=np.float32) - t) @ R
+        z = pc[:, 2]
+        lut = _pixel_lut(K, distortion, H, W)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            gx = (pc[:, 0] / z - lut.x0) * lut.scale_x
+            gy = (pc[:, 1] / z - lut.y0) * lut.scale_y
+        ok = (z > 1e-3) & (gx >= 0) & (gx < lut.n) & (gy >= 0) & (gy < lut.n)
+        gi = np.where(ok, gy, 0).astype(np.int64) * lut.n + np.where(ok, gx, 0).astype(np.int64)
+        pix = lut.pixel[gi]
+        ok &= pix >= 0
+        return np.where(ok, pix, 0), z, ok
+
+    # -- queries -----------------------------------------------------------------------------
+
+    def boundary_voxels(self, states: np.ndarray | None = None) -> np.ndarray:
+        """Flat ids of the voxels a ray through free space can meet first.
+
+        Occupied voxels, and unknown voxels with a free 6-neighbour: interior unknown voxels are
+        hidden behind these, so a z-buffer over this set gives the first non-free voxel of every
+        ray that reaches the plant through observed free space. Unknown voxels on the box's
+        border that face no free space (never-seen margins of the box, where no surface was
+        measured) are left out: they are not assumed to hide the plant.
+        """
+        st = self.states() if states is None else states
+        g = st.reshape(self.shape)
+        free = g == FREE
+        near_free = free.copy()
+        near_free[1:] |= free[:-1]
+        near_free[:-1] |= free[1:]
+        near_free[:, 1:] |= free[:, :-1]
+        near_free[:, :-1] |= free[:, 1:]
+        near_free[:, :, 1:] |= free[:, :, :-1]
+        near_free[:, :, :-1] |= free[:, :, 1:]
+        keep = (g == OCCUPIED) | ((g == UNKNOWN) & near_free)
+        return np.flatnonzero(keep.ravel())
+
+    def first_seen(
+        self,
+        T_world_camera: np.ndarray,
+        K: np.ndarray,
+        distortion,
+        height: int,
+        width: int,
+        cells: int,
+        voxel_ids: np.ndarray,
+        centers_m: np.ndarray | None = None,
+        min_range_m: float = 0.0,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Z-buffer of ``voxel_ids`` in a camera on a ``cells × cells`` grid over its image.
+
+        Args:
+            T_world_camera: the camera pose.
+            K, distortion, height, width: its intrinsics and image size.
+            cells: grid cells per image side (each cell one sampled view ray).
+            voxel_ids: flat ids of the voxels that can be met (e.g. :meth:`boundary_voxels`).
+            centers_m: their centres (saves recomputing them for many cameras).
+            min_range_m: nearer voxels are not seen (the camera's minimum range) [m].
+
+        Returns:
+            (winner, depth_m): per cell (cells², ) the flat voxel id met first (-1: none) and
+            its z-depth in the camera [m] (inf: none).
+        """
+        c = self.centers(voxel_ids) if centers_m is None else centers_m
+        pix, rng, ok = self._project(c, T_world_camera, K, distortion, height, width)
+        ok &= rng >= min_range_m
+        if len(c) >= 1 << 24:
+            raise PlannerInputError(f"too many voxels for one z-buffer: {len(c)}")
+        u, v = pix % width, pix // width
+        cu = np.minimum(u * cells // width, cells - 1)
+        cv = np.minimum(v * cells // height, cells - 1)
+        cell = (cv * cells + cu)[ok]
+        r = rng[ok]
+        winner = np.full(cells * cells, -1, np.int64)
+        best = np.full(cells * cells, np.inf)
+        if len(cell):
+            # One integer key per voxel: range in 0.1 mm steps, then its position in the set; the
+            # minimum key of a cell is its nearest voxel.
+            pos = np.flatnonzero(ok)
+            key = np.rint(r * 1e4).astype(np.int64) * (1 << 24) + pos
+            kmin = np.full(cells * cells, np.iinfo(np.int64).max, np.int64)
+            np.minimum.at(kmin, cell, key)
+            hit = kmin != np.iinfo(np.int64).max
+            sel = kmin[hit] & ((1 << 24) - 1)
+            winner[hit] = np.asarray(voxel_ids)[sel]
+            best[hit] = rng[sel]
+        return winner, best
+
+
+@dataclass(frozen=True)
+class _PixelLUT:
+    """Pixel of each cell of a fine grid over the undistorted normalized image plane."""
+
+    x0: float
+    y0: float
+    scale_x: float
+    scale_y: float
+    n: int
+    pixel: np.ndarray  # (n·n,) flat pixel index v·W + u, -1 outside the image
+
+
+@lru_cache(maxsize=8)
+def _pixel_lut_cached(key: tuple) -> _PixelLUT:
+    K = np.array(key[0]).reshape(3, 3)
+    distortion = np.array(key[1])
+    H, W = key[2], key[3]
+    rays = pixel_rays(K, distortion, H, W)
+    x0, x1 = float(rays[..., 0].min()), float(rays[..., 0].max())
+    y0, y1 = float(rays[..., 1].min()), float(rays[..., 1].max())
+    n = 4 * max(H, W)  # 4 LUT cells per pixel: rounding errors below a quarter pixel
+    gx = x0 + (np.arange(n) + 0.5) * (x1 - x0) / n
+    gy = y0 + (np.arange(n) + 0.5) * (y1 - y0) / n
+    xx, yy = np.meshgrid(gx, gy)
+    xy = distort_normalized(np.stack([xx.ravel(), yy.ravel()], axis=-1), distortion)
+    u = np.rint(K[0, 0] * xy[:, 0] + K[0, 1] * xy[:, 1] + K[0, 2]).astype(np.int64)
+    v = np.rint(K[1, 1] * xy[:, 1] + K[1, 2]).astype(np.int64)
+    inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
+    pixel = np.where(inside, v * W + u, -1).astype(np.int64)
+    return _PixelLUT(x0, y0, n / (x1 - x0), n / (y1 - y0), n, pixel)
+
+
+def _pixel_lut(K, distortion, H, W) -> _PixelLUT:
+    d = np.zeros(5) if distortion is None else np.asarray(distortion, dtype=np.float64).ravel()
+    key = (tuple(np.asarray(K, dtype=np.float64).ravel().tolist()), tuple(d.tolist()), H, W)
+    return _pixel_lut_cached(key)
+
+
+def plant_box_from_points(points_world_m: np.ndarray, margin_m: float) -> np.ndarray | None:
+    """(2, 3) box around observed plant points with a margin (robust to a few flying points).
+
+    The 0.5 and 99.5 percentiles bound the points, so that a handful of outliers does not
+    inflate the box. Returns None for fewer than 10 points.
+    """
+    pts = np.asarray(points_world_m, dtype=np.float64).reshape(-1, 3)
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    if len(pts) < 10:
+        return None
+    lo = np.percentile(pts, 0.5, axis=0) - margin_m
+    hi = np.percentile(pts, 99.5, axis=0) + margin_m
+    return np.stack([lo, hi])
