@@ -13,7 +13,6 @@ import pytest
 
 from plantnbv.system.evaluate import (
     KINDS,
-    QUICK_SCENES,
     SHIPPED_REPORT,
     STRATEGIES,
     main,
@@ -29,6 +28,7 @@ def _mean(rows, strategy, key):
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)
 def test_small_eval_scores_from_runs(tmp_path):
     out = tmp_path / "evaluation.md"
     rc = main(
@@ -54,25 +54,38 @@ def test_small_eval_scores_from_runs(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(3600)
 def test_eval_quick_command(tmp_path):
+    """The command as CI runs it: every kind and strategy, two scenes each, in subprocesses."""
     out = tmp_path / "evaluation.md"
     p = subprocess.run(
-        [sys.executable, "-m", "plantnbv.system.evaluate", "--quick", "--no-progress",
-         "--out", str(out)],
-        capture_output=True, text=True, timeout=3600, env={**os.environ, "MPLBACKEND": "Agg"},
+        [sys.executable, "-m", "plantnbv.system.evaluate", "--quick", "--scenes", "2",
+         "--no-progress", "--out", str(out)],
+        capture_output=True, text=True, timeout=3500, env={**os.environ, "MPLBACKEND": "Agg"},
     )  # fmt: skip
     assert p.returncode == 0, p.stdout + p.stderr
     rows = read_rows_csv(tmp_path / "evaluation_runs.csv")
+    assert not [r for r in rows if "error" in r]
     kinds = {r["scene"] for r in rows}
     assert kinds == set(KINDS)
-    assert len(rows) == len(KINDS) * QUICK_SCENES * len(STRATEGIES)  # kinds × scenes × strategies
-    for kind, key in (("occlusion", "target_gain_abs_cm2"), ("random", "plant_gain")):
+    assert len(rows) == len(KINDS) * 2 * len(STRATEGIES)  # kinds × scenes × strategies
+    for r in rows:
+        assert r["cpu_s"] > 0 and 0 < r["coverage_0"] <= r["coverage_end"] <= 1
+    for kind, key in (
+        ("occlusion", "target_gain_abs_cm2"),
+        ("random", "plant_gain"),
+        ("plant", "coverage_added_1"),
+    ):
         sub = [r for r in rows if r["scene"] == kind]
         good = _mean(sub, "paper45", key)
         bad = _mean(sub, "broken", key)
         assert bad < good, (kind, key, good, bad)
+    text = out.read_text()
+    assert "## Goal clearance and feasibility" in text and "## Time per run" in text
+    assert (tmp_path / "img" / "evaluation_coverage.png").stat().st_size > 5000
 
 
+@pytest.mark.timeout(1200)
 def test_quick_never_writes_the_shipped_report(tmp_path, monkeypatch, capsys):
     """``--quick`` without ``--out`` writes to a temporary directory, not docs/evaluation.md."""
     before = SHIPPED_REPORT.read_bytes() if SHIPPED_REPORT.exists() else None

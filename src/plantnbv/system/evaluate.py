@@ -113,13 +113,14 @@ def evaluate_scene(kind: str, seed: int, cfg: EvalConfig) -> list[dict]:
     lcfg = LoopConfig(max_views=cfg.max_views, noise=cfg.noise)
     rows = []
     for strat in get_strategies(cfg.strategies, cfg.best_of_n):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         try:
             run = run_loop(world, strat, lcfg, seed=seed)
             row = score_run(run)
         except LoopError as exc:
             row = {"scene": kind, "seed": seed, "strategy": strat.name, "error": str(exc)}
         row["wall_s"] = time.perf_counter() - t0
+        row["cpu_s"] = time.process_time() - c0  # every thread of the worker: load-independent
         row["scene_build_s"] = build_s
         rows.append(row)
     return rows
@@ -285,6 +286,7 @@ def summarize(rows: list[dict]) -> dict[tuple[str, str], Summary]:
             "target_revealed_1_cm2",
             "target_revealed_cm2",
             "wall_s",
+            "cpu_s",
         ):
             v[key] = _mean(ok, key)
         out[(kind, strat)] = s
@@ -458,6 +460,7 @@ def run_eval(args) -> int:
         "config": conf,
         "machine": machine(),
         "wall_s": wall,
+        "cpu_s": float(sum(float(r.get("cpu_s", 0) or 0) for r in rows)),
         "runs": len(rows),
         "errors": len(errors),
         "csv": csv_path.name,
@@ -466,7 +469,14 @@ def run_eval(args) -> int:
     print(f"wrote {out} ({len(rows)} runs, {len(errors)} errors) and {csv_path}")
     for e in errors[:5]:
         print(f"  error: {e['scene']} seed {e['seed']} {e['strategy']}: {e['error']}")
-    print(json.dumps({"wall_s": round(wall, 1) if math.isfinite(wall) else None}))
+    print(
+        json.dumps(
+            {
+                "wall_s": round(wall, 1) if math.isfinite(wall) else None,
+                "cpu_s": round(meta["cpu_s"], 1),
+            }
+        )
+    )
     return 1 if errors and len(errors) == len(rows) else 0
 
 

@@ -344,9 +344,10 @@ def timing_table(summ) -> str:
     for k in kinds:
         cells = [k]
         for s in strategies:
-            cells.append(_f(summ[(k, s)].values.get("wall_s"), "{:.2f}") if (k, s) in summ else "–")
+            v = summ[(k, s)].values if (k, s) in summ else {}
+            cells.append(f"{_f(v.get('wall_s'), '{:.2f}')} / {_f(v.get('cpu_s'), '{:.2f}')}")
         rows.append(cells)
-    return _table(["scene"] + [f"`{s}` [s/run]" for s in strategies], rows)
+    return _table(["scene"] + [f"`{s}` wall / CPU [s/run]" for s in strategies], rows)
 
 
 def goals_section(summ, rows) -> str:
@@ -675,7 +676,8 @@ def write_report(summ, rows, meta: dict, out: Path) -> None:
         f"- view budget: {cfg.get('max_views')} views per plant (start view + "
         f"{(cfg.get('max_views') or 1) - 1} moves); noise: {cfg.get('noise')}; upper bound "
         f"samples: {cfg.get('best_of_n')}; random plants: {cfg.get('random_leaves')} leaves",
-        f"- machine: {meta.get('machine', '')}; wall time: {_f(meta.get('wall_s'), '{:.0f}')} s; "
+        f"- machine: {meta.get('machine', '')}; wall time: {_f(meta.get('wall_s'), '{:.0f}')} s "
+        f"(CPU time of the runs: {_f(meta.get('cpu_s'), '{:.0f}')} s); "
         f"runs: {meta.get('runs')}, failed: {meta.get('errors')}",
         "",
         "## Strategies",
@@ -724,8 +726,10 @@ def write_report(summ, rows, meta: dict, out: Path) -> None:
         "",
         "## Time per run",
         "",
-        "Mean wall time of one run (loop and scores; the scene is built once per seed) in the "
-        "worker processes, for budgeting a full evaluation.",
+        "Mean wall time and CPU time (all threads of the worker) of one run — loop and scores; "
+        "the scene is built once per seed — for budgeting a full evaluation. On a busy machine "
+        "the wall time grows and the CPU time does not; a full run takes about "
+        "Σ CPU / workers when the cores are free.",
         "",
         timing_table(summ),
         "",
