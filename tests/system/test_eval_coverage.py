@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from plantnbv.edge.sim import LeafTruth
+from plantnbv.edge.sim import LeafTruth, SimError
 from plantnbv.system.errors import LoopError
 from plantnbv.system.loop import Attempt, LoopRun, Move, ViewRecord
 from plantnbv.system.metrics import coverage_curve, nearest_distance_m
@@ -138,3 +138,22 @@ def test_no_moves_means_no_clearance_and_no_coverage_added():
     assert c["goals_executed"] == 0 and math.isnan(c["goal_clear_observed_min_cm"])
     cov = coverage_scores(run)
     assert cov["coverage_added_1"] == 0.0 and cov["coverage_added_loop"] == 0.0
+
+
+def test_strided_visibility_is_a_subset_of_the_full_cast():
+    """best_of_n ranks candidates on every k-th surface sample: a subset of the exact masks."""
+    from plantnbv.system.loop import PlantWorld
+
+    w = PlantWorld.make("occlusion", 3)
+    full = w.visible(w.start_pose)
+    part = w.visible(w.start_pose, stride=4)
+    assert set(full) == set(part) == set(w.leaf_ids)
+    n_full = sum(int(m.sum()) for m in full.values())
+    n_part = sum(int(m.sum()) for m in part.values())
+    for lid in full:
+        assert part[lid].shape == full[lid].shape
+        assert not (part[lid] & ~full[lid]).any()
+    assert 0 < n_part < n_full
+    assert n_part == pytest.approx(n_full / 4, rel=0.1)  # every 4th sample tested
+    with pytest.raises(SimError, match="stride"):
+        w.visible(w.start_pose, stride=0)
