@@ -209,7 +209,12 @@ def done_when_goals(summ, rows, strategy: str = "ours") -> list[list[str]]:
     s, r, b = strategy, "random45", "best_of_n"
     for kind, key, what in (
         ("plant", "coverage_added_1_median", "coverage added by a move (1st move, median)"),
-        ("plant", "coverage_added_per_move_median", "coverage added per move (every move, median)"),
+        (
+            "plant",
+            "coverage_added_per_move_median",
+            "coverage added per move (every move, median; after the 1st move each strategy "
+            "starts from its own view, so this one is not paired)",
+        ),
         (
             "plant",
             "target_revealed_1_cm2_median",
@@ -436,9 +441,31 @@ def goals_section(summ, rows) -> str:
     return "\n".join(lines)
 
 
+def paired_wins(rows, kind: str, key: str, a: str, b: str) -> tuple[int, int, int]:
+    """Scenes of ``kind`` where ``a`` scored more / less than ``b`` on ``key``, and the pairs."""
+    by = {}
+    for r in rows:
+        if r.get("scene") == kind and r.get("strategy") in (a, b) and _finite(r.get(key)):
+            by.setdefault((r["seed"], r.get("plant", 0)), {})[r["strategy"]] = float(r[key])
+    pairs = [(d[a], d[b]) for d in by.values() if a in d and b in d]
+    return sum(x > y for x, y in pairs), sum(x < y for x, y in pairs), len(pairs)
+
+
 def observations(rows) -> str:
     """Data-driven notes on why goals were or were not reached (computed from the rows)."""
     out = ["## Observations (computed from the runs)", ""]
+    for kind, key, what in (
+        ("plant", "coverage_added_1", "plant surface added by the 1st move"),
+        ("plant", "target_revealed_1_cm2", "target leaves' area revealed by the 1st move"),
+        ("occlusion", "target_revealed_1_cm2", "hidden leaf's area revealed by the 1st move"),
+    ):
+        for ref in ("random45", "best_of_n"):
+            win, lose, n = paired_wins(rows, kind, key, "ours", ref)
+            if n:
+                out.append(
+                    f"- {kind}, {what}: `ours` more than `{ref}` in {win} of {n} scenes, less in "
+                    f"{lose} (same start view and noise, paired by seed)."
+                )
     for s in ("paper45", "ours"):
         amb = [r for r in rows if r.get("scene") == "ambiguity" and r.get("strategy") == s]
         amb = [r for r in amb if "error" not in r]
