@@ -169,14 +169,17 @@ def _val(summ, kind: str, strategy: str, key: str) -> float:
     return float(v) if v is not None else math.nan
 
 
-def gap_verdict(ours: float, rnd: float, best: float, share: float = TARGET_GAP_SHARE):
-    """``(measured text, verdict)`` of the rule ``ours ≥ rnd + share × (best − rnd)``."""
+def gap_verdict(ours: float, rnd: float, best: float, share: float = TARGET_GAP_SHARE, fmt=str):
+    """``(measured text, verdict)`` of the rule ``ours ≥ rnd + share × (best − rnd)``.
+
+    ``fmt`` formats the threshold in the unit of the values.
+    """
     if not all(math.isfinite(x) for x in (ours, rnd, best)):
         return "not measured (a strategy is missing from the runs)", "**not measured**"
     need = rnd + share * (best - rnd)
     closed = (ours - rnd) / (best - rnd) if best > rnd else math.nan
     text = (
-        f"need ≥ {need:.4g}; closes {_pct(closed)} of the gap"
+        f"need ≥ {fmt(need)}; closes {_pct(closed)} of the gap"
         if best > rnd
         else ("best_of_n does not beat random45 here: no gap to close")
     )
@@ -227,13 +230,13 @@ def done_when_goals(summ, rows, strategy: str = "ours") -> list[list[str]]:
         ),
     ):
         vo, vr, vb = (_val(summ, kind, x, key) for x in (s, r, b))
-        text, verdict = gap_verdict(vo, vr, vb)
-        unit = " cm²" if key.endswith("cm2_median") else ""
-        fmt = (lambda x: _f(x)) if unit else (lambda x: _f(100 * x, "{:.2f} %"))
+        in_cm2 = key.endswith("cm2_median")
+        fmt = (lambda x: _f(x) + " cm²") if in_cm2 else (lambda x: _f(100 * x, "{:.2f} %"))
+        text, verdict = gap_verdict(vo, vr, vb, fmt=fmt)
         out.append(
             [
                 f"`{kind}`: {what}: `{s}` ≥ `{r}` + {TARGET_GAP_SHARE:.0%} × (`{b}` − `{r}`)",
-                f"`{s}` {fmt(vo)}{unit}, `{r}` {fmt(vr)}{unit}, `{b}` {fmt(vb)}{unit}; {text}",
+                f"`{s}` {fmt(vo)}, `{r}` {fmt(vr)}, `{b}` {fmt(vb)}; {text}",
                 verdict,
             ]
         )
