@@ -61,11 +61,15 @@ def frames(n_per_kind: int, kinds=KINDS):
     return out
 
 
-def ransac_ms(points_m: np.ndarray) -> tuple[float, int]:
-    """Open3D's sequential RANSAC plane segmentation of ``points_m``: (time [ms], planes found)."""
+def ransac_ms(points_m: np.ndarray) -> tuple[float, float, int]:
+    """Open3D's sequential RANSAC plane segmentation of ``points_m``.
+
+    Returns:
+        (wall time [ms], CPU time of every thread [ms], planes found).
+    """
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points_m))
     o3d.utility.random.seed(0)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     planes = 0
     for _ in range(RANSAC_PLANES):
         if len(pcd.points) < 50:
@@ -73,7 +77,7 @@ def ransac_ms(points_m: np.ndarray) -> tuple[float, int]:
         _, inliers = pcd.segment_plane(RANSAC_DISTANCE_M, 3, RANSAC_ITERATIONS)
         planes += 1
         pcd = pcd.select_by_index(inliers, invert=True)
-    return (time.perf_counter() - t0) * 1e3, planes
+    return (time.perf_counter() - t0) * 1e3, (time.process_time() - c0) * 1e3, planes
 
 
 def one_view(w, rr, arm, flags_fn) -> dict:
@@ -81,6 +85,7 @@ def one_view(w, rr, arm, flags_fn) -> dict:
     (strat,) = get_strategies(["ours"])
     planner = strat.make_planner(reachable=arm.reachable, max_views=4)
     T = arm.T_world_camera
+    c0 = time.process_time()
     t0 = time.perf_counter()
     flags = flags_fn(rr, fp, T)
     t1 = time.perf_counter()
@@ -99,7 +104,9 @@ def one_view(w, rr, arm, flags_fn) -> dict:
             refused = True
         arm.q = q0  # back to the start view for the next repetition
         arm.T_world_camera = T
+    cpu_ms = (time.process_time() - c0) * 1e3
     return {
+        "cpu_ms": cpu_ms,
         "flags_ms": (t1 - t0) * 1e3,
         "plan_ms": (t2 - t1) * 1e3,
         "move_ms": move_ms,
@@ -138,7 +145,8 @@ def _row(name: str, rs: list[dict]) -> str:
         f"{statistics.median(r['seg_ms'] for r in rs):.2f} | "
         f"{statistics.median(r['plan_ms'] for r in rs):.2f} | "
         f"{statistics.median(moves) if moves else float('nan'):.2f} | "
-        f"{statistics.median(tot):.2f} | {pct(tot, 95):.2f} |"
+        f"{statistics.median(tot):.2f} | {pct(tot, 95):.2f} | "
+        f"{statistics.median(r['cpu_ms'] for r in rs):.2f} | {pct([r['cpu_ms'] for r in rs], 95):.2f} |"
     )
 
 
@@ -146,7 +154,7 @@ def run(n_per_kind: int = 6, reps: int = 5, n_baseline: int = 3, kinds=KINDS) ->
     kinds = tuple(k for k in kinds if k in SCENES)
     data = frames(n_per_kind, kinds)
     by_kind: dict[str, list[dict]] = {k: [] for k in kinds}
-    ransac: dict[str, list[tuple[float, int]]] = {k: [] for k in kinds}
+    ransac: dict[str, list[tuple[float, float, int]]] = {k: [] for k in kinds}
     baseline: list[dict] = []
     for i, (kind, seed, w, rr) in enumerate(data):
         arm = InProcessArm(seed=seed)
@@ -167,6 +175,7 @@ def run(n_per_kind: int = 6, reps: int = 5, n_baseline: int = 3, kinds=KINDS) ->
         for r in rs_all
     ]
     p95 = pct(tot_all, 95)
+    p95_cpu = pct([r["cpu_ms"] for r in rs_all], 95)
     lines = [
         "## Closed loop per view (frame → goal → commanded trajectory)",
         "",
@@ -176,11 +185,14 @@ def run(n_per_kind: int = 6, reps: int = 5, n_baseline: int = 3, kinds=KINDS) ->
         f"{', '.join(kinds)} ({len(data)} frames, {reps} repetitions each, a fresh planner per "
         "repetition so that every frame is planned from scratch). Arm motion is excluded (the "
         "trajectory is planned, not executed). Target: ≤ 50 ms p95 per view; measured "
-        f"**{p95:.1f} ms p95** ({'met' if p95 <= 50 else 'not met'}).",
+        f"**{p95:.1f} ms p95** wall ({'met' if p95 <= 50 else 'not met'}) and {p95_cpu:.1f} ms "
+        "p95 CPU time (the process's threads; on a loaded machine the wall time grows, the CPU "
+        "time much less — compare the two before reading the wall figures).",
         "",
         "| path | views | flags median ms | segmentation median ms | planner median ms | "
-        "arm plan median ms (views with a goal) | total median ms | total p95 ms |",
-        "|---|---|---|---|---|---|---|---|",
+        "arm plan median ms (views with a goal) | total median ms | total p95 ms | "
+        "CPU median ms | CPU p95 ms |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for kind, rs in by_kind.items():
         if rs:
@@ -199,18 +211,20 @@ def run(n_per_kind: int = 6, reps: int = 5, n_baseline: int = 3, kinds=KINDS) ->
         "goal, so it is a lower bound of what a segmentation stage costs, not a replacement.",
         "",
         "| scene | frames | planner segmentation median ms | p95 ms | Open3D RANSAC median ms | "
-        "p95 ms | planes found (median) |",
-        "|---|---|---|---|---|---|---|",
+        "p95 ms | Open3D RANSAC CPU median ms (all threads) | planes found (median) |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for kind in kinds:
         seg = [r["seg_ms"] for r in by_kind[kind]]
-        rr_ms = [t for t, _ in ransac[kind]]
+        rr_ms = [t for t, _, _ in ransac[kind]]
+        rr_cpu = [c for _, c, _ in ransac[kind]]
         if not seg:
             continue
         lines.append(
             f"| `{kind}` | {len(seg)} | {statistics.median(seg):.2f} | {pct(seg, 95):.2f} | "
             f"{statistics.median(rr_ms):.2f} | {pct(rr_ms, 95):.2f} | "
-            f"{statistics.median(n for _, n in ransac[kind]):.0f} |"
+            f"{statistics.median(rr_cpu):.2f} | "
+            f"{statistics.median(n for _, _, n in ransac[kind]):.0f} |"
         )
     lines += [
         "",
