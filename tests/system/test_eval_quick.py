@@ -6,11 +6,19 @@ import math
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from plantnbv.system.evaluate import main, read_rows_csv, summarize
+from plantnbv.system.evaluate import (
+    KINDS,
+    SHIPPED_REPORT,
+    STRATEGIES,
+    main,
+    read_rows_csv,
+    summarize,
+)
 
 
 def _mean(rows, strategy, key):
@@ -20,6 +28,7 @@ def _mean(rows, strategy, key):
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)
 def test_small_eval_scores_from_runs(tmp_path):
     out = tmp_path / "evaluation.md"
     rc = main(
@@ -40,25 +49,66 @@ def test_small_eval_scores_from_runs(tmp_path):
     summ = summarize(rows)
     assert summ[("occlusion", "ours")].values["target_gain_abs_cm2"] == pytest.approx(ours)
     text = out.read_text()
-    assert f"{ours:.2f}" in text and "## Goals of the issue" in text
+    assert f"{ours:.2f}" in text and "## Goals, and what this run reached" in text
     assert (tmp_path / "img" / "evaluation_area_gain.png").stat().st_size > 5000
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(3600)
 def test_eval_quick_command(tmp_path):
+    """The command as CI runs it: every kind and strategy, two scenes each, in subprocesses."""
     out = tmp_path / "evaluation.md"
     p = subprocess.run(
-        [sys.executable, "-m", "plantnbv.system.evaluate", "--quick", "--no-progress",
-         "--out", str(out)],
-        capture_output=True, text=True, timeout=600, env={**os.environ, "MPLBACKEND": "Agg"},
+        [sys.executable, "-m", "plantnbv.system.evaluate", "--quick", "--scenes", "2",
+         "--no-progress", "--out", str(out)],
+        capture_output=True, text=True, timeout=3500, env={**os.environ, "MPLBACKEND": "Agg"},
     )  # fmt: skip
     assert p.returncode == 0, p.stdout + p.stderr
     rows = read_rows_csv(tmp_path / "evaluation_runs.csv")
+    assert not [r for r in rows if "error" in r]
     kinds = {r["scene"] for r in rows}
-    assert kinds == {"occlusion", "ambiguity", "random"}
-    assert len(rows) == 3 * 8 * 8  # kinds × scenes × strategies
-    for kind, key in (("occlusion", "target_gain_abs_cm2"), ("random", "plant_gain")):
+    assert kinds == set(KINDS)
+    assert len(rows) == len(KINDS) * 2 * len(STRATEGIES)  # kinds × scenes × strategies
+    for r in rows:
+        assert r["cpu_s"] > 0 and 0 < r["coverage_0"] <= r["coverage_end"] <= 1
+    for kind, key in (
+        ("occlusion", "target_gain_abs_cm2"),
+        ("random", "plant_gain"),
+        ("plant", "coverage_added_1"),
+    ):
         sub = [r for r in rows if r["scene"] == kind]
         good = _mean(sub, "paper45", key)
         bad = _mean(sub, "broken", key)
         assert bad < good, (kind, key, good, bad)
+    text = out.read_text()
+    assert "## Goal clearance and feasibility" in text and "## Time per run" in text
+    assert (tmp_path / "img" / "evaluation_coverage.png").stat().st_size > 5000
+
+
+@pytest.mark.timeout(1200)
+def test_quick_never_writes_the_shipped_report(tmp_path, monkeypatch, capsys):
+    """``--quick`` without ``--out`` writes to a temporary directory, not docs/evaluation.md."""
+    before = SHIPPED_REPORT.read_bytes() if SHIPPED_REPORT.exists() else None
+    mtime = SHIPPED_REPORT.stat().st_mtime_ns if before is not None else None
+    # aimed at the shipped report explicitly: refused before anything runs
+    assert main(["--quick", "--out", str(SHIPPED_REPORT), "--no-progress"]) == 2
+    assert "shipped full report" in capsys.readouterr().err
+    # from a working directory that has its own docs/evaluation.md: that one is left alone too
+    local = tmp_path / "docs" / "evaluation.md"
+    local.parent.mkdir()
+    local.write_text("the full report\n")
+    monkeypatch.chdir(tmp_path)
+    args = ["--quick", "--kinds", "occlusion", "--scenes", "1", "--strategies", "none,ours"]
+    assert main([*args, "--workers", "1", "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    wrote = Path(printed.split("wrote ", 1)[1].split(" (", 1)[0])
+    assert wrote.name == "evaluation.md" and wrote.exists()
+    assert wrote.resolve().parent != local.resolve().parent
+    assert wrote.resolve() != SHIPPED_REPORT
+    assert (wrote.parent / "evaluation_runs.csv").exists()
+    assert local.read_text() == "the full report\n"
+    assert not (tmp_path / "docs" / "evaluation_runs.csv").exists()
+    assert not (tmp_path / "docs" / "img").exists()
+    if before is not None:
+        assert SHIPPED_REPORT.read_bytes() == before
+        assert SHIPPED_REPORT.stat().st_mtime_ns == mtime
