@@ -13,6 +13,8 @@ from plantnbv.common.geometry import pixel_rays, rotation_about_axis
 from plantnbv.edge.errors import InputError
 from plantnbv.edge.jump_edge import (
     AGGREGATIONS,
+    STEEP_LINES,
+    STEEP_SPAN_PX,
     JumpEdgeParams,
     detect_jump_edges,
     detect_jump_edges_loop,
@@ -57,14 +59,55 @@ def test_tilted_plane_has_no_jump_edges(tilt_deg, axis):
 
 
 def test_steep_plane_beyond_threshold_is_flagged_by_any():
-    # Control for the test above: the same test does fire on a surface seen at 88° incidence.
+    # Control for the test above: the plain angle test (steep test off) does fire on a surface
+    # seen at 88° incidence; the steep-surface test takes those flags off again, except where its
+    # stencil leaves the image and near the horizon (tens of metres: range no longer linear).
     n = rotation_about_axis(np.array([1.0, 0, 0]), math.radians(88.0)) @ np.array([0, 0, -1.0])
     K_narrow = np.array([[2000.0, 0, 100.0], [0, 2000.0, 100.0], [0, 0, 1.0]])
     depth = plane_depth(-n, 0.25, K=K_narrow, dist=None)
-    mask = detect_jump_edges(
-        depth, K_narrow, None, JumpEdgeParams(aggregation="any", min_jump_m=0.0)
-    )
+    plain = JumpEdgeParams(aggregation="any", min_jump_m=0.0, steep_ratio=0.0)
+    mask = detect_jump_edges(depth, K_narrow, None, plain)
     assert mask[np.isfinite(depth)].mean() > 0.9
+    for agg in AGGREGATIONS:
+        steep = detect_jump_edges(
+            depth, K_narrow, None, JumpEdgeParams(aggregation=agg, min_jump_m=0.0)
+        )
+        m = STEEP_SPAN_PX + STEEP_LINES
+        near = np.zeros_like(steep)
+        near[m:-m, m:-m] = depth[m:-m, m:-m] < 20.0
+        assert near.sum() > 20000 and not steep[near].any(), agg
+
+
+@pytest.mark.parametrize("incidence_deg", [80.0, 84.0])
+@pytest.mark.parametrize("noise_mm", [0.0, 2.0])
+def test_steep_plane_unflagged_while_a_depth_step_keeps_its_flags(incidence_deg, noise_mm):
+    # Left half: a plane seen at 80–84° (range noise as a ToF camera has there); right half: a
+    # frontal plane 3 cm behind a frontal plane, with a column of mixed pixels between them.
+    rng = np.random.default_rng(int(incidence_deg) + int(noise_mm))
+    rays = pixel_rays(K_CAMCUBE, None, H, W)
+    u = rays[100, 50] / np.linalg.norm(rays[100, 50])  # the plane is seen at incidence_deg here
+    # Its normal: the ray turned by the incidence about the image's vertical axis, the side that
+    # puts the horizon to the right (towards the step).
+    n = rotation_about_axis(np.array([0.0, 1, 0]), -math.radians(incidence_deg)) @ -u
+    steep = plane_depth(n, float(n @ (0.25 * u)), dist=None)
+    cos_inc = np.abs(rays @ n) / np.linalg.norm(rays, axis=-1)
+    incidence = np.degrees(np.arccos(cos_inc))
+    step = np.full((H, W), 0.22)
+    step[:, 151:] = 0.25
+    step[:, 150] = 0.22 + rng.uniform(0.2, 0.8, H) * 0.03
+    depth = np.where(np.arange(W)[None, :] < 100, steep, step)
+    depth = depth * (1.0 + rng.normal(0.0, noise_mm * 1e-3 / 0.25, depth.shape))
+    plain = detect_jump_edges(depth, K_CAMCUBE, None, JumpEdgeParams(steep_ratio=0.0))
+    mask = detect_jump_edges(depth, K_CAMCUBE, None)
+    inner = np.zeros((H, W), bool)
+    inner[10:-10, 10:90] = np.isfinite(depth[10:-10, 10:90])
+    inner &= (incidence > 78.0) & (incidence < 86.0)  # steeper is a few cm from the horizon
+    assert inner.sum() > 1500
+    assert plain[inner].mean() > 0.3  # the plain angle test flags the steep plane ...
+    assert mask[inner].mean() < 0.03  # ... the steep-surface test does not
+    edge = np.zeros((H, W), bool)
+    edge[10:-10, 150] = True
+    assert mask[edge].mean() >= 0.97 * plain[edge].mean() and mask[edge].mean() > 0.9
 
 
 def _step_image(alphas):
@@ -166,15 +209,18 @@ def test_angles_match_geometry_on_a_frontal_plane():
     min_jump=st.sampled_from([0.0, 0.004, 0.02]),
     isolated=st.booleans(),
     invalid_as_far=st.booleans(),
+    steep_ratio=st.sampled_from([0.0, 0.35, 0.7]),
+    slope=st.sampled_from([0.0, 0.006]),
 )
 def test_vectorised_matches_plain_loop(
-    seed, agg, nb, threshold, min_jump, isolated, invalid_as_far
+    seed, agg, nb, threshold, min_jump, isolated, invalid_as_far, steep_ratio, slope
 ):
     rng = np.random.default_rng(seed)
     h, w = rng.integers(1, 14), rng.integers(1, 14)
     # piecewise-constant depth layers plus noise and holes: plenty of steps of every size
     layers = rng.choice([0.2, 0.22, 0.3, 0.5], size=(h, w))
     depth = layers + rng.normal(0, rng.choice([0.0, 0.002, 0.01]), size=(h, w))
+    depth += slope * np.arange(w)[None, :]  # a steep ramp: the steep-surface test has work
     depth[rng.random((h, w)) < 0.1] = np.nan
     K = np.array([[60.0, 0, w / 2], [0, 60.0, h / 2], [0, 0, 1.0]])
     dist = None if seed % 2 else [-0.2, 0.1, 0.001, -0.001, 0.0]
@@ -185,6 +231,7 @@ def test_vectorised_matches_plain_loop(
         min_jump_m=min_jump,
         isolated=isolated,
         invalid_as_far=invalid_as_far,
+        steep_ratio=steep_ratio,
     )
     vec = detect_jump_edges(depth, K, dist, p)
     ref = detect_jump_edges_loop(depth, K, dist, p)
@@ -209,6 +256,8 @@ def test_float32_and_float64_inputs_agree():
         {"neighbourhood": 6},
         {"aggregation": "median"},
         {"min_jump_m": -0.1},
+        {"steep_ratio": 1.0},
+        {"steep_ratio": -0.1},
     ],
 )
 def test_bad_parameters_raise(kwargs):

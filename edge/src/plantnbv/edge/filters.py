@@ -53,6 +53,8 @@ class FilterParams:
         min_jump_m: minimum step along the ray for a jump [m] (0 = off).
         isolated: also flag lone flying pixels (all valid neighbours grazing).
         invalid_as_far: an invalid neighbour counts as a far grazing neighbour.
+        steep_ratio: the steep-surface test of the jump-edge filter (0 = off): flagged pixels
+            on a surface that keeps its slope on both sides lose the flag.
         box_min_m: lower corner (x, y, z) of the plant's bounding box [m], or None (no box).
         box_max_m: upper corner (x, y, z) of the box [m], or None.
         box_frame: frame of the box: ``world`` (the WAM base) or ``camera`` (optical frame).
@@ -68,6 +70,7 @@ class FilterParams:
     min_jump_m: float = 0.003  # measured choice, docs/edge.md ("System defaults")
     isolated: bool = True
     invalid_as_far: bool = False
+    steep_ratio: float = 0.35  # measured choice, docs/edge.md ("Leaves seen edge-on")
     box_min_m: tuple[float, float, float] | None = None
     box_max_m: tuple[float, float, float] | None = None
     box_frame: str = "world"
@@ -103,6 +106,7 @@ class FilterParams:
             min_jump_m=self.min_jump_m,
             isolated=self.isolated,
             invalid_as_far=self.invalid_as_far,
+            steep_ratio=self.steep_ratio,
         )
 
     @property

@@ -32,6 +32,28 @@ leaves it to measurement, see docs/edge.md):
 pixel in front of or behind a surface), and ``min_jump_m`` requires a minimum jump (measured along
 the farther point's ray) for a pair to count as grazing, which keeps ToF phase noise on steep
 surfaces from tripping the angle test. Pixels are only flagged here; nothing is deleted.
+
+**Steep surfaces** (``steep_ratio`` > 0). A surface seen at incidence θ > 90° − ξ_th is grazing
+for the angle test although it has no depth discontinuity: every pixel of a leaf seen edge-on has
+a nearer neighbour on one side and a farther one on the other, exactly like a mixed pixel. What
+tells them apart is what lies *beyond* the neighbours: a steep surface continues the same slope
+on both sides (its range changes by the same amount per pixel over several pixels), while at a
+jump the two surfaces on either side are (much) less steep than the step between them. Along
+each image axis through a pixel, with the range ``r`` averaged over the axis line and
+:data:`STEEP_LINES` parallel lines on either side (the ToF noise on a grazing surface is as large
+as its step per pixel), the slopes per pixel are
+
+    inner = (r[+1] − r[−1]) / 2,   left = (r[−1] − r[−S]) / (S − 1),   right = (r[+S] − r[+1]) / (S − 1)
+
+(S = :data:`STEEP_SPAN_PX`). The axis with the largest inner step (the depth gradient's, or
+the one across an edge) decides: when its step is at least half the pair test's jump limit
+(smaller steps are phase noise on a plain surface, or a lone flying pixel: those flags stay) and
+left and right keep the inner slope's sign and at least ``steep_ratio`` of its size, the pixel
+is a steep surface and loses its flag. Anything invalid (NaN) in that axis's stencil,
+or outside the image, keeps the flag. At a jump J between two surfaces that are themselves
+sloped by ``s`` per pixel, the flag goes only when ``s ≥ steep_ratio/(1 − steep_ratio) · J/2``
+(≥ 5.4 mm per pixel for a 2 cm jump at the default 0.35, an incidence of ~82° at 0.2 m): such a
+"jump" is the steep surfaces' own curtain.
 """
 
 from __future__ import annotations
@@ -52,6 +74,12 @@ AGGREGATIONS = ("both", "any", "all", "nearer", "farther")
 # result is credited to both of its pixels. 4-neighbourhood: right, down; 8 adds the diagonals.
 PAIRS_4 = ((0, 1), (1, 0))
 PAIRS_8 = ((0, 1), (1, 0), (1, 1), (1, -1))
+#: The steep-surface test's outer stencil reaches this many pixels either side of the pixel.
+STEEP_SPAN_PX = 4
+#: ... averaging the axis line with this many parallel lines on either side (noise).
+STEEP_LINES = 2
+# Per axis of the steep test: the parallel line offsets averaged with the axis line.
+_STEEP_PERP = {(0, 1): (1, 0), (1, 0): (0, 1), (1, 1): (0, 1), (1, -1): (0, 1)}
 
 
 @dataclass(frozen=True)
@@ -70,6 +98,9 @@ class JumpEdgeParams:
             not grazing (a lone flying pixel).
         invalid_as_far: an invalid (NaN) neighbour inside the image counts as a grazing farther
             neighbour (no return behind the edge).
+        steep_ratio: the steep-surface test (module docstring): the share of the inner slope
+            that the slopes on both sides must keep for a flagged pixel to count as a steep
+            surface and lose its flag, in (0, 1); 0 = off (the plain angle test).
     """
 
     threshold_deg: float = 12.0  # measured choice, docs/edge.md ("System defaults")
@@ -78,6 +109,7 @@ class JumpEdgeParams:
     min_jump_m: float = 0.003  # measured choice, docs/edge.md ("System defaults")
     isolated: bool = True
     invalid_as_far: bool = False
+    steep_ratio: float = 0.35  # measured choice, docs/edge.md ("Leaves seen edge-on")
 
     def __post_init__(self) -> None:
         if not (
@@ -96,6 +128,12 @@ class JumpEdgeParams:
             and self.min_jump_m >= 0.0
         ):
             raise InputError(f"min_jump_m must be a finite value >= 0 m, got {self.min_jump_m}")
+        if not (
+            isinstance(self.steep_ratio, (int, float))
+            and math.isfinite(self.steep_ratio)
+            and 0.0 <= self.steep_ratio < 1.0
+        ):
+            raise InputError(f"steep_ratio must be in [0, 1) (0 = off), got {self.steep_ratio}")
 
     def to_dict(self) -> dict:
         """The parameters as a plain dict (for messages and reports)."""
@@ -261,7 +299,84 @@ def detect_jump_edges(
     if p.isolated:
         mask |= (nearer | farther) & ~flat
     mask &= valid
-    return mask.reshape(height, width)
+    mask = mask.reshape(height, width)
+    if p.steep_ratio > 0 and mask.any():
+        fx = float(np.asarray(K, dtype=np.float64)[0, 0])
+        mask &= ~steep_surface(r.reshape(height, width), fx, p, where=mask)
+    return mask
+
+
+def _steep_limit(r: np.ndarray, fx: float, p: JumpEdgeParams) -> np.ndarray:
+    """Per pixel: the range step across two pixels above which the pair test sees a jump."""
+    per_px = r / (fx * math.tan(math.radians(p.threshold_deg)))
+    return 2.0 * np.maximum(per_px, p.min_jump_m)
+
+
+def steep_surface(
+    range_m: np.ndarray,
+    fx: float,
+    params: JumpEdgeParams | None = None,
+    where: np.ndarray | None = None,
+) -> np.ndarray:
+    """Pixels that lie on a steep, continuous surface rather than at a depth jump.
+
+    The steep-surface test of the module docstring: the image axis with the largest step across
+    the pixel (of 2 axes for the 4-neighbourhood, 4 for the 8-neighbourhood) has a step of at
+    least half the jump limit and continues its slope on both sides.
+
+    Args:
+        range_m: (H, W) radial range ‖p‖ [m], NaN = invalid (see :func:`range_image`).
+        fx: focal length [px] (sets the pixel pitch of the jump limit).
+        params: the jump-edge parameters (``threshold_deg``, ``min_jump_m``, ``neighbourhood``,
+            ``steep_ratio``; a ratio of 0 is taken as the default here).
+        where: (H, W) bool, the pixels to test (default: all); the others come out False.
+
+    Returns:
+        (H, W) bool.
+    """
+    p = params or JumpEdgeParams()
+    ratio = np.float32(p.steep_ratio if p.steep_ratio > 0 else JumpEdgeParams.steep_ratio)
+    r = np.asarray(range_m, dtype=np.float32)
+    h, w = r.shape
+    S, n_l = STEEP_SPAN_PX, STEEP_LINES
+    pad = S + n_l + 1
+    hp, wp = h + 2 * pad, w + 2 * pad
+    P = np.full((hp, wp), np.nan, dtype=np.float32)
+    P[pad : pad + h, pad : pad + w] = r
+    # Sums over the 2·n_l + 1 parallel lines: across rows (for the row axis) and across columns.
+    sums = {}
+    for pr, pc in set(_STEEP_PERP.values()):
+        acc = np.full((hp, wp), np.nan, dtype=np.float32)
+        core = acc[n_l : hp - n_l, n_l : wp - n_l]
+        core[...] = 0.0
+        for o in range(-n_l, n_l + 1):
+            core += P[n_l + o * pr : hp - n_l + o * pr, n_l + o * pc : wp - n_l + o * pc]
+        sums[(pr, pc)] = acc.ravel()
+    test = np.isfinite(r) if where is None else (np.asarray(where, bool) & np.isfinite(r))
+    rows, cols = np.nonzero(test)
+    base = (rows + pad) * wp + (cols + pad)  # flat index of each tested pixel in the padding
+    lim = _steep_limit(r[rows, cols], fx, p).astype(np.float32)
+    axes = PAIRS_4 if p.neighbourhood == 4 else PAIRS_8
+    best = np.full(len(base), -1.0, dtype=np.float32)  # |inner| of the dominant axis so far
+    steep = np.zeros(len(base), dtype=bool)
+    n = 2 * n_l + 1
+    with np.errstate(invalid="ignore"):
+        for dr, dc in axes:
+            L = sums[_STEEP_PERP[(dr, dc)]]
+            step = dr * wp + dc
+            l_m1, l_p1 = L[base - step], L[base + step]
+            inner = (l_p1 - l_m1) / (2.0 * n)
+            left = (l_m1 - L[base - S * step]) / (n * (S - 1.0))
+            right = (L[base + S * step] - l_p1) / (n * (S - 1.0))
+            size = np.where(np.isnan(inner), np.inf, np.abs(inner))  # NaN: dominant, breaks
+            c = ratio * inner * inner
+            cont = (np.abs(4.0 * inner) > lim) & (left * inner >= c) & (right * inner >= c)
+            upd = size > best
+            best = np.where(upd, size, best)
+            steep = np.where(upd, cont, steep)
+    out = np.zeros((h, w), dtype=bool)
+    out[rows, cols] = steep
+    return out
 
 
 _NEIGHBOURS_4 = ((0, 1), (1, 0), (0, -1), (-1, 0))
@@ -378,4 +493,46 @@ def detect_jump_edges_loop(
             else:
                 flag = lone
             mask[i, j] = flag or (p.isolated and lone)
+    if p.steep_ratio > 0 and mask.any():
+        r = np.full((height, width), np.nan)
+        ok = depth > 0
+        r[ok] = depth[ok] * np.linalg.norm(rays, axis=-1)[ok]
+        mask &= ~_steep_surface_loop(r, float(np.asarray(K, dtype=np.float64)[0, 0]), p, mask)
     return mask
+
+
+def _steep_surface_loop(r: np.ndarray, fx: float, p: JumpEdgeParams, where: np.ndarray):
+    """Per-pixel loop form of :func:`steep_surface`, evaluated at the ``where`` pixels."""
+    height, width = r.shape
+    S, n_l = STEEP_SPAN_PX, STEEP_LINES
+    n = 2 * n_l + 1
+    tan_th = math.tan(math.radians(p.threshold_deg))
+    out = np.zeros((height, width), dtype=bool)
+
+    def val(i: int, j: int) -> float:
+        return float(r[i, j]) if 0 <= i < height and 0 <= j < width else math.nan
+
+    axes = PAIRS_4 if p.neighbourhood == 4 else PAIRS_8
+    for i, j in zip(*np.nonzero(where), strict=True):
+        ri = float(r[i, j])
+        lim = 2.0 * max(ri / (fx * tan_th), p.min_jump_m)
+        best, steep = -1.0, False
+        for dr, dc in axes:
+            pr, pc = _STEEP_PERP[(dr, dc)]
+            inner = left = right = 0.0
+            for o in range(-n_l, n_l + 1):
+                a, b = i + o * pr, j + o * pc
+                r_m1, r_p1 = val(a - dr, b - dc), val(a + dr, b + dc)
+                inner += r_p1 - r_m1
+                left += r_m1 - val(a - S * dr, b - S * dc)
+                right += val(a + S * dr, b + S * dc) - r_p1
+            inner /= 2.0 * n
+            left /= n * (S - 1.0)
+            right /= n * (S - 1.0)
+            size = math.inf if math.isnan(inner) else abs(inner)
+            if size > best:
+                c = p.steep_ratio * inner * inner
+                best = size
+                steep = abs(4.0 * inner) > lim and left * inner >= c and right * inner >= c
+        out[i, j] = steep and math.isfinite(ri)
+    return out

@@ -2,7 +2,8 @@
 
 One pot on the table, a main stem and 10–60 leaves on petioles. Each plant draws a leaf type
 (ovate, lanceolate, lobed, compound, or a mix of them); every leaf is bent along its midrib
-(droop), cupped across it (curl), tilted and rolled, with its own NIR albedo. Leaves are placed
+(droop), cupped across it (curl), tilted and rolled (a share of them standing up steeply, so
+that the start view sees them nearly edge-on), with its own NIR albedo. Leaves are placed
 by golden-angle phyllotaxis up the stem with long petioles, so that the canopy is dense: leaves
 overlap and hide each other from above. A new leaf is re-drawn (up to a few times) when it would
 pass within a few millimetres of a leaf already placed, so blades rarely cut through each other.
@@ -39,6 +40,8 @@ WORKING_DISTANCE_M = (0.18, 0.25)
 START_CLEARANCE_M = 0.16
 #: Most a start view tilts from the vertical [deg] (beyond ~40° some views leave the WAM's reach).
 MAX_VIEW_TILT_DEG = 30.0
+#: Share of leaves that stand up steeply (55–80° from horizontal), mostly seen edge-on.
+UPRIGHT_SHARE = 0.15
 
 _DEG = math.pi / 180.0
 _POT = (0.55, 0.0, 0.0)
@@ -107,6 +110,8 @@ def _draw_leaf(
     att = np.array([base[0], base[1], z_att])
     blade_base = att + pet * (math.cos(rise) * d + np.array([0.0, 0.0, math.sin(rise)]))
     pitch = (rng.uniform(-25.0, 20.0) + 25.0 * f) * _DEG
+    if rng.random() < UPRIGHT_SHARE:  # some leaves stand up steeply: seen edge-on from above
+        pitch = rng.uniform(55.0, 80.0) * _DEG
     droop = rng.uniform(0.0, 1.1) / L  # bent: the midrib turns by up to ~60°
     curl = rng.uniform(-0.3, 0.9) / (0.5 * W)  # cupped (> 0) or, less often, arched (< 0)
     return LeafSpec(
