@@ -7,6 +7,14 @@ Run: ``python bench/bench_edge.py`` (writes docs/bench/edge.md). Measured in one
   statistical outlier removal (the usual way flying pixels are removed) on the same frames;
 * the edge node as a separate process streaming over loopback Zenoh: the simulator at a requested
   30 fps, and a replay of a recording of simulated frames, unthrottled (``--fast``).
+
+``python bench/bench_edge.py --steep [--seeds N]`` runs only the steep-surface measurement
+(writes docs/bench/edge_steep.md): the jump-edge filter with the steep-surface test off
+(``steep_ratio=0``) and on (the default), on the start views of the ``plant``, ``ambiguity`` and
+``occlusion`` scenes, noise on: pixel precision/recall against the simulator's mixed-pixel truth,
+false flags on surfaces seen at more than 78° incidence, and what the planner makes of the flags
+(its jump-edge regions of ≥ 20 points: how many, how many lie at a true depth edge, how many on
+steep surfaces, and the goals).
 """
 
 from __future__ import annotations
@@ -264,7 +272,136 @@ def bench_node(frames) -> list[str]:
     return rows
 
 
+def _incidence_deg(rend, T: np.ndarray) -> np.ndarray:
+    """Noise-free incidence angle [deg] of the surface at each pixel centre (NaN: nothing)."""
+    from plantnbv.edge.sim import camera_rays
+
+    rays = camera_rays(rend.camera)
+    c = rend._cast(T[:3, 3], rays["centre"] @ T[:3, :3].T)
+    cos = np.where(c["hit"], np.clip(c["cos"], 0.0, 1.0), np.nan)
+    return np.degrees(np.arccos(cos)).reshape(rend.camera.height, rend.camera.width)
+
+
+def _dilate(mask: np.ndarray, r: int = 1) -> np.ndarray:
+    out = mask.copy()
+    for dy in range(-r, r + 1):
+        for dx in range(-r, r + 1):
+            out |= np.roll(np.roll(mask, dy, 0), dx, 1)
+    return out
+
+
+def bench_steep(n_seeds: int) -> list[str]:
+    """The steep-surface test off and on: pixel scores and the planner's regions."""
+    from plantnbv.common.messages import PixelFlag
+    from plantnbv.edge.filters import FilterParams, compute_flags
+    from plantnbv.edge.sim import Renderer, make_scene
+    from plantnbv.planner.core import Planner
+
+    jump_bit, out_bit = int(PixelFlag.JUMP_EDGE), int(PixelFlag.OUT_OF_BOX)
+    from plantnbv.common.geometry import rotate_pose_about
+
+    kinds = ("plant", "plant, 45° views", "ambiguity", "occlusion")
+    frames = []
+    for kind in ("plant", "ambiguity", "occlusion"):
+        for seed in range(1, n_seeds + 1):
+            scene = make_scene(kind, seed)
+            rend = Renderer(scene)
+            plant = scene.plants[0]
+            T = plant.start_pose_world_camera
+            res = rend.render(T, seed=seed, noise=True)
+            frames.append((kind, res, plant.box_world, _incidence_deg(rend, T)))
+            if kind != "plant":
+                continue
+            # The next views of a paper-style move: ±45° about the image's horizontal axis
+            # through the ROI (more leaves are seen obliquely, some edge-on).
+            for sign in (1.0, -1.0):
+                T45 = rotate_pose_about(T, T[:3, 0], sign * np.pi / 4, np.array(plant.roi_world))
+                if T45[2, 3] < 0.15:
+                    continue
+                res = rend.render(T45, seed=seed + 1000, noise=True)
+                frames.append((kinds[1], res, plant.box_world, _incidence_deg(rend, T45)))
+    rows = [
+        "| scene | steep test | P | R | false flags in box | of them > 78° | regions ≥ 20 | "
+        "at a true edge | on steep surfaces | goals | filter ms |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for kind in kinds:
+        for ratio in (0.0, FilterParams().steep_ratio):
+            acc = dict(tp=0, flag=0, mixed=0, fp=0, fp_steep=0, reg=0, real=0, steep=0, goal=0)
+            ms = []
+            for k, res, box, inc in frames:
+                if k != kind:
+                    continue
+                p = FilterParams(box_min_m=box[0], box_max_m=box[1], steep_ratio=ratio)
+
+                def run(res=res, p=p):
+                    return compute_flags(
+                        res.depth_m, res.amplitude, res.K, res.distortion, res.T_world_camera,
+                        p, res.saturated,
+                    )  # fmt: skip
+
+                ms.append(np.median(timed(run, 5)))
+                flags = run()
+                jump = (flags & jump_bit) != 0
+                inbox = (flags & out_bit) == 0
+                mixed = res.gt_mixed
+                fp = jump & inbox & ~mixed
+                acc["tp"] += int((jump & inbox & mixed).sum())
+                acc["flag"] += int((jump & inbox).sum())
+                acc["mixed"] += int((mixed & inbox).sum())
+                acc["fp"] += int(fp.sum())
+                acc["fp_steep"] += int((fp & (inc > 78.0)).sum())
+                plan = Planner().plan(
+                    res.depth_m, flags, res.K, res.T_world_camera, res.distortion,
+                    fuse=False, commit=False,
+                )  # fmt: skip
+                near_edge = _dilate(mixed, 1)
+                for reg in plan.regions:
+                    rr, cc = reg.pixels[:, 0], reg.pixels[:, 1]
+                    acc["reg"] += 1
+                    acc["real"] += int(near_edge[rr, cc].mean() >= 0.5)
+                    acc["steep"] += int(np.nan_to_num(inc[rr, cc]).__gt__(78.0).mean() >= 0.5)
+                acc["goal"] += int(plan.goal is not None)
+            n = sum(1 for f in frames if f[0] == kind)
+            rows.append(
+                f"| {kind} ({n}) | {'on, ' + str(ratio) if ratio else 'off'} | "
+                f"{acc['tp'] / max(acc['flag'], 1):.2f} | {acc['tp'] / max(acc['mixed'], 1):.2f} | "
+                f"{acc['fp']} | {acc['fp_steep']} ({acc['fp_steep'] / max(acc['fp'], 1):.0%}) | "
+                f"{acc['reg']} | {acc['real']} | {acc['steep']} | {acc['goal']}/{n} | "
+                f"{np.median(ms):.2f} |"
+            )
+    return rows
+
+
+def main_steep(n_seeds: int) -> None:
+    t0 = time.time()
+    lines = [
+        "## Edge: the steep-surface test (leaves seen edge-on)",
+        "",
+        f"`python bench/bench_edge.py --steep --seeds {n_seeds}` — start views of seeds "
+        f"1–{n_seeds} per scene, noise on, the plant's box on. Counted inside the box (the "
+        "planner's domain): P / R of the JUMP_EDGE flags against the simulator's mixed pixels, "
+        "false flags and those on surfaces seen at > 78° incidence (noise-free truth at the "
+        "pixel centre). The planner (defaults, one view, no fusion): its jump-edge regions of "
+        "≥ 20 points, those with ≥ 50 % of their pixels within 1 px of a mixed pixel (at a true "
+        "depth edge) and with ≥ 50 % on steep surfaces, and the views with a goal. Machine: "
+        f"{os.cpu_count()} cores, load average at start {os.getloadavg()[0]:.1f} (filter wall "
+        "times include waiting for a core).",
+        "",
+    ]
+    lines += bench_steep(n_seeds)
+    lines += ["", f"(benchmark run took {time.time() - t0:.0f} s)"]
+    out = OUT.parent / "edge_steep.md"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
 def main() -> None:
+    if "--steep" in sys.argv:
+        i = sys.argv.index("--seeds") if "--seeds" in sys.argv else -1
+        main_steep(int(sys.argv[i + 1]) if i >= 0 else 10)
+        return
     t0 = time.time()
     frames = sim_frames()
     lines = [

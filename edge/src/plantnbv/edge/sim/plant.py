@@ -40,7 +40,7 @@ WORKING_DISTANCE_M = (0.18, 0.25)
 START_CLEARANCE_M = 0.16
 #: Most a start view tilts from the vertical [deg] (beyond ~40° some views leave the WAM's reach).
 MAX_VIEW_TILT_DEG = 30.0
-#: Share of leaves that stand up steeply (55–80° from horizontal), mostly seen edge-on.
+#: Share of leaves that stand up steeply (60–85° from horizontal), mostly seen edge-on.
 UPRIGHT_SHARE = 0.15
 
 _DEG = math.pi / 180.0
@@ -111,7 +111,7 @@ def _draw_leaf(
     blade_base = att + pet * (math.cos(rise) * d + np.array([0.0, 0.0, math.sin(rise)]))
     pitch = (rng.uniform(-25.0, 20.0) + 25.0 * f) * _DEG
     if rng.random() < UPRIGHT_SHARE:  # some leaves stand up steeply: seen edge-on from above
-        pitch = rng.uniform(55.0, 80.0) * _DEG
+        pitch = rng.uniform(60.0, 85.0) * _DEG
     droop = rng.uniform(0.0, 1.1) / L  # bent: the midrib turns by up to ~60°
     curl = rng.uniform(-0.3, 0.9) / (0.5 * W)  # cupped (> 0) or, less often, arched (< 0)
     return LeafSpec(
