@@ -2,7 +2,8 @@
 
 Run: ``python bench/bench_sim.py``. Measured in one run, side by side:
 - the simulator at 1×1, 4×4 and 8×8 sub-rays per pixel, adaptive (default) and full
-  supersampling, for the ``occlusion`` scene and a 30-leaf ``random`` plant, noise on;
+  supersampling, for the ``occlusion`` scene, a 30-leaf ``random`` plant and two 60-leaf
+  ``plant`` scenes (mixed leaf shapes; compound leaves, the most edges), noise on;
 - baseline 1: a 1-ray pinhole depth render (one open3d cast, z = t·d_z, no phasors, no noise);
 - baseline 2: the unvectorised per-pixel phasor sum (a Python loop over pixels and sub-rays on
   the same cast results), timed on 2,000 pixels and scaled to the frame.
@@ -75,6 +76,12 @@ def main() -> int:
     scenes = {
         "occlusion": make_scene("occlusion", seed=0),
         "random 30 leaves": make_scene("random", seed=0, n_leaves=30),
+        "plant 60 leaves (mixed shapes)": make_scene(
+            "plant", seed=1, n_leaves=60, leaf_type="mixed"
+        ),
+        "plant 60 leaves (compound)": make_scene(
+            "plant", seed=1, n_leaves=60, leaf_type="compound"
+        ),
     }
     rows = []
     extra = []
@@ -119,7 +126,7 @@ def main() -> int:
         f"Render time per 200×200 frame, noise on, {os.cpu_count()} cores, open3d {o3d.__version__}; "
         f"load average {load0:.1f} at the start and {load[0]:.1f} at the end of the run (under "
         "load, wall times include waiting for a core; CPU time is the load-robust figure). "
-        "Target ≤ 33 ms at 4×4 (the camera's 30 fps).",
+        "Target ≤ 33 ms at 4×4 (the camera's 30 fps); ≤ 60 ms for a 60-leaf `plant`.",
         "",
         "| scene | renderer | sub-rays | median wall ms | p90 wall ms | median CPU ms (all threads) |",
         "|---|---|---|---:|---:|---:|",

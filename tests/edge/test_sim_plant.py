@@ -98,7 +98,7 @@ def test_plant_leaves_are_curved_counted_and_varied(plants) -> None:
         rend = Renderer(scene)
         rms = np.array([t.rms_m for t in rend.leaf_truth().values()])
         # Non-planar beyond the depth noise (~1 mm at the working distance) for most leaves.
-        assert np.mean(rms > 1.0e-3) >= 0.5, (seed, np.median(rms))
+        assert np.mean(rms > 1.0e-3) >= 0.7, (seed, np.median(rms))
         alb = np.array([lf.albedo for lf in scene.leaves])
         assert alb.std() > 0.05 and alb.min() >= 0.3 and alb.max() <= 0.8
         types |= {lf.shape for lf in scene.leaves}

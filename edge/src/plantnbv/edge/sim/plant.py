@@ -112,8 +112,9 @@ def _draw_leaf(
     pitch = (rng.uniform(-25.0, 20.0) + 25.0 * f) * _DEG
     if rng.random() < UPRIGHT_SHARE:  # some leaves stand up steeply: seen edge-on from above
         pitch = rng.uniform(60.0, 85.0) * _DEG
-    droop = rng.uniform(0.0, 1.1) / L  # bent: the midrib turns by up to ~60°
-    curl = rng.uniform(-0.3, 0.9) / (0.5 * W)  # cupped (> 0) or, less often, arched (< 0)
+    droop = rng.uniform(0.3, 1.1) / L  # bent: the midrib turns by ~17–60°
+    # Cupped (edges turned up by ~10–50°) or, less often, arched (edges down).
+    curl = (1.0 if rng.random() < 0.8 else -1.0) * rng.uniform(0.2, 0.9) / (0.5 * W)
     return LeafSpec(
         id=leaf_id,
         plant_index=0,
