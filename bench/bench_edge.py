@@ -290,6 +290,58 @@ def _dilate(mask: np.ndarray, r: int = 1) -> np.ndarray:
     return out
 
 
+def _card_view(incidence_deg: float):
+    """A flat 12 × 12 cm card (albedo 0.55) seen from 0.22 m at ``incidence_deg`` (a renderer,
+    the pose)."""
+    import math
+
+    from plantnbv.common.geometry import look_at
+    from plantnbv.edge.sim import Renderer
+    from plantnbv.edge.sim.scene import Environment, LeafSpec, PlantSpec, Scene
+
+    c = np.array([0.55, 0.0, 0.25])
+    leaf = LeafSpec(
+        id=1, plant_index=0, base_world=tuple(c - [0.06, 0.0, 0.0]), yaw_rad=0.0, pitch_rad=0.0,
+        length_m=0.12, width_m=0.12, shape="rectangle", albedo=0.55,
+    )  # fmt: skip
+    a = math.radians(incidence_deg)
+    T = look_at(c + 0.22 * np.array([math.sin(a), 0.0, math.cos(a)]), c, up_world=(0, 1, 0))
+    plant = PlantSpec(
+        index=0, pot_center_world=(0.55, 0.0, 0.0), roi_world=tuple(c), start_pose_world_camera=T,
+        box_world=np.array([[0.4, -0.1, 0.1], [0.7, 0.1, 0.4]]), leaf_ids=(1,), has_pot=False,
+    )  # fmt: skip
+    scene = Scene("card", 0, (leaf,), (plant,), Environment(wall_x_m=None))
+    return Renderer(scene), T
+
+
+def bench_steep_card() -> list[str]:
+    """Flags inside a card seen at a steep incidence, the steep-surface test off and on."""
+    from scipy import ndimage
+
+    from plantnbv.edge.jump_edge import JumpEdgeParams, detect_jump_edges
+
+    rows = [
+        "| card incidence | interior px | flagged, test off | flagged, test on | "
+        "deep interior px | flagged, off | flagged, on |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for inc in (75.0, 78.0, 80.0, 83.0, 85.0):
+        rend, T = _card_view(inc)
+        res = rend.render(T, seed=int(inc), noise=True)
+        card = res.gt_leaf_id == 1
+        interior = ndimage.binary_erosion(card, iterations=3)
+        deep = ndimage.binary_erosion(card, iterations=8)  # the test's stencil stays on the card
+        off = detect_jump_edges(res.depth_m, res.K, res.distortion, JumpEdgeParams(steep_ratio=0))
+        on = detect_jump_edges(res.depth_m, res.K, res.distortion)
+        rows.append(
+            f"| {inc:.0f}° | {int(interior.sum())} | {(off & interior).mean() / max(interior.mean(), 1e-9):.0%} | "
+            f"{(on & interior).mean() / max(interior.mean(), 1e-9):.0%} | {int(deep.sum())} | "
+            f"{(off & deep).mean() / max(deep.mean(), 1e-9):.0%} | "
+            f"{(on & deep).mean() / max(deep.mean(), 1e-9):.0%} |"
+        )
+    return rows
+
+
 def bench_steep(n_seeds: int) -> list[str]:
     """The steep-surface test off and on: pixel scores and the planner's regions."""
     from plantnbv.common.messages import PixelFlag
@@ -390,6 +442,15 @@ def main_steep(n_seeds: int) -> None:
         "",
     ]
     lines += bench_steep(n_seeds)
+    lines += [
+        "",
+        "A flat card (12 × 12 cm, albedo 0.55) seen from 0.22 m at a steep incidence, noise on "
+        "(the simulator's phase noise there is ~3 mm, as large as the range step per pixel): the "
+        "share of its pixels flagged, in its interior (≥ 3 px from the outline) and deep interior "
+        "(≥ 8 px: the test's stencil, 4 px and 2 parallel lines either side, stays on the card).",
+        "",
+    ]
+    lines += bench_steep_card()
     lines += ["", f"(benchmark run took {time.time() - t0:.0f} s)"]
     out = OUT.parent / "edge_steep.md"
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -1,6 +1,7 @@
 """Benchmark of the ToF simulator: render time per 200×200 frame (writes docs/bench/sim.md).
 
-Run: ``python bench/bench_sim.py``. Measured in one run, side by side:
+Run: ``python bench/bench_sim.py`` (``--quick``: only the default renderer on the ``plant``
+scenes and two references, to docs/bench/sim_plant.md). Measured in one run, side by side:
 - the simulator at 1×1, 4×4 and 8×8 sub-rays per pixel, adaptive (default) and full
   supersampling, for the ``occlusion`` scene, a 30-leaf ``random`` plant and two 60-leaf
   ``plant`` scenes (mixed leaf shapes; compound leaves, the most edges), noise on;
@@ -17,6 +18,7 @@ import cmath
 import math
 import os
 import statistics
+import sys
 import time
 from pathlib import Path
 
@@ -70,8 +72,71 @@ def _loop_phasor(rend: Renderer, T: np.ndarray, n_px: int = 2000) -> float:
     return (time.perf_counter() - t0) * 1e3
 
 
+def main_quick() -> int:
+    """``--quick``: the default renderer (adaptive 4×4) only, with the scene costs that go with
+    it (generation, renderer build, sub-sampled pixels), written to docs/bench/sim_plant.md."""
+    load0 = os.getloadavg()[0]
+    specs = [
+        ("occlusion", "occlusion", 0, {}),
+        ("random 30 leaves", "random", 0, {"n_leaves": 30}),
+        ("plant 60 leaves (mixed shapes)", "plant", 1, {"n_leaves": 60, "leaf_type": "mixed"}),
+        ("plant 60 leaves (compound)", "plant", 1, {"n_leaves": 60, "leaf_type": "compound"}),
+        ("plant seeds 1–5 (10–60 leaves)", "plant", None, {}),
+    ]
+    lines = [
+        "## ToF simulator: the `plant` scenes at the default supersampling",
+        "",
+        "`python bench/bench_sim.py --quick` — adaptive 4×4 (the default camera), noise on, "
+        f"200×200. {os.cpu_count()} cores, open3d {o3d.__version__}, load average "
+        f"{load0:.1f} at the start (wall times include waiting for a core; the CPU time of all "
+        "threads and the ratio to the 30-leaf `random` plant measured in the same run are the "
+        "load-robust figures). Target ≤ 60 ms for a 60-leaf plant.",
+        "",
+        "| scene | median wall ms | median CPU ms | ratio to random 30 (CPU) | supersampled px | "
+        "triangles | make_scene ms | Renderer() ms |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    ref = None
+    for name, kind, seed, params in specs:
+        seeds = [seed] if seed is not None else [1, 2, 3, 4, 5]
+        wall, cpu, sub, tris, gen, build = [], [], [], [], [], []
+        for sd in seeds:
+            c0 = time.perf_counter()
+            scene = make_scene(kind, seed=sd, **params)
+            gen.append((time.perf_counter() - c0) * 1e3)
+            c0 = time.perf_counter()
+            rend = Renderer(scene, CameraModel.camcube3())
+            build.append((time.perf_counter() - c0) * 1e3)
+            T = scene.plants[0].start_pose_world_camera
+            med, _, c = _time(lambda r=rend, T=T: r.render(T, seed=1), 10)
+            wall.append(med)
+            cpu.append(c)
+            rays = camera_rays(rend.camera)
+            hits = rend._cast(T[:3, 3], rays["pass1"] @ T[:3, :3].T)
+            n_px = rend.camera.width * rend.camera.height
+            sub.append(rend._complex_pixels(hits, rays, n_px, T[:3, :3]).size)
+            tris.append(rend.n_triangles)
+        c_med = statistics.median(cpu)
+        if ref is None and kind == "random":
+            ref = c_med
+        ratio = "–" if ref is None else f"{c_med / ref:.2f}"
+        lines.append(
+            f"| {name} | {statistics.median(wall):.1f} | {c_med:.1f} | {ratio} | "
+            f"{int(statistics.median(sub))} | {int(statistics.median(tris))} | "
+            f"{statistics.median(gen):.0f} | {statistics.median(build):.0f} |"
+        )
+    lines += ["", f"Load average at the end: {os.getloadavg()[0]:.1f}.", ""]
+    out = OUT.parent / "sim_plant.md"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text("\n".join(lines))
+    print("\n".join(lines))
+    return 0
+
+
 def main() -> int:
     global LOAD0
+    if "--quick" in sys.argv:
+        return main_quick()
     LOAD0 = os.getloadavg()[0]
     scenes = {
         "occlusion": make_scene("occlusion", seed=0),

@@ -45,7 +45,12 @@ def _convex_hull_area(xy: np.ndarray) -> float:
 
 @pytest.fixture(scope="module")
 def plants():
-    return {seed: make_scene("plant", seed) for seed in SEEDS}
+    """Seeds 1–20: (scene, renderer) each, shared by the tests of this module."""
+    out = {}
+    for seed in SEEDS:
+        scene = make_scene("plant", seed)
+        out[seed] = (scene, Renderer(scene))
+    return out
 
 
 def test_plant_reproducible_and_file_round_trip(tmp_path) -> None:
@@ -91,11 +96,10 @@ def test_compound_leaf_has_separate_leaflets(pairs: int) -> None:
 
 def test_plant_leaves_are_curved_counted_and_varied(plants) -> None:
     types = set()
-    for seed, scene in plants.items():
+    for seed, (scene, rend) in plants.items():
         n = len(scene.leaves)
         assert 10 <= n <= 60, (seed, n)
         assert sorted(lf.id for lf in scene.leaves) == list(range(1, n + 1))
-        rend = Renderer(scene)
         rms = np.array([t.rms_m for t in rend.leaf_truth().values()])
         # Non-planar beyond the depth noise (~1 mm at the working distance) for most leaves.
         assert np.mean(rms > 1.0e-3) >= 0.7, (seed, np.median(rms))
@@ -110,12 +114,11 @@ def test_plant_leaves_are_curved_counted_and_varied(plants) -> None:
 
 
 def test_plant_start_view_distance_clearance_target_and_density(plants) -> None:
-    for seed, scene in plants.items():
+    for seed, (scene, rend) in plants.items():
         p = scene.plants[0]
         T = p.start_pose_world_camera
         d = float(np.linalg.norm(T[:3, 3] - np.array(p.roi_world)))
         assert WORKING_DISTANCE_M[0] - 1e-9 <= d <= WORKING_DISTANCE_M[1] + 1e-9, (seed, d)
-        rend = Renderer(scene)
         pts = np.concatenate([rend.leaf_samples(lf.id) for lf in scene.leaves])
         assert np.min(np.linalg.norm(pts - T[:3, 3], axis=1)) >= 0.15, seed
         share = rend.visible_share(T)
@@ -136,7 +139,7 @@ def test_plant_start_poses_reachable_by_the_wam(plants) -> None:
     wam = WamModel()
     cfg = ik.IKConfig(time_budget_s=2.0)
     q0 = 0.5 * (wam.lower_rad + wam.upper_rad)
-    for seed, scene in plants.items():
+    for seed, (scene, _) in plants.items():
         T = scene.plants[0].start_pose_world_camera
         res = ik.solve_ik_world(wam, T, q0, cfg, "camera", np.random.default_rng(seed))
         assert res.position_error_m < 1e-4, seed
