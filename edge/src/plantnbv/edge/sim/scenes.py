@@ -112,7 +112,7 @@ def _two_leaf_scene(kind: str, seed: int, params: dict[str, Any]) -> Scene:
 
     Ambiguity ``family="stacked"`` (a share :data:`STACKED_SHARE` of the seeds ≥ 1 by default,
     drawn from a stream of its own so the other seeds are unchanged): A's normal is turned
-    0–2.8° from B's, the pair is 1–2 cm apart along the normal, both blades are tilted 10–20°
+    0–2.5° from B's, the pair is 1–2 cm apart along the normal, both blades are tilted 10–20°
     to the start view's optical axis and A hides 45–80 % of B's width.
     """
     rng = (
@@ -160,7 +160,7 @@ def _two_leaf_scene(kind: str, seed: int, params: dict[str, Any]) -> Scene:
         sep = params.get("gap_m", float(srng.uniform(0.01, 0.02)))
         if "cover" not in params:
             cover = float(srng.uniform(0.45, 0.8))
-        dn, chi = srng.uniform(0.0, 2.8) * _DEG, srng.uniform(-math.pi, math.pi)
+        dn, chi = srng.uniform(0.0, 2.5) * _DEG, srng.uniform(-math.pi, math.pi)
         pitch_A, roll_A = pitch_B + dn * math.cos(chi), roll_B + dn * math.sin(chi)
         n_B = leafmesh.leaf_rotation(yaw, pitch_B, roll_B)[:, 2]
         beta = params.get("tilt_deg", float(srng.uniform(10.0, 20.0))) * _DEG
