@@ -18,8 +18,16 @@ from plantnbv.common.session import add_session_args
 C = TypeVar("C")
 
 
-def add_common_args(parser: argparse.ArgumentParser, session: bool = True) -> None:
-    """``--log-level``, ``--cell`` and (optionally) the Zenoh session flags."""
+def add_common_args(
+    parser: argparse.ArgumentParser, session: bool = True, default_mode: str = "peer"
+) -> None:
+    """``--log-level``, ``--cell`` and (optionally) the Zenoh session flags.
+
+    Args:
+        parser: the parser to extend.
+        session: add the Zenoh session flags too.
+        default_mode: the session mode without ``--mode`` (shown in ``--help``).
+    """
     parser.add_argument(
         "--log-level",
         default="info",
@@ -32,7 +40,7 @@ def add_common_args(parser: argparse.ArgumentParser, session: bool = True) -> No
         help="cell prefix of every key: plantnbv/<cell>/... (default: default)",
     )
     if session:
-        add_session_args(parser)
+        add_session_args(parser, default_mode=default_mode)
 
 
 def setup_logging(level: str = "info") -> None:

@@ -1,7 +1,7 @@
 """``plantnbv-router``: a Zenoh session in router mode that routes between hosts.
 
 No ``zenohd`` ships on PyPI; a Python session opened with ``mode: "router"`` routes between
-the client (and peer) sessions connected to it (DESIGN.md §1), so this small process is the
+the client (and peer) sessions connected to it (docs/deploy.md), so this small process is the
 hub of a multi-host deployment (docs/deploy.md).
 
 Keys out: ``plantnbv/<cell>/<name>/status`` (Status, 1 Hz) with counters ``uptime_s``,
@@ -67,7 +67,7 @@ class RouterNode(Node):
         )
         self.cfg = cfg
         self._t0 = time.monotonic()
-        self._last_poll = 0.0
+        self._next_poll = 0.0
         self.counters.update({"transport_opened": 0, "transport_closed": 0})
         self._events = None
         with contextlib.suppress(Exception):  # listener API is recent; counting is optional
@@ -84,10 +84,11 @@ class RouterNode(Node):
             self.count("transport_closed")
 
     def _poll(self) -> None:
-        now = time.monotonic()
-        if now - self._last_poll < self.status_period_s:
+        """One status refresh, after blocking until it is due (the router idles in between)."""
+        if self.stop_event.wait(max(0.0, self._next_poll - time.monotonic())):
             return
-        self._last_poll = now
+        now = time.monotonic()
+        self._next_poll = now + self.status_period_s
         self.set_counter("uptime_s", round(now - self._t0, 1))
         info = self.session.info
         with contextlib.suppress(Exception):
@@ -103,6 +104,7 @@ class RouterNode(Node):
                 self.log.debug("liveliness query failed: %s", exc)
 
     def run(self) -> None:
+        """Route until SIGINT/SIGTERM; the status is refreshed once per ``status_period_s``."""
         self.spin(self._poll, period_s=0.1)
 
 
@@ -111,8 +113,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="plantnbv-router",
         description="Zenoh router for a multi-host plantnbv deployment (docs/deploy.md).",
     )
-    add_common_args(p)
-    p.set_defaults(mode="router")
+    add_common_args(p, default_mode="router")
     p.add_argument("--name", default="router", help="node name in status keys (default: router)")
     p.add_argument(
         "--status-period-s", type=float, default=1.0, help="status period [s] (default: 1)"

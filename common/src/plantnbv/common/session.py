@@ -3,7 +3,7 @@
 The flags (``--mode``, ``--connect``, ``--listen``, ``--config``, ``--cfg KEY:VALUE``,
 ``--no-multicast-scouting``, ``--shm``) follow zenoh-python's examples; the config is built with
 ``zenoh.Config.insert_json5``. Multicast scouting is off by default: it is unreliable in
-containers and CI (DESIGN.md §1), so endpoints are explicit.
+containers and CI (docs/deploy.md), so endpoints are explicit.
 """
 
 from __future__ import annotations
@@ -135,11 +135,14 @@ class SessionConfig:
         }
 
 
-def add_session_args(parser: argparse.ArgumentParser) -> None:
-    """Add the shared Zenoh flags to a parser."""
+def add_session_args(parser: argparse.ArgumentParser, default_mode: str = "peer") -> None:
+    """Add the shared Zenoh flags to a parser (``default_mode``: the mode without ``--mode``)."""
     g = parser.add_argument_group("zenoh session")
     g.add_argument(
-        "--mode", choices=MODES, default="peer", help="zenoh session mode (default: peer)"
+        "--mode",
+        choices=MODES,
+        default=default_mode,
+        help=f"zenoh session mode (default: {default_mode})",
     )
     g.add_argument(
         "-e",
