@@ -164,3 +164,20 @@ def test_bad_config_files(tmp_path):
 def test_default_config_is_valid():
     cfg = EdgeConfig()
     assert cfg.camera == "sim" and cfg.rate_hz == 30.0 and cfg.filter.neighbourhood == 8
+
+
+def test_a_future_stamped_state_is_refused_and_does_not_freeze_the_pose():
+    now = [10_000_000_000]
+    tr = PoseTracker(settle_time_s=0.0, max_future_s=0.5, clock_ns=lambda: now[0])
+    assert tr.update(state(0, now[0], pose(0.0, t=(0.0, 0.0, 0.0))))
+    # one hour ahead: refused, counted, and not the new reference for "out of order"
+    assert not tr.update(state(1, now[0] + 3600 * 10**9, pose(0.0, t=(9.0, 9.0, 9.0))))
+    assert tr.future == 1
+    now[0] += 100_000_000
+    assert tr.update(state(2, now[0], pose(0.0, t=(0.1, 0.0, 0.0))))
+    pa = tr.pose_at(now[0])
+    assert pa.arm_state_seq == 2
+    np.testing.assert_allclose(pa.T_world_camera[:3, 3], [0.1, 0.0, 0.0])
+    # within the skew allowance a state from the near future is kept
+    assert tr.update(state(3, now[0] + 400_000_000, pose(0.0, t=(0.2, 0.0, 0.0))))
+    assert tr.received == 3 and tr.out_of_order == 0

@@ -56,6 +56,8 @@ class EdgeConfig:
         default_pose: 4×4 ``T_world_camera`` when nothing else is known (None: identity).
         settle_time_s: the arm must be still this long before frames count as settled [s].
         settle_dq_rad_s: joint speed below which the arm counts as still [rad/s].
+        arm_state_max_future_s: clock skew allowed on arm-state stamps: a state stamped later
+            than now plus this is refused (counted in ``arm_states_future``) [s].
         read_timeout_s: camera read timeout [s].
         filter: the per-pixel filters.
     """
@@ -77,6 +79,7 @@ class EdgeConfig:
     default_pose: tuple | None = None
     settle_time_s: float = 0.3
     settle_dq_rad_s: float = 0.01
+    arm_state_max_future_s: float = 0.5
     read_timeout_s: float = 2.0
     filter: FilterParams = field(default_factory=FilterParams)
 
@@ -91,7 +94,7 @@ class EdgeConfig:
             raise ConfigError(
                 f"pose_source must be one of {POSE_SOURCES}, got {self.pose_source!r}"
             )
-        for name in ("settle_time_s", "read_timeout_s"):
+        for name in ("settle_time_s", "read_timeout_s", "arm_state_max_future_s"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ConfigError(f"{name} must be a finite number >= 0 s, got {v!r}")

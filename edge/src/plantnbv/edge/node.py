@@ -104,7 +104,9 @@ class EdgeNode:
         camera: TofCamera | None = None,
     ) -> None:
         self.cfg = cfg
-        self.tracker = PoseTracker(cfg.settle_time_s, cfg.settle_dq_rad_s)
+        self.tracker = PoseTracker(
+            cfg.settle_time_s, cfg.settle_dq_rad_s, max_future_s=cfg.arm_state_max_future_s
+        )
         self._render_pose: PoseAt | None = None
         self._pose_lock = threading.Lock()
         self.camera = camera if camera is not None else build_camera(cfg, self._pose_for_render)
@@ -117,7 +119,15 @@ class EdgeNode:
         self._publish_fail = 0
         self.node.subscribe(self.keys.arm_state, ArmState, self._on_arm_state)
         self.pub = self.node.publisher(self.keys.frame, drop=True)
-        for name in ("frames", "fps", "dropped", "bad_input", "camera_timeouts", "arm_states"):
+        for name in (
+            "frames",
+            "fps",
+            "dropped",
+            "bad_input",
+            "camera_timeouts",
+            "arm_states",
+            "arm_states_future",
+        ):
             self.node.set_counter(name, 0)
 
     # --- pose --------------------------------------------------------------------------------
@@ -125,6 +135,7 @@ class EdgeNode:
     def _on_arm_state(self, msg: ArmState, _sample) -> None:
         self.tracker.update(msg)
         self.node.set_counter("arm_states", self.tracker.received)
+        self.node.set_counter("arm_states_future", self.tracker.future)
 
     def _use_arm(self) -> bool:
         return self.cfg.pose_source != "camera" and self.tracker.has_state

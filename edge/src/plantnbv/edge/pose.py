@@ -5,17 +5,24 @@ answers, for a frame's acquisition time, the camera pose (interpolated between t
 around that time: linear in translation, geodesic in rotation) and whether the arm was settled
 (status not ``moving``/``fault`` and every joint speed below ``settle_dq_rad_s`` for at least
 ``settle_time_s`` before the frame).
+
+A state stamped further in the future than ``max_future_s`` (a wrong clock, or a forged state)
+is refused and counted in ``future``: were it kept, every later honest state would look older
+than it and be dropped, freezing the pose until the wall clock caught up with the bad stamp.
 """
 
 from __future__ import annotations
 
 import threading
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from plantnbv.common.geometry import rotation_about_axis
+from plantnbv.common.messages import ArmState, ArmStatus
+from plantnbv.common.timeutil import now_ns
 from plantnbv.edge.errors import InputError
 
 
@@ -69,16 +76,28 @@ class PoseTracker:
         settle_time_s: how long the arm must have been still before a frame counts as settled [s].
         settle_dq_rad_s: joint speed below which a joint counts as still [rad/s].
         history_s: how much state history to keep for interpolation [s].
+        max_future_s: clock skew allowed between the arm's host and this one: a state stamped
+            later than now + ``max_future_s`` is refused [s].
+        clock_ns: the clock "now" is read from (tests pass a fake one).
     """
 
     def __init__(
-        self, settle_time_s: float = 0.3, settle_dq_rad_s: float = 0.01, history_s: float = 2.0
+        self,
+        settle_time_s: float = 0.3,
+        settle_dq_rad_s: float = 0.01,
+        history_s: float = 2.0,
+        max_future_s: float = 0.5,
+        clock_ns: Callable[[], int] = now_ns,
     ) -> None:
         if not settle_time_s >= 0:
             raise InputError(f"settle_time_s must be >= 0 s, got {settle_time_s}")
         if not settle_dq_rad_s > 0:
             raise InputError(f"settle_dq_rad_s must be > 0 rad/s, got {settle_dq_rad_s}")
+        if not max_future_s >= 0:
+            raise InputError(f"max_future_s must be >= 0 s, got {max_future_s}")
         self.settle_ns = int(settle_time_s * 1e9)
+        self.max_future_ns = int(max_future_s * 1e9)
+        self._clock_ns = clock_ns
         self.settle_dq = float(settle_dq_rad_s)
         self.history_ns = int(history_s * 1e9)
         self._lock = threading.Lock()
@@ -87,22 +106,29 @@ class PoseTracker:
         self._latest_status = ""
         self.received = 0
         self.out_of_order = 0
+        self.future = 0
 
     @property
     def has_state(self) -> bool:
         with self._lock:
             return bool(self._states)
 
-    def update(self, state) -> None:
-        """Add an :class:`~plantnbv.common.messages.ArmState` (out-of-order ones are dropped)."""
+    def update(self, state: ArmState) -> bool:
+        """Add an arm state; False if refused (older than the newest, or from the future)."""
         stamp = int(state.stamp_ns)
         T = np.asarray(state.T_world_camera, dtype=np.float64)
         dq = np.asarray(state.dq_rad_s, dtype=np.float64)
-        moving = state.status in ("moving", "fault") or not np.all(np.abs(dq) < self.settle_dq)
+        moving = state.status in (ArmStatus.MOVING, ArmStatus.FAULT) or not np.all(
+            np.abs(dq) < self.settle_dq
+        )
+        if stamp > self._clock_ns() + self.max_future_ns:
+            with self._lock:
+                self.future += 1
+            return False
         with self._lock:
             if self._states and stamp < self._states[-1][0]:
                 self.out_of_order += 1
-                return
+                return False
             self.received += 1
             self._states.append((stamp, T, int(state.seq)))
             if moving:
@@ -110,6 +136,7 @@ class PoseTracker:
             self._latest_status = state.status
             while len(self._states) > 2 and self._states[1][0] < stamp - self.history_ns:
                 self._states.popleft()
+        return True
 
     def pose_at(self, stamp_ns: int) -> PoseAt:
         """Camera pose and settledness at time ``stamp_ns`` (no extrapolation past the ends)."""
@@ -132,7 +159,7 @@ class PoseTracker:
                 alpha = (stamp_ns - t0) / (t1 - t0) if t1 > t0 else 1.0
                 T = interpolate_pose(T0, T1, alpha)
                 seq = s1 if alpha >= 0.5 else s0
-            if self._latest_status == "fault":
+            if self._latest_status == ArmStatus.FAULT:
                 settled = False
             elif self._last_unsettled_ns is None:
                 settled = True  # never seen moving: at rest since the first state
