@@ -30,7 +30,8 @@ ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 OUT = ROOT / "docs" / "bench" / "record.md"
 
-from plantnbv.common.record import synthetic  # noqa: E402
+sys.path.insert(0, str(ROOT / "tests"))
+from helpers import record_synthetic as synthetic  # noqa: E402
 from plantnbv.common.record.reader import iter_raw_messages  # noqa: E402
 from plantnbv.common.session import SessionConfig, free_tcp_port, open_session  # noqa: E402
 

@@ -23,9 +23,9 @@ from mcap.reader import make_reader
 from mcap.writer import Writer
 
 from conftest import wait_for
+from helpers import record_synthetic as synthetic
 from plantnbv.common import codec
 from plantnbv.common.messages import Frame
-from plantnbv.common.record import synthetic
 from plantnbv.common.record.reader import iter_channel_messages, iter_raw_messages
 from plantnbv.common.session import SessionConfig, free_tcp_port, open_session
 

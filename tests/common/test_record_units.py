@@ -12,10 +12,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
 
+from helpers import record_synthetic as synthetic
 from plantnbv.common import codec
 from plantnbv.common.geometry import invert_pose, pixel_rays, rotation_about_axis
 from plantnbv.common.messages import BY_SCHEMA, MESSAGE_TYPES, PixelFlag, field_specs
-from plantnbv.common.record import synthetic, viewing
+from plantnbv.common.record import viewing
 from plantnbv.common.record.errors import McapFormatError
 from plantnbv.common.record.keyboard import KeyControl
 from plantnbv.common.record.reader import iter_messages

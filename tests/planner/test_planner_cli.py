@@ -8,8 +8,8 @@ import sys
 
 import numpy as np
 
+from helpers import planner_synthetic as syn
 from plantnbv.common.geometry import transform_points
-from plantnbv.planner import synthetic as syn
 from plantnbv.planner.cli import main
 
 

@@ -7,6 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from helpers.planner_synthetic import CAMCUBE_K
 from plantnbv.common.geometry import invert_pose, look_at, project, transform_points
 from plantnbv.planner.config import NBVParams
 from plantnbv.planner.nbv import (
@@ -19,7 +20,6 @@ from plantnbv.planner.nbv import (
     rotate_about_pivot,
 )
 from plantnbv.planner.regions import JumpRegion
-from plantnbv.planner.synthetic import CAMCUBE_K
 
 T0 = look_at([0.5, 0.0, 0.5], [0.5, 0.0, 0.32], up_world=(1.0, 0.0, 0.0))
 

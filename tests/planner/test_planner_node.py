@@ -12,11 +12,11 @@ import time
 import numpy as np
 import pytest
 
+from helpers import planner_synthetic as syn
 from plantnbv.common import codec
 from plantnbv.common.keys import Keys
 from plantnbv.common.messages import ArmState, Frame, NBVGoal, Segmentation, Status
 from plantnbv.common.session import SessionConfig, free_tcp_port, open_session
-from plantnbv.planner import synthetic as syn
 from plantnbv.planner.node import PlannerNode, PlannerNodeConfig
 
 KEYS = Keys("default")

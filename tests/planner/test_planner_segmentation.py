@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from plantnbv.planner import synthetic as syn
+from helpers import planner_synthetic as syn
 from plantnbv.planner.config import SegmentationParams
 from plantnbv.planner.errors import PlannerConfigError, PlannerInputError
 from plantnbv.planner.metrics import difference_in_count, match_to_truth, symmetric_best_dice

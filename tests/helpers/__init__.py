@@ -1,0 +1,1 @@
+"""Test-only helpers: synthetic data, message collectors, process helpers (not installed)."""
