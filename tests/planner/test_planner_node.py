@@ -11,11 +11,20 @@ import time
 
 import numpy as np
 import pytest
+import zenoh
 
 from helpers import planner_synthetic as syn
 from plantnbv.common import codec
 from plantnbv.common.keys import Keys
-from plantnbv.common.messages import ArmState, Frame, NBVGoal, Segmentation, Status
+from plantnbv.common.messages import (
+    ArmState,
+    ArmStatus,
+    Frame,
+    NBVGoal,
+    RegionKind,
+    Segmentation,
+    Status,
+)
 from plantnbv.common.session import SessionConfig, free_tcp_port, open_session
 from plantnbv.planner.node import PlannerNode, PlannerNodeConfig
 
@@ -85,44 +94,86 @@ def test_node_plans_waits_for_the_arm_and_survives_bad_input():
         pub_arm = client.declare_publisher(KEYS.arm_state)
         assert _wait(lambda: pub_frame.matching_status.matching)
         f = syn.occlusion_scene()
-        # A frame taken while the arm moves is not planned from.
+
+        def counter(name: str) -> float:
+            with node._lock:
+                return node.counters.get(name, 0)
+
+        # A frame taken while the arm moves is not planned from (seen, counted, no goal).
         pub_frame.put(codec.encode(_frame(0, f, settled=False)))
-        time.sleep(0.3)
-        assert col.goals == []
+        assert _wait(lambda: counter("frames_ignored_moving") == 1, timeout=60)
+        assert col.goals == [] and counter("frames_planned") == 0
         pub_frame.put(codec.encode(_frame(1, f)))
-        assert _wait(lambda: len(col.goals) == 1)
+        assert _wait(lambda: len(col.goals) == 1, timeout=60)
         g = col.goals[0]
         assert g.frame_seq == 1 and g.planner_id == "planner" and g.reason.startswith("occlusion")
-        assert _wait(lambda: len(col.segs) >= 1)
+        assert g.target_track_id == g.target_leaf and g.region_kind == RegionKind.OCCLUSION
+        assert _wait(lambda: len(col.segs) >= 1, timeout=60)
         assert col.segs[-1].frame_seq == 1 and len(col.segs[-1].leaves) == 2
         # While the arm executes the goal, settled frames are not planned from.
         pub_frame.put(codec.encode(_frame(2, f)))
-        time.sleep(0.3)
+        assert _wait(lambda: counter("frames_ignored_moving") == 2, timeout=60)
         assert len(col.goals) == 1
-        # Garbage and a frame with no valid pixels: counted / a null goal, the node lives.
+        # Garbage is counted as a bad message; the node lives.
         pub_frame.put(b"\x00garbage")
+        assert _wait(lambda: counter("bad_messages") == 1, timeout=60)
         arm = ArmState(
             seq=10,
             stamp_ns=time.time_ns(),
             q_rad=np.zeros(7),
             dq_rad_s=np.zeros(7),
             T_world_camera=np.eye(4),
-            status="reached",
+            status=ArmStatus.REACHED,
             goal_seq=g.seq,
         )
         pub_arm.put(codec.encode(arm))
-        time.sleep(0.2)
+        assert _wait(lambda: node.ack.waiting is None, timeout=60)
+        # A frame with no valid pixels: a null goal with the reason in the status.
         nan = np.full_like(f.depth_m, np.nan)
         pub_frame.put(codec.encode(_frame(5, f, arm_seq=11, depth=nan)))
-        assert _wait(lambda: any("no valid pixels" in s.message for s in col.status))
+        assert _wait(lambda: any("no valid pixels" in s.message for s in col.status), timeout=60)
         # A frame after the arm reached is planned from again; the same view would add nothing
         # to the fused model (target seen enough), a new situation gives the next goal.
         pub_frame.put(codec.encode(_frame(6, syn.ambiguity_scene(), arm_seq=11)))
-        assert _wait(lambda: len(col.goals) == 2)
-        assert _wait(lambda: col.status and col.status[-1].counters.get("bad_messages", 0) >= 1)
-        last = col.status[-1].counters
+        assert _wait(lambda: len(col.goals) == 2, timeout=60)
+        # the status published after that plan (the goal may arrive before it)
+        assert _wait(
+            lambda: any(s.counters.get("views_used") == 2 for s in list(col.status)), timeout=60
+        )
+        last = next(s for s in reversed(col.status) if s.counters.get("views_used") == 2).counters
+        assert last["bad_messages"] >= 1
         assert last["frames_skipped"] >= 2  # seq 3, 4 never arrived
-        assert last["views_used"] == 2 and "plan_time_ms" in last
+        assert "plan_time_ms" in last
+    finally:
+        client.close()
+        node.stop_event.set()
+        t.join(5)
+        node.close()
+
+
+def test_every_bad_frame_of_a_flood_is_counted():
+    """Bad frames are counted on receipt, not only the newest one the planner takes."""
+    port = free_tcp_port()
+    node = PlannerNode(SessionConfig.loopback(port, listen=True))
+    t = threading.Thread(target=node.run, daemon=True)
+    t.start()
+    client = open_session(SessionConfig.loopback(port))
+    try:
+        pub = client.declare_publisher(KEYS.frame, congestion_control=zenoh.CongestionControl.BLOCK)
+        assert _wait(lambda: pub.matching_status.matching, timeout=60)
+        f = syn.occlusion_scene()
+        good = codec.encode(_frame(0, f, settled=False))
+        n_bad = 300
+        for i in range(n_bad):
+            pub.put(b"\x93not a frame" if i % 2 else good[: len(good) // 2])
+            if i % 100 == 0:
+                pub.put(good)
+
+        def counts():
+            with node._lock:
+                return node.counters["bad_messages"], node.counters["frames"]
+
+        assert _wait(lambda: counts() == (n_bad, 3), timeout=120), counts()
     finally:
         client.close()
         node.stop_event.set()

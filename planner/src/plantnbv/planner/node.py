@@ -2,18 +2,19 @@
 
 Keys (cell prefix ``plantnbv/<cell>``, see planner/README.md):
 
-* in  ``Keys.frame``: ``Frame``, latest only (a ``RingChannel(1)`` subscriber: a planner slower
-  than the camera skips frames, never queues them; skipped frames are counted from seq gaps).
-* in  ``Keys.arm_state``: ``ArmState`` — the planner waits for ``reached``/``fault`` of the goal
-  it sent (or a refusal of it, or ``goal_timeout_s``) before it plans again.
+* in  ``Keys.frame``: ``Frame``, each decoded on receipt (``frames``, or ``bad_messages``), the
+  newest kept: a planner slower than the camera skips frames, never queues them
+  (``frames_skipped`` counts the seqs it never planned from).
+* in  ``Keys.arm_state``: ``ArmState`` — the goal protocol of :mod:`plantnbv.planner.goal_ack`:
+  the planner waits for ``reached``/``fault`` of the goal it sent (or a typed refusal of it, or
+  ``goal_timeout_s``) before it plans again, and plans nothing while the arm is faulted.
 * query ``Keys.reachable``: ``ReachabilityQuery`` → ``ReachabilityReply`` for each candidate pose.
 * out ``Keys.segmentation``: ``Segmentation`` per planned frame.
 * out ``Keys.goal``: ``NBVGoal`` when there is one.
 * out ``Keys.status("planner")``: plan time, frames received / skipped / planned, last reason,
   views used, done.
 
-Only frames with ``arm_settled`` true and taken after the last goal was reached are planned
-from. Bad input never raises out of the node: it becomes a null goal with the reason in status.
+Only frames with ``arm_settled`` true and taken after the last goal ended are planned from. Bad input never raises out of the node: it becomes a null goal with the reason in status.
 """
 
 from __future__ import annotations
@@ -36,12 +37,13 @@ from plantnbv.common.messages import (
     Region,
     Segmentation,
 )
-from plantnbv.common.node import Node
+from plantnbv.common.node import LatestSlot, Node
 from plantnbv.common.session import SessionConfig
 from plantnbv.common.timeutil import now_ns
 from plantnbv.planner.config import PlannerParams
 from plantnbv.planner.core import Planner, PlanResult
 from plantnbv.planner.errors import PlannerConfigError
+from plantnbv.planner.goal_ack import GoalAck, Outcome
 
 
 @dataclass(frozen=True)
@@ -88,62 +90,64 @@ class PlannerNode(Node):
             cell,
             config={"planner": self.params.to_dict(), "node": dataclasses.asdict(self.node_config)},
         )
-        import zenoh
-
         self.planner = Planner(self.params, reachable=self._reachable)
-        self._frames = self.hold(
-            self.session.declare_subscriber(self.keys.frame, zenoh.handlers.RingChannel(1))
+        self.ack = GoalAck(
+            self.node_config.planner_id,
+            timeout_s=self.node_config.goal_timeout_s,
+            resend_s=self.node_config.goal_resend_s,
         )
-        self.subscribe(self.keys.arm_state, ArmState, self._on_arm_state)
-        # Declared up front: a put on a publisher declared a moment earlier can be lost while
-        # zenoh is still learning the matching subscribers (seen in client mode via a router).
-        self.publisher(self.keys.goal, drop=False)
-        self.publisher(self.keys.segmentation)
-        self._last_frame_seq: int | None = None
-        # Goal seqs start at the start time in ms, so a restarted planner's goals are never
-        # taken for the previous run's (the bridge refuses a (planner_id, seq) it has handled).
-        self._goal_seq = now_ns() // 1_000_000
-        self._waiting_goal: int | None = None
-        self._waiting_bytes: bytes | None = None
-        self._goal_acked = False
-        self._goal_resent_mono = 0.0
-        self._goal_sent_mono = 0.0
-        self._reached_state_seq = -1
-        self._reached_stamp_ns = 0
-        self._last_goal_stamp_ns = 0
-        self._seg_seq = 0
-        self._bridge_absent_until = 0.0
-        self.done = False
         for k in (
             "frames",
             "frames_skipped",
             "frames_planned",
             "frames_ignored_moving",
+            "frames_ignored_arm_fault",
             "goals",
+            "goal_resends",
             "views_used",
             "plan_time_ms",
             "plan_errors",
         ):
             self.counters[k] = 0
         self.counters["done"] = 0
+        self._last_frame_seq: int | None = None
+        # Every frame is decoded on receipt (so every bad one is counted in bad_messages), and
+        # only the newest is kept: a planner slower than the camera skips frames, never queues.
+        self._frames = LatestSlot()
+        self.subscribe(self.keys.frame, Frame, self._on_frame)
+        self.subscribe(self.keys.arm_state, ArmState, self._on_arm_state)
+        # Declared up front: a put on a publisher declared a moment earlier can be lost while
+        # zenoh is still learning the matching subscribers (seen in client mode via a router).
+        self.publisher(self.keys.goal, drop=False)
+        self.publisher(self.keys.segmentation)
+        # Goal seqs start at the start time in ms, so a restarted planner's goals are never
+        # taken for the previous run's (the bridge refuses a (planner_id, seq) it has handled).
+        self._goal_seq = now_ns() // 1_000_000
+        self._seg_seq = 0
+        self._bridge_absent_until = 0.0
+        self.done = False
 
     # -- arm ---------------------------------------------------------------------------------
 
+    def _on_frame(self, frame: Frame, _sample) -> None:
+        self.count("frames")
+        last = self._last_frame_seq
+        if last is not None and frame.seq > last + 1:
+            self.count("frames_skipped", frame.seq - last - 1)
+        self._last_frame_seq = frame.seq
+        self._frames.put(frame)
+
     def _on_arm_state(self, msg: ArmState, _sample) -> None:
-        g = self._waiting_goal
-        if g is None:
-            return
-        refused = msg.message.startswith(f"refused goal {g}:")
-        if msg.goal_seq == g or refused:
-            self._goal_acked = True
-        if refused and "duplicate" in msg.message:
-            return  # the bridge already has this goal (a re-send crossed its first answer)
-        if (msg.goal_seq == g and msg.status in ("reached", "fault")) or refused:
-            self._reached_state_seq = msg.seq
-            self._reached_stamp_ns = msg.stamp_ns
-            self._waiting_goal = None
-            if msg.status == "fault" or refused:
-                self.message = f"goal {g}: arm {msg.status} {msg.message}".strip()
+        was_faulted = self.ack.arm_fault is not None
+        ended = self.ack.on_arm_state(msg)
+        if ended is not None and ended.outcome != Outcome.REACHED:
+            self.message = ended.describe()
+            self.log.warning("%s", self.message)
+        if self.ack.arm_fault is not None and not was_faulted:
+            code = f" [{msg.reason_code}]" if msg.reason_code else ""
+            self.set_state("degraded", f"arm fault{code}: {msg.message}; waiting for the arm")
+        elif was_faulted and self.ack.arm_fault is None:
+            self.set_state("ok", f"arm back ({msg.status}): planning again")
 
     def _reachable(self, T: np.ndarray, pivot_m: np.ndarray | None = None):
         """Ask the arm bridge (``Keys.reachable``); no bridge → accept unless ``require_bridge``.
@@ -187,53 +191,22 @@ class PlannerNode(Node):
 
     # -- frames ------------------------------------------------------------------------------
 
-    def _accept(self, frame: Frame) -> bool:
-        if not frame.arm_settled:
-            self.count("frames_ignored_moving")
-            return False
-        if self._waiting_goal is not None:
-            if time.monotonic() - self._goal_sent_mono > self.node_config.goal_timeout_s:
-                self.message = f"goal {self._waiting_goal}: no arm answer, timed out"
-                self._waiting_goal = None
-            else:
-                self.count("frames_ignored_moving")
-                return False
-        if self._reached_state_seq >= 0 and frame.arm_state_seq >= 0:
-            if frame.arm_state_seq < self._reached_state_seq:
-                self.count("frames_ignored_moving")
-                return False
-        elif frame.stamp_ns < max(self._reached_stamp_ns, self._last_goal_stamp_ns):
-            self.count("frames_ignored_moving")
-            return False
-        return True
-
-    def _resend_goal(self) -> None:
-        """Re-send the goal being waited for until the bridge acknowledges it."""
-        if self._waiting_goal is None or self._goal_acked or self._waiting_bytes is None:
-            return
-        now = time.monotonic()
-        if now - self._goal_resent_mono >= self.node_config.goal_resend_s:
-            self._goal_resent_mono = now
-            self.publisher(self.keys.goal, drop=False).put(self._waiting_bytes)
-            self.count("goal_resends")
-
     def step(self) -> None:
         """Take the newest frame (if any) and plan from it."""
-        self._resend_goal()
-        sample = self._frames.try_recv()
-        if sample is None:
-            self.stop_event.wait(0.002)
+        payload = self.ack.resend_due()
+        if payload is not None:
+            self.publisher(self.keys.goal, drop=False).put(payload)
+            self.count("goal_resends")
+        ended = self.ack.check_timeout()
+        if ended is not None:
+            self.message = ended.describe()
+            self.log.warning("%s", self.message)
+        frame = self._frames.take(timeout_s=0.05)
+        if frame is None or self.done:
             return
-        try:
-            frame = codec.decode(sample.payload.to_bytes(), Frame)
-        except MessageError as exc:
-            self._bad(str(sample.key_expr), exc)
-            return
-        self.count("frames")
-        if self._last_frame_seq is not None and frame.seq > self._last_frame_seq + 1:
-            self.count("frames_skipped", frame.seq - self._last_frame_seq - 1)
-        self._last_frame_seq = frame.seq
-        if self.done or not self._accept(frame):
+        skip = self.ack.skip_reason(frame)
+        if skip is not None:
+            self.count(f"frames_ignored_{skip}")
             return
         self.plan_frame(frame)
 
@@ -326,12 +299,9 @@ class PlannerNode(Node):
             score=float(res.score),
             score_terms={k: float(v) for k, v in res.score_terms.items()},
         )
-        self._waiting_goal = seq
-        self._waiting_bytes = codec.encode(msg)
-        self._goal_acked = False
-        self._goal_sent_mono = self._goal_resent_mono = time.monotonic()
-        self._last_goal_stamp_ns = frame.stamp_ns + 1
-        self.publisher(self.keys.goal, drop=False).put(self._waiting_bytes)
+        payload = codec.encode(msg)
+        self.ack.sent(seq, payload, frame.stamp_ns)
+        self.publisher(self.keys.goal, drop=False).put(payload)
         self.count("goals")
         self.message = f"goal {seq}: {res.reason}"
 
