@@ -1,4 +1,4 @@
-"""TLS, user/password authentication and access control through the router (issue 8).
+"""TLS, user/password authentication and access control through the router (docs/deploy.md).
 
 The router runs the shipped ``deploy/zenoh/router-secure.json5`` and clients the shipped
 ``deploy/zenoh/client-secure.json5``; only the certificate/user-file paths, the port and the
@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import zenoh
 from deploy_netns import BIN, REPO, ProcGroup, role_missing
 
 from plantnbv.common import codec
@@ -126,18 +127,60 @@ def command(seq: int) -> JointCommand:
     )
 
 
-def test_shipped_acl_covers_every_user_but_the_allowed_one():
-    """The deny lists must name every other identity: a user missing there would be allowed."""
-    import re
+def _acl() -> dict:
+    return json.loads(zenoh.Config.from_file(str(ROUTER_CFG)).get_json("access_control"))
 
-    text = ROUTER_CFG.read_text()
+
+def _put_allows(acl: dict) -> dict[str, list[str]]:
+    """username -> the key expressions it may put on (ingress)."""
+    rules = {r["id"]: r for r in acl["rules"]}
+    subjects = {s["id"]: s.get("usernames", []) for s in acl["subjects"]}
+    out: dict[str, list[str]] = {}
+    for pol in acl["policies"]:
+        for rid in pol["rules"]:
+            r = rules[rid]
+            if r["permission"] == "allow" and "ingress" in r["flows"] and "put" in r["messages"]:
+                for sid in pol["subjects"]:
+                    for user in subjects[sid]:
+                        out.setdefault(user, []).extend(r["key_exprs"])
+    return out
+
+
+def test_shipped_acl_denies_by_default_and_only_the_owner_may_put_on_goal_and_command():
+    """Zenoh lets a put through when an allow rule's key expression includes the put's; so no
+    allowed expression of another identity may include (or be) the goal or the command key,
+    and none may include a wildcard form that covers them."""
+    acl = _acl()
+    assert acl["enabled"] and acl["default_permission"] == "deny"
+    allows = _put_allows(acl)
     example = (REPO / "deploy/zenoh/users.txt.example").read_text().split()
     users = {line.split(":")[0] for line in example}
-    for subject, allowed in (("not-planner", "planner"), ("not-arm", "arm")):
-        m = re.search(rf'id: "{subject}", usernames: \[([^\]]*)\]', text)
-        assert m, subject
-        listed = set(re.findall(r'"([^"]+)"', m.group(1)))
-        assert listed == users - {allowed}, (subject, listed)
+    everyone = next(s for s in acl["subjects"] if s["id"] == "everyone")["usernames"]
+    assert users <= set(everyone), "a dictionary user missing from 'everyone' cannot subscribe"
+    for key, owner in ((KEYS.goal, "planner"), (KEYS.arm_command, "arm"), (KEYS.arm_state, "arm")):
+        for user, exprs in allows.items():
+            for form in (key, *wildcard_forms(key)):
+                hit = [e for e in exprs if zenoh.KeyExpr(e).includes(zenoh.KeyExpr(form))]
+                if user != owner:
+                    assert not hit, (user, form, hit)
+                elif form == key:
+                    assert hit, (user, key)
+                elif form.endswith("**"):  # not even the owner puts on a whole subtree
+                    assert not hit, (user, form, hit)
+
+
+def wildcard_forms(key: str) -> list[str]:
+    """Every wildcard key expression that covers ``key`` an attacker would try."""
+    parts = key.split("/")  # plantnbv/<cell>/<group>/<name>
+    return [
+        f"{parts[0]}/{parts[1]}/{parts[2]}/*",
+        f"{parts[0]}/{parts[1]}/{parts[2]}/{parts[3][:3]}$*",
+        f"{parts[0]}/{parts[1]}/{parts[2]}/**",
+        f"{parts[0]}/*/{parts[2]}/{parts[3]}",
+        f"{parts[0]}/{parts[1]}/**",
+        f"{parts[0]}/**",
+        "**",
+    ]
 
 
 @pytest.mark.parametrize(
@@ -165,46 +208,90 @@ def test_plain_tcp_to_the_tls_port_is_refused(secure_router):
 class Inbox:
     def __init__(self) -> None:
         self.items: list = []
+        self.markers: set[str] = set()
         self.lock = threading.Lock()
+        self.changed = threading.Condition(self.lock)
 
     def __call__(self, sample) -> None:
         with self.lock:
             self.items.append(codec.decode(sample.payload.to_bytes()))
+            self.changed.notify_all()
+
+    def marker(self, sample) -> None:
+        with self.lock:
+            self.markers.add(sample.payload.to_bytes().decode())
+            self.changed.notify_all()
+
+    def wait(self, pred, timeout_s: float) -> bool:
+        with self.lock:
+            return self.changed.wait_for(pred, timeout_s)
 
     def seqs(self) -> list[int]:
         with self.lock:
             return [m.seq for m in self.items]
 
 
+#: the status key each identity may put on: put after its attack on the same session, its
+#: arrival at the listener proves the attack's puts went through the router before it
+MARKER = {
+    "planner": KEYS.status("planner"),
+    "arm": KEYS.status("arm"),
+    "wam": KEYS.status("wam_sim"),
+    "edge": KEYS.status("edge"),
+    "record": KEYS.status("record"),
+    "viewer": KEYS.status("viewer"),
+}
+
+
+def publish_until_seen(session, key: str, text: str, inbox: Inbox, timeout_s: float = 60) -> None:
+    """Put ``text`` on ``key`` until ``inbox`` has it: the subscriptions are in place."""
+    deadline = time.monotonic() + timeout_s
+    while not inbox.wait(lambda: text in inbox.markers, 0.2):
+        assert time.monotonic() < deadline, f"{text!r} on {key} never reached the listener"
+        session.put(key, text)
+
+
 @pytest.mark.parametrize(
-    ("key", "make", "allowed", "denied"),
+    ("key", "make", "allowed", "denied", "listener"),
     [
-        (KEYS.goal, goal, "planner", ["edge", "arm", "wam", "record", "viewer"]),
-        (KEYS.arm_command, command, "arm", ["planner", "edge", "record", "viewer"]),
+        (KEYS.goal, goal, "planner", ["edge", "arm", "wam", "record", "viewer"], "arm"),
+        (KEYS.arm_command, command, "arm", ["planner", "edge", "wam", "record", "viewer"], "wam"),
+        (KEYS.arm_state, command, "arm", ["planner", "edge", "wam", "record", "viewer"], "edge"),
     ],
 )
-def test_access_control_only_the_allowed_identity_publishes(
-    pki, secure_router, key, make, allowed, denied
+def test_access_control_only_the_allowed_identity_publishes_whatever_key_expression(
+    pki, secure_router, key, make, allowed, denied, listener
 ):
+    """Every identity but the owner puts on the key and on every wildcard form covering it;
+    only the owner's puts reach a subscriber of the key."""
     inbox = Inbox()
-    listener = "wam" if key == KEYS.arm_command else "arm"
+    forms = [key, *wildcard_forms(key)]
     with open_session(client(pki, secure_router, listener)) as s_listen:
-        sub = s_listen.declare_subscriber(key, inbox)
+        subs = [
+            s_listen.declare_subscriber(key, inbox),
+            s_listen.declare_subscriber(KEYS.all_status, inbox.marker),
+        ]
         sessions = {u: open_session(client(pki, secure_router, u)) for u in [allowed, *denied]}
         try:
-            time.sleep(1.0)  # let the subscription propagate through the router
-            for round_ in range(3):
-                for i, u in enumerate([allowed, *denied]):
-                    sessions[u].put(key, codec.encode(make(100 * i + round_)))
-            deadline = time.monotonic() + 3
-            while len(inbox.seqs()) < 3 and time.monotonic() < deadline:
-                time.sleep(0.05)
-            time.sleep(0.5)  # anything denied would have arrived by now too
+            # the subscriptions have reached the router once a marker gets through
+            probe = sessions[allowed].declare_publisher(MARKER[allowed])
+            assert inbox.wait(lambda: probe.put("ready") or "ready" in inbox.markers, 30), (
+                "no marker reached the listener"
+            )
+            for i, u in enumerate(denied, start=1):
+                for j, form in enumerate(forms):
+                    sessions[u].put(form, codec.encode(make(100 * i + j)))
+                sessions[u].put(MARKER[u], f"done-{u}")
+            sessions[allowed].put(key, codec.encode(make(1)))
+            sessions[allowed].put(MARKER[allowed], f"done-{allowed}")
+            want = {f"done-{u}" for u in [allowed, *denied]}
+            assert inbox.wait(lambda: want <= inbox.markers, 60), inbox.markers
         finally:
             for s in sessions.values():
                 s.close()
-        sub.undeclare()
-    assert sorted(inbox.seqs()) == [0, 1, 2], f"{allowed} only; got {inbox.seqs()}"
+        for sub in subs:
+            sub.undeclare()
+    assert inbox.seqs() == [1], f"{allowed} only; got {inbox.seqs()}"
 
 
 def test_unauthorised_goal_is_not_executed_by_the_arm_bridge(pki, secure_router, tmp_path):
@@ -234,14 +321,17 @@ def test_unauthorised_goal_is_not_executed_by_the_arm_bridge(pki, secure_router,
                     NBVGoal(**{**g.__dict__, "T_world_camera_goal": T, "planner_id": "planner"})
                 )
 
-            with open_session(client(pki, secure_router, "edge")) as intruder:
-                time.sleep(1.0)
-                for _ in range(3):
-                    intruder.put(KEYS.goal, goal_at(4242))
-                    time.sleep(0.2)
-                time.sleep(2.0)
-            assert all(st.goal_seq != 4242 for st in states), "the intruder's goal was executed"
-            assert all(st.status != "moving" for st in states[-50:])
+            markers = Inbox()
+            viewer.declare_subscriber(KEYS.all_status, markers.marker)
+            for user in ("edge", "viewer"):
+                with open_session(client(pki, secure_router, user)) as intruder:
+                    publish_until_seen(intruder, MARKER[user], "ready", markers)
+                    for form in (KEYS.goal, *wildcard_forms(KEYS.goal)):
+                        intruder.put(form, goal_at(4242))
+                    # the router handles one session's messages in order: once the marker is
+                    # through, the goals were forwarded to the bridge (or dropped) before it
+                    intruder.put(MARKER[user], f"done-{user}")
+                    assert markers.wait(lambda u=user: f"done-{u}" in markers.markers, 60)
             with open_session(client(pki, secure_router, "planner")) as planner:
                 time.sleep(1.0)
                 planner.put(KEYS.goal, goal_at(7))
@@ -250,6 +340,8 @@ def test_unauthorised_goal_is_not_executed_by_the_arm_bridge(pki, secure_router,
                     st.goal_seq == 7 and st.status == "reached" for st in states
                 ):
                     time.sleep(0.1)
+            # the intruders' goals reached the router before the planner's; none was executed
+            assert all(st.goal_seq != 4242 for st in states), "the intruder's goal was executed"
             assert any(st.goal_seq == 7 and st.status == "reached" for st in states), (
                 "the planner's (authorised) goal was not executed: "
                 f"{[(s.goal_seq, s.status, s.message) for s in states[-3:]]}"
