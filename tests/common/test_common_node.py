@@ -6,6 +6,7 @@ import threading
 import time
 
 from conftest import wait_for
+from plantnbv.common import codec
 from plantnbv.common.messages import Status
 from plantnbv.common.node import LatestSlot, Node
 from plantnbv.common.session import SessionConfig
@@ -60,3 +61,26 @@ def test_spin_stops_on_event_and_publishes_status(free_port):
     assert 0.25 < time.monotonic() - t0 < 2.0
     assert len(calls) > 5
     assert a.state == "stopping"
+
+
+def test_exact_subscription_drops_puts_on_wildcard_key_expressions(free_port):
+    """Second line behind the router's access control: a put on ``plantnbv/**`` or
+    ``.../goa$*`` reaches an exact subscriber in Zenoh, the node base drops it."""
+    a = Node("arm", SessionConfig.loopback(free_port, listen=True), cell="c")
+    b = Node("intruder", SessionConfig.loopback(free_port), cell="c")
+    try:
+        got: list[Status] = []
+        a.subscribe(a.keys.status("x"), Status, lambda m, _s: got.append(m))
+        status = Status(seq=0, stamp_ns=1, node="x", state="ok")
+        assert wait_for(lambda: (b.publish(b.keys.status("x"), status), len(got))[1] > 0, 10)
+        n_exact = len(got)
+        for form in ("plantnbv/**", "plantnbv/c/**", "plantnbv/c/x/*", "plantnbv/c/x/sta$*"):
+            b.session.put(form, codec.encode(status))
+        assert wait_for(lambda: a.counters.get("wildcard_puts", 0) == 4, 30), a.counters
+        # an exact put after them arrives (the node lives) and nothing else got through
+        b.publish(b.keys.status("x"), status)
+        assert wait_for(lambda: len(got) > n_exact, 30)
+        assert all(m.node == "x" for m in got) and a.counters["bad_messages"] >= 4
+    finally:
+        b.close()
+        a.close()

@@ -116,3 +116,19 @@ def remap_cell(key: str, cell: str) -> str:
         raise ConfigError(f"key {key!r} is not of the form plantnbv/<cell>/...")
     parts[1] = cell
     return "/".join(parts)
+
+
+def is_wildcard(key_expr: str) -> bool:
+    """True if ``key_expr`` holds a Zenoh wildcard (``*``, ``**`` or ``$*``)."""
+    return "*" in key_expr
+
+
+def from_exact_put(sample_key: str, subscribed: str) -> bool:
+    """Whether a sample on a subscription is one put on exactly its key.
+
+    A subscriber of an exact key (``plantnbv/c/planner/goal``) also receives puts on any key
+    expression that intersects it (``plantnbv/**``, ``plantnbv/c/planner/goa$*``). The nodes'
+    own publishers always put on exact keys, so on an exact subscription anything else is an
+    intruder's or a mistake; wildcard subscriptions (a recorder's ``plantnbv/**``) take all.
+    """
+    return is_wildcard(subscribed) or sample_key == subscribed

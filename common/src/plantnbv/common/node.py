@@ -19,7 +19,7 @@ from typing import Any, TypeVar
 
 from plantnbv.common import codec
 from plantnbv.common.errors import MessageError
-from plantnbv.common.keys import Keys
+from plantnbv.common.keys import Keys, from_exact_put
 from plantnbv.common.messages import Message, Status
 from plantnbv.common.session import SessionConfig, open_session
 from plantnbv.common.timeutil import now_ns
@@ -141,10 +141,16 @@ class Node:
 
         Samples that fail to decode (or are of another type than ``msg_type``) are counted in
         ``bad_messages`` and skipped; an exception in ``callback`` is logged and counted too.
+        On an exact ``key``, samples put on a wildcard key expression that covers it are
+        dropped and counted in ``wildcard_puts`` (:func:`~plantnbv.common.keys.from_exact_put`).
         """
 
         def on_sample(sample) -> None:
             k = str(sample.key_expr)
+            if not from_exact_put(k, key):
+                self._bad(k, MessageError(f"put on a wildcard key expression, not {key}"))
+                self.count("wildcard_puts")
+                return
             try:
                 msg = codec.decode(sample.payload.to_bytes(), msg_type)
             except MessageError as exc:
