@@ -9,7 +9,8 @@ import pytest
 
 from plantnbv.common import codec
 from plantnbv.common.messages import Frame, PixelFlag
-from plantnbv.edge.camera import CAMERA_REGISTRY, TofCamera, camera_class, make_camera
+from plantnbv.edge.camera import CAMERAS, TofCamera, build_camera, camera_class, make_camera
+from plantnbv.edge.config import build_edge_config
 from plantnbv.edge.camera_replay import ReplayCamera, write_frames_mcap
 from plantnbv.edge.errors import (
     CameraError,
@@ -44,11 +45,52 @@ def make_frame(seq: int, h: int = 20, w: int = 30) -> Frame:
     )
 
 
-def test_factory_knows_sources_and_rejects_unknown():
-    assert set(CAMERA_REGISTRY) >= {"sim", "replay", "royale"}
-    assert camera_class("replay") is ReplayCamera
+def test_registry_knows_sources_and_rejects_unknown():
+    assert set(CAMERAS.kinds()) >= {"sim", "replay", "royale"}
+    assert camera_class("replay") is ReplayCamera and ReplayCamera.kind == "replay"
     with pytest.raises(CameraError, match="unknown camera"):
         make_camera("kinect")
+
+
+def test_a_source_is_built_from_the_edge_config_by_its_kind(tmp_path):
+    path = tmp_path / "rec.mcap"
+    write_frames_mcap(path, [make_frame(0), make_frame(1)])
+    cfg = build_edge_config(camera="replay", file=str(path), fast=True, restamp=False)
+    cam = build_camera(cfg)
+    assert isinstance(cam, ReplayCamera) and cam.fast and not cam.restamp
+    with cam:
+        assert cam.read().stamp_ns == make_frame(0).stamp_ns  # the recorded stamp
+        assert cam.counters() == {"bad_recorded_frames": 0}
+        assert cam.plant_box_world() is None  # a recording knows no plant box
+    restamped = build_camera(build_edge_config(camera="replay", file=str(path), fast=True))
+    with restamped:
+        assert restamped.read().stamp_ns > make_frame(0).stamp_ns + 10**18 // 2  # now
+
+
+def test_a_new_source_registers_and_is_chosen_by_name():
+    @CAMERAS.register("test-constant")
+    class Constant(TofCamera):
+        def __init__(self, rate_hz: float = 1.0, camera_id: str = "c") -> None:
+            super().__init__()
+            self._rate = rate_hz
+
+        @property
+        def rate_hz(self) -> float:
+            return self._rate
+
+        def _connect(self) -> None:
+            pass
+
+        def _read(self, timeout_s: float):
+            raise CameraTimeoutError("none")
+
+    try:
+        cam = camera_class("test-constant").from_config(
+            type("Cfg", (), {"rate_hz": 7.0, "camera_id": None})()
+        )
+        assert isinstance(cam, Constant) and cam.rate_hz == 7.0 and cam.kind == "test-constant"
+    finally:
+        CAMERAS._classes.pop("test-constant")
 
 
 def test_replay_reads_frames_in_order_with_recorded_content(tmp_path):

@@ -1,4 +1,4 @@
-"""The edge's camera interface, its frame type, and the factory that picks a source by name.
+"""The edge's camera interface, its frame type, and the registry that picks a source by name.
 
 Sources (one class each, all behind :class:`TofCamera`):
 
@@ -8,19 +8,24 @@ Sources (one class each, all behind :class:`TofCamera`):
   recording at their original rate or as fast as possible.
 * ``royale`` — :class:`plantnbv.edge.drivers.royale.RoyaleCamera`, an adapter for pmd's Royale SDK
   (``roypy``), imported only when chosen. Further real drivers go in
-  :mod:`plantnbv.edge.drivers` and register here; docs/edge.md gives the contract.
+  :mod:`plantnbv.edge.drivers`, register with ``@CAMERAS.register("name")`` and are declared in
+  :data:`CAMERAS` below; docs/edge.md gives the contract.
 """
 
 from __future__ import annotations
 
 import abc
-import importlib
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
+from plantnbv.common.registry import Registry, RegistryError
 from plantnbv.edge.errors import CameraError, InputError
+
+#: returns the 4×4 ``T_world_camera`` a source that renders should render from (None: its own)
+PoseProvider = Callable[[], "np.ndarray | None"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -38,6 +43,8 @@ class CameraFrame:
         T_world_camera: the pose the source knows the frame was taken from (the simulator's
             render pose, a recording's stamped pose), or None (a real camera knows no pose).
         arm_settled: the source's own knowledge of whether the arm was at rest (replay), or None.
+        pose_from_provider: the source rendered from the pose its pose provider returned (so
+            ``T_world_camera`` is the arm's pose the edge handed it, not the source's own).
         modulation_hz: modulation frequency [Hz].
         source_seq: the frame's sequence number in its source (replay: the recorded seq).
         extras: source-specific extras (the simulator's ground truth: ``gt_leaf_id``,
@@ -53,6 +60,7 @@ class CameraFrame:
     camera_id: str
     T_world_camera: np.ndarray | None = None
     arm_settled: bool | None = None
+    pose_from_provider: bool = False
     modulation_hz: float = 21e6
     source_seq: int = -1
     extras: dict[str, Any] = field(default_factory=dict)
@@ -87,11 +95,33 @@ class TofCamera(abc.ABC):
     a finite source is exhausted.
     """
 
-    #: name under which the factory knows the source
+    #: name under which :data:`CAMERAS` knows the source (set by ``@CAMERAS.register``)
     kind: str = ""
 
     def __init__(self) -> None:
         self._connected = False
+
+    @classmethod
+    def from_config(cls, cfg: Any, pose_provider: PoseProvider | None = None) -> TofCamera:
+        """The source as an edge config (:class:`plantnbv.edge.config.EdgeConfig`) describes it.
+
+        Args:
+            cfg: the edge configuration; each source reads the fields it needs.
+            pose_provider: for sources that render: the pose to render from.
+        """
+        kwargs: dict[str, Any] = {"rate_hz": cfg.rate_hz}
+        if cfg.camera_id:
+            kwargs["camera_id"] = cfg.camera_id
+        return cls(**kwargs)
+
+    def plant_box_world(self) -> np.ndarray | None:
+        """The plant's bounding box (2×3: min, max, world) if the source knows it (a scene)."""
+        return None
+
+    def counters(self) -> dict[str, float]:
+        """The source's own counters, published in the edge's status (``missed_frames``: ticks
+        the source skipped because its consumer ran late)."""
+        return {}
 
     @property
     @abc.abstractmethod
@@ -141,24 +171,32 @@ class TofCamera(abc.ABC):
         self.close()
 
 
-#: kind → "module:Class". Modules are imported only when their source is chosen, so a missing
+#: Camera sources by kind. Each source module registers its class (``@CAMERAS.register``); the
+#: modules are declared here and imported only when their source is chosen, so a missing
 #: optional dependency (open3d, roypy) never affects the other sources.
-CAMERA_REGISTRY: dict[str, str] = {
-    "sim": "plantnbv.edge.camera_sim:SimCamera",
-    "replay": "plantnbv.edge.camera_replay:ReplayCamera",
-    "royale": "plantnbv.edge.drivers.royale:RoyaleCamera",
-}
+CAMERAS: Registry[TofCamera] = Registry("camera")
+CAMERAS.declare("sim", "plantnbv.edge.camera_sim")
+CAMERAS.declare("replay", "plantnbv.edge.camera_replay")
+CAMERAS.declare("royale", "plantnbv.edge.drivers.royale")
 
 
 def camera_class(kind: str) -> type[TofCamera]:
-    """The camera class registered under ``kind`` (imports its module)."""
-    target = CAMERA_REGISTRY.get(kind)
-    if target is None:
-        raise CameraError(f"unknown camera {kind!r}; known: {sorted(CAMERA_REGISTRY)}")
-    module, cls = target.split(":")
-    return getattr(importlib.import_module(module), cls)
+    """The camera class registered under ``kind`` (imports its module).
+
+    Raises:
+        CameraError: unknown kind.
+    """
+    try:
+        return cast(type[TofCamera], CAMERAS.get(kind))
+    except RegistryError as exc:
+        raise CameraError(str(exc)) from None
 
 
 def make_camera(kind: str, **kwargs: Any) -> TofCamera:
     """Create (not connect) the camera source ``kind`` with its keyword arguments."""
     return camera_class(kind)(**kwargs)
+
+
+def build_camera(cfg: Any, pose_provider: PoseProvider | None = None) -> TofCamera:
+    """The camera source an edge config describes (not connected): ``cfg.camera`` picks it."""
+    return camera_class(cfg.camera).from_config(cfg, pose_provider)

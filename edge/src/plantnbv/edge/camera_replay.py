@@ -10,6 +10,7 @@ and skipped; a file cut short (a killed recorder) ends the stream where it break
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from collections.abc import Iterator
@@ -21,7 +22,8 @@ import numpy as np
 from plantnbv.common import codec
 from plantnbv.common.errors import MessageError
 from plantnbv.common.messages import Frame, PixelFlag
-from plantnbv.edge.camera import CameraFrame, TofCamera, distortion5
+from plantnbv.common.timeutil import now_ns
+from plantnbv.edge.camera import CAMERAS, CameraFrame, PoseProvider, TofCamera, distortion5
 from plantnbv.edge.errors import CameraError, EndOfStreamError
 
 log = logging.getLogger(__name__)
@@ -29,6 +31,7 @@ log = logging.getLogger(__name__)
 FRAME_TOPIC_SUFFIX = "/camera/frame"
 
 
+@CAMERAS.register("replay")
 class ReplayCamera(TofCamera):
     """Frames from an MCAP recording.
 
@@ -39,9 +42,8 @@ class ReplayCamera(TofCamera):
         topic_suffix: which channels hold frames (default ``/camera/frame``, any cell).
         rate_scale: replay speed factor when not ``fast`` (2.0 = twice as fast).
         camera_id: overrides the recorded camera id when given.
+        restamp: stamp frames with the time they are read, not the recorded time.
     """
-
-    kind = "replay"
 
     def __init__(
         self,
@@ -51,9 +53,11 @@ class ReplayCamera(TofCamera):
         topic_suffix: str = FRAME_TOPIC_SUFFIX,
         rate_scale: float = 1.0,
         camera_id: str | None = None,
+        restamp: bool = False,
     ) -> None:
         super().__init__()
         self.path = Path(file)
+        self.restamp = bool(restamp)
         self.fast = bool(fast)
         self.loop = bool(loop)
         self.topic_suffix = topic_suffix
@@ -68,6 +72,20 @@ class ReplayCamera(TofCamera):
         self._t0_wall: float | None = None
         self._rate_est: float | None = None
         self._pending: tuple[int, Frame] | None = None  # decoded, waiting for its due time
+
+    @classmethod
+    def from_config(cls, cfg: Any, pose_provider: PoseProvider | None = None) -> ReplayCamera:
+        """The recording an edge config names (``file``, ``fast``, ``loop``, ``restamp``)."""
+        return cls(
+            file=cfg.file,
+            fast=cfg.fast,
+            loop=cfg.loop,
+            camera_id=cfg.camera_id or None,
+            restamp=cfg.restamp,
+        )
+
+    def counters(self) -> dict[str, float]:
+        return {"bad_recorded_frames": self.bad_messages}
 
     @property
     def rate_hz(self) -> float:
@@ -171,7 +189,8 @@ class ReplayCamera(TofCamera):
             raise CameraTimeoutError(f"next recorded frame is not due within {timeout_s} s")
         self._pending = None
         self.frames_read += 1
-        return frame_from_message(msg, camera_id=self.camera_id)
+        cf = frame_from_message(msg, camera_id=self.camera_id)
+        return dataclasses.replace(cf, stamp_ns=now_ns()) if self.restamp else cf
 
     def _wait_until(self, log_time: int, timeout_s: float) -> bool:
         """Sleep until the frame is due by the recorded timing; False if not due within timeout."""

@@ -14,9 +14,15 @@ from typing import Any
 
 import numpy as np
 
+from plantnbv.common.rate import Rate
 from plantnbv.common.timeutil import now_ns
-from plantnbv.edge.camera import CameraFrame, TofCamera, distortion5
-from plantnbv.edge.errors import CameraError, InputError, MissingDependencyError
+from plantnbv.edge.camera import CAMERAS, CameraFrame, PoseProvider, TofCamera, distortion5
+from plantnbv.edge.errors import (
+    CameraError,
+    CameraTimeoutError,
+    InputError,
+    MissingDependencyError,
+)
 
 SIM_EXTRA_HINT = "install the simulator extra: pip install 'plantnbv-edge[sim]'"
 
@@ -33,36 +39,39 @@ def import_sim():
 
 
 class Pacer:
-    """Sleeps so that successive ticks are ``1/rate_hz`` apart (no catch-up after a stall)."""
+    """A camera's frame clock: :class:`~plantnbv.common.rate.Rate` ticks ``1/rate_hz`` apart,
+    plus a count of the ticks lost when the caller came back late (no catch-up burst) and a
+    read timeout."""
 
     def __init__(self, rate_hz: float) -> None:
-        self.period_s = 1.0 / rate_hz if rate_hz > 0 else 0.0
-        self._next = None
+        self.rate_hz = float(rate_hz)
+        self.period_s = 1.0 / rate_hz
+        self._rate: Rate | None = None  # started by the first tick
         self.missed = 0  # ticks skipped because the caller came back more than a period late
 
+    @staticmethod
+    def _sleep(delay_s: float) -> bool:
+        time.sleep(delay_s)
+        return False
+
     def wait(self, timeout_s: float | None = None) -> bool:
-        """Wait for the next tick; False if it is further away than ``timeout_s``."""
-        if self.period_s <= 0:
+        """Wait for the next tick (the first is immediate); False if further than ``timeout_s``."""
+        if self._rate is None:
+            # max_lag_s of one period: a full period late, the schedule restarts from now
+            self._rate = Rate(
+                self.rate_hz, clock=time.monotonic, wait=self._sleep, max_lag_s=self.period_s
+            )
             return True
-        now = time.monotonic()
-        if self._next is None:
-            self._next = now
-        delay = self._next - now
-        if timeout_s is not None and delay > timeout_s:
+        late_s = time.monotonic() - self._rate.next_tick_s
+        if timeout_s is not None and -late_s > timeout_s:
             time.sleep(max(0.0, timeout_s))
             return False
-        if delay > 0:
-            time.sleep(delay)
-            self._next += self.period_s
-        elif -delay >= self.period_s:
-            # a full period late: those ticks are lost (counted), the schedule restarts from now
-            self.missed += int(-delay / self.period_s)
-            self._next = now + self.period_s
-        else:
-            self._next += self.period_s
-        return True
+        if late_s >= self.period_s:
+            self.missed += int(late_s / self.period_s)
+        return self._rate.sleep()
 
 
+@CAMERAS.register("sim")
 class SimCamera(TofCamera):
     """The physically based ToF simulator as a camera.
 
@@ -77,8 +86,6 @@ class SimCamera(TofCamera):
         plant_index: the plant whose start pose is the default view.
         camera_id: name carried in the frames.
     """
-
-    kind = "sim"
 
     def __init__(
         self,
@@ -109,6 +116,22 @@ class SimCamera(TofCamera):
         self._pacer = Pacer(self._rate_hz)
         self._count = 0
 
+    @classmethod
+    def from_config(cls, cfg: Any, pose_provider: PoseProvider | None = None) -> SimCamera:
+        """The simulator as an edge config describes it (scene, seed, noise, camera model)."""
+        kwargs: dict[str, Any] = {
+            "scene": cfg.scene,
+            "seed": cfg.seed,
+            "rate_hz": cfg.rate_hz,
+            "pose_provider": pose_provider,
+            "noise": cfg.noise,
+            "camera_file": cfg.camera_file,
+            "plant_index": cfg.plant_index,
+        }
+        if cfg.camera_id:
+            kwargs["camera_id"] = cfg.camera_id
+        return cls(**kwargs)
+
     @property
     def rate_hz(self) -> float:
         return self._rate_hz
@@ -117,6 +140,12 @@ class SimCamera(TofCamera):
     def missed_frames(self) -> int:
         """Camera ticks skipped because rendering or the consumer ran late."""
         return self._pacer.missed
+
+    def counters(self) -> dict[str, float]:
+        return {"missed_frames": self.missed_frames}
+
+    def plant_box_world(self) -> np.ndarray | None:
+        return self.box_world
 
     @property
     def scene(self):
@@ -157,8 +186,13 @@ class SimCamera(TofCamera):
         pose = self.pose_provider() if self.pose_provider is not None else None
         return self.start_pose if pose is None else np.asarray(pose, dtype=np.float64)
 
-    def render(self, T_world_camera: np.ndarray) -> CameraFrame:
-        """Render one frame from ``T_world_camera`` now (no pacing)."""
+    def render(self, T_world_camera: np.ndarray, from_provider: bool = False) -> CameraFrame:
+        """Render one frame from ``T_world_camera`` now (no pacing).
+
+        Args:
+            T_world_camera: the camera pose.
+            from_provider: the pose came from the pose provider (marked in the frame).
+        """
         seed = (self.seed * 1_000_003 + self._count) % (2**31)
         self._count += 1
         res = self._renderer.render(T_world_camera, seed=seed, noise=self.noise)
@@ -178,17 +212,19 @@ class SimCamera(TofCamera):
             stamp_ns=int(stamp),
             camera_id=self.camera_id,
             T_world_camera=np.asarray(res.T_world_camera, dtype=np.float64),
+            pose_from_provider=from_provider,
             modulation_hz=float(getattr(self._model, "modulation_hz", 21e6)),
             source_seq=self._count - 1,
             extras=extras,
         )
 
     def _read(self, timeout_s: float) -> CameraFrame:
-        from plantnbv.edge.errors import CameraTimeoutError
-
         if not self._pacer.wait(timeout_s):
             raise CameraTimeoutError(f"no simulated frame due within {timeout_s} s")
-        return self.render(self.current_pose())
+        pose = self.pose_provider() if self.pose_provider is not None else None
+        if pose is None:
+            return self.render(self.start_pose)
+        return self.render(np.asarray(pose, dtype=np.float64), from_provider=True)
 
     def describe(self) -> dict[str, Any]:
         return {

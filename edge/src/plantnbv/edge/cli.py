@@ -18,7 +18,14 @@ import numpy as np
 
 from plantnbv.common.cli_util import add_common_args, run_main, setup_logging
 from plantnbv.common.errors import ConfigError
+from plantnbv.common.session import SessionConfig
+from plantnbv.edge.camera import CAMERAS
+from plantnbv.edge.camera_sim import import_sim
+from plantnbv.edge.config import build_edge_config, load_file, make_filter_params
 from plantnbv.edge.errors import InputError
+from plantnbv.edge.filters import compute_flags, flag_counts
+from plantnbv.edge.node import EdgeNode
+from plantnbv.edge.snapshot import snapshot_with_jump_edges
 
 NPZ_REQUIRED = ("depth_m", "amplitude", "K", "T_world_camera")
 
@@ -77,7 +84,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Stream filtered ToF frames on plantnbv/<cell>/camera/frame, stamped with "
         "the camera pose of the latest arm state (plantnbv/<cell>/arm/state).",
     )
-    run.add_argument("--camera", choices=["sim", "replay", "royale"], help="camera source (sim)")
+    run.add_argument("--camera", choices=CAMERAS.kinds(), help="camera source (sim)")
     run.add_argument("--config", metavar="FILE", help="edge config file (TOML or JSON)")
     run.add_argument("--rate", type=float, dest="rate_hz", help="frame rate [Hz] (30)")
     run.add_argument("--camera-id", help="camera name in the frames")
@@ -160,7 +167,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def cmd_start_pose(ns: argparse.Namespace) -> int:
-    from plantnbv.edge.camera_sim import import_sim
 
     sim = import_sim()
     scene = sim.make_scene(ns.scene, seed=ns.seed)
@@ -196,8 +202,6 @@ def load_frame_npz(path: str | Path) -> dict[str, np.ndarray]:
 
 
 def cmd_filter(ns: argparse.Namespace) -> int:
-    from plantnbv.edge.config import load_file, make_filter_params
-    from plantnbv.edge.filters import compute_flags, flag_counts
 
     file_cfg = load_file(ns.config)
     base = file_cfg.get("filter", file_cfg) if ns.config else {}
@@ -245,7 +249,6 @@ def cmd_filter(ns: argparse.Namespace) -> int:
 
 
 def cmd_snapshot(ns: argparse.Namespace) -> int:
-    from plantnbv.edge.snapshot import snapshot_with_jump_edges
 
     snapshot_with_jump_edges(
         scene=ns.scene,
@@ -263,9 +266,6 @@ def cmd_snapshot(ns: argparse.Namespace) -> int:
 
 
 def cmd_run(ns: argparse.Namespace) -> int:
-    from plantnbv.common.session import SessionConfig
-    from plantnbv.edge.config import build_edge_config, load_file
-    from plantnbv.edge.node import EdgeNode
 
     cfg = build_edge_config(
         load_file(ns.config),

@@ -2,7 +2,7 @@
 
 File layout (TOML; JSON the same as an object)::
 
-    camera = "sim"          # sim | replay | royale
+    camera = "sim"          # a kind of plantnbv.edge.camera.CAMERAS: sim | replay | royale
     scene = "occlusion"
     seed = 0
     rate_hz = 30.0
@@ -25,10 +25,10 @@ from typing import Any
 import numpy as np
 
 from plantnbv.common.errors import ConfigError
+from plantnbv.edge.camera import CAMERAS as CAMERA_KINDS
 from plantnbv.edge.errors import InputError
 from plantnbv.edge.filters import FilterParams
 
-CAMERAS = ("sim", "replay", "royale")
 POSE_SOURCES = ("auto", "arm", "camera")
 
 
@@ -84,8 +84,8 @@ class EdgeConfig:
     filter: FilterParams = field(default_factory=FilterParams)
 
     def __post_init__(self) -> None:
-        if self.camera not in CAMERAS:
-            raise ConfigError(f"camera must be one of {CAMERAS}, got {self.camera!r}")
+        if self.camera not in CAMERA_KINDS:
+            raise ConfigError(f"camera must be one of {CAMERA_KINDS.kinds()}, got {self.camera!r}")
         if not (isinstance(self.rate_hz, (int, float)) and 0 < self.rate_hz <= 1000):
             raise ConfigError(f"rate_hz must be in (0, 1000] Hz, got {self.rate_hz!r}")
         if self.camera == "replay" and not self.file:

@@ -21,7 +21,6 @@ import logging
 import threading
 import time
 from collections import deque
-from typing import Any
 
 import numpy as np
 
@@ -30,7 +29,7 @@ from plantnbv.common.messages import ArmState, Frame
 from plantnbv.common.node import Node
 from plantnbv.common.session import SessionConfig
 from plantnbv.common.timeutil import now_ns
-from plantnbv.edge.camera import CameraFrame, TofCamera, make_camera
+from plantnbv.edge.camera import CameraFrame, TofCamera, build_camera
 from plantnbv.edge.config import EdgeConfig
 from plantnbv.edge.errors import (
     CameraError,
@@ -43,27 +42,6 @@ from plantnbv.edge.filters import FilterParams, compute_flags
 from plantnbv.edge.pose import PoseAt, PoseTracker
 
 log = logging.getLogger("plantnbv.edge")
-
-
-def build_camera(cfg: EdgeConfig, pose_provider=None) -> TofCamera:
-    """The camera source of a config (not connected)."""
-    if cfg.camera == "sim":
-        kwargs: dict[str, Any] = {
-            "scene": cfg.scene,
-            "seed": cfg.seed,
-            "rate_hz": cfg.rate_hz,
-            "pose_provider": pose_provider,
-            "noise": cfg.noise,
-            "camera_file": cfg.camera_file,
-            "plant_index": cfg.plant_index,
-        }
-    elif cfg.camera == "replay":
-        kwargs = {"file": cfg.file, "fast": cfg.fast, "loop": cfg.loop}
-    else:
-        kwargs = {"rate_hz": cfg.rate_hz}
-    if cfg.camera_id:
-        kwargs["camera_id"] = cfg.camera_id
-    return make_camera(cfg.camera, **kwargs)
 
 
 class RateMeter:
@@ -155,13 +133,13 @@ class EdgeNode:
 
     def frame_pose(self, cf: CameraFrame) -> tuple[np.ndarray, bool, int]:
         """(T_world_camera, arm_settled, arm_state_seq) for a camera frame."""
-        if self.cfg.camera == "sim":
+        if cf.pose_from_provider:
             with self._pose_lock:
                 pa = self._render_pose
             if pa is not None and pa.T_world_camera is not None:
-                # the simulator rendered from this pose: stamp the frame with the same one
+                # the source rendered from this pose: stamp the frame with the same one
                 return np.asarray(cf.T_world_camera, dtype=np.float64), pa.settled, pa.arm_state_seq
-        elif self._use_arm():
+        if self._use_arm():
             pa = self.tracker.pose_at(cf.stamp_ns)
             return pa.T_world_camera, pa.settled, pa.arm_state_seq
         if self.cfg.pose_source == "arm" and self.cfg.default_pose is not None:
@@ -183,10 +161,9 @@ class EdgeNode:
             cf.depth_m, cf.amplitude, cf.K, cf.distortion, T, self.params, cf.saturated
         )
         self._filter_ms.append((time.perf_counter() - t0) * 1e3)
-        stamp = now_ns() if (self.cfg.camera == "replay" and self.cfg.restamp) else cf.stamp_ns
         return Frame(
             seq=self.seq,
-            stamp_ns=int(stamp),
+            stamp_ns=int(cf.stamp_ns),
             camera_id=cf.camera_id,
             width=cf.width,
             height=cf.height,
@@ -253,21 +230,21 @@ class EdgeNode:
         n = self.node
         n.set_counter("frames", self.seq)
         n.set_counter("fps", round(self.meter.rate(), 2))
-        missed = int(getattr(self.camera, "missed_frames", 0))
-        n.set_counter("dropped", missed + self._publish_fail)
+        source = self.camera.counters()
+        for name, value in source.items():
+            if name != "missed_frames":
+                n.set_counter(name, value)
+        n.set_counter("dropped", int(source.get("missed_frames", 0)) + self._publish_fail)
         if self._filter_ms:
             n.set_counter("filter_ms", round(float(np.mean(self._filter_ms)), 3))
-        bad = getattr(self.camera, "bad_messages", None)
-        if bad is not None:
-            n.set_counter("bad_recorded_frames", bad)
 
     # --- lifecycle ---------------------------------------------------------------------------
 
     def connect(self) -> None:
-        """Connect the camera and settle the filter box (sim: the plant's box)."""
+        """Connect the camera and settle the filter box (a scene's plant box when the source has one)."""
         self.camera.connect()
-        if self.cfg.camera == "sim" and self.cfg.box_from_scene and not self.params.has_box:
-            box = getattr(self.camera, "box_world", None)
+        if self.cfg.box_from_scene and not self.params.has_box:
+            box = self.camera.plant_box_world()
             if box is not None:
                 b = np.asarray(box, dtype=np.float64)
                 d = self.params.to_dict()

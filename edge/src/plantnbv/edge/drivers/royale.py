@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from plantnbv.common.timeutil import now_ns
-from plantnbv.edge.camera import CameraFrame, TofCamera
+from plantnbv.edge.camera import CAMERAS, CameraFrame, TofCamera
 from plantnbv.edge.errors import CameraError, CameraTimeoutError, MissingDependencyError
 
 ROYALE_HINT = (
@@ -73,6 +73,7 @@ def points_to_frame(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return z, pts[:, :, 4].astype(np.float32)
 
 
+@CAMERAS.register("royale")
 class RoyaleCamera(TofCamera):
     """A Royale-supported ToF camera.
 
@@ -82,8 +83,6 @@ class RoyaleCamera(TofCamera):
         rate_hz: nominal frame rate of the use case [Hz] (for status; the camera paces itself).
         camera_id: name carried in the frames.
     """
-
-    kind = "royale"
 
     def __init__(
         self,
