@@ -10,8 +10,8 @@ import pytest
 from plantnbv.common import codec
 from plantnbv.common.messages import Frame, PixelFlag
 from plantnbv.edge.camera import CAMERAS, TofCamera, build_camera, camera_class, make_camera
-from plantnbv.edge.config import build_edge_config
 from plantnbv.edge.camera_replay import ReplayCamera, write_frames_mcap
+from plantnbv.edge.config import build_edge_config
 from plantnbv.edge.errors import (
     CameraError,
     CameraTimeoutError,

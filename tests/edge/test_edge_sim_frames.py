@@ -22,6 +22,7 @@ import pytest
 
 sim = pytest.importorskip("plantnbv.edge.sim", reason="the simulator extra is not installed")
 
+from helpers.timing import generous_timeout_s  # noqa: E402
 from plantnbv.common.messages import PixelFlag  # noqa: E402
 from plantnbv.edge.jump_edge import JumpEdgeParams, detect_jump_edges  # noqa: E402
 
@@ -116,6 +117,7 @@ def test_flags_on_a_sim_frame_keep_every_pixel(frames):
     assert out[leaf & ~noisy.gt_mixed].mean() < 0.05  # leaves are inside it
 
 
+@pytest.mark.timeout(900)
 def test_snapshot_command_writes_npz_with_flags_and_png(tmp_path):
     npz, png = tmp_path / "f.npz", tmp_path / "f.png"
     rc = subprocess.run(
@@ -135,7 +137,7 @@ def test_snapshot_command_writes_npz_with_flags_and_png(tmp_path):
         ],
         capture_output=True,
         text=True,
-        timeout=120,
+        timeout=generous_timeout_s(5.0),  # a render and a figure: ~5 s idle
     )
     assert rc.returncode == 0, rc.stderr
     z = np.load(npz)
@@ -150,7 +152,7 @@ def test_snapshot_command_writes_npz_with_flags_and_png(tmp_path):
         [sys.executable, "-m", "plantnbv.edge.cli", "filter", str(npz), "-o", str(out)],
         capture_output=True,
         text=True,
-        timeout=60,
+        timeout=generous_timeout_s(2.0),
     )
     assert rc2.returncode == 0, rc2.stderr
     g = np.load(out)

@@ -14,6 +14,7 @@ import pytest
 import zenoh
 
 from helpers import planner_synthetic as syn
+from helpers.collector import Collector
 from plantnbv.common import codec
 from plantnbv.common.keys import Keys
 from plantnbv.common.messages import (
@@ -49,25 +50,28 @@ def _frame(seq, f, settled=True, arm_seq=-1, depth=None):
     )
 
 
-class _Collector:
-    def __init__(self, session):
-        self.goals: list[NBVGoal] = []
-        self.segs: list[Segmentation] = []
-        self.status: list[Status] = []
-        self.lock = threading.Lock()
-        self._subs = [
-            session.declare_subscriber(KEYS.goal, lambda s: self._add(self.goals, s, NBVGoal)),
-            session.declare_subscriber(
-                KEYS.segmentation, lambda s: self._add(self.segs, s, Segmentation)
-            ),
-            session.declare_subscriber(
-                KEYS.status("planner"), lambda s: self._add(self.status, s, Status)
-            ),
-        ]
+class _Collector(Collector):
+    """The planner's goals, segmentations and statuses."""
 
-    def _add(self, lst, sample, cls):
-        with self.lock:
-            lst.append(codec.decode(sample.payload.to_bytes(), cls))
+    def __init__(self, session):
+        super().__init__(
+            session,
+            goals=(KEYS.goal, NBVGoal),
+            segs=(KEYS.segmentation, Segmentation),
+            status=(KEYS.status("planner"), Status),
+        )
+
+    @property
+    def goals(self) -> list[NBVGoal]:
+        return self["goals"]
+
+    @property
+    def segs(self) -> list[Segmentation]:
+        return self["segs"]
+
+    @property
+    def status(self) -> list[Status]:
+        return self["status"]
 
 
 def _wait(cond, timeout=5.0):
