@@ -85,13 +85,24 @@ def load_config_file(path: str | Path | None) -> dict[str, Any]:
     return {} if path is None else read_table_file(path, "config")
 
 
+def check_known_keys(cls: type[Any], data: dict[str, Any], what: str | None = None) -> None:
+    """Reject keys of ``data`` that are not fields of the dataclass ``cls``.
+
+    Raises:
+        ConfigError: naming the unknown keys and the known ones.
+    """
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ConfigError(
+            f"{what or cls.__name__}: unknown keys {unknown}; known: {sorted(names)}"
+        )
+
+
 def build_config(cls: type[C], data: dict[str, Any] | None = None, **overrides: Any) -> C:
     """Instantiate a config dataclass from a dict plus non-None overrides, rejecting unknown keys."""
-    names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     merged = dict(data or {})
-    unknown = sorted(set(merged) - names)
-    if unknown:
-        raise ConfigError(f"{cls.__name__}: unknown config keys {unknown}; known: {sorted(names)}")
+    check_known_keys(cls, merged)
     merged.update({k: v for k, v in overrides.items() if v is not None})
     try:
         return cls(**merged)

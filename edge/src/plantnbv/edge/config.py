@@ -15,15 +15,14 @@ File layout (TOML; JSON the same as an object)::
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from plantnbv.common.cli_util import check_known_keys, load_config_file
 from plantnbv.common.errors import ConfigError
 from plantnbv.edge.camera import CAMERAS as CAMERA_KINDS
 from plantnbv.edge.errors import InputError
@@ -132,22 +131,7 @@ def make_filter_params(data: dict[str, Any]) -> FilterParams:
 
 def load_file(path: str | Path | None) -> dict[str, Any]:
     """Read a TOML or JSON edge config file into a dict ({} for None)."""
-    if path is None:
-        return {}
-    p = Path(path)
-    if not p.is_file():
-        raise ConfigError(f"config file {str(p)!r} does not exist")
-    try:
-        data = (
-            json.loads(p.read_text())
-            if p.suffix.lower() == ".json"
-            else tomllib.loads(p.read_text())
-        )
-    except (json.JSONDecodeError, tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"config file {str(p)!r} is not valid: {exc}") from None
-    if not isinstance(data, dict):
-        raise ConfigError(f"config file {str(p)!r} must hold a table/object")
-    return data
+    return load_config_file(path)
 
 
 def build_edge_config(
@@ -157,10 +141,7 @@ def build_edge_config(
 ) -> EdgeConfig:
     """EdgeConfig from file data plus non-None CLI overrides (top level and filter)."""
     merged = dict(data or {})
-    names = {f.name for f in dataclasses.fields(EdgeConfig)}
-    unknown = sorted(set(merged) - names)
-    if unknown:
-        raise ConfigError(f"edge config: unknown keys {unknown}; known: {sorted(names)}")
+    check_known_keys(EdgeConfig, merged, "edge config")
     filt = dict(merged.pop("filter", {}) or {})
     if not isinstance(filt, dict):
         raise ConfigError("edge config: 'filter' must be a table")

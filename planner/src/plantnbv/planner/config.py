@@ -8,13 +8,13 @@ Loadable from a TOML or JSON file whose top-level tables are the stage names
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from plantnbv.common.cli_util import read_table_file
+from plantnbv.common.errors import ConfigError
 from plantnbv.planner.errors import PlannerConfigError
 
 
@@ -260,15 +260,10 @@ class PlannerParams:
     @classmethod
     def load(cls, path: str | Path) -> PlannerParams:
         """Load from a ``.toml`` or ``.json`` file (a ``[planner]`` table is also accepted)."""
-        p = Path(path)
         try:
-            text = p.read_text()
-        except OSError as exc:
-            raise PlannerConfigError(f"cannot read planner config {p}: {exc}") from exc
-        try:
-            data = json.loads(text) if p.suffix == ".json" else tomllib.loads(text)
-        except (ValueError, tomllib.TOMLDecodeError) as exc:
-            raise PlannerConfigError(f"cannot parse planner config {p}: {exc}") from exc
+            data = read_table_file(path, "planner config")
+        except ConfigError as exc:
+            raise PlannerConfigError(str(exc)) from None
         if "planner" in data and isinstance(data["planner"], dict):
             data = data["planner"]
         data = {k: v for k, v in data.items() if k in ("segmentation", "regions", "nbv", "fusion")}
