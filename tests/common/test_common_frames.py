@@ -1,0 +1,54 @@
+"""The one frame validator: every array a stage passes is checked, with the field named."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from plantnbv.common.frames import FrameError, check_frame_arrays
+
+K = np.array([[273.0, 0.0, 100.0], [0.0, 273.0, 100.0], [0.0, 0.0, 1.0]])
+
+
+def test_valid_arrays_come_back_converted():
+    depth = np.full((10, 12), 0.3, np.float32)
+    out = check_frame_arrays(
+        depth,
+        K.tolist(),
+        amplitude=np.ones((10, 12), np.uint16),
+        flags=np.ones((10, 12), np.int64),
+        distortion=[0.1, -0.2],
+        T_world_camera=np.eye(4),
+        saturated=np.zeros((10, 12), np.uint8),
+    )
+    assert out.depth_m.dtype == np.float32 and out.K.dtype == np.float64
+    assert out.flags.dtype == np.uint8 and out.saturated.dtype == bool
+    assert out.distortion.tolist() == [0.1, -0.2, 0.0, 0.0, 0.0]
+    assert check_frame_arrays(depth, K).amplitude is None  # only what is passed is checked
+
+
+class CustomError(Exception):
+    pass
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"depth_m": np.zeros(5)}, "depth_m must be a non-empty"),
+        ({"depth_m": np.zeros((4, 4), np.int32)}, "float array"),
+        ({"depth_m": np.zeros((4, 4))}, "at least 8x8"),
+        ({"amplitude": np.ones((9, 10))}, "amplitude has shape"),
+        ({"flags": np.ones((10, 10), np.float32)}, "integer bitmask"),
+        ({"K": np.zeros((3, 3))}, "singular"),
+        ({"K": np.eye(2)}, "3x3"),
+        ({"T_world_camera": np.full((4, 4), np.nan)}, "non-finite"),
+        ({"distortion": [0.0] * 6}, "at most 5"),
+        ({"distortion": ["a"]}, "numeric"),
+    ],
+)
+def test_bad_arrays_are_named(kwargs, match):
+    args = {"depth_m": np.full((10, 10), 0.3), "K": K, **kwargs}
+    with pytest.raises(FrameError, match=match):
+        check_frame_arrays(min_side_px=8, **args)
+    with pytest.raises(CustomError, match=match):
+        check_frame_arrays(min_side_px=8, error=CustomError, **args)
