@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-import os
 import shutil
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
+
+from plantnbv.system.deploy.process import ChildProcess
 
 REPO = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
@@ -33,31 +33,12 @@ def free_port() -> int:
     return free_tcp_port()
 
 
-class Proc:
+class Proc(ChildProcess):
     """A child process whose output goes to a log file; terminated at teardown."""
 
     def __init__(self, args: list[str], log_path: Path, env: dict | None = None) -> None:
+        super().__init__(args, Path(args[0]).name, env=env, log_path=log_path)
         self.args = args
-        self.log_path = log_path
-        self._log = open(log_path, "wb")  # noqa: SIM115 - closed in stop()
-        self.popen = subprocess.Popen(
-            args, stdout=self._log, stderr=subprocess.STDOUT, env={**os.environ, **(env or {})}
-        )
-
-    def output(self) -> str:
-        self._log.flush()
-        return self.log_path.read_text(errors="replace")
-
-    def stop(self, sig_timeout_s: float = 5.0) -> int:
-        if self.popen.poll() is None:
-            self.popen.terminate()
-            try:
-                self.popen.wait(sig_timeout_s)
-            except subprocess.TimeoutExpired:
-                self.popen.kill()
-                self.popen.wait(5)
-        self._log.close()
-        return self.popen.returncode
 
 
 @pytest.fixture

@@ -201,7 +201,7 @@ class ProcessSpec:
             script, sub = ROLES[self.role]
             out = [script_path(script), *sub, *self.args]
         else:
-            out = [*self.command, *self.args]  # type: ignore[misc]
+            out = [*(self.command or ()), *self.args]
         if self.pass_session:
             out += self.session.to_args()
             out += ["--cell", self.cell, "--log-level", self.log_level]

@@ -16,41 +16,29 @@ Behaviour (docs/deploy.md):
 
 from __future__ import annotations
 
-import contextlib
-import ctypes
 import logging
-import os
 import signal
 import subprocess
-import sys
 import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
 
-from plantnbv.system.deploy.errors import DeployError
+from plantnbv.system.deploy.process import ChildProcess
 from plantnbv.system.deploy.spec import LaunchSpec, ProcessSpec
 
 log = logging.getLogger("plantnbv.launch")
-_PR_SET_PDEATHSIG = 1
-
-
-def _child_setup() -> None:  # runs in the child between fork and exec
-    if sys.platform.startswith("linux"):
-        with contextlib.suppress(Exception):
-            ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
 @dataclass
 class _Child:
     spec: ProcessSpec
-    popen: subprocess.Popen | None = None
-    restarts: deque = field(default_factory=deque)  # monotonic times of restarts
+    proc: ChildProcess | None = None
+    restarts: deque[float] = field(default_factory=deque)  # monotonic times of restarts
     next_start: float | None = None  # monotonic time of a pending (re)start
     given_up: bool = False
     last_rc: int | None = None
     starts: int = 0
-    log_handle: object | None = None
 
 
 @dataclass(frozen=True)
@@ -87,32 +75,20 @@ class Supervisor:
 
     def _start(self, c: _Child) -> None:
         argv = c.spec.argv()
-        env = {**os.environ, **c.spec.env}
-        out = None
-        if c.spec.log_file:
-            os.makedirs(os.path.dirname(os.path.abspath(c.spec.log_file)), exist_ok=True)
-            c.log_handle = open(c.spec.log_file, "ab")  # noqa: SIM115 (closed at stop)
-            out = c.log_handle
-        try:
-            c.popen = subprocess.Popen(
-                argv,
-                env=env,
-                stdout=out,
-                stderr=subprocess.STDOUT if out is not None else None,
-                start_new_session=True,
-                preexec_fn=_child_setup,
-            )
-        except OSError as exc:
-            raise DeployError(f"process {c.spec.name!r}: cannot start {argv[0]!r}: {exc}") from None
+        c.proc = ChildProcess(
+            argv, c.spec.name, env=dict(c.spec.env), log_path=c.spec.log_file, append_log=True
+        )
         c.starts += 1
         c.next_start = None
-        self._event(c.spec.name, "start", c.popen.pid)
-        log.info("started %s (pid %d): %s", c.spec.name, c.popen.pid, " ".join(argv))
+        self._event(c.spec.name, "start", c.proc.pid)
+        log.info("started %s (pid %d): %s", c.spec.name, c.proc.pid, " ".join(argv))
 
     def _on_exit(self, c: _Child, rc: int) -> None:
         c.last_rc = rc
-        pid = c.popen.pid if c.popen else None
-        c.popen = None
+        pid = c.proc.pid if c.proc else None
+        if c.proc is not None:
+            c.proc.close_log()
+        c.proc = None
         self._event(c.spec.name, "exit", pid, rc)
         if self.stop_event.is_set():
             return
@@ -145,51 +121,35 @@ class Supervisor:
             log.error("required process %s ended: stopping the launch", c.spec.name)
             self.stop_event.set()
 
-    def _signal_child(self, c: _Child, sig: int) -> None:
-        if c.popen is None or c.popen.poll() is not None:
-            return
-        try:
-            os.killpg(c.popen.pid, sig)
-        except (ProcessLookupError, PermissionError):
-            with contextlib.suppress(ProcessLookupError):
-                c.popen.send_signal(sig)
-
     def stop_all(self) -> None:
         """SIGTERM every running child in reverse order; SIGKILL after its grace period."""
         self.stop_event.set()
         for c in reversed(self.children):
             c.next_start = None
-            if c.popen is None:
+            if c.proc is None:
                 continue
-            self._signal_child(c, signal.SIGTERM)
-            self._event(c.spec.name, "stop", c.popen.pid)
+            c.proc.signal(signal.SIGTERM)
+            self._event(c.spec.name, "stop", c.proc.pid)
         for c in reversed(self.children):
-            if c.popen is None:
+            if c.proc is None:
                 continue
             try:
-                rc = c.popen.wait(timeout=c.spec.stop_timeout_s)
+                rc = c.proc.wait(timeout_s=c.spec.stop_timeout_s)
             except subprocess.TimeoutExpired:
                 log.warning(
                     "%s ignored SIGTERM for %.1f s: SIGKILL", c.spec.name, c.spec.stop_timeout_s
                 )
-                self._signal_child(c, signal.SIGKILL)
-                rc = c.popen.wait()
-                self._event(c.spec.name, "killed", c.popen.pid, rc)
+                rc = c.proc.stop(timeout_s=0.0)
+                self._event(c.spec.name, "killed", c.proc.pid, rc)
             self._on_exit(c, rc)
-        # a child's own children in its process group (e.g. a shell wrapper)
-        for c in self.children:
-            if c.log_handle is not None:
-                with contextlib.suppress(Exception):
-                    c.log_handle.close()  # type: ignore[attr-defined]
-                c.log_handle = None
 
     # --- public --------------------------------------------------------------------------------
 
     def pid(self, name: str) -> int | None:
         """The running pid of child ``name`` (None when not running)."""
         for c in self.children:
-            if c.spec.name == name and c.popen is not None and c.popen.poll() is None:
-                return c.popen.pid
+            if c.spec.name == name and c.proc is not None and c.proc.alive():
+                return c.proc.pid
         return None
 
     def install_signal_handlers(self) -> None:
@@ -215,8 +175,8 @@ class Supervisor:
                 now = time.monotonic()
                 active = False
                 for c in self.children:
-                    if c.popen is not None:
-                        rc = c.popen.poll()
+                    if c.proc is not None:
+                        rc = c.proc.poll()
                         if rc is None:
                             active = True
                             continue
