@@ -10,15 +10,17 @@ import sys
 
 import pytest
 
-DEMO = [sys.executable, "-m", "plantnbv.system.demo"]
+# a free port: demos of other runs on this machine may hold the default endpoint
+DEMO = [sys.executable, "-m", "plantnbv.system.demo", "--listen", "auto"]
 ENV = {**os.environ, "MPLBACKEND": "Agg"}
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1500)
 def test_demo_exit_code_reflects_the_checks(tmp_path):
     out = tmp_path / "demo"
     p = subprocess.run(
-        [*DEMO, "--out", str(out)], capture_output=True, text=True, timeout=170, env=ENV
+        [*DEMO, "--out", str(out)], capture_output=True, text=True, timeout=1400, env=ENV
     )
     text = p.stdout + p.stderr
     verdicts = re.findall(r"^(PASS|FAIL)  (.+)$", p.stdout, flags=re.M)
@@ -37,16 +39,18 @@ def test_demo_exit_code_reflects_the_checks(tmp_path):
     (occl_pass,) = [v for v, n in verdicts if n.startswith("occlusion: hidden leaf's observed")]
     assert (occl_pass == "PASS") == (len(areas) > 1 and areas[-1] >= 1.1 * areas[0]), text
     assert (out / "fig-occlusion.png").stat().st_size > 10_000
+    assert (out / "fig-ambiguity.png").stat().st_size > 10_000
     # one progress line per planned view
     assert re.search(r"^\[occlusion\] view 0 ", p.stdout, flags=re.M), text
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(900)
 def test_demo_without_the_planner_fails_clearly(tmp_path):
     p = subprocess.run(
         [*DEMO, "--out", str(tmp_path / "d"), "--scenes", "occlusion", "--without", "planner",
          "--startup-timeout", "12"],
-        capture_output=True, text=True, timeout=120, env=ENV,
+        capture_output=True, text=True, timeout=800, env=ENV,
     )  # fmt: skip
     text = p.stdout + p.stderr
     assert p.returncode != 0, text

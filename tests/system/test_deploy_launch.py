@@ -9,15 +9,19 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from pathlib import Path
 
 import pytest
 from deploy_netns import PROBE, REPO, ProcGroup
 
+from helpers.timing import generous_timeout_s
+from plantnbv.common.messages import Status
 from plantnbv.common.session import free_tcp_port
 from plantnbv.system.deploy import DeployError, Supervisor
 from plantnbv.system.deploy.spec import parse_launch
+from plantnbv.system.deploy.watch import state_changes
 from plantnbv.system.launch import add_launch_parser, build_spec
 
 PY = sys.executable
@@ -263,3 +267,104 @@ def test_umbrella_cli_wires_launch():
         )
     assert r.returncode == 0, r.stderr
     assert "--role" in r.stdout and "--file" in r.stdout
+
+
+def test_listen_moves_a_launch_files_router_and_its_clients():
+    args = _launch_args(
+        "--file", str(REPO / "deploy/one-host.toml"), "--listen", "tcp/127.0.0.1:7450"
+    )
+    spec = build_spec(args)
+    by_name = {p.name: p for p in spec.processes}
+    assert by_name["router"].session.listen == ("tcp/127.0.0.1:7450",)
+    for name in ("arm", "planner", "edge", "record"):
+        assert by_name[name].session.connect == ("tcp/127.0.0.1:7450",), name
+        assert by_name[name].session.listen == (), name
+    # --connect as well: the clients go where it says
+    spec = build_spec(
+        _launch_args(
+            "--file", str(REPO / "deploy/one-host.toml"),
+            "--listen", "tcp/0.0.0.0:7451", "--connect", "tcp/10.0.0.1:7451",
+        )
+    )  # fmt: skip
+    assert {p.session.connect for p in spec.processes if p.role != "router"} == {
+        ("tcp/10.0.0.1:7451",)
+    }
+
+
+def test_state_changes_are_reported_once_each_with_recovery():
+    last: dict[str, str] = {}
+
+    def status(node: str, state: str, message: str = "") -> Status:
+        return Status(seq=0, stamp_ns=1, node=node, state=state, message=message)
+
+    changes = [
+        state_changes(last, status("arm", "ok")),
+        state_changes(last, status("arm", "ok")),
+        state_changes(last, status("arm", "degraded", "heartbeat lost")),
+        state_changes(last, status("edge", "ok")),
+        state_changes(last, status("arm", "ok", "cleared")),
+    ]
+    assert changes[1] is None
+    assert [c.describe() for c in changes if c is not None] == [
+        "arm: up -> ok",
+        "arm: ok -> degraded: heartbeat lost",
+        "edge: up -> ok",
+        "arm: degraded -> ok (recovered): cleared",
+    ]
+    assert changes[2].faulted and changes[4].recovered
+
+
+STATUS_CHILD = """
+import sys
+from plantnbv.common.node import Node
+from plantnbv.common.session import SessionConfig
+ep = sys.argv[sys.argv.index("--connect") + 1]
+node = Node("flaky", SessionConfig(mode="client", connect=(ep,)))
+probe = node.session.declare_publisher(node.keys.status("flaky"))
+while not probe.matching_status.matching:  # the supervisor's watcher has subscribed
+    node.stop_event.wait(0.1)
+node.set_state("ok", "up")
+node.set_state("degraded", "arm fault")
+node.set_state("ok", "back")
+node.spin()
+"""
+
+
+@pytest.mark.slow
+def test_supervisor_reports_a_roles_fault_and_recovery():
+    port = free_tcp_port()
+    doc = {
+        "session": {"mode": "client", "connect": [f"tcp/127.0.0.1:{port}"]},
+        "process": [
+            {
+                "name": "router",
+                "role": "router",
+                "session": {"mode": "router", "connect": [], "listen": [f"tcp/127.0.0.1:{port}"]},
+            },
+            {
+                "name": "flaky",
+                "command": [PY, "-c", STATUS_CHILD],
+                "pass_session": True,
+            },
+        ],
+    }
+    seen: list[str] = []
+    done = threading.Event()
+    sup = Supervisor(parse_launch(doc), poll_s=0.05, watch_status=True)
+
+    def report(change) -> None:
+        if change.node == "flaky":
+            seen.append(change.describe())
+            if change.recovered:
+                done.set()
+
+    sup.watcher.report = report
+    t = threading.Thread(target=sup.run, daemon=True)
+    t.start()
+    try:
+        assert done.wait(generous_timeout_s(5)), seen
+    finally:
+        sup.stop_event.set()
+        t.join(generous_timeout_s(1))
+    assert "flaky: ok -> degraded: arm fault" in seen
+    assert "flaky: degraded -> ok (recovered): back" in seen

@@ -9,7 +9,9 @@ Examples (docs/deploy.md)::
 With ``--role`` the session flags given here (``--connect`` implies ``--mode client`` unless
 ``--mode`` is given), ``--cell`` and ``--log-level`` are passed to the role's console script;
 role arguments follow ``--`` (or, when the umbrella CLI parses with ``parse_known_args``,
-anywhere). With ``--file`` the same flags, when given, override the file's ``[session]`` table.
+anywhere). With ``--file`` the same flags, when given, override the file's ``[session]`` table, and
+``--listen`` moves the file's router to another endpoint (:func:`with_router_endpoints`). The
+supervisor prints each role's state changes (fault, degraded, recovered) from their Status.
 The umbrella CLI wires it with :func:`add_launch_parser` and :func:`run_launch`; the module also
 runs on its own: ``python -m plantnbv.system.launch ...``.
 """
@@ -17,6 +19,7 @@ runs on its own: ``python -m plantnbv.system.launch ...``.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 
 from plantnbv.common.cli_util import add_common_args, run_main, setup_logging
@@ -53,6 +56,11 @@ def _configure(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--name", default=None, help="--role: process name (default: the role)")
     p.add_argument(
         "--dry-run", action="store_true", help="print the command lines and exit without starting"
+    )
+    p.add_argument(
+        "--no-watch-status",
+        action="store_true",
+        help="do not print the roles' state changes (fault, degraded, recovered)",
     )
     p.add_argument(
         "role_args",
@@ -100,9 +108,11 @@ def build_spec(args: argparse.Namespace) -> LaunchSpec:
     if args.file:
         if role_args:
             raise DeployError(f"--file takes no role arguments, got {role_args}")
-        return load_launch_file(
+        listen = table.pop("listen", None)
+        spec = load_launch_file(
             args.file, session_override=table, cell=args.cell, log_level=args.log_level
         )
+        return with_router_endpoints(spec, listen, connect_given="connect" in table)
     if "mode" not in table:
         if args.role == "router":
             table["mode"] = "router"
@@ -123,6 +133,41 @@ def build_spec(args: argparse.Namespace) -> LaunchSpec:
     return LaunchSpec(name=f"role-{args.role}", processes=(proc,))
 
 
+def with_router_endpoints(
+    spec: LaunchSpec, listen: list[str] | None, connect_given: bool
+) -> LaunchSpec:
+    """A launch file's processes with the router's endpoints of ``--listen`` (another port).
+
+    ``--listen`` replaces the ``listen`` endpoints of the file's router processes; unless
+    ``--connect`` is given too, every other process then connects to them (``0.0.0.0`` read as
+    this host), so ``plantnbv launch --file deploy/one-host.toml --listen tcp/127.0.0.1:7450``
+    runs the whole host on port 7450. Without a router in the file, ``--listen`` is every
+    process's own listen endpoint, as in its ``[session]``.
+    """
+    if not listen:
+        return spec
+    routers = [p for p in spec.processes if p.role == "router"]
+    if not routers:
+        return dataclasses.replace(
+            spec,
+            processes=tuple(
+                dataclasses.replace(p, session=dataclasses.replace(p.session, listen=tuple(listen)))
+                for p in spec.processes
+            ),
+        )
+    connect = tuple(ep.replace("0.0.0.0", "127.0.0.1") for ep in listen)
+    procs = []
+    for p in spec.processes:
+        if p.role == "router":
+            session = dataclasses.replace(p.session, listen=tuple(listen))
+        elif connect_given:
+            session = p.session
+        else:
+            session = dataclasses.replace(p.session, connect=connect)
+        procs.append(dataclasses.replace(p, session=session))
+    return dataclasses.replace(spec, processes=tuple(procs))
+
+
 def run_launch(args: argparse.Namespace) -> int:
     """Run ``plantnbv launch`` with parsed ``args``; returns the exit code."""
 
@@ -133,7 +178,7 @@ def run_launch(args: argparse.Namespace) -> int:
             for p in spec.processes:
                 print(f"{p.name}: {' '.join(p.argv())}")
             return 0
-        return Supervisor(spec).run()
+        return Supervisor(spec, watch_status=not args.no_watch_status).run()
 
     return run_main(body)
 

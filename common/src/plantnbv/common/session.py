@@ -16,6 +16,9 @@ from dataclasses import dataclass, field
 from plantnbv.common.errors import ConfigError
 
 DEFAULT_PORT = 7447
+#: where a one-host system listens (``plantnbv demo``, ``deploy/one-host.toml``) and where
+#: ``plantnbv-record`` / ``plantnbv-replay`` connect when given no endpoint
+LOCAL_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_PORT}"
 MODES = ("peer", "client", "router")
 
 

@@ -9,6 +9,8 @@ Behaviour (docs/deploy.md):
   ``always``) after ``restart_delay_s``; more than ``max_restarts`` restarts inside
   ``restart_window_s`` and it is given up. A ``required`` child that is given up (or ends
   without a restart) stops the whole launch with exit code 1.
+- With ``watch_status``, each role's state changes (fault, degraded, recovered) are reported
+  from the roles' Status messages.
 - SIGINT/SIGTERM: every child gets SIGTERM in reverse order, then SIGKILL after its
   ``stop_timeout_s``. The launch ends when no child is running or pending a restart; the exit
   code is 0 when the stop was requested or every child ended with 0, else 1.
@@ -26,6 +28,7 @@ from dataclasses import dataclass, field
 
 from plantnbv.system.deploy.process import ChildProcess
 from plantnbv.system.deploy.spec import LaunchSpec, ProcessSpec
+from plantnbv.system.deploy.watch import StatusWatcher
 
 log = logging.getLogger("plantnbv.launch")
 
@@ -58,10 +61,13 @@ class Supervisor:
     Args:
         spec: the processes to run.
         poll_s: how often children are checked [s].
+        watch_status: report the roles' state changes from their Status messages
+            (:class:`~plantnbv.system.deploy.watch.StatusWatcher`).
     """
 
-    def __init__(self, spec: LaunchSpec, poll_s: float = 0.1) -> None:
+    def __init__(self, spec: LaunchSpec, poll_s: float = 0.1, watch_status: bool = False) -> None:
         self.spec = spec
+        self.watcher = StatusWatcher(spec) if watch_status else None
         self.poll_s = poll_s
         self.children = [_Child(p) for p in spec.processes]
         self.stop_event = threading.Event()
@@ -166,6 +172,8 @@ class Supervisor:
     def run(self) -> int:
         """Start everything, supervise until stopped or done; returns the exit code."""
         self.install_signal_handlers()
+        if self.watcher is not None:
+            self.watcher.start()
         try:
             for c in self.children:
                 if self.stop_event.wait(c.spec.start_delay_s):
@@ -191,6 +199,8 @@ class Supervisor:
         finally:
             requested = self.stop_event.is_set() and self._failed_required is None
             self.stop_all()
+            if self.watcher is not None:
+                self.watcher.close()
         if self._failed_required is not None:
             return 1
         if requested:
