@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import threading
 import time
 
@@ -11,10 +12,11 @@ import zenoh
 from test_common_codec import make_frame
 
 from plantnbv.common import codec
+from plantnbv.common.cli_util import add_common_args
 from plantnbv.common.errors import ConfigError
 from plantnbv.common.keys import Keys
 from plantnbv.common.messages import Frame
-from plantnbv.common.session import SessionConfig, open_session
+from plantnbv.common.session import LOCAL_ENDPOINT, SessionConfig, open_session
 
 
 def wait_matching(pub, timeout_s: float = 5.0) -> None:
@@ -140,3 +142,14 @@ def test_client_started_before_its_peer_waits_for_it(free_port):
                 mode="client", connect=(f"tcp/127.0.0.1:{free_port}",), connect_retry_s=0.3
             )
         )
+
+
+def test_tools_without_endpoints_connect_to_the_local_one_host_endpoint():
+    p = argparse.ArgumentParser()
+    add_common_args(p)
+    cfg = SessionConfig.from_args_or_local(p.parse_args([]))
+    assert cfg.connect == (LOCAL_ENDPOINT,) and cfg.mode == "peer"
+    given = SessionConfig.from_args_or_local(p.parse_args(["--connect", "tcp/10.0.0.1:1"]))
+    assert given.connect == ("tcp/10.0.0.1:1",)
+    listening = SessionConfig.from_args_or_local(p.parse_args(["--listen", "tcp/0.0.0.0:9"]))
+    assert listening.connect == ()

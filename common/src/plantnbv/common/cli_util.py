@@ -94,9 +94,7 @@ def check_known_keys(cls: type[Any], data: dict[str, Any], what: str | None = No
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - names)
     if unknown:
-        raise ConfigError(
-            f"{what or cls.__name__}: unknown keys {unknown}; known: {sorted(names)}"
-        )
+        raise ConfigError(f"{what or cls.__name__}: unknown keys {unknown}; known: {sorted(names)}")
 
 
 def build_config(cls: type[C], data: dict[str, Any] | None = None, **overrides: Any) -> C:

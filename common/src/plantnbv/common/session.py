@@ -9,6 +9,7 @@ containers and CI (docs/deploy.md), so endpoints are explicit.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 from dataclasses import dataclass, field
@@ -70,6 +71,19 @@ class SessionConfig:
             overrides=tuple(ns.cfg or ()),
             connect_retry_s=getattr(ns, "connect_retry_s", 30.0),
         )
+
+    @classmethod
+    def from_args_or_local(cls, ns: argparse.Namespace) -> SessionConfig:
+        """:meth:`from_args`, connecting to :data:`LOCAL_ENDPOINT` when no endpoint is given.
+
+        A tool run next to a one-host system (``plantnbv demo``, ``plantnbv launch --file
+        deploy/one-host.toml``) then joins it with no flags; as a peer it keeps trying in the
+        background while nothing listens there.
+        """
+        cfg = cls.from_args(ns)
+        if cfg.connect or cfg.listen or cfg.config_file or cfg.multicast_scouting:
+            return cfg
+        return dataclasses.replace(cfg, connect=(LOCAL_ENDPOINT,))
 
     @classmethod
     def loopback(cls, port: int, listen: bool = False, mode: str = "peer") -> SessionConfig:

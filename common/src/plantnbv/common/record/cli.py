@@ -28,7 +28,9 @@ def _record_parser() -> argparse.ArgumentParser:
         description=(
             "Record every plantnbv Zenoh sample to MCAP (raw msgpack channels, bytes unchanged, "
             "plus Foxglove viewing channels). Subcommands: `plantnbv-record info FILE [--json]`, "
-            "`plantnbv-record recover BROKEN.mcap -o FIXED.mcap`."
+            "`plantnbv-record recover BROKEN.mcap -o FIXED.mcap`. Without --connect/--listen/"
+            "--zenoh-config it connects to tcp/127.0.0.1:7447, where `plantnbv demo` and "
+            "`plantnbv launch --file deploy/one-host.toml` listen."
         ),
     )
     p.add_argument("-o", "--output", required=True, metavar="FILE.mcap", help="output file")
@@ -127,7 +129,7 @@ def _record(argv: list[str]) -> int:
         record_own_status=ns.record_own_status,
         view_max_rate_hz=ns.view_max_rate,
     )
-    rec = Recorder(cfg, SessionConfig.from_args(ns), cell=ns.cell)
+    rec = Recorder(cfg, SessionConfig.from_args_or_local(ns), cell=ns.cell)
     try:
         rec.run()
     finally:

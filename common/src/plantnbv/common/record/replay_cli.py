@@ -21,7 +21,9 @@ def _parser() -> argparse.ArgumentParser:
         description=(
             "Replay a plantnbv MCAP recording onto Zenoh: the raw msgpack channels, exact bytes, "
             "with the original timing. Keys when stdin is a terminal: space = pause/resume, "
-            "s = step one message, q = quit."
+            "s = step one message, q = quit. Without --connect/--listen/--zenoh-config it "
+            "connects to tcp/127.0.0.1:7447, where `plantnbv demo` and `plantnbv launch --file "
+            "deploy/one-host.toml` listen."
         ),
     )
     p.add_argument("file", help="the MCAP recording")
@@ -85,7 +87,7 @@ def _main(argv: list[str]) -> int:
     if not ns.no_interactive and KeyControl.available():
         controls = KeyControl().start()
     try:
-        player = Player(cfg, SessionConfig.from_args(ns), cell=ns.cell, controls=controls)
+        player = Player(cfg, SessionConfig.from_args_or_local(ns), cell=ns.cell, controls=controls)
         try:
             player.run()
         finally:
