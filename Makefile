@@ -41,8 +41,9 @@ bench: $(STAMP)
 eval: $(STAMP)
 	$(BIN)/plantnbv eval
 
+# Lint: ruff (pinned in pyproject.toml) and mypy (config in pyproject.toml: strict on the cores).
 lint: $(STAMP)
-	$(BIN)/ruff check . && $(BIN)/ruff format --check .
+	$(BIN)/ruff check . && $(BIN)/ruff format --check . && $(BIN)/python -m mypy
 
 clean:
 	rm -rf $(VENV) plantnbv-demo

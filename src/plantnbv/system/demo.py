@@ -68,7 +68,9 @@ def fill_demo_parser(p: argparse.ArgumentParser) -> None:
     )
 
 
-def add_demo_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+def add_demo_parser(
+    subparsers: argparse._SubParsersAction[argparse.ArgumentParser],
+) -> argparse.ArgumentParser:
     """Add ``demo`` to the umbrella CLI's subparsers (``plantnbv demo``)."""
     p = subparsers.add_parser(
         "demo",

@@ -74,7 +74,8 @@ def _occlusion_check(poses: list[np.ndarray], areas: list[float], tgt: int, min_
 
 
 def _ambiguity_check(log: SceneLog, world: PlantWorld, poses: list[np.ndarray]):
-    pair = world.merged_leaf_ids
+    a, b = world.merged_leaf_ids[:2]
+    pair = (int(a), int(b))
     split_at = None
     merged_at_start = None
     for k, (s, _frame) in enumerate(log.segs):

@@ -36,7 +36,7 @@ from plantnbv.common.geometry import (
 from plantnbv.common.messages import Frame, NBVGoal, PixelFlag, RegionKind, Segmentation
 
 FONT_SIZE = 8
-KIND_COLOURS = {RegionKind.OCCLUSION: "tab:red", RegionKind.AMBIGUITY: "tab:cyan"}
+KIND_COLOURS: dict[str, str] = {RegionKind.OCCLUSION: "tab:red", RegionKind.AMBIGUITY: "tab:cyan"}
 ARC_SAMPLES = 24
 POINT_STRIDE = 5  # every n-th leaf pixel in the 3-D panel
 

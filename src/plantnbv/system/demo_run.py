@@ -92,7 +92,7 @@ class Monitor:
     def _decoding(cls: type, handler: Callable[[Any], None]) -> Callable[[Any], None]:
         def on_sample(sample: Any) -> None:
             try:
-                msg = codec.decode(sample.payload.to_bytes(), cls)
+                msg: Any = codec.decode(sample.payload.to_bytes(), cls)
             except Exception:  # a bad message is not the demo's to crash on
                 return
             handler(msg)
@@ -357,9 +357,9 @@ class Demo:
         if "record" not in self.args.without:
             checks.append(check_recording(mcap))
         self.print("")
-        for c in checks:
-            self.print(f"{'PASS' if c.ok else 'FAIL'}  {c.name}: {c.detail}")
-        ok = bool(checks) and all(c.ok for c in checks) and not self.args.without
+        for check in checks:
+            self.print(f"{'PASS' if check.ok else 'FAIL'}  {check.name}: {check.detail}")
+        ok = bool(checks) and all(ch.ok for ch in checks) and not self.args.without
         elapsed = time.monotonic() - t_start
         self.print(f"demo {'succeeded' if ok else 'FAILED'} in {elapsed:.0f} s")
         return 0 if ok else 1

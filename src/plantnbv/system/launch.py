@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
+from typing import Any
 
 from plantnbv.common.cli_util import add_common_args, run_main, setup_logging
 from plantnbv.system.deploy.errors import DeployError
@@ -70,14 +71,16 @@ def _configure(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     return p
 
 
-def add_launch_parser(subparsers) -> argparse.ArgumentParser:
+def add_launch_parser(
+    subparsers: argparse._SubParsersAction[argparse.ArgumentParser],
+) -> argparse.ArgumentParser:
     """Add the ``launch`` subcommand to the umbrella CLI's subparsers; returns its parser."""
     p = subparsers.add_parser("launch", help=_DESCRIPTION, description=_DESCRIPTION)
     return _configure(p)
 
 
-def _session_table(args: argparse.Namespace) -> dict:
-    t: dict = {}
+def _session_table(args: argparse.Namespace) -> dict[str, Any]:
+    t: dict[str, Any] = {}
     if getattr(args, "mode", None):
         t["mode"] = args.mode
     if getattr(args, "connect", None):

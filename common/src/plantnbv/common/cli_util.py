@@ -9,6 +9,7 @@ import logging
 import os
 import sys
 import tomllib
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -110,14 +111,15 @@ def build_config(cls: type[C], data: dict[str, Any] | None = None, **overrides: 
 
 def config_to_dict(cfg: Any) -> dict[str, Any]:
     """A JSON-able dict of a config dataclass (tuples → lists)."""
-    return json.loads(
+    out: dict[str, Any] = json.loads(
         json.dumps(
             dataclasses.asdict(cfg), default=lambda o: getattr(o, "tolist", lambda: str(o))()
         )
     )
+    return out
 
 
-def run_main(fn, *args, **kwargs) -> int:
+def run_main(fn: Callable[..., int], *args: Any, **kwargs: Any) -> int:
     """Run a CLI body, turning plantnbv errors into one clear line and exit code 2."""
     try:
         rc = fn(*args, **kwargs)

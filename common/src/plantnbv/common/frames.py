@@ -44,7 +44,9 @@ class FrameArrays:
     saturated: np.ndarray | None = None
 
 
-def _image(arr: object, name: str, shape: tuple[int, ...] | None, error: type[Exception]):
+def _image(
+    arr: object, name: str, shape: tuple[int, ...] | None, error: type[Exception]
+) -> np.ndarray:
     a = np.asarray(arr)
     if a.ndim != 2 or a.size == 0:
         raise error(f"{name} must be a non-empty (H, W) array, got shape {a.shape}")

@@ -81,7 +81,7 @@ class Node:
         name: str,
         session: SessionConfig,
         cell: str = "default",
-        config: dict | None = None,
+        config: dict[str, Any] | None = None,
         status_period_s: float = 1.0,
     ) -> None:
         self.name = name
@@ -105,7 +105,7 @@ class Node:
 
     # --- publishing ----------------------------------------------------------------------------
 
-    def publisher(self, key: str, drop: bool = True, express: bool = False):
+    def publisher(self, key: str, drop: bool = True, express: bool = False) -> Any:
         """A held publisher for ``key``. ``drop``: drop under congestion instead of blocking."""
         import zenoh
 
@@ -136,7 +136,9 @@ class Node:
             self._last_bad_log = now
             self.log.warning("dropped bad message on %s: %s", key, exc)
 
-    def subscribe(self, key: str, msg_type: type[M] | None, callback: Callable[[M, Any], None]):
+    def subscribe(
+        self, key: str, msg_type: type[M] | None, callback: Callable[[M, Any], None]
+    ) -> Any:
         """Subscribe with decoding: ``callback(message, sample)`` runs on zenoh's thread.
 
         Samples that fail to decode (or are of another type than ``msg_type``) are counted in
@@ -145,7 +147,7 @@ class Node:
         dropped and counted in ``wildcard_puts`` (:func:`~plantnbv.common.keys.from_exact_put`).
         """
 
-        def on_sample(sample) -> None:
+        def on_sample(sample: Any) -> None:
             k = str(sample.key_expr)
             if not from_exact_put(k, key):
                 self._bad(k, MessageError(f"put on a wildcard key expression, not {key}"))
@@ -217,7 +219,7 @@ class Node:
         if threading.current_thread() is not threading.main_thread():
             return
 
-        def handler(signum, _frame) -> None:
+        def handler(signum: int, _frame: object) -> None:
             self.log.info("received %s, stopping", signal.Signals(signum).name)
             self.stop_event.set()
 
@@ -273,5 +275,5 @@ class Node:
     def __enter__(self) -> Node:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()

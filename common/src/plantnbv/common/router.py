@@ -22,6 +22,7 @@ import contextlib
 import dataclasses
 import sys
 import time
+from typing import Any
 
 from plantnbv.common.cli_util import add_common_args, run_main, setup_logging
 from plantnbv.common.errors import ConfigError
@@ -76,7 +77,7 @@ class RouterNode(Node):
             )
         self.log.info("router %s listening on %s", self.session.zid(), list(session.listen))
 
-    def _on_transport_event(self, event) -> None:
+    def _on_transport_event(self, event: Any) -> None:
         kind = str(getattr(event, "kind", "")).lower()
         if "put" in kind or "open" in kind:
             self.count("transport_opened")

@@ -13,6 +13,7 @@ import dataclasses
 import json
 import os
 from dataclasses import dataclass, field
+from typing import Any
 
 from plantnbv.common.errors import ConfigError
 
@@ -110,7 +111,7 @@ class SessionConfig:
             out += ["--connect-retry-s", repr(self.connect_retry_s)]
         return out
 
-    def to_zenoh(self):
+    def to_zenoh(self) -> Any:
         """The ``zenoh.Config`` for this session."""
         import zenoh
 
@@ -139,7 +140,7 @@ class SessionConfig:
             raise ConfigError(f"invalid zenoh configuration: {exc}") from None
         return conf
 
-    def as_dict(self) -> dict:
+    def as_dict(self) -> dict[str, Any]:
         return {
             "mode": self.mode,
             "connect": list(self.connect),
@@ -207,7 +208,7 @@ def add_session_args(parser: argparse.ArgumentParser, default_mode: str = "peer"
     )
 
 
-def open_session(cfg: SessionConfig):
+def open_session(cfg: SessionConfig) -> Any:
     """Open a Zenoh session; use as a context manager or close it in ``finally``."""
     import time
 
@@ -236,4 +237,4 @@ def free_tcp_port() -> int:
 
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+        return int(s.getsockname()[1])

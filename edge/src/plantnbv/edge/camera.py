@@ -74,7 +74,7 @@ class CameraFrame:
         return int(self.depth_m.shape[1])
 
 
-def distortion5(distortion) -> np.ndarray:
+def distortion5(distortion: Any) -> np.ndarray:
     """Distortion as a (5,) float64 array (None → zeros; shorter lists zero-padded)."""
     out = np.zeros(5, dtype=np.float64)
     if distortion is not None:
@@ -167,7 +167,7 @@ class TofCamera(abc.ABC):
     def __enter__(self) -> TofCamera:
         return self.connect()
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()
 
 

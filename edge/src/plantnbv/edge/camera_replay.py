@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import time
-from collections.abc import Iterator
+from collections.abc import Generator
 from pathlib import Path
 from typing import Any
 
@@ -22,9 +22,10 @@ import numpy as np
 from plantnbv.common import codec
 from plantnbv.common.errors import MessageError
 from plantnbv.common.messages import Frame, PixelFlag
+from plantnbv.common.record.reader import iter_messages
 from plantnbv.common.timeutil import now_ns
 from plantnbv.edge.camera import CAMERAS, CameraFrame, PoseProvider, TofCamera, distortion5
-from plantnbv.edge.errors import CameraError, EndOfStreamError
+from plantnbv.edge.errors import CameraError, CameraTimeoutError, EndOfStreamError
 
 log = logging.getLogger(__name__)
 
@@ -67,7 +68,7 @@ class ReplayCamera(TofCamera):
         self.camera_id = camera_id
         self.bad_messages = 0
         self.frames_read = 0
-        self._iter: Iterator[tuple[int, bytes]] | None = None
+        self._iter: Generator[tuple[int, bytes], None, None] | None = None
         self._t0_log: int | None = None
         self._t0_wall: float | None = None
         self._rate_est: float | None = None
@@ -105,33 +106,18 @@ class ReplayCamera(TofCamera):
         self._t0_log = self._t0_wall = None
         self._pending = None
 
-    def _messages(self) -> Iterator[tuple[int, bytes]]:
+    def _messages(self) -> Generator[tuple[int, bytes], None, None]:
         """(log_time_ns, payload) of the frame channels, in file order, to where the file breaks.
 
-        Uses the recorder's tolerant reader (:mod:`plantnbv.common.record.reader`, which also
-        recovers the complete messages of a truncated last chunk) when it is installed, else the
-        ``mcap`` package's streaming reader.
+        Uses the recorder's tolerant reader (:mod:`plantnbv.common.record.reader`), which also
+        recovers the complete messages of a truncated last chunk.
         """
         suffix = self.topic_suffix
         try:
-            from plantnbv.common.record.reader import iter_messages
-        except ImportError:
-            iter_messages = None
-        try:
-            if iter_messages is not None:
-                for _topic, log_time, _pub, data in iter_messages(
-                    self.path, lambda t: t.endswith(suffix), warn=log.warning
-                ):
-                    yield int(log_time), bytes(data)
-                return
-            from mcap.reader import NonSeekingReader
-
-            with open(self.path, "rb") as f:
-                for _schema, channel, message in NonSeekingReader(
-                    f, validate_crcs=True
-                ).iter_messages():
-                    if channel.topic.endswith(suffix):
-                        yield int(message.log_time), bytes(message.data)
+            for _topic, log_time, _pub, data in iter_messages(
+                self.path, lambda t: t.endswith(suffix), warn=log.warning
+            ):
+                yield int(log_time), bytes(data)
         except Exception as exc:  # truncated or damaged file: end of stream
             log.warning("replay of %s stopped at a damaged record: %s", self.path, exc)
 
@@ -171,19 +157,13 @@ class ReplayCamera(TofCamera):
             self._open()
 
     def _read(self, timeout_s: float) -> CameraFrame:
-        from plantnbv.edge.errors import CameraTimeoutError
-
-        if self._pending is None:
-            while True:
-                log_time, data = self._next_message()
-                try:
-                    msg = codec.decode(data, Frame)
-                except MessageError as exc:
-                    self.bad_messages += 1
-                    log.warning("skipping a bad frame in %s: %s", self.path, exc)
-                    continue
-                break
-            self._pending = (log_time, msg)
+        while self._pending is None:
+            t_log, data = self._next_message()
+            try:
+                self._pending = (t_log, codec.decode(data, Frame))
+            except MessageError as exc:
+                self.bad_messages += 1
+                log.warning("skipping a bad frame in %s: %s", self.path, exc)
         log_time, msg = self._pending
         if not self.fast and not self._wait_until(log_time, timeout_s):
             raise CameraTimeoutError(f"next recorded frame is not due within {timeout_s} s")
@@ -198,6 +178,7 @@ class ReplayCamera(TofCamera):
         if self._t0_log is None or log_time < self._t0_log:
             self._t0_log, self._t0_wall = log_time, now
             return True
+        assert self._t0_wall is not None
         due = self._t0_wall + (log_time - self._t0_log) / 1e9 / self.rate_scale
         if due - now > timeout_s:
             time.sleep(max(0.0, timeout_s))

@@ -193,6 +193,8 @@ class SimCamera(TofCamera):
             T_world_camera: the camera pose.
             from_provider: the pose came from the pose provider (marked in the frame).
         """
+        if self._renderer is None:
+            raise CameraError("SimCamera.render needs connect() first")
         seed = (self.seed * 1_000_003 + self._count) % (2**31)
         self._count += 1
         res = self._renderer.render(T_world_camera, seed=seed, noise=self.noise)

@@ -13,6 +13,7 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -228,7 +229,7 @@ def cmd_filter(ns: argparse.Namespace) -> int:
         params,
         saturated=data.get("saturated"),
     )
-    out = dict(data)
+    out: dict[str, Any] = dict(data)
     out["flags"] = flags
     out_path = Path(ns.output)
     out_path.parent.mkdir(parents=True, exist_ok=True)

@@ -141,7 +141,8 @@ class EdgeNode:
                 return np.asarray(cf.T_world_camera, dtype=np.float64), pa.settled, pa.arm_state_seq
         if self._use_arm():
             pa = self.tracker.pose_at(cf.stamp_ns)
-            return pa.T_world_camera, pa.settled, pa.arm_state_seq
+            if pa.T_world_camera is not None:
+                return pa.T_world_camera, pa.settled, pa.arm_state_seq
         if self.cfg.pose_source == "arm" and self.cfg.default_pose is not None:
             return np.asarray(self.cfg.default_pose, dtype=np.float64), True, -1
         if cf.T_world_camera is not None:

@@ -39,7 +39,7 @@ def rotation_log(R: np.ndarray) -> np.ndarray:
         axis = axis / np.linalg.norm(axis)
         return axis * theta
     w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) / (2.0 * np.sin(theta))
-    return w * theta
+    return np.asarray(w * theta, dtype=np.float64)
 
 
 def interpolate_pose(T0: np.ndarray, T1: np.ndarray, alpha: float) -> np.ndarray:
@@ -101,7 +101,9 @@ class PoseTracker:
         self.settle_dq = float(settle_dq_rad_s)
         self.history_ns = int(history_s * 1e9)
         self._lock = threading.Lock()
-        self._states: deque = deque()  # (stamp_ns, T, seq), stamps increasing
+        self._states: deque[tuple[int, np.ndarray, int]] = (
+            deque()
+        )  # (stamp_ns, T, seq), stamps increasing
         self._last_unsettled_ns: int | None = None  # newest state that was moving
         self._latest_status = ""
         self.received = 0

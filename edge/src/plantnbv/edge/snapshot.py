@@ -76,12 +76,12 @@ def write_jump_edge_png(
     flags = np.asarray(data["flags"])
     jump = (flags & PixelFlag.JUMP_EDGE) > 0
     gt = np.asarray(data["gt_mixed"], dtype=bool) if "gt_mixed" in data else None
-    has_sim = sim_png is not None and Path(sim_png).is_file()
+    has_sim = sim_png is not None and sim_png.is_file()
     rows = 2 if has_sim else 1
     fig = plt.figure(figsize=(17, 4.6 * rows))
     if has_sim:
         top = fig.add_subplot(rows, 1, 1)
-        top.imshow(plt.imread(sim_png))
+        top.imshow(plt.imread(str(sim_png)))
         top.set_axis_off()
     axes = [fig.add_subplot(rows, 3, 3 * (rows - 1) + i + 1) for i in range(3)]
 

@@ -277,6 +277,8 @@ class PlannerNode(Node):
 
     def _publish_goal(self, frame: Frame, res: PlanResult) -> None:
         g = res.goal
+        if g is None:
+            return
         track = int(self.planner.target_track(res))
         seq = self._goal_seq
         self._goal_seq += 1

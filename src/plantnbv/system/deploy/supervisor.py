@@ -162,7 +162,7 @@ class Supervisor:
         if threading.current_thread() is not threading.main_thread():
             return
 
-        def handler(signum, _frame) -> None:
+        def handler(signum: int, _frame: object) -> None:
             log.info("received %s: stopping all children", signal.Signals(signum).name)
             self.stop_event.set()
 

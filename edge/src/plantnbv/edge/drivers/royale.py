@@ -35,7 +35,7 @@ ROYALE_HINT = (
 def import_roypy():
     """Import ``roypy`` or raise :class:`MissingDependencyError` saying what to install."""
     try:
-        import roypy  # type: ignore[import-not-found]
+        import roypy
     except ImportError as exc:
         raise MissingDependencyError(f"{ROYALE_HINT} ({exc})") from None
     return roypy
