@@ -1,4 +1,4 @@
-"""Three hosts as network namespaces: router | edge | planner + arm bridge (issue 8).
+"""Three hosts as network namespaces: router | edge | planner + arm bridge (docs/deploy.md).
 
 Each test builds its own namespaces (unique names), and tears them down in the fixture's
 finalizer even when the test fails. The probe tests use small Node-based processes

@@ -1,4 +1,4 @@
-"""A slow planner drops frames instead of queueing them, and its memory stays flat (issue 8)."""
+"""A slow planner drops frames instead of queueing them, and its memory stays flat (docs/deploy.md)."""
 
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """``plantnbv-edge snapshot``: one simulated frame to .npz, plus the edge's jump-edge figure.
 
-Calls the simulator's :func:`plantnbv.edge.sim.snapshot.snapshot` (which writes the .npz of issue 3
-and its own figure: depth, amplitude, mixed-pixel mask, side view), then runs the edge filters on
+Calls the simulator's :func:`plantnbv.edge.sim.snapshot.snapshot` (which writes the frame .npz of
+docs/simulator.md and its own figure: depth, amplitude, mixed-pixel mask, side view), then runs the edge filters on
 the frame, adds ``flags`` (H×W uint8) to the .npz so it feeds ``plantnbv-planner plan`` directly,
 and writes the PNG: the simulator's panels on top, and below them the paper's Fig. 1(c) view —
 the amplitude image with the detected jump-edge pixels drawn — the detections against the

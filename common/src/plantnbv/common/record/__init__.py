@@ -1,4 +1,4 @@
-"""Record plantnbv sessions to MCAP and replay them (DESIGN.md §8, docs/recording.md).
+"""Record plantnbv sessions to MCAP and replay them (docs/recording.md).
 
 * :mod:`.recorder` — ``plantnbv-record``: every sample under ``plantnbv/**`` to an MCAP channel
   named by its key, msgpack bytes unchanged, plus viewing channels in Foxglove's well-known
