@@ -20,7 +20,12 @@ from plantnbv.common.errors import GeometryError
 DistortionLike = "np.ndarray | tuple[float, ...] | None"
 
 
-def _distortion5(distortion) -> np.ndarray:
+def distortion5(distortion: object) -> np.ndarray:
+    """Distortion as a (5,) float64 ``k1 k2 p1 p2 k3`` (None → zeros; shorter lists zero-padded).
+
+    Raises:
+        GeometryError: more than 5 coefficients, or non-finite ones.
+    """
     d = np.zeros(5, dtype=np.float64)
     if distortion is not None:
         arr = np.asarray(distortion, dtype=np.float64).ravel()
@@ -64,7 +69,7 @@ def distort_normalized(xy: np.ndarray, distortion) -> np.ndarray:
     Returns:
         (..., 2) distorted normalized coordinates.
     """
-    k1, k2, p1, p2, k3 = _distortion5(distortion)
+    k1, k2, p1, p2, k3 = distortion5(distortion)
     x = xy[..., 0]
     y = xy[..., 1]
     r2 = x * x + y * y
@@ -91,7 +96,7 @@ def undistort_points(uv: np.ndarray, K: np.ndarray, distortion, iterations: int 
         (N, 2) normalized coordinates (x/z, y/z).
     """
     K = check_intrinsics(K)
-    d = _distortion5(distortion)
+    d = distortion5(distortion)
     uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
     fx, fy, cx, cy, s = K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1]
     yd = (uv[:, 1] - cy) / fy
@@ -150,7 +155,7 @@ def pixel_rays(K: np.ndarray, distortion, height: int, width: int) -> np.ndarray
         raise GeometryError(f"image size must be positive, got {height}x{width}")
     key = (
         tuple(K.ravel().tolist()),
-        tuple(_distortion5(distortion).tolist()),
+        tuple(distortion5(distortion).tolist()),
         int(height),
         int(width),
     )

@@ -21,6 +21,8 @@ from typing import Any, cast
 
 import numpy as np
 
+from plantnbv.common import geometry
+from plantnbv.common.errors import GeometryError
 from plantnbv.common.registry import Registry, RegistryError
 from plantnbv.edge.errors import CameraError, InputError
 
@@ -75,14 +77,15 @@ class CameraFrame:
 
 
 def distortion5(distortion: Any) -> np.ndarray:
-    """Distortion as a (5,) float64 array (None → zeros; shorter lists zero-padded)."""
-    out = np.zeros(5, dtype=np.float64)
-    if distortion is not None:
-        d = np.asarray(distortion, dtype=np.float64).ravel()
-        if d.size > 5:
-            raise InputError(f"distortion has {d.size} coefficients, expected at most 5")
-        out[: d.size] = d
-    return out
+    """Distortion as a (5,) float64 array (None → zeros; shorter lists zero-padded).
+
+    Raises:
+        InputError: more than 5 coefficients, or non-finite ones.
+    """
+    try:
+        return geometry.distortion5(distortion)
+    except GeometryError as exc:
+        raise InputError(str(exc)) from None
 
 
 class TofCamera(abc.ABC):

@@ -22,9 +22,15 @@ from plantnbv.common.errors import ConfigError
 from plantnbv.common.session import SessionConfig
 from plantnbv.edge.camera import CAMERAS
 from plantnbv.edge.camera_sim import import_sim
-from plantnbv.edge.config import build_edge_config, load_file, make_filter_params
+from plantnbv.edge.config import (
+    build_edge_config,
+    flags_of_arrays,
+    load_file,
+    make_filter_params,
+    with_world_box,
+)
 from plantnbv.edge.errors import InputError
-from plantnbv.edge.filters import compute_flags, flag_counts
+from plantnbv.edge.filters import flag_counts
 from plantnbv.edge.node import EdgeNode
 from plantnbv.edge.snapshot import snapshot_with_jump_edges
 
@@ -215,20 +221,9 @@ def cmd_filter(ns: argparse.Namespace) -> int:
     box_note = ""
     if not params.has_box and not ns.no_file_box and "box_world" in data:
         # A snapshot carries its plant's box (world frame): use it, as the live sim camera does.
-        b = np.asarray(data["box_world"], dtype=np.float64).reshape(2, 3)
-        d = params.to_dict()
-        d.update(box_min_m=b[0].tolist(), box_max_m=b[1].tolist(), box_frame="world")
-        params = make_filter_params(d)
+        params = with_world_box(params, data["box_world"])
         box_note = " (plant box from the file's box_world)"
-    flags = compute_flags(
-        data["depth_m"],
-        data["amplitude"],
-        data["K"],
-        data.get("distortion"),
-        data["T_world_camera"],
-        params,
-        saturated=data.get("saturated"),
-    )
+    flags = flags_of_arrays(data, params)
     out: dict[str, Any] = dict(data)
     out["flags"] = flags
     out_path = Path(ns.output)

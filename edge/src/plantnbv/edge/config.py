@@ -26,7 +26,7 @@ from plantnbv.common.cli_util import check_known_keys, load_config_file
 from plantnbv.common.errors import ConfigError
 from plantnbv.edge.camera import CAMERAS as CAMERA_KINDS
 from plantnbv.edge.errors import InputError
-from plantnbv.edge.filters import FilterParams
+from plantnbv.edge.filters import FilterParams, compute_flags
 
 POSE_SOURCES = ("auto", "arm", "camera")
 
@@ -127,6 +127,27 @@ def make_filter_params(data: dict[str, Any]) -> FilterParams:
         return FilterParams(**data)
     except InputError as exc:
         raise ConfigError(f"filter: {exc}") from None
+
+
+def with_world_box(params: FilterParams, box_world: Any) -> FilterParams:
+    """``params`` with the box filter set to a plant's world box (2×3: min, max) [m]."""
+    b = np.asarray(box_world, dtype=np.float64).reshape(2, 3)
+    d = params.to_dict()
+    d.update(box_min_m=b[0].tolist(), box_max_m=b[1].tolist(), box_frame="world")
+    return make_filter_params(d)
+
+
+def flags_of_arrays(data: dict[str, Any], params: FilterParams) -> np.ndarray:
+    """The edge's flags of a frame held as named arrays (a snapshot or a frame .npz)."""
+    return compute_flags(
+        data["depth_m"],
+        data["amplitude"],
+        data["K"],
+        data.get("distortion"),
+        data["T_world_camera"],
+        params,
+        saturated=data.get("saturated"),
+    )
 
 
 def load_file(path: str | Path | None) -> dict[str, Any]:

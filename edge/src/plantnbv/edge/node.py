@@ -30,7 +30,7 @@ from plantnbv.common.node import Node
 from plantnbv.common.session import SessionConfig
 from plantnbv.common.timeutil import now_ns
 from plantnbv.edge.camera import CameraFrame, TofCamera, build_camera
-from plantnbv.edge.config import EdgeConfig
+from plantnbv.edge.config import EdgeConfig, with_world_box
 from plantnbv.edge.errors import (
     CameraError,
     CameraTimeoutError,
@@ -247,10 +247,7 @@ class EdgeNode:
         if self.cfg.box_from_scene and not self.params.has_box:
             box = self.camera.plant_box_world()
             if box is not None:
-                b = np.asarray(box, dtype=np.float64)
-                d = self.params.to_dict()
-                d.update(box_min_m=b[0].tolist(), box_max_m=b[1].tolist(), box_frame="world")
-                self.params = FilterParams(**d)
+                self.params = with_world_box(self.params, box)
         cfg = dict(self.node.config)
         cfg["filter"] = self.params.to_dict()
         cfg["camera_source"] = self.camera.describe()

@@ -18,7 +18,8 @@ import numpy as np
 from plantnbv.common.geometry import backproject, pixel_rays, transform_points
 from plantnbv.common.messages import PixelFlag
 from plantnbv.edge.camera_sim import import_sim
-from plantnbv.edge.filters import FilterParams, compute_flags
+from plantnbv.edge.config import flags_of_arrays, with_world_box
+from plantnbv.edge.filters import FilterParams
 
 
 def snapshot_with_jump_edges(
@@ -42,20 +43,8 @@ def snapshot_with_jump_edges(
             data = {k: z[k] for k in z.files}
         p = params or FilterParams()
         if "box_world" in data and not p.has_box:
-            box = np.asarray(data["box_world"], dtype=np.float64)
-            d = p.to_dict()
-            d.update(box_min_m=box[0].tolist(), box_max_m=box[1].tolist(), box_frame="world")
-            p = FilterParams(**d)
-        flags = compute_flags(
-            data["depth_m"],
-            data["amplitude"],
-            data["K"],
-            data.get("distortion"),
-            data["T_world_camera"],
-            p,
-            saturated=data.get("saturated"),
-        )
-        data["flags"] = flags
+            p = with_world_box(p, data["box_world"])
+        data["flags"] = flags_of_arrays(data, p)
         np.savez_compressed(out, **data)
         if png_path:
             write_jump_edge_png(data, Path(png_path), sim_png, title=f"{scene} seed {seed}")
