@@ -6,6 +6,7 @@ committed file equals the generated one.
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 
 from plantnbv.common.keys import Keys
@@ -49,6 +50,81 @@ def _type(spec: Spec) -> str:
     if spec.kind == "str" and spec.choices:
         return "str: " + " \\| ".join(spec.choices)
     return {"dict": "map (str → msgpack value)"}.get(spec.kind, spec.kind)
+
+
+#: node -> (counter, what it counts), as the nodes count them; the arm bridge's and wam-sim's
+#: counters are documented with the bridge (docs/arm_bridge.md)
+COUNTERS: tuple[tuple[str, tuple[tuple[str, str], ...]], ...] = (
+    (
+        "every node",
+        (
+            (
+                "bad_messages",
+                "received samples dropped: undecodable, of another type, or put on "
+                "a wildcard key expression over an exact subscription",
+            ),
+            (
+                "wildcard_puts",
+                "of those, samples put on a wildcard key expression (`plantnbv/**`, "
+                "`.../goa$*`) that reached an exact subscription",
+            ),
+            ("callback_errors", "handler exceptions (logged; the node keeps running)"),
+            ("step_errors", "main-loop step exceptions (logged; the node keeps running)"),
+        ),
+    ),
+    (
+        "edge",
+        (
+            ("frames", "frames published"),
+            ("fps", "publication rate over the last 2 s [Hz]"),
+            ("dropped", "camera ticks missed (the source ran late) plus failed publications"),
+            ("bad_input", "camera frames that could not be filtered (skipped)"),
+            ("camera_timeouts", "reads with no frame within `read_timeout_s`"),
+            ("arm_states", "arm states taken for the pose (in stamp order)"),
+            (
+                "arm_states_future",
+                "arm states refused as stamped beyond now + "
+                "`arm_state_max_future_s` (clock skew allowance, 0.5 s)",
+            ),
+            ("filter_ms", "mean filter time over the last 30 frames [ms]"),
+            ("bad_recorded_frames", "replay: damaged Frame messages skipped in the recording"),
+        ),
+    ),
+    (
+        "planner",
+        (
+            ("frames", "Frame samples received and decoded (every one, not only those planned)"),
+            ("frames_skipped", "frame seqs never received (gaps in the received seqs)"),
+            (
+                "frames_overwritten",
+                "received frames replaced by a newer one before the planner "
+                "took them (a planner slower than the camera skips, never queues)",
+            ),
+            ("frames_planned", "frames planned from"),
+            (
+                "frames_ignored_moving",
+                "frames not planned from: arm not settled, a goal in "
+                "flight, or taken before the last goal ended",
+            ),
+            ("frames_ignored_arm_fault", "frames not planned from while the arm is faulted"),
+            ("goals", "goals published"),
+            ("goal_resends", "re-sends of an unacknowledged goal"),
+            ("views_used", "views the planner has fused"),
+            ("plan_time_ms", "time of the last plan [ms]"),
+            ("plan_errors", "frames whose plan raised (a null goal, reason in the message)"),
+            ("done", "1 when the stop rule holds"),
+        ),
+    ),
+    (
+        "router",
+        (
+            ("transports", "sessions connected to this router"),
+            ("alive_nodes", "plantnbv liveliness tokens seen (all cells)"),
+            ("transport_opened", "transport open events since start"),
+            ("transport_closed", "transport close events since start"),
+        ),
+    ),
+)
 
 
 def render() -> str:
@@ -111,8 +187,6 @@ def render() -> str:
         if doc:
             out += [doc[0], ""]
         out += ["| field | type | unit | required | meaning |", "|---|---|---|---|---|"]
-        import dataclasses
-
         fields = {f.name: f for f in dataclasses.fields(cls)}
         for name, spec, fdoc in field_specs(cls):
             f = fields[name]
@@ -122,6 +196,19 @@ def render() -> str:
                 else "no"
             )
             out.append(f"| `{name}` | {_type(spec)} | {spec.unit} | {req} | {fdoc} |")
+    out += [
+        "",
+        "## Status counters",
+        "",
+        "What each node counts in its Status `counters` (numbers; a counter a node has not",
+        "counted yet may be absent).",
+        "",
+        "| node | counter | counts |",
+        "|---|---|---|",
+    ]
+    for node, counters in COUNTERS:
+        for name, meaning in counters:
+            out.append(f"| {node} | `{name}` | {meaning} |")
     return "\n".join(out) + "\n"
 
 

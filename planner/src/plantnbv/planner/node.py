@@ -204,6 +204,7 @@ class PlannerNode(Node):
         frame = self._frames.take(timeout_s=0.05)
         if frame is None or self.done:
             return
+        self.set_counter("frames_overwritten", self._frames.skipped)
         skip = self.ack.skip_reason(frame)
         if skip is not None:
             self.count(f"frames_ignored_{skip}")
