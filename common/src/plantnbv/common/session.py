@@ -222,9 +222,10 @@ def open_session(cfg: SessionConfig) -> Any:
         except ConfigError:
             raise
         except Exception as exc:
-            # A client (or peer) whose endpoints are not up yet: wait for them, as a process
-            # started before its router must. Anything else fails at once.
-            if "Unable to connect" in str(exc) and time.monotonic() < deadline:
+            # The configuration was valid (to_zenoh checked it), so with connect endpoints the
+            # cause is that they are not up yet: wait for them, as a process started before its
+            # router must. Without connect endpoints (a listener) it fails at once.
+            if cfg.connect and time.monotonic() < deadline:
                 time.sleep(delay_s)
                 delay_s = min(1.0, delay_s * 2)
                 continue
