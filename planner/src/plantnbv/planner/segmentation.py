@@ -1,4 +1,4 @@
-"""Leaves as planes on the organized ToF cloud (paper Sec. 2.1; DESIGN.md §6).
+"""Leaves as planes on the organized ToF cloud (paper Sec. 2.1; docs/planner.md, "Algorithm").
 
 Pipeline, every step vectorised over the 200×200 grid:
 
@@ -22,7 +22,10 @@ Pipeline, every step vectorised over the 200×200 grid:
    agree within ``merge_angle_deg`` and the plane fitted to their union has an RMS residual below
    ``merge_dist_m`` (a small region whose own normal is unreliable merges when its points lie
    within ``merge_dist_m/2`` of the larger region's plane). This is the paper's rule: prefer
-   merging two leaves to splitting one.
+   merging two leaves to splitting one — unless there is evidence of two: **split on
+   evidence**, two regions that meet across a jump-edge curtain whose two sides' local planes
+   differ there by more than ``split_noise_sigmas`` times the measured depth noise are never
+   merged (:func:`curtain_step`, :func:`merge_regions`).
 7. **Border filling**: unlabelled usable pixels next to a leaf join it when within
    ``fill_dist_m`` of its plane (they lacked a normal because a neighbour was excluded).
 8. **Per leaf**: normal, offset, centroid, area (sum of pixel footprints), pixel count, RMS
@@ -116,20 +119,47 @@ def check_frame_arrays(depth_m, flags, K) -> tuple[np.ndarray, np.ndarray, np.nd
     return depth.astype(np.float64), fl.astype(np.uint8), Km
 
 
+def _gauss_weights(sigma_px: float) -> np.ndarray:
+    r = max(int(np.ceil(2.0 * sigma_px)), 1)
+    w = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma_px) ** 2)
+    return w / w.sum()
+
+
+def _correlate_sep(a: np.ndarray, w: np.ndarray, axes=(-2, -1)) -> np.ndarray:
+    """Separable correlation of ``a`` with the odd kernel ``w`` along ``axes``, zero outside."""
+    r = len(w) // 2
+    for axis in axes:
+        out = a * w[r]
+        n = a.shape[axis]
+        for k in range(1, r + 1):
+            if k >= n:
+                break
+            lo = [slice(None)] * a.ndim
+            hi = [slice(None)] * a.ndim
+            lo[axis], hi[axis] = slice(0, n - k), slice(k, n)
+            out[tuple(lo)] += w[r + k] * a[tuple(hi)]
+            out[tuple(hi)] += w[r - k] * a[tuple(lo)]
+        a = out
+    return a
+
+
 def smooth_depth(depth: np.ndarray, usable: np.ndarray, sigma_px: float) -> np.ndarray:
     """Normalized-convolution Gaussian smoothing of ``depth`` over ``usable`` pixels only.
 
-    Returns the smoothed depth, NaN outside ``usable``.
+    The Gaussian is truncated at 2σ; outside the image counts as not usable (which the
+    normalization makes exact). Computed in float32 (depth resolution far below the noise).
+
+    Returns the smoothed depth (float32), NaN outside ``usable``.
     """
     if sigma_px <= 0:
-        return np.where(usable, depth, np.nan)
-    w = usable.astype(np.float64)
-    z = np.where(usable, depth, 0.0)
-    num = ndimage.gaussian_filter(z, sigma_px, truncate=2.0, mode="nearest")
-    den = ndimage.gaussian_filter(w, sigma_px, truncate=2.0, mode="nearest")
+        return np.where(usable, depth, np.nan).astype(np.float32)
+    both = np.empty((2,) + depth.shape, np.float32)
+    both[0] = np.where(usable, depth, 0.0)
+    both[1] = usable
+    num, den = _correlate_sep(both, _gauss_weights(sigma_px).astype(np.float32))
     with np.errstate(invalid="ignore", divide="ignore"):
         zs = num / den
-    return np.where(usable & (den > 1e-6), zs, np.nan)
+    return np.where(usable & (den > 1e-6), zs, np.float32(np.nan))
 
 
 def grid_normals(
@@ -147,7 +177,7 @@ def grid_normals(
     """
     s = step
     H, W = Z.shape
-    out = [np.full((H, W), np.nan) for _ in range(3)]
+    out = [np.full((H, W), np.nan, dtype=Z.dtype) for _ in range(3)]
     c = (slice(s, H - s), slice(s, W - s))
     du = [A[s : H - s, 2 * s :] - A[s : H - s, : W - 2 * s] for A in (X, Y, Z)]
     dv = [A[2 * s :, s : W - s] - A[: H - 2 * s, s : W - s] for A in (X, Y, Z)]
@@ -197,6 +227,18 @@ def planes_from_moments(m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
     return n, d, c, rms
 
 
+def _plane_of(m: np.ndarray) -> tuple[np.ndarray, float, np.ndarray, float]:
+    """:func:`planes_from_moments` for one moment row: (normal, offset, centroid, rms)."""
+    cnt = max(m[0], 1.0)
+    c = m[1:4] / cnt
+    S2 = np.array([[m[4], m[5], m[6]], [m[5], m[7], m[8]], [m[6], m[8], m[9]]]) / cnt
+    w, v = np.linalg.eigh(S2 - np.outer(c, c))
+    n = v[:, 0]
+    if n @ c > 0:
+        n = -n
+    return n, float(-n @ c), c, float(np.sqrt(max(w[0], 0.0)))
+
+
 def _rms_about(m: np.ndarray, n: np.ndarray, d: float) -> float:
     """RMS distance of a region's points (moment row ``m``) to the plane ``n·x + d = 0``."""
     cnt = max(m[0], 1.0)
@@ -215,41 +257,302 @@ def _find(parent: list[int], a: int) -> int:
     return root
 
 
+def _filter3(a: np.ndarray, op) -> np.ndarray:
+    """3×3 ``op`` (np.maximum / np.minimum) filter by array slicing; pixels outside are ignored."""
+    o = a.copy()
+    op(o[1:], a[:-1], out=o[1:])
+    op(o[:-1], a[1:], out=o[:-1])
+    p = o.copy()
+    op(p[:, 1:], o[:, :-1], out=p[:, 1:])
+    op(p[:, :-1], o[:, 1:], out=p[:, :-1])
+    return p
+
+
+def _max3(a: np.ndarray) -> np.ndarray:
+    """3×3 maximum filter (zero outside the image for non-negative labels)."""
+    return _filter3(a, np.maximum)
+
+
+def _min3(a: np.ndarray) -> np.ndarray:
+    """3×3 minimum filter (pixels outside the image ignored)."""
+    return _filter3(a, np.minimum)
+
+
+def erode_square(mask: np.ndarray, radius_px: int) -> np.ndarray:
+    """Binary erosion by a (2r+1)² square, zero outside the image (separable, by slicing)."""
+    out = mask.copy()
+    for axis in (0, 1):
+        src = out
+        out = src.copy()
+        n = src.shape[axis]
+        for k in range(1, radius_px + 1):
+            lo = [slice(None), slice(None)]
+            hi = [slice(None), slice(None)]
+            lo[axis], hi[axis] = slice(0, n - k), slice(k, n)
+            out[tuple(lo)] &= src[tuple(hi)]
+            out[tuple(hi)] &= src[tuple(lo)]
+            edge = [slice(None), slice(None)]
+            edge[axis] = slice(0, k)
+            out[tuple(edge)] = False
+            edge[axis] = slice(n - k, n)
+            out[tuple(edge)] = False
+    return out
+
+
+def spread_labels(labels: np.ndarray, through: np.ndarray, steps: int) -> np.ndarray:
+    """Grow every label ``steps`` times into unlabelled 8-neighbours inside ``through``.
+
+    Fronts advance together, so each reached pixel takes (up to ties, which the larger label
+    wins) the label nearest to it in chessboard steps through ``through``: a geodesic Voronoi
+    partition of the gaps between regions, limited to ``steps``.
+    """
+    s = labels.copy()
+    free = through & (labels == 0)
+    for _ in range(steps):
+        grown = _max3(s)
+        take = free & (s == 0) & (grown > 0)
+        if not take.any():
+            break
+        s[take] = grown[take]
+    return s
+
+
+_NEIGHBOURS = ((0, 1), (1, 0), (1, 1), (1, -1))
+
+
+def _label_dtype(labels: np.ndarray) -> type:
+    """The smallest unsigned type for the labels (narrow arrays make the filters faster)."""
+    return np.uint16 if int(labels.max(initial=0)) < np.iinfo(np.uint16).max else np.int32
+
+
+def meeting_pixels(spread: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where two grown labels touch (8-neighbours): pair codes and the two pixels' flat indices.
+
+    Returns:
+        ``(code, idx_p, idx_q)``: one entry per touching pixel pair, ``code = lo·(L+1) + hi`` of
+        the two labels (``lo < hi``, ``L`` the largest label), ``idx_p`` / ``idx_q`` the flat
+        indices of the pixel of label ``lo`` / ``hi``.
+    """
+    H, W = spread.shape
+    L = int(spread.max()) + 1
+    flat_idx = np.arange(H * W).reshape(H, W)
+    codes, ps, qs = [], [], []
+    for dy, dx in _NEIGHBOURS:
+        a = (slice(0, H - dy), slice(max(-dx, 0), W - max(dx, 0)))
+        b = (slice(dy, H), slice(max(dx, 0), W - max(-dx, 0)))
+        la, lb = spread[a], spread[b]
+        m = (la > 0) & (lb > 0) & (la != lb)
+        if not m.any():
+            continue
+        va, vb = la[m].astype(np.int64), lb[m].astype(np.int64)
+        ia, ib = flat_idx[a][m], flat_idx[b][m]
+        swap = va > vb
+        codes.append(np.where(swap, vb, va) * L + np.where(swap, va, vb))
+        ps.append(np.where(swap, ib, ia))
+        qs.append(np.where(swap, ia, ib))
+    if not codes:
+        z = np.zeros(0, np.int64)
+        return z, z, z
+    return np.concatenate(codes), np.concatenate(ps), np.concatenate(qs)
+
+
 def adjacent_pairs(
     labels: np.ndarray, gap_px: int, passable: np.ndarray | None = None
 ) -> np.ndarray:
     """Unique (a, b), a < b, of labels that meet within ``gap_px`` steps of each other (0 excluded).
 
-    Each label is spread ``gap_px`` times to its 8-neighbours, through labelled pixels and the
-    ``passable`` ones only; two labels that reach a common pixel are adjacent. So two regions
-    separated by up to 2·gap excluded pixels of a jump-edge curtain (mixed pixels lie between the
-    two surfaces) are adjacent, but regions with background between them (invalid or out-of-box
-    pixels: a visible gap, as after an NBV move that separates two merged leaves) are not.
-    Without ``passable`` every pixel is passable, i.e. a plain (2·gap+1)² window.
+    Each label is grown ``gap_px`` times into its unlabelled 8-neighbours, through the
+    ``passable`` pixels only (:func:`spread_labels`); two labels whose grown areas touch are
+    adjacent. So two regions separated by up to about 2·gap excluded pixels of a jump-edge
+    curtain (mixed pixels lie between the two surfaces) are adjacent, but regions with
+    background between them (invalid or out-of-box pixels: a visible gap, as after an NBV move
+    that separates two merged leaves) are not. Without ``passable`` every pixel is passable.
     """
-    big = np.iinfo(np.int32).max
     lab = labels.astype(np.int32)
-    if passable is None:
-        size = 2 * max(gap_px, 1) + 1
-        mx = ndimage.maximum_filter(lab, size=size, mode="constant", cval=0)
-        mn = ndimage.minimum_filter(
-            np.where(lab > 0, lab, big), size=size, mode="constant", cval=big
-        )
-    else:
-        through = passable | (lab > 0)
-        mx = lab.copy()
-        mn = np.where(lab > 0, lab, big)
-        for _ in range(max(gap_px, 1)):
-            mx = np.where(through, ndimage.maximum_filter(mx, size=3, mode="constant", cval=0), 0)
-            mn = np.where(
-                through, ndimage.minimum_filter(mn, size=3, mode="constant", cval=big), big
-            )
-    m = (mx > 0) & (mn < big) & (mx != mn)
-    if not m.any():
+    through = np.ones(lab.shape, bool) if passable is None else passable
+    code, _, _ = meeting_pixels(spread_labels(lab, through, max(gap_px, 1)))
+    if len(code) == 0:
         return np.zeros((0, 2), dtype=np.int64)
-    code = mn[m].astype(np.int64) * (int(lab.max()) + 1) + mx[m]
+    L = int(lab.max()) + 1
     u = np.unique(code)
-    return np.stack([u // (int(lab.max()) + 1), u % (int(lab.max()) + 1)], axis=1)
+    return np.stack([u // L, u % L], axis=1)
+
+
+@dataclass(frozen=True)
+class CurtainStep:
+    """The depth step across a jump-edge curtain between two regions (camera frame).
+
+    Attributes:
+        step_m: median over the curtain pixels of the depth difference of the two sides' local
+            planes, extrapolated along the curtain pixels' rays [m].
+        noise_m: the depth noise there: robust σ of the sides' residuals (1.4826 × MAD) [m].
+        z_score: median over the curtain pixels of the step divided by the noise combined with
+            the two planes' own prediction errors (large errors when a side is a sliver, whose
+            tilt is undetermined) [-].
+        n_a, n_b: points in each side's local fit.
+        angle_deg: angle between the two local planes [deg].
+    """
+
+    step_m: float
+    noise_m: float
+    z_score: float
+    n_a: int
+    n_b: int
+    angle_deg: float = float("nan")
+
+
+_MAX_SIDE_POINTS = 300
+
+
+def _median(x: np.ndarray) -> float:
+    """Median (lower middle for even sizes) by partial sort: cheaper than ``np.median``."""
+    k = (len(x) - 1) // 2
+    return float(np.partition(x, k)[k])
+
+
+def _inverse_depth_plane(pts: np.ndarray):
+    """Least-squares plane in inverse depth, refitted once without the outliers beyond 3σ.
+
+    A plane ``n·p + d = 0`` seen along the ray ``r = (x/z, y/z, 1)`` has an inverse depth linear
+    in the ray, ``1/z = −(n·r)/d``, so the fit is ordinary least squares of ``w = 1/z`` on
+    ``(r_x, r_y, 1)`` (normal equations; 3×3).
+
+    Returns:
+        (coefficients (3,), inverse normal matrix (3, 3), robust σ of w, points used).
+    """
+    w = 1.0 / pts[:, 2]
+    A = pts * w[:, None]  # (x/z, y/z, 1)
+    keep = None
+    for _ in range(2):
+        Ak, wk = (A, w) if keep is None else (A[keep], w[keep])
+        AtA = Ak.T @ Ak
+        try:
+            inv = np.linalg.inv(AtA)
+        except np.linalg.LinAlgError:
+            return np.zeros(3), np.full((3, 3), np.inf), np.inf, len(wk)
+        coef = inv @ (Ak.T @ wk)
+        res = w - A @ coef
+        rk = res if keep is None else res[keep]
+        med = _median(rk)
+        sigma = 1.4826 * _median(np.abs(rk - med))
+        new = np.abs(res - med) <= 3.0 * max(sigma, 1e-12)
+        if keep is not None or new.all() or new.sum() < 10:
+            break
+        keep = new
+    return coef, inv, sigma, len(w) if keep is None else int(keep.sum())
+
+
+def curtain_step(
+    pts_a: np.ndarray, pts_b: np.ndarray, curtain_rays: np.ndarray
+) -> CurtainStep | None:
+    """How far apart two surfaces are across a curtain, against the depth noise.
+
+    Each side's points next to the curtain get their own plane (a local fit, so a curved leaf is
+    approximated by its tangent planes on both sides, which meet at the curtain); both planes are
+    extrapolated along the rays of the curtain pixels and their depths compared there. On one
+    leaf (noise, a false jump-edge line, a bend) the two local planes agree at the curtain to
+    within the noise; on two stacked leaves they differ by the gap between them. The noise is
+    measured, not assumed: the robust spread of the sides' residuals (ToF noise grows with
+    distance and falls with amplitude; the residuals carry both), combined with the planes'
+    least-squares prediction errors at the curtain (``σ² rᵀ(AᵀA)⁻¹ r``).
+
+    Args:
+        pts_a, pts_b: (N, 3) camera-frame points of the two sides next to the curtain [m].
+        curtain_rays: (M, 3) rays (any scale, z > 0) of the curtain pixels between them.
+
+    Returns:
+        The step and its z-score, or None when a side has fewer than 10 usable points.
+    """
+    pts_a = pts_a[np.all(np.isfinite(pts_a), axis=1) & (pts_a[:, 2] > 0)]
+    pts_b = pts_b[np.all(np.isfinite(pts_b), axis=1) & (pts_b[:, 2] > 0)]
+    if len(pts_a) < 10 or len(pts_b) < 10 or len(curtain_rays) == 0:
+        return None
+    # A few hundred points per side fix a plane well; more only cost time.
+    pts_a = pts_a[:: max(1, len(pts_a) // _MAX_SIDE_POINTS)]
+    pts_b = pts_b[:: max(1, len(pts_b) // _MAX_SIDE_POINTS)]
+    ca, inv_a, sa, na = _inverse_depth_plane(pts_a)
+    cb, inv_b, sb, nb = _inverse_depth_plane(pts_b)
+    r = curtain_rays / curtain_rays[:, 2:3]
+    wa, wb = r @ ca, r @ cb
+    noise_w = max(sa, sb)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        za, zb = 1.0 / wa, 1.0 / wb
+        zc = 0.5 * (za + zb)
+        var_a = sa**2 * np.einsum("ij,jk,ik->i", r, inv_a, r)
+        var_b = sb**2 * np.einsum("ij,jk,ik->i", r, inv_b, r)
+        dz = np.abs(za - zb)
+        # Inverse-depth errors to depth errors: |dz| = z² |dw|.
+        t = dz / (zc**2 * np.sqrt(noise_w**2 + var_a + var_b))
+    good = np.isfinite(t) & (wa > 0) & (wb > 0)
+    if not good.any():
+        return None
+    # 1/z = −(n·r)/d: the inverse-depth coefficients are the plane normal up to scale.
+    cos = abs(float(ca @ cb)) / max(float(np.linalg.norm(ca) * np.linalg.norm(cb)), 1e-300)
+    return CurtainStep(
+        _median(dz[good]),
+        float(noise_w * _median(zc[good] ** 2)),
+        _median(t[good]),
+        na,
+        nb,
+        float(np.degrees(np.arccos(min(cos, 1.0)))),
+    )
+
+
+@dataclass
+class _Curtains:
+    """Meeting pixels of pairs of regions, for the split test (flat indices into the crop)."""
+
+    code: np.ndarray  # pair code per meeting pixel pair (sorted)
+    idx_p: np.ndarray
+    idx_q: np.ndarray
+    n_labels: int  # L in code = lo·L + hi
+    jump: np.ndarray  # (H, W) jump-edge mask
+    pts: np.ndarray  # (H, W, 3) points
+    labels: np.ndarray  # (H, W) region labels before merging
+    band_px: int
+    min_curtain_px: int
+
+    def step(self, a: int, b: int) -> CurtainStep | None:
+        """The step across the jump-edge curtain between regions ``a < b`` (None: no curtain)."""
+        code = a * self.n_labels + b
+        lo, hi = np.searchsorted(self.code, [code, code + 1])
+        if hi <= lo:
+            return None
+        meet = np.unique(np.concatenate([self.idx_p[lo:hi], self.idx_q[lo:hi]]))
+        on_curtain = meet[self.jump.ravel()[meet]]
+        if len(on_curtain) < self.min_curtain_px:
+            return None
+        H, W = self.labels.shape
+        # A few dozen curtain pixels along it describe the step; the sides are the pixels of
+        # each region within band_px of them (gathered through window offsets, no image-wide
+        # operation, so the cost does not grow with the curtain's bounding box).
+        on_curtain = on_curtain[:: max(1, len(on_curtain) // _MAX_CURTAIN_SAMPLES)]
+        my, mx = np.divmod(on_curtain, W)
+        r = self.band_px
+        dy, dx = _window_offsets(r)
+        yy = np.clip(my[:, None] + dy, 0, H - 1)
+        xx = np.clip(mx[:, None] + dx, 0, W - 1)
+        mark = np.zeros(H * W, bool)
+        mark[yy * W + xx] = True
+        near = np.flatnonzero(mark)
+        lab = self.labels.ravel()[near]
+        ny, nx = np.divmod(near, W)
+        side_a, side_b = lab == a, lab == b
+        return curtain_step(
+            self.pts[ny[side_a], nx[side_a]], self.pts[ny[side_b], nx[side_b]], self.pts[my, mx]
+        )
+
+
+_MAX_CURTAIN_SAMPLES = 40
+_WINDOWS: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _window_offsets(r: int) -> tuple[np.ndarray, np.ndarray]:
+    """Row and column offsets of a (2r+1)² window (cached)."""
+    if r not in _WINDOWS:
+        dy, dx = np.mgrid[-r : r + 1, -r : r + 1]
+        _WINDOWS[r] = (dy.ravel(), dx.ravel())
+    return _WINDOWS[r]
 
 
 def merge_regions(
@@ -258,67 +561,129 @@ def merge_regions(
     params: SegmentationParams,
     passable: np.ndarray | None = None,
     split_hints: np.ndarray | None = None,
+    jump: np.ndarray | None = None,
+    points_m: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Greedy merge of adjacent coplanar regions, best pair first.
+    """Greedy merge of adjacent coplanar regions, best pair first, unless evidence splits them.
 
     Two regions merge when they are adjacent (:func:`adjacent_pairs`, through ``passable``
     pixels), their normals agree within ``merge_angle_deg`` and the plane through their union
     has an RMS residual of at most ``merge_dist_m`` (moments are additive, so the union's plane
-    is exact and cheap).
+    is exact and cheap). This is the paper's permissive rule (two leaves merged rather than one
+    split), and it alone merges two nearly parallel stacked leaves.
+
+    **Split on evidence** (with ``jump`` and ``points_m``, when ``split_on_evidence``): two
+    regions that meet across a jump-edge curtain (at least ``split_min_curtain_px`` curtain
+    pixels, and most of the pixels where they meet) are two leaves when their surfaces differ
+    across the curtain by more than ``split_noise_sigmas`` times the depth noise
+    (:func:`curtain_step`: local planes of both sides within ``split_band_px`` of the curtain,
+    extrapolated to it; the noise estimated from the same fits). The pair is then never merged,
+    not even through a third region (a cannot-link constraint). This holds in any view. One leaf
+    split by noise or crossed by a false jump-edge line has no step at the curtain and merges.
 
     ``split_hints`` ((k, 3) camera-frame points) are the pivots of ambiguity regions that earlier
-    views of this plant found: a depth step hidden inside one plane, seen there as jump edges
-    (paper Sec. 2.3). Near such a pivot (within ``split_hint_radius_m`` of both centroids) the
-    merge test is strict: two large regions whose union plane is tilted away from *both* of their
-    own planes by more than ``merge_angle_deg`` — two parallel leaves at different depths, which
-    one compromise plane fits only by tilting — are not merged. A single leaf split by noise has
-    parts on its own plane and still merges. This is how the second view disambiguates: the same
-    permissive parameters merge the pair at first (the paper's preference), and the hypothesis
-    that the jump edges raised is tested from the new viewpoint.
+    views of this plant found. Near such a pivot (within ``split_hint_radius_m`` of both
+    centroids) two large regions whose union plane is tilted away from *both* of their own
+    planes by more than ``merge_angle_deg`` are not merged either.
 
     Returns:
         A map old label -> representative label (indexable by the label image).
     """
     n_labels = mom.shape[0]
     # Before filling, a band of normal_step_px pixels lacks normals on each side of a curtain.
-    pairs = adjacent_pairs(labels, params.merge_gap_px + params.normal_step_px, passable)
-    if len(pairs) == 0:
+    gap = params.merge_gap_px + params.normal_step_px
+    through = np.ones(labels.shape, bool) if passable is None else passable
+    code, idx_p, idx_q = meeting_pixels(
+        spread_labels(labels.astype(_label_dtype(labels)), through, gap)
+    )
+    if len(code) == 0:
         return np.arange(n_labels)
+    order = np.argsort(code, kind="stable")
+    code, idx_p, idx_q = code[order], idx_p[order], idx_q[order]
+    L = int(labels.max()) + 1
+    u = np.unique(code)
+    pairs = np.stack([u // L, u % L], axis=1)
+    curtains = None
+    if params.split_on_evidence and jump is not None and points_m is not None:
+        curtains = _Curtains(
+            code, idx_p, idx_q, L, jump, points_m, labels, params.split_band_px,
+            params.split_min_curtain_px,
+        )  # fmt: skip
     cos_thr = np.cos(np.radians(params.merge_angle_deg))
     parent = list(range(n_labels))
     acc = mom.copy()
+    n0, d0, c0, _ = planes_from_moments(mom)
+    planes = {k: (n0[k], d0[k], c0[k]) for k in range(n_labels)}
     _, _, _, jrms = planes_from_moments(mom[pairs[:, 0]] + mom[pairs[:, 1]])
+    merged_into = np.zeros(n_labels, bool)
+    fragment = max(3, params.min_leaf_pixels // 2)
+    cannot: dict[int, set[int]] = {}
+    if curtains is not None:
+        # Evidence first, for every pair that the plane test could merge and that meets across
+        # a jump-edge curtain: a pair cut by a step must not be joined later through a third
+        # region (a bridge of mixed pixels).
+        n_jump = np.add.reduceat(
+            (curtains.jump.ravel()[idx_p] | curtains.jump.ravel()[idx_q]).astype(np.int64),
+            np.searchsorted(code, u),
+        )
+        for i in np.flatnonzero(
+            (n_jump >= params.split_min_curtain_px) & (jrms <= params.merge_dist_m)
+        ):
+            a, b = int(pairs[i, 0]), int(pairs[i, 1])
+            if min(mom[a, 0], mom[b, 0]) < fragment:
+                continue
+            st = curtains.step(a, b)
+            if st is not None and st.z_score > params.split_noise_sigmas:
+                cannot.setdefault(a, set()).add(b)
+                cannot.setdefault(b, set()).add(a)
     for i in np.argsort(jrms):
         if jrms[i] > params.merge_dist_m:
             break
-        ra, rb = _find(parent, int(pairs[i, 0])), _find(parent, int(pairs[i, 1]))
-        if ra == rb:
+        a, b = int(pairs[i, 0]), int(pairs[i, 1])
+        ra, rb = _find(parent, a), _find(parent, b)
+        if ra == rb or rb in cannot.get(ra, ()):
             continue
-        both = np.stack([acc[ra], acc[rb], acc[ra] + acc[rb]])
-        n, d, c, rms = planes_from_moments(both)
-        if rms[2] > params.merge_dist_m:
+        if max(acc[ra, 0], acc[rb, 0]) < fragment:
+            continue  # two fragments do not make a leaf; each may still join a larger region
+        if (merged_into[ra] or merged_into[rb]) and _plane_of(acc[ra] + acc[rb])[
+            3
+        ] > params.merge_dist_m:
             continue
-        if (
-            split_hints is not None
-            and len(split_hints)
-            and _hinted_split(split_hints, n, c, acc[ra, 0], acc[rb, 0], params)
-        ):
-            continue
-        if abs(float(n[0] @ n[1])) < cos_thr:
+        (na, da, ca), (nb, db, cb) = planes[ra], planes[rb]
+        if split_hints is not None and len(split_hints):
+            nu = _plane_of(acc[ra] + acc[rb])[0]
+            if _hinted_split(
+                split_hints, np.stack([na, nb, nu]), np.stack([ca, cb]), acc[ra, 0],
+                acc[rb, 0], params,
+            ):  # fmt: skip
+                continue
+        if abs(float(na @ nb)) < cos_thr:
             # A small noisy region has an unreliable normal: it still merges when its points
             # lie on the larger region's plane.
-            big, small = (0, 1) if acc[ra, 0] >= acc[rb, 0] else (1, 0)
-            if _rms_about(acc[[ra, rb][small]], n[big], d[big]) > params.merge_dist_m / 2:
+            big_a = acc[ra, 0] >= acc[rb, 0]
+            small_m = acc[rb] if big_a else acc[ra]
+            nn, dd = (na, da) if big_a else (nb, db)
+            if _rms_about(small_m, nn, dd) > params.merge_dist_m / 2:
                 continue
         parent[rb] = ra
         acc[ra] += acc[rb]
+        merged_into[ra] = True
+        planes[ra] = _plane_of(acc[ra])[:3]
+        if rb in cannot:
+            for other in cannot.pop(rb):
+                cannot[other].discard(rb)
+                cannot[other].add(ra)
+                cannot.setdefault(ra, set()).add(other)
     return np.array([_find(parent, k) for k in range(n_labels)])
 
 
 def _hinted_split(
     hints: np.ndarray, n: np.ndarray, c: np.ndarray, count_a: float, count_b: float, params
 ) -> bool:
-    """True when a pair near an earlier ambiguity pivot is two tilted-apart planes (see merge)."""
+    """True when a pair near an earlier ambiguity pivot is two tilted-apart planes (see merge).
+
+    ``n`` holds the normals of the two regions and of their union, ``c`` their centroids.
+    """
     if min(count_a, count_b) < params.min_leaf_pixels:
         return False
     near = np.linalg.norm(hints - c[0], axis=1) <= params.split_hint_radius_m
@@ -404,6 +769,7 @@ def segment_leaves(
         # Regions may be merged across these (jump-edge curtains, unlabelled plant pixels), not
         # across background: see adjacent_pairs.
         passable = measured & ((fl & OUT_OF_BOX) == 0)
+        jump = measured & ((fl & JUMP_EDGE) != 0)
     pts_full = depth[..., None] * rays
     labels_full = np.zeros((H, W), np.uint16)
     normals_full = np.full((H, W, 3), np.nan)
@@ -420,7 +786,7 @@ def segment_leaves(
     jac = _jacobian_of(rays)[crop]
     result = _segment_crop(
         depth[crop], usable[crop], rays[crop], jac, pts_full[crop], p, with_outlines,
-        passable[crop], split_hints,
+        passable[crop], split_hints, jump[crop],
     )  # fmt: skip
     labels_crop, leaves, normals_crop = result
     labels_full[crop] = labels_crop
@@ -438,6 +804,7 @@ def _segment_crop(
     with_outlines: bool,
     passable=None,
     split_hints=None,
+    jump=None,
 ):
     H, W = depth.shape
     rx, ry = rays[..., 0], rays[..., 1]
@@ -447,12 +814,10 @@ def _segment_crop(
     # Smoothing and normals; a normal needs its whole (2s+1)² window usable, so that the
     # differences never reach across an excluded jump-edge curtain into another surface.
     zs = smooth_depth(depth, usable, p.smoothing_sigma_px)
-    Xs, Ys = zs * rx, zs * ry
+    Xs, Ys = zs * rx.astype(np.float32), zs * ry.astype(np.float32)
     s = p.normal_step_px
     nx, ny, nz = grid_normals(Xs, Ys, zs, s)
-    win_ok = ndimage.binary_erosion(
-        usable, structure=np.ones((2 * s + 1, 2 * s + 1), bool), border_value=0
-    )
+    win_ok = erode_square(usable, s)
     has_n = win_ok & np.isfinite(nx)
     normals = np.stack([nx, ny, nz], axis=-1)
 
@@ -483,7 +848,7 @@ def _segment_crop(
     big = np.flatnonzero(sizes >= seed_min)
     if len(big) == 0:
         return labels, [], normals
-    lut = np.zeros(n_comp + 1, dtype=np.int64)
+    lut = np.zeros(n_comp + 1, dtype=np.int32)
     lut[big] = np.arange(1, len(big) + 1)
     lab = lut[comp]
 
@@ -491,16 +856,19 @@ def _segment_crop(
     sel = lab.ravel() > 0
     Xf, Yf, Zf = X.ravel(), Y.ravel(), Z.ravel()
     mom = _moments(lab.ravel()[sel], Xf[sel], Yf[sel], Zf[sel], len(big) + 1)
-    lab = merge_regions(lab, mom, p, passable, split_hints)[lab]
+    rep = merge_regions(lab, mom, p, passable, split_hints, jump, pts)
+    lab = rep[lab].astype(np.int32)
+    merged = np.zeros_like(mom)
+    np.add.at(merged, rep, mom)
     # Small leftovers (curtain-like bits at edges) are dropped before filling, so that they do
     # not capture the border pixels of a real leaf.
-    cnt = np.bincount(lab.ravel(), minlength=int(lab.max()) + 1)
-    small = cnt < max(3, p.min_leaf_pixels // 2)
+    small = merged[:, 0] < max(3, p.min_leaf_pixels // 2)
     small[0] = False
     lab[small[lab]] = 0
+    merged[small] = 0.0
 
     # Border filling: unlabelled usable pixels next to a leaf, on its plane.
-    lab = _fill(lab, usable, X, Y, Z, p)
+    lab = _fill(lab, usable, X, Y, Z, p, merged)
 
     # Final planes, area, size filter, ordering by size.
     flat = lab.ravel()
@@ -562,29 +930,43 @@ def _jacobian_uncached(rays: np.ndarray) -> np.ndarray:
     return np.linalg.norm(np.cross(ru, rv), axis=-1)
 
 
-def _fill(lab: np.ndarray, usable, X, Y, Z, p: SegmentationParams) -> np.ndarray:
+_OFFSETS_8 = ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1))
+
+
+def _fill(lab: np.ndarray, usable, X, Y, Z, p: SegmentationParams, mom: np.ndarray) -> np.ndarray:
+    """Border filling, one pixel ring per round, on the unlabelled usable pixels only.
+
+    ``mom`` holds the moments of every label of ``lab`` (the planes the pixels are tested on).
+    """
     if p.fill_iterations == 0 or lab.max() == 0:
         return lab
-    flat = lab.ravel()
-    sel = flat > 0
-    n_lab = int(lab.max()) + 1
-    Xf, Yf, Zf = X.ravel(), Y.ravel(), Z.ravel()
-    nrm, off, _, _ = planes_from_moments(_moments(flat[sel], Xf[sel], Yf[sel], Zf[sel], n_lab))
-    lab = lab.copy()
-    big = n_lab  # sentinel above every label
+    nrm, off, _, _ = planes_from_moments(mom)
+    H, W = lab.shape
+    Wp = W + 2
+    pad = np.zeros((H + 2, W + 2), np.int32)
+    pad[1:-1, 1:-1] = lab
+    pflat = pad.ravel()
+    near = (lab > 0).view(np.uint8)
     for _ in range(p.fill_iterations):
-        # The largest and the smallest neighbouring label are both tried: the nearer plane wins.
-        hi = ndimage.maximum_filter(lab, size=3, mode="constant", cval=0)
-        lo = ndimage.minimum_filter(np.where(lab > 0, lab, big), size=3, mode="constant", cval=big)
-        cand = usable & (lab == 0) & (hi > 0)
-        if not cand.any():
+        near = _max3(near)
+    free = np.flatnonzero((usable & (lab == 0) & (near > 0)).ravel())
+    fy, fx = np.divmod(free, W)
+    pidx = (fy + 1) * Wp + fx + 1
+    x, y, z = X.ravel()[free], Y.ravel()[free], Z.ravel()[free]
+    offs = np.array([dy * Wp + dx for dy, dx in _OFFSETS_8])
+    big = np.int32(np.iinfo(np.int32).max)
+    for _ in range(p.fill_iterations):
+        nb = pflat[pidx[:, None] + offs]
+        hi = nb.max(axis=1)
+        has = hi > 0
+        if not has.any():
             break
-        ys, xs = np.nonzero(cand)
-        x, y, z = X[ys, xs], Y[ys, xs], Z[ys, xs]
-        best = np.zeros(len(ys), dtype=lab.dtype)
-        best_d = np.full(len(ys), np.inf)
-        for li in (hi[ys, xs], lo[ys, xs]):
-            li = np.where(li == big, 0, li)
+        # The largest and the smallest neighbouring label are both tried: the nearer plane wins.
+        lo = np.where(nb > 0, nb, big).min(axis=1)
+        lo = np.where(lo == big, 0, lo)
+        best = np.zeros(len(pidx), np.int32)
+        best_d = np.full(len(pidx), np.inf)
+        for li in (hi, lo):
             d = np.abs(nrm[li, 0] * x + nrm[li, 1] * y + nrm[li, 2] * z + off[li])
             better = (li > 0) & (d < best_d)
             best[better] = li[better]
@@ -592,5 +974,7 @@ def _fill(lab: np.ndarray, usable, X, Y, Z, p: SegmentationParams) -> np.ndarray
         acc = best_d <= p.fill_dist_m
         if not acc.any():
             break
-        lab[ys[acc], xs[acc]] = best[acc]
-    return lab
+        pflat[pidx[acc]] = best[acc]
+        keep = ~acc
+        pidx, x, y, z = pidx[keep], x[keep], y[keep], z[keep]
+    return pad[1:-1, 1:-1].copy()
