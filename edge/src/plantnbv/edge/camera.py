@@ -17,7 +17,7 @@ from __future__ import annotations
 import abc
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 
@@ -190,7 +190,7 @@ def camera_class(kind: str) -> type[TofCamera]:
         CameraError: unknown kind.
     """
     try:
-        return cast(type[TofCamera], CAMERAS.get(kind))
+        return CAMERAS.get(kind)
     except RegistryError as exc:
         raise CameraError(str(exc)) from None
 
