@@ -9,6 +9,7 @@ import logging
 import os
 import sys
 import tomllib
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -18,8 +19,16 @@ from plantnbv.common.session import add_session_args
 C = TypeVar("C")
 
 
-def add_common_args(parser: argparse.ArgumentParser, session: bool = True) -> None:
-    """``--log-level``, ``--cell`` and (optionally) the Zenoh session flags."""
+def add_common_args(
+    parser: argparse.ArgumentParser, session: bool = True, default_mode: str = "peer"
+) -> None:
+    """``--log-level``, ``--cell`` and (optionally) the Zenoh session flags.
+
+    Args:
+        parser: the parser to extend.
+        session: add the Zenoh session flags too.
+        default_mode: the session mode without ``--mode`` (shown in ``--help``).
+    """
     parser.add_argument(
         "--log-level",
         default="info",
@@ -32,7 +41,7 @@ def add_common_args(parser: argparse.ArgumentParser, session: bool = True) -> No
         help="cell prefix of every key: plantnbv/<cell>/... (default: default)",
     )
     if session:
-        add_session_args(parser)
+        add_session_args(parser, default_mode=default_mode)
 
 
 def setup_logging(level: str = "info") -> None:
@@ -77,13 +86,22 @@ def load_config_file(path: str | Path | None) -> dict[str, Any]:
     return {} if path is None else read_table_file(path, "config")
 
 
+def check_known_keys(cls: type[Any], data: dict[str, Any], what: str | None = None) -> None:
+    """Reject keys of ``data`` that are not fields of the dataclass ``cls``.
+
+    Raises:
+        ConfigError: naming the unknown keys and the known ones.
+    """
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ConfigError(f"{what or cls.__name__}: unknown keys {unknown}; known: {sorted(names)}")
+
+
 def build_config(cls: type[C], data: dict[str, Any] | None = None, **overrides: Any) -> C:
     """Instantiate a config dataclass from a dict plus non-None overrides, rejecting unknown keys."""
-    names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     merged = dict(data or {})
-    unknown = sorted(set(merged) - names)
-    if unknown:
-        raise ConfigError(f"{cls.__name__}: unknown config keys {unknown}; known: {sorted(names)}")
+    check_known_keys(cls, merged)
     merged.update({k: v for k, v in overrides.items() if v is not None})
     try:
         return cls(**merged)
@@ -93,14 +111,15 @@ def build_config(cls: type[C], data: dict[str, Any] | None = None, **overrides: 
 
 def config_to_dict(cfg: Any) -> dict[str, Any]:
     """A JSON-able dict of a config dataclass (tuples → lists)."""
-    return json.loads(
+    out: dict[str, Any] = json.loads(
         json.dumps(
             dataclasses.asdict(cfg), default=lambda o: getattr(o, "tolist", lambda: str(o))()
         )
     )
+    return out
 
 
-def run_main(fn, *args, **kwargs) -> int:
+def run_main(fn: Callable[..., int], *args: Any, **kwargs: Any) -> int:
     """Run a CLI body, turning plantnbv errors into one clear line and exit code 2."""
     try:
         rc = fn(*args, **kwargs)

@@ -3,19 +3,24 @@
 The flags (``--mode``, ``--connect``, ``--listen``, ``--config``, ``--cfg KEY:VALUE``,
 ``--no-multicast-scouting``, ``--shm``) follow zenoh-python's examples; the config is built with
 ``zenoh.Config.insert_json5``. Multicast scouting is off by default: it is unreliable in
-containers and CI (DESIGN.md §1), so endpoints are explicit.
+containers and CI (docs/deploy.md), so endpoints are explicit.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 from dataclasses import dataclass, field
+from typing import Any
 
 from plantnbv.common.errors import ConfigError
 
 DEFAULT_PORT = 7447
+#: where a one-host system listens (``plantnbv demo``, ``deploy/one-host.toml``) and where
+#: ``plantnbv-record`` / ``plantnbv-replay`` connect when given no endpoint
+LOCAL_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_PORT}"
 MODES = ("peer", "client", "router")
 
 
@@ -69,6 +74,19 @@ class SessionConfig:
         )
 
     @classmethod
+    def from_args_or_local(cls, ns: argparse.Namespace) -> SessionConfig:
+        """:meth:`from_args`, connecting to :data:`LOCAL_ENDPOINT` when no endpoint is given.
+
+        A tool run next to a one-host system (``plantnbv demo``, ``plantnbv launch --file
+        deploy/one-host.toml``) then joins it with no flags; as a peer it keeps trying in the
+        background while nothing listens there.
+        """
+        cfg = cls.from_args(ns)
+        if cfg.connect or cfg.listen or cfg.config_file or cfg.multicast_scouting:
+            return cfg
+        return dataclasses.replace(cfg, connect=(LOCAL_ENDPOINT,))
+
+    @classmethod
     def loopback(cls, port: int, listen: bool = False, mode: str = "peer") -> SessionConfig:
         """A session on ``tcp/127.0.0.1:<port>``: listening there, or connecting to it."""
         ep = (f"tcp/127.0.0.1:{port}",)
@@ -93,7 +111,7 @@ class SessionConfig:
             out += ["--connect-retry-s", repr(self.connect_retry_s)]
         return out
 
-    def to_zenoh(self):
+    def to_zenoh(self) -> Any:
         """The ``zenoh.Config`` for this session."""
         import zenoh
 
@@ -122,7 +140,7 @@ class SessionConfig:
             raise ConfigError(f"invalid zenoh configuration: {exc}") from None
         return conf
 
-    def as_dict(self) -> dict:
+    def as_dict(self) -> dict[str, Any]:
         return {
             "mode": self.mode,
             "connect": list(self.connect),
@@ -135,11 +153,14 @@ class SessionConfig:
         }
 
 
-def add_session_args(parser: argparse.ArgumentParser) -> None:
-    """Add the shared Zenoh flags to a parser."""
+def add_session_args(parser: argparse.ArgumentParser, default_mode: str = "peer") -> None:
+    """Add the shared Zenoh flags to a parser (``default_mode``: the mode without ``--mode``)."""
     g = parser.add_argument_group("zenoh session")
     g.add_argument(
-        "--mode", choices=MODES, default="peer", help="zenoh session mode (default: peer)"
+        "--mode",
+        choices=MODES,
+        default=default_mode,
+        help=f"zenoh session mode (default: {default_mode})",
     )
     g.add_argument(
         "-e",
@@ -187,7 +208,7 @@ def add_session_args(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def open_session(cfg: SessionConfig):
+def open_session(cfg: SessionConfig) -> Any:
     """Open a Zenoh session; use as a context manager or close it in ``finally``."""
     import time
 
@@ -201,9 +222,10 @@ def open_session(cfg: SessionConfig):
         except ConfigError:
             raise
         except Exception as exc:
-            # A client (or peer) whose endpoints are not up yet: wait for them, as a process
-            # started before its router must. Anything else fails at once.
-            if "Unable to connect" in str(exc) and time.monotonic() < deadline:
+            # The configuration was valid (to_zenoh checked it), so with connect endpoints the
+            # cause is that they are not up yet: wait for them, as a process started before its
+            # router must. Without connect endpoints (a listener) it fails at once.
+            if cfg.connect and time.monotonic() < deadline:
                 time.sleep(delay_s)
                 delay_s = min(1.0, delay_s * 2)
                 continue
@@ -216,4 +238,4 @@ def free_tcp_port() -> int:
 
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+        return int(s.getsockname()[1])

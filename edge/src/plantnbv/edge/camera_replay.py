@@ -10,9 +10,10 @@ and skipped; a file cut short (a killed recorder) ends the stream where it break
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
-from collections.abc import Iterator
+from collections.abc import Generator
 from pathlib import Path
 from typing import Any
 
@@ -21,14 +22,17 @@ import numpy as np
 from plantnbv.common import codec
 from plantnbv.common.errors import MessageError
 from plantnbv.common.messages import Frame, PixelFlag
-from plantnbv.edge.camera import CameraFrame, TofCamera, distortion5
-from plantnbv.edge.errors import CameraError, EndOfStreamError
+from plantnbv.common.record.reader import iter_messages
+from plantnbv.common.timeutil import now_ns
+from plantnbv.edge.camera import CAMERAS, CameraFrame, PoseProvider, TofCamera, distortion5
+from plantnbv.edge.errors import CameraError, CameraTimeoutError, EndOfStreamError
 
 log = logging.getLogger(__name__)
 
 FRAME_TOPIC_SUFFIX = "/camera/frame"
 
 
+@CAMERAS.register("replay")
 class ReplayCamera(TofCamera):
     """Frames from an MCAP recording.
 
@@ -39,9 +43,8 @@ class ReplayCamera(TofCamera):
         topic_suffix: which channels hold frames (default ``/camera/frame``, any cell).
         rate_scale: replay speed factor when not ``fast`` (2.0 = twice as fast).
         camera_id: overrides the recorded camera id when given.
+        restamp: stamp frames with the time they are read, not the recorded time.
     """
-
-    kind = "replay"
 
     def __init__(
         self,
@@ -51,9 +54,11 @@ class ReplayCamera(TofCamera):
         topic_suffix: str = FRAME_TOPIC_SUFFIX,
         rate_scale: float = 1.0,
         camera_id: str | None = None,
+        restamp: bool = False,
     ) -> None:
         super().__init__()
         self.path = Path(file)
+        self.restamp = bool(restamp)
         self.fast = bool(fast)
         self.loop = bool(loop)
         self.topic_suffix = topic_suffix
@@ -63,11 +68,25 @@ class ReplayCamera(TofCamera):
         self.camera_id = camera_id
         self.bad_messages = 0
         self.frames_read = 0
-        self._iter: Iterator[tuple[int, bytes]] | None = None
+        self._iter: Generator[tuple[int, bytes], None, None] | None = None
         self._t0_log: int | None = None
         self._t0_wall: float | None = None
         self._rate_est: float | None = None
         self._pending: tuple[int, Frame] | None = None  # decoded, waiting for its due time
+
+    @classmethod
+    def from_config(cls, cfg: Any, pose_provider: PoseProvider | None = None) -> ReplayCamera:
+        """The recording an edge config names (``file``, ``fast``, ``loop``, ``restamp``)."""
+        return cls(
+            file=cfg.file,
+            fast=cfg.fast,
+            loop=cfg.loop,
+            camera_id=cfg.camera_id or None,
+            restamp=cfg.restamp,
+        )
+
+    def counters(self) -> dict[str, float]:
+        return {"bad_recorded_frames": self.bad_messages}
 
     @property
     def rate_hz(self) -> float:
@@ -87,33 +106,18 @@ class ReplayCamera(TofCamera):
         self._t0_log = self._t0_wall = None
         self._pending = None
 
-    def _messages(self) -> Iterator[tuple[int, bytes]]:
+    def _messages(self) -> Generator[tuple[int, bytes], None, None]:
         """(log_time_ns, payload) of the frame channels, in file order, to where the file breaks.
 
-        Uses the recorder's tolerant reader (:mod:`plantnbv.common.record.reader`, which also
-        recovers the complete messages of a truncated last chunk) when it is installed, else the
-        ``mcap`` package's streaming reader.
+        Uses the recorder's tolerant reader (:mod:`plantnbv.common.record.reader`), which also
+        recovers the complete messages of a truncated last chunk.
         """
         suffix = self.topic_suffix
         try:
-            from plantnbv.common.record.reader import iter_messages
-        except ImportError:
-            iter_messages = None
-        try:
-            if iter_messages is not None:
-                for _topic, log_time, _pub, data in iter_messages(
-                    self.path, lambda t: t.endswith(suffix), warn=log.warning
-                ):
-                    yield int(log_time), bytes(data)
-                return
-            from mcap.reader import NonSeekingReader
-
-            with open(self.path, "rb") as f:
-                for _schema, channel, message in NonSeekingReader(
-                    f, validate_crcs=True
-                ).iter_messages():
-                    if channel.topic.endswith(suffix):
-                        yield int(message.log_time), bytes(message.data)
+            for _topic, log_time, _pub, data in iter_messages(
+                self.path, lambda t: t.endswith(suffix), warn=log.warning
+            ):
+                yield int(log_time), bytes(data)
         except Exception as exc:  # truncated or damaged file: end of stream
             log.warning("replay of %s stopped at a damaged record: %s", self.path, exc)
 
@@ -153,25 +157,20 @@ class ReplayCamera(TofCamera):
             self._open()
 
     def _read(self, timeout_s: float) -> CameraFrame:
-        from plantnbv.edge.errors import CameraTimeoutError
-
-        if self._pending is None:
-            while True:
-                log_time, data = self._next_message()
-                try:
-                    msg = codec.decode(data, Frame)
-                except MessageError as exc:
-                    self.bad_messages += 1
-                    log.warning("skipping a bad frame in %s: %s", self.path, exc)
-                    continue
-                break
-            self._pending = (log_time, msg)
+        while self._pending is None:
+            t_log, data = self._next_message()
+            try:
+                self._pending = (t_log, codec.decode(data, Frame))
+            except MessageError as exc:
+                self.bad_messages += 1
+                log.warning("skipping a bad frame in %s: %s", self.path, exc)
         log_time, msg = self._pending
         if not self.fast and not self._wait_until(log_time, timeout_s):
             raise CameraTimeoutError(f"next recorded frame is not due within {timeout_s} s")
         self._pending = None
         self.frames_read += 1
-        return frame_from_message(msg, camera_id=self.camera_id)
+        cf = frame_from_message(msg, camera_id=self.camera_id)
+        return dataclasses.replace(cf, stamp_ns=now_ns()) if self.restamp else cf
 
     def _wait_until(self, log_time: int, timeout_s: float) -> bool:
         """Sleep until the frame is due by the recorded timing; False if not due within timeout."""
@@ -179,6 +178,7 @@ class ReplayCamera(TofCamera):
         if self._t0_log is None or log_time < self._t0_log:
             self._t0_log, self._t0_wall = log_time, now
             return True
+        assert self._t0_wall is not None
         due = self._t0_wall + (log_time - self._t0_log) / 1e9 / self.rate_scale
         if due - now > timeout_s:
             time.sleep(max(0.0, timeout_s))

@@ -2,7 +2,7 @@
 
 File layout (TOML; JSON the same as an object)::
 
-    camera = "sim"          # sim | replay | royale
+    camera = "sim"          # a kind of plantnbv.edge.camera.CAMERAS: sim | replay | royale
     scene = "occlusion"
     seed = 0
     rate_hz = 30.0
@@ -15,20 +15,19 @@ File layout (TOML; JSON the same as an object)::
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from plantnbv.common.cli_util import check_known_keys, load_config_file
 from plantnbv.common.errors import ConfigError
+from plantnbv.edge.camera import CAMERAS as CAMERA_KINDS
 from plantnbv.edge.errors import InputError
-from plantnbv.edge.filters import FilterParams
+from plantnbv.edge.filters import FilterParams, compute_flags
 
-CAMERAS = ("sim", "replay", "royale")
 POSE_SOURCES = ("auto", "arm", "camera")
 
 
@@ -56,6 +55,8 @@ class EdgeConfig:
         default_pose: 4×4 ``T_world_camera`` when nothing else is known (None: identity).
         settle_time_s: the arm must be still this long before frames count as settled [s].
         settle_dq_rad_s: joint speed below which the arm counts as still [rad/s].
+        arm_state_max_future_s: clock skew allowed on arm-state stamps: a state stamped later
+            than now plus this is refused (counted in ``arm_states_future``) [s].
         read_timeout_s: camera read timeout [s].
         filter: the per-pixel filters.
     """
@@ -77,12 +78,13 @@ class EdgeConfig:
     default_pose: tuple | None = None
     settle_time_s: float = 0.3
     settle_dq_rad_s: float = 0.01
+    arm_state_max_future_s: float = 0.5
     read_timeout_s: float = 2.0
     filter: FilterParams = field(default_factory=FilterParams)
 
     def __post_init__(self) -> None:
-        if self.camera not in CAMERAS:
-            raise ConfigError(f"camera must be one of {CAMERAS}, got {self.camera!r}")
+        if self.camera not in CAMERA_KINDS:
+            raise ConfigError(f"camera must be one of {CAMERA_KINDS.kinds()}, got {self.camera!r}")
         if not (isinstance(self.rate_hz, (int, float)) and 0 < self.rate_hz <= 1000):
             raise ConfigError(f"rate_hz must be in (0, 1000] Hz, got {self.rate_hz!r}")
         if self.camera == "replay" and not self.file:
@@ -91,7 +93,7 @@ class EdgeConfig:
             raise ConfigError(
                 f"pose_source must be one of {POSE_SOURCES}, got {self.pose_source!r}"
             )
-        for name in ("settle_time_s", "read_timeout_s"):
+        for name in ("settle_time_s", "read_timeout_s", "arm_state_max_future_s"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ConfigError(f"{name} must be a finite number >= 0 s, got {v!r}")
@@ -127,24 +129,30 @@ def make_filter_params(data: dict[str, Any]) -> FilterParams:
         raise ConfigError(f"filter: {exc}") from None
 
 
+def with_world_box(params: FilterParams, box_world: Any) -> FilterParams:
+    """``params`` with the box filter set to a plant's world box (2×3: min, max) [m]."""
+    b = np.asarray(box_world, dtype=np.float64).reshape(2, 3)
+    d = params.to_dict()
+    d.update(box_min_m=b[0].tolist(), box_max_m=b[1].tolist(), box_frame="world")
+    return make_filter_params(d)
+
+
+def flags_of_arrays(data: dict[str, Any], params: FilterParams) -> np.ndarray:
+    """The edge's flags of a frame held as named arrays (a snapshot or a frame .npz)."""
+    return compute_flags(
+        data["depth_m"],
+        data["amplitude"],
+        data["K"],
+        data.get("distortion"),
+        data["T_world_camera"],
+        params,
+        saturated=data.get("saturated"),
+    )
+
+
 def load_file(path: str | Path | None) -> dict[str, Any]:
     """Read a TOML or JSON edge config file into a dict ({} for None)."""
-    if path is None:
-        return {}
-    p = Path(path)
-    if not p.is_file():
-        raise ConfigError(f"config file {str(p)!r} does not exist")
-    try:
-        data = (
-            json.loads(p.read_text())
-            if p.suffix.lower() == ".json"
-            else tomllib.loads(p.read_text())
-        )
-    except (json.JSONDecodeError, tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"config file {str(p)!r} is not valid: {exc}") from None
-    if not isinstance(data, dict):
-        raise ConfigError(f"config file {str(p)!r} must hold a table/object")
-    return data
+    return load_config_file(path)
 
 
 def build_edge_config(
@@ -154,10 +162,7 @@ def build_edge_config(
 ) -> EdgeConfig:
     """EdgeConfig from file data plus non-None CLI overrides (top level and filter)."""
     merged = dict(data or {})
-    names = {f.name for f in dataclasses.fields(EdgeConfig)}
-    unknown = sorted(set(merged) - names)
-    if unknown:
-        raise ConfigError(f"edge config: unknown keys {unknown}; known: {sorted(names)}")
+    check_known_keys(EdgeConfig, merged, "edge config")
     filt = dict(merged.pop("filter", {}) or {})
     if not isinstance(filt, dict):
         raise ConfigError("edge config: 'filter' must be a table")

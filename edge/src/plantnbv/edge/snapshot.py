@@ -1,7 +1,7 @@
 """``plantnbv-edge snapshot``: one simulated frame to .npz, plus the edge's jump-edge figure.
 
-Calls the simulator's :func:`plantnbv.edge.sim.snapshot.snapshot` (which writes the .npz of issue 3
-and its own figure: depth, amplitude, mixed-pixel mask, side view), then runs the edge filters on
+Calls the simulator's :func:`plantnbv.edge.sim.snapshot.snapshot` (which writes the frame .npz of
+docs/simulator.md and its own figure: depth, amplitude, mixed-pixel mask, side view), then runs the edge filters on
 the frame, adds ``flags`` (H×W uint8) to the .npz so it feeds ``plantnbv-planner plan`` directly,
 and writes the PNG: the simulator's panels on top, and below them the paper's Fig. 1(c) view —
 the amplitude image with the detected jump-edge pixels drawn — the detections against the
@@ -18,7 +18,8 @@ import numpy as np
 from plantnbv.common.geometry import backproject, pixel_rays, transform_points
 from plantnbv.common.messages import PixelFlag
 from plantnbv.edge.camera_sim import import_sim
-from plantnbv.edge.filters import FilterParams, compute_flags
+from plantnbv.edge.config import flags_of_arrays, with_world_box
+from plantnbv.edge.filters import FilterParams
 
 
 def snapshot_with_jump_edges(
@@ -42,20 +43,8 @@ def snapshot_with_jump_edges(
             data = {k: z[k] for k in z.files}
         p = params or FilterParams()
         if "box_world" in data and not p.has_box:
-            box = np.asarray(data["box_world"], dtype=np.float64)
-            d = p.to_dict()
-            d.update(box_min_m=box[0].tolist(), box_max_m=box[1].tolist(), box_frame="world")
-            p = FilterParams(**d)
-        flags = compute_flags(
-            data["depth_m"],
-            data["amplitude"],
-            data["K"],
-            data.get("distortion"),
-            data["T_world_camera"],
-            p,
-            saturated=data.get("saturated"),
-        )
-        data["flags"] = flags
+            p = with_world_box(p, data["box_world"])
+        data["flags"] = flags_of_arrays(data, p)
         np.savez_compressed(out, **data)
         if png_path:
             write_jump_edge_png(data, Path(png_path), sim_png, title=f"{scene} seed {seed}")
@@ -76,12 +65,12 @@ def write_jump_edge_png(
     flags = np.asarray(data["flags"])
     jump = (flags & PixelFlag.JUMP_EDGE) > 0
     gt = np.asarray(data["gt_mixed"], dtype=bool) if "gt_mixed" in data else None
-    has_sim = sim_png is not None and Path(sim_png).is_file()
+    has_sim = sim_png is not None and sim_png.is_file()
     rows = 2 if has_sim else 1
     fig = plt.figure(figsize=(17, 4.6 * rows))
     if has_sim:
         top = fig.add_subplot(rows, 1, 1)
-        top.imshow(plt.imread(sim_png))
+        top.imshow(plt.imread(str(sim_png)))
         top.set_axis_off()
     axes = [fig.add_subplot(rows, 3, 3 * (rows - 1) + i + 1) for i in range(3)]
 
