@@ -56,3 +56,41 @@ def test_plan_single_leaf_gives_null_goal_and_bad_file_exit_code(tmp_path):
         [*cmd[:4], str(tmp_path / "bad.npz"), "--json"], capture_output=True, text=True
     )
     assert bad.returncode == 2 and "lacks keys" in bad.stderr
+
+
+def test_plan_sequence_fuses_views_and_reports_each(tmp_path, capsys):
+    f = syn.occlusion_scene()
+    paths = []
+    for i, dx in enumerate((0.0, 0.004, 0.008)):
+        T = np.eye(4)
+        T[0, 3] = dx  # the same plant seen from three nearby poses (world frame kept)
+        g = syn.render(
+            [
+                syn.SynthLeaf((-0.012 - dx, 0.0, 0.17), (0.0, 0.15, -1.0), (0.03, 0.022)),
+                syn.SynthLeaf((0.025 - dx, 0.005, 0.20), (0.2, 0.0, -1.0), (0.032, 0.022), 0.3),
+            ]
+        )
+        paths.append(tmp_path / f"v{i}.npz")
+        _write(paths[-1], g, T)
+    assert main(["plan", *map(str, paths), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert {"leaves", "regions", "goal", "reason", "fused_leaf_count", "views"} <= set(out)
+    assert len(out["views"]) == 3
+    assert [v["file"] for v in out["views"]] == [str(p) for p in paths]
+    assert out["views"][-1]["reason"] == out["reason"]
+    assert out["fused_leaf_count"] == 2  # the two leaves, fused across the views
+    assert out["views"][0]["goal"] is not None
+    # The fused model persists across the sequence: by the third nearby view the hidden leaf is
+    # seen enough (a fresh planner on that file alone would still send a goal).
+    assert out["views"][2]["goal"] is None and out["reason"] == "target leaf seen enough"
+    assert main(["plan", str(paths[2]), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["goal"] is not None
+    g = out["views"][0]["goal"]
+    assert g["strategy"] == "ours" and g["score"] > 0 and "target_m2" in g["score_terms"]
+    # One file: exactly the keys of a single plan; --strategy selects the paper's rule.
+    _write(tmp_path / "one.npz", f, np.eye(4))
+    assert main(["plan", str(tmp_path / "one.npz"), "--json", "--strategy", "paper45"]) == 0
+    one = json.loads(capsys.readouterr().out)
+    assert set(one) == {"leaves", "regions", "goal", "reason"}
+    assert one["goal"]["strategy"] == "paper45" and one["goal"]["score"] is None
+    assert np.isclose(one["goal"]["angle_deg"], 45.0)

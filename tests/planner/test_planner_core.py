@@ -12,6 +12,9 @@ from plantnbv.planner.errors import PlannerInputError
 
 
 def _params(**nbv):
+    """Parameters of the unscored rule (these tests pin its behaviour; ``ours`` is tested in
+    test_planner_scoring.py)."""
+    nbv.setdefault("strategy", "rule")
     return PlannerParams().with_overrides({f"nbv.{k}": v for k, v in nbv.items()})
 
 

@@ -2,8 +2,13 @@
 
 ``plantnbv-planner plan FILE.npz --json [--png FIG.png]`` reads an .npz written by
 ``plantnbv-edge filter`` (keys ``depth_m``, ``amplitude``, ``K``, ``T_world_camera``, ``flags``,
-optional ``distortion``) and prints one JSON object ``{"leaves": [...], "regions": [...],
-"goal": null | {...}, "reason": "..."}`` in the world frame of the file's ``T_world_camera``.
+optional ``distortion`` and ``box_world``) and prints one JSON object ``{"leaves": [...],
+"regions": [...], "goal": null | {...}, "reason": "..."}`` in the world frame of the file's
+``T_world_camera``.
+
+``plantnbv-planner plan F1.npz F2.npz ... --json`` plans the frames in order with one planner
+(fused leaf model and volume across the views, each goal counted): the JSON is the last view's,
+plus ``fused_leaf_count`` and ``views`` (one summary per file, in order).
 """
 
 from __future__ import annotations
@@ -16,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from plantnbv.common.cli_util import add_common_args, run_main, setup_logging
-from plantnbv.planner.config import PlannerParams
+from plantnbv.planner.config import STRATEGIES, PlannerParams
 from plantnbv.planner.core import Planner, PlanResult
 from plantnbv.planner.errors import PlannerConfigError, PlannerInputError
 from plantnbv.planner.node import PlannerNodeConfig
@@ -41,6 +46,8 @@ def _params_from_args(ns: argparse.Namespace) -> PlannerParams:
         overrides["nbv.angle_deg"] = float(ns.angle_deg)
     if getattr(ns, "max_views", None) is not None:
         overrides["nbv.max_views"] = int(ns.max_views)
+    if getattr(ns, "strategy", None) is not None:
+        overrides["nbv.strategy"] = ns.strategy
     return params.with_overrides(overrides) if overrides else params
 
 
@@ -56,6 +63,13 @@ def _add_param_args(p: argparse.ArgumentParser) -> None:
         type=float,
         default=None,
         help="NBV rotation angle: 45 (paper, default) or 10 (incremental)",
+    )
+    p.add_argument(
+        "--strategy",
+        choices=STRATEGIES,
+        default=None,
+        help="next best view: ours (scored by prediction, default), paper45 / incr10 (the "
+        "paper's rule at 45° / 10°), rule (the unscored rule of the [nbv] fields)",
     )
     p.add_argument(
         "--set",
@@ -85,6 +99,11 @@ def _vec(v) -> list[float]:
     return [float(x) for x in np.asarray(v).ravel()]
 
 
+def _finite_or_none(x) -> float | None:
+    x = float(x)
+    return x if np.isfinite(x) else None
+
+
 def result_to_json(res: PlanResult) -> dict:
     """The offline CLI's JSON object (world frame)."""
     goal = None
@@ -96,6 +115,9 @@ def result_to_json(res: PlanResult) -> dict:
             "angle_deg": float(np.degrees(g.angle_rad)),
             "pivot_m": _vec(g.pivot_world_m),
             "reason": res.reason,
+            "strategy": res.strategy,
+            "score": _finite_or_none(res.score),
+            "score_terms": {k: _finite_or_none(v) for k, v in res.score_terms.items()},
         }
     return {
         "leaves": [
@@ -122,32 +144,64 @@ def result_to_json(res: PlanResult) -> dict:
     }
 
 
+def _view_summary(path: str, res: PlanResult, out: dict) -> dict:
+    return {
+        "file": str(path),
+        "n_leaves": len(out["leaves"]),
+        "n_regions": len(out["regions"]),
+        "goal": out["goal"],
+        "reason": res.reason,
+    }
+
+
 def cmd_plan(ns: argparse.Namespace) -> int:
     params = _params_from_args(ns)
-    d = load_npz(ns.file)
+    files = list(ns.file)
     planner = Planner(params)
-    res = planner.plan(d["depth_m"], d["flags"], d["K"], d["T_world_camera"], d["distortion"])
-    out = result_to_json(res)
-    if ns.png:
-        from plantnbv.planner.figures import FigureRow, save_rows
+    rows, views = [], []
+    out: dict = {}
+    for path in files:
+        d = load_npz(path)
+        box = d.get("box_world")
+        res = planner.plan(
+            d["depth_m"],
+            d["flags"],
+            d["K"],
+            d["T_world_camera"],
+            d["distortion"],
+            box_world_m=None if box is None else np.asarray(box, dtype=np.float64).reshape(2, 3),
+        )
+        out = result_to_json(res)
+        views.append(_view_summary(path, res, out))
+        if ns.png:
+            from plantnbv.planner.figures import FigureRow
 
-        save_rows(
-            ns.png,
-            [
+            rows.append(
                 FigureRow(
                     d["amplitude"],
                     d["flags"],
                     res.labels,
                     res.points_m,
                     tuple(res.regions),
-                    Path(ns.file).name,
+                    Path(path).name,
                 )
-            ],
-        )
+            )
+    if len(files) > 1:
+        out["fused_leaf_count"] = int(planner.fused.leaf_count)
+        out["views"] = views
+    if ns.png:
+        from plantnbv.planner.figures import save_rows
+
+        save_rows(ns.png, rows)
     if ns.json:
         print(json.dumps(out))
     else:
-        print(f"{len(out['leaves'])} leaves, {len(out['regions'])} regions; {res.reason}")
+        if len(files) > 1:
+            for i, v in enumerate(views):
+                print(f"view {i} ({v['file']}): {v['n_leaves']} leaves; {v['reason']}")
+            print(f"{out['fused_leaf_count']} fused leaves over {len(files)} views")
+        else:
+            print(f"{len(out['leaves'])} leaves, {len(out['regions'])} regions; {out['reason']}")
     return 0
 
 
@@ -190,8 +244,12 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--stop-when-done", action="store_true", help="exit when the stop rule holds")
     add_common_args(run)
     run.set_defaults(func=cmd_run)
-    plan = sub.add_parser("plan", help="plan from one .npz written by plantnbv-edge filter")
-    plan.add_argument("file", metavar="FILE.npz")
+    plan = sub.add_parser(
+        "plan",
+        help="plan from one .npz written by plantnbv-edge filter, or from several in order "
+        "(one planner: fusion and volume across the views)",
+    )
+    plan.add_argument("file", metavar="FILE.npz", nargs="+")
     plan.add_argument("--json", action="store_true", help="print one JSON object")
     plan.add_argument("--png", metavar="FIG.png", help="write the figure panels")
     _add_param_args(plan)

@@ -416,7 +416,7 @@ class Planner:
                 f"rotate {sign}{abs(np.degrees(goal.angle_rad)):.0f} deg ({goal.axis_rule} axis)"
             )
             if strategy != "rule":
-                reason = f"{strategy}: {reason}"
+                reason = f"{reason}, {strategy}"
             ctx.strategy = strategy
             return goal, reason
         return None, ""
@@ -456,11 +456,11 @@ class Planner:
         dist = float(np.linalg.norm(r.median_point_m)) - best.distance_shift_m
         sign = "+" if best.angle_rad >= 0 else "-"
         reason = (
-            f"ours: {r.kind}, score {best.score * 1e4:.2f} cm² "
+            f"{r.kind}: ours, score {best.score * 1e4:.2f} cm² "
             f"(unknown {tm['unknown_m3'] * 1e6:.1f} cm³, target {tm['target_m2'] * 1e4:.2f} cm², "
             f"frontier {tm['frontier_m2'] * 1e4:.2f} cm²), {r.n_points} jump-edge points, "
             f"leaves {list(r.leaf_ids)}, rotate {sign}{abs(np.degrees(best.angle_rad)):.0f} deg "
-            f"({best.axis_rule} axis) at {dist:.2f} m; best of {n_scored} candidates"
+            f"({best.axis_rule} axis) at {dist:.2f} m, best of {n_scored} candidates"
         )
         ctx.strategy = "ours"
         ctx.score = float(best.score)

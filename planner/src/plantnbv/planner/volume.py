@@ -322,7 +322,7 @@ def _pixel_lut_cached(key: tuple) -> _PixelLUT:
     rays = pixel_rays(K, distortion, H, W)
     x0, x1 = float(rays[..., 0].min()), float(rays[..., 0].max())
     y0, y1 = float(rays[..., 1].min()), float(rays[..., 1].max())
-    n = 4 * max(H, W)  # 4 LUT cells per pixel: rounding errors below a quarter pixel
+    n = 2 * max(H, W)  # 2 LUT cells per pixel: rounding errors below half a pixel
     gx = x0 + (np.arange(n) + 0.5) * (x1 - x0) / n
     gy = y0 + (np.arange(n) + 0.5) * (y1 - y0) / n
     xx, yy = np.meshgrid(gx, gy)

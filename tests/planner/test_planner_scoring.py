@@ -1,0 +1,136 @@
+"""The scored next best view ``ours``: prediction, sign by prediction, clearance, reachability."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from plantnbv.common.geometry import rotate_pose_about, transform_points
+from plantnbv.planner import synthetic as syn
+from plantnbv.planner.config import PlannerParams
+from plantnbv.planner.core import Planner
+from plantnbv.planner.scoring import ViewScorer, candidate_axes, region_candidates
+
+K = syn.CAMCUBE_K
+FRONT = syn.SynthLeaf((-0.015, 0.0, 0.17), (0.0, 0.0, -1.0), (0.025, 0.025))
+BACK = syn.SynthLeaf((0.02, 0.0, 0.21), (0.0, 0.0, -1.0), (0.03, 0.03))
+
+
+def _params(**nbv):
+    nbv.setdefault("strategy", "ours")
+    return PlannerParams().with_overrides({f"nbv.{k}": v for k, v in nbv.items()})
+
+
+def _render_from(T_world_camera: np.ndarray, leaves=(FRONT, BACK)) -> syn.SynthFrame:
+    """Render the world-frame scene (leaves given in the frame of the identity camera)."""
+    Tinv = np.linalg.inv(T_world_camera)
+    moved = []
+    for lf in leaves:
+        c = transform_points(Tinv, np.array([lf.centre_m]))[0]
+        n = Tinv[:3, :3] @ np.asarray(lf.normal)
+        moved.append(syn.SynthLeaf(tuple(c), tuple(n), lf.radii_m, lf.angle_rad))
+    return syn.render(moved, noise_m=0.0)
+
+
+def _plan(params=None, reachable=None):
+    f = _render_from(np.eye(4))
+    p = Planner(params or _params(), reachable=reachable)
+    return p, f, p.plan(f.depth_m, f.flags, f.K, np.eye(4))
+
+
+def test_looking_into_unknown_space_scores_higher_than_looking_at_known_space():
+    p, f, res = _plan()
+    assert res.goal is not None and res.strategy == "ours"
+    region = res.goal.region
+    pts = res.points_m[np.all(np.isfinite(res.points_m), axis=-1)]
+    scorer = ViewScorer(p.volume, K, None, 200, 200, p.params.nbv, pts)
+    mask = scorer.region_mask(region, np.eye(4), {lf.id: lf for lf in res.leaves})
+    here = scorer.predict(np.eye(4), mask)
+    assert scorer.score(here) < 1e-6  # the current view shows nothing new
+    moved = scorer.predict(res.goal.T_world_camera, mask)
+    assert scorer.score(moved) > 1e-4 and moved["target_m2"] > 0
+    assert np.isclose(res.score, scorer.score(moved), rtol=0.05)
+    assert {"target_m2", "frontier_m2", "unknown_m3", "clearance_m"} <= set(res.score_terms)
+    assert res.reason.startswith("occlusion: ours, score")
+
+
+def test_the_sign_is_chosen_by_prediction_towards_the_hidden_leaf():
+    """Ground truth by rendering: the side that shows more of the occluded leaf is the one that
+    moves the camera towards the occluded leaf's visible part (+x here)."""
+    p, f, res = _plan(_params(score_ring_axes=0))
+    g = res.goal
+    pivot = g.pivot_world_m
+    T_goal = g.T_world_camera
+    T_other = rotate_pose_about(np.eye(4), g.axis_world, -g.angle_rad, pivot)
+    if g.distance_shift_m:
+        T_other = T_other.copy()
+        T_other[:3, 3] += (
+            g.distance_shift_m * (pivot - T_other[:3, 3]) / np.linalg.norm(pivot - T_other[:3, 3])
+        )
+    back_goal = int((_render_from(T_goal).gt_leaf_id == 2).sum())
+    back_other = int((_render_from(T_other).gt_leaf_id == 2).sum())
+    back_start = int((f.gt_leaf_id == 2).sum())
+    assert back_goal > back_start and back_goal > back_other
+    assert T_goal[0, 3] > 0  # the camera went towards +x
+    # And the prediction ranks them the same way.
+    pts = res.points_m[np.all(np.isfinite(res.points_m), axis=-1)]
+    scorer = ViewScorer(p.volume, K, None, 200, 200, p.params.nbv, pts)
+    mask = scorer.region_mask(g.region, np.eye(4), {lf.id: lf for lf in res.leaves})
+    assert scorer.score(scorer.predict(T_goal, mask)) > scorer.score(scorer.predict(T_other, mask))
+
+
+def test_candidates_cover_both_signs_axes_angles_and_distances():
+    _, _, res = _plan()
+    region = res.goal.region
+    axes = candidate_axes(region, 6)
+    rules = [r for _, r in axes]
+    assert rules[0] == "paper" and "ring" in rules
+    cands = region_candidates(region, np.eye(4), _params().nbv)
+    angles = {round(np.degrees(c.angle_rad)) for c in cands}
+    assert {-45, -10, 10, 45} <= angles
+    dist = np.linalg.norm(region.median_point_m)
+    d_goal = {
+        round(float(np.linalg.norm(c.T_world_camera[:3, 3] - c.pivot_world_m)), 3) for c in cands
+    }
+    assert round(dist, 3) in d_goal
+    for c in cands:  # the pivot keeps its pixel in every candidate
+        pc = transform_points(np.linalg.inv(c.T_world_camera), c.pivot_world_m[None])[0]
+        assert np.allclose(pc / pc[2], region.median_point_m / region.median_point_m[2])
+
+
+def test_candidates_near_observed_surface_are_refused():
+    _, f, res = _plan()
+    g = res.goal
+    pts = transform_points(np.eye(4), res.points_m[np.all(np.isfinite(res.points_m), axis=-1)])
+    d = np.linalg.norm(pts - g.T_world_camera[:3, 3], axis=1).min()
+    assert d >= 0.05 and res.score_terms["clearance_m"] >= 0.05
+    # A clearance no candidate can keep: every one is refused, with the reason.
+    _, _, none = _plan(_params(clearance_m=0.5))
+    assert none.goal is None and none.reason.startswith("unreachable")
+    assert any("of observed surface" in n for n in none.notes)
+
+
+def test_unreachable_candidates_are_skipped_for_the_next_best():
+    asked: list[np.ndarray] = []
+
+    def reachable(T, pivot):
+        asked.append(T.copy())
+        return len(asked) > 1  # the best candidate is refused
+
+    _, _, res = _plan(reachable=reachable)
+    assert len(asked) == 2
+    assert res.goal is not None and np.allclose(res.goal.T_world_camera, asked[1])
+    assert not np.allclose(asked[0], asked[1])
+    assert any("unreachable" in n for n in res.notes)
+    _, _, free = _plan()
+    assert np.allclose(free.goal.T_world_camera, asked[0])  # the refused one was the best
+    assert free.score >= res.score
+
+
+def test_paper_rules_are_kept_as_strategies():
+    f = syn.occlusion_scene()  # tilted leaves: n × m̂ is defined
+    for name, deg in (("paper45", 45.0), ("incr10", 10.0)):
+        res = Planner(_params(strategy=name)).plan(f.depth_m, f.flags, f.K, np.eye(4))
+        g = res.goal
+        assert res.strategy == name and np.isnan(res.score)
+        assert np.isclose(np.degrees(g.angle_rad), deg)  # sign + about n × m̂
+        assert g.axis_rule == "paper" and g.distance_shift_m == 0.0

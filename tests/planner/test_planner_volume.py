@@ -1,0 +1,112 @@
+"""The occupancy volume: free / occupied / unknown after a frame, mixed pixels, memory bound."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from plantnbv.planner import synthetic as syn
+from plantnbv.planner.config import PlannerParams, VolumeParams
+from plantnbv.planner.core import Planner
+from plantnbv.planner.errors import PlannerConfigError, PlannerInputError
+from plantnbv.planner.volume import (
+    FREE,
+    JUMP_EDGE,
+    OCCUPIED,
+    UNKNOWN,
+    VALID,
+    OccupancyVolume,
+    plant_box_from_points,
+)
+
+K = syn.CAMCUBE_K
+
+
+def _state_at(vol: OccupancyVolume, point) -> int:
+    return int(vol.states()[vol.flat_index(np.array([point]))[0]])
+
+
+def _wall_frame(z_m: float = 0.2, size: int = 200):
+    depth = np.full((size, size), z_m)
+    flags = np.full((size, size), VALID, np.uint8)
+    return depth, flags
+
+
+def test_one_frame_gives_free_occupied_and_unknown():
+    vol = OccupancyVolume([-0.05, -0.05, 0.05], [0.05, 0.05, 0.35], VolumeParams(voxel_m=0.005))
+    depth, flags = _wall_frame(0.2)
+    depth[:, :100] = np.nan  # the left half returns nothing: no information there
+    flags[:, :100] = 0
+    vol.integrate(depth, flags, K, np.eye(4))
+    x = 0.02  # right half of the image (x > 0 at cx ≈ 108 px)
+    assert _state_at(vol, [x, 0.0, 0.10]) == FREE
+    assert _state_at(vol, [x, 0.0, 0.18]) == FREE
+    assert _state_at(vol, [x, 0.0, 0.20]) == OCCUPIED
+    assert _state_at(vol, [x, 0.0, 0.26]) == UNKNOWN  # behind the surface
+    assert _state_at(vol, [-0.03, 0.0, 0.10]) == UNKNOWN  # rays without a return
+    c = vol.counts()
+    assert c["free"] > 0 and c["occupied"] > 0 and c["unknown"] > 0
+    assert sum(c.values()) == vol.n_voxels
+
+
+def test_jump_edge_pixels_neither_occupy_nor_carve_behind_the_edge():
+    """A mixed pixel between a leaf at 0.15 m and a wall at 0.30 m: the space behind the leaf's
+    edge along its ray stays unknown; the same depths as surfaces would carve it."""
+    size = 200
+    depth = np.full((size, size), 0.30)
+    depth[:, :100] = 0.15  # foreground leaf on the left
+    flags = np.full((size, size), VALID, np.uint8)
+    depth[:, 100:106] = 0.24  # the curtain of mixed pixels
+    flags[:, 100:106] |= JUMP_EDGE
+    box = ([-0.05, -0.03, 0.05], [0.05, 0.03, 0.35])
+    vp = VolumeParams(voxel_m=0.004, jump_window_px=8)
+    vol = OccupancyVolume(*box, vp)
+    vol.integrate(depth, flags, K, np.eye(4))
+    u = 103  # a curtain column
+    x_ray = (u - K[0, 2]) / K[0, 0]
+    on_ray = lambda z: [x_ray * z, 0.0, z]  # noqa: E731
+    assert _state_at(vol, on_ray(0.10)) == FREE  # in front of the leaf's edge
+    for z in (0.20, 0.24, 0.27):  # behind the edge, around the mixed depth
+        assert _state_at(vol, on_ray(z)) == UNKNOWN
+    # Control: the same pixels taken as surfaces carve and occupy.
+    ctl = OccupancyVolume(*box, vp)
+    ctl.integrate(depth, np.full((size, size), VALID, np.uint8), K, np.eye(4))
+    assert _state_at(ctl, on_ray(0.20)) == FREE
+    assert _state_at(ctl, on_ray(0.24)) == OCCUPIED
+
+
+def test_memory_bound_coarsens_the_voxel():
+    vp = VolumeParams(voxel_m=0.002, max_voxels=100_000)
+    vol = OccupancyVolume([0, 0, 0], [1.0, 1.0, 1.0], vp)
+    assert vol.n_voxels <= 100_000 and vol.voxel_m > 0.002
+    with pytest.raises(PlannerInputError):
+        OccupancyVolume([0, 0, 0], [0, 1, 1], vp)
+    with pytest.raises(PlannerConfigError):
+        VolumeParams(voxel_m=0.0)
+
+
+def test_plant_box_ignores_a_few_flying_points():
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(0.0, 0.2, size=(5000, 3))
+    pts[:5] = 5.0  # a handful of outliers
+    box = plant_box_from_points(pts, 0.01)
+    assert np.all(box[1] < 0.3) and np.all(box[0] > -0.05)
+    assert plant_box_from_points(pts[:3], 0.01) is None
+
+
+def test_planner_integrates_every_frame_and_reset_clears_the_volume():
+    f = syn.occlusion_scene()
+    p = Planner(PlannerParams())
+    p.plan(f.depth_m, f.flags, f.K, np.eye(4))
+    assert p.volume is not None and p.volume.frames == 1
+    occ1 = p.volume.counts()["occupied"]
+    T = np.eye(4)
+    T[0, 3] = 0.01
+    r = p.plan(f.depth_m, f.flags, f.K, T)
+    assert p.volume.frames == 2 and "volume" in r.timings_s
+    assert p.volume.counts()["occupied"] >= occ1
+    p.reset()
+    assert p.volume is None
+    # An explicit box (the edge's box filter) sets the grid's extent.
+    p.plan(f.depth_m, f.flags, f.K, np.eye(4), box_world_m=[[-0.1, -0.1, 0.1], [0.1, 0.1, 0.3]])
+    assert np.allclose(p.volume.origin_m, [-0.1 - 0.006, -0.1 - 0.006, 0.1 - 0.006])
