@@ -215,7 +215,7 @@ class NBVParams:
     min_range_m: float = 0.1  # ours: nearer unknown space is not seen (and blocks the view) [m]
     target_radius_m: float = 0.06  # ours: target patch radius about the pivot [m]
     target_plane_tol_m: float = 0.015  # ours: target patch half-thickness about its plane [m]
-    frontier_radius_m: float = 0.03  # ours: unknown space this near observed surface [m]
+    frontier_radius_m: float = 0.015  # ours: unknown space this near observed surface [m]
     shadow_depth_m: float = 0.04  # ours: depth of the unknown space behind a curtain [m]
     weight_target: float = 1.0  # ours: weight of the target leaf's expected area [-]
     weight_frontier: float = 1.0  # ours: weight of the plant's frontier area [-]

@@ -48,6 +48,7 @@ SATURATED = 16
 FREE = 0
 OCCUPIED = 1
 UNKNOWN = 2
+_KEY_NONE = np.int64(2**62)
 
 
 class OccupancyVolume:
@@ -293,9 +294,9 @@ class OccupancyVolume:
             # minimum key of a cell is its nearest voxel.
             pos = np.flatnonzero(ok)
             key = np.rint(r * 1e4).astype(np.int64) * (1 << 24) + pos
-            kmin = np.full(cells * cells, np.iinfo(np.int64).max, np.int64)
+            kmin = np.full(cells * cells, _KEY_NONE, np.int64)
             np.minimum.at(kmin, cell, key)
-            hit = kmin != np.iinfo(np.int64).max
+            hit = kmin != _KEY_NONE
             sel = kmin[hit] & ((1 << 24) - 1)
             winner[hit] = np.asarray(voxel_ids)[sel]
             best[hit] = rng[sel]
