@@ -1,11 +1,17 @@
 """Planner benchmarks → docs/bench/planner.md.
 
-1. Segmentation + regions + NBV per 200×200 simulator frame (median, p95), side by side in the
-   same run with two Open3D baselines on the same frames (normals + repeated ``segment_plane``;
-   normals + ``detect_planar_patches``), comparing time and SBD (CVPPP) against ground truth.
-2. The NBV's open choices (sign rule, axis rule, angle) measured by re-rendering at the goal:
-   the occluded leaf's visible pixels after / before, and the share of ambiguity scenes whose
-   merged plane is split in the next view.
+1. A whole plan per 200×200 simulator frame (segmentation, regions, volume update, NBV; median,
+   p95) for ``ours`` and for the paper's rule alone, side by side in the same run with two
+   Open3D baselines on the same frames (normals + repeated ``segment_plane``; normals +
+   ``detect_planar_patches``), comparing time and SBD (CVPPP) against ground truth; the stage
+   times of ``ours``.
+2. The volume's alternative: Open3D's TSDF integration (``ScalableTSDFVolume``) of the same
+   frames: its time, and what it can answer.
+3. What the goal view adds, by ground truth (the renderer's ``visible_samples``): the plant's
+   surface newly seen (share of the plant's sampled leaf surface) and the target leaf's newly
+   seen area, for ``ours``, ``paper45``, ``incr10``, a random 45° rotation through the same
+   pivot (mean of 24) and the best of those 24. Seeds from 1001 (the evaluation's seeds 1-100
+   were not used for any choice).
 
 Run: ``.venv/bin/python bench/bench_planner.py [--quick]``.
 """
@@ -13,6 +19,7 @@ Run: ``.venv/bin/python bench/bench_planner.py [--quick]``.
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from pathlib import Path
 
@@ -125,90 +132,198 @@ def _timeit(fn, reps):
     return out, ts
 
 
+OURS = "ours: whole plan (segmentation + regions + volume + scored NBV)"
+PAPER = "paper45: segmentation + regions + volume + the paper's rule"
+O3D_PLANE = "Open3D normals + repeated segment_plane"
+O3D_PATCH = "Open3D normals + detect_planar_patches"
+
+
 def bench_segmentation(frames, reps):
-    rows = {
-        "ours (segmentation + regions + NBV)": ([], []),
-        "Open3D normals + repeated segment_plane": ([], []),
-        "Open3D normals + detect_planar_patches": ([], []),
-    }
+    rows = {OURS: ([], []), PAPER: ([], []), O3D_PLANE: ([], []), O3D_PATCH: ([], [])}
+    stages: dict[str, list[float]] = {}
+    cpu: dict[str, list[float]] = {OURS: [], PAPER: []}
     for fr in frames:
         r, fl = fr["r"], fr["flags"]
         gt = np.where((fl & 4) == 0, r.gt_leaf_id, 0)
-        planner = Planner()
+        for key, strategy in ((OURS, "ours"), (PAPER, "paper45")):
+            planner = Planner(PlannerParams().with_overrides({"nbv.strategy": strategy}))
 
-        def ours(planner=planner, r=r, fl=fl):
-            res = planner.plan(
-                r.depth_m, fl, r.K, r.T_world_camera, r.distortion, fuse=False, commit=False
-            )
-            return res.labels, res.plan_time_s
+            def plan(planner=planner, r=r, fl=fl):
+                return planner.plan(
+                    r.depth_m, fl, r.K, r.T_world_camera, r.distortion, fuse=False, commit=False
+                )
 
-        (lab, _), _ = _timeit(ours, 1)  # warm-up (caches of rays)
-        plan_times = []
-        for _ in range(reps):
-            lab, t = ours()
-            plan_times.append(t)
-        rows["ours (segmentation + regions + NBV)"][0].extend(plan_times)
-        rows["ours (segmentation + regions + NBV)"][1].append(symmetric_best_dice(lab, gt))
-        for key, fn in (
-            ("Open3D normals + repeated segment_plane", o3d_segment_plane),
-            ("Open3D normals + detect_planar_patches", o3d_planar_patches),
-        ):
+            plan()  # warm-up (caches of rays, the volume's grid)
+            for _ in range(reps):
+                c0 = time.thread_time()
+                res = plan()
+                cpu[key].append(time.thread_time() - c0)
+                rows[key][0].append(res.plan_time_s)
+                if key == OURS:
+                    for k, v in res.timings_s.items():
+                        stages.setdefault(k, []).append(v)
+            rows[key][1].append(symmetric_best_dice(res.labels, gt))
+        for key, fn in ((O3D_PLANE, o3d_segment_plane), (O3D_PATCH, o3d_planar_patches)):
             lab, ts = _timeit(lambda fn=fn, fr=fr: fn(fr), max(1, reps // 3))
             rows[key][0].extend(ts)
             rows[key][1].append(symmetric_best_dice(lab, gt))
-    return rows
+    return rows, stages, cpu
 
 
-def _visible(rd, T, leaf_id, seed):
-    r = rd.render(T, seed=seed)
-    return int((r.gt_leaf_id == leaf_id).sum())
+def bench_tsdf(frames):
+    """Open3D TSDF integration of the same frames (pinhole, 6 mm voxels): seconds per frame."""
+    import open3d as o3d
 
-
-def bench_choices(occ_frames, amb_frames):
-    from plantnbv.edge.filters import compute_flags
-
-    variants = {
-        "paper axis, paper sign, 45°": {"nbv.sign_rule": "paper"},
-        "paper axis, reveal sign, 45° (default)": {},
-        "far-side axis, 45°": {"nbv.axis_rule": "far_side"},
-        "paper axis, reveal sign, 10°": {"nbv.angle_deg": 10.0},
-        "far-side axis, 10°": {"nbv.axis_rule": "far_side", "nbv.angle_deg": 10.0},
-    }
-    out = {}
-    for label, ov in variants.items():
-        params = PlannerParams().with_overrides(ov) if ov else PlannerParams()
-        gains, resolved, n_goal_occ, n_goal_amb = [], 0, 0, 0
-        for fr in occ_frames:
-            r, fl, rd, plant = fr["r"], fr["flags"], fr["rd"], fr["plant"]
-            res = Planner(params).plan(r.depth_m, fl, r.K, r.T_world_camera, r.distortion)
-            before = int((r.gt_leaf_id == plant.target_leaf_id).sum())
-            if res.goal is None or before == 0:
-                gains.append(1.0)
-                continue
-            n_goal_occ += 1
-            gains.append(_visible(rd, res.goal.T_world_camera, plant.target_leaf_id, 1) / before)
-        for fr in amb_frames:
-            r, fl, rd, plant = fr["r"], fr["flags"], fr["rd"], fr["plant"]
-            p = Planner(params)
-            res = p.plan(r.depth_m, fl, r.K, r.T_world_camera, r.distortion)
-            if res.goal is None:
-                continue
-            n_goal_amb += 1
-            r2 = rd.render(res.goal.T_world_camera, seed=1)
-            fl2 = compute_flags(
-                r2.depth_m,
-                r2.amplitude,
-                r2.K,
-                r2.distortion,
-                r2.T_world_camera,
-                fr["fp"],
-                saturated=r2.saturated,
+    ts = []
+    for fr in frames:
+        r = fr["r"]
+        H, W = r.depth_m.shape
+        K = r.K
+        intr = o3d.camera.PinholeCameraIntrinsic(W, H, K[0, 0], K[1, 1], K[0, 2], K[1, 2])
+        depth = np.where(np.isfinite(r.depth_m), r.depth_m, 0.0).astype(np.float32)
+        gray = np.zeros((H, W, 3), np.uint8)
+        rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(
+            o3d.geometry.Image(gray),
+            o3d.geometry.Image(depth),
+            depth_scale=1.0,
+            depth_trunc=1.0,
+            convert_rgb_to_intensity=False,
+        )
+        extr = np.linalg.inv(r.T_world_camera)
+        for _ in range(3):
+            vol = o3d.pipelines.integration.ScalableTSDFVolume(
+                voxel_length=0.006,
+                sdf_trunc=0.018,
+                color_type=o3d.pipelines.integration.TSDFVolumeColorType.NoColor,
             )
-            p.plan(r2.depth_m, fl2, r2.K, r2.T_world_camera, r2.distortion)
-            if p.fused.splits or p.fused.leaf_count >= 2:
-                resolved += 1
-        out[label] = (np.array(gains), n_goal_occ, resolved, n_goal_amb, len(amb_frames))
+            t0 = time.perf_counter()
+            vol.integrate(rgbd, intr, extr)
+            ts.append(time.perf_counter() - t0)
+    return np.array(ts)
+
+
+def _truth(rd, plant, T):
+    vis = rd.visible_samples(T)
+    return {int(i): vis[int(i)] for i in plant.leaf_ids}
+
+
+def _target_leaf(res, r, scene_target) -> int:
+    """Ground-truth id of the leaf the goal serves (the scene's target leaf when it has one)."""
+    if scene_target is not None and int(scene_target) >= 0:
+        return int(scene_target)
+    reg = res.goal.region
+    lab = reg.leaf_ids[1] if reg.kind == "occlusion" else reg.leaf_ids[0]
+    g = np.asarray(r.gt_leaf_id)[res.labels == lab]
+    g = g[g > 0]
+    return int(np.bincount(g).argmax()) if len(g) else -1
+
+
+def _clearance_m(res, T) -> float:
+    """Distance of the goal camera to the frame's observed points [m]."""
+    from plantnbv.common.geometry import transform_points
+
+    pts = res.points_m[np.all(np.isfinite(res.points_m), axis=-1)]
+    pw = transform_points(T, pts)
+    return float(np.min(np.linalg.norm(pw - res.goal.T_world_camera[:3, 3], axis=1)))
+
+
+STRATS = ("ours", "paper45", "incr10", "random45", "best_of_24")
+
+
+def bench_goal_views(kinds, seeds):
+    """Per scene kind, per seed: what each strategy's goal view adds (module docstring)."""
+    from plantnbv.common.geometry import rotate_pose_about
+
+    out = {}
+    for kind in kinds:
+        rows = []
+        for fr in _frames([kind], seeds):
+            r, fl, rd, plant = fr["r"], fr["flags"], fr["rd"], fr["plant"]
+            T = np.asarray(r.T_world_camera, dtype=np.float64)
+            ids = [int(i) for i in plant.leaf_ids]
+            area = {i: rd.sample_area_m2(i) for i in ids}
+            vis0 = _truth(rd, plant, T)
+            total = sum(len(vis0[i]) * area[i] for i in ids)
+
+            def gain(T2, vis0=vis0, rd=rd, plant=plant, area=area, total=total):
+                v = _truth(rd, plant, T2)
+                new = {i: float((v[i] & ~vis0[i]).sum()) * area[i] for i in v}
+                return sum(new.values()) / total, new
+
+            row: dict = {}
+            ours = None
+            box = np.asarray(plant.box_world, dtype=np.float64)
+            for strategy in STRATS[:3]:
+                p = Planner(PlannerParams().with_overrides({"nbv.strategy": strategy}))
+                res = p.plan(r.depth_m, fl, r.K, T, r.distortion, box_world_m=box)
+                if res.goal is None:
+                    continue
+                cov, new = gain(res.goal.T_world_camera)
+                tl = _target_leaf(res, r, getattr(plant, "target_leaf_id", None))
+                row[strategy] = (cov, new.get(tl, np.nan), _clearance_m(res, T))
+                if strategy == "ours":
+                    ours, row["target"] = res, tl
+            if ours is None:
+                continue
+            pivot = ours.goal.pivot_world_m
+            m = pivot - T[:3, 3]
+            rng = np.random.default_rng(fr["seed"])
+            rand = []
+            for _ in range(24):
+                u = rng.normal(size=3)
+                u -= (u @ m) * m / (m @ m)
+                T2 = rotate_pose_about(T, u / np.linalg.norm(u), np.radians(45.0), pivot)
+                cov, new = gain(T2)
+                rand.append((cov, new.get(row["target"], np.nan)))
+            rand = np.array(rand)
+            row["random45"] = (float(rand[:, 0].mean()), float(np.nanmean(rand[:, 1])), np.nan)
+            row["best_of_24"] = (float(rand[:, 0].max()), float(np.nanmax(rand[:, 1])), np.nan)
+            rows.append(row)
+        out[kind] = rows
     return out
+
+
+def _med(rows, strategy, k):
+    v = [row[strategy][k] for row in rows if strategy in row]
+    return float(np.nanmedian(v)) if v else float("nan")
+
+
+def goal_view_lines(goal_views, seeds) -> list[str]:
+    lines = [
+        "### What the goal view adds (ground truth)",
+        "",
+        f"Start view of each scene, seeds {seeds[0]}–{seeds[-1]}, noise on, the scene's box; one "
+        "goal per strategy, no arm (teleported). Coverage: the plant's leaf surface newly seen "
+        "by the goal view, as a share of the plant's sampled leaf surface (median over seeds). "
+        "Target: the target leaf's newly seen area (the scene's target leaf, else the leaf the "
+        "goal of `ours` serves) [cm², median]. `random45`: the mean of 24 random 45° rotations "
+        "about axes ⟂ the view ray through the pivot of `ours`; `best_of_24`: the best of "
+        "them. Gap closed: (ours − random45) / (best − random45) of the medians (target ≥ 0.6).",
+        "",
+        "| scene | seeds with a goal | ours | paper45 | incr10 | random45 | best_of_24 | gap closed "
+        "| ours target cm² | paper45 | random45 | best | gap closed | ours min clearance cm "
+        "| paper45 goals < 5 cm |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for kind, rows in goal_views.items():
+        if not rows:
+            lines.append(f"| {kind} | 0 | | | | | | | | | | | | | |")
+            continue
+        cov = {s: _med(rows, s, 0) for s in STRATS}
+        tgt = {s: _med(rows, s, 1) * 1e4 for s in STRATS}
+        gc = (cov["ours"] - cov["random45"]) / max(cov["best_of_24"] - cov["random45"], 1e-12)
+        gt = (tgt["ours"] - tgt["random45"]) / max(tgt["best_of_24"] - tgt["random45"], 1e-12)
+        clear = [row["ours"][2] for row in rows]
+        unsafe = sum(1 for row in rows if "paper45" in row and row["paper45"][2] < 0.05)
+        n_paper = sum(1 for row in rows if "paper45" in row)
+        lines.append(
+            f"| {kind} | {len(rows)} | "
+            + " | ".join(f"{cov[s] * 100:.1f} %" for s in STRATS)
+            + f" | {gc:.2f} | "
+            + " | ".join(f"{tgt[s]:.2f}" for s in ("ours", "paper45", "random45", "best_of_24"))
+            + f" | {gt:.2f} | {min(clear) * 100:.1f} | {unsafe}/{n_paper} |"
+        )
+    return lines
 
 
 def main(argv=None) -> str:
@@ -217,20 +332,30 @@ def main(argv=None) -> str:
     ns = ap.parse_args(argv)
     seeds = range(2) if ns.quick else range(5)
     reps = 3 if ns.quick else 9
-    frames = _frames(["occlusion", "ambiguity", "single_leaf", "random"], seeds)
-    seg = bench_segmentation(frames, reps)
-    occ_seeds = range(3) if ns.quick else range(10)
-    occ = _frames(["occlusion"], occ_seeds)
-    amb = _frames(["ambiguity"], occ_seeds)
-    choices = bench_choices(occ, amb)
+    kinds = ["occlusion", "ambiguity", "single_leaf", "random"]
+    try:
+        from plantnbv.edge.sim import make_scene
+
+        make_scene("plant", seed=1001)
+        kinds.append("plant")
+    except Exception:  # noqa: BLE001 - an older simulator without the plant kind
+        pass
+    frames = _frames(kinds, seeds)
+    seg, stages, cpu = bench_segmentation(frames, reps)
+    tsdf = bench_tsdf(frames)
+    gv_seeds = list(range(1001, 1004 if ns.quick else 1016))
+    goal_views = bench_goal_views(
+        [k for k in kinds if k in ("occlusion", "random", "plant")], gv_seeds
+    )
 
     lines = [
         "## Planner",
         "",
-        f"Simulator frames: occlusion, ambiguity, single_leaf, random × seeds "
-        f"{list(seeds)} ({len(frames)} frames, 200×200, edge filter 10°/8-neighbour with the "
-        f"scene box); {reps} repetitions per frame for ours, {max(1, reps // 3)} for the "
-        "baselines; this machine (2 cores, shared with other work while measured).",
+        f"Simulator frames: {', '.join(kinds)} × seeds {list(seeds)} ({len(frames)} frames, "
+        f"200×200, edge filter 10°/8-neighbour with the scene box); {reps} repetitions per "
+        f"frame for ours and paper45, {max(1, reps // 3)} for the baselines; this machine "
+        "(2 cores, shared with other work while measured: absolute times vary with the load, "
+        "the rows of one run are comparable).",
         "",
         "| method | median ms | p95 ms | mean SBD | min SBD |",
         "|---|---|---|---|---|",
@@ -243,23 +368,31 @@ def main(argv=None) -> str:
         )
     lines += [
         "",
-        "Ours excludes fusion (the fused model, ~1 ms) and includes segmentation, regions "
-        "and the NBV; the Open3D rows include normal estimation and label assignment.",
-        "",
-        "### NBV choices (re-rendered at the goal)",
-        "",
-        f"Occlusion scenes seeds {list(occ_seeds)}: occluded (target) leaf's visible pixels "
-        "after / before (1.0 when no goal). Ambiguity scenes: merged plane split (fused "
-        "model) in the next view.",
-        "",
-        "| variant | goals (occl.) | median gain | mean gain | min gain | ambiguity resolved |",
-        "|---|---|---|---|---|---|",
-    ]
-    for label, (g, ng, res, nga, na) in choices.items():
-        lines.append(
-            f"| {label} | {ng}/{len(g)} | {np.median(g):.2f} | {np.mean(g):.2f} | "
-            f"{np.min(g):.2f} | {res}/{na} ({nga} goals) |"
+        "The planner rows exclude fusion (the fused leaf model); the Open3D rows include normal "
+        "estimation and label assignment and have no volume and no NBV. CPU time of the "
+        "planning thread (less sensitive to the machine's load than the wall clock), median / "
+        "p95 ms: "
+        + "; ".join(
+            f"{k.split(':')[0]} {np.median(v) * 1e3:.2f} / {np.percentile(v, 95) * 1e3:.2f}"
+            for k, v in cpu.items()
         )
+        + f" (load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores at the end).",
+        "",
+        "Stages of `ours` (median ms): "
+        + ", ".join(f"{k} {np.median(v) * 1e3:.2f}" for k, v in stages.items())
+        + ".",
+        "",
+        "### Volume: Open3D TSDF on the same frames",
+        "",
+        f"`ScalableTSDFVolume` (6 mm voxels, 18 mm truncation, pinhole K) integrating one frame: "
+        f"median {np.median(tsdf) * 1e3:.2f} ms, p95 {np.percentile(tsdf, 95) * 1e3:.2f} ms "
+        f"({len(tsdf)} integrations), against the numpy grid's volume stage above. The TSDF "
+        "stores voxels only within the truncation band of measured surfaces: it cannot tell "
+        "free space from never-seen space away from them, which the NBV's prediction needs, "
+        "and it does not model lens distortion or mixed pixels.",
+        "",
+    ]
+    lines += goal_view_lines(goal_views, gv_seeds)
     text = "\n".join(lines) + "\n"
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(text)

@@ -444,15 +444,7 @@ class Planner:
             return None, ""
         r = best.region
         tm = best.terms
-        goal = NBVGoalPose(
-            T_world_camera=best.T_world_camera,
-            axis_world=best.axis_world,
-            angle_rad=best.angle_rad,
-            pivot_world_m=best.pivot_world_m,
-            axis_rule=best.axis_rule,
-            distance_shift_m=best.distance_shift_m,
-            region=r,
-        )
+        goal = best
         dist = float(np.linalg.norm(r.median_point_m)) - best.distance_shift_m
         sign = "+" if best.angle_rad >= 0 else "-"
         reason = (

@@ -44,33 +44,20 @@ from scipy.spatial import cKDTree
 
 from plantnbv.common.geometry import rotation_about_axis
 from plantnbv.planner.config import NBVParams
+from plantnbv.planner.nbv import NBVGoalPose, _as_bool
 from plantnbv.planner.regions import JumpRegion
 from plantnbv.planner.volume import OCCUPIED, UNKNOWN, OccupancyVolume
 
 
 @dataclass(frozen=True, eq=False)
-class Candidate:
-    """One candidate view and its prediction.
+class Candidate(NBVGoalPose):
+    """A candidate goal (:class:`~plantnbv.planner.nbv.NBVGoalPose`) and its prediction.
 
     Attributes:
-        T_world_camera: the candidate camera pose.
-        axis_world: unit rotation axis (world).
-        angle_rad: signed angle about it.
-        pivot_world_m: the pivot [m].
-        axis_rule: "paper", "far_side" or "ring".
-        distance_shift_m: slide towards the pivot (working distance) [m].
-        region: the region served.
         score: predicted new surface area [m²] (NaN before scoring).
         terms: the score's terms.
     """
 
-    T_world_camera: np.ndarray
-    axis_world: np.ndarray
-    angle_rad: float
-    pivot_world_m: np.ndarray
-    axis_rule: str
-    distance_shift_m: float
-    region: JumpRegion = field(repr=False)
     score: float = float("nan")
     terms: dict[str, float] = field(default_factory=dict)
 
@@ -354,8 +341,6 @@ def choose_scored(
     Returns:
         (best candidate or None, notes on refusals, number of candidates scored).
     """
-    from plantnbv.planner.nbv import _as_bool
-
     notes: list[str] = []
     # Coarse to fine: every direction (axis, sign) at the largest angle from the start distance,
     # then the other angles and distances of the best ``score_refine`` directions.
