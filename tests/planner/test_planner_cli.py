@@ -23,7 +23,17 @@ def test_plan_json_in_world_frame(tmp_path, capsys):
     T[:3, 3] = [0.4, -0.1, 0.3]
     path = tmp_path / "occ.npz"
     _write(path, f, T)
-    assert main(["plan", str(path), "--json", "--png", str(tmp_path / "fig.png")]) == 0
+    # The paper's rule pins the goal's geometry (45°, same distance); ``ours`` is tested below.
+    argv = [
+        "plan",
+        str(path),
+        "--json",
+        "--png",
+        str(tmp_path / "fig.png"),
+        "--strategy",
+        "paper45",
+    ]
+    assert main(argv) == 0
     out = json.loads(capsys.readouterr().out)
     assert set(out) >= {"leaves", "regions", "goal"}
     assert len(out["leaves"]) == 2

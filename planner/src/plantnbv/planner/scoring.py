@@ -185,6 +185,7 @@ class ViewScorer:
             )
             keep[np.flatnonzero(unknown)[np.isfinite(d)]] = True
         self.ids, self.centers, self.state = ids[keep], centers[keep], state[keep]
+        self.centers32 = self.centers.astype(np.float32)
         self.frontier = self.state == UNKNOWN
         # The first unknown layer the current view itself meets is no gain for any view (the
         # thin skin behind measured surfaces, and what the current view already looked into).
@@ -202,9 +203,9 @@ class ViewScorer:
         """
         winner, _ = self.volume.first_seen(
             T_world_camera, self.K, self.distortion, self.height, self.width, cells, self.ids,
-            self.centers, min_range_m=self.params.min_range_m,
+            self.centers32, min_range_m=self.params.min_range_m,
         )  # fmt: skip
-        pos = np.searchsorted(self.ids, winner[winner >= 0])
+        pos = winner[winner >= 0]
         new = (self.state[pos] == UNKNOWN) & ~self.looked[pos]
         self.looked[pos[new]] = True
         self.volume.looked[self.ids[pos[new]]] = True
@@ -272,12 +273,11 @@ class ViewScorer:
             self.width,
             p.score_rays,
             self.ids,
-            self.centers,
+            self.centers32,
             min_range_m=p.min_range_m,
         )
-        # winner holds flat voxel ids; map back to positions in the z-buffer set.
         met = winner >= 0
-        pos = np.searchsorted(self.ids, winner[met])
+        pos = winner[met]
         rr = rng[met]
         st = self.state[pos]
         seen = (st == UNKNOWN) & ~self.looked[pos] & (rr <= p.max_range_m)
@@ -352,7 +352,7 @@ def choose_scored(
             key = (*np.round(c.axis_world, 6), float(np.sign(c.angle_rad)))
             by_dir.setdefault(key, []).append(c)
         groups += [(region, mask, cs) for cs in by_dir.values()]
-    big = max(params.score_angles_deg)
+    big_rad = float(np.radians(max(params.score_angles_deg)))
 
     def scored_copy(c: Candidate, mask: np.ndarray) -> Candidate:
         terms = scorer.predict(c.T_world_camera, mask)
@@ -361,11 +361,7 @@ def choose_scored(
     first: list[tuple[Candidate, int]] = []
     for gi, (_, mask, cs) in enumerate(groups):
         lead = next(
-            (
-                c
-                for c in cs
-                if c.distance_shift_m == 0.0 and np.isclose(abs(np.degrees(c.angle_rad)), big)
-            ),
+            (c for c in cs if c.distance_shift_m == 0.0 and abs(abs(c.angle_rad) - big_rad) < 1e-9),
             cs[0],
         )
         first.append((scored_copy(lead, mask), gi))

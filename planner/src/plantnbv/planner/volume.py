@@ -29,7 +29,7 @@ Rays, per pixel class:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
@@ -274,32 +274,38 @@ class OccupancyVolume:
             min_range_m: nearer voxels are not seen (the camera's minimum range) [m].
 
         Returns:
-            (winner, depth_m): per cell (cells², ) the flat voxel id met first (-1: none) and
-            its z-depth in the camera [m] (inf: none).
+            (winner, depth_m): per cell (cells², ) the position in ``voxel_ids`` of the voxel
+            met first (-1: none) and its z-depth in the camera [m] (inf: none).
         """
-        c = self.centers(voxel_ids) if centers_m is None else centers_m
-        pix, rng, ok = self._project(c, T_world_camera, K, distortion, height, width)
-        ok &= rng >= min_range_m
+        c = self.voxel_centers()[voxel_ids] if centers_m is None else centers_m
+        lut = _pixel_lut(K, distortion, height, width)
+        cell_of = lut.cells(cells)
+        R = np.asarray(T_world_camera[:3, :3], dtype=np.float32)
+        t = np.asarray(T_world_camera[:3, 3], dtype=np.float32)
+        pc = (np.asarray(c, dtype=np.float32) - t) @ R
+        z = pc[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            gx = (pc[:, 0] / z - lut.x0) * lut.scale_x
+            gy = (pc[:, 1] / z - lut.y0) * lut.scale_y
+        ok = (z > max(min_range_m, 1e-3)) & (gx >= 0) & (gx < lut.n) & (gy >= 0) & (gy < lut.n)
+        pos = np.flatnonzero(ok)
         if len(c) >= 1 << 24:
             raise PlannerInputError(f"too many voxels for one z-buffer: {len(c)}")
-        u, v = pix % width, pix // width
-        cu = np.minimum(u * cells // width, cells - 1)
-        cv = np.minimum(v * cells // height, cells - 1)
-        cell = (cv * cells + cu)[ok]
-        r = rng[ok]
+        cell = cell_of[gy[pos].astype(np.int64) * lut.n + gx[pos].astype(np.int64)]
+        inside = cell >= 0
+        pos, cell = pos[inside], cell[inside]
         winner = np.full(cells * cells, -1, np.int64)
         best = np.full(cells * cells, np.inf)
         if len(cell):
-            # One integer key per voxel: range in 0.1 mm steps, then its position in the set; the
-            # minimum key of a cell is its nearest voxel.
-            pos = np.flatnonzero(ok)
-            key = np.rint(r * 1e4).astype(np.int64) * (1 << 24) + pos
+            # One integer key per voxel: depth in 0.1 mm steps, then its position in the set;
+            # the minimum key of a cell is its nearest voxel.
+            key = (z[pos] * 1e4).astype(np.int64) * (1 << 24) + pos
             kmin = np.full(cells * cells, _KEY_NONE, np.int64)
             np.minimum.at(kmin, cell, key)
             hit = kmin != _KEY_NONE
             sel = kmin[hit] & ((1 << 24) - 1)
-            winner[hit] = np.asarray(voxel_ids)[sel]
-            best[hit] = rng[sel]
+            winner[hit] = sel
+            best[hit] = z[sel]
         return winner, best
 
 
@@ -313,6 +319,18 @@ class _PixelLUT:
     scale_y: float
     n: int
     pixel: np.ndarray  # (n·n,) flat pixel index v·W + u, -1 outside the image
+    width: int
+    height: int
+    _cells: dict = field(default_factory=dict, compare=False, repr=False)
+
+    def cells(self, cells: int) -> np.ndarray:
+        """(n·n,) index of the ``cells × cells`` image grid cell of each LUT entry, -1 outside."""
+        if cells not in self._cells:
+            u, v = self.pixel % self.width, self.pixel // self.width
+            cu = np.minimum(u * cells // self.width, cells - 1)
+            cv = np.minimum(v * cells // self.height, cells - 1)
+            self._cells[cells] = np.where(self.pixel >= 0, cv * cells + cu, -1)
+        return self._cells[cells]
 
 
 @lru_cache(maxsize=8)
@@ -332,13 +350,21 @@ def _pixel_lut_cached(key: tuple) -> _PixelLUT:
     v = np.rint(K[1, 1] * xy[:, 1] + K[1, 2]).astype(np.int64)
     inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
     pixel = np.where(inside, v * W + u, -1).astype(np.int64)
-    return _PixelLUT(x0, y0, n / (x1 - x0), n / (y1 - y0), n, pixel)
+    return _PixelLUT(x0, y0, n / (x1 - x0), n / (y1 - y0), n, pixel, W, H)
+
+
+_LAST_LUT: list = [None, None]
 
 
 def _pixel_lut(K, distortion, H, W) -> _PixelLUT:
     d = np.zeros(5) if distortion is None else np.asarray(distortion, dtype=np.float64).ravel()
-    key = (tuple(np.asarray(K, dtype=np.float64).ravel().tolist()), tuple(d.tolist()), H, W)
-    return _pixel_lut_cached(key)
+    Kf = np.asarray(K, dtype=np.float64)
+    fast = (Kf.tobytes(), d.tobytes(), H, W)
+    if _LAST_LUT[0] == fast:  # the same camera as the last call: skip building the key
+        return _LAST_LUT[1]
+    lut = _pixel_lut_cached((tuple(Kf.ravel().tolist()), tuple(d.tolist()), H, W))
+    _LAST_LUT[0], _LAST_LUT[1] = fast, lut
+    return lut
 
 
 def plant_box_from_points(points_world_m: np.ndarray, margin_m: float) -> np.ndarray | None:
