@@ -56,7 +56,7 @@ def _add_param_args(p: argparse.ArgumentParser) -> None:
         "--config",
         metavar="FILE",
         help="planner config (TOML/JSON: [segmentation], "
-        "[regions], [nbv], [fusion], [node]; or under [planner])",
+        "[regions], [nbv], [fusion], [volume], [node]; or under [planner])",
     )
     p.add_argument(
         "--angle-deg",

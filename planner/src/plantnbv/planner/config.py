@@ -1,7 +1,7 @@
 """Planner parameters: one frozen, validated dataclass per stage, grouped in :class:`PlannerParams`.
 
 Loadable from a TOML or JSON file whose top-level tables are the stage names
-(``[segmentation]``, ``[regions]``, ``[nbv]``, ``[fusion]``) and overridable field by field
+(``[segmentation]``, ``[regions]``, ``[nbv]``, ``[fusion]``, ``[volume]``) and overridable field by field
 (:meth:`PlannerParams.with_overrides`, used by the CLI's ``--set stage.field=value``).
 """
 

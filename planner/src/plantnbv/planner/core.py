@@ -1,9 +1,13 @@
 """The planner's pure core: one frame in, leaves, regions and the next best view out.
 
 :class:`Planner` chains :func:`~plantnbv.planner.segmentation.segment_leaves`,
-:func:`~plantnbv.planner.regions.find_regions` and :func:`~plantnbv.planner.nbv.plan_region`,
-keeps the fused model of the plant across views (:class:`~plantnbv.planner.fusion.FusedModel`)
-and applies the stop rule on it. No Zenoh here: the node wraps it.
+:func:`~plantnbv.planner.regions.find_regions`, the occupancy volume
+(:class:`~plantnbv.planner.volume.OccupancyVolume`, every frame integrated with its pose) and the
+next best view of ``nbv.strategy``: ``ours`` (:func:`~plantnbv.planner.scoring.choose_scored`,
+candidates scored by prediction through the volume) or the unscored rules ``paper45``,
+``incr10`` and ``rule`` (:func:`~plantnbv.planner.nbv.plan_region`). It keeps the fused model of
+the plant across views (:class:`~plantnbv.planner.fusion.FusedModel`) and applies the stop rule
+on it. No Zenoh here: the node wraps it.
 
 Stop rule, in order (the first that holds gives ``goal=None`` and its reason):
 
