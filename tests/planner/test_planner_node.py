@@ -98,7 +98,8 @@ def test_node_plans_waits_for_the_arm_and_survives_bad_input():
         # While the arm executes the goal, settled frames are not planned from.
         pub_frame.put(codec.encode(_frame(2, f)))
         time.sleep(0.3)
-        assert len(col.goals) == 1
+        # (An unacknowledged goal is re-sent with its seq every goal_resend_s: count goals.)
+        assert len({g.seq for g in col.goals}) == 1
         # Garbage and a frame with no valid pixels: counted / a null goal, the node lives.
         pub_frame.put(b"\x00garbage")
         arm = ArmState(
@@ -118,7 +119,7 @@ def test_node_plans_waits_for_the_arm_and_survives_bad_input():
         # A frame after the arm reached is planned from again; the same view would add nothing
         # to the fused model (target seen enough), a new situation gives the next goal.
         pub_frame.put(codec.encode(_frame(6, syn.ambiguity_scene(), arm_seq=11)))
-        assert _wait(lambda: len(col.goals) == 2)
+        assert _wait(lambda: len({g.seq for g in col.goals}) == 2)
         assert _wait(lambda: col.status and col.status[-1].counters.get("bad_messages", 0) >= 1)
         last = col.status[-1].counters
         assert last["frames_skipped"] >= 2  # seq 3, 4 never arrived
