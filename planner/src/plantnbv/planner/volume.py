@@ -12,13 +12,13 @@ updated at most once (a hit wins over a miss, as in OctoMap: Hornung et al., "Oc
 efficient probabilistic 3D mapping framework based on octrees", Autonomous Robots 34, 2013;
 their sensor model: p_hit = 0.7, p_miss = 0.4, clamped to [0.12, 0.97]).
 
-Rays, per pixel class:
+Rays, per pixel class (decided per voxel by projecting its centre into the frame, see
+:meth:`OccupancyVolume.integrate`):
 
 - **surface** (VALID, finite depth, none of JUMP_EDGE, LOW_AMPLITUDE, SATURATED): the endpoint
-  voxel is a hit; the ray is free up to one voxel before it (every ``carve_stride_px``-th pixel
-  carves: at 0.2 m a pixel is 0.7 mm, so a stride of 2 still samples each 6 mm voxel many times).
-  OUT_OF_BOX pixels are surfaces outside the box: their rays carve the box, their hits fall
-  outside it.
+  voxel and the voxels within ``free_margin_voxels`` of the surface along the ray are hits; the
+  ray is free up to that band. OUT_OF_BOX pixels are surfaces outside the box: their rays carve
+  the box, their hits fall outside it.
 - **jump edge** (mixed pixel): its depth lies between a foreground edge and what is behind it,
   so it is no surface, and the space behind the foreground edge is not known to be free. The ray
   is free only up to the nearest surface in a small window around the pixel (the foreground
