@@ -117,7 +117,8 @@ def test_node_plans_waits_for_the_arm_and_survives_bad_input():
         # While the arm executes the goal, settled frames are not planned from.
         pub_frame.put(codec.encode(_frame(2, f)))
         assert _wait(lambda: counter("frames_ignored_moving") == 2, timeout=60)
-        assert len(col.goals) == 1
+        # (An unacknowledged goal is re-sent with its seq every goal_resend_s: count goals.)
+        assert len({g.seq for g in col.goals}) == 1
         # Garbage is counted as a bad message; the node lives.
         pub_frame.put(b"\x00garbage")
         assert _wait(lambda: counter("bad_messages") == 1, timeout=60)
@@ -139,7 +140,7 @@ def test_node_plans_waits_for_the_arm_and_survives_bad_input():
         # A frame after the arm reached is planned from again; the same view would add nothing
         # to the fused model (target seen enough), a new situation gives the next goal.
         pub_frame.put(codec.encode(_frame(6, syn.ambiguity_scene(), arm_seq=11)))
-        assert _wait(lambda: len(col.goals) == 2, timeout=60)
+        assert _wait(lambda: len({g.seq for g in col.goals}) == 2, timeout=60)
         # the status published after that plan (the goal may arrive before it)
         assert _wait(
             lambda: any(s.counters.get("views_used") == 2 for s in list(col.status)), timeout=60

@@ -1,9 +1,13 @@
 """The planner's pure core: one frame in, leaves, regions and the next best view out.
 
 :class:`Planner` chains :func:`~plantnbv.planner.segmentation.segment_leaves`,
-:func:`~plantnbv.planner.regions.find_regions` and :func:`~plantnbv.planner.nbv.plan_region`,
-keeps the fused model of the plant across views (:class:`~plantnbv.planner.fusion.FusedModel`)
-and applies the stop rule on it. No Zenoh here: the node wraps it.
+:func:`~plantnbv.planner.regions.find_regions`, the occupancy volume
+(:class:`~plantnbv.planner.volume.OccupancyVolume`, every frame integrated with its pose) and the
+next best view of ``nbv.strategy``: ``ours`` (:func:`~plantnbv.planner.scoring.choose_scored`,
+candidates scored by prediction through the volume) or the unscored rules ``paper45``,
+``incr10`` and ``rule`` (:func:`~plantnbv.planner.nbv.plan_region`). It keeps the fused model of
+the plant across views (:class:`~plantnbv.planner.fusion.FusedModel`) and applies the stop rule
+on it. No Zenoh here: the node wraps it.
 
 Stop rule, in order (the first that holds gives ``goal=None`` and its reason):
 
@@ -422,7 +426,7 @@ class Planner:
                 f"rotate {sign}{abs(np.degrees(goal.angle_rad)):.0f} deg ({goal.axis_rule} axis)"
             )
             if strategy != "rule":
-                reason = f"{strategy}: {reason}"
+                reason = f"{reason}, {strategy}"
             ctx.strategy = strategy
             return goal, reason
         return None, ""
@@ -450,23 +454,15 @@ class Planner:
             return None, ""
         r = best.region
         tm = best.terms
-        goal = NBVGoalPose(
-            T_world_camera=best.T_world_camera,
-            axis_world=best.axis_world,
-            angle_rad=best.angle_rad,
-            pivot_world_m=best.pivot_world_m,
-            axis_rule=best.axis_rule,
-            distance_shift_m=best.distance_shift_m,
-            region=r,
-        )
+        goal = best
         dist = float(np.linalg.norm(r.median_point_m)) - best.distance_shift_m
         sign = "+" if best.angle_rad >= 0 else "-"
         reason = (
-            f"ours: {r.kind}, score {best.score * 1e4:.2f} cm² "
+            f"{r.kind}: ours, score {best.score * 1e4:.2f} cm² "
             f"(unknown {tm['unknown_m3'] * 1e6:.1f} cm³, target {tm['target_m2'] * 1e4:.2f} cm², "
             f"frontier {tm['frontier_m2'] * 1e4:.2f} cm²), {r.n_points} jump-edge points, "
             f"leaves {list(r.leaf_ids)}, rotate {sign}{abs(np.degrees(best.angle_rad)):.0f} deg "
-            f"({best.axis_rule} axis) at {dist:.2f} m; best of {n_scored} candidates"
+            f"({best.axis_rule} axis) at {dist:.2f} m, best of {n_scored} candidates"
         )
         ctx.strategy = "ours"
         ctx.score = float(best.score)

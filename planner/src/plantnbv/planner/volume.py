@@ -12,13 +12,13 @@ updated at most once (a hit wins over a miss, as in OctoMap: Hornung et al., "Oc
 efficient probabilistic 3D mapping framework based on octrees", Autonomous Robots 34, 2013;
 their sensor model: p_hit = 0.7, p_miss = 0.4, clamped to [0.12, 0.97]).
 
-Rays, per pixel class:
+Rays, per pixel class (decided per voxel by projecting its centre into the frame, see
+:meth:`OccupancyVolume.integrate`):
 
 - **surface** (VALID, finite depth, none of JUMP_EDGE, LOW_AMPLITUDE, SATURATED): the endpoint
-  voxel is a hit; the ray is free up to one voxel before it (every ``carve_stride_px``-th pixel
-  carves: at 0.2 m a pixel is 0.7 mm, so a stride of 2 still samples each 6 mm voxel many times).
-  OUT_OF_BOX pixels are surfaces outside the box: their rays carve the box, their hits fall
-  outside it.
+  voxel and the voxels within ``free_margin_voxels`` of the surface along the ray are hits; the
+  ray is free up to that band. OUT_OF_BOX pixels are surfaces outside the box: their rays carve
+  the box, their hits fall outside it.
 - **jump edge** (mixed pixel): its depth lies between a foreground edge and what is behind it,
   so it is no surface, and the space behind the foreground edge is not known to be free. The ray
   is free only up to the nearest surface in a small window around the pixel (the foreground
@@ -29,7 +29,7 @@ Rays, per pixel class:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
@@ -48,6 +48,7 @@ SATURATED = 16
 FREE = 0
 OCCUPIED = 1
 UNKNOWN = 2
+_KEY_NONE = np.int64(2**62)
 
 
 class OccupancyVolume:
@@ -273,32 +274,38 @@ class OccupancyVolume:
             min_range_m: nearer voxels are not seen (the camera's minimum range) [m].
 
         Returns:
-            (winner, depth_m): per cell (cells², ) the flat voxel id met first (-1: none) and
-            its z-depth in the camera [m] (inf: none).
+            (winner, depth_m): per cell (cells², ) the position in ``voxel_ids`` of the voxel
+            met first (-1: none) and its z-depth in the camera [m] (inf: none).
         """
-        c = self.centers(voxel_ids) if centers_m is None else centers_m
-        pix, rng, ok = self._project(c, T_world_camera, K, distortion, height, width)
-        ok &= rng >= min_range_m
+        c = self.voxel_centers()[voxel_ids] if centers_m is None else centers_m
+        lut = _pixel_lut(K, distortion, height, width)
+        cell_of = lut.cells(cells)
+        R = np.asarray(T_world_camera[:3, :3], dtype=np.float32)
+        t = np.asarray(T_world_camera[:3, 3], dtype=np.float32)
+        pc = (np.asarray(c, dtype=np.float32) - t) @ R
+        z = pc[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            gx = (pc[:, 0] / z - lut.x0) * lut.scale_x
+            gy = (pc[:, 1] / z - lut.y0) * lut.scale_y
+        ok = (z > max(min_range_m, 1e-3)) & (gx >= 0) & (gx < lut.n) & (gy >= 0) & (gy < lut.n)
+        pos = np.flatnonzero(ok)
         if len(c) >= 1 << 24:
             raise PlannerInputError(f"too many voxels for one z-buffer: {len(c)}")
-        u, v = pix % width, pix // width
-        cu = np.minimum(u * cells // width, cells - 1)
-        cv = np.minimum(v * cells // height, cells - 1)
-        cell = (cv * cells + cu)[ok]
-        r = rng[ok]
+        cell = cell_of[gy[pos].astype(np.int64) * lut.n + gx[pos].astype(np.int64)]
+        inside = cell >= 0
+        pos, cell = pos[inside], cell[inside]
         winner = np.full(cells * cells, -1, np.int64)
         best = np.full(cells * cells, np.inf)
         if len(cell):
-            # One integer key per voxel: range in 0.1 mm steps, then its position in the set; the
-            # minimum key of a cell is its nearest voxel.
-            pos = np.flatnonzero(ok)
-            key = np.rint(r * 1e4).astype(np.int64) * (1 << 24) + pos
-            kmin = np.full(cells * cells, np.iinfo(np.int64).max, np.int64)
+            # One integer key per voxel: depth in 0.1 mm steps, then its position in the set;
+            # the minimum key of a cell is its nearest voxel.
+            key = (z[pos] * 1e4).astype(np.int64) * (1 << 24) + pos
+            kmin = np.full(cells * cells, _KEY_NONE, np.int64)
             np.minimum.at(kmin, cell, key)
-            hit = kmin != np.iinfo(np.int64).max
+            hit = kmin != _KEY_NONE
             sel = kmin[hit] & ((1 << 24) - 1)
-            winner[hit] = np.asarray(voxel_ids)[sel]
-            best[hit] = rng[sel]
+            winner[hit] = sel
+            best[hit] = z[sel]
         return winner, best
 
 
@@ -312,6 +319,18 @@ class _PixelLUT:
     scale_y: float
     n: int
     pixel: np.ndarray  # (n·n,) flat pixel index v·W + u, -1 outside the image
+    width: int
+    height: int
+    _cells: dict = field(default_factory=dict, compare=False, repr=False)
+
+    def cells(self, cells: int) -> np.ndarray:
+        """(n·n,) index of the ``cells × cells`` image grid cell of each LUT entry, -1 outside."""
+        if cells not in self._cells:
+            u, v = self.pixel % self.width, self.pixel // self.width
+            cu = np.minimum(u * cells // self.width, cells - 1)
+            cv = np.minimum(v * cells // self.height, cells - 1)
+            self._cells[cells] = np.where(self.pixel >= 0, cv * cells + cu, -1)
+        return self._cells[cells]
 
 
 @lru_cache(maxsize=8)
@@ -322,7 +341,7 @@ def _pixel_lut_cached(key: tuple) -> _PixelLUT:
     rays = pixel_rays(K, distortion, H, W)
     x0, x1 = float(rays[..., 0].min()), float(rays[..., 0].max())
     y0, y1 = float(rays[..., 1].min()), float(rays[..., 1].max())
-    n = 4 * max(H, W)  # 4 LUT cells per pixel: rounding errors below a quarter pixel
+    n = 2 * max(H, W)  # 2 LUT cells per pixel: rounding errors below half a pixel
     gx = x0 + (np.arange(n) + 0.5) * (x1 - x0) / n
     gy = y0 + (np.arange(n) + 0.5) * (y1 - y0) / n
     xx, yy = np.meshgrid(gx, gy)
@@ -331,13 +350,21 @@ def _pixel_lut_cached(key: tuple) -> _PixelLUT:
     v = np.rint(K[1, 1] * xy[:, 1] + K[1, 2]).astype(np.int64)
     inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
     pixel = np.where(inside, v * W + u, -1).astype(np.int64)
-    return _PixelLUT(x0, y0, n / (x1 - x0), n / (y1 - y0), n, pixel)
+    return _PixelLUT(x0, y0, n / (x1 - x0), n / (y1 - y0), n, pixel, W, H)
+
+
+_LAST_LUT: list = [None, None]
 
 
 def _pixel_lut(K, distortion, H, W) -> _PixelLUT:
     d = np.zeros(5) if distortion is None else np.asarray(distortion, dtype=np.float64).ravel()
-    key = (tuple(np.asarray(K, dtype=np.float64).ravel().tolist()), tuple(d.tolist()), H, W)
-    return _pixel_lut_cached(key)
+    Kf = np.asarray(K, dtype=np.float64)
+    fast = (Kf.tobytes(), d.tobytes(), H, W)
+    if _LAST_LUT[0] == fast:  # the same camera as the last call: skip building the key
+        return _LAST_LUT[1]
+    lut = _pixel_lut_cached((tuple(Kf.ravel().tolist()), tuple(d.tolist()), H, W))
+    _LAST_LUT[0], _LAST_LUT[1] = fast, lut
+    return lut
 
 
 def plant_box_from_points(points_world_m: np.ndarray, margin_m: float) -> np.ndarray | None:
