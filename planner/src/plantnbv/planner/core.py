@@ -30,7 +30,7 @@ import numpy as np
 
 from plantnbv.common.geometry import transform_points
 from plantnbv.planner.config import PlannerParams
-from plantnbv.planner.errors import PlannerInputError
+from plantnbv.planner.errors import PlannerError, PlannerInputError
 from plantnbv.planner.fusion import FusedModel, SegmentObservation
 from plantnbv.planner.nbv import NBVGoalPose, order_regions, plan_region
 from plantnbv.planner.plausibility import implausible_frame, implausible_segmentation
@@ -434,6 +434,8 @@ class Planner:
     def _choose_scored(self, eligible, leaves, T, ctx: _FrameContext, notes: list[str]):
         """The best predicted view over the eligible regions (strategy ``ours``)."""
         p = self.params.nbv
+        if self.volume is None:
+            raise PlannerError("the scored NBV needs the volume: it is integrated before choosing")
         H, W = ctx.shape
         pts = ctx.points_m[::3, ::3]
         ok = np.all(np.isfinite(pts), axis=-1) & ((ctx.flags[::3, ::3] & JUMP_EDGE) == 0)
