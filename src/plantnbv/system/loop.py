@@ -533,7 +533,9 @@ def run_loop(
         noise_seed = (world.seed * 1_000_003 + seed * 101 + k) % (2**31)
         rr, flags, visible, render_s, filter_s = world.observe(T, noise_seed, cfg.noise, fparams)
         t2 = time.perf_counter()
-        res = planner.plan(rr.depth_m, flags, rr.K, T, distortion=rr.distortion)
+        res = planner.plan(
+            rr.depth_m, flags, rr.K, T, distortion=rr.distortion, box_world_m=world.box_world
+        )
         t3 = time.perf_counter()
         view = ViewRecord(
             index=k,

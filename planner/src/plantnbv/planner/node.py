@@ -46,6 +46,21 @@ from plantnbv.planner.errors import PlannerConfigError
 from plantnbv.planner.goal_ack import GoalAck, Outcome
 
 
+def world_box_of(filter_params: dict) -> np.ndarray | None:
+    """The edge's plant box in the world frame, (2, 3) [m], from ``Frame.filter_params``.
+
+    The volume of seen and unseen space is laid over this box; a box in the camera frame, or
+    none, leaves the planner to derive one from the first frame's points.
+    """
+    lo, hi = filter_params.get("box_min_m"), filter_params.get("box_max_m")
+    if filter_params.get("box_frame", "world") != "world" or lo is None or hi is None:
+        return None
+    box = np.asarray([lo, hi], dtype=np.float64)
+    if box.shape != (2, 3) or not np.all(np.isfinite(box)) or np.any(box[1] <= box[0]):
+        return None
+    return box
+
+
 @dataclass(frozen=True)
 class PlannerNodeConfig:
     """The node's own settings (the algorithm's are in :class:`PlannerParams`)."""
@@ -215,7 +230,12 @@ class PlannerNode(Node):
         """Plan from one frame and publish; never raises."""
         try:
             res = self.planner.plan(
-                frame.depth_m, frame.flags, frame.K, frame.T_world_camera, frame.distortion
+                frame.depth_m,
+                frame.flags,
+                frame.K,
+                frame.T_world_camera,
+                frame.distortion,
+                box_world_m=world_box_of(frame.filter_params),
             )
         except Exception as exc:  # noqa: BLE001 - bad input must not kill the node
             self.count("plan_errors")
