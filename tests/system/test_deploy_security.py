@@ -36,6 +36,7 @@ USERS = {
     "wam": "pw-wam-4",
     "record": "pw-record-5",
     "viewer": "pw-viewer-6",
+    "operator": "pw-operator-7",
 }
 KEYS = Keys("default")
 
@@ -218,8 +219,12 @@ class Inbox:
             self.changed.notify_all()
 
     def marker(self, sample) -> None:
+        try:  # the router's own Status (msgpack) shares the status keys: not a marker
+            text = sample.payload.to_bytes().decode()
+        except UnicodeDecodeError:
+            return
         with self.lock:
-            self.markers.add(sample.payload.to_bytes().decode())
+            self.markers.add(text)
             self.changed.notify_all()
 
     def wait(self, pred, timeout_s: float) -> bool:
@@ -349,3 +354,40 @@ def test_unauthorised_goal_is_not_executed_by_the_arm_bridge(pki, secure_router,
             )
     finally:
         group.stop_all()
+
+
+@pytest.mark.parametrize("form", ["exact", "plantnbv/**", "cell/**", "arm/*"])
+def test_only_the_operator_may_clear_an_arm_fault(pki, secure_router, form):
+    """The clear-fault queryable of the arm bridge answers the operator; a viewer's or an edge's
+    query never reaches it, whatever key expression it asks on."""
+    port = secure_router
+    key = KEYS.arm_clear_fault
+    asked = {
+        "exact": key,
+        "plantnbv/**": "plantnbv/**",
+        "cell/**": "plantnbv/default/**",
+        "arm/*": "plantnbv/default/arm/*",
+    }[form]
+    reached: list[str] = []
+    with open_session(client(pki, port, "arm")) as arm:
+
+        def on_query(query) -> None:
+            reached.append(str(query.selector))
+            query.reply(key, b"cleared")
+
+        q = arm.declare_queryable(key, on_query)
+        try:
+            with open_session(client(pki, port, "operator")) as op:
+                deadline = time.monotonic() + 30
+                answers: list[bytes] = []
+                while not answers and time.monotonic() < deadline:  # routes settle first
+                    answers = [r.ok.payload.to_bytes() for r in op.get(key, timeout=2.0) if r.ok]
+                assert answers == [b"cleared"], "the operator's clear did not reach the arm"
+            n_operator = len(reached)
+            for intruder in ("viewer", "edge", "planner"):
+                with open_session(client(pki, port, intruder)) as other:
+                    got = [r for r in other.get(asked, timeout=2.0) if r.ok is not None]
+                assert got == [], (intruder, asked)
+            assert len(reached) == n_operator, reached
+        finally:
+            q.undeclare()
