@@ -6,7 +6,9 @@ Drivers (``make_arm(kind)``):
 * ``zenoh`` — :class:`~plantnbv.arm_bridge.zenoh_arm.ZenohArm`: streams ``JointCommand`` to a
   separate driver process (``plantnbv-arm wam-sim`` or a real WAM PC) and reads its ``JointState``;
 * ``libbarrett`` / ``ros`` — adapters for a real WAM (:mod:`plantnbv.arm_bridge.drivers`); their
-  SDKs are imported only when chosen.
+  SDKs are imported only when chosen;
+* ``ros2`` — :class:`~plantnbv.arm_bridge.drivers.ros2.Ros2Arm`: a ros2_control
+  ``joint_trajectory_controller`` over rmw_zenoh (docs/ros2.md).
 
 Contract every driver keeps (docs/arm_bridge.md §Driver contract): ``command(q, dq)`` takes streamed
 position setpoints (with feed-forward velocity) that already passed the bridge's limits; the driver
@@ -81,14 +83,14 @@ class Arm(abc.ABC):
         self.close()
 
 
-ARM_KINDS = ("sim", "zenoh", "libbarrett", "ros")
+ARM_KINDS = ("sim", "zenoh", "libbarrett", "ros", "ros2")
 
 
 def make_arm(kind: str, **kwargs) -> Arm:
     """Create a driver by name; vendor SDKs are imported only in their branch.
 
     Args:
-        kind: one of ``sim``, ``zenoh``, ``libbarrett``, ``ros``.
+        kind: one of ``sim``, ``zenoh``, ``libbarrett``, ``ros``, ``ros2``.
         **kwargs: passed to the driver's constructor.
 
     Raises:
@@ -111,4 +113,8 @@ def make_arm(kind: str, **kwargs) -> Arm:
         from plantnbv.arm_bridge.drivers.ros_wam import RosWamArm
 
         return RosWamArm(**kwargs)
+    if kind == "ros2":
+        from plantnbv.arm_bridge.drivers.ros2 import Ros2Arm
+
+        return Ros2Arm(**kwargs)
     raise ArmConfigError(f"arm kind {kind!r} is not one of {list(ARM_KINDS)}")

@@ -2,7 +2,7 @@
 
 Subcommands:
 
-* ``run --arm sim|zenoh [--config FILE] [--start-camera-pose JSON] [session args]`` — the node.
+* ``run --arm sim|zenoh|ros2 [--ros2] [--config FILE] [--start-camera-pose JSON] [session args]`` — the node.
 * ``wam-sim [--config FILE] [session args]`` — a simulated WAM as its own process
   (JointCommand in on ``arm/command``, JointState out on ``arm/joint_state``).
 * ``fk Q1 … Q7 --json`` — prints ``{"T_base_flange": 4×4, "T_base_camera": 4×4}``.
@@ -127,9 +127,19 @@ def _cmd_run(ns) -> int:
     from plantnbv.common.session import SessionConfig
 
     setup_logging(ns.log_level)
+    from plantnbv.arm_bridge.urdf import robot_description
+    from plantnbv.common.ros2.mirror import mirrored
+
     cfg = load_bridge_config(ns.config, _overrides(ns))
-    node = ArmBridgeNode(cfg, SessionConfig.from_args(ns), arm_kind=ns.arm, cell=ns.cell)
-    node.run()
+    options = None
+    if ns.arm == "ros2":
+        options = {"controller": ns.controller, "joint_states_topic": ns.joint_states_topic}
+    node = ArmBridgeNode(
+        cfg, SessionConfig.from_args(ns), arm_kind=ns.arm, cell=ns.cell, arm_options=options
+    )
+    robot = robot_description(cfg.model.T_flange_camera, cfg.model.T_world_base, ns.cell)
+    with mirrored(ns.ros2, node.session, ns.cell, "arm", ["arm"], robot=robot):
+        node.run()
     return 0
 
 
@@ -160,7 +170,21 @@ def build_parser() -> argparse.ArgumentParser:
 
     run = sub.add_parser("run", help="run the arm-bridge node")
     run.add_argument(
-        "--arm", choices=["sim", "zenoh"], default="sim", help="arm driver (default: sim)"
+        "--arm", choices=["sim", "zenoh", "ros2"], default="sim", help="arm driver (default: sim)"
+    )
+    from plantnbv.common.ros2.mirror import ROS2_HELP
+
+    run.add_argument("--ros2", action="store_true", help=ROS2_HELP)
+    g = run.add_argument_group("ROS 2 arm (--arm ros2: a ros2_control joint_trajectory_controller)")
+    g.add_argument(
+        "--controller",
+        default="/joint_trajectory_controller",
+        help="controller node; setpoints go to its ~/joint_trajectory (default: %(default)s)",
+    )
+    g.add_argument(
+        "--joint-states-topic",
+        default="/joint_states",
+        help="sensor_msgs/JointState topic (default: %(default)s)",
     )
     run.add_argument(
         "--config",

@@ -82,6 +82,7 @@ class ArmBridgeNode(Node):
         arm_kind: str = "sim",
         cell: str = "default",
         arm: Arm | None = None,
+        arm_options: dict | None = None,
     ) -> None:
         super().__init__("arm", session, cell, config={**config.as_dict(), "arm": arm_kind})
         self.cfg = config
@@ -104,6 +105,18 @@ class ArmBridgeNode(Node):
                     keys=self.keys,
                     state_timeout_s=config.node.joint_state_timeout_s,
                     on_bad_message=self._bad,
+                )
+            elif arm_kind == "ros2":
+                arm = make_arm(
+                    "ros2",
+                    session=self.session,
+                    lower_rad=self.wam.lower_rad,
+                    upper_rad=self.wam.upper_rad,
+                    max_velocity_rad_s=config.sim.max_velocity_rad_s,
+                    max_acceleration_rad_s2=config.sim.max_acceleration_rad_s2,
+                    heartbeat_timeout_s=config.sim.heartbeat_timeout_s,
+                    state_timeout_s=config.node.joint_state_timeout_s,
+                    **(arm_options or {}),
                 )
             else:
                 arm = make_arm(arm_kind)
@@ -139,7 +152,7 @@ class ArmBridgeNode(Node):
     def start(self) -> None:
         """Connect the arm, declare subscribers/queryable, start the worker threads."""
         self.arm.connect()
-        if self.arm_kind == "zenoh":
+        if self.arm_kind in ("zenoh", "ros2"):
             self.arm.wait_for_state(5.0)  # type: ignore[attr-defined]
         self.hold(self.session.declare_subscriber(self.keys.goal, self._on_goal_sample))
         self.hold(self.session.declare_queryable(self.keys.reachable, self._on_query))

@@ -9,6 +9,8 @@ Sources (one class each, all behind :class:`TofCamera`):
 * ``royale`` — :class:`plantnbv.edge.drivers.royale.RoyaleCamera`, an adapter for pmd's Royale SDK
   (``roypy``), imported only when chosen. Further real drivers go in
   :mod:`plantnbv.edge.drivers` and register here; docs/edge.md gives the contract.
+* ``ros2`` — :class:`plantnbv.edge.drivers.ros2.Ros2Camera`, any ROS 2 ToF camera driver's depth
+  image and camera info over rmw_zenoh (docs/ros2.md).
 """
 
 from __future__ import annotations
@@ -147,6 +149,7 @@ CAMERA_REGISTRY: dict[str, str] = {
     "sim": "plantnbv.edge.camera_sim:SimCamera",
     "replay": "plantnbv.edge.camera_replay:ReplayCamera",
     "royale": "plantnbv.edge.drivers.royale:RoyaleCamera",
+    "ros2": "plantnbv.edge.drivers.ros2:Ros2Camera",
 }
 
 

@@ -77,7 +77,10 @@ def build_parser() -> argparse.ArgumentParser:
         description="Stream filtered ToF frames on plantnbv/<cell>/camera/frame, stamped with "
         "the camera pose of the latest arm state (plantnbv/<cell>/arm/state).",
     )
-    run.add_argument("--camera", choices=["sim", "replay", "royale"], help="camera source (sim)")
+    run.add_argument(
+        "--camera", choices=["sim", "replay", "royale", "ros2"], help="camera source (sim)"
+    )
+    run.add_argument("--ros2", action="store_true", help=_ros2_help())
     run.add_argument("--config", metavar="FILE", help="edge config file (TOML or JSON)")
     run.add_argument("--rate", type=float, dest="rate_hz", help="frame rate [Hz] (30)")
     run.add_argument("--camera-id", help="camera name in the frames")
@@ -94,6 +97,10 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--file", help="MCAP recording to replay")
     g.add_argument("--fast", action="store_true", help="as fast as possible, not recorded timing")
     g.add_argument("--loop", action="store_true", help="start again at the end")
+    g = run.add_argument_group("ROS 2 camera (--camera ros2, over rmw_zenoh)")
+    g.add_argument("--depth-topic", help="depth sensor_msgs/Image, 32FC1 [m] or 16UC1 [mm]")
+    g.add_argument("--info-topic", help="sensor_msgs/CameraInfo of the depth image")
+    g.add_argument("--amplitude-topic", help="amplitude / IR sensor_msgs/Image (optional)")
     g = run.add_argument_group("pose")
     g.add_argument(
         "--pose-source",
@@ -284,9 +291,27 @@ def cmd_run(ns: argparse.Namespace) -> int:
         loop=True if ns.loop else None,
         pose_source=ns.pose_source,
         settle_time_s=ns.settle_time_s,
+        depth_topic=ns.depth_topic,
+        info_topic=ns.info_topic,
+        amplitude_topic=ns.amplitude_topic,
     )
     session = SessionConfig.from_args(ns)
-    return EdgeNode(cfg, session, ns.cell).run()
+    camera = None
+    if cfg.camera == "ros2":  # the ROS 2 camera joins the same Zenoh network as the node
+        from plantnbv.edge.drivers.ros2 import Ros2Camera
+
+        camera = Ros2Camera.from_config(cfg, session)
+    edge = EdgeNode(cfg, session, ns.cell, camera=camera)
+    from plantnbv.common.ros2.mirror import mirrored
+
+    with mirrored(ns.ros2, edge.node.session, ns.cell, "edge", ["camera"]):
+        return edge.run()
+
+
+def _ros2_help() -> str:
+    from plantnbv.common.ros2.mirror import ROS2_HELP
+
+    return ROS2_HELP
 
 
 def main(argv: list[str] | None = None) -> int:

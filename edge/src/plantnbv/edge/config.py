@@ -2,7 +2,7 @@
 
 File layout (TOML; JSON the same as an object)::
 
-    camera = "sim"          # sim | replay | royale
+    camera = "sim"          # sim | replay | royale | ros2
     scene = "occlusion"
     seed = 0
     rate_hz = 30.0
@@ -28,7 +28,7 @@ from plantnbv.common.errors import ConfigError
 from plantnbv.edge.errors import InputError
 from plantnbv.edge.filters import FilterParams
 
-CAMERAS = ("sim", "replay", "royale")
+CAMERAS = ("sim", "replay", "royale", "ros2")
 POSE_SOURCES = ("auto", "arm", "camera")
 
 
@@ -37,7 +37,7 @@ class EdgeConfig:
     """The edge node's configuration.
 
     Attributes:
-        camera: camera source: sim | replay | royale.
+        camera: camera source: sim | replay | royale | ros2.
         camera_id: name carried in the frames (default: the source's).
         rate_hz: camera frame rate [Hz] (sim; nominal for real cameras). Replay keeps the
             recording's rate unless ``fast``.
@@ -57,6 +57,9 @@ class EdgeConfig:
         settle_time_s: the arm must be still this long before frames count as settled [s].
         settle_dq_rad_s: joint speed below which the arm counts as still [rad/s].
         read_timeout_s: camera read timeout [s].
+        depth_topic: ros2: the depth ``sensor_msgs/Image`` topic (32FC1 m or 16UC1 mm).
+        info_topic: ros2: its ``sensor_msgs/CameraInfo`` topic.
+        amplitude_topic: ros2: an amplitude / IR ``sensor_msgs/Image`` topic (None: none).
         filter: the per-pixel filters.
     """
 
@@ -78,6 +81,9 @@ class EdgeConfig:
     settle_time_s: float = 0.3
     settle_dq_rad_s: float = 0.01
     read_timeout_s: float = 2.0
+    depth_topic: str | None = None
+    info_topic: str | None = None
+    amplitude_topic: str | None = None
     filter: FilterParams = field(default_factory=FilterParams)
 
     def __post_init__(self) -> None:
@@ -87,6 +93,8 @@ class EdgeConfig:
             raise ConfigError(f"rate_hz must be in (0, 1000] Hz, got {self.rate_hz!r}")
         if self.camera == "replay" and not self.file:
             raise ConfigError("camera 'replay' needs a recording: --file F.mcap")
+        if self.camera == "ros2" and not (self.depth_topic and self.info_topic):
+            raise ConfigError("camera 'ros2' needs --depth-topic T and --info-topic T")
         if self.pose_source not in POSE_SOURCES:
             raise ConfigError(
                 f"pose_source must be one of {POSE_SOURCES}, got {self.pose_source!r}"

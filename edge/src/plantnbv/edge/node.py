@@ -59,6 +59,13 @@ def build_camera(cfg: EdgeConfig, pose_provider=None) -> TofCamera:
         }
     elif cfg.camera == "replay":
         kwargs = {"file": cfg.file, "fast": cfg.fast, "loop": cfg.loop}
+    elif cfg.camera == "ros2":
+        kwargs = {
+            "depth_topic": cfg.depth_topic,
+            "info_topic": cfg.info_topic,
+            "amplitude_topic": cfg.amplitude_topic,
+            "rate_hz": cfg.rate_hz,
+        }
     else:
         kwargs = {"rate_hz": cfg.rate_hz}
     if cfg.camera_id:

@@ -170,9 +170,12 @@ def cmd_run(ns: argparse.Namespace) -> int:
                 raise PlannerConfigError(f"bad [node] table: {exc}") from exc
     if ns.stop_when_done:
         node_cfg = PlannerNodeConfig(**{**node_cfg.__dict__, "stop_when_done": True})
+    from plantnbv.common.ros2.mirror import mirrored
+
     node = PlannerNode(SessionConfig.from_args(ns), params, node_cfg, cell=ns.cell)
     try:
-        node.run()
+        with mirrored(ns.ros2, node.session, ns.cell, "planner", ["planner"]):
+            node.run()
     finally:
         node.close()
     return 0
@@ -188,6 +191,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_param_args(run)
     run.add_argument("--max-views", type=int, default=None, help="view budget per plant")
     run.add_argument("--stop-when-done", action="store_true", help="exit when the stop rule holds")
+    from plantnbv.common.ros2.mirror import ROS2_HELP
+
+    run.add_argument("--ros2", action="store_true", help=ROS2_HELP)
     add_common_args(run)
     run.set_defaults(func=cmd_run)
     plan = sub.add_parser("plan", help="plan from one .npz written by plantnbv-edge filter")

@@ -27,7 +27,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -260,3 +260,30 @@ class Ros2Mirror:
             self._cond.notify_all()
         self._thread.join(timeout=5)
         self.ros.close()
+
+
+@contextlib.contextmanager
+def mirrored(
+    enabled: bool,
+    session,
+    cell: str,
+    node_name: str,
+    sources: Sequence[str],
+    robot: RobotDescription | None = None,
+) -> Iterator[Ros2Mirror | None]:
+    """A :class:`Ros2Mirror` for the ``with`` block when ``enabled`` (the ``--ros2`` flag), else None."""
+    if not enabled:
+        yield None
+        return
+    mirror = Ros2Mirror(session, cell, node_name, sources, robot=robot)
+    log.info("ROS 2 mirror on: node /plantnbv/%s/%s, domain %d", cell, node_name, mirror.ros.domain)
+    try:
+        yield mirror
+    finally:
+        mirror.close()
+
+
+ROS2_HELP = (
+    "also publish this node's output as ROS 2 topics in rmw_zenoh's wire format "
+    "(ROS_DOMAIN_ID, default 0; see docs/ros2.md)"
+)

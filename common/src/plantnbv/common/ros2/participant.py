@@ -70,7 +70,9 @@ class Ros2Publisher:
                 reliability=reliability,
                 cache=zx.CacheConfig(max_samples=max(1, qos.depth)),
                 # sequence numbers (not timestamps) order the cache: no 'timestamping' needed
-                sample_miss_detection=zx.MissDetectionConfig(heartbeat=None, sporadic_heartbeat=None),
+                sample_miss_detection=zx.MissDetectionConfig(
+                    heartbeat=None, sporadic_heartbeat=None
+                ),
                 publisher_detection=True,
             )
         else:
