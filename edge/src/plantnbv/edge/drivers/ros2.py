@@ -33,6 +33,7 @@ from plantnbv.edge.errors import CameraError, CameraTimeoutError
 #: rmw_zenoh's default session: a peer connected to the local ``rmw_zenohd`` router.
 RMW_ZENOH_DEFAULT_SESSION = SessionConfig(mode="peer", connect=("tcp/localhost:7447",))
 AMPLITUDE_MATCH_NS = 5_000_000  # an amplitude image within 5 ms of a depth image belongs to it
+AMPLITUDE_WAIT_S = 0.1  # how long a depth image waits for its amplitude image (separate topics)
 
 
 class Ros2Camera(TofCamera):
@@ -131,6 +132,7 @@ class Ros2Camera(TofCamera):
             self._amplitude[cv.stamp_ns(msg.header.stamp)] = msg
             while len(self._amplitude) > 8:
                 self._amplitude.popitem(last=False)
+            self._cond.notify_all()
 
     # --- TofCamera ------------------------------------------------------------------------------
 
@@ -145,16 +147,27 @@ class Ros2Camera(TofCamera):
         if self.amplitude_topic:
             self._node.subscribe(self.amplitude_topic, rt.IMAGE, self._on_amplitude)
 
-    def _amplitude_for(self, ns: int, shape: tuple[int, int]) -> np.ndarray:
+    def _matching_amplitude(self, ns: int):
         best = None
-        with self._cond:
-            for t, msg in self._amplitude.items():
-                if abs(t - ns) <= AMPLITUDE_MATCH_NS and (best is None or abs(t - ns) < best[0]):
-                    best = (abs(t - ns), msg)
-        if best is not None:
-            a = cv.image_array(best[1], "amplitude image")
+        for t, msg in self._amplitude.items():
+            if abs(t - ns) <= AMPLITUDE_MATCH_NS and (best is None or abs(t - ns) < best[0]):
+                best = (abs(t - ns), msg)
+        return None if best is None else best[1]
+
+    def _amplitude_for(self, ns: int, shape: tuple[int, int]) -> np.ndarray:
+        """The amplitude image stamped with the depth image (waited for briefly), else ones."""
+        msg = None
+        if self.amplitude_topic:
+            with self._cond:
+                self._cond.wait_for(
+                    lambda: self._matching_amplitude(ns) is not None, AMPLITUDE_WAIT_S
+                )
+                msg = self._matching_amplitude(ns)
+        if msg is not None:
+            a = cv.image_array(msg, "amplitude image")
             if a.shape == shape:
                 return a
+            self.counters["bad_images"] += 1
         return np.ones(shape, dtype=np.float32)
 
     def _read(self, timeout_s: float) -> CameraFrame:
