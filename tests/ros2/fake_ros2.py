@@ -22,7 +22,6 @@ import threading
 import time
 
 import numpy as np
-import zenoh
 import zenoh.ext as zx
 from rosbags.typesys import Stores, get_typestore
 

@@ -13,13 +13,13 @@ import threading
 
 import numpy as np
 import pytest
+from fake_ros2 import FakeDepthCamera, FakeNode, FakeSubscriber, wait_graph
 
+from conftest import Proc, console_script
 from plantnbv.common import codec
 from plantnbv.common.keys import Keys
 from plantnbv.common.messages import Frame
 from plantnbv.common.session import SessionConfig, open_session
-from conftest import Proc, console_script
-from fake_ros2 import FakeDepthCamera, FakeNode, FakeSubscriber, wait_graph
 
 pytestmark = pytest.mark.slow
 CELL = "r2cell"
