@@ -42,6 +42,7 @@ from plantnbv.common.ros2 import types as rt
 from plantnbv.common.ros2 import wire
 from plantnbv.common.ros2.errors import Ros2Error
 from plantnbv.common.ros2.participant import Ros2Node
+from plantnbv.common.timeutil import now_ns
 
 log = logging.getLogger(__name__)
 
@@ -87,6 +88,81 @@ def topic_names(cell: str) -> dict[str, str]:
     }
 
 
+#: topic name → ROS 2 type of every topic the mirror and the exporter write
+TOPIC_TYPES = {
+    "points": rt.POINT_CLOUD2,
+    "depth": rt.IMAGE,
+    "amplitude": rt.IMAGE,
+    "camera_info": rt.CAMERA_INFO,
+    "goal": rt.POSE_STAMPED,
+    "joint_states": rt.JOINT_STATE,
+    "trajectory": rt.JOINT_TRAJECTORY,
+    "tf": rt.TF_MESSAGE,
+    "tf_static": rt.TF_MESSAGE,
+    "robot_description": rt.STRING,
+}
+LATCHED_TOPICS = ("camera_info", "goal", "tf_static", "robot_description")
+
+
+class CellConverter:
+    """plantnbv messages of one cell → (topic name, ROS 2 message, stamp) items, no I/O.
+
+    Shared by the live mirror and ``plantnbv-record export-ros2``; topic names are the keys of
+    :func:`topic_names`.
+    """
+
+    def __init__(self, cell: str, robot: RobotDescription | None = None) -> None:
+        self.cell = cell
+        self.robot = robot
+
+    def fid(self, name: str) -> str:
+        return cv.frame_id(self.cell, name)
+
+    def robot_items(self, ns: int) -> list[tuple[str, object, int]]:
+        """/tf_static (world → base, the fixed joints) and /robot_description, stamped ``ns``."""
+        r = self.robot
+        if r is None:
+            return []
+        tfs = [cv.transform_stamped(ns, "world", self.fid("base"), r.T_world_base)]
+        tfs += [cv.transform_stamped(ns, self.fid(p), self.fid(c), T) for p, c, T in r.static]
+        return [("tf_static", cv.tf_message(tfs), ns), ("robot_description", cv.string(r.urdf), ns)]
+
+    def arm_transforms(self, msg: ArmState) -> list:
+        """The /tf transforms of an arm state: the moving joints, else base → camera."""
+        if self.robot is not None and self.robot.moving is not None:
+            return [
+                cv.transform_stamped(msg.stamp_ns, self.fid(p), self.fid(c), T)
+                for p, c, T in self.robot.moving(np.asarray(msg.q_rad))
+            ]
+        B = np.eye(4) if self.robot is None else np.asarray(self.robot.T_world_base)
+        T_base_camera = invert_pose(B) @ np.asarray(msg.T_world_camera)
+        return [
+            cv.transform_stamped(msg.stamp_ns, self.fid("base"), self.fid("camera"), T_base_camera)
+        ]
+
+    def convert(self, msg) -> list[tuple[str, object, int]]:
+        """The ROS 2 items of one plantnbv message (none for types without a ROS 2 topic)."""
+        ns = getattr(msg, "stamp_ns", 0)
+        if isinstance(msg, Frame):
+            cam = self.fid("camera")
+            return [
+                ("points", cv.point_cloud2(msg, self.cell), ns),
+                ("depth", cv.image_32fc1(msg.depth_m, ns, cam), ns),
+                ("amplitude", cv.image_32fc1(msg.amplitude, ns, cam), ns),
+                ("camera_info", cv.camera_info(msg, self.cell), ns),
+            ]
+        if isinstance(msg, NBVGoal):
+            return [("goal", cv.goal_pose(msg), ns)]
+        if isinstance(msg, JointTrajectory):
+            return [("trajectory", cv.joint_trajectory(msg, self.cell), ns)]
+        if isinstance(msg, ArmState):
+            return [
+                ("joint_states", cv.joint_state(msg), ns),
+                ("tf", cv.tf_message(self.arm_transforms(msg)), ns),
+            ]
+        return []
+
+
 class Ros2Mirror:
     """Republish a node's plantnbv output as ROS 2 topics (see the module docstring).
 
@@ -118,6 +194,7 @@ class Ros2Mirror:
         self.keys = Keys(cell)
         self.topics = topic_names(cell)
         self.robot = robot
+        self.converter = CellConverter(cell, robot)
         self.arm_period_ns = int(arm_period_s * 1e9)
         self.counters = {"published": 0, "errors": 0, "skipped": 0}
         self.ros = Ros2Node(session, node_name, f"/plantnbv/{cell}", domain)
@@ -129,32 +206,35 @@ class Ros2Mirror:
         self._subs = []
         handlers: dict[str, Callable[[object], None]] = {}
         if "camera" in sources:
-            self._declare("points", rt.POINT_CLOUD2)
-            self._declare("depth", rt.IMAGE)
-            self._declare("amplitude", rt.IMAGE)
-            self._declare("camera_info", rt.CAMERA_INFO, wire.LATCHED_QOS)
-            handlers[self.keys.frame] = self._on_frame
+            self._declare("points", "depth", "amplitude", "camera_info")
+            handlers[self.keys.frame] = self._on_item
         if "planner" in sources:
-            self._declare("goal", rt.POSE_STAMPED, wire.LATCHED_QOS)
-            handlers[self.keys.goal] = self._on_goal
+            self._declare("goal")
+            handlers[self.keys.goal] = self._on_item
         if "arm" in sources:
-            self._declare("joint_states", rt.JOINT_STATE)
-            self._declare("tf", rt.TF_MESSAGE, TF_QOS)
-            self._declare("trajectory", rt.JOINT_TRAJECTORY)
+            self._declare("joint_states", "tf", "trajectory")
             handlers[self.keys.arm_state] = self._on_arm_state
-            handlers[self.keys.arm_trajectory] = self._on_trajectory
+            handlers[self.keys.arm_trajectory] = self._on_item
             if robot is not None:
-                self._declare("tf_static", rt.TF_MESSAGE, wire.LATCHED_QOS)
-                self._declare("robot_description", rt.STRING, wire.LATCHED_QOS)
-                self._publish_robot(robot)
+                self._declare("tf_static", "robot_description")
+                for name, m, ns in self.converter.robot_items(now_ns()):
+                    self._publish(name, m, ns)
         self._handlers = handlers
         self._thread = threading.Thread(target=self._loop, name="ros2-mirror", daemon=True)
         self._thread.start()
         for key in handlers:
             self._subs.append(session.declare_subscriber(key, self._on_sample))
 
-    def _declare(self, name: str, type_name: str, qos: wire.QoS = wire.DEFAULT_QOS) -> None:
-        self._pubs[name] = self.ros.publisher(self.topics[name], type_name, qos)
+    def _declare(self, *names: str) -> None:
+        for name in names:
+            qos = (
+                wire.LATCHED_QOS
+                if name in LATCHED_TOPICS
+                else TF_QOS
+                if name == "tf"
+                else wire.DEFAULT_QOS
+            )
+            self._pubs[name] = self.ros.publisher(self.topics[name], TOPIC_TYPES[name], qos)
 
     def publisher(self, name: str):
         """The :class:`~plantnbv.common.ros2.participant.Ros2Publisher` of a topic name."""
@@ -163,18 +243,6 @@ class Ros2Mirror:
     def _publish(self, name: str, msg, ns: int) -> None:
         self._pubs[name].publish(msg, ns)
         self.counters["published"] += 1
-
-    def _fid(self, name: str) -> str:
-        return cv.frame_id(self.cell, name)
-
-    def _publish_robot(self, robot: RobotDescription) -> None:
-        from plantnbv.common.timeutil import now_ns
-
-        ns = now_ns()
-        tfs = [cv.transform_stamped(ns, "world", self._fid("base"), robot.T_world_base)]
-        tfs += [cv.transform_stamped(ns, self._fid(p), self._fid(c), T) for p, c, T in robot.static]
-        self._publish("tf_static", cv.tf_message(tfs), ns)
-        self._publish("robot_description", cv.string(robot.urdf), ns)
 
     # --- intake: newest sample per key, converted on the worker thread -----------------------
 
@@ -205,37 +273,9 @@ class Ros2Mirror:
 
     # --- converters per source ---------------------------------------------------------------
 
-    def _on_frame(self, msg) -> None:
-        if not isinstance(msg, Frame):
-            return
-        cam = self._fid("camera")
-        self._publish("points", cv.point_cloud2(msg, self.cell), msg.stamp_ns)
-        self._publish("depth", cv.image_32fc1(msg.depth_m, msg.stamp_ns, cam), msg.stamp_ns)
-        self._publish("amplitude", cv.image_32fc1(msg.amplitude, msg.stamp_ns, cam), msg.stamp_ns)
-        self._publish("camera_info", cv.camera_info(msg, self.cell), msg.stamp_ns)
-
-    def _on_goal(self, msg) -> None:
-        if isinstance(msg, NBVGoal):
-            self._publish("goal", cv.goal_pose(msg), msg.stamp_ns)
-
-    def _on_trajectory(self, msg) -> None:
-        if isinstance(msg, JointTrajectory):
-            self._publish("trajectory", cv.joint_trajectory(msg, self.cell), msg.stamp_ns)
-
-    def arm_transforms(self, msg: ArmState) -> list:
-        """The /tf transforms of an arm state: the moving joints, else base → camera."""
-        if self.robot is not None and self.robot.moving is not None:
-            return [
-                cv.transform_stamped(msg.stamp_ns, self._fid(p), self._fid(c), T)
-                for p, c, T in self.robot.moving(np.asarray(msg.q_rad))
-            ]
-        B = np.eye(4) if self.robot is None else np.asarray(self.robot.T_world_base)
-        T_base_camera = invert_pose(B) @ np.asarray(msg.T_world_camera)
-        return [
-            cv.transform_stamped(
-                msg.stamp_ns, self._fid("base"), self._fid("camera"), T_base_camera
-            )
-        ]
+    def _on_item(self, msg) -> None:
+        for name, m, ns in self.converter.convert(msg):
+            self._publish(name, m, ns)
 
     def _on_arm_state(self, msg) -> None:
         if not isinstance(msg, ArmState):
@@ -246,8 +286,7 @@ class Ros2Mirror:
         ):
             return  # thinned, or older than what /tf already carries (tf must be in time order)
         self._last_arm_ns = msg.stamp_ns
-        self._publish("joint_states", cv.joint_state(msg), msg.stamp_ns)
-        self._publish("tf", cv.tf_message(self.arm_transforms(msg)), msg.stamp_ns)
+        self._on_item(msg)
 
     def close(self) -> None:
         """Stop the worker and undeclare the ROS 2 entities (the session stays open)."""
