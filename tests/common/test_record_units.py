@@ -151,11 +151,12 @@ def test_tf_chain_composes_to_camera_pose():
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = R, [t.translation.x, t.translation.y, t.translation.z]
         chain[(t.parent_frame_id, t.child_frame_id)] = T
-    assert set(chain) == {("world", "base"), ("base", "flange"), ("flange", "camera")}
-    T = chain[("world", "base")] @ chain[("base", "flange")] @ chain[("flange", "camera")]
+    base, flange, camera = "default/base", "default/flange", "default/camera"
+    assert set(chain) == {("world", base), (base, flange), (flange, camera)}
+    T = chain[("world", base)] @ chain[(base, flange)] @ chain[(flange, camera)]
     np.testing.assert_allclose(T, arm.T_world_camera, atol=1e-9)
-    np.testing.assert_allclose(chain[("flange", "camera")], H, atol=1e-9)
-    np.testing.assert_allclose(invert_pose(chain[("world", "base")]), invert_pose(B), atol=1e-12)
+    np.testing.assert_allclose(chain[(flange, camera)], H, atol=1e-9)
+    np.testing.assert_allclose(invert_pose(chain[("world", base)]), invert_pose(B), atol=1e-12)
 
 
 def _defs():

@@ -4,9 +4,10 @@ Usage::
 
     plantnbv-record -o session.mcap [--keys 'plantnbv/**'] [--exclude KEYEXPR ...]
         [--split-size MB] [--split-duration S] [--no-viewing] [--metadata KEY=VALUE ...]
-        [--foxglove-server HOST:PORT] [--duration S] [session flags]
+        [--foxglove-server HOST:PORT] [--duration S] [--ros2] [session flags]
     plantnbv-record info session.mcap [--json]
     plantnbv-record recover BROKEN.mcap -o FIXED.mcap
+    plantnbv-record export-ros2 session.mcap -o session.ros2.mcap
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from plantnbv.common.cli_util import add_common_args, run_main, setup_logging
 from plantnbv.common.errors import ConfigError
 from plantnbv.common.session import SessionConfig
 
-SUBCOMMANDS = ("info", "recover")
+SUBCOMMANDS = ("info", "recover", "export-ros2")
 
 
 def _record_parser() -> argparse.ArgumentParser:
@@ -28,7 +29,8 @@ def _record_parser() -> argparse.ArgumentParser:
         description=(
             "Record every plantnbv Zenoh sample to MCAP (raw msgpack channels, bytes unchanged, "
             "plus Foxglove viewing channels). Subcommands: `plantnbv-record info FILE [--json]`, "
-            "`plantnbv-record recover BROKEN.mcap -o FIXED.mcap`."
+            "`plantnbv-record recover BROKEN.mcap -o FIXED.mcap`, "
+            "`plantnbv-record export-ros2 IN.mcap -o OUT.mcap` (a ROS 2 bag)."
         ),
     )
     p.add_argument("-o", "--output", required=True, metavar="FILE.mcap", help="output file")
@@ -92,6 +94,12 @@ def _record_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--record-own-status", action="store_true", help="also record this recorder's own status"
     )
+    p.add_argument(
+        "--ros2",
+        action="store_true",
+        help="also write a ROS 2 bag (profile ros2, ros2msg/cdr) of each file as FILE.ros2.mcap "
+        "when the recording ends (docs/ros2.md)",
+    )
     add_common_args(p)
     return p
 
@@ -132,6 +140,12 @@ def _record(argv: list[str]) -> int:
         rec.run()
     finally:
         rec.close()
+    if ns.ros2:
+        from plantnbv.common.record.export_ros2 import companion_path, export_ros2
+
+        for f in rec.files:
+            rep = export_ros2(f, companion_path(f))
+            print(f"wrote {rep.messages} ROS 2 messages to {rep.output}")
     return 1 if rec.state == "error" else 0
 
 
@@ -165,7 +179,44 @@ def _recover(argv: list[str]) -> int:
     return 0
 
 
+def _export_ros2(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(
+        prog="plantnbv-record export-ros2",
+        description="Write a recording as a ROS 2 bag: MCAP profile ros2, ros2msg schemas, cdr "
+        "messages (PointCloud2, Image, CameraInfo, TFMessage, JointState, PoseStamped, "
+        "JointTrajectory, the URDF on /robot_description), for ros2 bag info/play and Foxglove.",
+    )
+    p.add_argument("file", help="the plantnbv MCAP recording")
+    p.add_argument("-o", "--output", required=True, metavar="OUT.mcap", help="output file")
+    p.add_argument(
+        "--compression", choices=("zstd", "lz4", "none"), default="zstd", help="chunk compression"
+    )
+    p.add_argument("--json", action="store_true", help="print the per-topic counts as JSON")
+    ns = p.parse_args(argv)
+    from plantnbv.common.record.export_ros2 import export_ros2
+
+    rep = export_ros2(ns.file, ns.output, compression=ns.compression)
+    if ns.json:
+        print(
+            json.dumps(
+                {
+                    "output": str(rep.output),
+                    "messages": rep.messages,
+                    "topics": dict(rep.per_topic),
+                    "skipped": rep.skipped,
+                    "bad": rep.bad,
+                    "robot_description": rep.robot_description,
+                }
+            )
+        )
+    else:
+        print(f"wrote {rep.messages} ROS 2 messages on {len(rep.per_topic)} topics to {rep.output}")
+    return 0
+
+
 def _main(argv: list[str]) -> int:
+    if argv and argv[0] == "export-ros2":
+        return _export_ros2(argv[1:])
     if argv and argv[0] == "info":
         return _info(argv[1:])
     if argv and argv[0] == "recover":

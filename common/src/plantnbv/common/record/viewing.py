@@ -11,18 +11,24 @@ topic                         schema                 from
                                                      flags jump_edge (1 = JUMP_EDGE, colour by it)
 ``/view/<cell>/amplitude``    foxglove.RawImage      Frame amplitude, mono8 (99th percentile = 255)
 ``/view/<cell>/calibration``  foxglove.CameraCalibration  Frame K, distortion
-``/tf``                       foxglove.FrameTransforms  world → base → flange → camera (ArmState;
-                                                     the flange when the arm's status config gives
-                                                     ``T_flange_camera``), else world → base →
-                                                     camera (Frame pose); ``goal_camera`` per goal
+``/tf``                       foxglove.FrameTransforms  world → base → flange → camera (ArmState, or
+                                                     the Frame pose before any ArmState; the mount
+                                                     from the arm's status config, identity until
+                                                     known); world → goal_camera per goal
 ``/view/<cell>/leaves``       foxglove.SceneUpdate   Segmentation: a disc per leaf, a sphere per
                                                      jump-edge region, labels
 ``/view/<cell>/goal``         foxglove.SceneUpdate   NBVGoal: goal camera arrow, pivot, axis
 ``/view/<cell>/joints``       foxglove.JointStates   ArmState q, dq (JointState on ``joint_state``)
 ============================  =====================  ==============================================
 
+Frame ids: ``world`` is shared by every cell; every other frame is ``<cell>/<name>`` (also for
+the ``default`` cell), the same ids as the ROS 2 topics (docs/ros2.md). The camera's parent is
+always ``<cell>/flange``. ``/tf`` is in time order: a transform older than the last one written
+is dropped, and a goal's ``goal_camera`` (a pose fixed in the world) is stamped no earlier than the
+last transform.
+
 Everything here is a pure function of the decoded message (plus what :class:`ViewBuilder`
-learnt from status configs); the recorder calls it on a worker thread.
+learnt from status configs and the last /tf stamp); the recorder calls it on a worker thread.
 """
 
 from __future__ import annotations
@@ -454,8 +460,8 @@ def goal_scene(goal: NBVGoal, frame_id: str) -> bytes:
     ).encode()
 
 
-def _find_pose(obj, name: str, depth: int = 0) -> np.ndarray | None:
-    """A 4×4 matrix stored under key ``name`` anywhere in a nested config dict."""
+def find_pose(obj, name: str, depth: int = 0) -> np.ndarray | None:
+    """A finite 4×4 matrix stored under key ``name`` anywhere in a nested config dict, or None."""
     if depth > 4 or not isinstance(obj, dict):
         return None
     for k, v in obj.items():
@@ -466,7 +472,7 @@ def _find_pose(obj, name: str, depth: int = 0) -> np.ndarray | None:
                 return None
             if T.shape == (4, 4) and np.all(np.isfinite(T)):
                 return T
-        found = _find_pose(v, name, depth + 1)
+        found = find_pose(v, name, depth + 1)
         if found is not None:
             return found
     return None
@@ -488,19 +494,20 @@ class ViewBuilder:
         self.T_world_base: dict[str, np.ndarray] = {}
         self._arm_seen: set[str] = set()
         self._last_arm_ns: dict[tuple[str, str], int] = {}
+        self.last_tf_ns = -1  # stamp of the newest /tf message built (/tf stays in time order)
+        self.tf_dropped = 0
 
     @staticmethod
     def frame_ids(cell: str) -> dict[str, str]:
-        """Frame ids of a cell (bare names for the default cell, ``<cell>/...`` otherwise)."""
-        pre = "" if cell == "default" else f"{cell}/"
-        return {n: pre + n for n in ("base", "flange", "camera", "goal_camera")} | {
+        """Frame ids of a cell: ``world`` shared, every other frame ``<cell>/<name>``."""
+        return {n: f"{cell}/{n}" for n in ("base", "flange", "camera", "goal_camera")} | {
             "world": "world"
         }
 
     def learn_status(self, status: Status) -> None:
         """Pick up ``T_flange_camera`` / ``T_world_base`` from an arm node's status config."""
-        T = _find_pose(status.config, "T_flange_camera")
-        B = _find_pose(status.config, "T_world_base")
+        T = find_pose(status.config, "T_flange_camera")
+        B = find_pose(status.config, "T_world_base")
         cell = status.config.get("cell", None) if isinstance(status.config, dict) else None
         key = cell if isinstance(cell, str) else "*"
         if T is not None:
@@ -511,22 +518,28 @@ class ViewBuilder:
     def _mount(self, table: dict[str, np.ndarray], cell: str) -> np.ndarray | None:
         return table.get(cell, table.get("*"))
 
-    def _camera_tfs(self, cell: str, stamp_ns: int, T_world_camera: np.ndarray, via_arm: bool):
+    def _camera_tfs(self, cell: str, stamp_ns: int, T_world_camera: np.ndarray) -> bytes:
+        """world → base → flange → camera; the camera's parent is always the flange."""
         ids = self.frame_ids(cell)
         B = self._mount(self.T_world_base, cell)
         B = np.eye(4) if B is None else B
-        T_base_camera = invert_pose(B) @ T_world_camera
-        tfs = [_tf(stamp_ns, ids["world"], ids["base"], B)]
-        H = self._mount(self.T_flange_camera, cell) if via_arm else None
-        if H is not None:
-            T_base_flange = T_base_camera @ invert_pose(H)
-            tfs += [
-                _tf(stamp_ns, ids["base"], ids["flange"], T_base_flange),
-                _tf(stamp_ns, ids["flange"], ids["camera"], H),
-            ]
-        else:
-            tfs.append(_tf(stamp_ns, ids["base"], ids["camera"], T_base_camera))
+        H = self._mount(self.T_flange_camera, cell)
+        H = np.eye(4) if H is None else H
+        T_base_flange = invert_pose(B) @ T_world_camera @ invert_pose(H)
+        tfs = [
+            _tf(stamp_ns, ids["world"], ids["base"], B),
+            _tf(stamp_ns, ids["base"], ids["flange"], T_base_flange),
+            _tf(stamp_ns, ids["flange"], ids["camera"], H),
+        ]
         return fm.FrameTransforms(transforms=tfs).encode()
+
+    def _tf_in_order(self, stamp_ns: int) -> bool:
+        """Whether a /tf message stamped ``stamp_ns`` keeps the channel in time order (records it)."""
+        if stamp_ns < self.last_tf_ns:
+            self.tf_dropped += 1
+            return False
+        self.last_tf_ns = stamp_ns
+        return True
 
     def _due(self, cell: str, what: str, stamp_ns: int, period_ns: int | None = None) -> bool:
         period = self.arm_tf_period_ns if period_ns is None else period_ns
@@ -557,20 +570,21 @@ class ViewBuilder:
                 calibration(msg, ids["camera"]),
                 msg.stamp_ns,
             )
-            if cell not in self._arm_seen:  # the arm's own pose stream is the better source
+            # the arm's own pose stream is the better source
+            if cell not in self._arm_seen and self._tf_in_order(msg.stamp_ns):
                 yield View(
                     "/tf",
                     "FrameTransforms",
-                    self._camera_tfs(cell, msg.stamp_ns, msg.T_world_camera, False),
+                    self._camera_tfs(cell, msg.stamp_ns, msg.T_world_camera),
                     msg.stamp_ns,
                 )
         elif isinstance(msg, ArmState):
             self._arm_seen.add(cell)
-            if self._due(cell, "tf", msg.stamp_ns):
+            if self._due(cell, "tf", msg.stamp_ns) and self._tf_in_order(msg.stamp_ns):
                 yield View(
                     "/tf",
                     "FrameTransforms",
-                    self._camera_tfs(cell, msg.stamp_ns, msg.T_world_camera, True),
+                    self._camera_tfs(cell, msg.stamp_ns, msg.T_world_camera),
                     msg.stamp_ns,
                 )
                 yield View(
@@ -593,9 +607,10 @@ class ViewBuilder:
             )
         elif isinstance(msg, NBVGoal):
             yield View(f"{base}/goal", "SceneUpdate", goal_scene(msg, ids["world"]), msg.stamp_ns)
+            # the goal pose is fixed in the world: valid at the latest /tf time too
+            ns = max(msg.stamp_ns, self.last_tf_ns)
+            self._tf_in_order(ns)
             tf = fm.FrameTransforms(
-                transforms=[
-                    _tf(msg.stamp_ns, ids["world"], ids["goal_camera"], msg.T_world_camera_goal)
-                ]
+                transforms=[_tf(ns, ids["world"], ids["goal_camera"], msg.T_world_camera_goal)]
             )
-            yield View("/tf", "FrameTransforms", tf.encode(), msg.stamp_ns)
+            yield View("/tf", "FrameTransforms", tf.encode(), ns)
