@@ -221,3 +221,44 @@ def test_viewing_tf_is_time_ordered_with_one_camera_parent():
         "cellA/camera": {"cellA/flange"},
         "cellA/goal_camera": {"world"},
     }
+
+
+@pytest.mark.slow
+def test_record_ros2_flag_writes_a_ros2_companion(free_port, tmp_path):
+    out = tmp_path / "live.mcap"
+    proc = subprocess.Popen(
+        [
+            console_script("plantnbv-record"),
+            "-o",
+            str(out),
+            "--duration",
+            "4",
+            "--ros2",
+            "--no-viewing",
+            "--listen",
+            f"tcp/127.0.0.1:{free_port}",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    s = open_session(SessionConfig.loopback(free_port))
+    try:
+        pub = s.declare_publisher("plantnbv/default/arm/state")
+        i = 0
+        while proc.poll() is None and i < 100_000:  # until the recorder ends by itself
+            pub.put(codec.encode(synthetic.arm_state(i, time.time_ns())))
+            i += 1
+            time.sleep(0.02)
+        log = proc.communicate(timeout=300)[0]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        s.close()
+    assert proc.returncode == 0, log
+    companion = tmp_path / "live.ros2.mcap"
+    assert "ROS 2 messages" in log and companion.is_file(), log
+    header, msgs = _decoded(companion)
+    assert header.profile == "ros2"
+    names = [c.topic for _s, c, _m, _d in msgs]
+    assert names.count("/plantnbv/default/joint_states") == names.count("/tf") > 0
