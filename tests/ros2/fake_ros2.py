@@ -22,6 +22,7 @@ import threading
 import time
 
 import numpy as np
+import pytest
 import zenoh.ext as zx
 from rosbags.typesys import Stores, get_typestore
 
@@ -407,3 +408,13 @@ class FakeJointTrajectoryController:
         self.sub.close()
         self.states.close()
         self.node.close()
+
+
+@pytest.fixture
+def hub(free_port):
+    """A listening Zenoh session on loopback (the fake ROS 2 side) and its port."""
+    from plantnbv.common.session import SessionConfig, open_session
+
+    s = open_session(SessionConfig.loopback(free_port, listen=True))
+    yield s, free_port
+    s.close()

@@ -12,6 +12,7 @@ from __future__ import annotations
 import threading
 import time
 
+import fake_ros2
 import numpy as np
 import pytest
 from fake_ros2 import FakeJointTrajectoryController
@@ -29,14 +30,8 @@ from plantnbv.common.session import SessionConfig, open_session
 from plantnbv.common.timeutil import now_ns
 
 pytestmark = pytest.mark.slow
+hub = fake_ros2.hub  # the fixture
 CELL = "r2arm"
-
-
-@pytest.fixture
-def hub(free_port):
-    s = open_session(SessionConfig.loopback(free_port, listen=True))
-    yield s, free_port
-    s.close()
 
 
 def _wait(pred, timeout_s: float, what: str):

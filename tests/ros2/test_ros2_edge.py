@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import threading
 
+import fake_ros2
 import numpy as np
 import pytest
 from fake_ros2 import FakeDepthCamera, FakeNode, FakeSubscriber, wait_graph
@@ -19,17 +20,10 @@ from conftest import Proc, console_script
 from plantnbv.common import codec
 from plantnbv.common.keys import Keys
 from plantnbv.common.messages import Frame
-from plantnbv.common.session import SessionConfig, open_session
 
 pytestmark = pytest.mark.slow
+hub = fake_ros2.hub  # the fixture
 CELL = "r2cell"
-
-
-@pytest.fixture
-def hub(free_port):
-    s = open_session(SessionConfig.loopback(free_port, listen=True))
-    yield s, free_port
-    s.close()
 
 
 def test_edge_consumes_a_ros2_camera_and_mirrors_point_clouds(hub, tmp_path):

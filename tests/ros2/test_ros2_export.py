@@ -37,16 +37,9 @@ def _decoded(path: Path):
 
 
 def _T(tr) -> np.ndarray:
-    q, p = tr.rotation, tr.translation
-    x, y, z, w = q.x, q.y, q.z, q.w
-    T = np.eye(4)
-    T[:3, :3] = [
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ]
-    T[:3, 3] = [p.x, p.y, p.z]
-    return T
+    from plantnbv.common.ros2.convert import pose_matrix
+
+    return pose_matrix(tr)
 
 
 def _ns(stamp) -> int:

@@ -23,7 +23,7 @@ import dataclasses
 
 import numpy as np
 
-from plantnbv.arm_bridge.errors import ArmConfigError
+from plantnbv.arm_bridge.errors import ArmConfigError, ArmDriverError
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,6 +45,31 @@ class ArmReading:
     message: str
     stamp_ns: int
     goal_seq: int = -1
+
+
+def check_setpoint(q_rad, dq_rad_s, lower_rad, upper_rad, max_velocity_rad_s: float):
+    """A driver's own check of one setpoint: shape (7,), finite, within limits and speed.
+
+    Returns:
+        (q, dq) as float64 arrays.
+
+    Raises:
+        ArmDriverError: naming what is wrong.
+    """
+    q = np.asarray(q_rad, dtype=np.float64)
+    dq = np.asarray(dq_rad_s, dtype=np.float64)
+    n = len(lower_rad)
+    if q.shape != (n,) or dq.shape != (n,):
+        raise ArmDriverError(f"setpoint must be 2x{n} values, got {q.shape}/{dq.shape}")
+    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
+        raise ArmDriverError("setpoint has non-finite values")
+    if np.any(q < np.asarray(lower_rad) - 1e-6) or np.any(q > np.asarray(upper_rad) + 1e-6):
+        raise ArmDriverError(f"setpoint {np.round(q, 4).tolist()} is outside the joint limits")
+    if np.any(np.abs(dq) > max_velocity_rad_s + 1e-9):
+        raise ArmDriverError(
+            f"setpoint velocity {np.round(dq, 3).tolist()} exceeds {max_velocity_rad_s} rad/s"
+        )
+    return q, dq
 
 
 class Arm(abc.ABC):

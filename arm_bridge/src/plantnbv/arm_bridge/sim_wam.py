@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 
-from plantnbv.arm_bridge.arm import Arm, ArmReading
+from plantnbv.arm_bridge.arm import Arm, ArmReading, check_setpoint
 from plantnbv.arm_bridge.errors import ArmConfigError, ArmDriverError
 from plantnbv.arm_bridge.model import (
     DEFAULT_START_Q_RAD,
@@ -138,19 +138,9 @@ class SimWAM(Arm):
             )
 
     def command(self, q_rad, dq_rad_s, goal_seq: int = -1) -> None:
-        q = np.asarray(q_rad, dtype=np.float64)
-        dq = np.asarray(dq_rad_s, dtype=np.float64)
-        if q.shape != (N_JOINTS,) or dq.shape != (N_JOINTS,):
-            raise ArmDriverError(f"setpoint must be 2x{N_JOINTS} values, got {q.shape}/{dq.shape}")
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
-            raise ArmDriverError("setpoint has non-finite values")
-        if np.any(q < self.lower - 1e-6) or np.any(q > self.upper + 1e-6):
-            raise ArmDriverError(f"setpoint {np.round(q, 4).tolist()} is outside the joint limits")
-        if np.any(np.abs(dq) > self.config.max_velocity_rad_s + 1e-9):
-            raise ArmDriverError(
-                f"setpoint velocity {np.round(dq, 3).tolist()} exceeds "
-                f"{self.config.max_velocity_rad_s} rad/s"
-            )
+        q, dq = check_setpoint(
+            q_rad, dq_rad_s, self.lower, self.upper, self.config.max_velocity_rad_s
+        )
         with self._lock:
             if self._fault:
                 raise ArmDriverError(f"arm is in fault ({self._message}); clear_fault() first")

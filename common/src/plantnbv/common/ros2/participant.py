@@ -37,19 +37,7 @@ class Ros2Publisher:
         self.type_name = type_name
         self.qos = qos
         self.key = wire.data_key(node.domain, self.topic, type_name)
-        self.token_key = wire.entity_token(
-            "MP",
-            node.domain,
-            node.zid,
-            node.node_id,
-            next(_entity_ids),
-            node.namespace,
-            node.name,
-            self.topic,
-            type_name,
-            qos,
-            node.enclave,
-        )
+        self.token_key = node.entity_token("MP", self.topic, type_name, qos)
         self.gid = wire.gid_of(self.token_key)
         self.seq = 0
         self._lock = threading.Lock()
@@ -127,19 +115,7 @@ class Ros2Subscription:
         self.received = 0
         self.rejected = 0
         self.last_error = ""
-        token_key = wire.entity_token(
-            "MS",
-            node.domain,
-            node.zid,
-            node.node_id,
-            next(_entity_ids),
-            node.namespace,
-            node.name,
-            self.topic,
-            type_name,
-            qos,
-            node.enclave,
-        )
+        token_key = node.entity_token("MS", self.topic, type_name, qos)
         if qos.latched:
             import zenoh.ext as zx
 
@@ -209,6 +185,22 @@ class Ros2Node:
         )
         self._token = session.liveliness().declare_token(self.token_key)
         self._entities: list[Any] = []
+
+    def entity_token(self, kind: str, topic: str, type_name: str, qos: wire.QoS) -> str:
+        """The liveliness key of a new publisher (``MP``) or subscription (``MS``) of this node."""
+        return wire.entity_token(
+            kind,
+            self.domain,
+            self.zid,
+            self.node_id,
+            next(_entity_ids),
+            self.namespace,
+            self.name,
+            topic,
+            type_name,
+            qos,
+            self.enclave,
+        )
 
     def resolve(self, topic: str) -> str:
         """A topic name made absolute: ``~/x`` → ``<ns>/<node>/x``, ``x`` → ``<ns>/x``."""
