@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import zenoh
 
 from conftest import REPO, console_script
 from plantnbv.common import codec
@@ -149,7 +150,10 @@ def test_fresh_recording_passes_rerun_mcap_check(free_port, tmp_path):
         pubs = {}
         for _t, key, _d in items:
             if key not in pubs:
-                pubs[key] = pub_session.declare_publisher(key)
+                pubs[key] = pub_session.declare_publisher(
+                    key,
+                    congestion_control=zenoh.CongestionControl.BLOCK,  # no loss in a burst
+                )
         for p in pubs.values():
             deadline = time.monotonic() + 30
             while not p.matching_status.matching and time.monotonic() < deadline:

@@ -183,12 +183,15 @@ def wam_urdf(
     return "\n".join(out) + "\n"
 
 
-def robot_description(T_flange_camera, T_world_base, cell: str):
-    """The :class:`~plantnbv.common.ros2.mirror.RobotDescription` of the WAM in ``cell``."""
+def robot_description(T_flange_camera, T_world_base, cell: str | None):
+    """The :class:`~plantnbv.common.ros2.mirror.RobotDescription` of the WAM in ``cell``.
+
+    The URDF's link names are ``<cell>/<name>`` (bare names when ``cell`` is None or empty).
+    """
     from plantnbv.common.ros2.mirror import RobotDescription
 
     return RobotDescription(
-        urdf=wam_urdf(T_flange_camera, prefix=f"{cell}/"),
+        urdf=wam_urdf(T_flange_camera, prefix=f"{cell}/" if cell else ""),
         T_world_base=np.asarray(T_world_base, dtype=np.float64),
         static=static_transforms(T_flange_camera),
         moving=moving_transforms,

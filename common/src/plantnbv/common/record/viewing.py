@@ -19,6 +19,9 @@ topic                         schema                 from
                                                      jump-edge region, labels
 ``/view/<cell>/goal``         foxglove.SceneUpdate   NBVGoal: goal camera arrow, pivot, axis
 ``/view/<cell>/joints``       foxglove.JointStates   ArmState q, dq (JointState on ``joint_state``)
+``/view/<cell>/arm``          foxglove.SceneUpdate   ArmState: the robot description's cylinders
+                                                     (the WAM URDF of ``plantnbv.arm_bridge.urdf``)
+                                                     placed by its joint chain at q, in ``world``
 ============================  =====================  ==============================================
 
 Frame ids: ``world`` is shared by every cell; every other frame is ``<cell>/<name>`` (also for
@@ -460,6 +463,94 @@ def goal_scene(goal: NBVGoal, frame_id: str) -> bytes:
     ).encode()
 
 
+@dataclass(frozen=True)
+class LinkCylinder:
+    """One cylinder visual of a URDF link: pose in the link frame, size, colour."""
+
+    link: str
+    T_link_visual: np.ndarray
+    radius_m: float
+    length_m: float
+    rgba: tuple[float, float, float, float]
+
+
+def urdf_origin_matrix(el) -> np.ndarray:
+    """4×4 of a URDF ``<origin xyz rpy>`` (``R = Rz(yaw)·Ry(pitch)·Rx(roll)``; None → identity)."""
+    T = np.eye(4)
+    if el is None:
+        return T
+    xyz = [float(v) for v in el.get("xyz", "0 0 0").split()]
+    r, p, y = (float(v) for v in el.get("rpy", "0 0 0").split())
+    cr, sr, cp, sp, cy, sy = (
+        math.cos(r),
+        math.sin(r),
+        math.cos(p),
+        math.sin(p),
+        math.cos(y),
+        math.sin(y),
+    )
+    T[:3, :3] = [
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+        [-sp, cp * sr, cp * cr],
+    ]
+    T[:3, 3] = xyz
+    return T
+
+
+def urdf_cylinders(urdf: str) -> list[LinkCylinder]:
+    """The cylinder visuals of a URDF (other geometry is not drawn)."""
+    import xml.etree.ElementTree as ET
+
+    root = ET.fromstring(urdf)
+    colours = {}
+    for m in root.iter("material"):
+        c = m.find("color")
+        if m.get("name") and c is not None:
+            colours[m.get("name")] = tuple(float(v) for v in c.get("rgba", "0.7 0.7 0.7 1").split())
+    out = []
+    for link in root.findall("link"):
+        for vis in link.findall("visual"):
+            cyl = vis.find("geometry/cylinder")
+            if cyl is None:
+                continue
+            mat = vis.find("material")
+            rgba = colours.get(mat.get("name") if mat is not None else "", (0.7, 0.7, 0.7, 1.0))
+            out.append(
+                LinkCylinder(
+                    link.get("name"),
+                    urdf_origin_matrix(vis.find("origin")),
+                    float(cyl.get("radius")),
+                    float(cyl.get("length")),
+                    rgba,
+                )
+            )
+    return out
+
+
+def arm_scene(
+    cylinders: list[LinkCylinder],
+    T_world_link: dict[str, np.ndarray],
+    stamp_ns: int,
+    entity_id: str,
+) -> bytes:
+    """A foxglove.SceneUpdate drawing the arm's cylinders at the link poses (world frame)."""
+    ts = _ts(stamp_ns)
+    prims = [
+        fm.CylinderPrimitive(
+            pose=_pose(T_world_link[c.link] @ c.T_link_visual),
+            size=fm.Vector3(x=2 * c.radius_m, y=2 * c.radius_m, z=c.length_m),
+            bottom_scale=1.0,
+            top_scale=1.0,
+            color=fm.Color(r=c.rgba[0], g=c.rgba[1], b=c.rgba[2], a=c.rgba[3]),
+        )
+        for c in cylinders
+        if c.link in T_world_link
+    ]
+    ent = fm.SceneEntity(timestamp=ts, frame_id="world", id=entity_id, cylinders=prims)
+    return fm.SceneUpdate(entities=[ent]).encode()
+
+
 def find_pose(obj, name: str, depth: int = 0) -> np.ndarray | None:
     """A finite 4×4 matrix stored under key ``name`` anywhere in a nested config dict, or None."""
     if depth > 4 or not isinstance(obj, dict):
@@ -496,6 +587,7 @@ class ViewBuilder:
         self._last_arm_ns: dict[tuple[str, str], int] = {}
         self.last_tf_ns = -1  # stamp of the newest /tf message built (/tf stays in time order)
         self.tf_dropped = 0
+        self.robots: dict[str, tuple] = {}  # key → (RobotDescription, cylinders)
 
     @staticmethod
     def frame_ids(cell: str) -> dict[str, str]:
@@ -512,8 +604,33 @@ class ViewBuilder:
         key = cell if isinstance(cell, str) else "*"
         if T is not None:
             self.T_flange_camera[key] = T
+            self._learn_robot(key, T, B)
         if B is not None:
             self.T_world_base[key] = B
+
+    def _learn_robot(self, key: str, T_flange_camera: np.ndarray, T_world_base) -> None:
+        """The arm's drawing, when ``plantnbv-arm`` (its URDF generator) is installed."""
+        try:
+            from plantnbv.arm_bridge.urdf import robot_description
+        except ImportError:
+            return
+        B = np.eye(4) if T_world_base is None else T_world_base
+        old = self.robots.get(key)
+        if (
+            old is not None
+            and np.array_equal(old[0].static[-1][2], T_flange_camera)
+            and np.array_equal(old[0].T_world_base, B)
+        ):
+            return  # unchanged (status configs repeat every second)
+        robot = robot_description(T_flange_camera, B, None)
+        self.robots[key] = (robot, urdf_cylinders(robot.urdf))
+
+    def arm_links(self, robot, q) -> dict[str, np.ndarray]:
+        """World pose of every link of a robot description at joint positions ``q``."""
+        poses = {"base": np.asarray(robot.T_world_base, dtype=np.float64)}
+        for parent, child, T in robot.moving(np.asarray(q)) + robot.static:
+            poses[child] = poses[parent] @ T
+        return poses
 
     def _mount(self, table: dict[str, np.ndarray], cell: str) -> np.ndarray | None:
         return table.get(cell, table.get("*"))
@@ -593,6 +710,11 @@ class ViewBuilder:
                     joint_states(msg.q_rad, msg.dq_rad_s, msg.stamp_ns),
                     msg.stamp_ns,
                 )
+                robot = self.robots.get(cell, self.robots.get("*"))
+                if robot is not None:
+                    links = self.arm_links(robot[0], msg.q_rad)
+                    scene = arm_scene(robot[1], links, msg.stamp_ns, f"{cell}/arm")
+                    yield View(f"{base}/arm", "SceneUpdate", scene, msg.stamp_ns)
         elif isinstance(msg, JointState):
             if self._due(cell, "joint_state", msg.stamp_ns):
                 yield View(
