@@ -15,8 +15,9 @@ import time
 import fake_ros2
 import numpy as np
 import pytest
-from fake_ros2 import FakeJointTrajectoryController
+from fake_ros2 import FakeJointTrajectoryController, FakeNode, FakeSubscriber, wait_graph
 
+from conftest import Proc, console_script
 from plantnbv.arm_bridge.config import load_bridge_config
 from plantnbv.arm_bridge.drivers.ros2 import Ros2Arm
 from plantnbv.arm_bridge.errors import ArmDriverError
@@ -142,3 +143,53 @@ def test_lost_heartbeat_brakes_the_controller_and_latches_fault(hub):
         arm.close()
         own.close()
         jtc.close()
+
+
+def test_arm_run_ros2_flag_publishes_the_robot_and_its_state(hub, tmp_path):
+    """``plantnbv-arm run --arm sim --ros2``: URDF, /tf_static, /tf and joint states reach ROS 2."""
+
+    session, port = hub
+    proc = Proc(
+        [
+            console_script("plantnbv-arm"),
+            "run",
+            "--arm",
+            "sim",
+            "--ros2",
+            "--cell",
+            CELL,
+            "--connect",
+            f"tcp/127.0.0.1:{port}",
+        ],
+        tmp_path / "arm.log",
+    )
+    try:
+        wait_graph(
+            session,
+            lambda g: (
+                any(e["kind"] == "NN" and e["node"] == "arm" for e in g)
+                and any(e["kind"] == "MP" and e.get("topic") == "/robot_description" for e in g)
+            ),
+            timeout_s=120,
+        )
+        late = FakeNode(session, "rviz")
+        desc = FakeSubscriber(late, "/robot_description", "std_msgs/msg/String", latched=True)
+        static = FakeSubscriber(late, "/tf_static", "tf2_msgs/msg/TFMessage", latched=True)
+        js = FakeSubscriber(late, f"/plantnbv/{CELL}/joint_states", "sensor_msgs/msg/JointState")
+        tf = FakeSubscriber(late, "/tf", "tf2_msgs/msg/TFMessage")
+        assert f'<link name="{CELL}/camera">' in desc.wait(1)[0].data
+        assert {t.child_frame_id for t in static.wait(1)[0].transforms} == {
+            f"{CELL}/base",
+            f"{CELL}/flange",
+            f"{CELL}/camera",
+        }
+        np.testing.assert_allclose(js.wait(1)[0].position, DEFAULT_START_Q_RAD, atol=1e-6)
+        msgs = tf.wait(3)
+        ns = [
+            m.transforms[0].header.stamp.sec * 10**9 + m.transforms[0].header.stamp.nanosec
+            for m in msgs
+        ]
+        assert ns == sorted(ns) and len(msgs[0].transforms) == 7
+    finally:
+        code = proc.stop(sig_timeout_s=20)
+    assert code == 0, (tmp_path / "arm.log").read_text(errors="replace")
