@@ -217,8 +217,8 @@ class Ros2Mirror:
             handlers[self.keys.arm_trajectory] = self._on_item
             if robot is not None:
                 self._declare("tf_static", "robot_description")
-                for name, m, ns in self.converter.robot_items(now_ns()):
-                    self._publish(name, m, ns)
+                for name, m, _ns in self.converter.robot_items(now_ns()):
+                    self._publish(name, m)
         self._handlers = handlers
         self._thread = threading.Thread(target=self._loop, name="ros2-mirror", daemon=True)
         self._thread.start()
@@ -240,8 +240,8 @@ class Ros2Mirror:
         """The :class:`~plantnbv.common.ros2.participant.Ros2Publisher` of a topic name."""
         return self._pubs[name]
 
-    def _publish(self, name: str, msg, ns: int) -> None:
-        self._pubs[name].publish(msg, ns)
+    def _publish(self, name: str, msg) -> None:
+        self._pubs[name].publish(msg)  # attachment stamp: publish time, as rmw_zenoh writes it
         self.counters["published"] += 1
 
     # --- intake: newest sample per key, converted on the worker thread -----------------------
@@ -274,8 +274,8 @@ class Ros2Mirror:
     # --- converters per source ---------------------------------------------------------------
 
     def _on_item(self, msg) -> None:
-        for name, m, ns in self.converter.convert(msg):
-            self._publish(name, m, ns)
+        for name, m, _ns in self.converter.convert(msg):
+            self._publish(name, m)
 
     def _on_arm_state(self, msg) -> None:
         if not isinstance(msg, ArmState):
