@@ -5,7 +5,9 @@ this module only declares where each built-in kind lives, so that it imports no 
 
 * ``sim`` — :class:`~plantnbv.arm_bridge.sim_wam.SimWAM` in-process (the default, used by the demo);
 * ``zenoh`` — :class:`~plantnbv.arm_bridge.zenoh_arm.ZenohArm`: streams ``JointCommand`` to a
-  separate driver process (``plantnbv-arm wam-sim`` or a real WAM PC) and reads its ``JointState``.
+  separate driver process (``plantnbv-arm wam-sim`` or a real WAM PC) and reads its ``JointState``;
+* ``ros2`` — :class:`~plantnbv.arm_bridge.drivers.ros2.Ros2Arm`: a ros2_control
+  ``joint_trajectory_controller`` over rmw_zenoh (docs/ros2.md).
 
 Contract every driver keeps (docs/arm_bridge.md, "Driver contract"): ``command(q, dq)`` takes
 streamed position setpoints (with feed-forward velocity) that already passed the bridge's limits;
@@ -60,6 +62,8 @@ class DriverContext:
         session: the bridge's open Zenoh session (drivers reached over Zenoh).
         keys: the cell's key expressions.
         on_bad_message: ``(key, error)`` callback for undecodable driver messages.
+        options: driver-specific options from the command line (``--arm ros2``: ``controller``,
+            ``joint_states_topic``), passed to the driver as keywords.
     """
 
     config: Any
@@ -69,6 +73,32 @@ class DriverContext:
     session: Any = None
     keys: Any = None
     on_bad_message: Callable[[str, Exception], None] | None = None
+    options: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+
+def check_setpoint(q_rad, dq_rad_s, lower_rad, upper_rad, max_velocity_rad_s: float):
+    """A driver's own check of one setpoint: shape (7,), finite, within limits and speed.
+
+    Returns:
+        (q, dq) as float64 arrays.
+
+    Raises:
+        ArmDriverError: naming what is wrong.
+    """
+    q = np.asarray(q_rad, dtype=np.float64)
+    dq = np.asarray(dq_rad_s, dtype=np.float64)
+    n = len(lower_rad)
+    if q.shape != (n,) or dq.shape != (n,):
+        raise ArmDriverError(f"setpoint must be 2x{n} values, got {q.shape}/{dq.shape}")
+    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
+        raise ArmDriverError("setpoint has non-finite values")
+    if np.any(q < np.asarray(lower_rad) - 1e-6) or np.any(q > np.asarray(upper_rad) + 1e-6):
+        raise ArmDriverError(f"setpoint {np.round(q, 4).tolist()} is outside the joint limits")
+    if np.any(np.abs(dq) > max_velocity_rad_s + 1e-9):
+        raise ArmDriverError(
+            f"setpoint velocity {np.round(dq, 3).tolist()} exceeds {max_velocity_rad_s} rad/s"
+        )
+    return q, dq
 
 
 class Arm(abc.ABC):
@@ -138,6 +168,7 @@ class Arm(abc.ABC):
 ARMS: Registry[Arm] = Registry("arm")
 ARMS.declare("sim", "plantnbv.arm_bridge.sim_wam")
 ARMS.declare("zenoh", "plantnbv.arm_bridge.zenoh_arm")
+ARMS.declare("ros2", "plantnbv.arm_bridge.drivers.ros2")
 
 
 def make_arm(kind: str, ctx: DriverContext) -> Arm:

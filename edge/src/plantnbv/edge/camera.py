@@ -10,6 +10,8 @@ Sources (one class each, all behind :class:`TofCamera`):
   (``roypy``), imported only when chosen. Further real drivers go in
   :mod:`plantnbv.edge.drivers`, register with ``@CAMERAS.register("name")`` and are declared in
   :data:`CAMERAS` below; docs/edge.md gives the contract.
+* ``ros2`` — :class:`plantnbv.edge.drivers.ros2.Ros2Camera`, any ROS 2 ToF camera driver's depth
+  image and camera info over rmw_zenoh (docs/ros2.md).
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ import numpy as np
 from plantnbv.common import geometry
 from plantnbv.common.errors import GeometryError
 from plantnbv.common.registry import Registry, RegistryError
+from plantnbv.common.session import SessionConfig
 from plantnbv.edge.errors import CameraError, InputError
 
 #: returns the 4×4 ``T_world_camera`` a source that renders should render from (None: its own)
@@ -105,12 +108,19 @@ class TofCamera(abc.ABC):
         self._connected = False
 
     @classmethod
-    def from_config(cls, cfg: Any, pose_provider: PoseProvider | None = None) -> TofCamera:
+    def from_config(
+        cls,
+        cfg: Any,
+        pose_provider: PoseProvider | None = None,
+        session_config: SessionConfig | None = None,
+    ) -> TofCamera:
         """The source as an edge config (:class:`plantnbv.edge.config.EdgeConfig`) describes it.
 
         Args:
             cfg: the edge configuration; each source reads the fields it needs.
             pose_provider: for sources that render: the pose to render from.
+            session_config: the node's Zenoh session settings, for sources that subscribe on the
+                same network (ros2).
         """
         kwargs: dict[str, Any] = {"rate_hz": cfg.rate_hz}
         if cfg.camera_id:
@@ -181,6 +191,7 @@ CAMERAS: Registry[TofCamera] = Registry("camera")
 CAMERAS.declare("sim", "plantnbv.edge.camera_sim")
 CAMERAS.declare("replay", "plantnbv.edge.camera_replay")
 CAMERAS.declare("royale", "plantnbv.edge.drivers.royale")
+CAMERAS.declare("ros2", "plantnbv.edge.drivers.ros2")
 
 
 def camera_class(kind: str) -> type[TofCamera]:
@@ -200,6 +211,10 @@ def make_camera(kind: str, **kwargs: Any) -> TofCamera:
     return camera_class(kind)(**kwargs)
 
 
-def build_camera(cfg: Any, pose_provider: PoseProvider | None = None) -> TofCamera:
+def build_camera(
+    cfg: Any,
+    pose_provider: PoseProvider | None = None,
+    session_config: SessionConfig | None = None,
+) -> TofCamera:
     """The camera source an edge config describes (not connected): ``cfg.camera`` picks it."""
-    return camera_class(cfg.camera).from_config(cfg, pose_provider)
+    return camera_class(cfg.camera).from_config(cfg, pose_provider, session_config)

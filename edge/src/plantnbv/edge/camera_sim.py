@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from plantnbv.common.rate import Rate
+from plantnbv.common.session import SessionConfig
 from plantnbv.common.timeutil import now_ns
 from plantnbv.edge.camera import CAMERAS, CameraFrame, PoseProvider, TofCamera, distortion5
 from plantnbv.edge.errors import (
@@ -117,7 +118,12 @@ class SimCamera(TofCamera):
         self._count = 0
 
     @classmethod
-    def from_config(cls, cfg: Any, pose_provider: PoseProvider | None = None) -> SimCamera:
+    def from_config(
+        cls,
+        cfg: Any,
+        pose_provider: PoseProvider | None = None,
+        session_config: SessionConfig | None = None,
+    ) -> SimCamera:
         """The simulator as an edge config describes it (scene, seed, noise, camera model)."""
         kwargs: dict[str, Any] = {
             "scene": cfg.scene,

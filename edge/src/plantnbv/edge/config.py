@@ -2,7 +2,7 @@
 
 File layout (TOML; JSON the same as an object)::
 
-    camera = "sim"          # a kind of plantnbv.edge.camera.CAMERAS: sim | replay | royale
+    camera = "sim"          # a kind of plantnbv.edge.camera.CAMERAS: sim | replay | royale | ros2
     scene = "occlusion"
     seed = 0
     rate_hz = 30.0
@@ -36,7 +36,7 @@ class EdgeConfig:
     """The edge node's configuration.
 
     Attributes:
-        camera: camera source: sim | replay | royale.
+        camera: camera source: sim | replay | royale | ros2.
         camera_id: name carried in the frames (default: the source's).
         rate_hz: camera frame rate [Hz] (sim; nominal for real cameras). Replay keeps the
             recording's rate unless ``fast``.
@@ -58,6 +58,9 @@ class EdgeConfig:
         arm_state_max_future_s: clock skew allowed on arm-state stamps: a state stamped later
             than now plus this is refused (counted in ``arm_states_future``) [s].
         read_timeout_s: camera read timeout [s].
+        depth_topic: ros2: the depth ``sensor_msgs/Image`` topic (32FC1 m or 16UC1 mm).
+        info_topic: ros2: its ``sensor_msgs/CameraInfo`` topic.
+        amplitude_topic: ros2: an amplitude / IR ``sensor_msgs/Image`` topic (None: none).
         filter: the per-pixel filters.
     """
 
@@ -80,6 +83,9 @@ class EdgeConfig:
     settle_dq_rad_s: float = 0.01
     arm_state_max_future_s: float = 0.5
     read_timeout_s: float = 2.0
+    depth_topic: str | None = None
+    info_topic: str | None = None
+    amplitude_topic: str | None = None
     filter: FilterParams = field(default_factory=FilterParams)
 
     def __post_init__(self) -> None:
@@ -89,6 +95,8 @@ class EdgeConfig:
             raise ConfigError(f"rate_hz must be in (0, 1000] Hz, got {self.rate_hz!r}")
         if self.camera == "replay" and not self.file:
             raise ConfigError("camera 'replay' needs a recording: --file F.mcap")
+        if self.camera == "ros2" and not (self.depth_topic and self.info_topic):
+            raise ConfigError("camera 'ros2' needs --depth-topic T and --info-topic T")
         if self.pose_source not in POSE_SOURCES:
             raise ConfigError(
                 f"pose_source must be one of {POSE_SOURCES}, got {self.pose_source!r}"

@@ -11,18 +11,27 @@ topic                         schema                 from
                                                      flags jump_edge (1 = JUMP_EDGE, colour by it)
 ``/view/<cell>/amplitude``    foxglove.RawImage      Frame amplitude, mono8 (99th percentile = 255)
 ``/view/<cell>/calibration``  foxglove.CameraCalibration  Frame K, distortion
-``/tf``                       foxglove.FrameTransforms  world → base → flange → camera (ArmState;
-                                                     the flange when the arm's status config gives
-                                                     ``T_flange_camera``), else world → base →
-                                                     camera (Frame pose); ``goal_camera`` per goal
+``/tf``                       foxglove.FrameTransforms  world → base → flange → camera (ArmState, or
+                                                     the Frame pose before any ArmState; the mount
+                                                     from the arm's status config, identity until
+                                                     known); world → goal_camera per goal
 ``/view/<cell>/leaves``       foxglove.SceneUpdate   Segmentation: a disc per leaf, a sphere per
                                                      jump-edge region, labels
 ``/view/<cell>/goal``         foxglove.SceneUpdate   NBVGoal: goal camera arrow, pivot, axis
 ``/view/<cell>/joints``       foxglove.JointStates   ArmState q, dq (JointState on ``joint_state``)
+``/view/<cell>/arm``          foxglove.SceneUpdate   ArmState: the robot description's cylinders
+                                                     (the WAM URDF of ``plantnbv.arm_bridge.urdf``)
+                                                     placed by its joint chain at q, in ``world``
 ============================  =====================  ==============================================
 
+Frame ids: ``world`` is shared by every cell; every other frame is ``<cell>/<name>`` (also for
+the ``default`` cell), the same ids as the ROS 2 topics (docs/ros2.md). The camera's parent is
+always ``<cell>/flange``. ``/tf`` is in time order: a transform older than the last one written
+is dropped, and a goal's ``goal_camera`` (a pose fixed in the world) is stamped no earlier than the
+last transform.
+
 Everything here is a pure function of the decoded message (plus what :class:`ViewBuilder`
-learnt from status configs); the recorder calls it on a worker thread.
+learnt from status configs and the last /tf stamp); the recorder calls it on a worker thread.
 """
 
 from __future__ import annotations
@@ -454,8 +463,96 @@ def goal_scene(goal: NBVGoal, frame_id: str) -> bytes:
     ).encode()
 
 
-def _find_pose(obj, name: str, depth: int = 0) -> np.ndarray | None:
-    """A 4×4 matrix stored under key ``name`` anywhere in a nested config dict."""
+@dataclass(frozen=True)
+class LinkCylinder:
+    """One cylinder visual of a URDF link: pose in the link frame, size, colour."""
+
+    link: str
+    T_link_visual: np.ndarray
+    radius_m: float
+    length_m: float
+    rgba: tuple[float, float, float, float]
+
+
+def urdf_origin_matrix(el) -> np.ndarray:
+    """4×4 of a URDF ``<origin xyz rpy>`` (``R = Rz(yaw)·Ry(pitch)·Rx(roll)``; None → identity)."""
+    T = np.eye(4)
+    if el is None:
+        return T
+    xyz = [float(v) for v in el.get("xyz", "0 0 0").split()]
+    r, p, y = (float(v) for v in el.get("rpy", "0 0 0").split())
+    cr, sr, cp, sp, cy, sy = (
+        math.cos(r),
+        math.sin(r),
+        math.cos(p),
+        math.sin(p),
+        math.cos(y),
+        math.sin(y),
+    )
+    T[:3, :3] = [
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+        [-sp, cp * sr, cp * cr],
+    ]
+    T[:3, 3] = xyz
+    return T
+
+
+def urdf_cylinders(urdf: str) -> list[LinkCylinder]:
+    """The cylinder visuals of a URDF (other geometry is not drawn)."""
+    import xml.etree.ElementTree as ET
+
+    root = ET.fromstring(urdf)
+    colours = {}
+    for m in root.iter("material"):
+        c = m.find("color")
+        if m.get("name") and c is not None:
+            colours[m.get("name")] = tuple(float(v) for v in c.get("rgba", "0.7 0.7 0.7 1").split())
+    out = []
+    for link in root.findall("link"):
+        for vis in link.findall("visual"):
+            cyl = vis.find("geometry/cylinder")
+            if cyl is None:
+                continue
+            mat = vis.find("material")
+            rgba = colours.get(mat.get("name") if mat is not None else "", (0.7, 0.7, 0.7, 1.0))
+            out.append(
+                LinkCylinder(
+                    link.get("name"),
+                    urdf_origin_matrix(vis.find("origin")),
+                    float(cyl.get("radius")),
+                    float(cyl.get("length")),
+                    rgba,
+                )
+            )
+    return out
+
+
+def arm_scene(
+    cylinders: list[LinkCylinder],
+    T_world_link: dict[str, np.ndarray],
+    stamp_ns: int,
+    entity_id: str,
+) -> bytes:
+    """A foxglove.SceneUpdate drawing the arm's cylinders at the link poses (world frame)."""
+    ts = _ts(stamp_ns)
+    prims = [
+        fm.CylinderPrimitive(
+            pose=_pose(T_world_link[c.link] @ c.T_link_visual),
+            size=fm.Vector3(x=2 * c.radius_m, y=2 * c.radius_m, z=c.length_m),
+            bottom_scale=1.0,
+            top_scale=1.0,
+            color=fm.Color(r=c.rgba[0], g=c.rgba[1], b=c.rgba[2], a=c.rgba[3]),
+        )
+        for c in cylinders
+        if c.link in T_world_link
+    ]
+    ent = fm.SceneEntity(timestamp=ts, frame_id="world", id=entity_id, cylinders=prims)
+    return fm.SceneUpdate(entities=[ent]).encode()
+
+
+def find_pose(obj, name: str, depth: int = 0) -> np.ndarray | None:
+    """A finite 4×4 matrix stored under key ``name`` anywhere in a nested config dict, or None."""
     if depth > 4 or not isinstance(obj, dict):
         return None
     for k, v in obj.items():
@@ -466,7 +563,7 @@ def _find_pose(obj, name: str, depth: int = 0) -> np.ndarray | None:
                 return None
             if T.shape == (4, 4) and np.all(np.isfinite(T)):
                 return T
-        found = _find_pose(v, name, depth + 1)
+        found = find_pose(v, name, depth + 1)
         if found is not None:
             return found
     return None
@@ -488,45 +585,78 @@ class ViewBuilder:
         self.T_world_base: dict[str, np.ndarray] = {}
         self._arm_seen: set[str] = set()
         self._last_arm_ns: dict[tuple[str, str], int] = {}
+        self.last_tf_ns = -1  # stamp of the newest /tf message built (/tf stays in time order)
+        self.tf_dropped = 0
+        self.robots: dict[str, tuple] = {}  # key → (RobotDescription, cylinders)
 
     @staticmethod
     def frame_ids(cell: str) -> dict[str, str]:
-        """Frame ids of a cell (bare names for the default cell, ``<cell>/...`` otherwise)."""
-        pre = "" if cell == "default" else f"{cell}/"
-        return {n: pre + n for n in ("base", "flange", "camera", "goal_camera")} | {
+        """Frame ids of a cell: ``world`` shared, every other frame ``<cell>/<name>``."""
+        return {n: f"{cell}/{n}" for n in ("base", "flange", "camera", "goal_camera")} | {
             "world": "world"
         }
 
     def learn_status(self, status: Status) -> None:
         """Pick up ``T_flange_camera`` / ``T_world_base`` from an arm node's status config."""
-        T = _find_pose(status.config, "T_flange_camera")
-        B = _find_pose(status.config, "T_world_base")
+        T = find_pose(status.config, "T_flange_camera")
+        B = find_pose(status.config, "T_world_base")
         cell = status.config.get("cell", None) if isinstance(status.config, dict) else None
         key = cell if isinstance(cell, str) else "*"
         if T is not None:
             self.T_flange_camera[key] = T
+            self._learn_robot(key, T, B)
         if B is not None:
             self.T_world_base[key] = B
+
+    def _learn_robot(self, key: str, T_flange_camera: np.ndarray, T_world_base) -> None:
+        """The arm's drawing, when ``plantnbv-arm`` (its URDF generator) is installed."""
+        try:
+            from plantnbv.arm_bridge.urdf import robot_description
+        except ImportError:
+            return
+        B = np.eye(4) if T_world_base is None else T_world_base
+        old = self.robots.get(key)
+        if (
+            old is not None
+            and np.array_equal(old[0].static[-1][2], T_flange_camera)
+            and np.array_equal(old[0].T_world_base, B)
+        ):
+            return  # unchanged (status configs repeat every second)
+        robot = robot_description(T_flange_camera, B, None)
+        self.robots[key] = (robot, urdf_cylinders(robot.urdf))
+
+    def arm_links(self, robot, q) -> dict[str, np.ndarray]:
+        """World pose of every link of a robot description at joint positions ``q``."""
+        poses = {"base": np.asarray(robot.T_world_base, dtype=np.float64)}
+        for parent, child, T in robot.moving(np.asarray(q)) + robot.static:
+            poses[child] = poses[parent] @ T
+        return poses
 
     def _mount(self, table: dict[str, np.ndarray], cell: str) -> np.ndarray | None:
         return table.get(cell, table.get("*"))
 
-    def _camera_tfs(self, cell: str, stamp_ns: int, T_world_camera: np.ndarray, via_arm: bool):
+    def _camera_tfs(self, cell: str, stamp_ns: int, T_world_camera: np.ndarray) -> bytes:
+        """world → base → flange → camera; the camera's parent is always the flange."""
         ids = self.frame_ids(cell)
         B = self._mount(self.T_world_base, cell)
         B = np.eye(4) if B is None else B
-        T_base_camera = invert_pose(B) @ T_world_camera
-        tfs = [_tf(stamp_ns, ids["world"], ids["base"], B)]
-        H = self._mount(self.T_flange_camera, cell) if via_arm else None
-        if H is not None:
-            T_base_flange = T_base_camera @ invert_pose(H)
-            tfs += [
-                _tf(stamp_ns, ids["base"], ids["flange"], T_base_flange),
-                _tf(stamp_ns, ids["flange"], ids["camera"], H),
-            ]
-        else:
-            tfs.append(_tf(stamp_ns, ids["base"], ids["camera"], T_base_camera))
+        H = self._mount(self.T_flange_camera, cell)
+        H = np.eye(4) if H is None else H
+        T_base_flange = invert_pose(B) @ T_world_camera @ invert_pose(H)
+        tfs = [
+            _tf(stamp_ns, ids["world"], ids["base"], B),
+            _tf(stamp_ns, ids["base"], ids["flange"], T_base_flange),
+            _tf(stamp_ns, ids["flange"], ids["camera"], H),
+        ]
         return fm.FrameTransforms(transforms=tfs).encode()
+
+    def _tf_in_order(self, stamp_ns: int) -> bool:
+        """Whether a /tf message stamped ``stamp_ns`` keeps the channel in time order (records it)."""
+        if stamp_ns < self.last_tf_ns:
+            self.tf_dropped += 1
+            return False
+        self.last_tf_ns = stamp_ns
+        return True
 
     def _due(self, cell: str, what: str, stamp_ns: int, period_ns: int | None = None) -> bool:
         period = self.arm_tf_period_ns if period_ns is None else period_ns
@@ -557,20 +687,21 @@ class ViewBuilder:
                 calibration(msg, ids["camera"]),
                 msg.stamp_ns,
             )
-            if cell not in self._arm_seen:  # the arm's own pose stream is the better source
+            # the arm's own pose stream is the better source
+            if cell not in self._arm_seen and self._tf_in_order(msg.stamp_ns):
                 yield View(
                     "/tf",
                     "FrameTransforms",
-                    self._camera_tfs(cell, msg.stamp_ns, msg.T_world_camera, False),
+                    self._camera_tfs(cell, msg.stamp_ns, msg.T_world_camera),
                     msg.stamp_ns,
                 )
         elif isinstance(msg, ArmState):
             self._arm_seen.add(cell)
-            if self._due(cell, "tf", msg.stamp_ns):
+            if self._due(cell, "tf", msg.stamp_ns) and self._tf_in_order(msg.stamp_ns):
                 yield View(
                     "/tf",
                     "FrameTransforms",
-                    self._camera_tfs(cell, msg.stamp_ns, msg.T_world_camera, True),
+                    self._camera_tfs(cell, msg.stamp_ns, msg.T_world_camera),
                     msg.stamp_ns,
                 )
                 yield View(
@@ -579,6 +710,11 @@ class ViewBuilder:
                     joint_states(msg.q_rad, msg.dq_rad_s, msg.stamp_ns),
                     msg.stamp_ns,
                 )
+                robot = self.robots.get(cell, self.robots.get("*"))
+                if robot is not None:
+                    links = self.arm_links(robot[0], msg.q_rad)
+                    scene = arm_scene(robot[1], links, msg.stamp_ns, f"{cell}/arm")
+                    yield View(f"{base}/arm", "SceneUpdate", scene, msg.stamp_ns)
         elif isinstance(msg, JointState):
             if self._due(cell, "joint_state", msg.stamp_ns):
                 yield View(
@@ -593,9 +729,10 @@ class ViewBuilder:
             )
         elif isinstance(msg, NBVGoal):
             yield View(f"{base}/goal", "SceneUpdate", goal_scene(msg, ids["world"]), msg.stamp_ns)
+            # the goal pose is fixed in the world: valid at the latest /tf time too
+            ns = max(msg.stamp_ns, self.last_tf_ns)
+            self._tf_in_order(ns)
             tf = fm.FrameTransforms(
-                transforms=[
-                    _tf(msg.stamp_ns, ids["world"], ids["goal_camera"], msg.T_world_camera_goal)
-                ]
+                transforms=[_tf(ns, ids["world"], ids["goal_camera"], msg.T_world_camera_goal)]
             )
-            yield View("/tf", "FrameTransforms", tf.encode(), msg.stamp_ns)
+            yield View("/tf", "FrameTransforms", tf.encode(), ns)
