@@ -32,6 +32,7 @@ from plantnbv.edge.errors import CameraError, CameraTimeoutError
 
 #: rmw_zenoh's default session: a peer connected to the local ``rmw_zenohd`` router.
 RMW_ZENOH_DEFAULT_SESSION = SessionConfig(mode="peer", connect=("tcp/localhost:7447",))
+DEFAULT_CAMERA_ID = "ros2"
 AMPLITUDE_MATCH_NS = 5_000_000  # an amplitude image within 5 ms of a depth image belongs to it
 AMPLITUDE_WAIT_S = 0.1  # how long a depth image waits for its amplitude image (separate topics)
 
@@ -57,7 +58,7 @@ class Ros2Camera(TofCamera):
         info_topic: str | None = None,
         amplitude_topic: str | None = None,
         rate_hz: float = 30.0,
-        camera_id: str = "ros2",
+        camera_id: str = DEFAULT_CAMERA_ID,
         session_config: SessionConfig | None = None,
         domain: int | None = None,
         session: Any = None,
@@ -93,16 +94,14 @@ class Ros2Camera(TofCamera):
     ) -> Ros2Camera:
         """The camera an :class:`~plantnbv.edge.config.EdgeConfig` describes, on the node's
         network (``session_config``; None: rmw_zenoh's default session)."""
-        kwargs: dict[str, Any] = {
-            "depth_topic": cfg.depth_topic,
-            "info_topic": cfg.info_topic,
-            "amplitude_topic": cfg.amplitude_topic,
-            "rate_hz": cfg.rate_hz,
-            "session_config": session_config,
-        }
-        if cfg.camera_id:
-            kwargs["camera_id"] = cfg.camera_id
-        return cls(**kwargs)
+        return cls(
+            depth_topic=cfg.depth_topic,
+            info_topic=cfg.info_topic,
+            amplitude_topic=cfg.amplitude_topic,
+            rate_hz=cfg.rate_hz,
+            camera_id=cfg.camera_id or DEFAULT_CAMERA_ID,
+            session_config=session_config,
+        )
 
     @property
     def rate_hz(self) -> float:
