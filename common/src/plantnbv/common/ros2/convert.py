@@ -109,6 +109,7 @@ def point_cloud2(frame: Frame, cell: str):
     from plantnbv.common.record.viewing import POINT_DTYPE, frame_points
 
     pts = frame_points(frame, exact=True)
+    assert POINT_DTYPE.fields is not None and POINT_DTYPE.names is not None  # a structured dtype
     fields = [
         rt.make(
             rt.POINT_FIELD,

@@ -41,7 +41,7 @@ from plantnbv.common.ros2 import convert as cv
 from plantnbv.common.ros2 import types as rt
 from plantnbv.common.ros2 import wire
 from plantnbv.common.ros2.errors import Ros2Error
-from plantnbv.common.ros2.participant import Ros2Node
+from plantnbv.common.ros2.participant import Ros2Node, Ros2Publisher
 from plantnbv.common.timeutil import now_ns
 
 log = logging.getLogger(__name__)
@@ -198,7 +198,7 @@ class Ros2Mirror:
         self.arm_period_ns = int(arm_period_s * 1e9)
         self.counters = {"published": 0, "errors": 0, "skipped": 0}
         self.ros = Ros2Node(session, node_name, f"/plantnbv/{cell}", domain)
-        self._pubs: dict[str, object] = {}
+        self._pubs: dict[str, Ros2Publisher] = {}
         self._cond = threading.Condition()
         self._pending: dict[str, bytes] = {}
         self._stop = False
@@ -236,7 +236,7 @@ class Ros2Mirror:
             )
             self._pubs[name] = self.ros.publisher(self.topics[name], TOPIC_TYPES[name], qos)
 
-    def publisher(self, name: str):
+    def publisher(self, name: str) -> Ros2Publisher:
         """The :class:`~plantnbv.common.ros2.participant.Ros2Publisher` of a topic name."""
         return self._pubs[name]
 
