@@ -79,6 +79,7 @@ class ArmBridgeNode(Node):
         arm_kind: a kind of :data:`~plantnbv.arm_bridge.arm.ARMS` (``sim``, ``zenoh``, ...).
         cell: key cell.
         arm: an already-constructed driver (tests); ``arm_kind`` is then only reported.
+        arm_options: driver-specific options (:attr:`DriverContext.options`).
     """
 
     def __init__(
@@ -88,6 +89,7 @@ class ArmBridgeNode(Node):
         arm_kind: str = "sim",
         cell: str = "default",
         arm: Arm | None = None,
+        arm_options: dict | None = None,
     ) -> None:
         super().__init__("arm", session, cell, config={**config.as_dict(), "arm": arm_kind})
         self.cfg = config
@@ -103,6 +105,7 @@ class ArmBridgeNode(Node):
                 session=self.session,
                 keys=self.keys,
                 on_bad_message=self._bad,
+                options=dict(arm_options or {}),
             )
             arm = make_arm(arm_kind, ctx)
         self.arm = arm

@@ -23,6 +23,7 @@ from plantnbv.common import codec
 from plantnbv.common.errors import MessageError
 from plantnbv.common.messages import Frame, PixelFlag
 from plantnbv.common.record.reader import iter_messages
+from plantnbv.common.session import SessionConfig
 from plantnbv.common.timeutil import now_ns
 from plantnbv.edge.camera import CAMERAS, CameraFrame, PoseProvider, TofCamera, distortion5
 from plantnbv.edge.errors import CameraError, CameraTimeoutError, EndOfStreamError
@@ -75,7 +76,12 @@ class ReplayCamera(TofCamera):
         self._pending: tuple[int, Frame] | None = None  # decoded, waiting for its due time
 
     @classmethod
-    def from_config(cls, cfg: Any, pose_provider: PoseProvider | None = None) -> ReplayCamera:
+    def from_config(
+        cls,
+        cfg: Any,
+        pose_provider: PoseProvider | None = None,
+        session_config: SessionConfig | None = None,
+    ) -> ReplayCamera:
         """The recording an edge config names (``file``, ``fast``, ``loop``, ``restamp``)."""
         return cls(
             file=cfg.file,

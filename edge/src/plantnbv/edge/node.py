@@ -87,7 +87,9 @@ class EdgeNode:
         )
         self._render_pose: PoseAt | None = None
         self._pose_lock = threading.Lock()
-        self.camera = camera if camera is not None else build_camera(cfg, self._pose_for_render)
+        self.camera = (
+            camera if camera is not None else build_camera(cfg, self._pose_for_render, session)
+        )
         self.params: FilterParams = cfg.filter
         self.node = Node("edge", session, cell, config=cfg.to_dict())
         self.keys = self.node.keys
