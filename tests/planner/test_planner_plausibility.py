@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from helpers import planner_synthetic as syn
 from plantnbv.planner.config import FusionParams, PlannerParams, SegmentationParams
 from plantnbv.planner.core import Planner
 from plantnbv.planner.fusion import FusedModel, SegmentObservation
@@ -14,11 +15,6 @@ from plantnbv.planner.plausibility import (
     implausible_segmentation,
 )
 from plantnbv.planner.segmentation import segment_leaves
-
-try:
-    from helpers import planner_synthetic as syn
-except ImportError:
-    from plantnbv.planner import synthetic as syn
 
 
 def _random_depth(rng, lo_m, hi_m, shape=(200, 200), block_px=1):

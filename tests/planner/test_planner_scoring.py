@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from helpers import planner_synthetic as syn
 from plantnbv.common.geometry import rotate_pose_about, transform_points
-from plantnbv.planner import synthetic as syn
 from plantnbv.planner.config import PlannerParams
 from plantnbv.planner.core import Planner
 from plantnbv.planner.scoring import ViewScorer, candidate_axes, region_candidates

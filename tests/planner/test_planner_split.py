@@ -5,14 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from helpers import planner_synthetic as syn
 from plantnbv.planner.config import SegmentationParams
 from plantnbv.planner.metrics import difference_in_count, symmetric_best_dice
 from plantnbv.planner.segmentation import curtain_step, segment_leaves
-
-try:  # the hand-built clouds move to tests/helpers
-    from helpers import planner_synthetic as syn
-except ImportError:
-    from plantnbv.planner import synthetic as syn
 
 LOOSE = dict(merge_dist_m=0.008)  # a merge tolerance loose enough to swallow the pair
 

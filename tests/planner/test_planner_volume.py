@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from plantnbv.planner import synthetic as syn
+from helpers import planner_synthetic as syn
 from plantnbv.planner.config import PlannerParams, VolumeParams
 from plantnbv.planner.core import Planner
 from plantnbv.planner.errors import PlannerConfigError, PlannerInputError
