@@ -10,7 +10,7 @@ box to drop the background (paper Fig. 3(b)).
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from functools import lru_cache
 
 import numpy as np
@@ -64,13 +64,14 @@ class FilterParams:
             gives no saturation mask [camera units], or None.
     """
 
-    threshold_deg: float = 12.0  # measured choice, docs/edge.md ("System defaults")
-    neighbourhood: int = 8  # measured choice, docs/edge.md ("System defaults")
-    aggregation: str = "both"
-    min_jump_m: float = 0.003  # measured choice, docs/edge.md ("System defaults")
-    isolated: bool = True
-    invalid_as_far: bool = False
-    steep_ratio: float = 0.35  # measured choice, docs/edge.md ("Leaves seen edge-on")
+    # The jump-edge defaults are JumpEdgeParams' (one set, in plantnbv.edge.jump_edge).
+    threshold_deg: float = JumpEdgeParams.threshold_deg
+    neighbourhood: int = JumpEdgeParams.neighbourhood
+    aggregation: str = JumpEdgeParams.aggregation
+    min_jump_m: float = JumpEdgeParams.min_jump_m
+    isolated: bool = JumpEdgeParams.isolated
+    invalid_as_far: bool = JumpEdgeParams.invalid_as_far
+    steep_ratio: float = JumpEdgeParams.steep_ratio
     box_min_m: tuple[float, float, float] | None = None
     box_max_m: tuple[float, float, float] | None = None
     box_frame: str = "world"
@@ -99,15 +100,7 @@ class FilterParams:
 
     def jump_edge(self) -> JumpEdgeParams:
         """The jump-edge part of the parameters."""
-        return JumpEdgeParams(
-            threshold_deg=self.threshold_deg,
-            neighbourhood=self.neighbourhood,
-            aggregation=self.aggregation,
-            min_jump_m=self.min_jump_m,
-            isolated=self.isolated,
-            invalid_as_far=self.invalid_as_far,
-            steep_ratio=self.steep_ratio,
-        )
+        return JumpEdgeParams(**{f.name: getattr(self, f.name) for f in fields(JumpEdgeParams)})
 
     @property
     def has_box(self) -> bool:
