@@ -15,8 +15,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from plantnbv.common.errors import GeometryError
-from plantnbv.common.geometry import check_intrinsics, check_pose, pixel_rays
+from plantnbv.common.frames import check_frame_arrays
+from plantnbv.common.geometry import pixel_rays
 from plantnbv.common.messages import PixelFlag
 from plantnbv.edge.errors import InputError
 from plantnbv.edge.jump_edge import AGGREGATIONS, JumpEdgeParams, detect_jump_edges
@@ -115,41 +115,22 @@ class FilterParams:
         return d
 
 
-def _check_image(arr, name: str, shape: tuple[int, int] | None = None) -> np.ndarray:
-    a = np.asarray(arr)
-    if a.ndim != 2 or a.size == 0:
-        raise InputError(f"{name} must be a non-empty (H, W) array, got shape {a.shape}")
-    if shape is not None and a.shape != shape:
-        raise InputError(f"{name} has shape {a.shape}, expected {shape} (the depth image's)")
-    return a
-
-
 def check_frame_inputs(depth_m, amplitude, K, distortion, T_world_camera, saturated=None):
-    """Validate one raw frame; returns float arrays. Raises :class:`InputError` naming the field."""
-    depth = _check_image(depth_m, "depth_m")
-    if not np.issubdtype(depth.dtype, np.floating):
-        raise InputError(f"depth_m must be a float array [m], got dtype {depth.dtype}")
-    amp = _check_image(amplitude, "amplitude", depth.shape)
-    if not (np.issubdtype(amp.dtype, np.floating) or np.issubdtype(amp.dtype, np.integer)):
-        raise InputError(f"amplitude must be a numeric array, got dtype {amp.dtype}")
-    try:
-        Kc = check_intrinsics(K)
-        T = check_pose(T_world_camera, "T_world_camera")
-        if distortion is not None:
-            d = np.asarray(distortion, dtype=np.float64).ravel()
-            if d.size > 5 or not np.all(np.isfinite(d)):
-                raise InputError(
-                    f"distortion must be at most 5 finite coefficients (k1 k2 p1 p2 k3), "
-                    f"got {d.tolist()}"
-                )
-    except GeometryError as exc:
-        raise InputError(str(exc)) from None
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"K, distortion and T_world_camera must be numeric: {exc}") from None
-    sat = None
-    if saturated is not None:
-        sat = _check_image(saturated, "saturated", depth.shape).astype(bool)
-    return depth, amp, Kc, T, sat
+    """Validate one raw frame; returns float arrays. Raises :class:`InputError` naming the field.
+
+    The checks are :func:`plantnbv.common.frames.check_frame_arrays`'; here the amplitude and
+    the pose are required (None fails as a bad value).
+    """
+    arrays = check_frame_arrays(
+        depth_m,
+        K,
+        amplitude=np.asarray(amplitude),
+        distortion=distortion,
+        T_world_camera=np.asarray(T_world_camera),
+        saturated=saturated,
+        error=InputError,
+    )
+    return arrays.depth_m, arrays.amplitude, arrays.K, arrays.T_world_camera, arrays.saturated
 
 
 def box_mask(
