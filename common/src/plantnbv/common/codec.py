@@ -79,6 +79,15 @@ def _plain(value: Any, where: str) -> Any:
     return str(value)
 
 
+def _check_str(value: Any, spec: Spec, where: str) -> str:
+    """A ``str`` field, one of ``spec.choices`` when the spec names them (encode and decode)."""
+    if not isinstance(value, str):
+        raise MessageError(f"{where}: expected str, got {type(value).__name__}")
+    if spec.choices and value not in spec.choices:
+        raise MessageError(f"{where}: {value!r} is not one of {list(spec.choices)}")
+    return value
+
+
 def _encode_scalar(value: Any, spec: Spec, where: str) -> Any:
     kind = spec.kind
     if kind == "int":
@@ -94,11 +103,7 @@ def _encode_scalar(value: Any, spec: Spec, where: str) -> Any:
             raise MessageError(f"{where}: expected bool, got {type(value).__name__}")
         return bool(value)
     if kind == "str":
-        if not isinstance(value, str):
-            raise MessageError(f"{where}: expected str, got {type(value).__name__}")
-        if spec.choices and value not in spec.choices:
-            raise MessageError(f"{where}: {value!r} is not one of {list(spec.choices)}")
-        return value
+        return _check_str(value, spec, where)
     raise MessageError(f"{where}: unsupported field kind {kind!r}")
 
 
@@ -210,11 +215,7 @@ def _decode_scalar(raw: Any, spec: Spec, where: str) -> Any:
             raise MessageError(f"{where}: expected bool, got {type(raw).__name__}")
         return raw
     if kind == "str":
-        if not isinstance(raw, str):
-            raise MessageError(f"{where}: expected str, got {type(raw).__name__}")
-        if spec.choices and raw not in spec.choices:
-            raise MessageError(f"{where}: {raw!r} is not one of {list(spec.choices)}")
-        return raw
+        return _check_str(raw, spec, where)
     raise MessageError(f"{where}: unsupported field kind {kind!r}")
 
 
