@@ -154,6 +154,15 @@ def _parse(op: int, content: bytes | memoryview) -> Record | None:
     return None
 
 
+def _parse_or_warn(op: int, content: bytes | memoryview, warn: Warn, damaged: str) -> Record | None:
+    """:func:`_parse`, or None after warning ``"{damaged}: {error}; skipped"`` on a damaged record."""
+    try:
+        return _parse(op, content)
+    except (ValueError, UnicodeDecodeError, struct.error) as exc:
+        warn(f"{damaged}: {exc}; skipped")
+        return None
+
+
 def _decompress(compression: str, data: bytes, size: int, partial: bool) -> bytes:
     if compression == "":
         return data
@@ -212,11 +221,9 @@ def _chunk_records(content: bytes, warn: Warn, where: str, truncated: bool) -> I
             return
         body = memoryview(raw)[i + _REC.size : i + _REC.size + length]
         i += _REC.size + length
-        try:
-            rec = _parse(op, body)
-        except (ValueError, UnicodeDecodeError, struct.error) as exc:
-            warn(f"{where}: damaged record (opcode 0x{op:02x}) in chunk: {exc}; skipped")
-            continue
+        rec = _parse_or_warn(
+            op, body, warn, f"{where}: damaged record (opcode 0x{op:02x}) in chunk"
+        )
         if rec is not None:
             yield rec
 
@@ -277,11 +284,7 @@ def scan(source: str | Path | BinaryIO, warn: Warn | None = None) -> Iterator[Re
                 return
             if op in (OP_DATA_END, OP_FOOTER):
                 return
-            try:
-                rec = _parse(op, content)
-            except (ValueError, UnicodeDecodeError, struct.error) as exc:
-                warn(f"{where}: damaged record (opcode 0x{op:02x}): {exc}; skipped")
-                continue
+            rec = _parse_or_warn(op, content, warn, f"{where}: damaged record (opcode 0x{op:02x})")
             if rec is not None:
                 yield rec
     finally:
