@@ -81,6 +81,21 @@ def read_table_file(path: str | Path, what: str = "config") -> dict[str, Any]:
     return data
 
 
+def read_suffixed_table_file(path: str | Path, what: str, error: type[Exception]) -> dict[str, Any]:
+    """:func:`read_table_file` for a file that must be named ``.toml`` or ``.json``.
+
+    Raises:
+        error: a wrong suffix, or what :func:`read_table_file` raises (same message).
+    """
+    p = Path(path)
+    if p.suffix.lower() not in (".toml", ".json"):
+        raise error(f"{what} file {p}: expected a .toml or .json suffix")
+    try:
+        return read_table_file(p, what)
+    except ConfigError as exc:
+        raise error(str(exc)) from exc
+
+
 def load_config_file(path: str | Path | None) -> dict[str, Any]:
     """Read a TOML or JSON config file into a dict (empty when ``path`` is None)."""
     return {} if path is None else read_table_file(path, "config")

@@ -16,8 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from plantnbv.common.cli_util import read_table_file
-from plantnbv.common.errors import ConfigError
+from plantnbv.common.cli_util import read_suffixed_table_file
 from plantnbv.edge.sim.errors import CameraModelError
 
 #: Speed of light in vacuum [m/s].
@@ -149,14 +148,7 @@ class CameraModel:
         Raises:
             CameraModelError: missing/unreadable file, unknown suffix, bad keys or values.
         """
-        p = Path(path)
-        if p.suffix.lower() not in (".toml", ".json"):
-            raise CameraModelError(f"camera file {p}: expected a .toml or .json suffix")
-        try:
-            data = read_table_file(p, "camera")
-        except ConfigError as exc:
-            raise CameraModelError(str(exc)) from exc
-        return cls.from_dict(data)
+        return cls.from_dict(read_suffixed_table_file(path, "camera", CameraModelError))
 
     def to_dict(self) -> dict[str, Any]:
         """Field names → values (JSON/TOML friendly)."""

@@ -35,8 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from plantnbv.common.cli_util import read_table_file
-from plantnbv.common.errors import ConfigError
+from plantnbv.common.cli_util import read_suffixed_table_file
 from plantnbv.edge.sim import mesh as leafmesh
 from plantnbv.edge.sim.errors import SceneError
 
@@ -364,14 +363,7 @@ def load_scene(path: str | Path) -> Scene:
     Raises:
         SceneError: unreadable file, unknown suffix, bad keys or values.
     """
-    p = Path(path)
-    if p.suffix.lower() not in (".toml", ".json"):
-        raise SceneError(f"scene file {p}: expected a .toml or .json suffix")
-    try:
-        data = read_table_file(p, "scene")
-    except ConfigError as exc:
-        raise SceneError(str(exc)) from exc
-    return Scene.from_dict(data)
+    return Scene.from_dict(read_suffixed_table_file(path, "scene", SceneError))
 
 
 # ---------------------------------------------------------------------- a small TOML writer
