@@ -15,11 +15,12 @@ from pathlib import Path
 
 import numpy as np
 
-from plantnbv.common.geometry import backproject, pixel_rays, transform_points
+from plantnbv.common.geometry import backproject, pixel_rays
 from plantnbv.common.messages import PixelFlag
 from plantnbv.edge.camera_sim import import_sim
 from plantnbv.edge.config import flags_of_arrays, with_world_box
 from plantnbv.edge.filters import FilterParams
+from plantnbv.edge.side_view import plot_side_view
 
 
 def snapshot_with_jump_edges(
@@ -109,15 +110,18 @@ def write_jump_edge_png(
     h, w = depth.shape
     pts = backproject(depth, pixel_rays(K, dist, h, w))
     ok = np.isfinite(depth)
-    pw = transform_points(T, pts[ok])
-    xw = pw @ T[:3, 0]
-    je = jump[ok]
-    axes[2].scatter(xw[~je], pw[~je, 2], s=0.3, c="0.55", rasterized=True, label="points")
-    axes[2].scatter(xw[je], pw[je, 2], s=2.0, c="tab:orange", rasterized=True, label="jump edge")
-    axes[2].set_xlabel("along camera x [m]")
-    axes[2].set_ylabel("world z [m]")
-    axes[2].set_title("side view: jump-edge points (kept, flagged)")
-    axes[2].legend(loc="upper right", markerscale=5, fontsize=8)
+    plot_side_view(
+        axes[2],
+        T,
+        pts[ok],
+        jump[ok],
+        point_colour="0.55",
+        marked_size=2.0,
+        marked_colour="tab:orange",
+        marked_label="jump edge",
+        title="side view: jump-edge points (kept, flagged)",
+        markerscale=5,
+    )
     if title and not has_sim:  # the simulator's panels carry the title already
         fig.suptitle(title)
     fig.tight_layout()

@@ -13,7 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from plantnbv.common.geometry import backproject, check_pose, pixel_rays, transform_points
+from plantnbv.common.geometry import backproject, check_pose, pixel_rays
+from plantnbv.edge.side_view import plot_side_view
 from plantnbv.edge.sim.camera_model import CameraModel
 from plantnbv.edge.sim.errors import SimError
 from plantnbv.edge.sim.renderer import Renderer, RenderResult
@@ -131,15 +132,18 @@ def write_png(r: RenderResult, path: str | Path, title: str = "") -> Path:
     ok = np.isfinite(r.depth_m)
     p = pts[ok]
     mixed = r.gt_mixed[ok]
-    # Side view in the world frame: the horizontal axis is the camera's x, seen from the side.
-    pw = transform_points(r.T_world_camera, p)
-    xw = pw @ r.T_world_camera[:3, 0]
-    ax[3].scatter(xw[~mixed], pw[~mixed, 2], s=0.3, c="0.4", rasterized=True, label="points")
-    ax[3].scatter(xw[mixed], pw[mixed, 2], s=1.5, c="r", rasterized=True, label="mixed (flying)")
-    ax[3].set_xlabel("along camera x [m]")
-    ax[3].set_ylabel("world z [m]")
-    ax[3].set_title("side view: the curtain of flying pixels")
-    ax[3].legend(loc="upper right", markerscale=6, fontsize=8)
+    plot_side_view(
+        ax[3],
+        r.T_world_camera,
+        p,
+        mixed,
+        point_colour="0.4",
+        marked_size=1.5,
+        marked_colour="r",
+        marked_label="mixed (flying)",
+        title="side view: the curtain of flying pixels",
+        markerscale=6,
+    )
     fig.suptitle(title)
     fig.tight_layout()
     out = Path(path)
