@@ -262,6 +262,11 @@ def plant_distance(cfg: SafetyConfig, p_world: np.ndarray, pivot_m=None) -> np.n
     return d
 
 
+def _sample_name(i: int, n_samples: int) -> str:
+    """How a refusal names sample ``i`` of a path of ``n_samples`` (the last is the goal)."""
+    return "the goal" if i == n_samples - 1 else f"path sample {i}/{n_samples - 1}"
+
+
 def check_camera_positions(cfg: SafetyConfig, p_world: np.ndarray, pivot_m=None) -> None:
     """Check camera positions along a path (first row = start, last row = goal).
 
@@ -276,10 +281,10 @@ def check_camera_positions(cfg: SafetyConfig, p_world: np.ndarray, pivot_m=None)
     # The start sample is where the arm already is; only refuse leaving the box, not being out.
     if np.any(outside[1:]):
         i = int(np.argmax(outside[1:])) + 1
-        where = "the goal" if i == len(p) - 1 else f"path sample {i}/{len(p) - 1}"
         raise SafetyError(
             ReasonCode.WORKSPACE,
-            f"camera at {np.round(p[i], 3).tolist()} m ({where}) is outside the workspace box "
+            f"camera at {np.round(p[i], 3).tolist()} m ({_sample_name(i, len(p))}) is outside "
+            "the workspace box "
             f"{list(cfg.workspace_min_m)}..{list(cfg.workspace_max_m)}",
         )
     d = plant_distance(cfg, p, pivot_m)
@@ -288,10 +293,9 @@ def check_camera_positions(cfg: SafetyConfig, p_world: np.ndarray, pivot_m=None)
     limit = min(cfg.min_plant_distance_m, float(d[0])) - cfg.distance_tolerance_m
     if np.any(d[1:] < limit):
         i = int(np.argmin(d[1:])) + 1
-        where = "the goal" if i == len(p) - 1 else f"path sample {i}/{len(p) - 1}"
         raise SafetyError(
             ReasonCode.PLANT_DISTANCE,
-            f"camera comes {d[i]:.3f} m from the plant ({where}); minimum is "
+            f"camera comes {d[i]:.3f} m from the plant ({_sample_name(i, len(p))}); minimum is "
             f"{cfg.min_plant_distance_m} m",
         )
 
