@@ -111,6 +111,8 @@ VEC3 = Spec("array", dtype="float64", shape=(3,), finite=True, unit="m")
 DIR3 = Spec("array", dtype="float64", shape=(3,), finite=True)
 Q7 = Spec("array", dtype="float64", shape=(7,), finite=True, unit="rad")
 DQ7 = Spec("array", dtype="float64", shape=(7,), finite=True, unit="rad/s")
+ARM_STATUS = Spec("str", choices=tuple(s.value for s in ArmStatus))
+REASON = Spec("str", choices=REASON_CODES)
 
 
 def _arr(dtype: str, *shape: int | str, finite: bool = False, unit: str = "") -> Spec:
@@ -299,7 +301,7 @@ class JointState(Message):
     stamp_ns: int = field(I, doc="time measured [ns]")
     q_rad: np.ndarray = field(Q7, doc="joint positions")
     dq_rad_s: np.ndarray = field(DQ7, doc="joint velocities")
-    status: str = field(Spec("str", choices=tuple(s.value for s in ArmStatus)), doc="arm status")
+    status: str = field(ARM_STATUS, doc="arm status")
     message: str = field(S, "", doc="fault reason or note")
 
 
@@ -313,14 +315,12 @@ class ArmState(Message):
     q_rad: np.ndarray = field(Q7, doc="joint positions")
     dq_rad_s: np.ndarray = field(DQ7, doc="joint velocities")
     T_world_camera: np.ndarray = field(POSE, doc="camera optical frame in the world")
-    status: str = field(Spec("str", choices=tuple(s.value for s in ArmStatus)), doc="arm status")
+    status: str = field(ARM_STATUS, doc="arm status")
     goal_seq: int = field(I, -1, doc="seq of the goal being executed or last reached (-1: none)")
     message: str = field(S, "", doc="refusal / fault reason")
     refused_goal_seq: int = field(I, -1, doc="seq of the goal last refused (-1: none)")
     refused_planner_id: str = field(S, "", doc="planner_id of the goal last refused")
-    reason_code: str = field(
-        Spec("str", choices=REASON_CODES), "", doc="typed cause of the last refusal or fault"
-    )
+    reason_code: str = field(REASON, "", doc="typed cause of the last refusal or fault")
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)
@@ -350,9 +350,7 @@ class ReachabilityReply(Message):
     position_error_m: float = field(F, doc="IK residual, position [m]")
     rotation_error_rad: float = field(F, doc="IK residual, rotation [rad]")
     reason: str = field(S, "", doc="why unreachable")
-    reason_code: str = field(
-        Spec("str", choices=REASON_CODES), "", doc="typed cause when unreachable"
-    )
+    reason_code: str = field(REASON, "", doc="typed cause when unreachable")
 
 
 # --- status ----------------------------------------------------------------------------------
