@@ -36,6 +36,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from plantnbv.common.cli_util import add_filled_subparser
 from plantnbv.common.session import LOCAL_ENDPOINT
 from plantnbv.system.demo_run import ROLES, SCENES, Demo
 from plantnbv.system.errors import DemoError, LoopError
@@ -72,13 +73,13 @@ def add_demo_parser(
     subparsers: argparse._SubParsersAction[argparse.ArgumentParser],
 ) -> argparse.ArgumentParser:
     """Add ``demo`` to the umbrella CLI's subparsers (``plantnbv demo``)."""
-    p = subparsers.add_parser(
+    return add_filled_subparser(
+        subparsers,
         "demo",
-        help="run the occlusion and ambiguity scenes through the whole pipeline (processes)",
-        description=__doc__.splitlines()[0],
+        "run the occlusion and ambiguity scenes through the whole pipeline (processes)",
+        __doc__.splitlines()[0],
+        fill_demo_parser,
     )
-    fill_demo_parser(p)
-    return p
 
 
 def run_demo(args: argparse.Namespace) -> int:

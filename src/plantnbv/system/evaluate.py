@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from plantnbv.common.cli_util import add_filled_subparser
 from plantnbv.edge.sim import SimError
 from plantnbv.system.errors import LoopConfigError, LoopError
 from plantnbv.system.loop import LoopConfig, PlantWorld, run_loop
@@ -342,13 +343,13 @@ def machine() -> str:
 
 def add_eval_parser(subparsers) -> argparse.ArgumentParser:
     """Add ``eval`` to the umbrella CLI's subparsers (``plantnbv eval``)."""
-    p = subparsers.add_parser(
+    return add_filled_subparser(
+        subparsers,
         "eval",
-        help="evaluate the NBV strategies on seeded simulated scenes → docs/evaluation.md",
-        description=__doc__.splitlines()[0],
+        "evaluate the NBV strategies on seeded simulated scenes → docs/evaluation.md",
+        __doc__.splitlines()[0],
+        fill_eval_parser,
     )
-    fill_eval_parser(p)
-    return p
 
 
 def fill_eval_parser(p: argparse.ArgumentParser) -> None:

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from plantnbv.common.cli_util import add_filled_subparser
 from plantnbv.system.errors import LoopError
 from plantnbv.system.loop import LoopConfig, PlantWorld, run_loop
 from plantnbv.system.scoring import observable_leaves, score_run
@@ -171,12 +172,13 @@ def fill_rounds_parser(p: argparse.ArgumentParser) -> None:
 
 def add_rounds_parser(subparsers) -> argparse.ArgumentParser:
     """Add ``rounds`` to the umbrella CLI (``plantnbv rounds``)."""
-    p = subparsers.add_parser(
-        "rounds", help="a monitoring round over the simulated tray → per-plant JSON/CSV reports",
-        description=__doc__.splitlines()[0],
-    )  # fmt: skip
-    fill_rounds_parser(p)
-    return p
+    return add_filled_subparser(
+        subparsers,
+        "rounds",
+        "a monitoring round over the simulated tray → per-plant JSON/CSV reports",
+        __doc__.splitlines()[0],
+        fill_rounds_parser,
+    )
 
 
 def run_rounds_command(a: argparse.Namespace) -> int:

@@ -44,6 +44,23 @@ def add_common_args(
         add_session_args(parser, default_mode=default_mode)
 
 
+def add_filled_subparser(
+    subparsers: argparse._SubParsersAction[argparse.ArgumentParser],
+    name: str,
+    help: str,
+    description: str,
+    fill: Callable[[argparse.ArgumentParser], None],
+) -> argparse.ArgumentParser:
+    """Add subcommand ``name`` to ``subparsers`` and give it its options with ``fill(parser)``.
+
+    Returns:
+        The new subparser.
+    """
+    p = subparsers.add_parser(name, help=help, description=description)
+    fill(p)
+    return p
+
+
 def setup_logging(level: str = "info") -> None:
     """Log to stderr with a compact, timestamped format."""
     logging.basicConfig(
