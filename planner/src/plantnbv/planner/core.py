@@ -39,6 +39,7 @@ from plantnbv.planner.scoring import ViewScorer, choose_scored
 from plantnbv.planner.segmentation import (
     JUMP_EDGE,
     VALID,
+    LeafFit,
     LeafPlane,
     check_frame_arrays,
     segment_leaves,
@@ -50,16 +51,9 @@ PAPER_RULES = {"paper45": 45.0, "incr10": 10.0}
 
 
 @dataclass(frozen=True, eq=False)
-class WorldLeaf:
-    """A leaf in the world frame (what the messages and the CLI report)."""
+class WorldLeaf(LeafFit):
+    """A leaf in the world frame (what the messages and the CLI report): the fit, and its track."""
 
-    id: int
-    normal: np.ndarray
-    offset_m: float
-    centroid_m: np.ndarray
-    area_m2: float
-    n_pixels: int
-    rms_m: float
     track_id: int = -1
 
 

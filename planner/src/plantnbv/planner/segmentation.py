@@ -54,8 +54,8 @@ OUT_OF_BOX = 4
 
 
 @dataclass(frozen=True, eq=False)
-class LeafPlane:
-    """One segmented leaf, in the camera frame of its frame.
+class LeafFit:
+    """The plane fit of one leaf, the fields a leaf has in any frame (camera or world).
 
     Attributes:
         id: label in ``labels`` (1..).
@@ -65,7 +65,6 @@ class LeafPlane:
         area_m2: observed area, the sum of its pixel footprints [m²].
         n_pixels: pixels in the segment.
         rms_m: RMS point-to-plane residual [m].
-        outline_m: (N, 3) boundary points ordered by angle about the centroid in the plane [m].
     """
 
     id: int
@@ -75,6 +74,16 @@ class LeafPlane:
     area_m2: float
     n_pixels: int
     rms_m: float
+
+
+@dataclass(frozen=True, eq=False)
+class LeafPlane(LeafFit):
+    """One segmented leaf, in the camera frame of its frame (the :class:`LeafFit` fields, and:).
+
+    Attributes:
+        outline_m: (N, 3) boundary points ordered by angle about the centroid in the plane [m].
+    """
+
     outline_m: np.ndarray
 
 
