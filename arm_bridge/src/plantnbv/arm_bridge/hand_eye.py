@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from plantnbv.arm_bridge.errors import ArmBridgeError
+from plantnbv.common.cli_util import add_session_subparser
 
 METHODS = ("tsai", "park", "horaud", "andreff", "daniilidis")
 CV2_MISSING = (
@@ -346,15 +347,15 @@ def session_views(
 
 def add_hand_eye_parser(sub) -> None:
     """The ``calibrate-hand-eye`` subcommand of ``plantnbv-arm``."""
-    p = sub.add_parser(
+    p = add_session_subparser(
+        sub,
         "calibrate-hand-eye",
-        help="camera mount T_flange_camera from a ChArUco session (MCAP); needs [calib]",
-        description="Board poses (cv2.solvePnP on the ChArUco corners of each settled frame, "
+        "camera mount T_flange_camera from a ChArUco session (MCAP); needs [calib]",
+        "Board poses (cv2.solvePnP on the ChArUco corners of each settled frame, "
         "with the calibrated intrinsics) and flange poses (WAM FK of the joint angles of the "
         "frame's arm state) into cv2.calibrateHandEye with each method; prints T_flange_camera "
         "per method, the residuals and the methods' disagreement. See docs/calibration.md.",
     )
-    p.add_argument("session", metavar="SESSION.mcap")
     p.add_argument(
         "--camera",
         metavar="CAMERA.toml",

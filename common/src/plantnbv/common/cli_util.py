@@ -61,6 +61,22 @@ def add_filled_subparser(
     return p
 
 
+def add_session_subparser(
+    subparsers: argparse._SubParsersAction[argparse.ArgumentParser],
+    name: str,
+    help: str,
+    description: str,
+) -> argparse.ArgumentParser:
+    """Add subcommand ``name`` that reads one recorded session (positional ``SESSION.mcap``).
+
+    Returns:
+        The new subparser, for the command's other options.
+    """
+    p = subparsers.add_parser(name, help=help, description=description)
+    p.add_argument("session", metavar="SESSION.mcap")
+    return p
+
+
 def setup_logging(level: str = "info") -> None:
     """Log to stderr with a compact, timestamped format."""
     logging.basicConfig(

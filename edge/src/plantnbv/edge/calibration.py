@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from plantnbv.common.cli_util import add_session_subparser
 from plantnbv.common.errors import ConfigError
 from plantnbv.edge.errors import InputError, MissingDependencyError
 
@@ -599,15 +600,15 @@ def intrinsics_errors(
 
 def add_intrinsics_parser(sub) -> None:
     """The ``calibrate-intrinsics`` subcommand of ``plantnbv-edge``."""
-    p = sub.add_parser(
+    p = add_session_subparser(
+        sub,
         "calibrate-intrinsics",
-        help="camera K and distortion from a ChArUco session (MCAP); needs [calib]",
-        description="Find the ChArUco board in the amplitude images of a recorded session "
+        "camera K and distortion from a ChArUco session (MCAP); needs [calib]",
+        "Find the ChArUco board in the amplitude images of a recorded session "
         "(settled Frames), run cv2.calibrateCamera, print the reprojection RMS and write K "
         "and the distortion into a camera file (the [camera] table of edge/data/camcube3.toml; "
         "every other key from --base-camera). See docs/calibration.md.",
     )
-    p.add_argument("session", metavar="SESSION.mcap")
     p.add_argument(
         "-o", "--output", metavar="CAMERA.toml", help="camera file to write (<session>_camera.toml)"
     )
