@@ -31,6 +31,9 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+from helpers.edge_process import edge_run_command  # noqa: E402
+
 OUT = ROOT / "docs" / "bench" / "edge.md"
 
 
@@ -169,17 +172,7 @@ def run_node(args: list[str], seconds: float, warmup_frames: int = 5) -> dict:
     from plantnbv.common.session import free_tcp_port
 
     port = free_tcp_port()
-    cmd = [
-        sys.executable,
-        "-m",
-        "plantnbv.edge.cli",
-        "run",
-        *args,
-        "--listen",
-        f"tcp/127.0.0.1:{port}",
-        "--log-level",
-        "warning",
-    ]
+    cmd = edge_run_command(port, *args)
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     counter = FrameCounter(port)
     try:

@@ -5,7 +5,6 @@ from __future__ import annotations
 import contextlib
 import signal
 import subprocess
-import sys
 import threading
 import time
 
@@ -13,6 +12,7 @@ import numpy as np
 import pytest
 
 from helpers.collector import Collector
+from helpers.edge_process import edge_run_command
 from helpers.timing import generous_timeout_s
 from plantnbv.common import codec
 from plantnbv.common.keys import Keys
@@ -26,17 +26,7 @@ KEYS = Keys("default")
 @contextlib.contextmanager
 def edge_process(*args: str):
     port = free_tcp_port()
-    cmd = [
-        sys.executable,
-        "-m",
-        "plantnbv.edge.cli",
-        "run",
-        *args,
-        "--listen",
-        f"tcp/127.0.0.1:{port}",
-        "--log-level",
-        "warning",
-    ]
+    cmd = edge_run_command(port, *args)
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         yield proc, port
