@@ -69,17 +69,14 @@ def fill_demo_parser(p: argparse.ArgumentParser) -> None:
     )
 
 
+_DEMO_HELP = "run the occlusion and ambiguity scenes through the whole pipeline (processes)"
+
+
 def add_demo_parser(
     subparsers: argparse._SubParsersAction[argparse.ArgumentParser],
 ) -> argparse.ArgumentParser:
     """Add ``demo`` to the umbrella CLI's subparsers (``plantnbv demo``)."""
-    return add_filled_subparser(
-        subparsers,
-        "demo",
-        "run the occlusion and ambiguity scenes through the whole pipeline (processes)",
-        __doc__.splitlines()[0],
-        fill_demo_parser,
-    )
+    return add_filled_subparser(subparsers, "demo", _DEMO_HELP, __doc__, fill_demo_parser)
 
 
 def run_demo(args: argparse.Namespace) -> int:

@@ -341,15 +341,12 @@ def machine() -> str:
     )
 
 
+_EVAL_HELP = "evaluate the NBV strategies on seeded simulated scenes → docs/evaluation.md"
+
+
 def add_eval_parser(subparsers) -> argparse.ArgumentParser:
     """Add ``eval`` to the umbrella CLI's subparsers (``plantnbv eval``)."""
-    return add_filled_subparser(
-        subparsers,
-        "eval",
-        "evaluate the NBV strategies on seeded simulated scenes → docs/evaluation.md",
-        __doc__.splitlines()[0],
-        fill_eval_parser,
-    )
+    return add_filled_subparser(subparsers, "eval", _EVAL_HELP, __doc__, fill_eval_parser)
 
 
 def fill_eval_parser(p: argparse.ArgumentParser) -> None:

@@ -170,15 +170,12 @@ def fill_rounds_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-views", type=int, default=4, help="views per plant incl. start (4)")
 
 
+_ROUNDS_HELP = "a monitoring round over the simulated tray → per-plant JSON/CSV reports"
+
+
 def add_rounds_parser(subparsers) -> argparse.ArgumentParser:
     """Add ``rounds`` to the umbrella CLI (``plantnbv rounds``)."""
-    return add_filled_subparser(
-        subparsers,
-        "rounds",
-        "a monitoring round over the simulated tray → per-plant JSON/CSV reports",
-        __doc__.splitlines()[0],
-        fill_rounds_parser,
-    )
+    return add_filled_subparser(subparsers, "rounds", _ROUNDS_HELP, __doc__, fill_rounds_parser)
 
 
 def run_rounds_command(a: argparse.Namespace) -> int:

@@ -48,14 +48,22 @@ def add_filled_subparser(
     subparsers: argparse._SubParsersAction[argparse.ArgumentParser],
     name: str,
     help: str,
-    description: str,
+    doc: str | None,
     fill: Callable[[argparse.ArgumentParser], None],
 ) -> argparse.ArgumentParser:
     """Add subcommand ``name`` to ``subparsers`` and give it its options with ``fill(parser)``.
 
+    Args:
+        subparsers: the umbrella CLI's subparsers.
+        name: the subcommand.
+        help: its one-line help in the umbrella's command list.
+        doc: the command module's docstring; its first line is the description.
+        fill: adds the command's options to a parser.
+
     Returns:
         The new subparser.
     """
+    description = (doc or name).splitlines()[0]
     p = subparsers.add_parser(name, help=help, description=description)
     fill(p)
     return p
