@@ -7,6 +7,7 @@ import sys
 import numpy as np
 import pytest
 
+from helpers.camcube import CAMCUBE_K as K
 from plantnbv.common import codec
 from plantnbv.common.messages import Frame, PixelFlag
 from plantnbv.edge.camera import CAMERAS, TofCamera, build_camera, camera_class, make_camera
@@ -19,8 +20,6 @@ from plantnbv.edge.errors import (
     EndOfStreamError,
     MissingDependencyError,
 )
-
-K = np.array([[273.14, 0.0, 107.87], [0.0, 273.49, 98.38], [0.0, 0.0, 1.0]])
 
 
 def make_frame(seq: int, h: int = 20, w: int = 30) -> Frame:

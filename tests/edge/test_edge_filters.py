@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from helpers.camcube import CAMCUBE_D as DIST
+from helpers.camcube import CAMCUBE_K as K
 from plantnbv.common.geometry import look_at, pixel_rays, transform_points
 from plantnbv.common.messages import PixelFlag
 from plantnbv.edge.errors import EdgeError, InputError
 from plantnbv.edge.filters import FilterParams, compute_flags, flag_counts
 
-K = np.array([[273.14, 0.0, 107.87], [0.0, 273.49, 98.38], [0.0, 0.0, 1.0]])
-DIST = np.array([-0.4867, 0.5539, 0.00222, -0.00301, 0.0])
 H = W = 200
 
 

@@ -9,6 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from helpers.camcube import CAMCUBE_D as DIST_CAMCUBE
+from helpers.camcube import CAMCUBE_K as K_CAMCUBE
 from plantnbv.common.geometry import pixel_rays, rotation_about_axis
 from plantnbv.edge.errors import InputError
 from plantnbv.edge.jump_edge import (
@@ -21,8 +23,6 @@ from plantnbv.edge.jump_edge import (
     triangle_angles_deg,
 )
 
-K_CAMCUBE = np.array([[273.14, 0.0, 107.87], [0.0, 273.49, 98.38], [0.0, 0.0, 1.0]])
-DIST_CAMCUBE = np.array([-0.4867, 0.5539, 0.00222, -0.00301, 0.0])
 H = W = 200
 
 

@@ -13,9 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from helpers.camcube import CAMCUBE_K
 from plantnbv.common.geometry import rotation_about_axis
-
-CAMCUBE_K = np.array([[273.14, 0.0, 107.87], [0.0, 273.49, 98.38], [0.0, 0.0, 1.0]])
 
 
 @dataclass(frozen=True)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from helpers.camcube import CAMCUBE_D, CAMCUBE_K
 from plantnbv.common import codec
 from plantnbv.common.geometry import look_at
 from plantnbv.common.keys import Keys
@@ -24,9 +25,6 @@ from plantnbv.common.messages import (
     Segmentation,
     Status,
 )
-
-CAMCUBE_K = np.array([[273.14, 0.0, 107.87], [0.0, 273.49, 98.38], [0.0, 0.0, 1.0]])
-CAMCUBE_D = np.array([-0.4867, 0.5539, 0.00222, -0.00301, 0.0])
 
 
 def camera_pose(t: float = 0.0) -> np.ndarray:
