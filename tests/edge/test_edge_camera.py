@@ -161,22 +161,35 @@ def test_replay_loops(tmp_path):
     assert seqs == [0, 1, 2, 0, 1, 2, 0]
 
 
-def test_replay_skips_bad_messages_and_foreign_channels(tmp_path):
+def write_raw_mcap(path, messages) -> None:
+    """An MCAP file of (topic, payload) messages, one channel a topic, stamped 1, 2, ..."""
     from mcap.writer import Writer
 
-    path = tmp_path / "mixed.mcap"
     with open(path, "wb") as f:
         w = Writer(f)
         w.start()
         s = w.register_schema(name="x", encoding="jsonschema", data=b"{}")
-        good = w.register_channel("plantnbv/c1/camera/frame", "msgpack", s)
-        other = w.register_channel("plantnbv/c1/arm/state", "msgpack", s)
-        w.add_message(good, 1, codec.encode(make_frame(0)), 1)
-        w.add_message(other, 2, b"not a frame", 2)
-        w.add_message(good, 3, b"\x81\xa6schema\xa3bad", 3)  # garbage on a frame channel
-        w.add_message(good, 4, codec.encode(make_frame(1))[:-50], 4)  # truncated
-        w.add_message(good, 5, codec.encode(make_frame(2)), 5)
+        channels: dict[str, int] = {}
+        for i, (topic, payload) in enumerate(messages, start=1):
+            if topic not in channels:
+                channels[topic] = w.register_channel(topic, "msgpack", s)
+            w.add_message(channels[topic], i, payload, i)
         w.finish()
+
+
+def test_replay_skips_bad_messages_and_foreign_channels(tmp_path):
+    path = tmp_path / "mixed.mcap"
+    good, other = "plantnbv/c1/camera/frame", "plantnbv/c1/arm/state"
+    write_raw_mcap(
+        path,
+        [
+            (good, codec.encode(make_frame(0))),
+            (other, b"not a frame"),
+            (good, b"\x81\xa6schema\xa3bad"),  # garbage on a frame channel
+            (good, codec.encode(make_frame(1))[:-50]),  # truncated
+            (good, codec.encode(make_frame(2))),
+        ],
+    )
     with ReplayCamera(path, fast=True) as cam:
         assert cam.read().source_seq == 0
         assert cam.read().source_seq == 2
@@ -213,16 +226,8 @@ def test_replay_bad_files(tmp_path, content):
 
 
 def test_replay_file_without_frames(tmp_path):
-    from mcap.writer import Writer
-
     path = tmp_path / "noframes.mcap"
-    with open(path, "wb") as f:
-        w = Writer(f)
-        w.start()
-        s = w.register_schema(name="x", encoding="jsonschema", data=b"{}")
-        ch = w.register_channel("plantnbv/c1/arm/state", "msgpack", s)
-        w.add_message(ch, 1, b"x", 1)
-        w.finish()
+    write_raw_mcap(path, [("plantnbv/c1/arm/state", b"x")])
     with pytest.raises(CameraError, match="no frame channel"):
         ReplayCamera(path).connect()
 
