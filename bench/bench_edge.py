@@ -33,6 +33,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 from helpers.edge_process import edge_run_command  # noqa: E402
+from helpers.masks import dilate  # noqa: E402
 
 OUT = ROOT / "docs" / "bench" / "edge.md"
 
@@ -275,14 +276,6 @@ def _incidence_deg(rend, T: np.ndarray) -> np.ndarray:
     return np.degrees(np.arccos(cos)).reshape(rend.camera.height, rend.camera.width)
 
 
-def _dilate(mask: np.ndarray, r: int = 1) -> np.ndarray:
-    out = mask.copy()
-    for dy in range(-r, r + 1):
-        for dx in range(-r, r + 1):
-            out |= np.roll(np.roll(mask, dy, 0), dx, 1)
-    return out
-
-
 def _card_view(incidence_deg: float):
     """A flat 12 × 12 cm card (albedo 0.55) seen from 0.22 m at ``incidence_deg`` (a renderer,
     the pose)."""
@@ -400,7 +393,7 @@ def bench_steep(n_seeds: int) -> list[str]:
                     res.depth_m, flags, res.K, res.T_world_camera, res.distortion,
                     fuse=False, commit=False,
                 )  # fmt: skip
-                near_edge = _dilate(mixed, 1)
+                near_edge = dilate(mixed, 1)
                 for reg in plan.regions:
                     rr, cc = reg.pixels[:, 0], reg.pixels[:, 1]
                     acc["reg"] += 1

@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 
+from helpers.masks import dilate
 from plantnbv.edge.sim import (
     CameraModel,
     CameraModelError,
@@ -18,14 +19,6 @@ from plantnbv.edge.sim import (
 from plantnbv.edge.sim.scenes import ambiguity_family
 
 KINDS = ["occlusion", "ambiguity", "single_leaf", "random", "tray", "plant"]
-
-
-def _dilate(mask: np.ndarray, r: int = 2) -> np.ndarray:
-    out = mask.copy()
-    for dy in range(-r, r + 1):
-        for dx in range(-r, r + 1):
-            out |= np.roll(np.roll(mask, dy, 0), dx, 1)
-    return out
 
 
 @pytest.mark.parametrize("kind", KINDS)
@@ -74,7 +67,7 @@ def _check_two_leaf_scene(kind: str, seed: int) -> None:
     assert 0.15 < share[2] < 0.9, (seed, share)
     r = rend.render(T, seed=seed)
     assert (r.gt_leaf_id == 1).sum() > 300 and (r.gt_leaf_id == 2).sum() > 150, seed
-    between = r.gt_mixed & _dilate(r.gt_leaf_id == 1) & _dilate(r.gt_leaf_id == 2)
+    between = r.gt_mixed & dilate(r.gt_leaf_id == 1, 2) & dilate(r.gt_leaf_id == 2, 2)
     assert between.sum() >= 20, (seed, int(between.sum()))
     # The start view keeps the working distance and the minimum range.
     d = np.linalg.norm(T[:3, 3] - np.array(plant.roi_world))
@@ -110,8 +103,8 @@ def test_single_leaf_only_outline_edges() -> None:
     mixed = r.gt_mixed
     leaf = r.gt_leaf_id == 1
     assert mixed.sum() > 50
-    assert not (mixed & ~_dilate(leaf, 1)).any()  # every mixed pixel touches the leaf outline
-    assert not (mixed & ~_dilate(~leaf, 1)).any()
+    assert not (mixed & ~dilate(leaf, 1)).any()  # every mixed pixel touches the leaf outline
+    assert not (mixed & ~dilate(~leaf, 1)).any()
 
 
 @pytest.mark.parametrize("n", [10, 50])
