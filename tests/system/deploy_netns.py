@@ -22,6 +22,8 @@ import uuid
 from collections.abc import Callable
 from pathlib import Path
 
+from plantnbv.system.deploy.process import terminate
+
 REPO = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
 PROBE = str(Path(__file__).with_name("deploy_probe.py"))
@@ -137,13 +139,7 @@ class JsonProc:
 
     def stop(self, timeout_s: float = 5.0) -> int:
         """SIGTERM, then SIGKILL after ``timeout_s``; returns the exit code."""
-        if self.popen.poll() is None:
-            self.signal(signal.SIGTERM)
-            try:
-                self.popen.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                self.signal(signal.SIGKILL)
-                self.popen.wait(5)
+        terminate(self.popen, self.signal, timeout_s, kill_wait_s=5)
         self._t.join(2)
         with contextlib.suppress(Exception):
             self._err.close()

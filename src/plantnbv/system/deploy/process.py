@@ -14,8 +14,9 @@ import os
 import signal
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
 from plantnbv.system.deploy.errors import DeployError
 
@@ -26,6 +27,35 @@ def _child_setup() -> None:  # runs in the child between fork and exec
     if sys.platform.startswith("linux"):
         with contextlib.suppress(Exception):
             ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
+def terminate(
+    popen: subprocess.Popen[Any],
+    send: Callable[[int], None],
+    timeout_s: float,
+    kill_wait_s: float | None = None,
+) -> bool:
+    """SIGTERM through ``send``, up to ``timeout_s`` of grace, then SIGKILL.
+
+    Args:
+        popen: the child.
+        send: sends a signal to the child (or its process group).
+        timeout_s: grace after SIGTERM [s].
+        kill_wait_s: how long to wait after SIGKILL [s] (None: until it exits).
+
+    Returns:
+        True when the child had to be killed.
+    """
+    if popen.poll() is not None:
+        return False
+    send(signal.SIGTERM)
+    try:
+        popen.wait(timeout_s)
+    except subprocess.TimeoutExpired:
+        send(signal.SIGKILL)
+        popen.wait(kill_wait_s)
+        return True
+    return False
 
 
 class ChildProcess:
@@ -106,14 +136,8 @@ class ChildProcess:
         Returns:
             The exit code.
         """
-        if self.popen.poll() is None:
-            self.signal(signal.SIGTERM)
-            try:
-                self.popen.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                self.signal(signal.SIGKILL)
-                self.popen.wait()
-                self.killed = True
+        if terminate(self.popen, self.signal, timeout_s):
+            self.killed = True
         self.close_log()
         return int(self.popen.returncode)
 
