@@ -12,6 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
+from helpers import record_synthetic as synthetic
 from plantnbv.common import codec
 from plantnbv.common.errors import MessageError
 from plantnbv.common.geometry import rotation_about_axis
@@ -104,18 +105,11 @@ EXAMPLES = {
         plan_time_s=0.004,
         reason="ambiguity",
     ),
-    NBVGoal: NBVGoal(
-        seq=4,
-        stamp_ns=5,
+    NBVGoal: dataclasses.replace(
+        synthetic.goal(4, 5),
         frame_seq=6,
-        planner_id="planner",
-        reason="occlusion",
-        target_leaf=2,
         T_world_camera_goal=pose(2),
-        axis=np.array([0, 1.0, 0]),
-        angle_rad=np.pi / 4,
         pivot_m=np.array([0.5, 0, 0.2]),
-        expected_gain=0.3,
     ),
     JointTrajectory: JointTrajectory(
         seq=1,
