@@ -60,6 +60,8 @@ _COST = [
     ("views", "views", "{:.2f}", False),
     ("joint_travel_rad", "joint travel [rad]", "{:.2f}", False),
 ]
+# The leaf-model columns that end the targeted kinds' tables: count, SBD, pose, cost.
+_LEAF_MODEL = [_COUNT, _SBD, *_POSE, *_COST]
 COLUMNS = {
     "plant": [
         ("coverage_0_median", "coverage at start (median)", "pct", None),
@@ -79,10 +81,7 @@ COLUMNS = {
         ("target_gain_abs_cm2", "target area gain, loop [cm²]", "{:.2f}", True),
         ("target_gain_1_median", "rel. gain 1 move (median)", "pct", True),
         ("target_share_end", "target seen at end", "pct", True),
-        _COUNT,
-        _SBD,
-        *_POSE,
-        *_COST,
+        *_LEAF_MODEL,
     ],
     "ambiguity": [
         ("resolved_0", "resolved at start", "pct", True),
@@ -93,10 +92,7 @@ COLUMNS = {
         ("resolved_1_given_merged", "of those: ≤ 1 move", "pct", True),
         ("resolved_3_given_merged", "of those: ≤ 3 moves", "pct", True),
         ("target_gain_abs_cm2", "target area gain [cm²]", "{:.2f}", True),
-        _COUNT,
-        _SBD,
-        *_POSE,
-        *_COST,
+        *_LEAF_MODEL,
     ],
     "random": [
         _COVERAGE_1,
