@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import sys
 import time
 from pathlib import Path
 
@@ -26,6 +27,8 @@ from plantnbv.arm_bridge.trajectory import TrajectoryLimits
 from plantnbv.common.geometry import look_at, rotation_about_axis
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+from helpers.bench_doc import write_bench_doc  # noqa: E402
 
 
 def pinv_ik(wam, T, q0, tol_p=1e-5, tol_r=1e-4, iters=100):
@@ -295,9 +298,7 @@ def main() -> int:
         "",
     ]
     out = ROOT / "docs" / "bench" / "arm.md"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text("\n".join(lines))
-    print("\n".join(lines))
+    write_bench_doc(out, lines)
     return 0
 
 

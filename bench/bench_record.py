@@ -32,6 +32,7 @@ OUT = ROOT / "docs" / "bench" / "record.md"
 
 sys.path.insert(0, str(ROOT / "tests"))
 from helpers import record_synthetic as synthetic  # noqa: E402
+from helpers.bench_doc import write_bench_doc  # noqa: E402
 from plantnbv.common.record.reader import iter_raw_messages  # noqa: E402
 from plantnbv.common.session import SessionConfig, free_tcp_port, open_session  # noqa: E402
 
@@ -395,9 +396,7 @@ def main() -> None:
             f"| {r['name']} | {r['sent']} | {r['recovered']} | {r['lost_window_ms']:.0f} ms |"
         )
     lines.append("")
-    OUT.parent.mkdir(parents=True, exist_ok=True)
-    OUT.write_text("\n".join(lines))
-    print("\n".join(lines))
+    write_bench_doc(OUT, lines)
 
 
 if __name__ == "__main__":

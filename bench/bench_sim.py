@@ -29,6 +29,8 @@ from plantnbv.edge.sim import CameraModel, Renderer, camera_rays, make_scene
 
 LOAD0 = 0.0
 OUT = Path(__file__).resolve().parents[1] / "docs" / "bench" / "sim.md"
+sys.path.insert(0, str(OUT.parents[2] / "tests"))
+from helpers.bench_doc import write_bench_doc  # noqa: E402
 
 
 def _time(fn, n: int) -> tuple[float, float, float]:
@@ -127,9 +129,7 @@ def main_quick() -> int:
         )
     lines += ["", f"Load average at the end: {os.getloadavg()[0]:.1f}.", ""]
     out = OUT.parent / "sim_plant.md"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text("\n".join(lines))
-    print("\n".join(lines))
+    write_bench_doc(out, lines)
     return 0
 
 
@@ -213,9 +213,7 @@ def main() -> int:
         "beforehand), on 2,000 pixels, scaled ×20 to the frame.",
         "",
     ]
-    OUT.parent.mkdir(parents=True, exist_ok=True)
-    OUT.write_text("\n".join(lines))
-    print("\n".join(lines))
+    write_bench_doc(OUT, lines)
     return 0
 
 
