@@ -31,6 +31,10 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+from helpers.edge_process import edge_run_command  # noqa: E402
+from helpers.masks import dilate  # noqa: E402
+
 OUT = ROOT / "docs" / "bench" / "edge.md"
 
 
@@ -169,17 +173,7 @@ def run_node(args: list[str], seconds: float, warmup_frames: int = 5) -> dict:
     from plantnbv.common.session import free_tcp_port
 
     port = free_tcp_port()
-    cmd = [
-        sys.executable,
-        "-m",
-        "plantnbv.edge.cli",
-        "run",
-        *args,
-        "--listen",
-        f"tcp/127.0.0.1:{port}",
-        "--log-level",
-        "warning",
-    ]
+    cmd = edge_run_command(port, *args)
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     counter = FrameCounter(port)
     try:
@@ -280,14 +274,6 @@ def _incidence_deg(rend, T: np.ndarray) -> np.ndarray:
     c = rend._cast(T[:3, 3], rays["centre"] @ T[:3, :3].T)
     cos = np.where(c["hit"], np.clip(c["cos"], 0.0, 1.0), np.nan)
     return np.degrees(np.arccos(cos)).reshape(rend.camera.height, rend.camera.width)
-
-
-def _dilate(mask: np.ndarray, r: int = 1) -> np.ndarray:
-    out = mask.copy()
-    for dy in range(-r, r + 1):
-        for dx in range(-r, r + 1):
-            out |= np.roll(np.roll(mask, dy, 0), dx, 1)
-    return out
 
 
 def _card_view(incidence_deg: float):
@@ -407,7 +393,7 @@ def bench_steep(n_seeds: int) -> list[str]:
                     res.depth_m, flags, res.K, res.T_world_camera, res.distortion,
                     fuse=False, commit=False,
                 )  # fmt: skip
-                near_edge = _dilate(mixed, 1)
+                near_edge = dilate(mixed, 1)
                 for reg in plan.regions:
                     rr, cc = reg.pixels[:, 0], reg.pixels[:, 1]
                     acc["reg"] += 1

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from plantnbv.common.cli_util import add_filled_subparser
 from plantnbv.edge.sim import SimError
 from plantnbv.system.errors import LoopConfigError, LoopError
 from plantnbv.system.loop import LoopConfig, PlantWorld, run_loop
@@ -340,15 +341,12 @@ def machine() -> str:
     )
 
 
+_EVAL_HELP = "evaluate the NBV strategies on seeded simulated scenes → docs/evaluation.md"
+
+
 def add_eval_parser(subparsers) -> argparse.ArgumentParser:
     """Add ``eval`` to the umbrella CLI's subparsers (``plantnbv eval``)."""
-    p = subparsers.add_parser(
-        "eval",
-        help="evaluate the NBV strategies on seeded simulated scenes → docs/evaluation.md",
-        description=__doc__.splitlines()[0],
-    )
-    fill_eval_parser(p)
-    return p
+    return add_filled_subparser(subparsers, "eval", _EVAL_HELP, __doc__, fill_eval_parser)
 
 
 def fill_eval_parser(p: argparse.ArgumentParser) -> None:

@@ -44,6 +44,47 @@ def add_common_args(
         add_session_args(parser, default_mode=default_mode)
 
 
+def add_filled_subparser(
+    subparsers: argparse._SubParsersAction[argparse.ArgumentParser],
+    name: str,
+    help: str,
+    doc: str | None,
+    fill: Callable[[argparse.ArgumentParser], None],
+) -> argparse.ArgumentParser:
+    """Add subcommand ``name`` to ``subparsers`` and give it its options with ``fill(parser)``.
+
+    Args:
+        subparsers: the umbrella CLI's subparsers.
+        name: the subcommand.
+        help: its one-line help in the umbrella's command list.
+        doc: the command module's docstring; its first line is the description.
+        fill: adds the command's options to a parser.
+
+    Returns:
+        The new subparser.
+    """
+    description = (doc or name).splitlines()[0]
+    p = subparsers.add_parser(name, help=help, description=description)
+    fill(p)
+    return p
+
+
+def add_session_subparser(
+    subparsers: argparse._SubParsersAction[argparse.ArgumentParser],
+    name: str,
+    help: str,
+    description: str,
+) -> argparse.ArgumentParser:
+    """Add subcommand ``name`` that reads one recorded session (positional ``SESSION.mcap``).
+
+    Returns:
+        The new subparser, for the command's other options.
+    """
+    p = subparsers.add_parser(name, help=help, description=description)
+    p.add_argument("session", metavar="SESSION.mcap")
+    return p
+
+
 def setup_logging(level: str = "info") -> None:
     """Log to stderr with a compact, timestamped format."""
     logging.basicConfig(
@@ -79,6 +120,21 @@ def read_table_file(path: str | Path, what: str = "config") -> dict[str, Any]:
     if not isinstance(data, dict):
         raise ConfigError(f"{what} file {str(p)!r} must hold a table/object at the top level")
     return data
+
+
+def read_suffixed_table_file(path: str | Path, what: str, error: type[Exception]) -> dict[str, Any]:
+    """:func:`read_table_file` for a file that must be named ``.toml`` or ``.json``.
+
+    Raises:
+        error: a wrong suffix, or what :func:`read_table_file` raises (same message).
+    """
+    p = Path(path)
+    if p.suffix.lower() not in (".toml", ".json"):
+        raise error(f"{what} file {p}: expected a .toml or .json suffix")
+    try:
+        return read_table_file(p, what)
+    except ConfigError as exc:
+        raise error(str(exc)) from exc
 
 
 def load_config_file(path: str | Path | None) -> dict[str, Any]:
