@@ -154,6 +154,8 @@ def _verdict_resolved(v_all: float, v_merged: float) -> str:
     ok_merged = math.isfinite(v_merged) and v_merged >= 0.95
     if ok_all and ok_merged:
         return "met"
+    if ok_all and not math.isfinite(v_merged):
+        return "met for all scenes; none merged at the start view (not measured)"
     if ok_all:
         return "met for all scenes; **not met** for those merged at the start view"
     return "**not met**"
