@@ -66,7 +66,8 @@ def test_preempt_from_moving_state_within_limits(a, b, v, lim):
     q1 = LO + b * (HI - LO)
     dq0 = np.array(v) * lim.v * 0.3
     traj = plan_from_state(q0, dq0, q1, lim)
-    np.testing.assert_allclose(traj.dq_rad_s[0], dq0)
+    # The planner treats a speed below 1e-12 rad/s as rest (trajectory.py), so compare to that.
+    np.testing.assert_allclose(traj.dq_rad_s[0], dq0, rtol=1e-7, atol=1e-12)
     np.testing.assert_array_equal(traj.q_rad[-1], q1)
     T_stop = np.max(np.abs(dq0) / lim.a)
     q_stop = q0 + 0.5 * dq0 * T_stop
