@@ -41,8 +41,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
-from scipy import ndimage
 
 from plantnbv.common.geometry import pixel_rays
 from plantnbv.planner.config import SegmentationParams
@@ -134,41 +134,26 @@ def _gauss_weights(sigma_px: float) -> np.ndarray:
     return w / w.sum()
 
 
-def _correlate_sep(a: np.ndarray, w: np.ndarray, axes=(-2, -1)) -> np.ndarray:
-    """Separable correlation of ``a`` with the odd kernel ``w`` along ``axes``, zero outside."""
-    r = len(w) // 2
-    for axis in axes:
-        out = a * w[r]
-        n = a.shape[axis]
-        for k in range(1, r + 1):
-            if k >= n:
-                break
-            lo = [slice(None)] * a.ndim
-            hi = [slice(None)] * a.ndim
-            lo[axis], hi[axis] = slice(0, n - k), slice(k, n)
-            out[tuple(lo)] += w[r + k] * a[tuple(hi)]
-            out[tuple(hi)] += w[r - k] * a[tuple(lo)]
-        a = out
-    return a
-
-
 def smooth_depth(depth: np.ndarray, usable: np.ndarray, sigma_px: float) -> np.ndarray:
     """Normalized-convolution Gaussian smoothing of ``depth`` over ``usable`` pixels only.
 
     The Gaussian is truncated at 2σ; outside the image counts as not usable (which the
-    normalization makes exact). Computed in float32 (depth resolution far below the noise).
+    normalization makes exact). Computed in float32 (depth resolution far below the noise) with
+    OpenCV's separable filter.
 
     Returns the smoothed depth (float32), NaN outside ``usable``.
     """
     if sigma_px <= 0:
         return np.where(usable, depth, np.nan).astype(np.float32)
-    both = np.empty((2,) + depth.shape, np.float32)
-    both[0] = np.where(usable, depth, 0.0)
-    both[1] = usable
-    num, den = _correlate_sep(both, _gauss_weights(sigma_px).astype(np.float32))
+    w = _gauss_weights(sigma_px).astype(np.float32)
+    den = usable.astype(np.float32)
+    num = np.where(usable, depth, 0.0).astype(np.float32)
+    num = cv2.sepFilter2D(num, -1, w, w, borderType=cv2.BORDER_CONSTANT)
+    den = cv2.sepFilter2D(den, -1, w, w, borderType=cv2.BORDER_CONSTANT)
     with np.errstate(invalid="ignore", divide="ignore"):
         zs = num / den
-    return np.where(usable & (den > 1e-6), zs, np.float32(np.nan))
+    zs[~(usable & (den > 1e-6))] = np.nan
+    return zs
 
 
 def grid_normals(
@@ -266,46 +251,22 @@ def _find(parent: list[int], a: int) -> int:
     return root
 
 
-def _filter3(a: np.ndarray, op) -> np.ndarray:
-    """3×3 ``op`` (np.maximum / np.minimum) filter by array slicing; pixels outside are ignored."""
-    o = a.copy()
-    op(o[1:], a[:-1], out=o[1:])
-    op(o[:-1], a[1:], out=o[:-1])
-    p = o.copy()
-    op(p[:, 1:], o[:, :-1], out=p[:, 1:])
-    op(p[:, :-1], o[:, 1:], out=p[:, :-1])
-    return p
+_KERNEL_3 = np.ones((3, 3), np.uint8)
 
 
-def _max3(a: np.ndarray) -> np.ndarray:
-    """3×3 maximum filter (zero outside the image for non-negative labels)."""
-    return _filter3(a, np.maximum)
+def _max3(a: np.ndarray, iterations: int = 1) -> np.ndarray:
+    """3×3 maximum filter, ``iterations`` times (pixels outside the image ignored).
 
-
-def _min3(a: np.ndarray) -> np.ndarray:
-    """3×3 minimum filter (pixels outside the image ignored)."""
-    return _filter3(a, np.minimum)
+    ``a`` is uint8, uint16 or float (the types OpenCV's morphology takes).
+    """
+    return cv2.dilate(a, _KERNEL_3, iterations=iterations)
 
 
 def erode_square(mask: np.ndarray, radius_px: int) -> np.ndarray:
-    """Binary erosion by a (2r+1)² square, zero outside the image (separable, by slicing)."""
-    out = mask.copy()
-    for axis in (0, 1):
-        src = out
-        out = src.copy()
-        n = src.shape[axis]
-        for k in range(1, radius_px + 1):
-            lo = [slice(None), slice(None)]
-            hi = [slice(None), slice(None)]
-            lo[axis], hi[axis] = slice(0, n - k), slice(k, n)
-            out[tuple(lo)] &= src[tuple(hi)]
-            out[tuple(hi)] &= src[tuple(lo)]
-            edge = [slice(None), slice(None)]
-            edge[axis] = slice(0, k)
-            out[tuple(edge)] = False
-            edge[axis] = slice(n - k, n)
-            out[tuple(edge)] = False
-    return out
+    """Binary erosion by a (2r+1)² square, zero outside the image."""
+    k = np.ones((2 * radius_px + 1, 2 * radius_px + 1), np.uint8)
+    out = cv2.erode(mask.view(np.uint8), k, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    return out.view(bool)
 
 
 def spread_labels(labels: np.ndarray, through: np.ndarray, steps: int) -> np.ndarray:
@@ -314,15 +275,18 @@ def spread_labels(labels: np.ndarray, through: np.ndarray, steps: int) -> np.nda
     Fronts advance together, so each reached pixel takes (up to ties, which the larger label
     wins) the label nearest to it in chessboard steps through ``through``: a geodesic Voronoi
     partition of the gaps between regions, limited to ``steps``.
+
+    Returns the grown labels (uint16, or float32 holding integers when a label exceeds uint16).
     """
-    s = labels.copy()
+    s = labels.astype(_label_dtype(labels))
     free = through & (labels == 0)
     for _ in range(steps):
         grown = _max3(s)
-        take = free & (s == 0) & (grown > 0)
+        take = free & (grown > 0)
         if not take.any():
             break
-        s[take] = grown[take]
+        np.copyto(s, grown, where=take)
+        free &= ~take
     return s
 
 
@@ -330,8 +294,8 @@ _NEIGHBOURS = ((0, 1), (1, 0), (1, 1), (1, -1))
 
 
 def _label_dtype(labels: np.ndarray) -> type:
-    """The smallest unsigned type for the labels (narrow arrays make the filters faster)."""
-    return np.uint16 if int(labels.max(initial=0)) < np.iinfo(np.uint16).max else np.int32
+    """A type OpenCV's morphology takes that holds the labels exactly (uint16, else float32)."""
+    return np.uint16 if int(labels.max(initial=0)) < np.iinfo(np.uint16).max else np.float32
 
 
 def meeting_pixels(spread: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -603,7 +567,7 @@ def merge_regions(
     gap = params.merge_gap_px + params.normal_step_px
     through = np.ones(labels.shape, bool) if passable is None else passable
     code, idx_p, idx_q = meeting_pixels(
-        spread_labels(labels.astype(_label_dtype(labels)), through, gap)
+        spread_labels(labels, through, gap)
     )
     if len(code) == 0:
         return np.arange(n_labels)
@@ -626,11 +590,13 @@ def merge_regions(
     _, _, _, jrms = planes_from_moments(mom[pairs[:, 0]] + mom[pairs[:, 1]])
     merged_into = np.zeros(n_labels, bool)
     fragment = max(3, params.min_leaf_pixels // 2)
-    cannot: dict[int, set[int]] = {}
+    # Split on evidence, evaluated lazily: a pair that the plane test could merge and that meets
+    # across a jump-edge curtain is a candidate; its step is measured only when the two groups
+    # it belongs to are about to merge. A pair with a step is a cannot-link between the groups,
+    # so it is never joined later through a third region (a bridge of mixed pixels) either.
+    # Lazy and eager evaluation give the same merges (the links depend on the pair only).
+    suspects: dict[int, list[int]] = {}
     if curtains is not None:
-        # Evidence first, for every pair that the plane test could merge and that meets across
-        # a jump-edge curtain: a pair cut by a step must not be joined later through a third
-        # region (a bridge of mixed pixels).
         n_jump = np.add.reduceat(
             (curtains.jump.ravel()[idx_p] | curtains.jump.ravel()[idx_q]).astype(np.int64),
             np.searchsorted(code, u),
@@ -639,12 +605,31 @@ def merge_regions(
             (n_jump >= params.split_min_curtain_px) & (jrms <= params.merge_dist_m)
         ):
             a, b = int(pairs[i, 0]), int(pairs[i, 1])
-            if min(mom[a, 0], mom[b, 0]) < fragment:
-                continue
-            st = curtains.step(a, b)
-            if st is not None and st.z_score > params.split_noise_sigmas:
-                cannot.setdefault(a, set()).add(b)
-                cannot.setdefault(b, set()).add(a)
+            if min(mom[a, 0], mom[b, 0]) >= fragment:
+                suspects.setdefault(a, []).append(b)
+                suspects.setdefault(b, []).append(a)
+    members = {k: [k] for k in suspects}
+    cannot: dict[int, set[int]] = {}
+    stepped: set[tuple[int, int]] = set()
+
+    def split_evidence(ra: int, rb: int) -> bool:
+        """A step across a curtain between a suspect of group ``ra`` and one of ``rb``."""
+        ma, mb = members.get(ra, ()), members.get(rb, ())
+        if len(ma) > len(mb):
+            (ra, ma), (rb, mb) = (rb, mb), (ra, ma)
+        for x in ma:
+            for y in suspects[x]:
+                key = (min(x, y), max(x, y))
+                if key in stepped or _find(parent, y) != rb:
+                    continue
+                stepped.add(key)
+                st = curtains.step(*key)
+                if st is not None and st.z_score > params.split_noise_sigmas:
+                    cannot.setdefault(ra, set()).add(rb)
+                    cannot.setdefault(rb, set()).add(ra)
+                    return True
+        return False
+
     for i in np.argsort(jrms):
         if jrms[i] > params.merge_dist_m:
             break
@@ -654,15 +639,16 @@ def merge_regions(
             continue
         if max(acc[ra, 0], acc[rb, 0]) < fragment:
             continue  # two fragments do not make a leaf; each may still join a larger region
-        if (merged_into[ra] or merged_into[rb]) and _plane_of(acc[ra] + acc[rb])[
-            3
-        ] > params.merge_dist_m:
-            continue
+        union = None
+        if merged_into[ra] or merged_into[rb]:
+            union = _plane_of(acc[ra] + acc[rb])
+            if union[3] > params.merge_dist_m:
+                continue
         (na, da, ca), (nb, db, cb) = planes[ra], planes[rb]
         if split_hints is not None and len(split_hints):
-            nu = _plane_of(acc[ra] + acc[rb])[0]
+            union = union or _plane_of(acc[ra] + acc[rb])
             if _hinted_split(
-                split_hints, np.stack([na, nb, nu]), np.stack([ca, cb]), acc[ra, 0],
+                split_hints, np.stack([na, nb, union[0]]), np.stack([ca, cb]), acc[ra, 0],
                 acc[rb, 0], params,
             ):  # fmt: skip
                 continue
@@ -674,10 +660,14 @@ def merge_regions(
             nn, dd = (na, da) if big_a else (nb, db)
             if _rms_about(small_m, nn, dd) > params.merge_dist_m / 2:
                 continue
+        if suspects and (ra in members or rb in members) and split_evidence(ra, rb):
+            continue
         parent[rb] = ra
         acc[ra] += acc[rb]
         merged_into[ra] = True
-        planes[ra] = _plane_of(acc[ra])[:3]
+        planes[ra] = (union or _plane_of(acc[ra]))[:3]
+        if rb in members:
+            members.setdefault(ra, []).extend(members.pop(rb))
         if rb in cannot:
             for other in cannot.pop(rb):
                 cannot[other].discard(rb)
@@ -826,15 +816,14 @@ def _segment_crop(
     Xs, Ys = zs * rx.astype(np.float32), zs * ry.astype(np.float32)
     s = p.normal_step_px
     nx, ny, nz = grid_normals(Xs, Ys, zs, s)
-    win_ok = erode_square(usable, s)
-    has_n = win_ok & np.isfinite(nx)
+    has_n = erode_square(usable, s) & np.isfinite(nx)
     normals = np.stack([nx, ny, nz], axis=-1)
 
     # Region growing = connected components of the compatibility graph of 4-neighbours, computed
     # with one image labelling on a doubled grid whose odd cells are the graph's edges.
     cos_thr = np.cos(np.radians(p.normal_angle_deg))
     dmax = p.point_plane_dist_m
-    grid = np.zeros((2 * H - 1, 2 * W - 1), dtype=bool)
+    grid = np.zeros((2 * H - 1, 2 * W - 1), np.uint8)
     grid[::2, ::2] = has_n
     with np.errstate(invalid="ignore"):
         for axis in (1, 0):
@@ -849,7 +838,8 @@ def _segment_crop(
                 grid[::2, 1::2] = ok
             else:
                 grid[1::2, ::2] = ok
-    lab2, n_comp = ndimage.label(grid)
+    n_comp, lab2 = cv2.connectedComponents(grid, connectivity=4, ltype=cv2.CV_32S)
+    n_comp -= 1
     comp = lab2[::2, ::2]
     sizes = np.bincount(comp.ravel(), minlength=n_comp + 1)
     sizes[0] = 0
@@ -877,13 +867,15 @@ def _segment_crop(
     merged[small] = 0.0
 
     # Border filling: unlabelled usable pixels next to a leaf, on its plane.
+    before = lab.ravel() == 0
     lab = _fill(lab, usable, X, Y, Z, p, merged)
 
-    # Final planes, area, size filter, ordering by size.
+    # Final planes (the merged moments plus the filled pixels'), area, size filter, order.
     flat = lab.ravel()
     sel = flat > 0
-    n_lab = int(lab.max()) + 1
-    mom = _moments(flat[sel], Xf[sel], Yf[sel], Zf[sel], n_lab)
+    new = np.flatnonzero(before & sel)
+    n_lab = merged.shape[0]
+    mom = merged + _moments(flat[new], Xf[new], Yf[new], Zf[new], n_lab)
     nrm, off, cen, rms = planes_from_moments(mom)
     li = flat[sel]
     ndotr = np.abs(nrm[li, 0] * rx.ravel()[sel] + nrm[li, 1] * ry.ravel()[sel] + nrm[li, 2])
@@ -939,51 +931,46 @@ def _jacobian_uncached(rays: np.ndarray) -> np.ndarray:
     return np.linalg.norm(np.cross(ru, rv), axis=-1)
 
 
-_OFFSETS_8 = ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1))
-
-
 def _fill(lab: np.ndarray, usable, X, Y, Z, p: SegmentationParams, mom: np.ndarray) -> np.ndarray:
     """Border filling, one pixel ring per round, on the unlabelled usable pixels only.
 
     ``mom`` holds the moments of every label of ``lab`` (the planes the pixels are tested on).
+    Each round an unlabelled pixel tries the largest and the smallest label among its
+    8-neighbours (3×3 maximum and minimum filters) and takes the one whose plane is nearer, if
+    within ``fill_dist_m``.
     """
     if p.fill_iterations == 0 or lab.max() == 0:
         return lab
     nrm, off, _, _ = planes_from_moments(mom)
-    H, W = lab.shape
-    Wp = W + 2
-    pad = np.zeros((H + 2, W + 2), np.int32)
-    pad[1:-1, 1:-1] = lab
-    pflat = pad.ravel()
-    near = (lab > 0).view(np.uint8)
-    for _ in range(p.fill_iterations):
-        near = _max3(near)
-    free = np.flatnonzero((usable & (lab == 0) & (near > 0)).ravel())
-    fy, fx = np.divmod(free, W)
-    pidx = (fy + 1) * Wp + fx + 1
+    big = np.iinfo(np.uint16).max
+    if lab.max() >= big:
+        raise PlannerInputError(f"too many regions to fill ({int(lab.max())})")
+    lab16 = lab.astype(np.uint16)
+    near = _max3((lab16 > 0).view(np.uint8), iterations=p.fill_iterations)
+    free = np.flatnonzero((usable & (lab16 == 0) & (near > 0)).ravel())
     x, y, z = X.ravel()[free], Y.ravel()[free], Z.ravel()[free]
-    offs = np.array([dy * Wp + dx for dy, dx in _OFFSETS_8])
-    big = np.int32(np.iinfo(np.int32).max)
+    flat = lab16.ravel()
     for _ in range(p.fill_iterations):
-        nb = pflat[pidx[:, None] + offs]
-        hi = nb.max(axis=1)
-        has = hi > 0
-        if not has.any():
+        if len(free) == 0:
+            break
+        hi = _max3(lab16).ravel()[free].astype(np.intp)
+        if not hi.any():
             break
         # The largest and the smallest neighbouring label are both tried: the nearer plane wins.
-        lo = np.where(nb > 0, nb, big).min(axis=1)
-        lo = np.where(lo == big, 0, lo)
-        best = np.zeros(len(pidx), np.int32)
-        best_d = np.full(len(pidx), np.inf)
-        for li in (hi, lo):
-            d = np.abs(nrm[li, 0] * x + nrm[li, 1] * y + nrm[li, 2] * z + off[li])
-            better = (li > 0) & (d < best_d)
-            best[better] = li[better]
-            best_d[better] = d[better]
+        inv = np.where(lab16 == 0, np.uint16(big), lab16)
+        lo = cv2.erode(inv, _KERNEL_3).ravel()[free].astype(np.intp)
+        lo[lo == big] = 0
+        d_hi = np.abs(nrm[hi, 0] * x + nrm[hi, 1] * y + nrm[hi, 2] * z + off[hi])
+        d_lo = np.abs(nrm[lo, 0] * x + nrm[lo, 1] * y + nrm[lo, 2] * z + off[lo])
+        d_hi[hi == 0] = np.inf
+        d_lo[lo == 0] = np.inf
+        use_lo = d_lo < d_hi
+        best = np.where(use_lo, lo, hi)
+        best_d = np.where(use_lo, d_lo, d_hi)
         acc = best_d <= p.fill_dist_m
         if not acc.any():
             break
-        pflat[pidx[acc]] = best[acc]
+        flat[free[acc]] = best[acc]
         keep = ~acc
-        pidx, x, y, z = pidx[keep], x[keep], y[keep], z[keep]
-    return pad[1:-1, 1:-1].copy()
+        free, x, y, z = free[keep], x[keep], y[keep], z[keep]
+    return lab16.astype(lab.dtype)
