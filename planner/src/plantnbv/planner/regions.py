@@ -25,6 +25,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 from scipy import ndimage
 
@@ -36,6 +37,12 @@ AMBIGUITY = "ambiguity"
 OUTLINE = "outline"
 
 _LINES = ((0, 1), (1, 0), (1, 1), (1, -1))
+_KERNEL_3 = np.ones((3, 3), np.uint8)
+
+
+def _dilate(mask: np.ndarray, iterations: int) -> np.ndarray:
+    """Binary dilation by the 3×3 square, ``iterations`` times (zero outside the image)."""
+    return cv2.dilate(mask.view(np.uint8), _KERNEL_3, iterations=iterations).view(bool)
 
 
 @dataclass(frozen=True, eq=False)
@@ -94,7 +101,12 @@ def classify_pixels(
     lab = np.pad(labels.astype(np.int32), w, mode="constant", constant_values=-1)
     walk = jump.astype(bool) if transparent is None else (jump.astype(bool) | transparent)
     jp = np.pad(walk, w, mode="constant", constant_values=True)
-    py, px = ys + w, xs + w
+    # A pixel that a search can stop at: not walked over, inside the image. The searches run on
+    # flat indices of the padded images and only for the pixels still searching.
+    lab_f = lab.ravel()
+    stop_f = ~jp.ravel() & (lab_f >= 0)
+    Wp = lab.shape[1]
+    base = (ys + w) * Wp + (xs + w)
     n = len(ys)
     two = np.zeros(n, bool)
     same = np.zeros(n, bool)
@@ -105,13 +117,18 @@ def classify_pixels(
     edge_leaf = np.zeros(n, np.int32)
     for dy, dx in _LINES:
         hits = []
-        for sy, sx in ((dy, dx), (-dy, -dx)):
+        for step in (dy * Wp + dx, -(dy * Wp + dx)):
             hit = np.full(n, -1, np.int32)
-            for k in range(1, w + 1):
-                yy, xx = py + k * sy, px + k * sx
-                lk = lab[yy, xx]
-                take = (hit == -1) & ~jp[yy, xx] & (lk >= 0)
-                hit[take] = lk[take]
+            pend = np.arange(n)
+            at = base.copy()
+            for _ in range(w):
+                at += step
+                stop = stop_f[at]
+                hit[pend[stop]] = lab_f[at[stop]]
+                keep = ~stop
+                pend, at = pend[keep], at[keep]
+                if len(pend) == 0:
+                    break
             hits.append(hit)
         h1, h2 = hits
         t = (h1 > 0) & (h2 > 0) & (h1 != h2) & ~two
@@ -174,14 +191,15 @@ def find_regions(
     """
     p = params or RegionParams()
     fl = np.asarray(flags)
-    jump = ((fl & JUMP_EDGE) != 0) & np.all(np.isfinite(points_m), axis=-1)
+    # A point is finite when the sum of its coordinates is (NaN and ±inf propagate).
+    jump = ((fl & JUMP_EDGE) != 0) & np.isfinite(points_m.sum(axis=-1))
     if p.exclude_out_of_box:
         jump &= (fl & OUT_OF_BOX) == 0
     if jump.sum() < p.min_points:
         return []
     eight = np.ones((3, 3), bool)
     if p.link_gap_px > 0:
-        linked = ndimage.binary_dilation(jump, structure=eight, iterations=p.link_gap_px)
+        linked = _dilate(jump, p.link_gap_px)
         lab_linked, n_clusters = ndimage.label(linked, structure=eight)
         clusters = np.where(jump, lab_linked, 0)
     else:
@@ -259,7 +277,7 @@ def _ring(labels: np.ndarray, pix: np.ndarray, w: int):
     c0, c1 = max(pix[:, 1].min() - w, 0), min(pix[:, 1].max() + w + 1, W)
     m = np.zeros((r1 - r0, c1 - c0), bool)
     m[pix[:, 0] - r0, pix[:, 1] - c0] = True
-    near = ndimage.binary_dilation(m, structure=np.ones((3, 3), bool), iterations=w)
+    near = _dilate(m, w)
     return slice(r0, r1), slice(c0, c1), near
 
 

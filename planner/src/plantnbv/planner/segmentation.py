@@ -301,31 +301,40 @@ def _label_dtype(labels: np.ndarray) -> type:
 def meeting_pixels(spread: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Where two grown labels touch (8-neighbours): pair codes and the two pixels' flat indices.
 
+    Only the pixels whose 3×3 neighbourhood holds another non-zero label (found with a maximum
+    and a minimum filter) are examined, each against its four forward neighbours.
+
     Returns:
-        ``(code, idx_p, idx_q)``: one entry per touching pixel pair, ``code = lo·(L+1) + hi`` of
-        the two labels (``lo < hi``, ``L`` the largest label), ``idx_p`` / ``idx_q`` the flat
-        indices of the pixel of label ``lo`` / ``hi``.
+        ``(code, idx_p, idx_q)``: one entry per touching pixel pair (in no particular order),
+        ``code = lo·(L+1) + hi`` of the two labels (``lo < hi``, ``L`` the largest label),
+        ``idx_p`` / ``idx_q`` the flat indices of the pixel of label ``lo`` / ``hi``.
     """
     H, W = spread.shape
     L = int(spread.max()) + 1
-    flat_idx = np.arange(H * W).reshape(H, W)
+    z = np.zeros(0, np.int64)
+    if L <= 2:
+        return z, z, z
+    s = spread if spread.dtype in (np.uint16, np.float32) else spread.astype(_label_dtype(spread))
+    top = np.float32(L) if s.dtype == np.float32 else np.uint16(np.iinfo(np.uint16).max)
+    lo = cv2.erode(np.where(s == 0, top, s), _KERNEL_3)
+    cand = (s > 0) & ((_max3(s) != s) | (lo != s))
+    idx = np.flatnonzero(cand)
+    if len(idx) == 0:
+        return z, z, z
+    flat = s.ravel()
+    y, x = np.divmod(idx, W)
     codes, ps, qs = [], [], []
     for dy, dx in _NEIGHBOURS:
-        a = (slice(0, H - dy), slice(max(-dx, 0), W - max(dx, 0)))
-        b = (slice(dy, H), slice(max(dx, 0), W - max(-dx, 0)))
-        la, lb = spread[a], spread[b]
-        m = (la > 0) & (lb > 0) & (la != lb)
-        if not m.any():
-            continue
-        va, vb = la[m].astype(np.int64), lb[m].astype(np.int64)
-        ia, ib = flat_idx[a][m], flat_idx[b][m]
+        ok = (y + dy < H) & (x + dx >= 0) & (x + dx < W)
+        ia = idx[ok]
+        ib = ia + (dy * W + dx)
+        va, vb = flat[ia].astype(np.int64), flat[ib].astype(np.int64)
+        m = (vb > 0) & (va != vb)
+        va, vb, ia, ib = va[m], vb[m], ia[m], ib[m]
         swap = va > vb
         codes.append(np.where(swap, vb, va) * L + np.where(swap, va, vb))
         ps.append(np.where(swap, ib, ia))
         qs.append(np.where(swap, ia, ib))
-    if not codes:
-        z = np.zeros(0, np.int64)
-        return z, z, z
     return np.concatenate(codes), np.concatenate(ps), np.concatenate(qs)
 
 
@@ -806,8 +815,10 @@ def _segment_crop(
     jump=None,
 ):
     H, W = depth.shape
-    rx, ry = rays[..., 0], rays[..., 1]
-    X, Y, Z = pts[..., 0], pts[..., 1], depth
+    # Contiguous per-coordinate images: every flat gather below reads them without a copy.
+    rx, ry = np.ascontiguousarray(rays[..., 0]), np.ascontiguousarray(rays[..., 1])
+    Z = np.ascontiguousarray(depth)
+    X, Y = Z * rx, Z * ry
     labels = np.zeros((H, W), np.uint16)
 
     # Smoothing and normals; a normal needs its whole (2s+1)² window usable, so that the
@@ -878,10 +889,12 @@ def _segment_crop(
     mom = merged + _moments(flat[new], Xf[new], Yf[new], Zf[new], n_lab)
     nrm, off, cen, rms = planes_from_moments(mom)
     li = flat[sel]
-    ndotr = np.abs(nrm[li, 0] * rx.ravel()[sel] + nrm[li, 1] * ry.ravel()[sel] + nrm[li, 2])
-    rn = np.sqrt(rx.ravel()[sel] ** 2 + ry.ravel()[sel] ** 2 + 1.0)
+    rxs, rys = rx.ravel()[sel], ry.ravel()[sel]
+    ndotr = np.abs(nrm[li, 0] * rxs + nrm[li, 1] * rys + nrm[li, 2])
+    rn = np.sqrt(rxs * rxs + rys * rys + 1.0)
     ndotr = np.maximum(ndotr, rn * np.cos(np.radians(p.max_incidence_deg)))
-    foot = Zf[sel] ** 2 * jac.ravel()[sel] / ndotr
+    zsel = Zf[sel]
+    foot = zsel * zsel * np.ascontiguousarray(jac).ravel()[sel] / ndotr
     area = np.bincount(li, weights=foot, minlength=n_lab)
     count = mom[:, 0]
     ok = (count >= p.min_leaf_pixels) & (area >= p.min_leaf_area_m2)
@@ -942,35 +955,34 @@ def _fill(lab: np.ndarray, usable, X, Y, Z, p: SegmentationParams, mom: np.ndarr
     if p.fill_iterations == 0 or lab.max() == 0:
         return lab
     nrm, off, _, _ = planes_from_moments(mom)
-    big = np.iinfo(np.uint16).max
-    if lab.max() >= big:
+    plane4 = np.concatenate([nrm, off[:, None]], axis=1)
+    top = np.iinfo(np.uint16).max
+    if lab.max() >= top:
         raise PlannerInputError(f"too many regions to fill ({int(lab.max())})")
     lab16 = lab.astype(np.uint16)
     near = _max3((lab16 > 0).view(np.uint8), iterations=p.fill_iterations)
     free = np.flatnonzero((usable & (lab16 == 0) & (near > 0)).ravel())
-    x, y, z = X.ravel()[free], Y.ravel()[free], Z.ravel()[free]
+    q = np.stack([X.ravel()[free], Y.ravel()[free], Z.ravel()[free], np.ones(len(free))], axis=1)
     flat = lab16.ravel()
     for _ in range(p.fill_iterations):
-        if len(free) == 0:
+        # Only the front (free pixels with a labelled neighbour) can be filled this round.
+        hi = _max3(lab16).ravel()[free]
+        front = np.flatnonzero(hi)
+        if len(front) == 0:
             break
-        hi = _max3(lab16).ravel()[free].astype(np.intp)
-        if not hi.any():
-            break
+        idx, hi, qf = free[front], hi[front].astype(np.intp), q[front]
         # The largest and the smallest neighbouring label are both tried: the nearer plane wins.
-        inv = np.where(lab16 == 0, np.uint16(big), lab16)
-        lo = cv2.erode(inv, _KERNEL_3).ravel()[free].astype(np.intp)
-        lo[lo == big] = 0
-        d_hi = np.abs(nrm[hi, 0] * x + nrm[hi, 1] * y + nrm[hi, 2] * z + off[hi])
-        d_lo = np.abs(nrm[lo, 0] * x + nrm[lo, 1] * y + nrm[lo, 2] * z + off[lo])
-        d_hi[hi == 0] = np.inf
-        d_lo[lo == 0] = np.inf
+        lo = cv2.erode(np.where(lab16 == 0, np.uint16(top), lab16), _KERNEL_3)
+        lo = lo.ravel()[idx].astype(np.intp)
+        d_hi = np.abs(np.einsum("ij,ij->i", plane4[hi], qf))
+        d_lo = np.abs(np.einsum("ij,ij->i", plane4[lo], qf))
         use_lo = d_lo < d_hi
         best = np.where(use_lo, lo, hi)
-        best_d = np.where(use_lo, d_lo, d_hi)
-        acc = best_d <= p.fill_dist_m
+        acc = np.where(use_lo, d_lo, d_hi) <= p.fill_dist_m
         if not acc.any():
             break
-        flat[free[acc]] = best[acc]
-        keep = ~acc
-        free, x, y, z = free[keep], x[keep], y[keep], z[keep]
+        flat[idx[acc]] = best[acc]
+        keep = np.ones(len(free), bool)
+        keep[front[acc]] = False
+        free, q = free[keep], q[keep]
     return lab16.astype(lab.dtype)
