@@ -323,19 +323,18 @@ def meeting_pixels(spread: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
         return z, z, z
     flat = s.ravel()
     y, x = np.divmod(idx, W)
-    codes, ps, qs = [], [], []
+    ia, ib = [], []
     for dy, dx in _NEIGHBOURS:
-        ok = (y + dy < H) & (x + dx >= 0) & (x + dx < W)
-        ia = idx[ok]
-        ib = ia + (dy * W + dx)
-        va, vb = flat[ia].astype(np.int64), flat[ib].astype(np.int64)
-        m = (vb > 0) & (va != vb)
-        va, vb, ia, ib = va[m], vb[m], ia[m], ib[m]
-        swap = va > vb
-        codes.append(np.where(swap, vb, va) * L + np.where(swap, va, vb))
-        ps.append(np.where(swap, ib, ia))
-        qs.append(np.where(swap, ia, ib))
-    return np.concatenate(codes), np.concatenate(ps), np.concatenate(qs)
+        a = idx[(y + dy < H) & (x + dx >= 0) & (x + dx < W)]
+        ia.append(a)
+        ib.append(a + (dy * W + dx))
+    ia, ib = np.concatenate(ia), np.concatenate(ib)
+    va, vb = flat[ia].astype(np.int64), flat[ib].astype(np.int64)
+    m = (vb > 0) & (va != vb)
+    va, vb, ia, ib = va[m], vb[m], ia[m], ib[m]
+    swap = va > vb
+    code = np.where(swap, vb, va) * L + np.where(swap, va, vb)
+    return code, np.where(swap, ib, ia), np.where(swap, ia, ib)
 
 
 def adjacent_pairs(
@@ -575,9 +574,7 @@ def merge_regions(
     # Before filling, a band of normal_step_px pixels lacks normals on each side of a curtain.
     gap = params.merge_gap_px + params.normal_step_px
     through = np.ones(labels.shape, bool) if passable is None else passable
-    code, idx_p, idx_q = meeting_pixels(
-        spread_labels(labels, through, gap)
-    )
+    code, idx_p, idx_q = meeting_pixels(spread_labels(labels, through, gap))
     if len(code) == 0:
         return np.arange(n_labels)
     order = np.argsort(code, kind="stable")
@@ -974,8 +971,7 @@ def _fill(lab: np.ndarray, usable, X, Y, Z, p: SegmentationParams, mom: np.ndarr
         # The largest and the smallest neighbouring label are both tried: the nearer plane wins.
         lo = cv2.erode(np.where(lab16 == 0, np.uint16(top), lab16), _KERNEL_3)
         lo = lo.ravel()[idx].astype(np.intp)
-        d_hi = np.abs(np.einsum("ij,ij->i", plane4[hi], qf))
-        d_lo = np.abs(np.einsum("ij,ij->i", plane4[lo], qf))
+        d_hi, d_lo = np.abs(np.einsum("kij,ij->ki", plane4[np.stack([hi, lo])], qf))
         use_lo = d_lo < d_hi
         best = np.where(use_lo, lo, hi)
         acc = np.where(use_lo, d_lo, d_hi) <= p.fill_dist_m
