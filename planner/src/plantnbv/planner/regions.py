@@ -108,39 +108,36 @@ def classify_pixels(
     Wp = lab.shape[1]
     base = (ys + w) * Wp + (xs + w)
     n = len(ys)
-    two = np.zeros(n, bool)
-    same = np.zeros(n, bool)
-    edge = np.zeros(n, bool)
-    pa = np.zeros(n, np.int32)
-    pb = np.zeros(n, np.int32)
-    same_leaf = np.zeros(n, np.int32)
-    edge_leaf = np.zeros(n, np.int32)
-    for dy, dx in _LINES:
-        hits = []
-        for step in (dy * Wp + dx, -(dy * Wp + dx)):
-            hit = np.full(n, -1, np.int32)
-            pend = np.arange(n)
-            at = base.copy()
-            for _ in range(w):
-                at += step
-                stop = stop_f[at]
-                hit[pend[stop]] = lab_f[at[stop]]
-                keep = ~stop
-                pend, at = pend[keep], at[keep]
-                if len(pend) == 0:
-                    break
-            hits.append(hit)
-        h1, h2 = hits
-        t = (h1 > 0) & (h2 > 0) & (h1 != h2) & ~two
-        pa[t] = np.minimum(h1, h2)[t]
-        pb[t] = np.maximum(h1, h2)[t]
-        two |= t
-        sm = (h1 > 0) & (h1 == h2)
-        same_leaf[sm & ~same] = h1[sm & ~same]
-        same |= sm
-        e = ((h1 > 0) & (h2 == 0)) | ((h1 == 0) & (h2 > 0))
-        edge_leaf[e & ~edge] = np.maximum(h1, h2)[e & ~edge]
-        edge |= e
+    # All eight searches (four lines, two directions each) advance together.
+    steps = np.array([sg * (dy * Wp + dx) for dy, dx in _LINES for sg in (1, -1)])
+    hit = np.full(len(steps) * n, -1, np.int32)
+    at = (base[None, :] + steps[:, None]).ravel()
+    pend = np.arange(len(at))
+    step_of = np.repeat(steps, n)
+    for k in range(w):
+        if k:
+            at += step_of
+        stop = stop_f[at]
+        hit[pend[stop]] = lab_f[at[stop]]
+        keep = ~stop
+        pend, at, step_of = pend[keep], at[keep], step_of[keep]
+        if len(pend) == 0:
+            break
+    hit = hit.reshape(len(_LINES), 2, n)
+    h1, h2 = hit[:, 0], hit[:, 1]
+    cols = np.arange(n)
+    # The first line (in _LINES order) that shows a condition gives its leaf (pair).
+    t = (h1 > 0) & (h2 > 0) & (h1 != h2)
+    first = np.argmax(t, axis=0)
+    two = t.any(axis=0)
+    pa = np.where(two, np.minimum(h1, h2)[first, cols], 0).astype(np.int32)
+    pb = np.where(two, np.maximum(h1, h2)[first, cols], 0).astype(np.int32)
+    sm = (h1 > 0) & (h1 == h2)
+    same = sm.any(axis=0)
+    same_leaf = h1[np.argmax(sm, axis=0), cols]
+    e = ((h1 > 0) & (h2 == 0)) | ((h1 == 0) & (h2 > 0))
+    edge = e.any(axis=0)
+    edge_leaf = np.maximum(h1, h2)[np.argmax(e, axis=0), cols]
     kind = np.zeros(n, np.int8)
     amb = ~two & same & ~edge
     out = ~two & ~amb & edge
