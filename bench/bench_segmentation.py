@@ -28,6 +28,7 @@ from plantnbv.planner.segmentation import segment_leaves  # noqa: E402
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "bench" / "segmentation.md"
 SEEDS = tuple(range(201, 211))
+KINDS = "plant,random,occlusion,ambiguity"
 
 
 def sim_frames(kinds, seeds):
@@ -89,7 +90,7 @@ def run(frames, reps, baseline=None):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="3 seeds, 3 repetitions, no report")
-    ap.add_argument("--kinds", default="plant,random,occlusion,ambiguity")
+    ap.add_argument("--kinds", default=KINDS)
     ap.add_argument("--seeds", type=int, default=len(SEEDS), help="seeds from 201")
     ap.add_argument("--reps", type=int, default=15, help="repetitions per frame (ours)")
     ap.add_argument(
@@ -115,6 +116,7 @@ def main() -> None:
         "",
         "Command: `.venv/bin/python bench/bench_segmentation.py "
         f"--seeds {len(seeds)} --reps {reps}"
+        + (f" --kinds {a.kinds}" if a.kinds != KINDS else "")
         + (" --baseline main_segmentation.py`" if baseline else "`")
         + (
             " (baseline = `git show main:planner/src/plantnbv/planner/segmentation.py`)"
