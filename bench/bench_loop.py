@@ -116,6 +116,8 @@ def one_view(w, rr, arm, flags_fn) -> dict:
         "fusion_ms": res.timings_s.get("fusion", 0) * 1e3,
         "nbv_ms": res.timings_s.get("nbv", 0) * 1e3,
         "regions_ms": res.timings_s.get("regions", 0) * 1e3,
+        "volume_ms": res.timings_s.get("volume", 0) * 1e3,
+        "cpu_stage_ms": {k: v * 1e3 for k, v in res.cpu_timings_s.items()},
         "flags": flags,
         "points_m": res.points_m,
     }
@@ -231,13 +233,47 @@ def run(n_per_kind: int = 6, reps: int = 5, n_baseline: int = 3, kinds=KINDS) ->
         "Planner stages (vectorised path, median ms): segmentation "
         f"{statistics.median(r['seg_ms'] for r in rs_all):.2f}, regions "
         f"{statistics.median(r['regions_ms'] for r in rs_all):.2f}, fusion "
-        f"{statistics.median(r['fusion_ms'] for r in rs_all):.2f}, NBV incl. reachability IK "
+        f"{statistics.median(r['fusion_ms'] for r in rs_all):.2f}, volume "
+        f"{statistics.median(r['volume_ms'] for r in rs_all):.2f}, NBV incl. reachability IK "
         f"{statistics.median(r['nbv_ms'] for r in rs_all):.2f}; views with a goal: "
         f"{sum(r['goal'] for r in rs_all)} of {len(rs_all)}, of which the arm bridge refused "
         f"{sum(r['refused'] for r in rs_all)} (their planning time is included: a refusal is also "
         "an answer the loop waits for).",
         "",
     ]
+    lines += _cpu_stage_table(by_kind)
+    return lines
+
+
+_STAGES = ("segmentation", "regions", "fusion", "volume", "nbv")
+_PLAN_STAGES = ("segmentation", "regions", "volume", "nbv")  # PlanResult.plan_time_s
+
+
+def _cpu_stage_table(by_kind: dict[str, list[dict]]) -> list[str]:
+    """Median CPU time of the planning thread per stage and kind, and of the whole plan."""
+    lines = [
+        "### Planner stages, CPU time of the planning thread",
+        "",
+        "Median ms of `time.thread_time` per stage (`PlanResult.cpu_timings_s`; other processes "
+        "inflate it far less than the wall clock). Whole plan = segmentation + regions + volume "
+        "+ NBV (target ≤ 30 ms median per view).",
+        "",
+        "| scene | views | " + " | ".join(_STAGES) + " | whole plan | whole plan p95 |",
+        "|---|---|" + "---|" * (len(_STAGES) + 2),
+    ]
+    rows = [(f"`{k}`", rs) for k, rs in by_kind.items()]
+    rows.append(("every kind", [r for rs in by_kind.values() for r in rs]))
+    for name, rs in rows:
+        if not rs:
+            continue
+        cells = [statistics.median(r["cpu_stage_ms"].get(st, 0.0) for r in rs) for st in _STAGES]
+        plan = [sum(r["cpu_stage_ms"].get(st, 0.0) for st in _PLAN_STAGES) for r in rs]
+        lines.append(
+            f"| {name} | {len(rs)} | "
+            + " | ".join(f"{c:.2f}" for c in cells)
+            + f" | {statistics.median(plan):.2f} | {pct(plan, 95):.2f} |"
+        )
+    lines.append("")
     return lines
 
 

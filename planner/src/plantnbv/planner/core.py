@@ -82,6 +82,8 @@ class PlanResult:
         track_ids: ``{leaf id: fused track id}`` (empty without fusion).
         done: the stop rule holds (no goal and nothing left to do for this plant).
         timings_s: seconds per stage ("segmentation", "regions", "fusion", "volume", "nbv").
+        cpu_timings_s: CPU seconds of the planning thread per stage (``time.thread_time``; the
+            same keys): the figure that other processes on a busy machine inflate least.
         notes: rejected candidates and other remarks.
     """
 
@@ -95,6 +97,7 @@ class PlanResult:
     track_ids: dict[int, int] = field(default_factory=dict)
     done: bool = False
     timings_s: dict[str, float] = field(default_factory=dict)
+    cpu_timings_s: dict[str, float] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
     points_m: np.ndarray | None = field(default=None, repr=False)
     strategy: str = ""  # the NBV rule that chose the goal ("" : no goal)
@@ -253,15 +256,16 @@ class Planner:
         if why := implausible_frame(depth, fl, p.segmentation):
             return PlanResult(empty, [], [], None, why)
 
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
+        cpu: dict[str, float] = {}
         hints = None
         if self._ambiguity_pivots_world:  # earlier views' ambiguity pivots, in this camera frame
             hints = (np.array(self._ambiguity_pivots_world) - T[:3, 3]) @ T[:3, :3]
         seg = segment_leaves(
             depth, fl, Km, distortion, p.segmentation, with_outlines=False, split_hints=hints
         )
-        t1 = time.perf_counter()
-        timings["segmentation"] = t1 - t0
+        t1, c1 = time.perf_counter(), time.thread_time()
+        timings["segmentation"], cpu["segmentation"] = t1 - t0, c1 - c0
         if not seg.leaves:
             timings["regions"] = timings["nbv"] = 0.0
             return PlanResult(
@@ -272,14 +276,24 @@ class Planner:
                 "no planes",
                 done=True,
                 timings_s=timings,
+                cpu_timings_s=cpu,
                 points_m=seg.points_m,
             )
         if why := implausible_segmentation(seg, p.segmentation):
             timings["regions"] = timings["nbv"] = 0.0
-            return PlanResult(empty, [], [], None, why, timings_s=timings, points_m=seg.points_m)
+            return PlanResult(
+                empty,
+                [],
+                [],
+                None,
+                why,
+                timings_s=timings,
+                cpu_timings_s=cpu,
+                points_m=seg.points_m,
+            )
         regions = find_regions(fl, seg.labels, seg.points_m, seg.leaves, p.regions)
-        t2 = time.perf_counter()
-        timings["regions"] = t2 - t1
+        t2, c2 = time.perf_counter(), time.thread_time()
+        timings["regions"], cpu["regions"] = t2 - t1, c2 - c1
 
         # Fusion (world frame) before the stop rule, which is decided on the fused model.
         track_ids: dict[int, int] = {}
@@ -305,12 +319,12 @@ class Planner:
             for r in regions:
                 if r.kind == "ambiguity" and r.leaf_ids[0] in track_ids:
                     self.fused.tracks[track_ids[r.leaf_ids[0]]].ambiguous = True
-        t3 = time.perf_counter()
-        timings["fusion"] = t3 - t2
+        t3, c3 = time.perf_counter(), time.thread_time()
+        timings["fusion"], cpu["fusion"] = t3 - t2, c3 - c2
 
-        t_vol = time.perf_counter()
         self._integrate(depth, fl, Km, T, distortion, seg, box_world_m)
-        timings["volume"] = time.perf_counter() - t_vol
+        t_vol, c_vol = time.perf_counter(), time.thread_time()
+        timings["volume"], cpu["volume"] = t_vol - t3, c_vol - c3
 
         result = PlanResult(
             seg.labels,
@@ -324,10 +338,12 @@ class Planner:
             regions_world=[region_to_world(r, T) for r in regions],
             points_m=seg.points_m,
         )
-        t4 = time.perf_counter()
+        t4, c4 = time.perf_counter(), time.thread_time()
         ctx = _FrameContext(Km, distortion, depth.shape, seg.points_m, fl)
         goal, reason, done, notes = self._choose(regions, seg.leaves, T, track_ids, commit, ctx)
         timings["nbv"] = time.perf_counter() - t4
+        cpu["nbv"] = time.thread_time() - c4
+        result.cpu_timings_s = cpu
         result.goal, result.reason, result.done, result.notes = goal, reason, done, notes
         result.strategy = ctx.strategy if goal is not None else ""
         result.score, result.score_terms = ctx.score, ctx.score_terms
