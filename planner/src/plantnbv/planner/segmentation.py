@@ -363,8 +363,13 @@ def meeting_pixels(spread: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
     if L <= 2:
         return z, z, z
     s = spread if spread.dtype in (np.uint16, np.float32) else spread.astype(_label_dtype(spread))
-    top = np.float32(L) if s.dtype == np.float32 else np.uint16(np.iinfo(np.uint16).max)
-    lo = cv2.erode(np.where(s == 0, top, s), _KERNEL_3)
+    # The smallest non-zero label around each pixel: a minimum filter with 0 above every label
+    # (uint16: of label − 1, where 0 wraps to the top).
+    if s.dtype == np.uint16:
+        one = np.uint16(1)
+        lo = cv2.erode(s - one, _KERNEL_3) + one
+    else:
+        lo = cv2.erode(np.where(s == 0, np.float32(L), s), _KERNEL_3)
     cand = (s > 0) & ((_max3(s) != s) | (lo != s))
     idx = np.flatnonzero(cand)
     if len(idx) == 0:
@@ -935,7 +940,8 @@ def _segment_crop(
     nrm, off, cen, rms = planes_from_moments(mom)
     li = flat[sel]
     rxs, rys = rx.ravel()[sel], ry.ravel()[sel]
-    ndotr = np.abs(nrm[li, 0] * rxs + nrm[li, 1] * rys + nrm[li, 2])
+    n0, n1, n2 = (np.ascontiguousarray(nrm[:, i]) for i in range(3))
+    ndotr = np.abs(n0[li] * rxs + n1[li] * rys + n2[li])
     rn = np.sqrt(rxs * rxs + rys * rys + 1.0)
     ndotr = np.maximum(ndotr, rn * np.cos(np.radians(p.max_incidence_deg)))
     zsel = Zf[sel]
@@ -1000,33 +1006,34 @@ def _fill(lab: np.ndarray, usable, X, Y, Z, p: SegmentationParams, mom: np.ndarr
     if p.fill_iterations == 0 or lab.max() == 0:
         return lab
     nrm, off, _, _ = planes_from_moments(mom)
-    plane4 = np.concatenate([nrm, off[:, None]], axis=1)
+    n0, n1, n2 = (np.ascontiguousarray(nrm[:, i]) for i in range(3))
     top = np.iinfo(np.uint16).max
     if lab.max() >= top:
         raise PlannerInputError(f"too many regions to fill ({int(lab.max())})")
     lab16 = lab.astype(np.uint16)
     near = _max3((lab16 > 0).view(np.uint8), iterations=p.fill_iterations)
     free = np.flatnonzero((usable & (lab16 == 0) & (near > 0)).ravel())
-    q = np.stack([X.ravel()[free], Y.ravel()[free], Z.ravel()[free], np.ones(len(free))], axis=1)
+    qx, qy, qz = X.ravel()[free], Y.ravel()[free], Z.ravel()[free]
     flat = lab16.ravel()
+    alive = np.ones(len(free), bool)
+    one = np.uint16(1)
     for _ in range(p.fill_iterations):
         # Only the front (free pixels with a labelled neighbour) can be filled this round.
         hi = _max3(lab16).ravel()[free]
-        front = np.flatnonzero(hi)
+        front = np.flatnonzero(hi.astype(bool) & alive)
         if len(front) == 0:
             break
-        idx, hi, qf = free[front], hi[front].astype(np.intp), q[front]
+        idx, hi = free[front], hi[front].astype(np.intp)
         # The largest and the smallest neighbouring label are both tried: the nearer plane wins.
-        lo = cv2.erode(np.where(lab16 == 0, np.uint16(top), lab16), _KERNEL_3)
-        lo = lo.ravel()[idx].astype(np.intp)
-        d_hi, d_lo = np.abs(np.einsum("kij,ij->ki", plane4[np.stack([hi, lo])], qf))
+        # The smallest non-zero one by a minimum filter of label − 1 (0 wraps to the top).
+        lo = (cv2.erode(lab16 - one, _KERNEL_3).ravel()[idx] + one).astype(np.intp)
+        x, y, z = qx[front], qy[front], qz[front]
+        d_hi = np.abs(n0[hi] * x + n1[hi] * y + n2[hi] * z + off[hi])
+        d_lo = np.abs(n0[lo] * x + n1[lo] * y + n2[lo] * z + off[lo])
         use_lo = d_lo < d_hi
-        best = np.where(use_lo, lo, hi)
         acc = np.where(use_lo, d_lo, d_hi) <= p.fill_dist_m
         if not acc.any():
             break
-        flat[idx[acc]] = best[acc]
-        keep = np.ones(len(free), bool)
-        keep[front[acc]] = False
-        free, q = free[keep], q[keep]
+        flat[idx[acc]] = np.where(use_lo, lo, hi)[acc]
+        alive[front[acc]] = False
     return lab16.astype(lab.dtype)
