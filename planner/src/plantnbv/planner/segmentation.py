@@ -261,9 +261,9 @@ def _smallest_eig_sym3(a00, a01, a02, a11, a12, a22) -> tuple[float, list[float]
     return lam, [best[0] * inv, best[1] * inv, best[2] * inv]
 
 
-def _plane_of(m: np.ndarray) -> tuple[np.ndarray, float, np.ndarray, float]:
+def _plane_of(m: list[float]) -> tuple[list[float], float, list[float], float]:
     """:func:`planes_from_moments` for one moment row: (normal, offset, centroid, rms)."""
-    c0, sx, sy, sz, xx, xy, xz, yy, yz, zz = m.tolist()
+    c0, sx, sy, sz, xx, xy, xz, yy, yz, zz = m
     cnt = max(c0, 1.0)
     cx, cy, cz = sx / cnt, sy / cnt, sz / cnt
     a00, a01, a02 = xx / cnt - cx * cx, xy / cnt - cx * cy, xz / cnt - cx * cz
@@ -277,14 +277,14 @@ def _plane_of(m: np.ndarray) -> tuple[np.ndarray, float, np.ndarray, float]:
     if nv[0] * cx + nv[1] * cy + nv[2] * cz > 0:
         nv = [-nv[0], -nv[1], -nv[2]]
     d = -(nv[0] * cx + nv[1] * cy + nv[2] * cz)
-    return np.array(nv), d, np.array([cx, cy, cz]), math.sqrt(max(lam, 0.0))
+    return nv, d, [cx, cy, cz], math.sqrt(max(lam, 0.0))
 
 
-def _rms_about(m: np.ndarray, n: np.ndarray, d: float) -> float:
+def _rms_about(m: list[float], n: list[float], d: float) -> float:
     """RMS distance of a region's points (moment row ``m``) to the plane ``n·x + d = 0``."""
-    c0, sx, sy, sz, xx, xy, xz, yy, yz, zz = m.tolist()
+    c0, sx, sy, sz, xx, xy, xz, yy, yz, zz = m
     cnt = max(c0, 1.0)
-    a, b, c = n.tolist()
+    a, b, c = n
     quad = a * a * xx + b * b * yy + c * c * zz + 2.0 * (a * b * xy + a * c * xz + b * c * yz)
     msq = (quad + 2.0 * d * (a * sx + b * sy + c * sz)) / cnt + d * d
     return math.sqrt(max(msq, 0.0))
@@ -641,13 +641,15 @@ def merge_regions(
             code, idx_p, idx_q, L, jump, points_m, labels, params.split_band_px,
             params.split_min_curtain_px,
         )  # fmt: skip
-    cos_thr = np.cos(np.radians(params.merge_angle_deg))
+    cos_thr = float(np.cos(np.radians(params.merge_angle_deg)))
     parent = list(range(n_labels))
-    acc = mom.copy()
+    # The greedy loop runs on plain Python floats (moment rows as lists): per pair it does a few
+    # dozen scalar operations, which NumPy would make slower.
+    acc = mom.tolist()
     n0, d0, c0, _ = planes_from_moments(mom)
-    planes = {k: (n0[k], d0[k], c0[k]) for k in range(n_labels)}
+    planes = dict(enumerate(zip(n0.tolist(), d0.tolist(), c0.tolist(), strict=True)))
     _, _, _, jrms = planes_from_moments(mom[pairs[:, 0]] + mom[pairs[:, 1]])
-    merged_into = np.zeros(n_labels, bool)
+    merged_into = [False] * n_labels
     fragment = max(3, params.min_leaf_pixels // 2)
     # Split on evidence, evaluated lazily: a pair that the plane test could merge and that meets
     # across a jump-edge curtain is a candidate; its step is measured only when the two groups
@@ -689,32 +691,37 @@ def merge_regions(
                     return True
         return False
 
-    for i in np.argsort(jrms):
-        if jrms[i] > params.merge_dist_m:
+    pair_list = pairs.tolist()
+    jrms_list = jrms.tolist()
+    for i in np.argsort(jrms).tolist():
+        if jrms_list[i] > params.merge_dist_m:
             break
-        a, b = int(pairs[i, 0]), int(pairs[i, 1])
+        a, b = pair_list[i]
         ra, rb = _find(parent, a), _find(parent, b)
         if ra == rb or rb in cannot.get(ra, ()):
             continue
-        if max(acc[ra, 0], acc[rb, 0]) < fragment:
+        if max(acc[ra][0], acc[rb][0]) < fragment:
             continue  # two fragments do not make a leaf; each may still join a larger region
+        both = None
         union = None
         if merged_into[ra] or merged_into[rb]:
-            union = _plane_of(acc[ra] + acc[rb])
+            both = [x + y for x, y in zip(acc[ra], acc[rb], strict=True)]
+            union = _plane_of(both)
             if union[3] > params.merge_dist_m:
                 continue
         (na, da, ca), (nb, db, cb) = planes[ra], planes[rb]
         if split_hints is not None and len(split_hints):
-            union = union or _plane_of(acc[ra] + acc[rb])
+            both = both or [x + y for x, y in zip(acc[ra], acc[rb], strict=True)]
+            union = union or _plane_of(both)
             if _hinted_split(
-                split_hints, np.stack([na, nb, union[0]]), np.stack([ca, cb]), acc[ra, 0],
-                acc[rb, 0], params,
+                split_hints, np.array([na, nb, union[0]]), np.array([ca, cb]), acc[ra][0],
+                acc[rb][0], params,
             ):  # fmt: skip
                 continue
-        if abs(float(na @ nb)) < cos_thr:
+        if abs(na[0] * nb[0] + na[1] * nb[1] + na[2] * nb[2]) < cos_thr:
             # A small noisy region has an unreliable normal: it still merges when its points
             # lie on the larger region's plane.
-            big_a = acc[ra, 0] >= acc[rb, 0]
+            big_a = acc[ra][0] >= acc[rb][0]
             small_m = acc[rb] if big_a else acc[ra]
             nn, dd = (na, da) if big_a else (nb, db)
             if _rms_about(small_m, nn, dd) > params.merge_dist_m / 2:
@@ -722,7 +729,7 @@ def merge_regions(
         if suspects and (ra in members or rb in members) and split_evidence(ra, rb):
             continue
         parent[rb] = ra
-        acc[ra] += acc[rb]
+        acc[ra] = both or [x + y for x, y in zip(acc[ra], acc[rb], strict=True)]
         merged_into[ra] = True
         planes[ra] = (union or _plane_of(acc[ra]))[:3]
         if rb in members:
