@@ -43,6 +43,11 @@ def test_goal_and_view_budget():
     p = Planner(_params(max_views=1))
     r1 = p.plan(f.depth_m, f.flags, f.K, np.eye(4))
     assert r1.goal is not None and p.views_used == 1
+    # every stage has its wall and its CPU time
+    assert set(r1.cpu_timings_s) == set(r1.timings_s) == {
+        "segmentation", "regions", "fusion", "volume", "nbv"
+    }  # fmt: skip
+    assert all(0.0 <= v < 60.0 for v in r1.cpu_timings_s.values())
     r2 = p.plan(f.depth_m, f.flags, f.K, np.eye(4))
     assert r2.goal is None and r2.done and "view budget spent" in r2.reason
 

@@ -1,0 +1,123 @@
+"""The segmentation's building blocks that its fast path relies on, against plain references."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import ndimage
+
+from plantnbv.planner.segmentation import (
+    _fill,
+    _plane_of,
+    _rms_about,
+    meeting_pixels,
+    planes_from_moments,
+    smooth_depth,
+    spread_labels,
+)
+
+
+def _moment_row(pts: np.ndarray) -> np.ndarray:
+    x, y, z = pts.T
+    return np.array(
+        [len(x), x.sum(), y.sum(), z.sum(), x @ x, x @ y, x @ z, y @ y, y @ z, z @ z], float
+    )
+
+
+def test_closed_form_plane_agrees_with_lapack_and_falls_back_when_degenerate():
+    rng = np.random.default_rng(3)
+    for _ in range(300):
+        n = rng.normal(size=3)
+        n /= np.linalg.norm(n)
+        u = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+        u /= np.linalg.norm(u)
+        v = np.cross(n, u)
+        k = int(rng.integers(20, 800))
+        noise = 10 ** rng.uniform(-5, -3)
+        pts = (
+            rng.uniform(-0.03, 0.03, (k, 1)) * u
+            + rng.uniform(-0.01, 0.01, (k, 1)) * v
+            + rng.normal(0.0, noise, (k, 1)) * n
+            + [0.01, -0.02, 0.3]
+        )
+        m = _moment_row(pts)
+        normal, offset, centroid, rms = _plane_of(m.tolist())
+        ln, ld, lc, lrms = planes_from_moments(m[None])
+        np.testing.assert_allclose(normal, ln[0], atol=1e-7)
+        assert abs(offset - ld[0]) < 1e-9
+        np.testing.assert_allclose(centroid, lc[0], atol=1e-12)
+        assert abs(rms - lrms[0]) <= 1e-6 * lrms[0]
+        # the RMS about the region's own plane is its residual
+        assert abs(_rms_about(m.tolist(), normal, offset) - rms) <= 1e-3 * rms + 1e-9
+    # all points equal (zero covariance) and a line (double eigenvalue): LAPACK's answer
+    for pts in (np.tile([0.0, 0.0, 0.4], (10, 1)), np.outer(np.linspace(0, 0.1, 30), [1, 0, 0])):
+        normal, _, _, rms = _plane_of(_moment_row(pts + [0, 0, 0.3]).tolist())
+        assert abs(np.linalg.norm(normal) - 1.0) < 1e-12 and rms < 1e-9
+
+
+def test_spread_and_meeting_pixels_against_a_plain_loop():
+    rng = np.random.default_rng(5)
+    labels = np.zeros((40, 50), np.int32)
+    labels[5:15, 5:20] = 1
+    labels[5:15, 24:40] = 2  # 4 px from label 1
+    labels[25:35, 5:45] = 3  # 10 px below both
+    through = rng.random(labels.shape) > 0.1
+    spread = spread_labels(labels, through, 3)
+    # the reference: a geodesic growth by 3×3 maximum filters, 3 steps, through ``through``
+    ref = labels.copy()
+    for _ in range(3):
+        grown = ndimage.maximum_filter(ref, 3, mode="constant", cval=0)
+        take = through & (labels == 0) & (ref == 0) & (grown > 0)
+        ref[take] = grown[take]
+    np.testing.assert_array_equal(spread, ref)
+    code, idx_p, idx_q = meeting_pixels(spread)
+    L = int(spread.max()) + 1
+    got = set(zip(code.tolist(), idx_p.tolist(), idx_q.tolist(), strict=True))
+    want = set()
+    H, W = spread.shape
+    flat = spread.ravel()
+    for i in range(H * W):
+        y, x = divmod(i, W)
+        for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
+            if 0 <= y + dy < H and 0 <= x + dx < W:
+                j = (y + dy) * W + x + dx
+                a, b = int(flat[i]), int(flat[j])
+                if a > 0 and b > 0 and a != b:
+                    lo, hi = (i, j) if a < b else (j, i)
+                    want.add((min(a, b) * L + max(a, b), lo, hi))
+    assert got == want
+    assert {c // L for c, _, _ in got} | {c % L for c, _, _ in got} == {1, 2}  # 3 is too far
+
+
+def test_fill_takes_the_nearer_of_two_neighbouring_planes_within_the_distance():
+    H, W = 12, 12
+    X, Y = np.meshgrid(np.arange(W) * 0.001, np.arange(H) * 0.001)
+    Z = np.full((H, W), 0.3)
+    Z[:, 7:] = 0.3 + 0.002  # right half 2 mm deeper: its own plane
+    lab = np.zeros((H, W), np.int32)
+    lab[:, :5] = 1
+    lab[:, 8:] = 2
+    usable = np.ones((H, W), bool)
+    usable[0, 5] = False  # not usable: stays empty
+    rows = [np.vstack([X[lab == k], Y[lab == k], Z[lab == k]]).T for k in (1, 2)]
+    mom = np.vstack([np.zeros(10), _moment_row(rows[0]), _moment_row(rows[1])])
+
+    from plantnbv.planner.config import SegmentationParams
+
+    out = _fill(lab, usable, X, Y, Z, SegmentationParams(fill_dist_m=0.001), mom)
+    assert (out[1:, 5:7] == 1).all()  # columns 5, 6 lie on plane 1
+    assert (out[:, 7] == 2).all()  # column 7 lies on plane 2, one ring from label 2
+    assert out[0, 5] == 0
+    assert (out[:, :5] == 1).all() and (out[:, 8:] == 2).all()  # labels stay
+
+
+def test_smoothing_ignores_unusable_pixels():
+    depth = np.full((20, 20), 0.5)
+    depth[:, 10:] = 0.9
+    usable = np.ones_like(depth, bool)
+    usable[:, 10] = False
+    usable[:, 11] = False
+    zs = smooth_depth(depth, usable, 1.0)
+    assert np.isnan(zs[:, 10:12]).all()
+    # no smearing across the unusable band (the kernel reaches 2 px)
+    np.testing.assert_allclose(zs[:, :10], 0.5, atol=1e-6)
+    np.testing.assert_allclose(zs[:, 12:], 0.9, atol=1e-6)
