@@ -29,6 +29,7 @@ from plantnbv.planner.segmentation import segment_leaves  # noqa: E402
 OUT = Path(__file__).resolve().parents[1] / "docs" / "bench" / "segmentation.md"
 SEEDS = tuple(range(201, 211))
 KINDS = "plant,random,occlusion,ambiguity"
+TARGET_MS = 5.0  # segmentation median on plant frames
 
 
 def sim_frames(kinds, seeds):
@@ -126,7 +127,8 @@ def main() -> None:
         "",
         f"Machine load (1-min average) at the start: {os.getloadavg()[0]:.1f} on "
         f"{os.cpu_count()} CPUs. Wall time and the thread's CPU time (less sensitive to other",
-        "processes on a shared machine) are both given.",
+        "processes on a shared machine) are both given; for Open3D the CPU time is the calling",
+        "thread's only (its worker threads are not counted).",
         "",
         "| scene | method | median [ms] | p95 [ms] | CPU median [ms] | CPU p95 [ms] | SBD (mean) "
         "| |DiC| (mean) |",
@@ -147,6 +149,15 @@ def main() -> None:
         med, p95 = _stats_ms(ts)
         cmed, cp95 = _stats_ms(cs)
         lines.append(f"| all | {name} | {med:.2f} | {p95:.2f} | {cmed:.2f} | {cp95:.2f} | | |")
+    if ("plant", "ours") in rows:
+        med, _ = _stats_ms(rows[("plant", "ours")]["t"])
+        cmed, _ = _stats_ms(rows[("plant", "ours")]["cpu"])
+        verdict = "met" if cmed <= TARGET_MS else "not met"
+        lines += [
+            "",
+            f"Target: ours ≤ {TARGET_MS:.0f} ms median on `plant` frames; measured {med:.2f} ms "
+            f"wall, {cmed:.2f} ms CPU (**{verdict}** on the CPU figure).",
+        ]
     text = "\n".join(lines) + "\n"
     print(text)
     if a.out or not a.quick:
