@@ -28,6 +28,8 @@ from plantnbv.planner.segmentation import segment_leaves  # noqa: E402
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "bench" / "segmentation.md"
 SEEDS = tuple(range(201, 211))
+KINDS = "plant,random,occlusion,ambiguity"
+TARGET_MS = 5.0  # segmentation median on plant frames
 
 
 def sim_frames(kinds, seeds):
@@ -89,7 +91,7 @@ def run(frames, reps, baseline=None):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="3 seeds, 3 repetitions, no report")
-    ap.add_argument("--kinds", default="plant,random,occlusion,ambiguity")
+    ap.add_argument("--kinds", default=KINDS)
     ap.add_argument("--seeds", type=int, default=len(SEEDS), help="seeds from 201")
     ap.add_argument("--reps", type=int, default=15, help="repetitions per frame (ours)")
     ap.add_argument(
@@ -115,6 +117,7 @@ def main() -> None:
         "",
         "Command: `.venv/bin/python bench/bench_segmentation.py "
         f"--seeds {len(seeds)} --reps {reps}"
+        + (f" --kinds {a.kinds}" if a.kinds != KINDS else "")
         + (" --baseline main_segmentation.py`" if baseline else "`")
         + (
             " (baseline = `git show main:planner/src/plantnbv/planner/segmentation.py`)"
@@ -124,7 +127,8 @@ def main() -> None:
         "",
         f"Machine load (1-min average) at the start: {os.getloadavg()[0]:.1f} on "
         f"{os.cpu_count()} CPUs. Wall time and the thread's CPU time (less sensitive to other",
-        "processes on a shared machine) are both given.",
+        "processes on a shared machine) are both given; for Open3D the CPU time is the calling",
+        "thread's only (its worker threads are not counted).",
         "",
         "| scene | method | median [ms] | p95 [ms] | CPU median [ms] | CPU p95 [ms] | SBD (mean) "
         "| |DiC| (mean) |",
@@ -145,6 +149,15 @@ def main() -> None:
         med, p95 = _stats_ms(ts)
         cmed, cp95 = _stats_ms(cs)
         lines.append(f"| all | {name} | {med:.2f} | {p95:.2f} | {cmed:.2f} | {cp95:.2f} | | |")
+    if ("plant", "ours") in rows:
+        med, _ = _stats_ms(rows[("plant", "ours")]["t"])
+        cmed, _ = _stats_ms(rows[("plant", "ours")]["cpu"])
+        verdict = "met" if cmed <= TARGET_MS else "not met"
+        lines += [
+            "",
+            f"Target: ours ≤ {TARGET_MS:.0f} ms median on `plant` frames; measured {med:.2f} ms "
+            f"wall, {cmed:.2f} ms CPU (**{verdict}** on the CPU figure).",
+        ]
     text = "\n".join(lines) + "\n"
     print(text)
     if a.out or not a.quick:

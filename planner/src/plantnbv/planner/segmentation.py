@@ -39,10 +39,11 @@ divided by the cosine of incidence |n·r̂|); without distortion ``‖r_u × r_v
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
-from scipy import ndimage
 
 from plantnbv.common.geometry import pixel_rays
 from plantnbv.planner.config import SegmentationParams
@@ -134,41 +135,26 @@ def _gauss_weights(sigma_px: float) -> np.ndarray:
     return w / w.sum()
 
 
-def _correlate_sep(a: np.ndarray, w: np.ndarray, axes=(-2, -1)) -> np.ndarray:
-    """Separable correlation of ``a`` with the odd kernel ``w`` along ``axes``, zero outside."""
-    r = len(w) // 2
-    for axis in axes:
-        out = a * w[r]
-        n = a.shape[axis]
-        for k in range(1, r + 1):
-            if k >= n:
-                break
-            lo = [slice(None)] * a.ndim
-            hi = [slice(None)] * a.ndim
-            lo[axis], hi[axis] = slice(0, n - k), slice(k, n)
-            out[tuple(lo)] += w[r + k] * a[tuple(hi)]
-            out[tuple(hi)] += w[r - k] * a[tuple(lo)]
-        a = out
-    return a
-
-
 def smooth_depth(depth: np.ndarray, usable: np.ndarray, sigma_px: float) -> np.ndarray:
     """Normalized-convolution Gaussian smoothing of ``depth`` over ``usable`` pixels only.
 
     The Gaussian is truncated at 2σ; outside the image counts as not usable (which the
-    normalization makes exact). Computed in float32 (depth resolution far below the noise).
+    normalization makes exact). Computed in float32 (depth resolution far below the noise) with
+    OpenCV's separable filter.
 
     Returns the smoothed depth (float32), NaN outside ``usable``.
     """
     if sigma_px <= 0:
         return np.where(usable, depth, np.nan).astype(np.float32)
-    both = np.empty((2,) + depth.shape, np.float32)
-    both[0] = np.where(usable, depth, 0.0)
-    both[1] = usable
-    num, den = _correlate_sep(both, _gauss_weights(sigma_px).astype(np.float32))
+    w = _gauss_weights(sigma_px).astype(np.float32)
+    den = usable.astype(np.float32)
+    num = np.where(usable, depth, 0.0).astype(np.float32)
+    num = cv2.sepFilter2D(num, -1, w, w, borderType=cv2.BORDER_CONSTANT)
+    den = cv2.sepFilter2D(den, -1, w, w, borderType=cv2.BORDER_CONSTANT)
     with np.errstate(invalid="ignore", divide="ignore"):
         zs = num / den
-    return np.where(usable & (den > 1e-6), zs, np.float32(np.nan))
+    zs[~(usable & (den > 1e-6))] = np.nan
+    return zs
 
 
 def grid_normals(
@@ -236,25 +222,72 @@ def planes_from_moments(m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
     return n, d, c, rms
 
 
-def _plane_of(m: np.ndarray) -> tuple[np.ndarray, float, np.ndarray, float]:
+def _smallest_eig_sym3(a00, a01, a02, a11, a12, a22) -> tuple[float, list[float]] | None:
+    """Smallest eigenvalue and its unit eigenvector of a symmetric 3×3 matrix, in closed form.
+
+    The eigenvalue by the trigonometric solution of the characteristic cubic (Smith, "Eigenvalues
+    of a symmetric 3 × 3 matrix", CACM 4(4), 1961), the vector as the largest cross product of
+    two rows of ``A − λI``. Plain floats: one small matrix is far cheaper so than through LAPACK.
+
+    Returns None when the matrix is (nearly) a multiple of the identity or the eigenvalue is
+    (nearly) double, where the vector is ill-determined (the caller falls back to LAPACK).
+    """
+    q = (a00 + a11 + a22) / 3.0
+    b00, b11, b22 = a00 - q, a11 - q, a22 - q
+    p2 = b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * (a01 * a01 + a02 * a02 + a12 * a12)
+    if not p2 > 0.0:
+        return None
+    p = math.sqrt(p2 / 6.0)
+    det = (
+        b00 * (b11 * b22 - a12 * a12)
+        - a01 * (a01 * b22 - a12 * a02)
+        + a02 * (a01 * a12 - b11 * a02)
+    )
+    r = min(max(det / (2.0 * p * p * p), -1.0), 1.0)
+    lam = q + 2.0 * p * math.cos(math.acos(r) / 3.0 + 2.0 * math.pi / 3.0)
+    r0 = (a00 - lam, a01, a02)
+    r1 = (a01, a11 - lam, a12)
+    r2 = (a02, a12, a22 - lam)
+    best, best_n2 = None, 0.0
+    for u, v in ((r0, r1), (r0, r2), (r1, r2)):
+        c = (u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0])
+        n2 = c[0] * c[0] + c[1] * c[1] + c[2] * c[2]
+        if n2 > best_n2:
+            best, best_n2 = c, n2
+    # |r_i × r_j| is about the product of the two other eigenvalues' distances to λ.
+    if best is None or best_n2 <= 1e-16 * p2 * p2:
+        return None
+    inv = 1.0 / math.sqrt(best_n2)
+    return lam, [best[0] * inv, best[1] * inv, best[2] * inv]
+
+
+def _plane_of(m: list[float]) -> tuple[list[float], float, list[float], float]:
     """:func:`planes_from_moments` for one moment row: (normal, offset, centroid, rms)."""
-    cnt = max(m[0], 1.0)
-    c = m[1:4] / cnt
-    S2 = np.array([[m[4], m[5], m[6]], [m[5], m[7], m[8]], [m[6], m[8], m[9]]]) / cnt
-    w, v = np.linalg.eigh(S2 - np.outer(c, c))
-    n = v[:, 0]
-    if n @ c > 0:
-        n = -n
-    return n, float(-n @ c), c, float(np.sqrt(max(w[0], 0.0)))
+    c0, sx, sy, sz, xx, xy, xz, yy, yz, zz = m
+    cnt = max(c0, 1.0)
+    cx, cy, cz = sx / cnt, sy / cnt, sz / cnt
+    a00, a01, a02 = xx / cnt - cx * cx, xy / cnt - cx * cy, xz / cnt - cx * cz
+    a11, a12, a22 = yy / cnt - cy * cy, yz / cnt - cy * cz, zz / cnt - cz * cz
+    eig = _smallest_eig_sym3(a00, a01, a02, a11, a12, a22)
+    if eig is None:
+        w, v = np.linalg.eigh(np.array([[a00, a01, a02], [a01, a11, a12], [a02, a12, a22]]))
+        lam, nv = float(w[0]), v[:, 0].tolist()
+    else:
+        lam, nv = eig
+    if nv[0] * cx + nv[1] * cy + nv[2] * cz > 0:
+        nv = [-nv[0], -nv[1], -nv[2]]
+    d = -(nv[0] * cx + nv[1] * cy + nv[2] * cz)
+    return nv, d, [cx, cy, cz], math.sqrt(max(lam, 0.0))
 
 
-def _rms_about(m: np.ndarray, n: np.ndarray, d: float) -> float:
+def _rms_about(m: list[float], n: list[float], d: float) -> float:
     """RMS distance of a region's points (moment row ``m``) to the plane ``n·x + d = 0``."""
-    cnt = max(m[0], 1.0)
-    mean = m[1:4] / cnt
-    S2 = np.array([[m[4], m[5], m[6]], [m[5], m[7], m[8]], [m[6], m[8], m[9]]]) / cnt
-    msq = float(n @ S2 @ n + 2.0 * d * (n @ mean) + d * d)
-    return float(np.sqrt(max(msq, 0.0)))
+    c0, sx, sy, sz, xx, xy, xz, yy, yz, zz = m
+    cnt = max(c0, 1.0)
+    a, b, c = n
+    quad = a * a * xx + b * b * yy + c * c * zz + 2.0 * (a * b * xy + a * c * xz + b * c * yz)
+    msq = (quad + 2.0 * d * (a * sx + b * sy + c * sz)) / cnt + d * d
+    return math.sqrt(max(msq, 0.0))
 
 
 def _find(parent: list[int], a: int) -> int:
@@ -266,46 +299,22 @@ def _find(parent: list[int], a: int) -> int:
     return root
 
 
-def _filter3(a: np.ndarray, op) -> np.ndarray:
-    """3×3 ``op`` (np.maximum / np.minimum) filter by array slicing; pixels outside are ignored."""
-    o = a.copy()
-    op(o[1:], a[:-1], out=o[1:])
-    op(o[:-1], a[1:], out=o[:-1])
-    p = o.copy()
-    op(p[:, 1:], o[:, :-1], out=p[:, 1:])
-    op(p[:, :-1], o[:, 1:], out=p[:, :-1])
-    return p
+_KERNEL_3 = np.ones((3, 3), np.uint8)
 
 
-def _max3(a: np.ndarray) -> np.ndarray:
-    """3×3 maximum filter (zero outside the image for non-negative labels)."""
-    return _filter3(a, np.maximum)
+def _max3(a: np.ndarray, iterations: int = 1) -> np.ndarray:
+    """3×3 maximum filter, ``iterations`` times (pixels outside the image ignored).
 
-
-def _min3(a: np.ndarray) -> np.ndarray:
-    """3×3 minimum filter (pixels outside the image ignored)."""
-    return _filter3(a, np.minimum)
+    ``a`` is uint8, uint16 or float (the types OpenCV's morphology takes).
+    """
+    return cv2.dilate(a, _KERNEL_3, iterations=iterations)
 
 
 def erode_square(mask: np.ndarray, radius_px: int) -> np.ndarray:
-    """Binary erosion by a (2r+1)² square, zero outside the image (separable, by slicing)."""
-    out = mask.copy()
-    for axis in (0, 1):
-        src = out
-        out = src.copy()
-        n = src.shape[axis]
-        for k in range(1, radius_px + 1):
-            lo = [slice(None), slice(None)]
-            hi = [slice(None), slice(None)]
-            lo[axis], hi[axis] = slice(0, n - k), slice(k, n)
-            out[tuple(lo)] &= src[tuple(hi)]
-            out[tuple(hi)] &= src[tuple(lo)]
-            edge = [slice(None), slice(None)]
-            edge[axis] = slice(0, k)
-            out[tuple(edge)] = False
-            edge[axis] = slice(n - k, n)
-            out[tuple(edge)] = False
-    return out
+    """Binary erosion by a (2r+1)² square, zero outside the image."""
+    k = np.ones((2 * radius_px + 1, 2 * radius_px + 1), np.uint8)
+    out = cv2.erode(mask.view(np.uint8), k, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    return out.view(bool)
 
 
 def spread_labels(labels: np.ndarray, through: np.ndarray, steps: int) -> np.ndarray:
@@ -314,15 +323,18 @@ def spread_labels(labels: np.ndarray, through: np.ndarray, steps: int) -> np.nda
     Fronts advance together, so each reached pixel takes (up to ties, which the larger label
     wins) the label nearest to it in chessboard steps through ``through``: a geodesic Voronoi
     partition of the gaps between regions, limited to ``steps``.
+
+    Returns the grown labels (uint16, or float32 holding integers when a label exceeds uint16).
     """
-    s = labels.copy()
+    s = labels.astype(_label_dtype(labels))
     free = through & (labels == 0)
     for _ in range(steps):
         grown = _max3(s)
-        take = free & (s == 0) & (grown > 0)
+        take = free & (grown > 0)
         if not take.any():
             break
-        s[take] = grown[take]
+        np.copyto(s, grown, where=take)
+        free &= ~take
     return s
 
 
@@ -330,39 +342,52 @@ _NEIGHBOURS = ((0, 1), (1, 0), (1, 1), (1, -1))
 
 
 def _label_dtype(labels: np.ndarray) -> type:
-    """The smallest unsigned type for the labels (narrow arrays make the filters faster)."""
-    return np.uint16 if int(labels.max(initial=0)) < np.iinfo(np.uint16).max else np.int32
+    """A type OpenCV's morphology takes that holds the labels exactly (uint16, else float32)."""
+    return np.uint16 if int(labels.max(initial=0)) < np.iinfo(np.uint16).max else np.float32
 
 
 def meeting_pixels(spread: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Where two grown labels touch (8-neighbours): pair codes and the two pixels' flat indices.
 
+    Only the pixels whose 3×3 neighbourhood holds another non-zero label (found with a maximum
+    and a minimum filter) are examined, each against its four forward neighbours.
+
     Returns:
-        ``(code, idx_p, idx_q)``: one entry per touching pixel pair, ``code = lo·(L+1) + hi`` of
-        the two labels (``lo < hi``, ``L`` the largest label), ``idx_p`` / ``idx_q`` the flat
-        indices of the pixel of label ``lo`` / ``hi``.
+        ``(code, idx_p, idx_q)``: one entry per touching pixel pair (in no particular order),
+        ``code = lo·(L+1) + hi`` of the two labels (``lo < hi``, ``L`` the largest label),
+        ``idx_p`` / ``idx_q`` the flat indices of the pixel of label ``lo`` / ``hi``.
     """
     H, W = spread.shape
     L = int(spread.max()) + 1
-    flat_idx = np.arange(H * W).reshape(H, W)
-    codes, ps, qs = [], [], []
-    for dy, dx in _NEIGHBOURS:
-        a = (slice(0, H - dy), slice(max(-dx, 0), W - max(dx, 0)))
-        b = (slice(dy, H), slice(max(dx, 0), W - max(-dx, 0)))
-        la, lb = spread[a], spread[b]
-        m = (la > 0) & (lb > 0) & (la != lb)
-        if not m.any():
-            continue
-        va, vb = la[m].astype(np.int64), lb[m].astype(np.int64)
-        ia, ib = flat_idx[a][m], flat_idx[b][m]
-        swap = va > vb
-        codes.append(np.where(swap, vb, va) * L + np.where(swap, va, vb))
-        ps.append(np.where(swap, ib, ia))
-        qs.append(np.where(swap, ia, ib))
-    if not codes:
-        z = np.zeros(0, np.int64)
+    z = np.zeros(0, np.int64)
+    if L <= 2:
         return z, z, z
-    return np.concatenate(codes), np.concatenate(ps), np.concatenate(qs)
+    s = spread if spread.dtype in (np.uint16, np.float32) else spread.astype(_label_dtype(spread))
+    # The smallest non-zero label around each pixel: a minimum filter with 0 above every label
+    # (uint16: of label − 1, where 0 wraps to the top).
+    if s.dtype == np.uint16:
+        one = np.uint16(1)
+        lo = cv2.erode(s - one, _KERNEL_3) + one
+    else:
+        lo = cv2.erode(np.where(s == 0, np.float32(L), s), _KERNEL_3)
+    cand = (s > 0) & ((_max3(s) != s) | (lo != s))
+    idx = np.flatnonzero(cand)
+    if len(idx) == 0:
+        return z, z, z
+    flat = s.ravel()
+    y, x = np.divmod(idx, W)
+    ia, ib = [], []
+    for dy, dx in _NEIGHBOURS:
+        a = idx[(y + dy < H) & (x + dx >= 0) & (x + dx < W)]
+        ia.append(a)
+        ib.append(a + (dy * W + dx))
+    ia, ib = np.concatenate(ia), np.concatenate(ib)
+    va, vb = flat[ia].astype(np.int64), flat[ib].astype(np.int64)
+    m = (vb > 0) & (va != vb)
+    va, vb, ia, ib = va[m], vb[m], ia[m], ib[m]
+    swap = va > vb
+    code = np.where(swap, vb, va) * L + np.where(swap, va, vb)
+    return code, np.where(swap, ib, ia), np.where(swap, ia, ib)
 
 
 def adjacent_pairs(
@@ -602,9 +627,7 @@ def merge_regions(
     # Before filling, a band of normal_step_px pixels lacks normals on each side of a curtain.
     gap = params.merge_gap_px + params.normal_step_px
     through = np.ones(labels.shape, bool) if passable is None else passable
-    code, idx_p, idx_q = meeting_pixels(
-        spread_labels(labels.astype(_label_dtype(labels)), through, gap)
-    )
+    code, idx_p, idx_q = meeting_pixels(spread_labels(labels, through, gap))
     if len(code) == 0:
         return np.arange(n_labels)
     order = np.argsort(code, kind="stable")
@@ -618,19 +641,23 @@ def merge_regions(
             code, idx_p, idx_q, L, jump, points_m, labels, params.split_band_px,
             params.split_min_curtain_px,
         )  # fmt: skip
-    cos_thr = np.cos(np.radians(params.merge_angle_deg))
+    cos_thr = float(np.cos(np.radians(params.merge_angle_deg)))
     parent = list(range(n_labels))
-    acc = mom.copy()
+    # The greedy loop runs on plain Python floats (moment rows as lists): per pair it does a few
+    # dozen scalar operations, which NumPy would make slower.
+    acc = mom.tolist()
     n0, d0, c0, _ = planes_from_moments(mom)
-    planes = {k: (n0[k], d0[k], c0[k]) for k in range(n_labels)}
+    planes = dict(enumerate(zip(n0.tolist(), d0.tolist(), c0.tolist(), strict=True)))
     _, _, _, jrms = planes_from_moments(mom[pairs[:, 0]] + mom[pairs[:, 1]])
-    merged_into = np.zeros(n_labels, bool)
+    merged_into = [False] * n_labels
     fragment = max(3, params.min_leaf_pixels // 2)
-    cannot: dict[int, set[int]] = {}
+    # Split on evidence, evaluated lazily: a pair that the plane test could merge and that meets
+    # across a jump-edge curtain is a candidate; its step is measured only when the two groups
+    # it belongs to are about to merge. A pair with a step is a cannot-link between the groups,
+    # so it is never joined later through a third region (a bridge of mixed pixels) either.
+    # Lazy and eager evaluation give the same merges (the links depend on the pair only).
+    suspects: dict[int, list[int]] = {}
     if curtains is not None:
-        # Evidence first, for every pair that the plane test could merge and that meets across
-        # a jump-edge curtain: a pair cut by a step must not be joined later through a third
-        # region (a bridge of mixed pixels).
         n_jump = np.add.reduceat(
             (curtains.jump.ravel()[idx_p] | curtains.jump.ravel()[idx_q]).astype(np.int64),
             np.searchsorted(code, u),
@@ -639,45 +666,74 @@ def merge_regions(
             (n_jump >= params.split_min_curtain_px) & (jrms <= params.merge_dist_m)
         ):
             a, b = int(pairs[i, 0]), int(pairs[i, 1])
-            if min(mom[a, 0], mom[b, 0]) < fragment:
-                continue
-            st = curtains.step(a, b)
-            if st is not None and st.z_score > params.split_noise_sigmas:
-                cannot.setdefault(a, set()).add(b)
-                cannot.setdefault(b, set()).add(a)
-    for i in np.argsort(jrms):
-        if jrms[i] > params.merge_dist_m:
+            if min(mom[a, 0], mom[b, 0]) >= fragment:
+                suspects.setdefault(a, []).append(b)
+                suspects.setdefault(b, []).append(a)
+    members = {k: [k] for k in suspects}
+    cannot: dict[int, set[int]] = {}
+    stepped: set[tuple[int, int]] = set()
+
+    def split_evidence(ra: int, rb: int) -> bool:
+        """A step across a curtain between a suspect of group ``ra`` and one of ``rb``."""
+        ma, mb = members.get(ra, ()), members.get(rb, ())
+        if len(ma) > len(mb):
+            (ra, ma), (rb, mb) = (rb, mb), (ra, ma)
+        for x in ma:
+            for y in suspects[x]:
+                key = (min(x, y), max(x, y))
+                if key in stepped or _find(parent, y) != rb:
+                    continue
+                stepped.add(key)
+                st = curtains.step(*key)
+                if st is not None and st.z_score > params.split_noise_sigmas:
+                    cannot.setdefault(ra, set()).add(rb)
+                    cannot.setdefault(rb, set()).add(ra)
+                    return True
+        return False
+
+    pair_list = pairs.tolist()
+    jrms_list = jrms.tolist()
+    for i in np.argsort(jrms).tolist():
+        if jrms_list[i] > params.merge_dist_m:
             break
-        a, b = int(pairs[i, 0]), int(pairs[i, 1])
+        a, b = pair_list[i]
         ra, rb = _find(parent, a), _find(parent, b)
         if ra == rb or rb in cannot.get(ra, ()):
             continue
-        if max(acc[ra, 0], acc[rb, 0]) < fragment:
+        if max(acc[ra][0], acc[rb][0]) < fragment:
             continue  # two fragments do not make a leaf; each may still join a larger region
-        if (merged_into[ra] or merged_into[rb]) and _plane_of(acc[ra] + acc[rb])[
-            3
-        ] > params.merge_dist_m:
-            continue
+        both = None
+        union = None
+        if merged_into[ra] or merged_into[rb]:
+            both = [x + y for x, y in zip(acc[ra], acc[rb], strict=True)]
+            union = _plane_of(both)
+            if union[3] > params.merge_dist_m:
+                continue
         (na, da, ca), (nb, db, cb) = planes[ra], planes[rb]
         if split_hints is not None and len(split_hints):
-            nu = _plane_of(acc[ra] + acc[rb])[0]
+            both = both or [x + y for x, y in zip(acc[ra], acc[rb], strict=True)]
+            union = union or _plane_of(both)
             if _hinted_split(
-                split_hints, np.stack([na, nb, nu]), np.stack([ca, cb]), acc[ra, 0],
-                acc[rb, 0], params,
+                split_hints, np.array([na, nb, union[0]]), np.array([ca, cb]), acc[ra][0],
+                acc[rb][0], params,
             ):  # fmt: skip
                 continue
-        if abs(float(na @ nb)) < cos_thr:
+        if abs(na[0] * nb[0] + na[1] * nb[1] + na[2] * nb[2]) < cos_thr:
             # A small noisy region has an unreliable normal: it still merges when its points
             # lie on the larger region's plane.
-            big_a = acc[ra, 0] >= acc[rb, 0]
+            big_a = acc[ra][0] >= acc[rb][0]
             small_m = acc[rb] if big_a else acc[ra]
             nn, dd = (na, da) if big_a else (nb, db)
             if _rms_about(small_m, nn, dd) > params.merge_dist_m / 2:
                 continue
+        if suspects and (ra in members or rb in members) and split_evidence(ra, rb):
+            continue
         parent[rb] = ra
-        acc[ra] += acc[rb]
+        acc[ra] = both or [x + y for x, y in zip(acc[ra], acc[rb], strict=True)]
         merged_into[ra] = True
-        planes[ra] = _plane_of(acc[ra])[:3]
+        planes[ra] = (union or _plane_of(acc[ra]))[:3]
+        if rb in members:
+            members.setdefault(ra, []).extend(members.pop(rb))
         if rb in cannot:
             for other in cannot.pop(rb):
                 cannot[other].discard(rb)
@@ -816,8 +872,10 @@ def _segment_crop(
     jump=None,
 ):
     H, W = depth.shape
-    rx, ry = rays[..., 0], rays[..., 1]
-    X, Y, Z = pts[..., 0], pts[..., 1], depth
+    # Contiguous per-coordinate images: every flat gather below reads them without a copy.
+    rx, ry = np.ascontiguousarray(rays[..., 0]), np.ascontiguousarray(rays[..., 1])
+    Z = np.ascontiguousarray(depth)
+    X, Y = Z * rx, Z * ry
     labels = np.zeros((H, W), np.uint16)
 
     # Smoothing and normals; a normal needs its whole (2s+1)² window usable, so that the
@@ -826,15 +884,14 @@ def _segment_crop(
     Xs, Ys = zs * rx.astype(np.float32), zs * ry.astype(np.float32)
     s = p.normal_step_px
     nx, ny, nz = grid_normals(Xs, Ys, zs, s)
-    win_ok = erode_square(usable, s)
-    has_n = win_ok & np.isfinite(nx)
+    has_n = erode_square(usable, s) & np.isfinite(nx)
     normals = np.stack([nx, ny, nz], axis=-1)
 
     # Region growing = connected components of the compatibility graph of 4-neighbours, computed
     # with one image labelling on a doubled grid whose odd cells are the graph's edges.
     cos_thr = np.cos(np.radians(p.normal_angle_deg))
     dmax = p.point_plane_dist_m
-    grid = np.zeros((2 * H - 1, 2 * W - 1), dtype=bool)
+    grid = np.zeros((2 * H - 1, 2 * W - 1), np.uint8)
     grid[::2, ::2] = has_n
     with np.errstate(invalid="ignore"):
         for axis in (1, 0):
@@ -849,7 +906,8 @@ def _segment_crop(
                 grid[::2, 1::2] = ok
             else:
                 grid[1::2, ::2] = ok
-    lab2, n_comp = ndimage.label(grid)
+    n_comp, lab2 = cv2.connectedComponents(grid, connectivity=4, ltype=cv2.CV_32S)
+    n_comp -= 1
     comp = lab2[::2, ::2]
     sizes = np.bincount(comp.ravel(), minlength=n_comp + 1)
     sizes[0] = 0
@@ -877,19 +935,24 @@ def _segment_crop(
     merged[small] = 0.0
 
     # Border filling: unlabelled usable pixels next to a leaf, on its plane.
+    before = lab.ravel() == 0
     lab = _fill(lab, usable, X, Y, Z, p, merged)
 
-    # Final planes, area, size filter, ordering by size.
+    # Final planes (the merged moments plus the filled pixels'), area, size filter, order.
     flat = lab.ravel()
     sel = flat > 0
-    n_lab = int(lab.max()) + 1
-    mom = _moments(flat[sel], Xf[sel], Yf[sel], Zf[sel], n_lab)
+    new = np.flatnonzero(before & sel)
+    n_lab = merged.shape[0]
+    mom = merged + _moments(flat[new], Xf[new], Yf[new], Zf[new], n_lab)
     nrm, off, cen, rms = planes_from_moments(mom)
     li = flat[sel]
-    ndotr = np.abs(nrm[li, 0] * rx.ravel()[sel] + nrm[li, 1] * ry.ravel()[sel] + nrm[li, 2])
-    rn = np.sqrt(rx.ravel()[sel] ** 2 + ry.ravel()[sel] ** 2 + 1.0)
+    rxs, rys = rx.ravel()[sel], ry.ravel()[sel]
+    n0, n1, n2 = (np.ascontiguousarray(nrm[:, i]) for i in range(3))
+    ndotr = np.abs(n0[li] * rxs + n1[li] * rys + n2[li])
+    rn = np.sqrt(rxs * rxs + rys * rys + 1.0)
     ndotr = np.maximum(ndotr, rn * np.cos(np.radians(p.max_incidence_deg)))
-    foot = Zf[sel] ** 2 * jac.ravel()[sel] / ndotr
+    zsel = Zf[sel]
+    foot = zsel * zsel * np.ascontiguousarray(jac).ravel()[sel] / ndotr
     area = np.bincount(li, weights=foot, minlength=n_lab)
     count = mom[:, 0]
     ok = (count >= p.min_leaf_pixels) & (area >= p.min_leaf_area_m2)
@@ -939,51 +1002,45 @@ def _jacobian_uncached(rays: np.ndarray) -> np.ndarray:
     return np.linalg.norm(np.cross(ru, rv), axis=-1)
 
 
-_OFFSETS_8 = ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1))
-
-
 def _fill(lab: np.ndarray, usable, X, Y, Z, p: SegmentationParams, mom: np.ndarray) -> np.ndarray:
     """Border filling, one pixel ring per round, on the unlabelled usable pixels only.
 
     ``mom`` holds the moments of every label of ``lab`` (the planes the pixels are tested on).
+    Each round an unlabelled pixel tries the largest and the smallest label among its
+    8-neighbours (3×3 maximum and minimum filters) and takes the one whose plane is nearer, if
+    within ``fill_dist_m``.
     """
     if p.fill_iterations == 0 or lab.max() == 0:
         return lab
     nrm, off, _, _ = planes_from_moments(mom)
-    H, W = lab.shape
-    Wp = W + 2
-    pad = np.zeros((H + 2, W + 2), np.int32)
-    pad[1:-1, 1:-1] = lab
-    pflat = pad.ravel()
-    near = (lab > 0).view(np.uint8)
+    n0, n1, n2 = (np.ascontiguousarray(nrm[:, i]) for i in range(3))
+    top = np.iinfo(np.uint16).max
+    if lab.max() >= top:
+        raise PlannerInputError(f"too many regions to fill ({int(lab.max())})")
+    lab16 = lab.astype(np.uint16)
+    near = _max3((lab16 > 0).view(np.uint8), iterations=p.fill_iterations)
+    free = np.flatnonzero((usable & (lab16 == 0) & (near > 0)).ravel())
+    qx, qy, qz = X.ravel()[free], Y.ravel()[free], Z.ravel()[free]
+    flat = lab16.ravel()
+    alive = np.ones(len(free), bool)
+    one = np.uint16(1)
     for _ in range(p.fill_iterations):
-        near = _max3(near)
-    free = np.flatnonzero((usable & (lab == 0) & (near > 0)).ravel())
-    fy, fx = np.divmod(free, W)
-    pidx = (fy + 1) * Wp + fx + 1
-    x, y, z = X.ravel()[free], Y.ravel()[free], Z.ravel()[free]
-    offs = np.array([dy * Wp + dx for dy, dx in _OFFSETS_8])
-    big = np.int32(np.iinfo(np.int32).max)
-    for _ in range(p.fill_iterations):
-        nb = pflat[pidx[:, None] + offs]
-        hi = nb.max(axis=1)
-        has = hi > 0
-        if not has.any():
+        # Only the front (free pixels with a labelled neighbour) can be filled this round.
+        hi = _max3(lab16).ravel()[free]
+        front = np.flatnonzero(hi.astype(bool) & alive)
+        if len(front) == 0:
             break
+        idx, hi = free[front], hi[front].astype(np.intp)
         # The largest and the smallest neighbouring label are both tried: the nearer plane wins.
-        lo = np.where(nb > 0, nb, big).min(axis=1)
-        lo = np.where(lo == big, 0, lo)
-        best = np.zeros(len(pidx), np.int32)
-        best_d = np.full(len(pidx), np.inf)
-        for li in (hi, lo):
-            d = np.abs(nrm[li, 0] * x + nrm[li, 1] * y + nrm[li, 2] * z + off[li])
-            better = (li > 0) & (d < best_d)
-            best[better] = li[better]
-            best_d[better] = d[better]
-        acc = best_d <= p.fill_dist_m
+        # The smallest non-zero one by a minimum filter of label − 1 (0 wraps to the top).
+        lo = (cv2.erode(lab16 - one, _KERNEL_3).ravel()[idx] + one).astype(np.intp)
+        x, y, z = qx[front], qy[front], qz[front]
+        d_hi = np.abs(n0[hi] * x + n1[hi] * y + n2[hi] * z + off[hi])
+        d_lo = np.abs(n0[lo] * x + n1[lo] * y + n2[lo] * z + off[lo])
+        use_lo = d_lo < d_hi
+        acc = np.where(use_lo, d_lo, d_hi) <= p.fill_dist_m
         if not acc.any():
             break
-        pflat[pidx[acc]] = best[acc]
-        keep = ~acc
-        pidx, x, y, z = pidx[keep], x[keep], y[keep], z[keep]
-    return pad[1:-1, 1:-1].copy()
+        flat[idx[acc]] = np.where(use_lo, lo, hi)[acc]
+        alive[front[acc]] = False
+    return lab16.astype(lab.dtype)
