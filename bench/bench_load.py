@@ -1,4 +1,4 @@
-"""Load through one router: several cells of 30 fps 200×200 frames (issue 8).
+"""Load through one router: several cells of 30 fps 200×200 frames (docs/benchmarks.md, "Load").
 
 Scenarios, measured in one run, each with separate processes on loopback TCP (shared memory
 off, so the bytes really cross the router's sockets):

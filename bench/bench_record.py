@@ -1,4 +1,4 @@
-"""Benchmarks of record/replay (issue 6) → docs/bench/record.md.
+"""Benchmarks of record/replay (docs/recording.md) → docs/bench/record.md.
 
 Measured side by side in one run, all on loopback Zenoh (a router in this process publishing
 synthetic traffic: 200×200 frames at 30 fps, ArmState / JointState / JointCommand at 100 Hz each,

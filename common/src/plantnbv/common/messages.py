@@ -1,4 +1,4 @@
-"""Every message plantnbv sends, as frozen dataclasses (DESIGN.md §3, docs/wire.md).
+"""Every message plantnbv sends, as frozen dataclasses (docs/wire.md; docs/design.md, "Messages").
 
 Each message class carries ``SCHEMA`` (its wire name) and ``VERSION``; each field declares its wire
 type through :func:`field` metadata, which the codec (:mod:`plantnbv.common.codec`) uses to encode

@@ -17,8 +17,8 @@ The two base angles of the triangle add up to 180° − φ, so the test from ``p
 (≈ 0.2° between CamCube neighbours). We evaluate the test **once per pair, at the farther point**
 (ξ_far < ξ_th), which makes it symmetric: a pair is either a jump or not, for both its pixels.
 
-Which pixels of a discontinuity are flagged is the *aggregation* over neighbours (DESIGN.md §5
-leaves it to measurement, see docs/edge.md):
+Which pixels of a discontinuity are flagged is the *aggregation* over neighbours (chosen by
+measurement, see docs/edge.md, "Measured choice of aggregation, neighbourhood, threshold"):
 
 * ``"any"``  — at least one grazing neighbour (the usual "max over neighbours" filter): flags the
   mixed pixel and also the pure pixels on both sides of it.

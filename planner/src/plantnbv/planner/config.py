@@ -25,7 +25,7 @@ def _check(cond: bool, name: str, value: Any, expected: str) -> None:
 
 @dataclass(frozen=True)
 class SegmentationParams:
-    """Planar leaf segmentation on the organized cloud (DESIGN.md §6, paper Sec. 2.1).
+    """Planar leaf segmentation on the organized cloud (docs/planner.md, "Algorithm"; paper Sec. 2.1).
 
     The defaults are deliberately permissive, so that two touching leaves are merged rather
     than one leaf split (paper Sec. 2.1: "It is preferable fusing two leaves as if they were a

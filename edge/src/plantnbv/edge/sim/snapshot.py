@@ -1,6 +1,6 @@
 """``plantnbv-edge snapshot``: render one simulated frame to .npz (and optionally a PNG).
 
-The edge CLI calls :func:`snapshot`; the .npz keys are the contract of the issue: ``depth_m``
+The edge CLI calls :func:`snapshot`; the .npz keys are a contract (tests pin them): ``depth_m``
 (H×W float32, z along the optical axis, NaN invalid), ``amplitude`` (H×W float32), ``K`` (3×3),
 ``T_world_camera`` (4×4), ``gt_leaf_id`` (H×W int32, 0 = no leaf), ``gt_mixed`` (H×W bool), plus
 ``distortion`` (5,), ``saturated`` (H×W bool), ``stamp_ns`` and ``box_world`` (2×3, the plant's box).
