@@ -144,25 +144,65 @@ def _ts(ns: int):
     return fm.Timestamp(sec=int(ns // 1_000_000_000), nsec=int(ns % 1_000_000_000))
 
 
-def _pose(T: np.ndarray):
+def _vector3(p) -> object:
+    return fm.Vector3(x=float(p[0]), y=float(p[1]), z=float(p[2]))
+
+
+def _quaternion(T: np.ndarray) -> object:
     x, y, z, w = quat_xyzw_from_matrix(T[:3, :3])
-    p = T[:3, 3]
-    return fm.Pose(
-        position=fm.Vector3(x=float(p[0]), y=float(p[1]), z=float(p[2])),
-        orientation=fm.Quaternion(x=x, y=y, z=z, w=w),
-    )
+    return fm.Quaternion(x=x, y=y, z=z, w=w)
+
+
+def _pose(T: np.ndarray):
+    return fm.Pose(position=_vector3(T[:3, 3]), orientation=_quaternion(T))
 
 
 def _tf(ns: int, parent: str, child: str, T: np.ndarray):
-    x, y, z, w = quat_xyzw_from_matrix(T[:3, :3])
-    p = T[:3, 3]
     return fm.FrameTransform(
         timestamp=_ts(ns),
         parent_frame_id=parent,
         child_frame_id=child,
-        translation=fm.Vector3(x=float(p[0]), y=float(p[1]), z=float(p[2])),
-        rotation=fm.Quaternion(x=x, y=y, z=z, w=w),
+        translation=_vector3(T[:3, 3]),
+        rotation=_quaternion(T),
     )
+
+
+def _label(T: np.ndarray, color, text: str):
+    """A billboard text at the origin of pose ``T``."""
+    return fm.TextPrimitive(
+        pose=_pose(T), billboard=True, font_size=12.0, scale_invariant=True, color=color, text=text
+    )
+
+
+def _sphere(T: np.ndarray, diameter_m: float, color):
+    return fm.SpherePrimitive(pose=_pose(T), size=_vector3([diameter_m] * 3), color=color)
+
+
+def _arrow(T: np.ndarray, shaft_m: tuple[float, float], head_m: tuple[float, float], color):
+    """An arrow along +x of ``T``: shaft (length, diameter) and head (length, diameter) [m]."""
+    return fm.ArrowPrimitive(
+        pose=_pose(T),
+        shaft_length=shaft_m[0],
+        shaft_diameter=shaft_m[1],
+        head_length=head_m[0],
+        head_diameter=head_m[1],
+        color=color,
+    )
+
+
+def _cylinder(T: np.ndarray, size_m, color):
+    """A cylinder along local z of ``T``; ``size_m`` = (x diameter, y diameter, length)."""
+    return fm.CylinderPrimitive(
+        pose=_pose(T), size=_vector3(size_m), bottom_scale=1.0, top_scale=1.0, color=color
+    )
+
+
+def _replace_scene(ts, entities) -> bytes:
+    """A SceneUpdate that deletes every earlier entity, then adds ``entities``."""
+    return fm.SceneUpdate(
+        deletions=[fm.SceneEntityDeletion(timestamp=ts, type=fm.SceneEntityDeletionType.All)],
+        entities=entities,
+    ).encode()
 
 
 def _frame_with_x_along(direction: np.ndarray, position: np.ndarray) -> np.ndarray:
@@ -269,14 +309,21 @@ def amplitude_mono8(amplitude: np.ndarray) -> np.ndarray:
     return out
 
 
+def _image_header(frame: Frame, frame_id: str) -> dict:
+    """The fields an image and its calibration share: stamp, frame id, size in pixels."""
+    return {
+        "timestamp": _ts(frame.stamp_ns),
+        "frame_id": frame_id,
+        "width": frame.width,
+        "height": frame.height,
+    }
+
+
 def amplitude_image(frame: Frame, frame_id: str) -> bytes:
     """A foxglove.RawImage (mono8, scaled by :func:`amplitude_mono8`) of the frame's amplitude."""
     img = amplitude_mono8(frame.amplitude)
     return fm.RawImage(
-        timestamp=_ts(frame.stamp_ns),
-        frame_id=frame_id,
-        width=frame.width,
-        height=frame.height,
+        **_image_header(frame, frame_id),
         encoding="mono8",
         step=frame.width,
         data=img.tobytes(),
@@ -289,10 +336,7 @@ def calibration(frame: Frame, frame_id: str) -> bytes:
     P = np.zeros((3, 4))
     P[:, :3] = K
     return fm.CameraCalibration(
-        timestamp=_ts(frame.stamp_ns),
-        frame_id=frame_id,
-        width=frame.width,
-        height=frame.height,
+        **_image_header(frame, frame_id),
         distortion_model="plumb_bob",
         D=[float(v) for v in frame.distortion],
         K=[float(v) for v in K.ravel()],
@@ -336,33 +380,13 @@ def leaves_scene(seg: Segmentation, frame_id: str) -> bytes:
                     fm.KeyValuePair(key="n_pixels", value=str(leaf.n_pixels)),
                     fm.KeyValuePair(key="rms_m", value=f"{leaf.rms_m:.5f}"),
                 ],
-                cylinders=[
-                    fm.CylinderPrimitive(
-                        pose=_pose(Tz),
-                        size=fm.Vector3(x=d, y=d, z=0.001),
-                        bottom_scale=1.0,
-                        top_scale=1.0,
-                        color=_color(leaf.id, 0.5),
-                    )
-                ],
-                arrows=[
-                    fm.ArrowPrimitive(
-                        pose=_pose(T),
-                        shaft_length=0.02,
-                        shaft_diameter=0.001,
-                        head_length=0.005,
-                        head_diameter=0.003,
-                        color=_color(leaf.id, 1.0),
-                    )
-                ],
+                cylinders=[_cylinder(Tz, (d, d, 0.001), _color(leaf.id, 0.5))],
+                arrows=[_arrow(T, (0.02, 0.001), (0.005, 0.003), _color(leaf.id, 1.0))],
                 texts=[
-                    fm.TextPrimitive(
-                        pose=_pose(label),
-                        billboard=True,
-                        font_size=12.0,
-                        scale_invariant=True,
-                        color=fm.Color(r=1, g=1, b=1, a=1),
-                        text=f"leaf {leaf.id}: {leaf.area_m2 * 1e4:.1f} cm²",
+                    _label(
+                        label,
+                        fm.Color(r=1, g=1, b=1, a=1),
+                        f"leaf {leaf.id}: {leaf.area_m2 * 1e4:.1f} cm²",
                     )
                 ],
             )
@@ -380,27 +404,13 @@ def leaves_scene(seg: Segmentation, frame_id: str) -> bytes:
                 timestamp=ts,
                 frame_id=frame_id,
                 id=f"region-{i}",
-                spheres=[
-                    fm.SpherePrimitive(
-                        pose=_pose(T), size=fm.Vector3(x=0.006, y=0.006, z=0.006), color=col
-                    )
-                ],
+                spheres=[_sphere(T, 0.006, col)],
                 texts=[
-                    fm.TextPrimitive(
-                        pose=_pose(T),
-                        billboard=True,
-                        font_size=12.0,
-                        scale_invariant=True,
-                        color=col,
-                        text=f"{reg.kind} ({reg.n_points} pts) leaves {list(reg.leaf_ids)}",
-                    )
+                    _label(T, col, f"{reg.kind} ({reg.n_points} pts) leaves {list(reg.leaf_ids)}")
                 ],
             )
         )
-    return fm.SceneUpdate(
-        deletions=[fm.SceneEntityDeletion(timestamp=ts, type=fm.SceneEntityDeletionType.All)],
-        entities=entities,
-    ).encode()
+    return _replace_scene(ts, entities)
 
 
 def goal_scene(goal: NBVGoal, frame_id: str) -> bytes:
@@ -424,43 +434,20 @@ def goal_scene(goal: NBVGoal, frame_id: str) -> bytes:
             fm.KeyValuePair(key="target_leaf", value=str(goal.target_leaf)),
         ],
         arrows=[
-            fm.ArrowPrimitive(
-                pose=_pose(cam_arrow),
-                shaft_length=float(np.linalg.norm(pivot - G[:3, 3])) or 0.05,
-                shaft_diameter=0.002,
-                head_length=0.01,
-                head_diameter=0.006,
-                color=green,
+            _arrow(
+                cam_arrow,
+                (float(np.linalg.norm(pivot - G[:3, 3])) or 0.05, 0.002),
+                (0.01, 0.006),
+                green,
             ),
-            fm.ArrowPrimitive(
-                pose=_pose(axis_arrow),
-                shaft_length=0.04,
-                shaft_diameter=0.0015,
-                head_length=0.008,
-                head_diameter=0.004,
-                color=fm.Color(r=0.9, g=0.9, b=0.1, a=1.0),
+            _arrow(
+                axis_arrow, (0.04, 0.0015), (0.008, 0.004), fm.Color(r=0.9, g=0.9, b=0.1, a=1.0)
             ),
         ],
-        spheres=[
-            fm.SpherePrimitive(
-                pose=_pose(P), size=fm.Vector3(x=0.008, y=0.008, z=0.008), color=green
-            )
-        ],
-        texts=[
-            fm.TextPrimitive(
-                pose=_pose(G),
-                billboard=True,
-                font_size=12.0,
-                scale_invariant=True,
-                color=green,
-                text=f"goal {goal.seq}: {goal.reason}",
-            )
-        ],
+        spheres=[_sphere(P, 0.008, green)],
+        texts=[_label(G, green, f"goal {goal.seq}: {goal.reason}")],
     )
-    return fm.SceneUpdate(
-        deletions=[fm.SceneEntityDeletion(timestamp=ts, type=fm.SceneEntityDeletionType.All)],
-        entities=[ent],
-    ).encode()
+    return _replace_scene(ts, [ent])
 
 
 @dataclass(frozen=True)
@@ -537,12 +524,10 @@ def arm_scene(
     """A foxglove.SceneUpdate drawing the arm's cylinders at the link poses (world frame)."""
     ts = _ts(stamp_ns)
     prims = [
-        fm.CylinderPrimitive(
-            pose=_pose(T_world_link[c.link] @ c.T_link_visual),
-            size=fm.Vector3(x=2 * c.radius_m, y=2 * c.radius_m, z=c.length_m),
-            bottom_scale=1.0,
-            top_scale=1.0,
-            color=fm.Color(r=c.rgba[0], g=c.rgba[1], b=c.rgba[2], a=c.rgba[3]),
+        _cylinder(
+            T_world_link[c.link] @ c.T_link_visual,
+            (2 * c.radius_m, 2 * c.radius_m, c.length_m),
+            fm.Color(r=c.rgba[0], g=c.rgba[1], b=c.rgba[2], a=c.rgba[3]),
         )
         for c in cylinders
         if c.link in T_world_link
