@@ -24,7 +24,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import zenoh
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
@@ -80,30 +79,6 @@ def wait_status(session, proc, node="record", timeout=30.0) -> None:
     sub.undeclare()
 
 
-def publish(session, items) -> list[tuple[int, str, bytes]]:
-    pubs = {}
-    for _, k, _ in items:
-        if k not in pubs:
-            pubs[k] = session.declare_publisher(k, congestion_control=zenoh.CongestionControl.BLOCK)
-    t = time.monotonic()
-    while not all(p.matching_status.matching for p in pubs.values()):
-        if time.monotonic() - t > 10:
-            raise RuntimeError("no match")
-        time.sleep(0.01)
-    sent = []
-    t0 = time.monotonic()
-    for i, (ts, k, d) in enumerate(items):
-        while time.monotonic() - t0 < ts:
-            time.sleep(0.0002)
-        sent.append((time.time_ns(), k, d))
-        pubs[k].put(d)
-        if i == 0:
-            t0 = time.monotonic() - ts
-    for p in pubs.values():
-        p.undeclare()
-    return sent
-
-
 def bench_recorder(session, port, tmp: Path, items, duration_s: float) -> list[dict]:
     rows = []
     n_sent = len(items)
@@ -122,7 +97,7 @@ def bench_recorder(session, port, tmp: Path, items, duration_s: float) -> list[d
             )
         wait_status(session, proc)
         c0, w0 = cpu_s(proc.pid), time.monotonic()
-        publish(session, items)
+        synthetic.publish(session, items)
         time.sleep(0.3)
         c1, w1 = cpu_s(proc.pid), time.monotonic()
         proc.send_signal(signal.SIGINT)
@@ -230,7 +205,7 @@ def bench_timing(session, port, tmp: Path, items) -> dict:
         [str(BIN / "plantnbv-record"), "-o", str(f1), "--no-viewing", *client(port)]
     )
     wait_status(session, rec)
-    publish(session, items)
+    synthetic.publish(session, items)
     time.sleep(0.3)
     rec.send_signal(signal.SIGINT)
     rec.wait()
@@ -283,24 +258,9 @@ def bench_crash(session, port, tmp: Path) -> list[dict]:
             [str(BIN / "plantnbv-record"), "-o", str(out), *client(port), *extra]
         )
         wait_status(session, proc)
-        pubs = {}
-        for _, k, _ in items:
-            if k not in pubs:
-                pubs[k] = session.declare_publisher(k)
-        while not all(p.matching_status.matching for p in pubs.values()):
-            time.sleep(0.01)
-        sent = []
-        t0 = time.monotonic()
-        killed = None
-        for ts, k, d in items:
-            while time.monotonic() - t0 < ts:
-                time.sleep(0.0005)
-            if killed is None and ts >= kill_at:
-                killed = time.time_ns()
-                proc.send_signal(signal.SIGKILL)
-                break
-            sent.append((time.time_ns(), d))
-            pubs[k].put(d)
+        sent, killed = synthetic.publish(
+            session, items, kill=proc, kill_at_s=kill_at, stop_at_kill=True
+        )
         proc.wait()
         fixed = tmp / f"kill_{len(rows)}_fixed.mcap"
         subprocess.run(
@@ -308,7 +268,7 @@ def bench_crash(session, port, tmp: Path) -> list[dict]:
             capture_output=True,
         )
         got = {hashlib.sha1(d).digest() for _, _, _, d in iter_raw_messages(fixed)}
-        lost = [ts for ts, d in sent if hashlib.sha1(d).digest() not in got]
+        lost = [ts for ts, _k, d in sent if hashlib.sha1(d).digest() not in got]
         window = (killed - min(lost)) / 1e6 if lost else 0.0
         rows.append(
             {

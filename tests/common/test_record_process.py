@@ -18,7 +18,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import zenoh
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
@@ -82,30 +81,6 @@ def stop(proc: subprocess.Popen, sig=signal.SIGINT, timeout_s: float = 30.0) -> 
     return proc.returncode, err
 
 
-def publish(session, items, wait_match_s: float = 5.0) -> list[tuple[int, str, bytes]]:
-    """Publish ``(t_s, key, bytes)`` at their times; returns ``(put_time_ns, key, bytes)``."""
-    pubs = {}
-    for _, k, _ in items:
-        if k not in pubs:
-            pubs[k] = session.declare_publisher(k, congestion_control=zenoh.CongestionControl.BLOCK)
-    deadline = time.monotonic() + wait_match_s
-    while not all(p.matching_status.matching for p in pubs.values()):
-        assert time.monotonic() < deadline, "recorder subscription never matched"
-        time.sleep(0.01)
-    sent = []
-    t0 = time.monotonic()
-    for i, (t, k, d) in enumerate(items):
-        while time.monotonic() - t0 < t:
-            time.sleep(0.0002)
-        sent.append((time.time_ns(), k, d))
-        pubs[k].put(d)
-        if i == 0:  # the first put on a link is slow (zenoh sets up): keep the rest's spacing
-            t0 = time.monotonic() - t
-    for p in pubs.values():
-        p.undeclare()
-    return sent
-
-
 def raw_of(path: Path, skip=(REPLAY_STATUS,)) -> list[tuple[str, int, bytes]]:
     return [(t, lt, d) for t, lt, _pt, d in iter_raw_messages(path) if t not in skip]
 
@@ -151,7 +126,7 @@ def test_record_replay_record_is_exact(router, tmp_path):
     rec1 = start_recorder(
         session, port, f1, "--metadata", "scene=synthetic", "--metadata", "seed=1"
     )
-    sent = publish(session, items)
+    sent, _ = synthetic.publish(session, items)
     time.sleep(0.5)
     rc, err = stop(rec1)
     assert rc == 0, err
@@ -310,24 +285,7 @@ def test_sigkill_then_recover_keeps_all_but_the_last_second(router, tmp_path):
     kill_at = 2.0 + bound_ns / 1e9
     items = synthetic.schedule(kill_at + 1.0, seed=2)
     items = [it for it in items if it[0] < kill_at + 0.3]
-    pubs = {}
-    for _, k, _ in items:
-        pubs.setdefault(
-            k, session.declare_publisher(k, congestion_control=zenoh.CongestionControl.BLOCK)
-        )
-    while not all(p.matching_status.matching for p in pubs.values()):
-        time.sleep(0.01)
-    sent = []
-    t0 = time.monotonic()
-    killed_ns = None
-    for t, k, d in items:
-        while time.monotonic() - t0 < t:
-            time.sleep(0.0002)
-        if killed_ns is None and t >= kill_at:
-            killed_ns = time.time_ns()
-            rec.send_signal(signal.SIGKILL)
-        sent.append((time.time_ns(), k, d))
-        pubs[k].put(d)
+    sent, killed_ns = synthetic.publish(session, items, kill=rec, kill_at_s=kill_at)
     rec.communicate(timeout=10)
     assert rec.returncode == -signal.SIGKILL
 
@@ -532,7 +490,7 @@ def test_recorder_without_foxglove_records_raw_only(router, tmp_path):
         [sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
     wait_status(session, "record", proc)
-    publish(session, [it for it in synthetic.schedule(0.5, seed=3)])
+    synthetic.publish(session, [it for it in synthetic.schedule(0.5, seed=3)])
     time.sleep(0.3)
     rc, err = stop(proc)
     assert rc == 0, err
@@ -583,7 +541,7 @@ def test_live_foxglove_server_advertises_viewing_channels(router, tmp_path):
     out = tmp_path / "live.mcap"
     rec = start_recorder(session, port, out, "--foxglove-server", f"127.0.0.1:{ws_port}")
     try:
-        publish(session, [it for it in synthetic.schedule(0.3, seed=6)])
+        synthetic.publish(session, [it for it in synthetic.schedule(0.3, seed=6)])
         s = socket.create_connection(("127.0.0.1", ws_port), timeout=5)
         key = base64.b64encode(os.urandom(16)).decode()
         s.sendall(

@@ -6,7 +6,12 @@ distorted camera all occur), the rest are plausible values of every field.
 
 from __future__ import annotations
 
+import math
+import signal
+import time
+
 import numpy as np
+import zenoh
 
 from helpers.camcube import CAMCUBE_D, CAMCUBE_K
 from plantnbv.common import codec
@@ -215,6 +220,57 @@ def schedule(duration_s: float, cell: str = "default", seed: int = 0, frame_hz: 
             items.append((t, k.status(node), codec.encode(status(node, i, ns(t), cfg))))
     items.sort(key=lambda it: it[0])
     return items
+
+
+def publish(
+    session,
+    items,
+    *,
+    wait_match_s: float = 10.0,
+    kill=None,
+    kill_at_s: float = math.inf,
+    stop_at_kill: bool = False,
+) -> tuple[list[tuple[int, str, bytes]], int | None]:
+    """Publish ``(t_s, key, bytes)`` at their times, on publishers that block when congested.
+
+    Args:
+        session: the Zenoh session to publish on.
+        items: the schedule (see :func:`schedule`).
+        wait_match_s: how long to wait for every key to have a subscriber.
+        kill: a process to SIGKILL once the schedule reaches ``kill_at_s``.
+        kill_at_s: when to kill it [s from the start].
+        stop_at_kill: stop at the kill (else the rest of the schedule is published too).
+
+    Returns:
+        ``(put_time_ns, key, bytes)`` of each put, and the time of the kill [ns] (None: none).
+    """
+    pubs = {}
+    for _, k, _ in items:
+        if k not in pubs:
+            pubs[k] = session.declare_publisher(k, congestion_control=zenoh.CongestionControl.BLOCK)
+    deadline = time.monotonic() + wait_match_s
+    while not all(p.matching_status.matching for p in pubs.values()):
+        if time.monotonic() > deadline:
+            raise RuntimeError("the subscriptions never matched")
+        time.sleep(0.01)
+    sent = []
+    killed_ns = None
+    t0 = time.monotonic()
+    for i, (t, k, d) in enumerate(items):
+        while time.monotonic() - t0 < t:
+            time.sleep(0.0002)
+        if kill is not None and killed_ns is None and t >= kill_at_s:
+            killed_ns = time.time_ns()
+            kill.send_signal(signal.SIGKILL)
+            if stop_at_kill:
+                break
+        sent.append((time.time_ns(), k, d))
+        pubs[k].put(d)
+        if i == 0:  # the first put on a link is slow (zenoh sets up): keep the rest's spacing
+            t0 = time.monotonic() - t
+    for p in pubs.values():
+        p.undeclare()
+    return sent, killed_ns
 
 
 def _restamp(proto: Frame, seq: int, stamp_ns: int) -> Frame:

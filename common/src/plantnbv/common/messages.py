@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 
@@ -128,6 +128,17 @@ class Message:
     def check(self) -> str | None:
         """Cross-field validation; returns a description of the problem, or None when valid."""
         return None
+
+    @classmethod
+    def from_attributes(cls, obj: object, **overrides: object) -> Self:
+        """The message whose fields are ``obj``'s attributes of the same names (core → wire).
+
+        Args:
+            obj: any object (a core dataclass) with attributes named as this message's fields.
+            overrides: fields to set otherwise; a field neither names keeps its default.
+        """
+        kw = {f.name: getattr(obj, f.name) for f in dataclasses.fields(cls) if hasattr(obj, f.name)}
+        return cls(**(kw | overrides))
 
 
 # --- camera ----------------------------------------------------------------------------------

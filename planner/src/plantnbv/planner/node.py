@@ -259,27 +259,9 @@ class PlannerNode(Node):
         return res
 
     def _publish_segmentation(self, frame: Frame, res: PlanResult) -> None:
-        leaves = [
-            Leaf(
-                id=lf.id,
-                normal=lf.normal,
-                offset_m=lf.offset_m,
-                centroid_m=lf.centroid_m,
-                area_m2=lf.area_m2,
-                n_pixels=lf.n_pixels,
-                rms_m=lf.rms_m,
-                track_id=lf.track_id,
-            )
-            for lf in res.leaves_world
-        ]
+        leaves = [Leaf.from_attributes(lf) for lf in res.leaves_world]
         regions = [
-            Region(
-                kind=r.kind,
-                n_points=r.n_points,
-                median_point_m=r.median_point_m,
-                leaf_ids=[int(i) for i in r.leaf_ids],
-                normal=r.normal,
-            )
+            Region.from_attributes(r, leaf_ids=[int(i) for i in r.leaf_ids])
             for r in res.regions_world
         ]
         seg = Segmentation(
