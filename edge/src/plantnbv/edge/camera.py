@@ -103,6 +103,11 @@ class TofCamera(abc.ABC):
 
     #: name under which :data:`CAMERAS` knows the source (set by ``@CAMERAS.register``)
     kind: str = ""
+    #: the edge config fields :meth:`from_config` passes to the constructor, by the same names
+    #: (``camera_id`` too, when the config sets one)
+    config_fields: tuple[str, ...] = ("rate_hz",)
+    #: what else the constructor takes from the node: ``pose_provider``, ``session_config``
+    context_args: tuple[str, ...] = ()
 
     def __init__(self) -> None:
         self._connected = False
@@ -122,7 +127,9 @@ class TofCamera(abc.ABC):
             session_config: the node's Zenoh session settings, for sources that subscribe on the
                 same network (ros2).
         """
-        kwargs: dict[str, Any] = {"rate_hz": cfg.rate_hz}
+        context = {"pose_provider": pose_provider, "session_config": session_config}
+        kwargs: dict[str, Any] = {name: getattr(cfg, name) for name in cls.config_fields}
+        kwargs |= {name: context[name] for name in cls.context_args}
         if cfg.camera_id:
             kwargs["camera_id"] = cfg.camera_id
         return cls(**kwargs)

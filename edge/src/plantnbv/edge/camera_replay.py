@@ -23,9 +23,8 @@ from plantnbv.common import codec
 from plantnbv.common.errors import MessageError
 from plantnbv.common.messages import Frame, PixelFlag
 from plantnbv.common.record.reader import iter_messages
-from plantnbv.common.session import SessionConfig
 from plantnbv.common.timeutil import now_ns
-from plantnbv.edge.camera import CAMERAS, CameraFrame, PoseProvider, TofCamera, distortion5
+from plantnbv.edge.camera import CAMERAS, CameraFrame, TofCamera, distortion5
 from plantnbv.edge.errors import CameraError, CameraTimeoutError, EndOfStreamError
 
 log = logging.getLogger(__name__)
@@ -46,6 +45,8 @@ class ReplayCamera(TofCamera):
         camera_id: overrides the recorded camera id when given.
         restamp: stamp frames with the time they are read, not the recorded time.
     """
+
+    config_fields = ("file", "fast", "loop", "restamp")
 
     def __init__(
         self,
@@ -74,22 +75,6 @@ class ReplayCamera(TofCamera):
         self._t0_wall: float | None = None
         self._rate_est: float | None = None
         self._pending: tuple[int, Frame] | None = None  # decoded, waiting for its due time
-
-    @classmethod
-    def from_config(
-        cls,
-        cfg: Any,
-        pose_provider: PoseProvider | None = None,
-        session_config: SessionConfig | None = None,
-    ) -> ReplayCamera:
-        """The recording an edge config names (``file``, ``fast``, ``loop``, ``restamp``)."""
-        return cls(
-            file=cfg.file,
-            fast=cfg.fast,
-            loop=cfg.loop,
-            camera_id=cfg.camera_id or None,
-            restamp=cfg.restamp,
-        )
 
     def counters(self) -> dict[str, float]:
         return {"bad_recorded_frames": self.bad_messages}

@@ -15,9 +15,8 @@ from typing import Any
 import numpy as np
 
 from plantnbv.common.rate import Rate
-from plantnbv.common.session import SessionConfig
 from plantnbv.common.timeutil import now_ns
-from plantnbv.edge.camera import CAMERAS, CameraFrame, PoseProvider, TofCamera, distortion5
+from plantnbv.edge.camera import CAMERAS, CameraFrame, TofCamera, distortion5
 from plantnbv.edge.errors import (
     CameraError,
     CameraTimeoutError,
@@ -88,6 +87,9 @@ class SimCamera(TofCamera):
         camera_id: name carried in the frames.
     """
 
+    config_fields = ("scene", "seed", "rate_hz", "noise", "camera_file", "plant_index")
+    context_args = ("pose_provider",)
+
     def __init__(
         self,
         scene: str = "occlusion",
@@ -116,27 +118,6 @@ class SimCamera(TofCamera):
         self._model = None
         self._pacer = Pacer(self._rate_hz)
         self._count = 0
-
-    @classmethod
-    def from_config(
-        cls,
-        cfg: Any,
-        pose_provider: PoseProvider | None = None,
-        session_config: SessionConfig | None = None,
-    ) -> SimCamera:
-        """The simulator as an edge config describes it (scene, seed, noise, camera model)."""
-        kwargs: dict[str, Any] = {
-            "scene": cfg.scene,
-            "seed": cfg.seed,
-            "rate_hz": cfg.rate_hz,
-            "pose_provider": pose_provider,
-            "noise": cfg.noise,
-            "camera_file": cfg.camera_file,
-            "plant_index": cfg.plant_index,
-        }
-        if cfg.camera_id:
-            kwargs["camera_id"] = cfg.camera_id
-        return cls(**kwargs)
 
     @property
     def rate_hz(self) -> float:

@@ -27,7 +27,7 @@ from plantnbv.common.ros2 import types as rt
 from plantnbv.common.ros2 import wire
 from plantnbv.common.ros2.errors import Ros2Error
 from plantnbv.common.session import SessionConfig, open_session
-from plantnbv.edge.camera import CAMERAS, CameraFrame, PoseProvider, TofCamera
+from plantnbv.edge.camera import CAMERAS, CameraFrame, TofCamera
 from plantnbv.edge.errors import CameraError, CameraTimeoutError
 
 #: rmw_zenoh's default session: a peer connected to the local ``rmw_zenohd`` router.
@@ -51,6 +51,9 @@ class Ros2Camera(TofCamera):
         domain: ROS domain (None: ``$ROS_DOMAIN_ID``, else 0).
         session: an already open ``zenoh.Session`` to use instead (kept open on close).
     """
+
+    config_fields = ("depth_topic", "info_topic", "amplitude_topic", "rate_hz")
+    context_args = ("session_config",)
 
     def __init__(
         self,
@@ -84,24 +87,6 @@ class Ros2Camera(TofCamera):
         self._info = None
         self._amplitude: OrderedDict[int, Any] = OrderedDict()
         self.counters = {"depth_images": 0, "skipped": 0, "bad_images": 0}
-
-    @classmethod
-    def from_config(
-        cls,
-        cfg: Any,
-        pose_provider: PoseProvider | None = None,
-        session_config: SessionConfig | None = None,
-    ) -> Ros2Camera:
-        """The camera an :class:`~plantnbv.edge.config.EdgeConfig` describes, on the node's
-        network (``session_config``; None: rmw_zenoh's default session)."""
-        return cls(
-            depth_topic=cfg.depth_topic,
-            info_topic=cfg.info_topic,
-            amplitude_topic=cfg.amplitude_topic,
-            rate_hz=cfg.rate_hz,
-            camera_id=cfg.camera_id or DEFAULT_CAMERA_ID,
-            session_config=session_config,
-        )
 
     @property
     def rate_hz(self) -> float:
