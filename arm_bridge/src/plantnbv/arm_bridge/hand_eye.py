@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from plantnbv.arm_bridge.errors import ArmBridgeError
-from plantnbv.common.cli_util import add_session_subparser
+from plantnbv.common.cli_util import add_log_level_arg, add_session_subparser
 
 METHODS = ("tsai", "park", "horaud", "andreff", "daniilidis")
 CV2_MISSING = (
@@ -374,7 +374,7 @@ def add_hand_eye_parser(sub) -> None:
         "-o", "--output", metavar="ARM.toml", help="write [model] T_flange_camera (best method)"
     )
     p.add_argument("--json", action="store_true", help="print the result as JSON")
-    p.add_argument("--log-level", default="warning", choices=["debug", "info", "warning", "error"])
+    add_log_level_arg(p, default="warning")
 
 
 def cmd_calibrate_hand_eye(ns) -> int:

@@ -29,12 +29,7 @@ def add_common_args(
         session: add the Zenoh session flags too.
         default_mode: the session mode without ``--mode`` (shown in ``--help``).
     """
-    parser.add_argument(
-        "--log-level",
-        default="info",
-        choices=["debug", "info", "warning", "error"],
-        help="logging level (default: info)",
-    )
+    add_log_level_arg(parser)
     parser.add_argument(
         "--cell",
         default="default",
@@ -42,6 +37,16 @@ def add_common_args(
     )
     if session:
         add_session_args(parser, default_mode=default_mode)
+
+
+def add_log_level_arg(parser: argparse.ArgumentParser, default: str = "info") -> None:
+    """``--log-level`` (debug, info, warning, error)."""
+    parser.add_argument(
+        "--log-level",
+        default=default,
+        choices=["debug", "info", "warning", "error"],
+        help=f"logging level (default: {default})",
+    )
 
 
 def add_filled_subparser(

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from plantnbv.common.cli_util import add_session_subparser
+from plantnbv.common.cli_util import add_log_level_arg, add_session_subparser
 from plantnbv.common.errors import ConfigError
 from plantnbv.edge.errors import InputError, MissingDependencyError
 
@@ -620,7 +620,7 @@ def add_intrinsics_parser(sub) -> None:
     p.add_argument("--fit-k3", action="store_true", help="also fit k3 (default: k3 = 0)")
     p.add_argument("--min-views", type=int, default=5, help="fewest views with the board (5)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
-    p.add_argument("--log-level", default="warning", choices=["debug", "info", "warning", "error"])
+    add_log_level_arg(p, default="warning")
 
 
 def cmd_calibrate_intrinsics(ns) -> int:

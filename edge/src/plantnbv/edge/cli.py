@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from plantnbv.common.cli_util import add_common_args, run_main, setup_logging
+from plantnbv.common.cli_util import add_common_args, add_log_level_arg, run_main, setup_logging
 from plantnbv.common.errors import ConfigError
 from plantnbv.common.session import SessionConfig
 from plantnbv.edge.camera import CAMERAS
@@ -36,6 +36,12 @@ from plantnbv.edge.node import EdgeNode
 from plantnbv.edge.snapshot import snapshot_with_jump_edges
 
 NPZ_REQUIRED = ("depth_m", "amplitude", "K", "T_world_camera")
+
+
+def _add_scene_args(p: argparse.ArgumentParser) -> None:
+    """``--scene`` (required) and ``--seed`` of a simulated scene."""
+    p.add_argument("--scene", required=True, help="scene name (occlusion, ambiguity, ...)")
+    p.add_argument("--seed", type=int, default=0, help="scene seed (0)")
 
 
 def _add_filter_args(p: argparse.ArgumentParser) -> None:
@@ -142,9 +148,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="ignore a box_world array in the file (used as the plant box when no --box is given)",
     )
     _add_filter_args(flt)
-    flt.add_argument(
-        "--log-level", default="warning", choices=["debug", "info", "warning", "error"]
-    )
+    add_log_level_arg(flt, default="warning")
 
     snap = sub.add_parser(
         "snapshot",
@@ -153,17 +157,14 @@ def build_parser() -> argparse.ArgumentParser:
         "K, T_world_camera, gt_leaf_id, gt_mixed (see the simulator), and with --png a figure "
         "of depth, amplitude, the mixed-pixel mask and the detected jump-edge pixels.",
     )
-    snap.add_argument("--scene", required=True, help="scene name (occlusion, ambiguity, ...)")
-    snap.add_argument("--seed", type=int, default=0, help="scene seed (0)")
+    _add_scene_args(snap)
     snap.add_argument(
         "--pose", metavar="T.json", help="4x4 T_world_camera as JSON (default: start)"
     )
     snap.add_argument("-o", "--output", required=True, metavar="FRAME.npz")
     snap.add_argument("--png", metavar="FIG.png", help="also write the figure")
     snap.add_argument("--camera-file", help="camera model file (default: CamCube 3.0)")
-    snap.add_argument(
-        "--log-level", default="warning", choices=["debug", "info", "warning", "error"]
-    )
+    add_log_level_arg(snap, default="warning")
     sp = sub.add_parser(
         "start-pose",
         help="print a simulated scene's start view (4x4 T_world_camera, JSON); needs [sim]",
@@ -172,10 +173,9 @@ def build_parser() -> argparse.ArgumentParser:
         "bridge so that the arm starts there: plantnbv-arm run --arm sim --start-camera-pose "
         '"$(plantnbv-edge start-pose --scene occlusion)".',
     )
-    sp.add_argument("--scene", required=True, help="scene name (occlusion, ambiguity, ...)")
-    sp.add_argument("--seed", type=int, default=0, help="scene seed (0)")
+    _add_scene_args(sp)
     sp.add_argument("--plant-index", type=int, default=0, help="plant of a tray (0)")
-    sp.add_argument("--log-level", default="warning", choices=["debug", "info", "warning", "error"])
+    add_log_level_arg(sp, default="warning")
     from plantnbv.edge.calibration import add_intrinsics_parser
 
     add_intrinsics_parser(sub)
