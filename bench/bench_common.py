@@ -15,8 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "common"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
+from helpers import messages  # noqa: E402
+from helpers.camcube import CAMCUBE_K  # noqa: E402
 from plantnbv.common import codec  # noqa: E402
 from plantnbv.common.messages import Frame  # noqa: E402
 
@@ -25,19 +27,13 @@ OUT = Path(__file__).resolve().parents[1] / "docs" / "bench" / "common.md"
 
 def frame(seq: int = 0) -> Frame:
     rng = np.random.default_rng(seq)
-    return Frame(
+    return messages.frame(
+        rng.uniform(0.1, 1, (200, 200)).astype(np.float32),
         seq=seq,
-        stamp_ns=time.time_ns(),
         camera_id="camcube3",
-        width=200,
-        height=200,
-        K=np.array([[273.14, 0, 107.87], [0, 273.49, 98.38], [0, 0, 1.0]]),
-        distortion=np.zeros(5),
-        depth_m=rng.uniform(0.1, 1, (200, 200)).astype(np.float32),
+        K=CAMCUBE_K,
         amplitude=rng.uniform(0, 1, (200, 200)).astype(np.float32),
         flags=rng.integers(0, 32, (200, 200), dtype=np.uint8),
-        T_world_camera=np.eye(4),
-        arm_settled=True,
     )
 
 

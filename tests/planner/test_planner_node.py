@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import zenoh
 
+from helpers import messages
 from helpers import planner_synthetic as syn
 from helpers.collector import Collector
 from plantnbv.common import codec
@@ -20,7 +21,6 @@ from plantnbv.common.keys import Keys
 from plantnbv.common.messages import (
     ArmState,
     ArmStatus,
-    Frame,
     NBVGoal,
     RegionKind,
     Segmentation,
@@ -33,18 +33,12 @@ KEYS = Keys("default")
 
 
 def _frame(seq, f, settled=True, arm_seq=-1, depth=None):
-    return Frame(
+    return messages.frame(
+        f.depth_m if depth is None else depth,
         seq=seq,
-        stamp_ns=time.time_ns(),
-        camera_id="syn",
-        width=200,
-        height=200,
         K=f.K,
-        distortion=np.zeros(5),
-        depth_m=f.depth_m if depth is None else depth,
         amplitude=f.amplitude,
         flags=f.flags,
-        T_world_camera=np.eye(4),
         arm_settled=settled,
         arm_state_seq=arm_seq,
     )

@@ -3,9 +3,8 @@ refusals by typed cause, faults and their recovery, time-out."""
 
 from __future__ import annotations
 
-import numpy as np
-
-from plantnbv.common.messages import ArmState, ArmStatus, Frame, ReasonCode
+from helpers import messages
+from plantnbv.common.messages import ArmStatus, ReasonCode
 from plantnbv.planner.goal_ack import GoalAck, Outcome, Skip
 
 
@@ -18,12 +17,8 @@ class Clock:
 
 
 def arm(seq, status=ArmStatus.IDLE, goal_seq=-1, refused=-1, refused_by="", code="", text=""):
-    return ArmState(
-        seq=seq,
-        stamp_ns=1_000 + seq,
-        q_rad=np.zeros(7),
-        dq_rad_s=np.zeros(7),
-        T_world_camera=np.eye(4),
+    return messages.arm_state(
+        seq,
         status=status,
         goal_seq=goal_seq,
         message=text,
@@ -34,22 +29,7 @@ def arm(seq, status=ArmStatus.IDLE, goal_seq=-1, refused=-1, refused_by="", code
 
 
 def frame(stamp_ns, arm_seq=-1, settled=True):
-    z = np.zeros((2, 2), np.float32)
-    return Frame(
-        seq=0,
-        stamp_ns=stamp_ns,
-        camera_id="t",
-        width=2,
-        height=2,
-        K=np.eye(3),
-        distortion=np.zeros(5),
-        depth_m=z,
-        amplitude=z,
-        flags=np.zeros((2, 2), np.uint8),
-        T_world_camera=np.eye(4),
-        arm_settled=settled,
-        arm_state_seq=arm_seq,
-    )
+    return messages.frame(stamp_ns=stamp_ns, arm_settled=settled, arm_state_seq=arm_seq)
 
 
 def make():

@@ -18,6 +18,7 @@ import pytest
 from fake_ros2 import FakeJointTrajectoryController, FakeNode, FakeSubscriber, wait_graph
 
 from conftest import Proc, console_script
+from helpers import messages
 from plantnbv.arm_bridge.config import load_bridge_config
 from plantnbv.arm_bridge.drivers.ros2 import Ros2Arm
 from plantnbv.arm_bridge.errors import ArmDriverError
@@ -26,9 +27,8 @@ from plantnbv.arm_bridge.model import DEFAULT_START_Q_RAD, JOINT_NAMES, WamModel
 from plantnbv.arm_bridge.node import ArmBridgeNode
 from plantnbv.common import codec
 from plantnbv.common.keys import Keys
-from plantnbv.common.messages import ArmState, NBVGoal
+from plantnbv.common.messages import ArmState
 from plantnbv.common.session import SessionConfig, open_session
-from plantnbv.common.timeutil import now_ns
 
 pytestmark = pytest.mark.slow
 hub = fake_ros2.hub  # the fixture
@@ -69,17 +69,8 @@ def test_bridge_drives_a_ros2_joint_trajectory_controller(hub):
         wam = WamModel()
         q_goal = q0 + np.array([0.1, -0.08, 0.1, 0.08, -0.1, 0.1, 0.2])
         T_goal = camera_pose_world(wam, q_goal)
-        goal = NBVGoal(
-            seq=1,
-            stamp_ns=now_ns(),
-            frame_seq=0,
-            planner_id="test",
-            reason="test",
-            target_leaf=-1,
-            T_world_camera_goal=T_goal,
-            axis=np.array([0.0, 1.0, 0.0]),
-            angle_rad=0.0,
-            pivot_m=T_goal[:3, 3] + 0.2 * T_goal[:3, 2],
+        goal = messages.nbv_goal(
+            T_goal, axis=np.array([0.0, 1.0, 0.0]), pivot_m=T_goal[:3, 3] + 0.2 * T_goal[:3, 2]
         )
         pub = session.declare_publisher(Keys(CELL).goal)
         _wait(lambda: pub.matching_status.matching, 30, "the bridge's goal subscriber")

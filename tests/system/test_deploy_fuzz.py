@@ -21,6 +21,7 @@ from deploy_netns import BIN, PROBE, ProcGroup, role_missing
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from helpers import messages
 from plantnbv.common import codec
 from plantnbv.common.errors import MessageError
 from plantnbv.common.keys import Keys
@@ -55,25 +56,12 @@ def valid_samples() -> dict[str, bytes]:
     q = np.zeros(7)
     return {
         "Frame": codec.encode(make_frame(1, "fuzz", np.random.default_rng(1))),
-        "ArmState": codec.encode(
-            ArmState(
-                seq=1, stamp_ns=now_ns(), q_rad=q, dq_rad_s=q, T_world_camera=pose(), status="idle"
-            )
-        ),  # fmt: skip
+        "ArmState": codec.encode(messages.arm_state(1, stamp_ns=now_ns(), T_world_camera=pose())),
         "NBVGoal": codec.encode(
-            NBVGoal(
-                seq=1,
-                stamp_ns=now_ns(),
-                frame_seq=0,
-                planner_id="fz",
-                reason="fuzz",
-                target_leaf=-1,
-                T_world_camera_goal=pose(),
-                axis=np.array([0, 0, 1.0]),
-                angle_rad=0.1,
-                pivot_m=np.zeros(3),
+            messages.nbv_goal(
+                pose(), planner_id="fz", reason="fuzz", angle_rad=0.1, pivot_m=np.zeros(3)
             )
-        ),  # fmt: skip
+        ),
         "JointCommand": codec.encode(
             JointCommand(seq=1, stamp_ns=now_ns(), goal_seq=-1, q_rad=q, dq_rad_s=q)
         ),
