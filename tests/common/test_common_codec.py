@@ -12,6 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
+from helpers import messages
 from helpers import record_synthetic as synthetic
 from plantnbv.common import codec
 from plantnbv.common.errors import MessageError
@@ -41,100 +42,23 @@ def pose(seed: int = 0) -> np.ndarray:
     return T
 
 
-def make_frame(h: int = 200, w: int = 200, seed: int = 0) -> Frame:
-    rng = np.random.default_rng(seed)
-    depth = rng.uniform(0.1, 1.0, (h, w)).astype(np.float32)
-    depth[0, :5] = np.nan
-    return Frame(
-        seq=3,
-        stamp_ns=1_700_000_000_000_000_000,
-        camera_id="camcube3",
-        width=w,
-        height=h,
-        K=np.array([[273.14, 0, 107.87], [0, 273.49, 98.38], [0, 0, 1.0]]),
-        distortion=np.array([-0.4867, 0.5539, 0.00222, -0.00301, 0.0]),
-        depth_m=depth,
-        amplitude=rng.uniform(0, 1, (h, w)).astype(np.float32),
-        flags=rng.integers(0, 32, (h, w), dtype=np.uint8),
-        T_world_camera=pose(seed),
-        arm_settled=True,
-        arm_state_seq=7,
-        filter_params={"threshold_deg": 10.0, "neighbourhood": 8},
-    )
-
-
-def leaf(i: int) -> Leaf:
-    return Leaf(
-        id=i,
-        normal=np.array([0, 0, 1.0]),
-        offset_m=-0.2,
-        centroid_m=np.array([0.5, 0, 0.2]),
-        area_m2=0.002,
-        n_pixels=900,
-        rms_m=0.001,
-        track_id=i,
-    )
-
+_SEG = synthetic.segmentation(1, 2, size=12)
 
 EXAMPLES = {
-    Frame: make_frame(),
-    Leaf: leaf(1),
-    Region: Region(
-        kind="occlusion",
-        n_points=31,
-        median_point_m=np.array([0.5, 0.0, 0.2]),
-        leaf_ids=[1, 2],
-        normal=np.array([0, 0, 1.0]),
-    ),
-    Segmentation: Segmentation(
-        seq=1,
-        stamp_ns=2,
-        frame_seq=3,
-        labels=np.arange(12, dtype=np.uint16).reshape(3, 4),
-        leaves=[leaf(1), leaf(2)],
-        regions=[
-            Region(
-                kind="ambiguity",
-                n_points=25,
-                median_point_m=np.zeros(3),
-                leaf_ids=[1],
-                normal=np.array([0, 1.0, 0]),
-            )
-        ],
-        T_world_camera=pose(1),
-        plan_time_s=0.004,
-        reason="ambiguity",
-    ),
+    Frame: synthetic.frame(3, 1_700_000_000_000_000_000, np.random.default_rng(0)),
+    Leaf: dataclasses.replace(_SEG.leaves[0], track_id=1),
+    Region: _SEG.regions[0],
+    Segmentation: _SEG,
     NBVGoal: dataclasses.replace(
         synthetic.goal(4, 5),
         frame_seq=6,
         T_world_camera_goal=pose(2),
         pivot_m=np.array([0.5, 0, 0.2]),
     ),
-    JointTrajectory: JointTrajectory(
-        seq=1,
-        stamp_ns=2,
-        goal_seq=4,
-        positions_rad=np.zeros((5, 7)),
-        velocities_rad_s=np.ones((5, 7)),
-        time_from_start_s=np.linspace(0, 1, 5),
-    ),
-    JointCommand: JointCommand(
-        seq=1, stamp_ns=2, goal_seq=4, q_rad=np.zeros(7), dq_rad_s=np.zeros(7)
-    ),
-    JointState: JointState(
-        seq=1, stamp_ns=2, q_rad=np.zeros(7), dq_rad_s=np.zeros(7), status="moving"
-    ),
-    ArmState: ArmState(
-        seq=1,
-        stamp_ns=2,
-        q_rad=np.zeros(7),
-        dq_rad_s=np.zeros(7),
-        T_world_camera=pose(3),
-        status="reached",
-        goal_seq=4,
-        message="ok",
-    ),
+    JointTrajectory: synthetic.trajectory(1, 2, n=5),
+    JointCommand: synthetic.joint_command(1, 2),
+    JointState: synthetic.joint_state(1, 2),
+    ArmState: dataclasses.replace(synthetic.arm_state(1, 2), message="ok"),
     ReachabilityQuery: ReachabilityQuery(T_world_camera=pose(4)),
     ReachabilityReply: ReachabilityReply(
         reachable=False,
@@ -144,15 +68,7 @@ EXAMPLES = {
         rotation_error_rad=0.2,
         reason="out of workspace",
     ),
-    Status: Status(
-        seq=1,
-        stamp_ns=2,
-        node="edge",
-        state="ok",
-        message="m",
-        counters={"fps": 30.0},
-        config={"rate_hz": 30, "scene": "occlusion"},
-    ),
+    Status: synthetic.status("edge", 1, 2, {"rate_hz": 30, "scene": "occlusion"}),
 }
 
 
@@ -270,15 +186,7 @@ def test_random_frames_survive_bit_exactly(h, w, data, T):
     depth = data.draw(hnp.arrays(np.float32, (h, w), elements=st.floats(width=32, allow_nan=True)))
     amp = data.draw(hnp.arrays(np.float32, (h, w), elements=st.floats(width=32, allow_nan=True)))
     flags = data.draw(hnp.arrays(np.uint8, (h, w)))
-    f = dataclasses.replace(
-        make_frame(2, 2),
-        width=w,
-        height=h,
-        depth_m=depth,
-        amplitude=amp,
-        flags=flags,
-        T_world_camera=T,
-    )
+    f = messages.frame(depth, amplitude=amp, flags=flags, T_world_camera=T)
     g = codec.decode(codec.encode(f), Frame)
     assert g.depth_m.tobytes() == depth.tobytes()
     assert g.amplitude.tobytes() == amp.tobytes()

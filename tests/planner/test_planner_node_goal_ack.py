@@ -4,6 +4,7 @@ refusals by typed cause, faults and their recovery, time-out."""
 from __future__ import annotations
 
 from helpers import messages
+from helpers.messages import arm_state
 from plantnbv.common.messages import ArmStatus, ReasonCode
 from plantnbv.planner.goal_ack import GoalAck, Outcome, Skip
 
@@ -14,18 +15,6 @@ class Clock:
 
     def __call__(self) -> float:
         return self.t
-
-
-def arm(seq, status=ArmStatus.IDLE, goal_seq=-1, refused=-1, refused_by="", code="", text=""):
-    return messages.arm_state(
-        seq,
-        status=status,
-        goal_seq=goal_seq,
-        message=text,
-        refused_goal_seq=refused,
-        refused_planner_id=refused_by,
-        reason_code=code,
-    )
 
 
 def frame(stamp_ns, arm_seq=-1, settled=True):
@@ -44,11 +33,11 @@ def test_resent_until_acknowledged_then_reached_ends_the_wait():
     clock.t += 0.6
     assert ack.resend_due() == b"goal-7"
     assert ack.resend_due() is None  # not again before resend_s
-    assert ack.on_arm_state(arm(1, ArmStatus.MOVING, goal_seq=7)) is None
+    assert ack.on_arm_state(arm_state(1, status=ArmStatus.MOVING, goal_seq=7)) is None
     clock.t += 1.0
     assert ack.resend_due() is None  # acknowledged: no more re-sends
     assert ack.skip_reason(frame(2_000, arm_seq=1)) == Skip.MOVING  # still executing
-    ended = ack.on_arm_state(arm(2, ArmStatus.REACHED, goal_seq=7))
+    ended = ack.on_arm_state(arm_state(2, status=ArmStatus.REACHED, goal_seq=7))
     assert ended is not None and ended.outcome == Outcome.REACHED and ack.waiting is None
     assert ack.skip_reason(frame(2_000, arm_seq=1)) == Skip.MOVING  # taken before the end
     assert ack.skip_reason(frame(2_000, arm_seq=2)) is None
@@ -59,13 +48,27 @@ def test_refusal_is_matched_by_the_typed_fields_not_the_text():
     ack, _ = make()
     ack.sent(7, b"g", 0)
     # text that names the goal but no typed fields: not a refusal of it
-    assert ack.on_arm_state(arm(1, text="refused goal 7: unreachable")) is None
+    assert ack.on_arm_state(arm_state(1, message="refused goal 7: unreachable")) is None
     assert ack.waiting == 7
     # another planner's goal 7, or this planner's goal 6: not ours
-    assert ack.on_arm_state(arm(2, refused=7, refused_by="other", code="unreachable")) is None
-    assert ack.on_arm_state(arm(3, refused=6, refused_by="planner", code="unreachable")) is None
+    assert (
+        ack.on_arm_state(
+            arm_state(2, refused_goal_seq=7, refused_planner_id="other", reason_code="unreachable")
+        )
+        is None
+    )
+    assert (
+        ack.on_arm_state(
+            arm_state(
+                3, refused_goal_seq=6, refused_planner_id="planner", reason_code="unreachable"
+            )
+        )
+        is None
+    )
     assert ack.waiting == 7
-    ended = ack.on_arm_state(arm(4, refused=7, refused_by="planner", code="plant_distance"))
+    ended = ack.on_arm_state(
+        arm_state(4, refused_goal_seq=7, refused_planner_id="planner", reason_code="plant_distance")
+    )
     assert ended.outcome == Outcome.REFUSED and ended.reason_code == ReasonCode.PLANT_DISTANCE
     assert "plant_distance" in ended.describe() and ack.waiting is None
 
@@ -73,7 +76,12 @@ def test_refusal_is_matched_by_the_typed_fields_not_the_text():
 def test_duplicate_refusal_acknowledges_and_keeps_waiting():
     ack, clock = make()
     ack.sent(7, b"g", 0)
-    assert ack.on_arm_state(arm(1, refused=7, refused_by="planner", code="duplicate")) is None
+    assert (
+        ack.on_arm_state(
+            arm_state(1, refused_goal_seq=7, refused_planner_id="planner", reason_code="duplicate")
+        )
+        is None
+    )
     assert ack.waiting == 7 and ack.acked
     clock.t += 5
     assert ack.resend_due() is None
@@ -83,22 +91,24 @@ def test_fault_ends_the_wait_and_blocks_planning_until_the_arm_is_back():
     ack, _ = make()
     ack.sent(7, b"g", 0)
     ended = ack.on_arm_state(
-        arm(1, ArmStatus.FAULT, goal_seq=7, code="timeout", text="heartbeat lost")
+        arm_state(
+            1, status=ArmStatus.FAULT, goal_seq=7, reason_code="timeout", message="heartbeat lost"
+        )
     )
     assert ended.outcome == Outcome.FAULT and ended.reason_code == ReasonCode.TIMEOUT
     assert ack.skip_reason(frame(5_000, arm_seq=1)) == Skip.ARM_FAULT
-    ack.on_arm_state(arm(2, ArmStatus.FAULT))
+    ack.on_arm_state(arm_state(2, status=ArmStatus.FAULT))
     assert ack.skip_reason(frame(5_000, arm_seq=2)) == Skip.ARM_FAULT
-    ack.on_arm_state(arm(3, ArmStatus.IDLE))  # the operator cleared the fault
+    ack.on_arm_state(arm_state(3, status=ArmStatus.IDLE))  # the operator cleared the fault
     assert ack.arm_fault is None
     assert ack.skip_reason(frame(5_000, arm_seq=3)) is None
 
 
 def test_a_fault_while_idle_blocks_planning_too():
     ack, _ = make()
-    ack.on_arm_state(arm(1, ArmStatus.FAULT, code="fault"))
+    ack.on_arm_state(arm_state(1, status=ArmStatus.FAULT, reason_code="fault"))
     assert ack.skip_reason(frame(5_000, arm_seq=1)) == Skip.ARM_FAULT
-    ack.on_arm_state(arm(2, ArmStatus.IDLE))
+    ack.on_arm_state(arm_state(2, status=ArmStatus.IDLE))
     assert ack.skip_reason(frame(5_000, arm_seq=2)) is None
 
 
