@@ -19,17 +19,11 @@ from plantnbv.common.errors import MessageError
 from plantnbv.common.geometry import rotation_about_axis
 from plantnbv.common.messages import (
     MESSAGE_TYPES,
-    ArmState,
     Frame,
-    JointCommand,
-    JointState,
-    JointTrajectory,
-    Leaf,
     NBVGoal,
     ReachabilityQuery,
     ReachabilityReply,
     Region,
-    Segmentation,
     Status,
 )
 
@@ -45,30 +39,33 @@ def pose(seed: int = 0) -> np.ndarray:
 _SEG = synthetic.segmentation(1, 2, size=12)
 
 EXAMPLES = {
-    Frame: synthetic.frame(3, 1_700_000_000_000_000_000, np.random.default_rng(0)),
-    Leaf: dataclasses.replace(_SEG.leaves[0], track_id=1),
-    Region: _SEG.regions[0],
-    Segmentation: _SEG,
-    NBVGoal: dataclasses.replace(
-        synthetic.goal(4, 5),
-        frame_seq=6,
-        T_world_camera_goal=pose(2),
-        pivot_m=np.array([0.5, 0, 0.2]),
-    ),
-    JointTrajectory: synthetic.trajectory(1, 2, n=5),
-    JointCommand: synthetic.joint_command(1, 2),
-    JointState: synthetic.joint_state(1, 2),
-    ArmState: dataclasses.replace(synthetic.arm_state(1, 2), message="ok"),
-    ReachabilityQuery: ReachabilityQuery(T_world_camera=pose(4)),
-    ReachabilityReply: ReachabilityReply(
-        reachable=False,
-        q_rad=np.full(7, np.nan),
-        joint_distance_rad=np.inf,
-        position_error_m=0.1,
-        rotation_error_rad=0.2,
-        reason="out of workspace",
-    ),
-    Status: synthetic.status("edge", 1, 2, {"rate_hz": 30, "scene": "occlusion"}),
+    type(msg): msg
+    for msg in (
+        synthetic.frame(3, 1_700_000_000_000_000_000, np.random.default_rng(0)),
+        dataclasses.replace(_SEG.leaves[0], track_id=1),
+        _SEG.regions[0],
+        _SEG,
+        dataclasses.replace(
+            synthetic.goal(4, 5),
+            frame_seq=6,
+            T_world_camera_goal=pose(2),
+            pivot_m=np.array([0.5, 0, 0.2]),
+        ),
+        synthetic.trajectory(1, 2, n=5),
+        synthetic.joint_command(1, 2),
+        synthetic.joint_state(1, 2),
+        dataclasses.replace(synthetic.arm_state(1, 2), message="ok"),
+        ReachabilityQuery(T_world_camera=pose(4)),
+        ReachabilityReply(
+            reachable=False,
+            q_rad=np.full(7, np.nan),
+            joint_distance_rad=np.inf,
+            position_error_m=0.1,
+            rotation_error_rad=0.2,
+            reason="out of workspace",
+        ),
+        synthetic.status("edge", 1, 2, {"rate_hz": 30, "scene": "occlusion"}),
+    )
 }
 
 
