@@ -170,6 +170,31 @@ def build_config(cls: type[C], data: dict[str, Any] | None = None, **overrides: 
         raise ConfigError(f"{cls.__name__}: {exc}") from None
 
 
+def config_from_args(cls: type[C], ns: argparse.Namespace, **fields: Any) -> C:
+    """A config dataclass from parsed arguments: each field from the argument of the same name.
+
+    Args:
+        cls: the config dataclass.
+        ns: the parsed arguments (their ``dest`` names are the config's field names).
+        fields: values that replace or supply fields (converted or derived arguments).
+    """
+    names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    kw = {name: getattr(ns, name) for name in names if hasattr(ns, name)}
+    return cls(**(kw | fields))
+
+
+def add_key_filter_args(
+    parser: argparse.ArgumentParser, keys_help: str, exclude_help: str, keys_default: Any = None
+) -> None:
+    """Repeatable ``--keys`` and ``--exclude`` key expressions (recorder and player)."""
+    parser.add_argument(
+        "--keys", action="append", default=keys_default, metavar="KEYEXPR", help=keys_help
+    )
+    parser.add_argument(
+        "--exclude", action="append", default=[], metavar="KEYEXPR", help=exclude_help
+    )
+
+
 def config_to_dict(cfg: Any) -> dict[str, Any]:
     """A JSON-able dict of a config dataclass (tuples → lists)."""
     out: dict[str, Any] = json.loads(

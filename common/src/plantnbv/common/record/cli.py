@@ -16,7 +16,13 @@ import argparse
 import json
 import sys
 
-from plantnbv.common.cli_util import add_common_args, run_main, setup_logging
+from plantnbv.common.cli_util import (
+    add_common_args,
+    add_key_filter_args,
+    config_from_args,
+    run_main,
+    setup_logging,
+)
 from plantnbv.common.errors import ConfigError
 from plantnbv.common.session import SessionConfig
 
@@ -36,22 +42,24 @@ def _record_parser() -> argparse.ArgumentParser:
         ),
     )
     p.add_argument("-o", "--output", required=True, metavar="FILE.mcap", help="output file")
-    p.add_argument(
-        "--keys",
-        action="append",
-        metavar="KEYEXPR",
-        help="key expression to record (repeatable; default: plantnbv/**)",
+    add_key_filter_args(
+        p,
+        "key expression to record (repeatable; default: plantnbv/**)",
+        "key expression not to record (repeatable)",
     )
     p.add_argument(
-        "--exclude",
-        action="append",
-        default=[],
-        metavar="KEYEXPR",
-        help="key expression not to record (repeatable)",
+        "--split-size",
+        type=float,
+        dest="split_size_mb",
+        metavar="MB",
+        help="start a new file at this size",
     )
-    p.add_argument("--split-size", type=float, metavar="MB", help="start a new file at this size")
     p.add_argument(
-        "--split-duration", type=float, metavar="S", help="start a new file after S seconds"
+        "--split-duration",
+        type=float,
+        dest="split_duration_s",
+        metavar="S",
+        help="start a new file after S seconds",
     )
     p.add_argument(
         "--no-viewing", action="store_true", help="raw channels only, no Foxglove viewing channels"
@@ -68,11 +76,14 @@ def _record_parser() -> argparse.ArgumentParser:
         metavar="HOST:PORT",
         help="serve the viewing channels live over WebSocket",
     )
-    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    p.add_argument(
+        "--duration", type=float, dest="duration_s", metavar="S", help="stop after S seconds"
+    )
     p.add_argument(
         "--chunk-size",
         type=int,
         default=1024,
+        dest="chunk_size_kb",
         metavar="KB",
         help="MCAP chunk size (default: 1024 KiB)",
     )
@@ -80,6 +91,7 @@ def _record_parser() -> argparse.ArgumentParser:
         "--view-max-rate",
         type=float,
         default=0.0,
+        dest="view_max_rate_hz",
         metavar="HZ",
         help="at most HZ frame views (point cloud, image) per second (default 0: every frame)",
     )
@@ -87,6 +99,7 @@ def _record_parser() -> argparse.ArgumentParser:
         "--flush-interval",
         type=float,
         default=0.5,
+        dest="flush_interval_s",
         metavar="S",
         help="close the chunk and flush at least this often: bounds what a crash loses (default: 0.5)",
     )
@@ -121,21 +134,13 @@ def _record(argv: list[str]) -> int:
     setup_logging(ns.log_level)
     from plantnbv.common.record.recorder import Recorder, RecorderConfig
 
-    cfg = RecorderConfig(
-        output=ns.output,
+    cfg = config_from_args(
+        RecorderConfig,
+        ns,
         keys=tuple(ns.keys) if ns.keys else RecorderConfig.__dataclass_fields__["keys"].default,
         exclude=tuple(ns.exclude),
         viewing=not ns.no_viewing,
-        chunk_size_kb=ns.chunk_size,
-        flush_interval_s=ns.flush_interval,
-        compression=ns.compression,
-        split_size_mb=ns.split_size,
-        split_duration_s=ns.split_duration,
-        duration_s=ns.duration,
         metadata=_parse_metadata(ns.metadata),
-        foxglove_server=ns.foxglove_server,
-        record_own_status=ns.record_own_status,
-        view_max_rate_hz=ns.view_max_rate,
     )
     rec = Recorder(cfg, SessionConfig.from_args_or_local(ns), cell=ns.cell)
     try:

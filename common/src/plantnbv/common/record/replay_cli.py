@@ -11,7 +11,13 @@ from __future__ import annotations
 import argparse
 import sys
 
-from plantnbv.common.cli_util import add_common_args, run_main, setup_logging
+from plantnbv.common.cli_util import (
+    add_common_args,
+    add_key_filter_args,
+    config_from_args,
+    run_main,
+    setup_logging,
+)
 from plantnbv.common.session import SessionConfig
 
 
@@ -31,21 +37,19 @@ def _parser() -> argparse.ArgumentParser:
         "--rate", type=float, default=1.0, help="speed factor (default 1; 0 = as fast as possible)"
     )
     p.add_argument("--loop", action="store_true", help="start again at the end")
-    p.add_argument("--start", type=float, default=0.0, metavar="S", help="skip the first S seconds")
-    p.add_argument("--duration", type=float, metavar="S", help="replay only S seconds")
     p.add_argument(
-        "--keys",
-        action="append",
-        default=[],
-        metavar="KEYEXPR",
-        help="only these keys (repeatable)",
+        "--start",
+        type=float,
+        default=0.0,
+        dest="start_s",
+        metavar="S",
+        help="skip the first S seconds",
     )
     p.add_argument(
-        "--exclude",
-        action="append",
-        default=[],
-        metavar="KEYEXPR",
-        help="not these keys (repeatable)",
+        "--duration", type=float, dest="duration_s", metavar="S", help="replay only S seconds"
+    )
+    add_key_filter_args(
+        p, "only these keys (repeatable)", "not these keys (repeatable)", keys_default=[]
     )
     p.add_argument(
         "--remap", metavar="CELL", help="publish into this cell instead of the recorded one"
@@ -57,6 +61,7 @@ def _parser() -> argparse.ArgumentParser:
         "--wait-subscribers",
         type=float,
         default=1.0,
+        dest="wait_match_s",
         metavar="S",
         help="wait up to S seconds for subscribers of every key before starting (default 1)",
     )
@@ -71,17 +76,7 @@ def _main(argv: list[str]) -> int:
     from plantnbv.common.record.player import Player, PlayerConfig
     from plantnbv.common.record.scan import scan
 
-    cfg = PlayerConfig(
-        file=ns.file,
-        rate=ns.rate,
-        loop=ns.loop,
-        start_s=ns.start,
-        duration_s=ns.duration,
-        keys=tuple(ns.keys),
-        exclude=tuple(ns.exclude),
-        remap=ns.remap,
-        wait_match_s=ns.wait_subscribers,
-    )
+    cfg = config_from_args(PlayerConfig, ns, keys=tuple(ns.keys), exclude=tuple(ns.exclude))
     next(scan(cfg.file), None)  # a missing or foreign file fails here, before any session opens
     controls = None
     if not ns.no_interactive and KeyControl.available():
