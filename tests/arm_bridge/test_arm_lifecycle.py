@@ -131,3 +131,47 @@ def test_a_refused_setpoint_aborts_with_its_cause():
     v = lc.observe(reading(Q0), 0.2)
     assert v.status == ArmStatus.FAULT and v.reason_code == ReasonCode.JOINT_LIMITS
     assert "goal 1 aborted" in v.message
+
+
+class _Plan:
+    def __init__(self, trajectory):
+        self.trajectory = trajectory
+
+
+def test_plan_and_accept_plans_from_the_running_motion_and_retries_when_too_slow():
+    lc = GoalLifecycle(LifecycleConfig())
+    assert lc.accept("p", 1, TRAJ, 0.0, 0.0)
+    lc.admit("p", 2, reading(Q0))
+    now = [0.1]
+    starts = []
+
+    def slow_then_fast(q0, dq0):
+        starts.append(np.array(q0))
+        if len(starts) == 1:  # the first plan outlasts the preemption margin
+            now[0] += lc.cfg.preempt_margin_s + 0.01
+        return _Plan(plan_joint_trajectory(q0, Q0, TrajectoryLimits()))
+
+    plan = lc.plan_and_accept("p", 2, reading(Q0), slow_then_fast, lambda: now[0])
+    assert len(starts) == 2
+    # each attempt starts on the running trajectory, a margin ahead of the clock at its start
+    np.testing.assert_allclose(starts[0], TRAJ.sample(0.1 + lc.cfg.preempt_margin_s)[0])
+    np.testing.assert_allclose(starts[1], TRAJ.sample(now[0] + lc.cfg.preempt_margin_s)[0])
+    assert lc.counts["preempted"] == 1
+    _q, _dq, seq = lc.setpoint(now[0] + lc.cfg.preempt_margin_s + 0.01)
+    assert seq == 2 and plan.trajectory is not TRAJ
+
+
+def test_plan_and_accept_refuses_as_busy_when_every_plan_is_late():
+    lc = GoalLifecycle(LifecycleConfig())
+    assert lc.accept("p", 1, TRAJ, 0.0, 0.0)
+    now = [0.1]
+
+    def always_slow(q0, dq0):
+        now[0] += lc.cfg.preempt_margin_s + 0.01
+        return _Plan(TRAJ)
+
+    with pytest.raises(SafetyError) as err:
+        lc.plan_and_accept("p", 2, reading(Q0), always_slow, lambda: now[0], attempts=3)
+    assert err.value.code == ReasonCode.BUSY
+    _q, _dq, seq = lc.setpoint(now[0])
+    assert seq == 1  # the running goal goes on

@@ -22,6 +22,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from helpers import messages
+from helpers.collector import Collector
 from plantnbv.common import codec
 from plantnbv.common.errors import MessageError
 from plantnbv.common.keys import Keys
@@ -31,6 +32,7 @@ from plantnbv.common.messages import (
     JointCommand,
     JointState,
     NBVGoal,
+    ReasonCode,
     Status,
 )
 from plantnbv.common.session import SessionConfig, free_tcp_port, open_session
@@ -307,10 +309,8 @@ def _goal_bytes(seq: int, xyz, nan: bool = False) -> bytes:
     T = pose()
     T[:3, 3] = xyz
     raw = codec.encode(
-        NBVGoal(seq=seq, stamp_ns=now_ns(), frame_seq=0, planner_id="fz", reason="test",
-                target_leaf=-1, T_world_camera_goal=T, axis=np.array([0, 0, 1.0]),
-                angle_rad=0.1, pivot_m=np.zeros(3))
-    )  # fmt: skip
+        messages.nbv_goal(T, seq=seq, planner_id="fz", angle_rad=0.1, pivot_m=np.zeros(3))
+    )
     if not nan:
         return raw
     body = msgpack.unpackb(raw, raw=False)
@@ -321,22 +321,40 @@ def _goal_bytes(seq: int, xyz, nan: bool = False) -> bytes:
 
 
 @pytest.mark.parametrize(
-    ("seq", "xyz", "nan", "word"),
-    [(9001, [5.0, 5.0, 5.0], False, "workspace"), (9002, [0.5, 0.0, 0.5], True, "finite")],
+    ("seq", "xyz", "nan", "code"),
+    [
+        (9001, [5.0, 5.0, 5.0], False, ReasonCode.WORKSPACE),
+        (9002, [0.5, 0.0, 0.5], True, ReasonCode.NON_FINITE),
+    ],
 )
-def test_goal_outside_workspace_or_nan_is_refused(system, seq, xyz, nan, word):
+def test_goal_outside_workspace_or_nan_is_refused(system, seq, xyz, nan, code):
     if (CELL, "arm") not in system["targets"]:
         pytest.skip(f"role arm: {role_missing('arm')}")
-    s, board = system["session"], system["board"]
-    states: list[ArmState] = []
-    sub = s.declare_subscriber(
-        K.arm_state, lambda smp: states.append(codec.decode(smp.payload.to_bytes(), ArmState))
-    )
+    s = system["session"]
+    col = Collector(s, states=(K.arm_state, ArmState))
     pub = s.declare_publisher(K.goal)
-    time.sleep(0.5)
-    pub.put(_goal_bytes(seq, xyz, nan))
-    st_ = board.wait(CELL, "arm", lambda x: f"refused goal {seq}" in x.message, 10)
-    assert word in st_.message.lower(), st_.message
-    time.sleep(0.5)
-    sub.undeclare()
+    try:
+        assert col.wait(lambda: pub.matching_status.matching, 10), "no goal subscriber"
+        pub.put(_goal_bytes(seq, xyz, nan))
+
+        def refusal():
+            return next(
+                (
+                    x
+                    for x in col["states"]
+                    if x.refused_goal_seq == seq and x.refused_planner_id == "fz"
+                ),
+                None,
+            )
+
+        assert col.wait(lambda: refusal() is not None, 10), f"goal {seq} was not refused"
+        refused = refusal()
+        assert refused.reason_code == code, (refused.reason_code, refused.message)
+        # the negative check waits on the bridge's own state stream: 20 more states after the
+        # refusal, none of them executing the goal
+        assert col.wait(lambda: col.last("states").seq >= refused.seq + 20, 30)
+        states = col["states"]
+    finally:
+        col.close()
+        pub.undeclare()
     assert not any(x.goal_seq == seq and x.status in ("moving", "reached") for x in states)

@@ -16,9 +16,14 @@ class ArmBridgeError(PlantNBVError):
     Attributes:
         code: the typed cause (:class:`~plantnbv.common.messages.ReasonCode`) a refusal built from
             this error carries on the wire; ``error`` unless a subclass knows better.
+        detail: what was wrong, for people (the message without the code).
     """
 
     code: ReasonCode = ReasonCode.ERROR
+
+    @property
+    def detail(self) -> str:
+        return str(self)
 
 
 class ArmConfigError(ArmBridgeError, ConfigError):
@@ -74,8 +79,12 @@ class SafetyError(ArmBridgeError):
 
     def __init__(self, code: ReasonCode | str, message: str) -> None:
         self.code = ReasonCode(code)
-        self.detail = message
+        self._detail = message
         super().__init__(f"{self.code.value}: {message}")
+
+    @property
+    def detail(self) -> str:
+        return self._detail
 
     @property
     def reason(self) -> ReasonCode:

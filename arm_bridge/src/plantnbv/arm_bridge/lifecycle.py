@@ -22,6 +22,8 @@ from __future__ import annotations
 import collections
 import dataclasses
 import threading
+from collections.abc import Callable
+from typing import Protocol, TypeVar
 
 import numpy as np
 
@@ -29,6 +31,19 @@ from plantnbv.arm_bridge.arm import ArmReading
 from plantnbv.arm_bridge.errors import SafetyError
 from plantnbv.arm_bridge.trajectory import Trajectory
 from plantnbv.common.messages import ArmStatus, ReasonCode
+
+
+class Planned(Protocol):
+    """What :meth:`GoalLifecycle.plan_and_accept` needs of a plan."""
+
+    @property
+    def trajectory(self) -> Trajectory: ...
+
+
+P = TypeVar("P", bound=Planned)
+
+#: plans of one goal before it is refused as busy (planning slower than the preemption margin)
+PLAN_ATTEMPTS = 3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -186,6 +201,40 @@ class GoalLifecycle:
             while len(self._accepted) > self.cfg.remembered_goals:
                 self._accepted.popitem(last=False)
             return True
+
+    def plan_and_accept(
+        self,
+        planner_id: str,
+        seq: int,
+        reading: ArmReading,
+        plan: Callable[[np.ndarray, np.ndarray], P],
+        clock: Callable[[], float],
+        attempts: int = PLAN_ATTEMPTS,
+    ) -> P:
+        """Plan an admitted goal from :meth:`start_state` and :meth:`accept` it, retrying when
+        planning outlasted the switch margin.
+
+        Args:
+            planner_id, seq: the goal.
+            reading: the arm's measured state.
+            plan: ``(q0, dq0) → plan`` (anything with a ``trajectory``); raises to refuse.
+            clock: monotonic time [s].
+            attempts: plans before the goal is refused as busy.
+
+        Returns:
+            The accepted plan.
+
+        Raises:
+            SafetyError: ``busy`` when no plan was ready in time in ``attempts`` tries.
+        """
+        for _attempt in range(attempts):
+            q0, dq0, switch_s = self.start_state(clock(), reading)
+            result = plan(q0, dq0)
+            if self.accept(planner_id, seq, result.trajectory, switch_s, clock()):
+                return result
+        raise SafetyError(
+            ReasonCode.BUSY, "could not switch to the new goal in time (planning too slow)"
+        )
 
     def refuse(self, planner_id: str, seq: int, code: ReasonCode, detail: str) -> Refusal:
         """Record a refusal (reported until the next accepted goal). Nothing is remembered."""

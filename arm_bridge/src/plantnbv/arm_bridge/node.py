@@ -29,13 +29,14 @@ import numpy as np
 
 from plantnbv.arm_bridge.arm import Arm, DriverContext, make_arm
 from plantnbv.arm_bridge.config import ArmBridgeConfig
-from plantnbv.arm_bridge.errors import ArmBridgeError, ArmDriverError, IKError, SafetyError
+from plantnbv.arm_bridge.errors import ArmBridgeError, ArmDriverError, IKError
 from plantnbv.arm_bridge.ik import solve_ik_world
 from plantnbv.arm_bridge.kinematics import camera_pose_world
 from plantnbv.arm_bridge.lifecycle import GoalLifecycle, LifecycleConfig
 from plantnbv.arm_bridge.model import JOINT_NAMES, WamModel
 from plantnbv.arm_bridge.planning import (
     PlanCache,
+    PlanResult,
     Reachability,
     check_reachability,
     plan_goal,
@@ -58,10 +59,6 @@ from plantnbv.common.node import LatestSlot, Node
 from plantnbv.common.rate import run_at_rate
 from plantnbv.common.session import SessionConfig
 from plantnbv.common.timeutil import now_ns
-
-PLAN_ATTEMPTS = (
-    3  # plans of one goal before it is refused as busy (planning slower than the margin)
-)
 
 
 class ArmBridgeNode(Node):
@@ -228,7 +225,7 @@ class ArmBridgeNode(Node):
                 self._handle_goal(goal)
             except ArmBridgeError as exc:
                 self.count("goals_refused")
-                self._refuse(goal.planner_id, goal.seq, exc.code, getattr(exc, "detail", str(exc)))
+                self._refuse(goal.planner_id, goal.seq, exc.code, exc.detail)
             except Exception as exc:  # a node never dies on one bad goal
                 self.log.exception("planning failed")
                 self.count("goals_refused")
@@ -248,8 +245,8 @@ class ArmBridgeNode(Node):
             self._clear_fault("a new goal arrived")
             reading = self.arm.state()
         self.lifecycle.admit(goal.planner_id, goal.seq, reading)
-        for _attempt in range(PLAN_ATTEMPTS):
-            q0, dq0, switch_s = self.lifecycle.start_state(time.monotonic(), reading)
+
+        def plan_from(q0: np.ndarray, dq0: np.ndarray) -> PlanResult:
             t0 = time.perf_counter()
             plan = plan_goal(
                 self.wam,
@@ -265,14 +262,11 @@ class ArmBridgeNode(Node):
             )
             self.set_counter("plan_cache_hits", self._plan_cache.hits)
             self.set_counter("ik_ms_last", (time.perf_counter() - t0) * 1e3)
-            if self.lifecycle.accept(
-                goal.planner_id, goal.seq, plan.trajectory, switch_s, time.monotonic()
-            ):
-                break
-        else:
-            raise SafetyError(
-                ReasonCode.BUSY, "could not switch to the new goal in time (planning too slow)"
-            )
+            return plan
+
+        plan = self.lifecycle.plan_and_accept(
+            goal.planner_id, goal.seq, reading, plan_from, time.monotonic
+        )
         self.count("goals_executed")
         traj = plan.trajectory
         self.message = (
