@@ -9,11 +9,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from helpers import messages
 from plantnbv.common.errors import ConfigError
 from plantnbv.common.geometry import rotation_about_axis
 from plantnbv.common.messages import ArmState
 from plantnbv.edge.config import EdgeConfig, build_edge_config, load_file
-from plantnbv.edge.pose import PoseTracker, interpolate_pose, rotation_log
+from plantnbv.edge.pose import FramePoser, PoseTracker, interpolate_pose, rotation_log
 
 
 def pose(angle_rad: float, t=(0.0, 0.0, 0.0), axis=(0.0, 0.0, 1.0)) -> np.ndarray:
@@ -24,13 +25,8 @@ def pose(angle_rad: float, t=(0.0, 0.0, 0.0), axis=(0.0, 0.0, 1.0)) -> np.ndarra
 
 
 def state(seq, stamp_ns, T, status="idle", dq=0.0) -> ArmState:
-    return ArmState(
-        seq=seq,
-        stamp_ns=stamp_ns,
-        q_rad=np.zeros(7),
-        dq_rad_s=np.full(7, dq),
-        T_world_camera=T,
-        status=status,
+    return messages.arm_state(
+        seq, stamp_ns=stamp_ns, dq_rad_s=np.full(7, dq), T_world_camera=T, status=status
     )
 
 
@@ -181,3 +177,42 @@ def test_a_future_stamped_state_is_refused_and_does_not_freeze_the_pose():
     # within the skew allowance a state from the near future is kept
     assert tr.update(state(3, now[0] + 400_000_000, pose(0.0, t=(0.2, 0.0, 0.0))))
     assert tr.received == 3 and tr.out_of_order == 0
+
+
+def test_frame_poser_rules_without_an_arm_state():
+    cam, default = pose(0.1, (0.0, 0.0, 0.2)), pose(0.2, (0.1, 0.0, 0.3))
+    auto = FramePoser(PoseTracker(), "auto", default)
+    assert auto.for_render() is None  # the simulator renders its start view
+    T, settled, seq = auto.for_frame(5, cam, False, pose_from_provider=False)
+    np.testing.assert_array_equal(T, cam)  # the camera's own pose, with its settledness
+    assert (settled, seq) == (False, -1)
+    T, settled, _ = auto.for_frame(5, None, None, pose_from_provider=False)
+    np.testing.assert_array_equal(T, default)
+    assert settled
+    arm = FramePoser(PoseTracker(), "arm", default)
+    np.testing.assert_array_equal(arm.for_render(), default)
+    np.testing.assert_array_equal(arm.for_frame(5, cam, None, False)[0], default)
+    np.testing.assert_array_equal(
+        FramePoser(PoseTracker(), "auto").for_frame(5, None, None, False)[0], np.eye(4)
+    )
+
+
+def test_frame_poser_follows_the_arm_unless_told_to_use_the_camera():
+    tr = PoseTracker(settle_time_s=0.0)
+    T_arm = pose(0.3, (0.2, 0.0, 0.4))
+    tr.update(state(7, 1_000, T_arm))
+    cam = pose(0.0)
+    auto = FramePoser(tr, "auto")
+    np.testing.assert_allclose(auto.for_render(now=1_000), T_arm)
+    # a rendered frame carries the pose it was rendered from, with the arm state's seq
+    T, _settled, seq = auto.for_frame(1_000, T_arm, None, pose_from_provider=True)
+    np.testing.assert_allclose(T, T_arm)
+    assert seq == 7
+    T, _settled, seq = auto.for_frame(1_000, cam, None, pose_from_provider=False)
+    np.testing.assert_allclose(T, T_arm)
+    assert seq == 7
+    camera = FramePoser(tr, "camera")
+    assert camera.for_render(now=1_000) is None
+    T, _settled, seq = camera.for_frame(1_000, cam, None, pose_from_provider=False)
+    np.testing.assert_array_equal(T, cam)
+    assert seq == -1

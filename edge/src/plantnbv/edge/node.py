@@ -18,7 +18,6 @@ message, and skipped; the node keeps running.
 from __future__ import annotations
 
 import logging
-import threading
 import time
 from collections import deque
 
@@ -28,7 +27,6 @@ from plantnbv.common import codec
 from plantnbv.common.messages import ArmState, Frame
 from plantnbv.common.node import Node
 from plantnbv.common.session import SessionConfig
-from plantnbv.common.timeutil import now_ns
 from plantnbv.edge.camera import CameraFrame, TofCamera, build_camera
 from plantnbv.edge.config import EdgeConfig, with_world_box
 from plantnbv.edge.errors import (
@@ -39,7 +37,7 @@ from plantnbv.edge.errors import (
     InputError,
 )
 from plantnbv.edge.filters import FilterParams, compute_flags
-from plantnbv.edge.pose import PoseAt, PoseTracker
+from plantnbv.edge.pose import FramePoser, PoseTracker
 
 log = logging.getLogger("plantnbv.edge")
 
@@ -85,10 +83,9 @@ class EdgeNode:
         self.tracker = PoseTracker(
             cfg.settle_time_s, cfg.settle_dq_rad_s, max_future_s=cfg.arm_state_max_future_s
         )
-        self._render_pose: PoseAt | None = None
-        self._pose_lock = threading.Lock()
+        self.poser = FramePoser(self.tracker, cfg.pose_source, cfg.default_pose)
         self.camera = (
-            camera if camera is not None else build_camera(cfg, self._pose_for_render, session)
+            camera if camera is not None else build_camera(cfg, self.poser.for_render, session)
         )
         self.params: FilterParams = cfg.filter
         self.node = Node("edge", session, cell, config=cfg.to_dict())
@@ -117,42 +114,11 @@ class EdgeNode:
         self.node.set_counter("arm_states", self.tracker.received)
         self.node.set_counter("arm_states_future", self.tracker.future)
 
-    def _use_arm(self) -> bool:
-        return self.cfg.pose_source != "camera" and self.tracker.has_state
-
-    def _pose_for_render(self) -> np.ndarray | None:
-        """Pose provider of the simulated camera: the arm's camera pose now (None: start pose)."""
-        if self._use_arm():
-            pa = self.tracker.pose_at(now_ns())
-            with self._pose_lock:
-                self._render_pose = pa
-            return pa.T_world_camera
-        with self._pose_lock:
-            self._render_pose = None
-        if self.cfg.pose_source == "arm" and self.cfg.default_pose is not None:
-            return np.asarray(self.cfg.default_pose, dtype=np.float64)
-        return None
-
     def frame_pose(self, cf: CameraFrame) -> tuple[np.ndarray, bool, int]:
-        """(T_world_camera, arm_settled, arm_state_seq) for a camera frame."""
-        if cf.pose_from_provider:
-            with self._pose_lock:
-                pa = self._render_pose
-            if pa is not None and pa.T_world_camera is not None:
-                # the source rendered from this pose: stamp the frame with the same one
-                return np.asarray(cf.T_world_camera, dtype=np.float64), pa.settled, pa.arm_state_seq
-        if self._use_arm():
-            pa = self.tracker.pose_at(cf.stamp_ns)
-            if pa.T_world_camera is not None:
-                return pa.T_world_camera, pa.settled, pa.arm_state_seq
-        if self.cfg.pose_source == "arm" and self.cfg.default_pose is not None:
-            return np.asarray(self.cfg.default_pose, dtype=np.float64), True, -1
-        if cf.T_world_camera is not None:
-            settled = True if cf.arm_settled is None else bool(cf.arm_settled)
-            return np.asarray(cf.T_world_camera, dtype=np.float64), settled, -1
-        if self.cfg.default_pose is not None:
-            return np.asarray(self.cfg.default_pose, dtype=np.float64), True, -1
-        return np.eye(4), True, -1
+        """(T_world_camera, arm_settled, arm_state_seq) for a camera frame (:class:`FramePoser`)."""
+        return self.poser.for_frame(
+            cf.stamp_ns, cf.T_world_camera, cf.arm_settled, cf.pose_from_provider
+        )
 
     # --- frames ------------------------------------------------------------------------------
 

@@ -168,3 +168,76 @@ class PoseTracker:
             else:
                 settled = stamp_ns - self._last_unsettled_ns >= self.settle_ns
             return PoseAt(T, seq, bool(settled), age_s)
+
+
+class FramePoser:
+    """Which pose a frame is stamped with, and which pose the simulator renders from.
+
+    The rules, in order: a frame the source rendered from a pose it asked for carries that pose
+    (and its settledness); else, unless ``pose_source`` is ``camera``, the arm's pose at the
+    frame's time once an arm state has arrived; else the configured ``default_pose`` when
+    ``pose_source`` is ``arm``; else the camera's own pose (settled unless it says otherwise);
+    else ``default_pose``; else the identity. Thread-safe (the simulator asks from its thread).
+
+    Args:
+        tracker: the arm states received.
+        pose_source: ``auto``, ``arm`` or ``camera``.
+        default_pose: 4×4 ``T_world_camera`` to use without an arm state (None: none).
+    """
+
+    def __init__(self, tracker: PoseTracker, pose_source: str, default_pose=None) -> None:
+        self.tracker = tracker
+        self.pose_source = pose_source
+        self.default_pose = (
+            None if default_pose is None else np.asarray(default_pose, dtype=np.float64)
+        )
+        self._rendered: PoseAt | None = None
+        self._lock = threading.Lock()
+
+    def _use_arm(self) -> bool:
+        return self.pose_source != "camera" and self.tracker.has_state
+
+    def for_render(self, now: int | None = None) -> np.ndarray | None:
+        """The pose a simulated camera renders its next frame from (None: its start pose)."""
+        rendered = (
+            self.tracker.pose_at(now_ns() if now is None else now) if self._use_arm() else None
+        )
+        with self._lock:
+            self._rendered = rendered
+        if rendered is not None:
+            return rendered.T_world_camera
+        return self.default_pose if self.pose_source == "arm" else None
+
+    def for_frame(
+        self,
+        stamp_ns: int,
+        T_world_camera: np.ndarray | None,
+        arm_settled: bool | None,
+        pose_from_provider: bool,
+    ) -> tuple[np.ndarray, bool, int]:
+        """``(T_world_camera, arm_settled, arm_state_seq)`` of a camera frame.
+
+        Args:
+            stamp_ns: the frame's acquisition time.
+            T_world_camera: the pose the camera itself reports (None: none).
+            arm_settled: what the camera says of the arm's rest (None: nothing).
+            pose_from_provider: the source rendered from :meth:`for_render`'s pose.
+        """
+        if pose_from_provider:
+            with self._lock:
+                rendered = self._rendered
+            if rendered is not None and rendered.T_world_camera is not None:
+                T = np.asarray(T_world_camera, dtype=np.float64)
+                return T, rendered.settled, rendered.arm_state_seq
+        if self._use_arm():
+            pa = self.tracker.pose_at(stamp_ns)
+            if pa.T_world_camera is not None:
+                return pa.T_world_camera, pa.settled, pa.arm_state_seq
+        if self.pose_source == "arm" and self.default_pose is not None:
+            return self.default_pose, True, -1
+        if T_world_camera is not None:
+            settled = True if arm_settled is None else bool(arm_settled)
+            return np.asarray(T_world_camera, dtype=np.float64), settled, -1
+        if self.default_pose is not None:
+            return self.default_pose, True, -1
+        return np.eye(4), True, -1
