@@ -183,6 +183,18 @@ def config_from_args(cls: type[C], ns: argparse.Namespace, **fields: Any) -> C:
     return cls(**(kw | fields))
 
 
+#: one numeric option: (flag, type, default, dest, metavar, help)
+ValueOption = tuple[str, type, Any, str, str, str]
+
+
+def add_value_args(parser: argparse.ArgumentParser, options: list[ValueOption]) -> None:
+    """Numeric options from a table; each ``dest`` names the config field it sets."""
+    for flag, kind, default, dest, metavar, help_text in options:
+        parser.add_argument(
+            flag, type=kind, default=default, dest=dest, metavar=metavar, help=help_text
+        )
+
+
 def add_key_filter_args(
     parser: argparse.ArgumentParser, keys_help: str, exclude_help: str, keys_default: Any = None
 ) -> None:

@@ -108,6 +108,8 @@ class TofCamera(abc.ABC):
     config_fields: tuple[str, ...] = ("rate_hz",)
     #: what else the constructor takes from the node: ``pose_provider``, ``session_config``
     context_args: tuple[str, ...] = ()
+    #: attributes :meth:`describe` reports (under their names) besides ``kind`` and ``rate_hz``
+    described: tuple[str, ...] = ()
 
     def __init__(self) -> None:
         self._connected = False
@@ -182,7 +184,11 @@ class TofCamera(abc.ABC):
 
     def describe(self) -> dict[str, Any]:
         """The source's configuration (published in the node's status)."""
-        return {"kind": self.kind, "rate_hz": self.rate_hz}
+        return {
+            "kind": self.kind,
+            "rate_hz": self.rate_hz,
+            **{name: getattr(self, name) for name in self.described},
+        }
 
     def __enter__(self) -> TofCamera:
         return self.connect()

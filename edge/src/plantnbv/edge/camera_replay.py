@@ -47,6 +47,7 @@ class ReplayCamera(TofCamera):
     """
 
     config_fields = ("file", "fast", "loop", "restamp")
+    described = ("fast", "loop")
 
     def __init__(
         self,
@@ -179,13 +180,7 @@ class ReplayCamera(TofCamera):
         return True
 
     def describe(self) -> dict[str, Any]:
-        return {
-            "kind": self.kind,
-            "file": str(self.path),
-            "fast": self.fast,
-            "loop": self.loop,
-            "rate_hz": self.rate_hz,
-        }
+        return {**super().describe(), "file": str(self.path)}
 
 
 def frame_from_message(msg: Frame, camera_id: str | None = None) -> CameraFrame:

@@ -89,6 +89,7 @@ class SimCamera(TofCamera):
 
     config_fields = ("scene", "seed", "rate_hz", "noise", "camera_file", "plant_index")
     context_args = ("pose_provider",)
+    described = ("seed", "noise", "camera_file", "plant_index")
 
     def __init__(
         self,
@@ -216,12 +217,4 @@ class SimCamera(TofCamera):
         return self.render(np.asarray(pose, dtype=np.float64), from_provider=True)
 
     def describe(self) -> dict[str, Any]:
-        return {
-            "kind": self.kind,
-            "rate_hz": self.rate_hz,
-            "scene": self.scene_name,
-            "seed": self.seed,
-            "noise": self.noise,
-            "camera_file": self.camera_file,
-            "plant_index": self.plant_index,
-        }
+        return {**super().describe(), "scene": self.scene_name}

@@ -17,8 +17,10 @@ import json
 import sys
 
 from plantnbv.common.cli_util import (
+    ValueOption,
     add_common_args,
     add_key_filter_args,
+    add_value_args,
     config_from_args,
     run_main,
     setup_logging,
@@ -48,20 +50,6 @@ def _record_parser() -> argparse.ArgumentParser:
         "key expression not to record (repeatable)",
     )
     p.add_argument(
-        "--split-size",
-        type=float,
-        dest="split_size_mb",
-        metavar="MB",
-        help="start a new file at this size",
-    )
-    p.add_argument(
-        "--split-duration",
-        type=float,
-        dest="split_duration_s",
-        metavar="S",
-        help="start a new file after S seconds",
-    )
-    p.add_argument(
         "--no-viewing", action="store_true", help="raw channels only, no Foxglove viewing channels"
     )
     p.add_argument(
@@ -76,33 +64,7 @@ def _record_parser() -> argparse.ArgumentParser:
         metavar="HOST:PORT",
         help="serve the viewing channels live over WebSocket",
     )
-    p.add_argument(
-        "--duration", type=float, dest="duration_s", metavar="S", help="stop after S seconds"
-    )
-    p.add_argument(
-        "--chunk-size",
-        type=int,
-        default=1024,
-        dest="chunk_size_kb",
-        metavar="KB",
-        help="MCAP chunk size (default: 1024 KiB)",
-    )
-    p.add_argument(
-        "--view-max-rate",
-        type=float,
-        default=0.0,
-        dest="view_max_rate_hz",
-        metavar="HZ",
-        help="at most HZ frame views (point cloud, image) per second (default 0: every frame)",
-    )
-    p.add_argument(
-        "--flush-interval",
-        type=float,
-        default=0.5,
-        dest="flush_interval_s",
-        metavar="S",
-        help="close the chunk and flush at least this often: bounds what a crash loses (default: 0.5)",
-    )
+    add_value_args(p, _RECORD_VALUES)
     p.add_argument(
         "--compression", choices=("zstd", "lz4", "none"), default="zstd", help="chunk compression"
     )
@@ -117,6 +79,30 @@ def _record_parser() -> argparse.ArgumentParser:
     )
     add_common_args(p)
     return p
+
+
+_RECORD_VALUES: list[ValueOption] = [
+    ("--split-size", float, None, "split_size_mb", "MB", "start a new file at this size"),
+    ("--split-duration", float, None, "split_duration_s", "S", "start a new file after S seconds"),
+    ("--duration", float, None, "duration_s", "S", "stop after S seconds"),
+    ("--chunk-size", int, 1024, "chunk_size_kb", "KB", "MCAP chunk size (default: 1024 KiB)"),
+    (
+        "--view-max-rate",
+        float,
+        0.0,
+        "view_max_rate_hz",
+        "HZ",
+        "at most HZ frame views (point cloud, image) per second (default 0: every frame)",
+    ),
+    (
+        "--flush-interval",
+        float,
+        0.5,
+        "flush_interval_s",
+        "S",
+        "close the chunk and flush at least this often: bounds what a crash loses (default: 0.5)",
+    ),
+]
 
 
 def _parse_metadata(items: list[str]) -> dict[str, str]:

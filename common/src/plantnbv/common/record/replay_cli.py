@@ -14,6 +14,7 @@ import sys
 from plantnbv.common.cli_util import (
     add_common_args,
     add_key_filter_args,
+    add_value_args,
     config_from_args,
     run_main,
     setup_logging,
@@ -37,16 +38,20 @@ def _parser() -> argparse.ArgumentParser:
         "--rate", type=float, default=1.0, help="speed factor (default 1; 0 = as fast as possible)"
     )
     p.add_argument("--loop", action="store_true", help="start again at the end")
-    p.add_argument(
-        "--start",
-        type=float,
-        default=0.0,
-        dest="start_s",
-        metavar="S",
-        help="skip the first S seconds",
-    )
-    p.add_argument(
-        "--duration", type=float, dest="duration_s", metavar="S", help="replay only S seconds"
+    add_value_args(
+        p,
+        [
+            ("--start", float, 0.0, "start_s", "S", "skip the first S seconds"),
+            ("--duration", float, None, "duration_s", "S", "replay only S seconds"),
+            (
+                "--wait-subscribers",
+                float,
+                1.0,
+                "wait_match_s",
+                "S",
+                "wait up to S seconds for subscribers of every key before starting (default 1)",
+            ),
+        ],
     )
     add_key_filter_args(
         p, "only these keys (repeatable)", "not these keys (repeatable)", keys_default=[]
@@ -56,14 +61,6 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--no-interactive", action="store_true", help="no keyboard control even on a terminal"
-    )
-    p.add_argument(
-        "--wait-subscribers",
-        type=float,
-        default=1.0,
-        dest="wait_match_s",
-        metavar="S",
-        help="wait up to S seconds for subscribers of every key before starting (default 1)",
     )
     add_common_args(p)
     return p

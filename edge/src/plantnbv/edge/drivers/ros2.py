@@ -54,6 +54,7 @@ class Ros2Camera(TofCamera):
 
     config_fields = ("depth_topic", "info_topic", "amplitude_topic", "rate_hz")
     context_args = ("session_config",)
+    described = ("depth_topic", "info_topic", "amplitude_topic", "domain")
 
     def __init__(
         self,
@@ -91,15 +92,6 @@ class Ros2Camera(TofCamera):
     @property
     def rate_hz(self) -> float:
         return self._rate_hz
-
-    def describe(self) -> dict[str, Any]:
-        return {
-            **super().describe(),
-            "depth_topic": self.depth_topic,
-            "info_topic": self.info_topic,
-            "amplitude_topic": self.amplitude_topic,
-            "domain": self.domain,
-        }
 
     # --- ROS 2 callbacks (zenoh's thread) -----------------------------------------------------
 

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import contextlib
 import queue
-from typing import Any
 
 import numpy as np
 
@@ -83,6 +82,8 @@ class RoyaleCamera(TofCamera):
         rate_hz: nominal frame rate of the use case [Hz] (for status; the camera paces itself).
         camera_id: name carried in the frames.
     """
+
+    described = ("camera_index", "use_case")
 
     def __init__(
         self,
@@ -153,11 +154,3 @@ class RoyaleCamera(TofCamera):
                 self._cam.stopCapture()
             finally:
                 self._cam = None
-
-    def describe(self) -> dict[str, Any]:
-        return {
-            "kind": self.kind,
-            "camera_index": self.camera_index,
-            "use_case": self.use_case,
-            "rate_hz": self.rate_hz,
-        }
