@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,6 +22,15 @@ from plantnbv.planner.errors import PlannerConfigError
 def _check(cond: bool, name: str, value: Any, expected: str) -> None:
     if not cond:
         raise PlannerConfigError(f"{name}={value!r} is invalid: expected {expected}")
+
+
+def _check_fields(
+    params: Any, section: str, rules: list[tuple[str, Callable[[Any], bool], str]]
+) -> None:
+    """:func:`_check` each ``(field, valid(value), expected)`` of ``params`` (``section.field``)."""
+    for name, valid, expected in rules:
+        value = getattr(params, name)
+        _check(valid(value), f"{section}.{name}", value, expected)
 
 
 @dataclass(frozen=True)
@@ -58,98 +68,31 @@ class SegmentationParams:
     #                                  plant (random depths, a sensor fault) [-]
 
     def __post_init__(self) -> None:
-        _check(
-            self.min_valid_pixels >= 1,
-            "segmentation.min_valid_pixels",
-            self.min_valid_pixels,
-            ">= 1 px",
-        )
-        _check(
-            0 < self.max_relative_noise <= 1,
-            "segmentation.max_relative_noise",
-            self.max_relative_noise,
-            "0 < share <= 1",
-        )
-        _check(
-            0 <= self.min_plane_support <= 1,
-            "segmentation.min_plane_support",
-            self.min_plane_support,
-            "0..1",
-        )
-        _check(
-            self.split_noise_sigmas > 0,
-            "segmentation.split_noise_sigmas",
-            self.split_noise_sigmas,
-            "> 0",
-        )
-        _check(
-            2 <= self.split_band_px <= 30,
-            "segmentation.split_band_px",
-            self.split_band_px,
-            "2..30 px",
-        )
-        _check(
-            self.split_min_curtain_px >= 1,
-            "segmentation.split_min_curtain_px",
-            self.split_min_curtain_px,
-            ">= 1 px",
-        )
-        _check(
-            0 < self.split_hint_radius_m <= 0.5,
-            "segmentation.split_hint_radius_m",
-            self.split_hint_radius_m,
-            "0 < r <= 0.5 m",
-        )
-        _check(
-            0 <= self.smoothing_sigma_px <= 5,
-            "segmentation.smoothing_sigma_px",
-            self.smoothing_sigma_px,
-            "0..5 px",
-        )
-        _check(
-            1 <= self.normal_step_px <= 5,
-            "segmentation.normal_step_px",
-            self.normal_step_px,
-            "1..5 px",
-        )
-        for name in ("normal_angle_deg", "merge_angle_deg"):
-            v = getattr(self, name)
-            _check(0 < v < 90, f"segmentation.{name}", v, "0 < angle < 90 deg")
-        for name in ("point_plane_dist_m", "merge_dist_m", "fill_dist_m"):
-            v = getattr(self, name)
-            _check(0 < v < 0.1, f"segmentation.{name}", v, "0 < distance < 0.1 m")
-        _check(
-            0 <= self.merge_gap_px <= 10, "segmentation.merge_gap_px", self.merge_gap_px, "0..10 px"
-        )
-        _check(
-            0 <= self.fill_iterations <= 10,
-            "segmentation.fill_iterations",
-            self.fill_iterations,
-            "0..10",
-        )
-        _check(
-            self.min_leaf_pixels >= 3,
-            "segmentation.min_leaf_pixels",
-            self.min_leaf_pixels,
-            ">= 3 px",
-        )
-        _check(
-            self.min_leaf_area_m2 >= 0,
-            "segmentation.min_leaf_area_m2",
-            self.min_leaf_area_m2,
-            ">= 0 m²",
-        )
-        _check(
-            0 <= self.exclude_flags <= 255,
-            "segmentation.exclude_flags",
-            self.exclude_flags,
-            "a uint8 bitmask",
-        )
-        _check(
-            0 < self.max_incidence_deg < 90,
-            "segmentation.max_incidence_deg",
-            self.max_incidence_deg,
-            "0..90 deg",
+        _check_fields(
+            self,
+            "segmentation",
+            [
+                ("min_valid_pixels", lambda v: v >= 1, ">= 1 px"),
+                ("max_relative_noise", lambda v: 0 < v <= 1, "0 < share <= 1"),
+                ("min_plane_support", lambda v: 0 <= v <= 1, "0..1"),
+                ("split_noise_sigmas", lambda v: v > 0, "> 0"),
+                ("split_band_px", lambda v: 2 <= v <= 30, "2..30 px"),
+                ("split_min_curtain_px", lambda v: v >= 1, ">= 1 px"),
+                ("split_hint_radius_m", lambda v: 0 < v <= 0.5, "0 < r <= 0.5 m"),
+                ("smoothing_sigma_px", lambda v: 0 <= v <= 5, "0..5 px"),
+                ("normal_step_px", lambda v: 1 <= v <= 5, "1..5 px"),
+                ("normal_angle_deg", lambda v: 0 < v < 90, "0 < angle < 90 deg"),
+                ("merge_angle_deg", lambda v: 0 < v < 90, "0 < angle < 90 deg"),
+                ("point_plane_dist_m", lambda v: 0 < v < 0.1, "0 < distance < 0.1 m"),
+                ("merge_dist_m", lambda v: 0 < v < 0.1, "0 < distance < 0.1 m"),
+                ("fill_dist_m", lambda v: 0 < v < 0.1, "0 < distance < 0.1 m"),
+                ("merge_gap_px", lambda v: 0 <= v <= 10, "0..10 px"),
+                ("fill_iterations", lambda v: 0 <= v <= 10, "0..10"),
+                ("min_leaf_pixels", lambda v: v >= 3, ">= 3 px"),
+                ("min_leaf_area_m2", lambda v: v >= 0, ">= 0 m²"),
+                ("exclude_flags", lambda v: 0 <= v <= 255, "a uint8 bitmask"),
+                ("max_incidence_deg", lambda v: 0 < v < 90, "0..90 deg"),
+            ],
         )
 
 
@@ -192,33 +135,24 @@ class VolumeParams:
     jump_window_px: int = 3  # half-width of the window a mixed pixel takes its foreground from
 
     def __post_init__(self) -> None:
-        _check(0.001 <= self.voxel_m <= 0.05, "volume.voxel_m", self.voxel_m, "1..50 mm")
-        _check(0 <= self.margin_m <= 0.5, "volume.margin_m", self.margin_m, "0..0.5 m")
-        _check(
-            1000 <= self.max_voxels <= 50_000_000,
-            "volume.max_voxels",
-            self.max_voxels,
-            "1e3..5e7",
+        _check_fields(
+            self,
+            "volume",
+            [
+                ("voxel_m", lambda v: 0.001 <= v <= 0.05, "1..50 mm"),
+                ("margin_m", lambda v: 0 <= v <= 0.5, "0..0.5 m"),
+                ("max_voxels", lambda v: 1000 <= v <= 50_000_000, "1e3..5e7"),
+                ("log_odds_hit", lambda v: v > 0, "> 0"),
+                ("log_odds_miss", lambda v: v < 0, "< 0"),
+                ("free_margin_voxels", lambda v: 0 <= v <= 5, "0..5"),
+                ("jump_window_px", lambda v: 0 <= v <= 10, "0..10 px"),
+            ],
         )
-        _check(self.log_odds_hit > 0, "volume.log_odds_hit", self.log_odds_hit, "> 0")
-        _check(self.log_odds_miss < 0, "volume.log_odds_miss", self.log_odds_miss, "< 0")
         _check(
             self.log_odds_min < 0 < self.log_odds_max,
             "volume.log_odds_min/max",
             (self.log_odds_min, self.log_odds_max),
             "min < 0 < max",
-        )
-        _check(
-            0 <= self.free_margin_voxels <= 5,
-            "volume.free_margin_voxels",
-            self.free_margin_voxels,
-            "0..5",
-        )
-        _check(
-            0 <= self.jump_window_px <= 10,
-            "volume.jump_window_px",
-            self.jump_window_px,
-            "0..10 px",
         )
 
 
