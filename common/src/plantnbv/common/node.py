@@ -21,7 +21,7 @@ from plantnbv.common import codec
 from plantnbv.common.errors import MessageError
 from plantnbv.common.keys import Keys, from_exact_put
 from plantnbv.common.messages import Message, Status
-from plantnbv.common.session import SessionConfig, open_session
+from plantnbv.common.session import SessionConfig, open_session, undeclare_all
 from plantnbv.common.timeutil import now_ns
 
 M = TypeVar("M", bound=Message)
@@ -263,12 +263,8 @@ class Node:
             self.state = "stopping"
             self.publish_status()
         finally:
-            for h in self._handles:
-                with contextlib.suppress(Exception):
-                    h.undeclare()
+            undeclare_all(*self._handles, self._token)
             self._handles.clear()
-            with contextlib.suppress(Exception):
-                self._token.undeclare()
             with contextlib.suppress(Exception):
                 self.session.close()
 

@@ -9,6 +9,7 @@ containers and CI (docs/deploy.md), so endpoints are explicit.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import os
@@ -239,3 +240,11 @@ def free_tcp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
+
+
+def undeclare_all(*handles: Any) -> None:
+    """Undeclare Zenoh entities (publishers, subscribers, tokens, queryables) in order, ignoring
+    the ones that fail (already undeclared, or their session is closing)."""
+    for h in handles:
+        with contextlib.suppress(Exception):
+            h.undeclare()

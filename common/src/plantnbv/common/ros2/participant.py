@@ -10,7 +10,6 @@ as rmw_zenoh does. The session is the caller's: several nodes may share one.
 
 from __future__ import annotations
 
-import contextlib
 import itertools
 import logging
 import threading
@@ -20,6 +19,7 @@ from typing import Any
 from plantnbv.common.ros2 import types as rt
 from plantnbv.common.ros2 import wire
 from plantnbv.common.ros2.errors import Ros2Error
+from plantnbv.common.session import undeclare_all
 from plantnbv.common.timeutil import now_ns
 
 log = logging.getLogger(__name__)
@@ -87,9 +87,7 @@ class Ros2Publisher:
             self._pub.put(payload, attachment=att)
 
     def close(self) -> None:
-        for h in (self._token, self._pub):
-            with contextlib.suppress(Exception):
-                h.undeclare()
+        undeclare_all(self._token, self._pub)
 
 
 class Ros2Subscription:
@@ -147,9 +145,7 @@ class Ros2Subscription:
             log.exception("callback of %s failed", self.topic)
 
     def close(self) -> None:
-        for h in (self._token, self._sub):
-            with contextlib.suppress(Exception):
-                h.undeclare()
+        undeclare_all(self._token, self._sub)
 
 
 class Ros2Node:
@@ -236,5 +232,4 @@ class Ros2Node:
         for e in reversed(self._entities):
             e.close()
         self._entities.clear()
-        with contextlib.suppress(Exception):
-            self._token.undeclare()
+        undeclare_all(self._token)
