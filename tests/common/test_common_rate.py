@@ -151,3 +151,24 @@ def test_registry_declared_kinds_import_their_module_on_create(tmp_path, monkeyp
     assert reg.create("lazy", x=2).x == 2
     with pytest.raises(RegistryError, match="did not register"):
         reg.create("silent")
+
+
+def test_worker_runs_until_stopped_and_restarts():
+    from plantnbv.common.rate import Worker
+
+    laps = []
+    w = None
+
+    def loop():
+        laps.append(0)
+        w.stop_event.wait()  # a loop that runs until it is told to stop
+
+    w = Worker(loop, "test-worker")
+    w.start()
+    w.start()  # already running: no second thread
+    assert w.running
+    w.stop(timeout_s=10)
+    assert not w.running and laps == [0]
+    w.start()
+    w.stop(timeout_s=10)
+    assert laps == [0, 0]

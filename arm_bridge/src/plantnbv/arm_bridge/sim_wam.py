@@ -28,7 +28,7 @@ from plantnbv.arm_bridge.model import (
     WAM7_UPPER_RAD,
 )
 from plantnbv.common.messages import ArmStatus
-from plantnbv.common.rate import Rate
+from plantnbv.common.rate import Rate, Worker
 from plantnbv.common.timeutil import now_ns
 
 
@@ -108,8 +108,7 @@ class SimWAM(Arm):
         self._message = ""
         self._fault = False
         self._last_step: float | None = None
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
+        self._worker = Worker(self._run, "SimWAM")
         self.steps = 0
 
     @classmethod
@@ -120,17 +119,12 @@ class SimWAM(Arm):
     # --- Arm API -------------------------------------------------------------------------------
 
     def connect(self) -> None:
-        if self.threaded and self._thread is None:
-            self._stop.clear()
+        if self.threaded and not self._worker.running:
             self._last_step = self.clock()
-            self._thread = threading.Thread(target=self._run, name="SimWAM", daemon=True)
-            self._thread.start()
+            self._worker.start()
 
     def close(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-            self._thread = None
+        self._worker.stop()
 
     def state(self) -> ArmReading:
         with self._lock:
@@ -178,7 +172,7 @@ class SimWAM(Arm):
 
     def _run(self) -> None:
         period = 1.0 / self.config.rate_hz
-        rate = Rate(self.config.rate_hz, stop_event=self._stop, clock=self.clock)
+        rate = Rate(self.config.rate_hz, stop_event=self._worker.stop_event, clock=self.clock)
         while True:
             now = self.clock()
             dt = min(now - (self._last_step or now), 5 * period)

@@ -146,3 +146,37 @@ def run_at_rate(
         if not rate.sleep():
             break
     return rate
+
+
+class Worker:
+    """One restartable daemon thread and its stop event (drivers' loops and watchdogs).
+
+    Args:
+        target: the loop; it runs until :attr:`stop_event` is set (it must watch it).
+        name: the thread's name.
+    """
+
+    def __init__(self, target: Callable[[], None], name: str) -> None:
+        self.target = target
+        self.name = name
+        self.stop_event = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None
+
+    def start(self) -> None:
+        """Start the thread (nothing when it runs already)."""
+        if self._thread is not None:
+            return
+        self.stop_event.clear()
+        self._thread = threading.Thread(target=self.target, name=self.name, daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout_s: float = 2.0) -> None:
+        """Set the stop event and join the thread (up to ``timeout_s``)."""
+        self.stop_event.set()
+        if self._thread is not None:
+            self._thread.join(timeout=timeout_s)
+            self._thread = None

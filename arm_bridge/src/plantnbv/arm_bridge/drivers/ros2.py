@@ -27,6 +27,7 @@ from plantnbv.arm_bridge.arm import ARMS, Arm, ArmReading, DriverContext, check_
 from plantnbv.arm_bridge.errors import ArmConfigError, ArmDriverError
 from plantnbv.arm_bridge.model import JOINT_NAMES, N_JOINTS, WAM7_LOWER_RAD, WAM7_UPPER_RAD
 from plantnbv.common.messages import ArmStatus
+from plantnbv.common.rate import Worker
 from plantnbv.common.ros2 import convert as cv
 from plantnbv.common.ros2 import types as rt
 from plantnbv.common.ros2 import wire
@@ -114,8 +115,7 @@ class Ros2Arm(Arm):
         self._sp_mono = 0.0
         self._goal_seq = -1
         self._fault = ""
-        self._stop = threading.Event()
-        self._watchdog: threading.Thread | None = None
+        self._watchdog = Worker(self._watch, "ros2-arm-watchdog")
         self.counters = {"setpoints": 0, "stops": 0, "joint_states": 0, "bad_joint_states": 0}
 
     @classmethod
@@ -145,15 +145,10 @@ class Ros2Arm(Arm):
         self._node = Ros2Node(self.session, "plantnbv_arm_bridge", "/", self.domain)
         self._pub = self._node.publisher(self.trajectory_topic, rt.JOINT_TRAJECTORY)
         self._node.subscribe(self.joint_states_topic, rt.JOINT_STATE, self._on_joint_state)
-        self._stop.clear()
-        self._watchdog = threading.Thread(target=self._watch, name="ros2-arm-watchdog", daemon=True)
         self._watchdog.start()
 
     def close(self) -> None:
-        self._stop.set()
-        if self._watchdog is not None:
-            self._watchdog.join(timeout=2.0)
-            self._watchdog = None
+        self._watchdog.stop()
         if self._node is not None:
             if self._active():
                 self._send_stop()
@@ -260,7 +255,7 @@ class Ros2Arm(Arm):
 
     def _watch(self) -> None:
         period = min(0.01, self.heartbeat_timeout_s / 5)
-        while not self._stop.wait(period):
+        while not self._watchdog.stop_event.wait(period):
             with self._lock:
                 age = time.monotonic() - self._sp_mono
             if self._active() and age > self.heartbeat_timeout_s:
