@@ -113,20 +113,16 @@ def test_role_flags_go_to_the_role_and_connect_implies_client():
     assert "tcp/ROUTER_HOST:7447" not in spec.processes[0].argv()
 
 
+def _python_process(name: str, code: str, **options) -> dict:
+    """A ``[[process]]`` table running ``python -c code`` (restarts without delay)."""
+    return {"name": name, "command": [PY, "-c", code], "restart_delay_s": 0.0, **options}
+
+
 def test_restart_on_failure_then_give_up_stops_a_required_launch():
-    doc = {
-        "process": [
-            {
-                "name": "flaky",
-                "command": [PY, "-c", "import sys; sys.exit(3)"],
-                "restart": "on-failure",
-                "max_restarts": 2,
-                "restart_delay_s": 0.0,
-                "required": True,
-            }
-        ]
-    }
-    sup = Supervisor(parse_launch(doc), poll_s=0.02)
+    flaky = _python_process(
+        "flaky", "import sys; sys.exit(3)", restart="on-failure", max_restarts=2, required=True
+    )
+    sup = Supervisor(parse_launch({"process": [flaky]}), poll_s=0.02)
     rc = sup.run()
     kinds = [e.kind for e in sup.events]
     assert rc == 1
@@ -138,12 +134,8 @@ def test_restart_on_failure_then_give_up_stops_a_required_launch():
 def test_clean_exits_are_not_restarted_and_give_rc_0():
     doc = {
         "process": [
-            {"name": "a", "command": [PY, "-c", "pass"]},
-            {
-                "name": "b",
-                "command": [PY, "-c", "import time; time.sleep(0.3)"],
-                "restart": "never",
-            },
+            _python_process("a", "pass"),
+            _python_process("b", "import time; time.sleep(0.3)", restart="never"),
         ]
     }
     sup = Supervisor(parse_launch(doc), poll_s=0.02)
@@ -152,17 +144,7 @@ def test_clean_exits_are_not_restarted_and_give_rc_0():
 
 
 def test_always_policy_restarts_a_child_that_exits_cleanly():
-    doc = {
-        "process": [
-            {
-                "name": "a",
-                "command": [PY, "-c", "pass"],
-                "restart": "always",
-                "max_restarts": 3,
-                "restart_delay_s": 0.0,
-            }
-        ]
-    }
+    doc = {"process": [_python_process("a", "pass", restart="always", max_restarts=3)]}
     sup = Supervisor(parse_launch(doc), poll_s=0.02)
     assert sup.run() == 1  # gave up after 3 restarts
     assert [e.kind for e in sup.events].count("start") == 4
