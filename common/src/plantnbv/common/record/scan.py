@@ -88,7 +88,7 @@ Record = SchemaRec | ChannelRec | MessageRec | MetadataRec | HeaderRec
 
 
 class _Buf:
-    """Cursor over a record's content; raises IndexError-free ValueError on overrun."""
+    """Cursor over a record's content; raises :class:`McapFormatError` on overrun."""
 
     __slots__ = ("b", "i")
 
@@ -98,7 +98,7 @@ class _Buf:
 
     def take(self, n: int) -> bytes:
         if n < 0 or self.i + n > len(self.b):
-            raise ValueError(f"field of {n} bytes runs past the record end")
+            raise McapFormatError(f"field of {n} bytes runs past the record end")
         out = bytes(self.b[self.i : self.i + n])
         self.i += n
         return out
@@ -122,7 +122,7 @@ class _Buf:
             k = self.string()
             out[k] = self.string()
         if self.i != end:
-            raise ValueError("map length does not match its entries")
+            raise McapFormatError("map length does not match its entries")
         return out
 
 
@@ -130,7 +130,7 @@ def _parse(op: int, content: bytes | memoryview) -> Record | None:
     b = _Buf(content)
     if op == OP_MESSAGE:
         if len(content) < _MSG.size:
-            raise ValueError("message record shorter than its fixed fields")
+            raise McapFormatError("message record shorter than its fixed fields")
         ch, seq, lt, pt = _MSG.unpack_from(content, 0)
         return MessageRec(ch, seq, lt, pt, bytes(content[_MSG.size :]))
     if op == OP_SCHEMA:
@@ -158,7 +158,7 @@ def _parse_or_warn(op: int, content: bytes | memoryview, warn: Warn, damaged: st
     """:func:`_parse`, or None after warning ``"{damaged}: {error}; skipped"`` on a damaged record."""
     try:
         return _parse(op, content)
-    except (ValueError, UnicodeDecodeError, struct.error) as exc:
+    except (McapFormatError, UnicodeDecodeError, struct.error) as exc:
         warn(f"{damaged}: {exc}; skipped")
         return None
 
@@ -186,7 +186,7 @@ def _decompress(compression: str, data: bytes, size: int, partial: bool) -> byte
             except RuntimeError:
                 return b""
         return lz4.frame.decompress(data)
-    raise ValueError(f"unknown chunk compression {compression!r} (expected zstd, lz4 or none)")
+    raise McapFormatError(f"unknown chunk compression {compression!r} (expected zstd, lz4 or none)")
 
 
 def _chunk_records(content: bytes, warn: Warn, where: str, truncated: bool) -> Iterator[Record]:
@@ -199,7 +199,7 @@ def _chunk_records(content: bytes, warn: Warn, where: str, truncated: bool) -> I
     try:
         compression = b.string()
         declared = b.u64()
-    except (ValueError, UnicodeDecodeError):
+    except (McapFormatError, UnicodeDecodeError):
         warn(f"{where}: chunk header damaged; skipped")
         return
     data = content[b.i : b.i + declared]
