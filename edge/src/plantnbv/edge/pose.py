@@ -17,6 +17,7 @@ import threading
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -185,7 +186,7 @@ class FramePoser:
         default_pose: 4×4 ``T_world_camera`` to use without an arm state (None: none).
     """
 
-    def __init__(self, tracker: PoseTracker, pose_source: str, default_pose=None) -> None:
+    def __init__(self, tracker: PoseTracker, pose_source: str, default_pose: Any = None) -> None:
         self.tracker = tracker
         self.pose_source = pose_source
         self.default_pose = (
