@@ -9,14 +9,19 @@ import time
 import numpy as np
 import pytest
 import zenoh
-from test_common_codec import make_frame
 
+from helpers import record_synthetic as synthetic
 from plantnbv.common import codec
 from plantnbv.common.cli_util import add_common_args
 from plantnbv.common.errors import ConfigError
 from plantnbv.common.keys import Keys
 from plantnbv.common.messages import Frame
 from plantnbv.common.session import LOCAL_ENDPOINT, SessionConfig, open_session
+
+
+def make_frame(size: int = 200, seed: int = 0):
+    """A synthetic size×size frame (NaN holes, jump-edge flags) of a given seed."""
+    return synthetic.frame(seed, 1_700_000_000_000_000_000, np.random.default_rng(seed), size=size)
 
 
 def wait_matching(pub, timeout_s: float = 5.0) -> None:
@@ -54,13 +59,13 @@ def test_frame_sized_message_and_burst_arrive_intact(pair):
     assert len(big) > 350_000
     pub.put(big)
     for i in range(100):
-        pub.put(codec.encode(make_frame(8, 8, seed=i)))
+        pub.put(codec.encode(make_frame(8, seed=i)))
     assert done.wait(10), f"only {len(got)} of 101 messages arrived"
     assert got[0] == big
     frames = [codec.decode(x, Frame) for x in got]
     assert np.array_equal(frames[0].depth_m, make_frame().depth_m, equal_nan=True)
     assert [f.amplitude.tobytes() for f in frames[1:]] == [
-        make_frame(8, 8, seed=i).amplitude.tobytes() for i in range(100)
+        make_frame(8, seed=i).amplitude.tobytes() for i in range(100)
     ]
     sub.undeclare()
 
