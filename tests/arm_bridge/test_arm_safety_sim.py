@@ -195,7 +195,6 @@ def test_sim_rejects_bad_setpoints():
 
 
 def test_sim_threaded_rate():
-    import time
 
     sim = SimWAM(Q0, threaded=True)
     with sim:
@@ -269,8 +268,11 @@ def test_plan_cache_reuses_the_queried_plan_only_for_the_same_move(wam):
     assert cache.get(q, np.zeros(7), G2, p) is None  # another pose
     assert cache.get(q, np.zeros(7), G, p + 1e-4) is None  # another pivot
     assert cache.get(q, np.zeros(7), G, None) is None  # no pivot: not the queried move
-    stale = PlanCache(max_age_s=0.0)
-    stale.put(q, G, p, plan)
-    time.sleep(0.001)
-    assert stale.get(q, np.zeros(7), G, p) is None  # too old
+    now = [0.0]
+    aging = PlanCache(max_age_s=1.0, clock=lambda: now[0])
+    aging.put(q, G, p, plan)
+    now[0] = 1.0
+    assert aging.get(q, np.zeros(7), G, p) is plan  # still valid at its age limit
+    now[0] = 1.001
+    assert aging.get(q, np.zeros(7), G, p) is None  # too old
     assert cache.hits == 2

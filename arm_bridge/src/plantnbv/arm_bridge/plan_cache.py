@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -23,11 +24,18 @@ class PlanCache:
     Args:
         q_tol_rad: largest joint difference from the planned start [rad].
         max_age_s: how long a plan stays valid [s].
+        clock: monotonic time [s] (injectable for tests).
     """
 
-    def __init__(self, q_tol_rad: float = 1e-6, max_age_s: float = 5.0) -> None:
+    def __init__(
+        self,
+        q_tol_rad: float = 1e-6,
+        max_age_s: float = 5.0,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         self.q_tol_rad = float(q_tol_rad)
         self.max_age_s = float(max_age_s)
+        self.clock = clock
         self.hits = 0
         self._lock = threading.Lock()
         self._entry: tuple[float, np.ndarray, np.ndarray, np.ndarray, PlanResult] | None = None
@@ -35,7 +43,7 @@ class PlanCache:
     def put(self, q_start, T_world_camera, pivot_m, plan: PlanResult) -> None:
         """Remember ``plan`` (from ``q_start`` at rest to ``T_world_camera`` about ``pivot_m``)."""
         entry = (
-            time.monotonic(),
+            self.clock(),
             np.array(q_start, dtype=np.float64),
             np.array(T_world_camera, dtype=np.float64),
             np.array(pivot_m, dtype=np.float64),
@@ -51,7 +59,7 @@ class PlanCache:
         if entry is None or pivot_m is None:
             return None
         t, q0, T0, p0, plan = entry
-        if time.monotonic() - t > self.max_age_s or np.any(np.asarray(dq_start) != 0.0):
+        if self.clock() - t > self.max_age_s or np.any(np.asarray(dq_start) != 0.0):
             return None
         if not (
             np.array_equal(T0, np.asarray(T_world_camera, dtype=np.float64))
