@@ -29,12 +29,7 @@ def add_common_args(
         session: add the Zenoh session flags too.
         default_mode: the session mode without ``--mode`` (shown in ``--help``).
     """
-    parser.add_argument(
-        "--log-level",
-        default="info",
-        choices=["debug", "info", "warning", "error"],
-        help="logging level (default: info)",
-    )
+    add_log_level_arg(parser)
     parser.add_argument(
         "--cell",
         default="default",
@@ -42,6 +37,16 @@ def add_common_args(
     )
     if session:
         add_session_args(parser, default_mode=default_mode)
+
+
+def add_log_level_arg(parser: argparse.ArgumentParser, default: str = "info") -> None:
+    """``--log-level`` (debug, info, warning, error)."""
+    parser.add_argument(
+        "--log-level",
+        default=default,
+        choices=["debug", "info", "warning", "error"],
+        help=f"logging level (default: {default})",
+    )
 
 
 def add_filled_subparser(
@@ -163,6 +168,43 @@ def build_config(cls: type[C], data: dict[str, Any] | None = None, **overrides: 
         return cls(**merged)
     except TypeError as exc:
         raise ConfigError(f"{cls.__name__}: {exc}") from None
+
+
+def config_from_args(cls: type[C], ns: argparse.Namespace, **fields: Any) -> C:
+    """A config dataclass from parsed arguments: each field from the argument of the same name.
+
+    Args:
+        cls: the config dataclass.
+        ns: the parsed arguments (their ``dest`` names are the config's field names).
+        fields: values that replace or supply fields (converted or derived arguments).
+    """
+    names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    kw = {name: getattr(ns, name) for name in names if hasattr(ns, name)}
+    return cls(**(kw | fields))
+
+
+#: one numeric option: (flag, type, default, dest, metavar, help)
+ValueOption = tuple[str, type, Any, str, str, str]
+
+
+def add_value_args(parser: argparse.ArgumentParser, options: list[ValueOption]) -> None:
+    """Numeric options from a table; each ``dest`` names the config field it sets."""
+    for flag, kind, default, dest, metavar, help_text in options:
+        parser.add_argument(
+            flag, type=kind, default=default, dest=dest, metavar=metavar, help=help_text
+        )
+
+
+def add_key_filter_args(
+    parser: argparse.ArgumentParser, keys_help: str, exclude_help: str, keys_default: Any = None
+) -> None:
+    """Repeatable ``--keys`` and ``--exclude`` key expressions (recorder and player)."""
+    parser.add_argument(
+        "--keys", action="append", default=keys_default, metavar="KEYEXPR", help=keys_help
+    )
+    parser.add_argument(
+        "--exclude", action="append", default=[], metavar="KEYEXPR", help=exclude_help
+    )
 
 
 def config_to_dict(cfg: Any) -> dict[str, Any]:

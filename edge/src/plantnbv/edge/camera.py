@@ -103,6 +103,13 @@ class TofCamera(abc.ABC):
 
     #: name under which :data:`CAMERAS` knows the source (set by ``@CAMERAS.register``)
     kind: str = ""
+    #: the edge config fields :meth:`from_config` passes to the constructor, by the same names
+    #: (``camera_id`` too, when the config sets one)
+    config_fields: tuple[str, ...] = ("rate_hz",)
+    #: what else the constructor takes from the node: ``pose_provider``, ``session_config``
+    context_args: tuple[str, ...] = ()
+    #: attributes :meth:`describe` reports (under their names) besides ``kind`` and ``rate_hz``
+    described: tuple[str, ...] = ()
 
     def __init__(self) -> None:
         self._connected = False
@@ -122,7 +129,9 @@ class TofCamera(abc.ABC):
             session_config: the node's Zenoh session settings, for sources that subscribe on the
                 same network (ros2).
         """
-        kwargs: dict[str, Any] = {"rate_hz": cfg.rate_hz}
+        context = {"pose_provider": pose_provider, "session_config": session_config}
+        kwargs: dict[str, Any] = {name: getattr(cfg, name) for name in cls.config_fields}
+        kwargs |= {name: context[name] for name in cls.context_args}
         if cfg.camera_id:
             kwargs["camera_id"] = cfg.camera_id
         return cls(**kwargs)
@@ -175,7 +184,11 @@ class TofCamera(abc.ABC):
 
     def describe(self) -> dict[str, Any]:
         """The source's configuration (published in the node's status)."""
-        return {"kind": self.kind, "rate_hz": self.rate_hz}
+        return {
+            "kind": self.kind,
+            "rate_hz": self.rate_hz,
+            **{name: getattr(self, name) for name in self.described},
+        }
 
     def __enter__(self) -> TofCamera:
         return self.connect()

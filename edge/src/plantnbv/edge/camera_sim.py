@@ -15,9 +15,8 @@ from typing import Any
 import numpy as np
 
 from plantnbv.common.rate import Rate
-from plantnbv.common.session import SessionConfig
 from plantnbv.common.timeutil import now_ns
-from plantnbv.edge.camera import CAMERAS, CameraFrame, PoseProvider, TofCamera, distortion5
+from plantnbv.edge.camera import CAMERAS, CameraFrame, TofCamera, distortion5
 from plantnbv.edge.errors import (
     CameraError,
     CameraTimeoutError,
@@ -88,6 +87,10 @@ class SimCamera(TofCamera):
         camera_id: name carried in the frames.
     """
 
+    config_fields = ("scene", "seed", "rate_hz", "noise", "camera_file", "plant_index")
+    context_args = ("pose_provider",)
+    described = ("seed", "noise", "camera_file", "plant_index")
+
     def __init__(
         self,
         scene: str = "occlusion",
@@ -116,27 +119,6 @@ class SimCamera(TofCamera):
         self._model = None
         self._pacer = Pacer(self._rate_hz)
         self._count = 0
-
-    @classmethod
-    def from_config(
-        cls,
-        cfg: Any,
-        pose_provider: PoseProvider | None = None,
-        session_config: SessionConfig | None = None,
-    ) -> SimCamera:
-        """The simulator as an edge config describes it (scene, seed, noise, camera model)."""
-        kwargs: dict[str, Any] = {
-            "scene": cfg.scene,
-            "seed": cfg.seed,
-            "rate_hz": cfg.rate_hz,
-            "pose_provider": pose_provider,
-            "noise": cfg.noise,
-            "camera_file": cfg.camera_file,
-            "plant_index": cfg.plant_index,
-        }
-        if cfg.camera_id:
-            kwargs["camera_id"] = cfg.camera_id
-        return cls(**kwargs)
 
     @property
     def rate_hz(self) -> float:
@@ -235,12 +217,4 @@ class SimCamera(TofCamera):
         return self.render(np.asarray(pose, dtype=np.float64), from_provider=True)
 
     def describe(self) -> dict[str, Any]:
-        return {
-            "kind": self.kind,
-            "rate_hz": self.rate_hz,
-            "scene": self.scene_name,
-            "seed": self.seed,
-            "noise": self.noise,
-            "camera_file": self.camera_file,
-            "plant_index": self.plant_index,
-        }
+        return {**super().describe(), "scene": self.scene_name}

@@ -16,7 +16,15 @@ import argparse
 import json
 import sys
 
-from plantnbv.common.cli_util import add_common_args, run_main, setup_logging
+from plantnbv.common.cli_util import (
+    ValueOption,
+    add_common_args,
+    add_key_filter_args,
+    add_value_args,
+    config_from_args,
+    run_main,
+    setup_logging,
+)
 from plantnbv.common.errors import ConfigError
 from plantnbv.common.session import SessionConfig
 
@@ -36,22 +44,10 @@ def _record_parser() -> argparse.ArgumentParser:
         ),
     )
     p.add_argument("-o", "--output", required=True, metavar="FILE.mcap", help="output file")
-    p.add_argument(
-        "--keys",
-        action="append",
-        metavar="KEYEXPR",
-        help="key expression to record (repeatable; default: plantnbv/**)",
-    )
-    p.add_argument(
-        "--exclude",
-        action="append",
-        default=[],
-        metavar="KEYEXPR",
-        help="key expression not to record (repeatable)",
-    )
-    p.add_argument("--split-size", type=float, metavar="MB", help="start a new file at this size")
-    p.add_argument(
-        "--split-duration", type=float, metavar="S", help="start a new file after S seconds"
+    add_key_filter_args(
+        p,
+        "key expression to record (repeatable; default: plantnbv/**)",
+        "key expression not to record (repeatable)",
     )
     p.add_argument(
         "--no-viewing", action="store_true", help="raw channels only, no Foxglove viewing channels"
@@ -68,28 +64,7 @@ def _record_parser() -> argparse.ArgumentParser:
         metavar="HOST:PORT",
         help="serve the viewing channels live over WebSocket",
     )
-    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
-    p.add_argument(
-        "--chunk-size",
-        type=int,
-        default=1024,
-        metavar="KB",
-        help="MCAP chunk size (default: 1024 KiB)",
-    )
-    p.add_argument(
-        "--view-max-rate",
-        type=float,
-        default=0.0,
-        metavar="HZ",
-        help="at most HZ frame views (point cloud, image) per second (default 0: every frame)",
-    )
-    p.add_argument(
-        "--flush-interval",
-        type=float,
-        default=0.5,
-        metavar="S",
-        help="close the chunk and flush at least this often: bounds what a crash loses (default: 0.5)",
-    )
+    add_value_args(p, _RECORD_VALUES)
     p.add_argument(
         "--compression", choices=("zstd", "lz4", "none"), default="zstd", help="chunk compression"
     )
@@ -104,6 +79,30 @@ def _record_parser() -> argparse.ArgumentParser:
     )
     add_common_args(p)
     return p
+
+
+_RECORD_VALUES: list[ValueOption] = [
+    ("--split-size", float, None, "split_size_mb", "MB", "start a new file at this size"),
+    ("--split-duration", float, None, "split_duration_s", "S", "start a new file after S seconds"),
+    ("--duration", float, None, "duration_s", "S", "stop after S seconds"),
+    ("--chunk-size", int, 1024, "chunk_size_kb", "KB", "MCAP chunk size (default: 1024 KiB)"),
+    (
+        "--view-max-rate",
+        float,
+        0.0,
+        "view_max_rate_hz",
+        "HZ",
+        "at most HZ frame views (point cloud, image) per second (default 0: every frame)",
+    ),
+    (
+        "--flush-interval",
+        float,
+        0.5,
+        "flush_interval_s",
+        "S",
+        "close the chunk and flush at least this often: bounds what a crash loses (default: 0.5)",
+    ),
+]
 
 
 def _parse_metadata(items: list[str]) -> dict[str, str]:
@@ -121,21 +120,13 @@ def _record(argv: list[str]) -> int:
     setup_logging(ns.log_level)
     from plantnbv.common.record.recorder import Recorder, RecorderConfig
 
-    cfg = RecorderConfig(
-        output=ns.output,
+    cfg = config_from_args(
+        RecorderConfig,
+        ns,
         keys=tuple(ns.keys) if ns.keys else RecorderConfig.__dataclass_fields__["keys"].default,
         exclude=tuple(ns.exclude),
         viewing=not ns.no_viewing,
-        chunk_size_kb=ns.chunk_size,
-        flush_interval_s=ns.flush_interval,
-        compression=ns.compression,
-        split_size_mb=ns.split_size,
-        split_duration_s=ns.split_duration,
-        duration_s=ns.duration,
         metadata=_parse_metadata(ns.metadata),
-        foxglove_server=ns.foxglove_server,
-        record_own_status=ns.record_own_status,
-        view_max_rate_hz=ns.view_max_rate,
     )
     rec = Recorder(cfg, SessionConfig.from_args_or_local(ns), cell=ns.cell)
     try:
