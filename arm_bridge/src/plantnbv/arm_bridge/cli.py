@@ -22,6 +22,7 @@ Each subcommand is one ``_cmd_<name>(ns)`` plus its parser in :func:`build_parse
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -83,6 +84,9 @@ def _cmd_ik(ns) -> int:
         raise ArmConfigError(f"--targets {ns.targets!r} must hold a JSON list of 4x4 matrices")
     seed = np.array(ns.seed if ns.seed else cfg.node.start_q_rad, dtype=np.float64)
     rng = np.random.default_rng(cfg.node.ik_seed)
+    # An offline answer must not depend on how busy the machine is: the live bridge's budget
+    # ([ik] time_budget_s) bounds a real-time step, this command's bounds a hang.
+    ik_cfg = dataclasses.replace(cfg.ik, time_budget_s=ns.time_budget_s)
     results = []
     for i, raw in enumerate(targets):
         T = np.asarray(raw, dtype=np.float64) if isinstance(raw, list) else np.zeros(0)
@@ -94,7 +98,7 @@ def _cmd_ik(ns) -> int:
             results.append(entry)
             continue
         try:
-            r = solve_ik(wam, T, seed, cfg.ik, ns.frame, rng)
+            r = solve_ik(wam, T, seed, ik_cfg, ns.frame, rng)
             dt = (time.perf_counter() - t0) * 1e3
             ep, er = pose_error(frame_pose(wam, r.q, ns.frame), T)
             entry = {
@@ -293,6 +297,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="IK seed [rad] (default: start pose)",
     )
     ik.add_argument("--config", help="config file (model, ik, node sections)")
+    ik.add_argument(
+        "--time-budget-s",
+        type=float,
+        default=2.0,
+        help="wall-clock budget per target over all restarts [s] (default 2; the restart count "
+        "[ik] max_restarts bounds the work, so a busy machine does not change the answer)",
+    )
 
     cf = sub.add_parser(
         "clear-fault", help="clear the arm's latched fault (operator action over Zenoh)"
