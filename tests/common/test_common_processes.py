@@ -3,13 +3,12 @@ liveliness token, and exits cleanly within 2 s of SIGTERM (on an idle machine)."
 
 from __future__ import annotations
 
-import os
 import signal
 import time
 
 import pytest
 
-from helpers.timing import generous_timeout_s
+from helpers.timing import generous_timeout_s, load_factor
 from plantnbv.common.messages import Status
 from plantnbv.common.node import Node
 from plantnbv.common.session import SessionConfig
@@ -53,7 +52,7 @@ def test_role_process_status_liveliness_and_clean_sigterm(role, spawn, free_port
         elapsed = time.monotonic() - t0
         assert rc == 0, proc.output()
         # 2 s on an idle machine (docs/deploy.md); a loaded one stretches every process's time
-        load = max(1.0, os.getloadavg()[0] / (os.cpu_count() or 1))
+        load = load_factor()
         assert elapsed < 2.0 * load, f"{role} took {elapsed:.2f} s to stop (load x{load:.1f})"
         assert any(s.node == node_name and s.state == "stopping" for s in statuses)
     finally:

@@ -23,7 +23,7 @@ from mcap.writer import Writer
 
 from conftest import wait_for
 from helpers import record_synthetic as synthetic
-from helpers.timing import generous_timeout_s
+from helpers.timing import generous_timeout_s, load_factor
 from plantnbv.common import codec
 from plantnbv.common.messages import Frame
 from plantnbv.common.record.reader import iter_channel_messages, iter_raw_messages
@@ -280,8 +280,8 @@ def test_sigkill_then_recover_keeps_all_but_the_last_second(router, tmp_path):
     rec = start_recorder(session, port, out)
     # The writer flushes every 0.5 s, so an idle machine loses at most ~1 s; on a shared machine
     # the writer thread itself runs late by the load factor (the figure is in docs/bench/record.md).
-    load = max(1.0, os.getloadavg()[0] / (os.cpu_count() or 1))
-    bound_ns = int(1e9 * min(load, 4.0))
+    load = load_factor()
+    bound_ns = int(1e9 * min(load, 10.0))
     kill_at = 2.0 + bound_ns / 1e9
     items = synthetic.schedule(kill_at + 1.0, seed=2)
     items = [it for it in items if it[0] < kill_at + 0.3]

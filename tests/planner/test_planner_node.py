@@ -16,6 +16,7 @@ import zenoh
 from helpers import messages
 from helpers import planner_synthetic as syn
 from helpers.collector import Collector
+from helpers.timing import hang_timeout_s, load_factor
 from plantnbv.common import codec
 from plantnbv.common.keys import Keys
 from plantnbv.common.messages import (
@@ -218,7 +219,7 @@ def test_planner_process_fed_by_edge_process_publishes_a_goal_within_1s():
     try:
         got_frame = threading.Event()
         sub_f = client.declare_subscriber(KEYS.frame, lambda s: got_frame.set())
-        assert got_frame.wait(30), "edge produced no frame"
+        assert got_frame.wait(hang_timeout_s(30)), "edge produced no frame"
         goals: list[tuple[float, NBVGoal]] = []
         alive_at: list[float] = []
         sub_g = client.declare_subscriber(
@@ -234,11 +235,11 @@ def test_planner_process_fed_by_edge_process_publishes_a_goal_within_1s():
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
         )
-        assert _wait(lambda: goals, timeout=30), "no goal from the planner process"
+        assert _wait(lambda: goals, timeout=hang_timeout_s(30)), "no goal from the planner process"
         assert alive_at, "planner never declared its liveliness token"
         latency = goals[0][0] - alive_at[0]
         # 1 s on an idle machine; a loaded one stretches every process's time
-        load = max(1.0, os.getloadavg()[0] / (os.cpu_count() or 1))
+        load = load_factor()
         assert latency < 1.0 * load, f"first goal {latency:.2f} s after start (load x{load:.1f})"
         assert goals[0][1].reason.startswith("occlusion")
         del sub_f, sub_g, tok

@@ -22,6 +22,7 @@ import uuid
 from collections.abc import Callable
 from pathlib import Path
 
+from helpers.timing import hang_timeout_s
 from plantnbv.system.deploy.process import terminate
 
 REPO = Path(__file__).resolve().parents[2]
@@ -105,7 +106,11 @@ class JsonProc:
                 self.cond.notify_all()
 
     def wait_for(self, pred: Callable[[dict], bool], timeout_s: float, since: int = 0) -> dict:
-        """The first line (from index ``since``) matching ``pred``; AssertionError on timeout."""
+        """The first line (from index ``since``) matching ``pred``; AssertionError on timeout.
+
+        ``timeout_s`` is the bound on an idle machine; it stretches with the load (a hang check).
+        """
+        timeout_s = hang_timeout_s(timeout_s)
         deadline = time.monotonic() + timeout_s
         with self.cond:
             while True:
