@@ -1,4 +1,4 @@
-"""Jump-edge regions of interest (paper Sec. 2.2–2.3; DESIGN.md §6).
+"""Jump-edge regions of interest (paper Sec. 2.2–2.3; docs/planner.md, "Algorithm").
 
 The jump-edge (mixed, flying) pixels are kept by the edge filter and are the NBV signal. They are
 grouped into 8-connected clusters (after linking pixels less than ``link_gap_px`` apart, since
