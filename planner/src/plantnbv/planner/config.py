@@ -356,6 +356,13 @@ class FusionParams:
     min_track_area_m2: float = 2e-5  # tracks smaller than this are not counted as leaves [m²]
     max_tracks: int = 200  # bound of the fused model (a plant has 10–60 leaves): beyond it the
     #                        weakest tracks are evicted (docs/planner.md) [-]
+    # Two segments are one leaf when their surfaces continue into each other (docs/planner.md,
+    # "Fusion"): they touch (points within contact spacings) and one smooth surface explains
+    # the bands on both sides as well as one surface per side (F test at level alpha; 0 = off).
+    continuity_alpha: float = 1e-3  # significance level of the continuity test [-]
+    continuity_contact_spacings: float = 3.0  # touching: within this many point spacings [-]
+    continuity_band_spacings: float = 8.0  # band each side of the boundary [point spacings]
+    continuity_min_contact: int = 5  # fewer touching points: not adjacent [points]
 
     def __post_init__(self) -> None:
         _check(self.max_tracks >= 1, "fusion.max_tracks", self.max_tracks, ">= 1")
@@ -367,7 +374,7 @@ class FusionParams:
             "0..90 deg",
         )
         _check(self.match_dist_m > 0, "fusion.match_dist_m", self.match_dist_m, "> 0 m")
-        for name in ("match_overlap", "split_overlap", "seen_enough_gain"):
+        for name in ("match_overlap", "split_overlap", "seen_enough_gain", "continuity_alpha"):
             v = getattr(self, name)
             _check(0 <= v <= 1, f"fusion.{name}", v, "0..1")
         _check(

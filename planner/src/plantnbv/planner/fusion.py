@@ -27,6 +27,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy import stats
+from scipy.spatial import cKDTree
 
 from plantnbv.planner.config import FusionParams
 
@@ -123,6 +125,123 @@ def _basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return u, np.cross(n, u)
 
 
+def _quadric_ss(p: np.ndarray, origin_m: np.ndarray, frame: np.ndarray) -> float:
+    """Sum of squared residuals of the best second-order surface through ``p``.
+
+    The height along ``frame[:, 0]`` is fitted as ``a x² + b xy + c y² + d x + e y + f`` in the
+    coordinates ``x, y`` along ``frame[:, 2], frame[:, 1]`` about ``origin_m`` (least squares):
+    a smoothly curved surface fits it down to the noise.
+    """
+    q = p - origin_m
+    x, y, h = q @ frame[:, 2], q @ frame[:, 1], q @ frame[:, 0]
+    A = np.stack([x * x, x * y, y * y, x, y, np.ones_like(x)], axis=1)
+    coef, *_ = np.linalg.lstsq(A, h, rcond=None)
+    return float(np.sum((h - A @ coef) ** 2))
+
+
+def point_spacing_m(points_m: np.ndarray, sample: int = 200) -> float:
+    """Median distance of a point to its nearest neighbour in ``points_m`` (a subsample) [m]."""
+    if len(points_m) < 2:
+        return 0.0
+    step = max(1, len(points_m) // sample)
+    d, _ = cKDTree(points_m).query(points_m[::step], k=2)
+    return float(np.median(d[:, 1]))
+
+
+def surfaces_continue(
+    a_m: np.ndarray, b_m: np.ndarray, params: FusionParams, spacing_m: float | None = None
+) -> bool:
+    """Two point patches are one smooth surface across their shared boundary (world frame).
+
+    The patches must touch: at least ``continuity_min_contact`` points of each lie within
+    ``continuity_contact_spacings`` point spacings of the other (a depth step or a gap between
+    two leaves fails here). The bands of each side within ``continuity_band_spacings`` spacings
+    of the other are then tested for a break across the boundary (Chow, "Tests of equality
+    between sets of coefficients in two linear regressions", Econometrica 1960): one
+    second-order surface through both bands against one per band, by the F statistic of the
+    extra residual ``((SS_union − SS_sides) / 6) / (SS_sides / (N − 12))``. The sides' own
+    residual is the patches' measured noise; a curved blade needs no extra term, a crease or a
+    step between two leaves does. The surfaces continue when F stays below its
+    ``1 − continuity_alpha`` quantile.
+
+    Args:
+        a_m, b_m: (N, 3) points of the two patches [m].
+        params: fusion parameters.
+        spacing_m: point spacing [m] (default: measured on the patches).
+
+    Returns:
+        True when the surfaces continue into each other within the noise.
+    """
+    p = params
+    if len(a_m) < 3 or len(b_m) < 3:
+        return False
+    s = spacing_m if spacing_m is not None else max(point_spacing_m(a_m), point_spacing_m(b_m))
+    if s <= 0:
+        return False
+    band = p.continuity_band_spacings * s
+    contact = p.continuity_contact_spacings * s
+    d_ab, _ = cKDTree(b_m).query(a_m, distance_upper_bound=band)
+    if int((d_ab <= contact).sum()) < p.continuity_min_contact:
+        return False
+    d_ba, _ = cKDTree(a_m).query(b_m, distance_upper_bound=band)
+    if int((d_ba <= contact).sum()) < p.continuity_min_contact:
+        return False
+    ba, bb = a_m[np.isfinite(d_ab)], b_m[np.isfinite(d_ba)]
+    union = np.concatenate([ba, bb])
+    dof = len(union) - 12
+    if dof < 6:
+        return False
+    origin = union.mean(axis=0)
+    q = union - origin
+    frame = np.linalg.eigh(q.T @ q)[1]
+    ss_sides = _quadric_ss(ba, origin, frame) + _quadric_ss(bb, origin, frame)
+    ss_union = _quadric_ss(union, origin, frame)
+    if ss_sides <= 0:
+        return ss_union <= 0
+    f = ((ss_union - ss_sides) / 6.0) / (ss_sides / dof)
+    return f <= float(stats.f.ppf(1.0 - p.continuity_alpha, 6, dof))
+
+
+def group_continuous(
+    observations: list[SegmentObservation], params: FusionParams
+) -> list[list[int]]:
+    """Indices of one view's segments grouped into leaves: segments whose surfaces continue
+    into each other (:func:`surfaces_continue`) are one leaf (a curved blade cut into planes).
+
+    Returns:
+        groups of indices into ``observations`` (each index in exactly one group).
+    """
+    n = len(observations)
+    parent = list(range(n))
+
+    def root(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    if n > 1 and params.continuity_alpha > 0:
+        spacing = [point_spacing_m(o.points_m) for o in observations]
+        lo = [o.points_m.min(axis=0) if len(o.points_m) else np.zeros(3) for o in observations]
+        hi = [o.points_m.max(axis=0) if len(o.points_m) else np.zeros(3) for o in observations]
+        for i in range(n):
+            for j in range(i + 1, n):
+                s = max(spacing[i], spacing[j])
+                reach = params.continuity_contact_spacings * s
+                if np.any(lo[i] > hi[j] + reach) or np.any(lo[j] > hi[i] + reach):
+                    continue
+                if root(i) == root(j):
+                    continue
+                if surfaces_continue(
+                    observations[i].points_m, observations[j].points_m, params, s
+                ):
+                    parent[root(j)] = root(i)
+    groups: dict[int, list[int]] = {}
+    for i in range(n):
+        groups.setdefault(root(i), []).append(i)
+    return list(groups.values())
+
+
 @dataclass(frozen=True, eq=False)
 class SegmentObservation:
     """One segmented leaf of a view, in the world frame (input of :meth:`FusedModel.integrate`)."""
@@ -132,6 +251,20 @@ class SegmentObservation:
     offset_m: float
     centroid_m: np.ndarray
     points_m: np.ndarray
+
+
+def _join(observations: list[SegmentObservation], idx: list[int]) -> SegmentObservation:
+    """One observation of the segments ``idx`` (one leaf): their points, their union's plane
+    (oriented as the first segment's normal) and the first segment's id."""
+    from plantnbv.planner.segmentation import planes_from_moments
+
+    first = observations[idx[0]]
+    if len(idx) == 1:
+        return first
+    pts = np.concatenate([observations[i].points_m for i in idx])
+    n, _, c, _ = planes_from_moments(_moments(pts)[None])
+    nn = n[0] if n[0] @ first.normal >= 0 else -n[0]
+    return SegmentObservation(first.leaf_id, nn, float(-nn @ c[0]), c[0], pts)
 
 
 @dataclass
@@ -190,6 +323,15 @@ class FusedModel:
         Args:
             observations: the view's segments (world frame).
         """
+        groups = group_continuous(observations, self.params)
+        joined = [_join(observations, g) for g in groups]
+        out = self._integrate_leaves(joined)
+        for g, o in zip(groups, joined, strict=True):
+            for i in g:
+                out[observations[i].leaf_id] = out[o.leaf_id]
+        return out
+
+    def _integrate_leaves(self, observations: list[SegmentObservation]) -> dict[int, int]:
         p = self.params
         view = self.n_views
         self.n_views += 1
