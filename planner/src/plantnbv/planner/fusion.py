@@ -25,6 +25,7 @@ stream of garbage frames cannot grow it (and the per-frame matching cost) withou
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 from scipy import stats
@@ -139,17 +140,37 @@ def _quadric_ss(p: np.ndarray, origin_m: np.ndarray, frame: np.ndarray) -> float
     return float(np.sum((h - A @ coef) ** 2))
 
 
-def point_spacing_m(points_m: np.ndarray, sample: int = 200) -> float:
+def point_spacing_m(points_m: np.ndarray, sample: int = 200, tree: cKDTree | None = None) -> float:
     """Median distance of a point to its nearest neighbour in ``points_m`` (a subsample) [m]."""
     if len(points_m) < 2:
         return 0.0
     step = max(1, len(points_m) // sample)
-    d, _ = cKDTree(points_m).query(points_m[::step], k=2)
+    d, _ = (tree or cKDTree(points_m)).query(points_m[::step], k=2)
     return float(np.median(d[:, 1]))
 
 
+def _distances_near(
+    a_m: np.ndarray, b_m: np.ndarray, tree_b: cKDTree, bound_m: float
+) -> np.ndarray:
+    """Distance of each point of ``a_m`` to ``b_m`` up to ``bound_m`` (inf beyond)."""
+    box = np.all((a_m >= b_m.min(axis=0) - bound_m) & (a_m <= b_m.max(axis=0) + bound_m), axis=1)
+    out = np.full(len(a_m), np.inf)
+    if box.any():
+        out[box] = tree_b.query(a_m[box], distance_upper_bound=bound_m)[0]
+    return out
+
+
+@lru_cache(maxsize=4096)
+def _f_quantile(q: float, dfn: int, dfd: int) -> float:
+    return float(stats.f.ppf(q, dfn, dfd))
+
+
 def surfaces_continue(
-    a_m: np.ndarray, b_m: np.ndarray, params: FusionParams, spacing_m: float | None = None
+    a_m: np.ndarray,
+    b_m: np.ndarray,
+    params: FusionParams,
+    spacing_m: float | None = None,
+    trees: tuple[cKDTree, cKDTree] | None = None,
 ) -> bool:
     """Two point patches are one smooth surface across their shared boundary (world frame).
 
@@ -168,6 +189,7 @@ def surfaces_continue(
         a_m, b_m: (N, 3) points of the two patches [m].
         params: fusion parameters.
         spacing_m: point spacing [m] (default: measured on the patches).
+        trees: KD-trees of ``a_m`` and ``b_m`` when the caller has them.
 
     Returns:
         True when the surfaces continue into each other within the noise.
@@ -180,10 +202,11 @@ def surfaces_continue(
         return False
     band = p.continuity_band_spacings * s
     contact = p.continuity_contact_spacings * s
-    d_ab, _ = cKDTree(b_m).query(a_m, distance_upper_bound=band)
+    tree_a, tree_b = trees or (cKDTree(a_m), cKDTree(b_m))
+    d_ab = _distances_near(a_m, b_m, tree_b, band)
     if int((d_ab <= contact).sum()) < p.continuity_min_contact:
         return False
-    d_ba, _ = cKDTree(a_m).query(b_m, distance_upper_bound=band)
+    d_ba = _distances_near(b_m, a_m, tree_a, band)
     if int((d_ba <= contact).sum()) < p.continuity_min_contact:
         return False
     ba, bb = a_m[np.isfinite(d_ab)], b_m[np.isfinite(d_ba)]
@@ -199,7 +222,7 @@ def surfaces_continue(
     if ss_sides <= 0:
         return ss_union <= 0
     f = ((ss_union - ss_sides) / 6.0) / (ss_sides / dof)
-    return f <= float(stats.f.ppf(1.0 - p.continuity_alpha, 6, dof))
+    return f <= _f_quantile(1.0 - p.continuity_alpha, 6, dof)
 
 
 def group_continuous(
@@ -221,21 +244,23 @@ def group_continuous(
         return i
 
     if n > 1 and params.continuity_alpha > 0:
-        spacing = [point_spacing_m(o.points_m) for o in observations]
-        lo = [o.points_m.min(axis=0) if len(o.points_m) else np.zeros(3) for o in observations]
-        hi = [o.points_m.max(axis=0) if len(o.points_m) else np.zeros(3) for o in observations]
-        for i in range(n):
-            for j in range(i + 1, n):
-                s = max(spacing[i], spacing[j])
-                reach = params.continuity_contact_spacings * s
-                if np.any(lo[i] > hi[j] + reach) or np.any(lo[j] > hi[i] + reach):
-                    continue
-                if root(i) == root(j):
-                    continue
-                if surfaces_continue(
-                    observations[i].points_m, observations[j].points_m, params, s
-                ):
-                    parent[root(j)] = root(i)
+        trees = [cKDTree(o.points_m) for o in observations]
+        spacing = np.array(
+            [point_spacing_m(o.points_m, 50, t) for o, t in zip(observations, trees, strict=True)]
+        )
+        empty = np.zeros(3)
+        lo = np.array([o.points_m.min(axis=0) if len(o.points_m) else empty for o in observations])
+        hi = np.array([o.points_m.max(axis=0) if len(o.points_m) else empty for o in observations])
+        reach = params.continuity_contact_spacings * np.maximum(spacing[:, None], spacing[None])
+        apart = np.any(lo[:, None] > hi[None] + reach[..., None], axis=2)
+        near = ~(apart | apart.T)
+        for i, j in zip(*np.nonzero(np.triu(near, 1)), strict=True):
+            if root(i) == root(j):
+                continue
+            a_m, b_m = observations[i].points_m, observations[j].points_m
+            s = float(max(spacing[i], spacing[j]))
+            if surfaces_continue(a_m, b_m, params, s, (trees[i], trees[j])):
+                parent[root(j)] = root(i)
     groups: dict[int, list[int]] = {}
     for i in range(n):
         groups.setdefault(root(i), []).append(i)
