@@ -262,7 +262,18 @@ def all_strategies(best_of_n: int = 24) -> dict[str, Strategy]:
         ),
         LookAway("broken", "broken: looks away (sanity check)", dict(ours)),
     ]
+    # Ablations of ``ours`` (docs/planner.md, "Ablation"): each term of the score off.
+    strategies += [
+        PlannerGoal(name, f"ours, {what}", {**ours, **nbv}, True) for name, what, nbv in ABLATIONS
+    ]
     return {s.name: s for s in strategies}
+
+
+ABLATIONS: tuple[tuple[str, str, dict[str, Any]], ...] = (
+    ("ours_no_target", "target term off", {"weight_target": 0.0}),
+    ("ours_no_frontier", "frontier term off", {"weight_frontier": 0.0}),
+    ("ours_no_prior", "frontier prior off (prior 1)", {"frontier_prior": False}),
+)
 
 
 def get_strategies(names, best_of_n: int = 24) -> list[Strategy]:

@@ -15,8 +15,10 @@ tracks. Three physical tests, each returning a reason (empty = plausible):
    range on any return strong enough to be VALID), and slopes add at most ``z·tan θ / f`` per
    pixel; uniform random depths give σ of the order of the depth range itself.
 3. **No plane support** (after segmentation): less than ``min_plane_support`` of the usable
-   pixels lie on a segmented leaf. A plant seen by the camera is made of smooth surfaces, most of
-   whose pixels the region growing takes; a frame whose pixels do not form surfaces is not one.
+   pixels lie on a segmented leaf, and less than that share lie on smooth (planar or curved)
+   surfaces either. A plant seen by the camera is made of smooth surfaces; curved leaves the
+   planes take only in part, so smoothness is tested too; a frame whose pixels do not form
+   surfaces is not one.
 """
 
 from __future__ import annotations
@@ -70,15 +72,44 @@ def implausible_frame(depth_m: np.ndarray, flags: np.ndarray, params: Segmentati
     return ""
 
 
+def smooth_surface_share(points_m: np.ndarray, usable: np.ndarray, max_relative: float) -> float:
+    """Share of the usable pixels that lie on a smooth surface, planar or curved [-].
+
+    A pixel is on a smooth surface when its horizontal and vertical second depth differences
+    (z[i−1] − 2 z[i] + z[i+1], zero on a plane and about the noise on a curved leaf, whose
+    curvature is negligible over three pixels) are both below ``max_relative`` of its depth.
+    Random depths give second differences of the order of their range.
+    """
+    n_usable = int(usable.sum())
+    if n_usable == 0:
+        return 0.0
+    z = np.where(usable, points_m[..., 2], np.nan)
+    with np.errstate(invalid="ignore"):
+        d2h = np.abs(z[1:-1, :-2] - 2.0 * z[1:-1, 1:-1] + z[1:-1, 2:])
+        d2v = np.abs(z[:-2, 1:-1] - 2.0 * z[1:-1, 1:-1] + z[2:, 1:-1])
+        lim = max_relative * z[1:-1, 1:-1]
+        smooth = (d2h <= lim) & (d2v <= lim)
+    return float(smooth.sum()) / n_usable
+
+
 def implausible_segmentation(seg: SegmentationResult, params: SegmentationParams) -> str:
-    """Why the segmented frame cannot be a plant ("" when it can): no plane support."""
+    """Why the segmented frame cannot be a plant ("" when it can): no surface support.
+
+    Fewer than ``min_plane_support`` of the usable pixels on a segmented leaf *and* on smooth
+    surfaces (:func:`smooth_surface_share`): curved leaves, which the planes take only in part,
+    still are smooth surfaces, so a real plant of curved leaves is not rejected.
+    """
     n_usable = int(seg.usable.sum())
     if n_usable == 0:
         return ""
     support = float((seg.labels > 0).sum()) / n_usable
-    if support < params.min_plane_support:
+    if support >= params.min_plane_support:
+        return ""
+    smooth = smooth_surface_share(seg.points_m, seg.usable, params.max_relative_noise)
+    if smooth < params.min_plane_support:
         return (
             f"{NOT_A_PLANT}: no plane support for most points ({100 * support:.0f} % of the "
-            f"usable pixels on a leaf plane, < {100 * params.min_plane_support:.0f} %)"
+            f"usable pixels on a leaf plane, {100 * smooth:.0f} % on smooth surfaces, "
+            f"< {100 * params.min_plane_support:.0f} %)"
         )
     return ""

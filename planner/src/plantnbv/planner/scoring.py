@@ -40,9 +40,10 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from plantnbv.common.geometry import rotation_about_axis
+from plantnbv.common.geometry import pixel_rays, rotation_about_axis
 from plantnbv.planner.config import NBVParams
 from plantnbv.planner.nbv import NBVGoalPose, _as_bool
 from plantnbv.planner.regions import JumpRegion
@@ -142,6 +143,11 @@ def region_candidates(
 class ViewScorer:
     """Predicts what candidate views would see, from one volume state.
 
+    The prediction marches a grid of view rays through the volume
+    (:meth:`~plantnbv.planner.volume.OccupancyVolume.first_hit`) to the first voxel that is
+    occupied or unknown near observed surface; unknown space far from every observed surface is
+    taken as empty (the plant continues near what was seen): it neither occludes nor counts.
+
     Args:
         volume: the occupancy volume (already holding the current frame).
         K, distortion, height, width: the camera's intrinsics (candidates use the same).
@@ -166,57 +172,82 @@ class ViewScorer:
         self.height, self.width = int(height), int(width)
         self.params = params
         st = volume.states()
-        ids = volume.boundary_voxels(st)
-        centers = volume.voxel_centers()[ids].astype(np.float64)
-        state = st[ids]
+        self.state = st
+        occ_grid = (st == OCCUPIED).reshape(volume.shape)
         occ = volume.occupied_centers()
         pts = [occ]
         if surface_points_world_m is not None and len(surface_points_world_m):
             pts.append(np.asarray(surface_points_world_m, dtype=np.float64).reshape(-1, 3))
         allpts = np.concatenate(pts)
         self.tree = cKDTree(allpts) if len(allpts) else None
-        # Unknown space far from every observed surface is taken as empty (the plant continues
-        # near what was seen): it neither occludes nor counts. What stays is the z-buffer set.
-        keep = state == OCCUPIED
-        unknown = state == UNKNOWN
-        if len(occ) and unknown.any():
-            d, _ = cKDTree(occ).query(
-                centers[unknown], distance_upper_bound=params.frontier_radius_m
-            )
-            keep[np.flatnonzero(unknown)[np.isfinite(d)]] = True
-        self.ids, self.centers, self.state = ids[keep], centers[keep], state[keep]
-        self.centers32 = self.centers.astype(np.float32)
-        self.frontier = self.state == UNKNOWN
+        # Unknown space within frontier_radius_m (a cube, L∞) of an occupied voxel.
+        r = int(np.floor(params.frontier_radius_m / volume.voxel_m + 1e-9))
+        near = (
+            ndimage.maximum_filter(occ_grid.view(np.uint8), size=2 * r + 1, mode="constant") > 0
+            if r > 0
+            else occ_grid
+        )
+        near = near.ravel()
+        self.frontier = (st == UNKNOWN) & near
+        # Prior that an unknown voxel near observed surface holds surface: the share of the
+        # observed voxels near surface that are surface (about a sheet's thickness over the
+        # shell's; 1 when nothing near surface was observed free).
+        n_near_obs = int((near & (st != UNKNOWN)).sum())
+        n_occ = int(occ_grid.sum())
+        self.frontier_prior = n_occ / n_near_obs if n_near_obs and params.frontier_prior else 1.0
+        self.blocking = (st == OCCUPIED) | self.frontier
         # The first unknown layer the current view itself meets is no gain for any view (the
         # thin skin behind measured surfaces, and what the current view already looked into).
-        self.looked = volume.looked[self.ids].copy()
+        self.looked = volume.looked.copy()
         n = params.score_rays
         # Solid angle of one cell of the ray grid, at the image centre [sr].
         self.cell_sr = (self.width / n / self.K[0, 0]) * (self.height / n / self.K[1, 1])
-        self.n_voxels = len(self.ids)
+        self.n_voxels = int(self.blocking.sum())
+        self._rays: dict[int, np.ndarray] = {}
+
+    def rays(self, cells: int) -> np.ndarray:
+        """(cells², 3) view rays (z = 1) through the centres of a ``cells × cells`` image grid."""
+        if cells not in self._rays:
+            all_rays = pixel_rays(self.K, self.distortion, self.height, self.width)
+            u = ((np.arange(cells) + 0.5) * self.width / cells).astype(np.int64)
+            v = ((np.arange(cells) + 0.5) * self.height / cells).astype(np.int64)
+            self._rays[cells] = np.asarray(all_rays[v[:, None], u[None, :]]).reshape(-1, 3)
+        return self._rays[cells]
+
+    def first_hit(self, T_world_camera: np.ndarray, cells: int) -> tuple[np.ndarray, np.ndarray]:
+        """Flat voxel id (-1: none) and z-depth [m] each ray of a ``cells``-grid meets first."""
+        p = self.params
+        return self.volume.first_hit(
+            T_world_camera, self.rays(cells), self.blocking, p.min_range_m, p.max_range_m
+        )
 
     def mark_looked(self, T_world_camera: np.ndarray, cells: int) -> int:
         """Mark the unknown voxels a view meets first (on a ``cells``-grid) as looked into.
 
+        The volume already marks the layer behind every measured pixel when it integrates a
+        frame (:meth:`~plantnbv.planner.volume.OccupancyVolume.integrate`); for the pose of its
+        last frame only the candidates' own ray grid (``score_rays``) is marched here, for the
+        rays that pass beside the measured surfaces.
+
         Returns:
-            How many voxels were marked.
+            How many voxels were marked here.
         """
-        winner, _ = self.volume.first_seen(
-            T_world_camera, self.K, self.distortion, self.height, self.width, cells, self.ids,
-            self.centers32, min_range_m=self.params.min_range_m,
-        )  # fmt: skip
-        pos = winner[winner >= 0]
-        new = (self.state[pos] == UNKNOWN) & ~self.looked[pos]
-        self.looked[pos[new]] = True
-        self.volume.looked[self.ids[pos[new]]] = True
-        return int(new.sum())
+        last = self.volume.last_pose
+        if last is not None and np.allclose(last, T_world_camera, atol=1e-9):
+            cells = min(cells, self.params.score_rays)
+        vox, _ = self.first_hit(T_world_camera, cells)
+        vox = vox[vox >= 0]
+        new = vox[(self.state[vox] == UNKNOWN) & ~self.looked[vox]]
+        self.looked[new] = True
+        self.volume.looked[new] = True
+        return int(len(np.unique(new)))
 
     # -- per region ----------------------------------------------------------------------------
 
     def region_mask(
         self, region: JumpRegion, T_world_camera: np.ndarray, leaves_by_id: dict | None = None
     ) -> np.ndarray:
-        """Boundary voxels that are unknown target space of ``region`` (bool per voxel).
+        """Voxels that are unknown target space of ``region`` (bool per voxel of the volume).
 
         Args:
             region: the region (camera frame).
@@ -226,29 +257,29 @@ class ViewScorer:
         """
         p = self.params
         R, t = T_world_camera[:3, :3], T_world_camera[:3, 3]
-        unknown = self.state == UNKNOWN
         pivot = R @ region.median_point_m + t
-        c = self.centers
+        ids = np.flatnonzero(self.frontier)
+        c = self.volume.centers(ids)
         near = np.linalg.norm(c - pivot, axis=1) <= p.target_radius_m
-        mask = np.zeros(len(c), bool)
+        ids, c = ids[near], c[near]
+        sel = np.zeros(len(ids), bool)
         # The target leaf's plane patch: the occluded leaf (occlusion) or the merged plane.
         plane_normal, plane_point = self._target_plane(region, leaves_by_id or {})
         if plane_normal is not None:
             n_w = R @ plane_normal
-            d = np.abs((c - (R @ plane_point + t)) @ n_w)
-            mask |= near & (d <= p.target_plane_tol_m)
+            sel |= np.abs((c - (R @ plane_point + t)) @ n_w) <= p.target_plane_tol_m
         # The curtain's shadow: behind each mixed point along its ray.
         pts = region.points_m
-        if len(pts):
+        if len(pts) and len(c):
             step = self.volume.voxel_m
             depths = np.arange(0.0, p.shadow_depth_m + 1e-9, step)
             rays = pts / np.linalg.norm(pts, axis=1, keepdims=True)
             sh = (pts[:, None, :] + depths[None, :, None] * rays[:, None, :]).reshape(-1, 3)
-            tree = cKDTree(sh @ R.T + t)
-            dd, _ = tree.query(c[unknown & near], distance_upper_bound=step)
-            idx = np.flatnonzero(unknown & near)
-            mask[idx[np.isfinite(dd)]] = True
-        return mask & unknown
+            dd, _ = cKDTree(sh @ R.T + t).query(c, distance_upper_bound=step)
+            sel |= np.isfinite(dd)
+        mask = np.zeros(len(self.state), bool)
+        mask[ids[sel]] = True
+        return mask
 
     @staticmethod
     def _target_plane(region: JumpRegion, leaves_by_id: dict):
@@ -262,42 +293,69 @@ class ViewScorer:
 
     # -- per candidate -------------------------------------------------------------------------
 
-    def predict(self, T_world_camera: np.ndarray, target_mask: np.ndarray) -> dict[str, float]:
-        """Predicted terms of one camera pose (see the module docstring)."""
+    def predict(
+        self, T_world_camera: np.ndarray, target_mask: np.ndarray, cells: int | None = None
+    ) -> dict[str, float]:
+        """Predicted terms of one camera pose (see the module docstring).
+
+        Args:
+            T_world_camera: the candidate pose.
+            target_mask: :meth:`region_mask` of the region served.
+            cells: rays per image side (default ``score_rays``); the areas do not depend on it.
+        """
+        return self.predict_many([T_world_camera], [target_mask], cells)[0]
+
+    def predict_many(
+        self, poses: list[np.ndarray], target_masks: list[np.ndarray], cells: int | None = None
+    ) -> list[dict[str, float]]:
+        """:meth:`predict` of many poses, their rays marched in one batch."""
         p = self.params
-        winner, rng = self.volume.first_seen(
-            T_world_camera,
-            self.K,
-            self.distortion,
-            self.height,
-            self.width,
-            p.score_rays,
-            self.ids,
-            self.centers32,
-            min_range_m=p.min_range_m,
-        )
-        met = winner >= 0
-        pos = winner[met]
-        rr = rng[met]
+        n = p.score_rays if cells is None else int(cells)
+        if not poses:
+            return []
+        rays = self.rays(n)
+        Rs = np.stack([np.asarray(T)[:3, :3] for T in poses])
+        d = np.einsum("cij,rj->cri", Rs, rays).reshape(-1, 3)
+        o = np.repeat(np.stack([np.asarray(T)[:3, 3] for T in poses]), len(rays), axis=0)
+        vox, rng = self.volume.march(o, d, self.blocking, p.min_range_m, p.max_range_m)
+        which = np.repeat(np.arange(len(poses)), len(rays))
+        met = vox >= 0
+        pos, rr, which = vox[met], rng[met], which[met]
         st = self.state[pos]
-        seen = (st == UNKNOWN) & ~self.looked[pos] & (rr <= p.max_range_m)
-        area = rr * rr * self.cell_sr
-        tgt = seen & target_mask[pos]
+        seen = (st == UNKNOWN) & ~self.looked[pos]
+        area = rr * rr * self.cell_sr * (p.score_rays / n) ** 2
+        by_id = {id(m): m for m in target_masks}  # a region's mask is shared by its candidates
+        slot = {key: i for i, key in enumerate(by_id)}
+        mask_of = np.array([slot[id(m)] for m in target_masks])
+        masks = np.stack(list(by_id.values()))
+        tgt = seen & masks[mask_of[which], pos]
         fr = seen & ~tgt & self.frontier[pos]
-        uniq = np.unique(pos[tgt])
-        target_m2 = float(area[tgt].sum())
-        frontier_m2 = float(area[fr].sum())
-        return {
-            "target_m2": target_m2,
-            "frontier_m2": frontier_m2,
-            "unknown_m3": float(len(uniq)) * self.volume.voxel_m**3,
-            "known_rays": float(((st == OCCUPIED) & (rr <= p.max_range_m)).sum()),
-        }
+        k = len(poses)
+        tgt_m2 = np.bincount(which[tgt], area[tgt], minlength=k)
+        fr_m2 = np.bincount(which[fr], area[fr], minlength=k)
+        known = np.bincount(which[st == OCCUPIED], minlength=k)
+        # Distinct target voxels per candidate.
+        pairs = np.unique(which[tgt] * np.int64(len(self.state)) + pos[tgt])
+        n_unknown = np.bincount(pairs // len(self.state), minlength=k)
+        v3 = self.volume.voxel_m**3
+        return [
+            {
+                "target_m2": float(tgt_m2[i]),
+                "frontier_m2": float(fr_m2[i]),
+                "unknown_m3": float(n_unknown[i]) * v3,
+                "known_rays": float(known[i]),
+                "frontier_prior": float(self.frontier_prior),
+            }
+            for i in range(k)
+        ]
 
     def score(self, terms: dict[str, float]) -> float:
         """The weighted predicted new area [m²]."""
         p = self.params
-        return p.weight_target * terms["target_m2"] + p.weight_frontier * terms["frontier_m2"]
+        prior = terms.get("frontier_prior", 1.0)
+        return (
+            p.weight_target * terms["target_m2"] + p.weight_frontier * prior * terms["frontier_m2"]
+        )
 
     def clearance_m(self, T_from: np.ndarray, cand: Candidate, n_path: int = 8) -> float:
         """Smallest distance of the candidate camera and its path to observed surface [m]."""
@@ -354,22 +412,33 @@ def choose_scored(
         groups += [(region, mask, cs) for cs in by_dir.values()]
     big_rad = float(np.radians(max(params.score_angles_deg)))
 
-    def scored_copy(c: Candidate, mask: np.ndarray) -> Candidate:
-        terms = scorer.predict(c.T_world_camera, mask)
-        return replace(c, score=scorer.score(terms), terms=terms)
+    def scored_batch(pairs: list[tuple[Candidate, np.ndarray]], cells: int) -> list[Candidate]:
+        terms = scorer.predict_many(
+            [c.T_world_camera for c, _ in pairs], [m for _, m in pairs], cells
+        )
+        return [
+            replace(c, score=scorer.score(t), terms=t)
+            for (c, _), t in zip(pairs, terms, strict=True)
+        ]
 
-    first: list[tuple[Candidate, int]] = []
-    for gi, (_, mask, cs) in enumerate(groups):
+    leads = []
+    for _, mask, cs in groups:
         lead = next(
             (c for c in cs if c.distance_shift_m == 0.0 and abs(abs(c.angle_rad) - big_rad) < 1e-9),
             cs[0],
         )
-        first.append((scored_copy(lead, mask), gi))
-    scored = [c for c, _ in first]
-    for c, gi in sorted(first, key=lambda x: -x[0].score)[: params.score_refine]:
-        _, mask, cs = groups[gi]
-        scored += [scored_copy(o, mask) for o in cs if o.T_world_camera is not c.T_world_camera]
-    scored.sort(key=lambda c: -c.score)
+        leads.append((lead, mask))
+    # Every direction on a coarse ray grid, then every variant of the best directions on the
+    # full grid; the coarse rest stay as fallbacks for refused candidates.
+    coarse = scored_batch(leads, max(4, params.score_rays // 2))
+    best_dirs = sorted(range(len(groups)), key=lambda i: -coarse[i].score)[: params.score_refine]
+    fine = scored_batch(
+        [(o, groups[i][1]) for i in best_dirs for o in groups[i][2]], params.score_rays
+    )
+    fine.sort(key=lambda c: -c.score)
+    rest = [c for i, c in enumerate(coarse) if i not in set(best_dirs)]
+    rest.sort(key=lambda c: -c.score)
+    scored = fine + rest
     queries = 0
     refused_clearance = 0
     for c in scored:

@@ -79,6 +79,7 @@ class OccupancyVolume:
         self.observed = np.zeros(n, bool)
         self.looked = np.zeros(n, bool)  # unknown voxels a past view met first (no gain left)
         self.frames = 0
+        self.last_pose: np.ndarray | None = None  # the pose of the last integrated frame
         self._all_centers: np.ndarray | None = None
         self._strides = np.array([self.shape[1] * self.shape[2], self.shape[2], 1], np.int64)
 
@@ -207,6 +208,12 @@ class OccupancyVolume:
         self.log_odds[miss] += p.log_odds_miss
         np.clip(self.log_odds, p.log_odds_min, p.log_odds_max, out=self.log_odds)
         self.observed |= hit | miss
+        # The first unknown layer behind what this view measured (or grazed) is what it looked
+        # into: no view gains anything there any more (see the scorer).
+        with np.errstate(invalid="ignore"):
+            behind = (z > lim + band) & (z <= lim + band + 2.0 * self.voxel_m)
+        self.looked |= behind & ~self.observed
+        self.last_pose = np.asarray(T_world_camera, dtype=np.float64).copy()
         self.frames += 1
         return {"hit": int(hit.sum()), "miss": int(miss.sum())}
 
@@ -307,6 +314,106 @@ class OccupancyVolume:
             winner[hit] = sel
             best[hit] = z[sel]
         return winner, best
+
+    def first_hit(
+        self,
+        T_world_camera: np.ndarray,
+        rays_camera: np.ndarray,
+        blocking: np.ndarray,
+        min_range_m: float = 0.0,
+        max_range_m: float = np.inf,
+        step_voxels: float = 2.0,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """March the rays of one camera to the first ``blocking`` voxel (see :meth:`march`).
+
+        Args:
+            T_world_camera: the camera pose.
+            rays_camera: (R, 3) ray directions in the camera frame scaled so that z = 1.
+            blocking, min_range_m, max_range_m, step_voxels: as :meth:`march`.
+        """
+        R = np.asarray(T_world_camera[:3, :3], dtype=np.float64)
+        d = np.asarray(rays_camera, dtype=np.float64) @ R.T
+        o = np.broadcast_to(np.asarray(T_world_camera[:3, 3], dtype=np.float64), d.shape)
+        return self.march(o, d, blocking, min_range_m, max_range_m, step_voxels)
+
+    def march(
+        self,
+        origins_m: np.ndarray,
+        directions: np.ndarray,
+        blocking: np.ndarray,
+        min_range_m: float = 0.0,
+        max_range_m: float = np.inf,
+        step_voxels: float = 2.0,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """March rays through the grid and return the first ``blocking`` voxel of each.
+
+        Each ray is sampled every ``step_voxels`` voxel sides of its length, from where it
+        enters the box (or ``min_range_m``) to where it leaves it (or ``max_range_m``): the cost
+        is rays × box depth, not the number of voxels, and rays of many cameras go in one call.
+
+        Args:
+            origins_m: (R, 3) ray origins (camera centres), world [m].
+            directions: (R, 3) world directions per unit z-depth of their camera (the camera's
+                z = 1 ray rotated into the world), so that the parameter is the z-depth.
+            blocking: (n_voxels,) bool, the voxels a ray stops at.
+            min_range_m, max_range_m: z-depth span searched [m].
+            step_voxels: sampling step along a ray [voxel sides]. A blocking set at least
+                ``step_voxels`` thick is never crossed (surfaces with their band and their
+                shell of unknown space are 5 or more voxels thick); the sample one voxel before
+                the first stop is checked too, so the depth is found to one voxel.
+
+        Returns:
+            (voxel, depth_m): per ray the flat id of the first blocking voxel (-1: none) and its
+            z-depth in its camera [m] (inf: none).
+        """
+        o = np.asarray(origins_m, dtype=np.float64).reshape(-1, 3)
+        d = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
+        n_rays = len(d)
+        voxel = np.full(n_rays, -1, np.int64)
+        depth = np.full(n_rays, np.inf)
+        # Slab test: the z-depth span of each ray inside the box.
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = 1.0 / d
+            t0 = (self.origin_m - o) * inv
+            t1 = (self.box_max_m - o) * inv
+        lo = np.where(np.isnan(t0), -np.inf, np.minimum(t0, t1))
+        hi = np.where(np.isnan(t0), np.inf, np.maximum(t0, t1))
+        z_in = np.maximum(np.max(lo, axis=1), max(min_range_m, 1e-3))
+        z_out = np.minimum(np.min(hi, axis=1), max_range_m)
+        rid = np.flatnonzero(z_out > z_in)
+        if not len(rid):
+            return voxel, depth
+        dz = step_voxels * self.voxel_m / np.linalg.norm(d[rid], axis=1)  # per ray
+        n_last = np.floor((z_out[rid] - z_in[rid]) / dz).astype(np.int64)
+        steps = np.arange(int(n_last.max()) + 1, dtype=np.float32)
+        z = (z_in[rid, None] + dz[:, None] * steps[None, :]).astype(np.float32)  # (r, s)
+        g0 = ((o[rid] - self.origin_m) / self.voxel_m).astype(np.float32)
+        dg = (d[rid] / self.voxel_m).astype(np.float32)
+        flat = np.zeros(z.shape, np.int64)
+        for a in range(3):
+            ia = np.floor(g0[:, a, None] + z * dg[:, a, None]).astype(np.int64)
+            np.clip(ia, 0, self.shape[a] - 1, out=ia)
+            flat += ia * self._strides[a]
+        stop = blocking[flat]
+        stop &= steps[None, :] <= n_last[:, None]
+        first = np.argmax(stop, axis=1)
+        r = np.arange(len(rid))
+        met = stop[r, first]
+        r, first = r[met], first[met]
+        vox = flat[r, first]
+        zh = z[r, first]
+        # One voxel before the stop: the step may have jumped over the set's first voxel.
+        zb = np.maximum(zh - 0.5 * dz[r], z[r, 0])
+        fb = np.zeros(len(r), np.int64)
+        for a in range(3):
+            ia = np.floor(g0[r, a] + zb * dg[r, a]).astype(np.int64)
+            fb += np.clip(ia, 0, self.shape[a] - 1) * self._strides[a]
+        back = blocking[fb]
+        vox = np.where(back, fb, vox)
+        zh = np.where(back, zb, zh)
+        voxel[rid[r]] = vox
+        depth[rid[r]] = zh
+        return voxel, depth
 
 
 @dataclass(frozen=True)
