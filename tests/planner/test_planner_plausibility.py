@@ -102,3 +102,26 @@ def test_the_fused_model_is_bounded_and_evicts_the_weakest():
     # the planner's model is bounded by the same parameter
     params = PlannerParams().with_overrides({"fusion.max_tracks": 3})
     assert Planner(params).fused.params.max_tracks == 3
+
+
+def test_curved_leaves_are_smooth_surfaces_though_planes_take_few_of_their_pixels():
+    import dataclasses
+
+    from plantnbv.planner.plausibility import smooth_surface_share
+
+    params = SegmentationParams()
+    # A cylinder of 5 cm radius seen from 25 cm, with 1.5 mm depth noise.
+    rng = np.random.default_rng(1)
+    v, u = np.mgrid[0:200, 0:200]
+    x = (u - 100) / syn.CAMCUBE_K[0, 0] * 0.2
+    depth = 0.25 - np.sqrt(np.clip(0.05**2 - x**2, 0, None)) + rng.normal(0, 0.0015, x.shape)
+    depth[np.abs(x) > 0.045] = np.nan
+    flags = np.where(np.isfinite(depth), 1, 0).astype(np.uint8)
+    seg = segment_leaves(depth, flags, syn.CAMCUBE_K)
+    assert smooth_surface_share(seg.points_m, seg.usable, params.max_relative_noise) > 0.8
+    none_planar = dataclasses.replace(seg, labels=np.zeros_like(seg.labels))
+    assert implausible_segmentation(none_planar, params) == ""
+    # Random depths in 2×2 blocks: neither planes nor smooth surfaces.
+    blocks, bflags = _random_depth(np.random.default_rng(0), 0.15, 0.35, block_px=2)
+    bseg = segment_leaves(blocks, bflags, syn.CAMCUBE_K)
+    assert smooth_surface_share(bseg.points_m, bseg.usable, params.max_relative_noise) < 0.1

@@ -134,3 +134,40 @@ def test_paper_rules_are_kept_as_strategies():
         assert res.strategy == name and np.isnan(res.score)
         assert np.isclose(np.degrees(g.angle_rad), deg)  # sign + about n × m̂
         assert g.axis_rule == "paper" and g.distance_shift_m == 0.0
+
+
+def test_a_coverage_view_is_scored_when_no_jump_edge_region_is_left():
+    from plantnbv.planner.scoring import COVERAGE, choose_coverage, coverage_region
+
+    f = _render_from(np.eye(4), leaves=(BACK,))
+    p = Planner(_params())
+    res = p.plan(f.depth_m, f.flags, f.K, np.eye(4))
+    assert res.goal is None and res.reason.startswith("no candidate region")
+    pts = res.points_m[np.all(np.isfinite(res.points_m), axis=-1)]
+    scorer = ViewScorer(p.volume, K, None, 200, 200, p.params.nbv, pts)
+    scorer.mark_looked(np.eye(4), 3 * p.params.nbv.score_rays)
+    region = coverage_region(pts)
+    assert region.kind == COVERAGE and np.allclose(region.median_point_m, np.median(pts, axis=0))
+    assert not scorer.region_mask(region, np.eye(4)).any()  # no target: frontier only
+    best, _notes, n = choose_coverage(np.eye(4), scorer, p.params.nbv, pts)
+    assert best is not None and n > 10 and best.region.kind == COVERAGE
+    assert best.terms["frontier_m2"] > 0 and best.terms["target_m2"] == 0
+    assert best.terms["clearance_m"] >= p.params.nbv.clearance_m
+    # It looks into more unknown space than the view it starts from.
+    assert best.score > scorer.score(
+        scorer.predict(np.eye(4), scorer.region_mask(region, np.eye(4)))
+    )
+    assert coverage_region(np.zeros((3, 3))) is None
+
+
+def test_the_frontier_prior_is_the_surface_share_near_surface_and_can_be_switched_off():
+    p, f, res = _plan()
+    pts = res.points_m[np.all(np.isfinite(res.points_m), axis=-1)]
+    on = ViewScorer(p.volume, K, None, 200, 200, p.params.nbv, pts)
+    assert 0.0 < on.frontier_prior < 1.0
+    off = ViewScorer(p.volume, K, None, 200, 200, _params(frontier_prior=False).nbv, pts)
+    assert off.frontier_prior == 1.0
+    mask = on.region_mask(res.goal.region, np.eye(4), {lf.id: lf for lf in res.leaves})
+    t = on.predict(res.goal.T_world_camera, mask)
+    assert np.isclose(on.score(t), t["target_m2"] + on.frontier_prior * t["frontier_m2"])
+    assert on.score(t) <= off.score(off.predict(res.goal.T_world_camera, mask)) + 1e-12

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from helpers import planner_synthetic as syn
+from plantnbv.common.geometry import rotate_pose_about
 from plantnbv.planner.config import PlannerParams, VolumeParams
 from plantnbv.planner.core import Planner
 from plantnbv.planner.errors import PlannerConfigError, PlannerInputError
@@ -110,3 +111,38 @@ def test_planner_integrates_every_frame_and_reset_clears_the_volume():
     # An explicit box (the edge's box filter) sets the grid's extent.
     p.plan(f.depth_m, f.flags, f.K, np.eye(4), box_world_m=[[-0.1, -0.1, 0.1], [0.1, 0.1, 0.3]])
     assert np.allclose(p.volume.origin_m, [-0.1 - 0.006, -0.1 - 0.006, 0.1 - 0.006])
+
+
+def test_marching_rays_stop_at_the_first_blocking_voxel_and_never_cross_a_thick_one():
+    vol = OccupancyVolume([-0.1, -0.1, 0.1], [0.1, 0.1, 0.4], VolumeParams(voxel_m=0.005))
+    centres = vol.voxel_centers()
+    # A slab two voxels thick at z ≈ 0.25 m, and a nearer one beside the optical axis.
+    blocking = (np.abs(centres[:, 2] - 0.25) <= 0.005) & (np.abs(centres[:, 0]) < 0.08)
+    blocking |= (np.abs(centres[:, 2] - 0.18) <= 0.005) & (centres[:, 0] > 0.04)
+    rays = np.array([[0.0, 0.0, 1.0], [0.1, 0.05, 1.0], [0.25, 0.0, 1.0], [0.9, 0.0, 1.0]])
+    vox, z = vol.first_hit(np.eye(4), rays, blocking)
+    assert np.all(blocking[vox[:3]])
+    assert abs(z[0] - 0.245) <= vol.voxel_m and abs(z[1] - 0.245) <= vol.voxel_m
+    assert abs(z[2] - 0.175) <= vol.voxel_m  # the nearer slab hides the farther one
+    assert vox[3] == -1 and np.isinf(z[3])  # leaves the box without meeting anything
+    # The same from a tilted camera: the slab is still met, never crossed.
+    T = rotate_pose_about(np.eye(4), [0.0, 1.0, 0.0], np.radians(35.0), [0.0, 0.0, 0.25])
+    grid = np.stack(np.meshgrid(np.linspace(-0.2, 0.2, 9), np.linspace(-0.2, 0.2, 9)), -1)
+    rays = np.concatenate([grid.reshape(-1, 2), np.ones((81, 1))], axis=1)
+    vox, z = vol.first_hit(T, rays, blocking, step_voxels=2.0)
+    assert (vox >= 0).sum() > 40 and np.all(blocking[vox[vox >= 0]])
+    # A march with a fine step finds the same first voxels, to a voxel.
+    vox1, z1 = vol.first_hit(T, rays, blocking, step_voxels=0.25)
+    met = vox >= 0
+    assert np.array_equal(met, vox1 >= 0)
+    assert np.max(np.abs(z[met] - z1[met])) <= 1.01 * vol.voxel_m
+
+
+def test_integration_marks_the_layer_behind_the_measured_surface_as_looked_into():
+    vol = OccupancyVolume([-0.05, -0.05, 0.1], [0.05, 0.05, 0.3], VolumeParams(voxel_m=0.005))
+    depth, flags = _wall_frame(0.2)
+    vol.integrate(depth, flags, K, np.eye(4))
+    looked = vol.voxel_centers()[vol.looked]
+    assert len(looked) and np.all(np.abs(looked[:, 2] - 0.2) <= 0.016)
+    assert np.all(vol.states()[vol.looked] == UNKNOWN)
+    assert np.allclose(vol.last_pose, np.eye(4))

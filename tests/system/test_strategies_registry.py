@@ -9,6 +9,7 @@ from plantnbv.planner.config import PlannerParams
 from plantnbv.system.errors import LoopConfigError
 from plantnbv.system.evaluate import STRATEGIES
 from plantnbv.system.strategies import (
+    ABLATIONS,
     PLANNER_RULES,
     BestOfN,
     PlannerGoal,
@@ -57,3 +58,36 @@ def test_best_of_n_size_and_its_fan_of_axes():
     # evenly spaced: consecutive axes 15° apart, all distinct
     ang = np.degrees(np.arccos(np.clip(np.sum(axes * np.roll(axes, -1, 0), axis=1), -1, 1)))
     assert np.allclose(ang, 15.0)
+
+
+def test_ablations_of_ours_run_by_name_and_switch_one_term_off_each():
+    table = all_strategies(ablations=True)
+    assert set(all_strategies()) == NAMED | {"broken"}  # not in the default evaluation
+    got = {s.name: s for s in get_strategies([n for n, _, _ in ABLATIONS])}
+    assert got["ours_no_target"].nbv["weight_target"] == 0.0
+    assert got["ours_no_frontier"].nbv["weight_frontier"] == 0.0
+    assert got["ours_no_prior"].nbv["frontier_prior"] is False
+    for name, st in got.items():
+        assert isinstance(st, PlannerGoal) and st.use_reachability and name in table
+        nbv = st.make_planner().params.nbv  # the planner accepts every override
+        assert nbv.strategy == "ours"
+
+
+def test_the_scored_planner_proposes_a_coverage_view_when_no_region_is_left():
+    from helpers import planner_synthetic as syn
+    from plantnbv.planner.core import Planner
+    from plantnbv.system.loop import coverage_view
+
+    f = syn.render([syn.SynthLeaf((0.0, 0.0, 0.21), (0.0, 0.0, -1.0), (0.03, 0.03))], noise_m=0.0)
+    for strategy, expected in (("ours", True), ("paper45", False)):
+        params = PlannerParams().with_overrides({"nbv.strategy": strategy})
+        planner = Planner(params)
+        res = planner.plan(f.depth_m, f.flags, f.K, np.eye(4))
+        assert res.goal is None and res.reason.startswith("no candidate region")
+        assert coverage_view(planner, res, np.eye(4), f.K, None, f.flags) is expected
+        if expected:  # flagged with its own kind and strategy, and charged to the budget
+            assert res.goal.region.kind == "coverage" and res.strategy == "ours_coverage"
+            assert res.reason.startswith("coverage: ours") and planner.views_used == 1
+            assert res.score > 0 and not res.done
+        else:  # the paper's rule keeps its stop
+            assert res.goal is None and planner.views_used == 0

@@ -80,7 +80,7 @@ class EvalConfig:
         bad = [k for k in self.kinds if k not in KINDS]
         if bad:
             raise LoopConfigError(f"unknown scene kinds {bad}: expected some of {KINDS}")
-        known = all_strategies()
+        known = all_strategies(ablations=True)
         bad = [s for s in self.strategies if s not in known]
         if bad:
             raise LoopConfigError(f"unknown strategies {bad}: expected some of {sorted(known)}")

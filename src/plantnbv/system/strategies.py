@@ -240,8 +240,11 @@ class LookAway(Strategy):
 STRATEGY_NAMES = ("none", "paper45", "incr10", "ours", "random45", "orbit", "best_of_n", "broken")
 
 
-def all_strategies(best_of_n: int = 24) -> dict[str, Strategy]:
+def all_strategies(best_of_n: int = 24, ablations: bool = False) -> dict[str, Strategy]:
     """Every strategy of the evaluation, by name (``STRATEGY_NAMES``, in that order).
+
+    With ``ablations``, also the ablations of ``ours`` (``ABLATIONS``: each term of its score
+    off), which run only when asked by name.
 
     The baselines perceive with the planner's defaults, as ``ours`` does, so that they turn
     about the same pivot; they ignore its goal pose.
@@ -263,9 +266,14 @@ def all_strategies(best_of_n: int = 24) -> dict[str, Strategy]:
         LookAway("broken", "broken: looks away (sanity check)", dict(ours)),
     ]
     # Ablations of ``ours`` (docs/planner.md, "Ablation"): each term of the score off.
-    strategies += [
-        PlannerGoal(name, f"ours, {what}", {**ours, **nbv}, True) for name, what, nbv in ABLATIONS
-    ]
+    strategies += (
+        []
+        if not ablations
+        else [
+            PlannerGoal(name, f"ours, {what}", {**ours, **nbv}, True)
+            for name, what, nbv in ABLATIONS
+        ]
+    )
     return {s.name: s for s in strategies}
 
 
@@ -278,7 +286,7 @@ ABLATIONS: tuple[tuple[str, str, dict[str, Any]], ...] = (
 
 def get_strategies(names, best_of_n: int = 24) -> list[Strategy]:
     """Strategies by name, in the order given."""
-    table = all_strategies(best_of_n)
+    table = all_strategies(best_of_n, ablations=True)
     out = []
     for n in names:
         if n not in table:

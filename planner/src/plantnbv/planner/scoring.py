@@ -49,6 +49,8 @@ from plantnbv.planner.nbv import NBVGoalPose, _as_bool
 from plantnbv.planner.regions import JumpRegion
 from plantnbv.planner.volume import OCCUPIED, UNKNOWN, OccupancyVolume
 
+COVERAGE = "coverage"  # the region kind of a coverage view (no jump-edge region left)
+
 
 @dataclass(frozen=True, eq=False)
 class Candidate(NBVGoalPose):
@@ -256,6 +258,8 @@ class ViewScorer:
                 plane for an occlusion (default: the region's own plane).
         """
         p = self.params
+        if region.kind == COVERAGE:  # no target: the frontier alone is scored
+            return np.zeros(len(self.state), bool)
         R, t = T_world_camera[:3, :3], T_world_camera[:3, 3]
         pivot = R @ region.median_point_m + t
         ids = np.flatnonzero(self.frontier)
@@ -471,3 +475,51 @@ def choose_scored(
             "of observed surface"
         )
     return None, notes, len(scored)
+
+
+def coverage_region(points_camera_m: np.ndarray) -> JumpRegion | None:
+    """A pseudo-region of kind ``coverage`` about the middle of the observed plant.
+
+    Its pivot is the component-wise median of the frame's surface points (camera frame), its
+    plane faces the camera, it has no jump-edge points and no far side: the candidates about it
+    are the ring of axes ⟂ the view ray (:func:`region_candidates`). None without points.
+    """
+    pts = np.asarray(points_camera_m, dtype=np.float64).reshape(-1, 3)
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    if len(pts) < 10:
+        return None
+    m = np.median(pts, axis=0)
+    mhat = m / np.linalg.norm(m)
+    return JumpRegion(
+        COVERAGE, 0, np.zeros((0, 2), np.int64), np.zeros((0, 3)), m, (), -mhat, np.zeros(3)
+    )
+
+
+def choose_coverage(
+    T_world_camera: np.ndarray,
+    scorer: ViewScorer,
+    params: NBVParams,
+    points_camera_m: np.ndarray,
+    reachable: Callable[[np.ndarray, np.ndarray], object] | None = None,
+    max_queries: int = 12,
+) -> tuple[Candidate | None, list[str], int]:
+    """The best predicted coverage view when no jump-edge region is left to serve.
+
+    A user monitoring a plant wants the rest of it seen even when no occlusion or ambiguity
+    remains in the view: the candidates are rotations about the middle of the observed plant
+    (:func:`coverage_region`), scored by their frontier term alone (new plant surface), refused
+    on clearance and reachability as every candidate. The paper's rules (``paper45``,
+    ``incr10``) keep their stop rule: this is for the scored strategy only.
+
+    Returns:
+        As :func:`choose_scored`; the candidate's region has kind ``coverage``.
+    """
+    region = coverage_region(points_camera_m)
+    if region is None:
+        return None, ["no observed plant points for a coverage view"], 0
+    best, notes, n = choose_scored(
+        [region], T_world_camera, scorer, params, reachable, max_queries=max_queries
+    )
+    if best is not None and not best.score > 0.0:
+        return None, [*notes, "no coverage view predicts new surface"], n
+    return best, notes, n

@@ -188,14 +188,14 @@ class OccupancyVolume:
         w = 2 * p.jump_window_px + 1
         fg = ndimage.minimum_filter(z_surf, size=w, mode="nearest")
         limit = np.where(surface, depth, np.where(jump, np.minimum(fg, depth), np.inf))
-        limit = np.where(np.isfinite(limit), limit, np.nan).astype(np.float32).ravel()
-        surf = np.where(surface, depth, np.nan).astype(np.float32).ravel()
+        # One NaN past the last pixel: voxels outside the image read it (one gather, no masks).
+        limit = np.append(np.where(np.isfinite(limit), limit, np.nan).astype(np.float32), np.nan)
+        surf = np.append(np.where(surface, depth, np.nan).astype(np.float32), np.nan)
 
         pix, z, ok = self._project(self.voxel_centers(), T_world_camera, K, distortion, H, W)
-        lim = np.full(self.n_voxels, np.nan, np.float32)
-        lim[ok] = limit[pix[ok]]
-        surf_lim = np.full(self.n_voxels, np.nan, np.float32)
-        surf_lim[ok] = surf[pix[ok]]
+        pix = np.where(ok, pix, H * W)
+        lim = limit[pix]
+        surf_lim = surf[pix]
         band = p.free_margin_voxels * self.voxel_m
         with np.errstate(invalid="ignore"):
             miss = z < lim - band
@@ -204,8 +204,9 @@ class OccupancyVolume:
             # behind it and is hidden behind it from the view that measured it.
             hit |= np.abs(z - surf_lim) <= band
         miss &= ~hit
-        self.log_odds[hit] += p.log_odds_hit
-        self.log_odds[miss] += p.log_odds_miss
+        self.log_odds += np.where(
+            hit, np.float32(p.log_odds_hit), np.where(miss, np.float32(p.log_odds_miss), 0)
+        ).astype(np.float32)
         np.clip(self.log_odds, p.log_odds_min, p.log_odds_max, out=self.log_odds)
         self.observed |= hit | miss
         # The first unknown layer behind what this view measured (or grazed) is what it looked
