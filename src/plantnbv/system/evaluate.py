@@ -478,10 +478,15 @@ def run_eval(args) -> int:
     return 1 if errors and len(errors) == len(rows) else 0
 
 
+def run_standalone(prog: str, doc: str, fill, run, argv=None) -> int:
+    """A subcommand run as its own program: ``fill(parser)``, then ``run(args)``'s exit code."""
+    p = argparse.ArgumentParser(prog=prog, description=doc.splitlines()[0])
+    fill(p)
+    return run(p.parse_args(argv))
+
+
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="plantnbv eval", description=__doc__.splitlines()[0])
-    fill_eval_parser(p)
-    return run_eval(p.parse_args(argv))
+    return run_standalone("plantnbv eval", __doc__, fill_eval_parser, run_eval, argv)
 
 
 if __name__ == "__main__":

@@ -192,9 +192,9 @@ def run_rounds_command(a: argparse.Namespace) -> int:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="plantnbv rounds", description=__doc__.splitlines()[0])
-    fill_rounds_parser(p)
-    return run_rounds_command(p.parse_args(argv))
+    from plantnbv.system.evaluate import run_standalone
+
+    return run_standalone("plantnbv rounds", __doc__, fill_rounds_parser, run_rounds_command, argv)
 
 
 if __name__ == "__main__":

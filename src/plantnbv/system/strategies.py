@@ -146,35 +146,44 @@ class PlannerGoal(Strategy):
 
 
 @dataclass(eq=False)
-class RandomMove(Strategy):
-    """A rotation by ``angle_deg`` about a random axis ⟂ the view direction through the pivot."""
+class PivotRotation(Strategy):
+    """Base: a rotation by ``angle_deg`` through the planner's goal pivot about ``axis()``."""
 
     angle_deg: float = 45.0
+    note = ""
+
+    def axis(self, view, rng, attempt: int) -> tuple[np.ndarray, float]:
+        """(rotation axis, sign ±1) of this attempt."""
+        raise NotImplementedError
 
     def choose(self, *, view, run, world, arm, rng, attempt: int) -> Choice | None:
         if view.goal is None:
             return None
         pivot = view.goal.pivot_world_m
-        axis = random_perpendicular(pivot - view.T_world_camera[:3, 3], rng)
-        T = rotate_pose_about(view.T_world_camera, axis, np.radians(self.angle_deg), pivot)
-        return Choice(T, pivot, "random axis")
+        axis, sign = self.axis(view, rng, attempt)
+        T = rotate_pose_about(view.T_world_camera, axis, sign * np.radians(self.angle_deg), pivot)
+        return Choice(T, pivot, self.note)
 
 
 @dataclass(eq=False)
-class Orbit(Strategy):
+class RandomMove(PivotRotation):
+    """A rotation by ``angle_deg`` about a random axis ⟂ the view direction through the pivot."""
+
+    note = "random axis"
+
+    def axis(self, view, rng, attempt: int) -> tuple[np.ndarray, float]:
+        return random_perpendicular(view.goal.pivot_world_m - view.T_world_camera[:3, 3], rng), 1.0
+
+
+@dataclass(eq=False)
+class Orbit(PivotRotation):
     """Fixed steps about the world's vertical axis through the pivot, always the same way."""
 
-    angle_deg: float = 45.0
+    note = "orbit step"
 
-    def choose(self, *, view, run, world, arm, rng, attempt: int) -> Choice | None:
-        if view.goal is None:
-            return None
-        pivot = view.goal.pivot_world_m
-        sign = 1.0 if attempt == 0 else -1.0  # the other way round if the arm refuses
-        T = rotate_pose_about(
-            view.T_world_camera, [0.0, 0.0, 1.0], sign * np.radians(self.angle_deg), pivot
-        )
-        return Choice(T, pivot, "orbit step")
+    def axis(self, view, rng, attempt: int) -> tuple[np.ndarray, float]:
+        # The other way round if the arm refuses.
+        return np.array([0.0, 0.0, 1.0]), 1.0 if attempt == 0 else -1.0
 
 
 @dataclass(eq=False)
