@@ -160,12 +160,12 @@ def test_a_coverage_view_is_scored_when_no_jump_edge_region_is_left():
     assert coverage_region(np.zeros((3, 3))) is None
 
 
-def test_the_frontier_prior_is_the_surface_share_near_surface_and_can_be_switched_off():
+def test_the_frontier_prior_is_the_surface_share_near_surface_and_can_be_switched_on():
     p, f, res = _plan()
     pts = res.points_m[np.all(np.isfinite(res.points_m), axis=-1)]
-    on = ViewScorer(p.volume, K, None, 200, 200, p.params.nbv, pts)
+    on = ViewScorer(p.volume, K, None, 200, 200, _params(frontier_prior=True).nbv, pts)
     assert 0.0 < on.frontier_prior < 1.0
-    off = ViewScorer(p.volume, K, None, 200, 200, _params(frontier_prior=False).nbv, pts)
+    off = ViewScorer(p.volume, K, None, 200, 200, p.params.nbv, pts)  # the default: prior 1
     assert off.frontier_prior == 1.0
     mask = on.region_mask(res.goal.region, np.eye(4), {lf.id: lf for lf in res.leaves})
     t = on.predict(res.goal.T_world_camera, mask)

@@ -66,7 +66,7 @@ def test_ablations_of_ours_run_by_name_and_switch_one_term_off_each():
     got = {s.name: s for s in get_strategies([n for n, _, _ in ABLATIONS])}
     assert got["ours_no_target"].nbv["weight_target"] == 0.0
     assert got["ours_no_frontier"].nbv["weight_frontier"] == 0.0
-    assert got["ours_no_prior"].nbv["frontier_prior"] is False
+    assert got["ours_prior"].nbv["frontier_prior"] is True
     for name, st in got.items():
         assert isinstance(st, PlannerGoal) and st.use_reachability and name in table
         nbv = st.make_planner().params.nbv  # the planner accepts every override

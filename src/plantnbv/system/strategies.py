@@ -289,7 +289,7 @@ def all_strategies(best_of_n: int = 24, ablations: bool = False) -> dict[str, St
 ABLATIONS: tuple[tuple[str, str, dict[str, Any]], ...] = (
     ("ours_no_target", "target term off", {"weight_target": 0.0}),
     ("ours_no_frontier", "frontier term off", {"weight_frontier": 0.0}),
-    ("ours_no_prior", "frontier prior off (prior 1)", {"frontier_prior": False}),
+    ("ours_prior", "frontier weighted by the volume's surface prior", {"frontier_prior": True}),
 )
 
 

@@ -265,7 +265,7 @@ class NBVParams:
     weight_target: float = 1.0  # ours: weight of the target leaf's expected area [-]
     weight_frontier: float = 1.0  # ours: weight of the plant's frontier area [-]
     coverage_views: bool = True  # ours: a coverage view when no region is left (loop) [-]
-    frontier_prior: bool = True  # ours: frontier area times the volume's surface prior [-]
+    frontier_prior: bool = False  # ours: frontier area times the volume's surface prior [-]
 
     def __post_init__(self) -> None:
         _check(self.strategy in STRATEGIES, "nbv.strategy", self.strategy, f"one of {STRATEGIES}")
