@@ -119,26 +119,29 @@ def region_candidates(
         dists.append(wd)
     R_wc, t_wc = T_world_camera[:3, :3], T_world_camera[:3, 3]
     pivot_w = R_wc @ m + t_wc
+    axes = candidate_axes(region, params.score_ring_axes)
+    thetas = [s * np.radians(a) for a in params.score_angles_deg for s in (1.0, -1.0)]
+    # Every (axis, angle) rotation at once (Rodrigues' formula), then the poses.
+    a = np.array([ax for ax, _ in axes for _ in thetas]).reshape(-1, 3)
+    th = np.tile(np.array(thetas), len(axes))
+    Kx = np.zeros((len(a), 3, 3))
+    Kx[:, 0, 1], Kx[:, 0, 2], Kx[:, 1, 2] = -a[:, 2], a[:, 1], -a[:, 0]
+    Kx -= Kx.transpose(0, 2, 1)
+    Rm = np.eye(3) + np.sin(th)[:, None, None] * Kx + (1 - np.cos(th))[:, None, None] * (Kx @ Kx)
+    T_cg = np.tile(np.eye(4), (len(a), 1, 1))
+    T_cg[:, :3, :3] = Rm
+    T_cg[:, :3, 3] = m - Rm @ m
+    T_rot = T_world_camera @ T_cg
     out: list[Candidate] = []
-    for axis, rule in candidate_axes(region, params.score_ring_axes):
-        for ang in params.score_angles_deg:
-            for s in (1.0, -1.0):
-                theta = s * np.radians(ang)
-                Rm = rotation_about_axis(axis, theta)
-                T_cg = np.eye(4)
-                T_cg[:3, :3] = Rm
-                T_cg[:3, 3] = m - Rm @ m
-                T_rot = T_world_camera @ T_cg
-                for d in dists:
-                    T = T_rot
-                    shift = dist - d
-                    if shift != 0.0:
-                        Tz = np.eye(4)
-                        Tz[:3, 3] = shift * mhat
-                        T = T_rot @ Tz
-                    out.append(
-                        Candidate(T, R_wc @ axis, float(theta), pivot_w, rule, float(shift), region)
-                    )
+    for i in range(len(a)):
+        rule = axes[i // len(thetas)][1]
+        axis_w = R_wc @ a[i]
+        for d in dists:
+            shift = dist - d
+            T = T_rot[i].copy()
+            if shift != 0.0:
+                T[:3, 3] += shift * (T[:3, :3] @ mhat)  # slide along the ray to the pivot
+            out.append(Candidate(T, axis_w, float(th[i]), pivot_w, rule, float(shift), region))
     return out
 
 
@@ -262,7 +265,7 @@ class ViewScorer:
             return np.zeros(len(self.state), bool)
         R, t = T_world_camera[:3, :3], T_world_camera[:3, 3]
         pivot = R @ region.median_point_m + t
-        ids = np.flatnonzero(self.frontier)
+        ids = self._frontier_near(pivot, p.target_radius_m)
         c = self.volume.centers(ids)
         near = np.linalg.norm(c - pivot, axis=1) <= p.target_radius_m
         ids, c = ids[near], c[near]
@@ -284,6 +287,20 @@ class ViewScorer:
         mask = np.zeros(len(self.state), bool)
         mask[ids[sel]] = True
         return mask
+
+    def _frontier_near(self, point_m: np.ndarray, radius_m: float) -> np.ndarray:
+        """Flat ids of the frontier voxels in the cube of half-side ``radius_m`` about a point."""
+        vol = self.volume
+        lo = np.floor((point_m - radius_m - vol.origin_m) / vol.voxel_m).astype(int)
+        hi = np.floor((point_m + radius_m - vol.origin_m) / vol.voxel_m).astype(int) + 1
+        lo = np.clip(lo, 0, vol.shape)
+        hi = np.clip(hi, 0, vol.shape)
+        if np.any(hi <= lo):
+            return np.zeros(0, np.int64)
+        grid = self.frontier.reshape(vol.shape)
+        sub = grid[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]]
+        i, j, k = np.nonzero(sub)
+        return ((i + lo[0]) * vol.shape[1] + (j + lo[1])) * vol.shape[2] + (k + lo[2])
 
     @staticmethod
     def _target_plane(region: JumpRegion, leaves_by_id: dict):
