@@ -253,6 +253,7 @@ class NBVParams:
     score_angles_deg: tuple[float, ...] = (10.0, 45.0)  # ours: rotation angles scored [deg]
     score_ring_axes: int = 6  # ours: axes ⟂ the view ray scored besides n × m̂ and far side [-]
     score_rays: int = 16  # ours: candidate view rays per image side (16×16 grid) [-]
+    score_coarse_rays: int = 16  # ours: rays per image side of the first pass (directions) [-]
     score_max_regions: int = 3  # ours: regions scored per view (in priority order) [-]
     score_refine: int = 3  # ours: best directions whose other angles and distances are scored
     clearance_m: float = 0.05  # ours: goal camera and its path keep this from observed surface [m]
@@ -280,6 +281,12 @@ class NBVParams:
             0 <= self.score_ring_axes <= 32, "nbv.score_ring_axes", self.score_ring_axes, "0..32"
         )
         _check(4 <= self.score_rays <= 64, "nbv.score_rays", self.score_rays, "4..64")
+        _check(
+            4 <= self.score_coarse_rays <= 64,
+            "nbv.score_coarse_rays",
+            self.score_coarse_rays,
+            "4..64",
+        )
         _check(
             1 <= self.score_max_regions <= 32,
             "nbv.score_max_regions",

@@ -451,7 +451,7 @@ def choose_scored(
         leads.append((lead, mask))
     # Every direction on a coarse ray grid, then every variant of the best directions on the
     # full grid; the coarse rest stay as fallbacks for refused candidates.
-    coarse = scored_batch(leads, max(4, params.score_rays // 2))
+    coarse = scored_batch(leads, params.score_coarse_rays)
     best_dirs = sorted(range(len(groups)), key=lambda i: -coarse[i].score)[: params.score_refine]
     fine = scored_batch(
         [(o, groups[i][1]) for i in best_dirs for o in groups[i][2]], params.score_rays
