@@ -146,35 +146,44 @@ class PlannerGoal(Strategy):
 
 
 @dataclass(eq=False)
-class RandomMove(Strategy):
-    """A rotation by ``angle_deg`` about a random axis ⟂ the view direction through the pivot."""
+class PivotRotation(Strategy):
+    """Base: a rotation by ``angle_deg`` through the planner's goal pivot about ``axis()``."""
 
     angle_deg: float = 45.0
+    note = ""
+
+    def axis(self, view, rng, attempt: int) -> tuple[np.ndarray, float]:
+        """(rotation axis, sign ±1) of this attempt."""
+        raise NotImplementedError
 
     def choose(self, *, view, run, world, arm, rng, attempt: int) -> Choice | None:
         if view.goal is None:
             return None
         pivot = view.goal.pivot_world_m
-        axis = random_perpendicular(pivot - view.T_world_camera[:3, 3], rng)
-        T = rotate_pose_about(view.T_world_camera, axis, np.radians(self.angle_deg), pivot)
-        return Choice(T, pivot, "random axis")
+        axis, sign = self.axis(view, rng, attempt)
+        T = rotate_pose_about(view.T_world_camera, axis, sign * np.radians(self.angle_deg), pivot)
+        return Choice(T, pivot, self.note)
 
 
 @dataclass(eq=False)
-class Orbit(Strategy):
+class RandomMove(PivotRotation):
+    """A rotation by ``angle_deg`` about a random axis ⟂ the view direction through the pivot."""
+
+    note = "random axis"
+
+    def axis(self, view, rng, attempt: int) -> tuple[np.ndarray, float]:
+        return random_perpendicular(view.goal.pivot_world_m - view.T_world_camera[:3, 3], rng), 1.0
+
+
+@dataclass(eq=False)
+class Orbit(PivotRotation):
     """Fixed steps about the world's vertical axis through the pivot, always the same way."""
 
-    angle_deg: float = 45.0
+    note = "orbit step"
 
-    def choose(self, *, view, run, world, arm, rng, attempt: int) -> Choice | None:
-        if view.goal is None:
-            return None
-        pivot = view.goal.pivot_world_m
-        sign = 1.0 if attempt == 0 else -1.0  # the other way round if the arm refuses
-        T = rotate_pose_about(
-            view.T_world_camera, [0.0, 0.0, 1.0], sign * np.radians(self.angle_deg), pivot
-        )
-        return Choice(T, pivot, "orbit step")
+    def axis(self, view, rng, attempt: int) -> tuple[np.ndarray, float]:
+        # The other way round if the arm refuses.
+        return np.array([0.0, 0.0, 1.0]), 1.0 if attempt == 0 else -1.0
 
 
 @dataclass(eq=False)
@@ -240,8 +249,11 @@ class LookAway(Strategy):
 STRATEGY_NAMES = ("none", "paper45", "incr10", "ours", "random45", "orbit", "best_of_n", "broken")
 
 
-def all_strategies(best_of_n: int = 24) -> dict[str, Strategy]:
+def all_strategies(best_of_n: int = 24, ablations: bool = False) -> dict[str, Strategy]:
     """Every strategy of the evaluation, by name (``STRATEGY_NAMES``, in that order).
+
+    With ``ablations``, also the ablations of ``ours`` (``ABLATIONS``: each term of its score
+    off), which run only when asked by name.
 
     The baselines perceive with the planner's defaults, as ``ours`` does, so that they turn
     about the same pivot; they ignore its goal pose.
@@ -262,12 +274,28 @@ def all_strategies(best_of_n: int = 24) -> dict[str, Strategy]:
         ),
         LookAway("broken", "broken: looks away (sanity check)", dict(ours)),
     ]
+    # Ablations of ``ours`` (docs/planner.md, "Ablation"): each term of the score off.
+    strategies += (
+        []
+        if not ablations
+        else [
+            PlannerGoal(name, f"ours, {what}", {**ours, **nbv}, True)
+            for name, what, nbv in ABLATIONS
+        ]
+    )
     return {s.name: s for s in strategies}
+
+
+ABLATIONS: tuple[tuple[str, str, dict[str, Any]], ...] = (
+    ("ours_no_target", "target term off", {"weight_target": 0.0}),
+    ("ours_no_frontier", "frontier term off", {"weight_frontier": 0.0}),
+    ("ours_prior", "frontier weighted by the volume's surface prior", {"frontier_prior": True}),
+)
 
 
 def get_strategies(names, best_of_n: int = 24) -> list[Strategy]:
     """Strategies by name, in the order given."""
-    table = all_strategies(best_of_n)
+    table = all_strategies(best_of_n, ablations=True)
     out = []
     for n in names:
         if n not in table:
