@@ -76,18 +76,22 @@ def test_ablations_of_ours_run_by_name_and_switch_one_term_off_each():
 def test_the_scored_planner_proposes_a_coverage_view_when_no_region_is_left():
     from helpers import planner_synthetic as syn
     from plantnbv.planner.core import Planner
-    from plantnbv.system.loop import coverage_view
 
-    f = syn.render([syn.SynthLeaf((0.0, 0.0, 0.21), (0.0, 0.0, -1.0), (0.03, 0.03))], noise_m=0.0)
+    leaves = [
+        syn.SynthLeaf((-0.035, 0.0, 0.21), (0.0, 0.0, -1.0), (0.03, 0.03)),
+        syn.SynthLeaf((0.035, 0.0, 0.21), (0.0, 0.0, -1.0), (0.03, 0.03)),
+    ]  # two leaves side by side, nothing hidden: no jump-edge region
+    f = syn.render(leaves, noise_m=0.0)
     for strategy, expected in (("ours", True), ("paper45", False)):
         params = PlannerParams().with_overrides({"nbv.strategy": strategy})
         planner = Planner(params)
         res = planner.plan(f.depth_m, f.flags, f.K, np.eye(4))
-        assert res.goal is None and res.reason.startswith("no candidate region")
-        assert coverage_view(planner, res, np.eye(4), f.K, None, f.flags) is expected
+        assert len(res.leaves) == 2 and not res.regions_world
         if expected:  # flagged with its own kind and strategy, and charged to the budget
             assert res.goal.region.kind == "coverage" and res.strategy == "ours_coverage"
             assert res.reason.startswith("coverage: ours") and planner.views_used == 1
             assert res.score > 0 and not res.done
+            assert planner.target_track(res) == -1  # it aims at no leaf
         else:  # the paper's rule keeps its stop
+            assert res.reason.startswith("no candidate region")
             assert res.goal is None and planner.views_used == 0

@@ -42,14 +42,11 @@ from plantnbv.arm_bridge.planning import (
 )
 from plantnbv.arm_bridge.safety import SafetyConfig
 from plantnbv.arm_bridge.trajectory import TrajectoryLimits
-from plantnbv.common.geometry import transform_points
 from plantnbv.edge.filters import FilterParams, compute_flags
 from plantnbv.edge.sim import CameraModel, LeafTruth, Renderer, make_scene
 from plantnbv.edge.sim.scenes import ambiguity_family
 from plantnbv.planner.core import Planner, WorldLeaf, WorldRegion
 from plantnbv.planner.nbv import NBVGoalPose
-from plantnbv.planner.scoring import ViewScorer, choose_coverage
-from plantnbv.planner.segmentation import JUMP_EDGE
 from plantnbv.system.errors import LoopConfigError, LoopError
 
 
@@ -481,50 +478,6 @@ class LoopConfig:
             raise LoopConfigError(f"max_attempts={self.max_attempts!r}: expected an int in 1..10")
 
 
-def coverage_view(planner: Planner, res, T_world_camera, K, distortion, flags) -> bool:
-    """Give the scored planner's result a coverage view when no jump-edge region is left.
-
-    Only for ``nbv.strategy == "ours"`` with ``nbv.coverage_views`` and views left in the
-    budget (:func:`plantnbv.planner.scoring.choose_coverage`); the paper's rules keep their
-    stop rule. On success the result's goal, reason, strategy (``ours_coverage``) and score are
-    set and the planner's view budget is charged.
-
-    Returns:
-        True when a coverage goal was set.
-    """
-    p = planner.params.nbv
-    if p.strategy != "ours" or not p.coverage_views or planner.volume is None:
-        return False
-    if planner.views_used >= p.max_views or res.points_m is None:
-        return False
-    H, W = np.asarray(flags).shape
-    pts = np.asarray(res.points_m)
-    sub = pts[::3, ::3]
-    ok = np.all(np.isfinite(sub), axis=-1) & ((np.asarray(flags)[::3, ::3] & JUMP_EDGE) == 0)
-    scorer = ViewScorer(
-        planner.volume, K, distortion, H, W, p, transform_points(T_world_camera, sub[ok])
-    )
-    scorer.mark_looked(T_world_camera, 3 * p.score_rays)
-    fin = np.all(np.isfinite(pts), axis=-1) & ((np.asarray(flags) & JUMP_EDGE) == 0)
-    best, notes, n = choose_coverage(T_world_camera, scorer, p, pts[fin], planner.reachable)
-    res.notes = [*res.notes, *notes]
-    if best is None:
-        return False
-    planner.views_used += 1
-    sign = "+" if best.angle_rad >= 0 else "-"
-    res.goal = best
-    res.done = False
-    res.reason = (
-        f"coverage: ours, no jump-edge region left, score {best.score * 1e4:.2f} cm² "
-        f"(frontier {best.terms['frontier_m2'] * 1e4:.2f} cm²), rotate "
-        f"{sign}{abs(np.degrees(best.angle_rad)):.0f} deg about the plant's middle, "
-        f"best of {n} candidates"
-    )
-    res.strategy = "ours_coverage"
-    res.score, res.score_terms = float(best.score), {k: float(v) for k, v in best.terms.items()}
-    return True
-
-
 def filter_params_for(world: PlantWorld, margin_m: float) -> FilterParams:
     """The edge filter parameters with the plant's box (world frame) and the camera's limits."""
     box = world.box_world
@@ -583,8 +536,6 @@ def run_loop(
         res = planner.plan(
             rr.depth_m, flags, rr.K, T, distortion=rr.distortion, box_world_m=world.box_world
         )
-        if res.goal is None and str(res.reason).startswith("no candidate region"):
-            coverage_view(planner, res, T, rr.K, rr.distortion, flags)
         t3 = time.perf_counter()
         view = ViewRecord(
             index=k,

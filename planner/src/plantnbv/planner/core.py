@@ -35,7 +35,7 @@ from plantnbv.planner.fusion import FusedModel, SegmentObservation
 from plantnbv.planner.nbv import NBVGoalPose, order_regions, plan_region
 from plantnbv.planner.plausibility import implausible_frame, implausible_segmentation
 from plantnbv.planner.regions import JumpRegion, find_regions
-from plantnbv.planner.scoring import ViewScorer, choose_scored
+from plantnbv.planner.scoring import ViewScorer, choose_coverage, choose_scored
 from plantnbv.planner.segmentation import (
     JUMP_EDGE,
     VALID,
@@ -372,8 +372,11 @@ class Planner:
             return None, f"view budget spent ({self.views_used}/{p.max_views} views)", True, notes
         cands = order_regions(regions, p.priority)
         if not cands:
-            if len(leaves) == 1:
+            if len(leaves) == 1:  # a single leaf filling the view: nothing to look behind
                 return None, "no candidate region: a single leaf, outline only", True, notes
+            goal, reason = self._choose_coverage(T, ctx, notes, commit)
+            if goal is not None:
+                return goal, reason, False, notes
             return None, "no candidate region", True, notes
         R, t = T[:3, :3], T[:3, 3]
         skipped_seen = skipped_served = 0
@@ -411,6 +414,48 @@ class Planner:
                 self.fused.tracks[target_track].targeted += 1
         return goal, reason, False, notes
 
+    def _scorer(self, T, ctx: _FrameContext) -> ViewScorer:
+        """The volume's ray caster for this view (observed points on a 3-pixel grid)."""
+        assert self.volume is not None
+        H, W = ctx.shape
+        pts = ctx.points_m[::3, ::3]
+        ok = np.all(np.isfinite(pts), axis=-1) & ((ctx.flags[::3, ::3] & JUMP_EDGE) == 0)
+        scorer = ViewScorer(
+            self.volume, ctx.K, ctx.distortion, H, W, self.params.nbv, transform_points(T, pts[ok])
+        )
+        scorer.mark_looked(T, 3 * self.params.nbv.score_rays)
+        return scorer
+
+    def _choose_coverage(self, T, ctx: _FrameContext, notes: list[str], commit: bool):
+        """A coverage view when no jump-edge region is left (``ours`` with ``nbv.coverage_views``).
+
+        The paper's rules (``paper45``, ``incr10``) keep their stop rule. The view is the best
+        predicted one about the middle of the observed plant
+        (:func:`plantnbv.planner.scoring.choose_coverage`) and is charged to the view budget.
+        """
+        p = self.params.nbv
+        if p.strategy != "ours" or not p.coverage_views or self.volume is None:
+            return None, ""
+        scorer = self._scorer(T, ctx)
+        fin = np.all(np.isfinite(ctx.points_m), axis=-1) & ((ctx.flags & JUMP_EDGE) == 0)
+        best, rej, n = choose_coverage(T, scorer, p, ctx.points_m[fin], self.reachable)
+        notes += rej
+        if best is None:
+            return None, ""
+        if commit:
+            self.views_used += 1
+        sign = "+" if best.angle_rad >= 0 else "-"
+        reason = (
+            f"coverage: ours, no jump-edge region left, score {best.score * 1e4:.2f} cm² "
+            f"(frontier {best.terms['frontier_m2'] * 1e4:.2f} cm²), rotate "
+            f"{sign}{abs(np.degrees(best.angle_rad)):.0f} deg about the plant's middle, "
+            f"best of {n} candidates"
+        )
+        ctx.strategy = "ours_coverage"
+        ctx.score = float(best.score)
+        ctx.score_terms = {k: float(v) for k, v in best.terms.items()}
+        return best, reason
+
     def _choose_rule(self, eligible, T, ctx: _FrameContext, notes: list[str]):
         """The first region whose unscored rule gives an acceptable pose (paper45, incr10, rule)."""
         p = self.params.nbv
@@ -446,13 +491,7 @@ class Planner:
         p = self.params.nbv
         if self.volume is None:
             raise PlannerError("the scored NBV needs the volume: it is integrated before choosing")
-        H, W = ctx.shape
-        pts = ctx.points_m[::3, ::3]
-        ok = np.all(np.isfinite(pts), axis=-1) & ((ctx.flags[::3, ::3] & JUMP_EDGE) == 0)
-        scorer = ViewScorer(
-            self.volume, ctx.K, ctx.distortion, H, W, p, transform_points(T, pts[ok])
-        )
-        scorer.mark_looked(T, 3 * p.score_rays)
+        scorer = self._scorer(T, ctx)
         best, rej, n_scored = choose_scored(
             [r for r, _, _ in eligible],
             T,
@@ -486,5 +525,7 @@ class Planner:
         if result.goal is None:
             return -1
         r = result.goal.region
+        if not r.leaf_ids:  # a coverage view aims at no leaf
+            return -1
         lid = r.leaf_ids[1] if r.kind == "occlusion" else r.leaf_ids[0]
         return result.track_ids.get(lid, -1)
