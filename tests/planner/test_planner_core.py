@@ -7,7 +7,7 @@ import pytest
 
 from helpers import planner_synthetic as syn
 from plantnbv.planner.config import PlannerParams
-from plantnbv.planner.core import Planner
+from plantnbv.planner.core import Planner, StopCode
 from plantnbv.planner.errors import PlannerInputError
 
 
@@ -23,17 +23,20 @@ def test_bad_inputs_give_a_null_goal_with_the_reason():
     p = Planner()
     T = np.eye(4)
     nan = np.full_like(f.depth_m, np.nan)
-    assert p.plan(nan, f.flags, f.K, T).reason == "no valid pixels"
+    r = p.plan(nan, f.flags, f.K, T)
+    assert r.reason == "no valid pixels" and r.stop_code is StopCode.NO_VALID_PIXELS
     assert p.plan(f.depth_m, np.zeros_like(f.flags), f.K, T).reason == "no valid pixels"
     allj = np.full_like(f.flags, 3)
-    assert p.plan(f.depth_m, allj, f.K, T).reason == "every pixel a jump edge"
+    r = p.plan(f.depth_m, allj, f.K, T)
+    assert r.reason == "every pixel a jump edge" and r.stop_code is StopCode.ALL_JUMP_EDGES
     boxed = np.full_like(f.flags, 5)  # all out of box
     r = p.plan(f.depth_m, boxed, f.K, T)
-    assert r.goal is None and r.reason == "no planes"
+    assert r.goal is None and r.reason == "no planes" and r.stop_code is StopCode.NO_PLANES
     # A single leaf filling the view: one plane everywhere, no jump edges.
     flat = np.full_like(f.depth_m, 0.18)
     r = p.plan(flat, np.ones_like(f.flags), f.K, T)
     assert r.goal is None and len(r.leaves) == 1 and "no candidate region" in r.reason
+    assert r.stop_code is StopCode.SINGLE_LEAF
     with pytest.raises(PlannerInputError):
         p.plan(f.depth_m, f.flags, f.K, np.full((4, 4), np.nan))
 
@@ -42,7 +45,7 @@ def test_goal_and_view_budget():
     f = syn.occlusion_scene()
     p = Planner(_params(max_views=1))
     r1 = p.plan(f.depth_m, f.flags, f.K, np.eye(4))
-    assert r1.goal is not None and p.views_used == 1
+    assert r1.goal is not None and p.views_used == 1 and r1.stop_code is StopCode.NONE
     # every stage has its wall and its CPU time
     assert set(r1.cpu_timings_s) == set(r1.timings_s) == {
         "segmentation", "regions", "fusion", "volume", "nbv"
@@ -50,6 +53,7 @@ def test_goal_and_view_budget():
     assert all(0.0 <= v < 60.0 for v in r1.cpu_timings_s.values())
     r2 = p.plan(f.depth_m, f.flags, f.K, np.eye(4))
     assert r2.goal is None and r2.done and "view budget spent" in r2.reason
+    assert r2.stop_code is StopCode.VIEW_BUDGET
 
 
 def test_a_pivot_is_served_at_most_max_serves_times():

@@ -355,6 +355,7 @@ class ViewRecord:
         label_to_track: this view's label → fused leaf id.
         goal: the planner's goal (or None).
         reason: the planner's reason for its goal / stop.
+        stop_code: the planner's typed stop cause (``StopCode``; empty with a goal).
         render_time_s, filter_time_s, plan_time_s: stage times [s].
         planner_timings_s: the planner's own stage times [s].
         move: the move that led from this view to the next (None for the last view).
@@ -380,6 +381,7 @@ class ViewRecord:
     filter_time_s: float
     plan_time_s: float
     planner_timings_s: dict[str, float] = field(default_factory=dict)
+    stop_code: str = ""
     move: Move | None = None
     move_time_s: float = 0.0
     attempts: list[Attempt] = field(default_factory=list)
@@ -400,6 +402,7 @@ class LoopRun:
     strategy: str
     views: list[ViewRecord] = field(default_factory=list)
     stop_reason: str = ""
+    stop_cause: str = ""
     truth: dict[int, LeafTruth] = field(default_factory=dict)
     leaf_ids: list[int] = field(default_factory=list)
     target_leaf_id: int = -1
@@ -526,6 +529,7 @@ def run_loop(
         T = arm.start_at(world.start_pose)
     except MoveRefusedError as exc:
         run.stop_reason = f"start view unreachable: {exc}"
+        run.stop_cause = f"start view unreachable: {exc.reason}"
         return run
     planner: Planner = strategy.make_planner(reachable=arm.reachable, max_views=cfg.max_views)
     rng = np.random.default_rng(seed + 7919)
@@ -555,6 +559,7 @@ def run_loop(
             filter_time_s=filter_s,
             plan_time_s=t3 - t2,
             planner_timings_s=dict(res.timings_s),
+            stop_code=str(res.stop_code),
         )
         if cfg.keep_images:
             view.images = {
@@ -566,7 +571,7 @@ def run_loop(
             }
         run.views.append(view)
         if k == cfg.max_views - 1:
-            run.stop_reason = "view budget spent"
+            run.stop_reason = run.stop_cause = "view budget spent"
             break
         moved = False
         for attempt in range(cfg.max_attempts):
@@ -576,6 +581,7 @@ def run_loop(
             )
             if choice is None:
                 run.stop_reason = strategy.stop_reason(view)
+                run.stop_cause = strategy.stop_cause(view)
                 break
             reachable = arm.reachable(choice.T_world_camera, choice.pivot_m)
             try:
@@ -585,7 +591,7 @@ def run_loop(
                     Attempt(choice.T_world_camera, choice.pivot_m, reachable, False, exc.reason)
                 )
                 run.refused_moves += 1
-                run.stop_reason = f"move refused: {exc.reason}"
+                run.stop_reason = run.stop_cause = f"move refused: {exc.reason}"
                 continue
             view.attempts.append(Attempt(choice.T_world_camera, choice.pivot_m, reachable, True))
             view.move = move

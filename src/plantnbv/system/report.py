@@ -509,16 +509,15 @@ def observations(rows) -> str:
 
 
 def stop_reasons(rows, kind, strategy) -> str:
+    """Why the runs of ``strategy`` on ``kind`` stopped, counted by typed cause.
+
+    Rows written before the typed cause (``stop_cause``) count by their whole ``stop_reason``.
+    """
     counts: dict[str, int] = {}
     for r in rows:
         if r.get("scene") == kind and r.get("strategy") == strategy:
-            reason = str(r.get("stop_reason", r.get("error", "")))
-            reason = (
-                reason.split(":")[0]
-                if reason.startswith(("planner", "move refused")) is False
-                else ":".join(reason.split(":")[:2])
-            )
-            counts[reason] = counts.get(reason, 0) + 1
+            cause = str(r.get("stop_cause") or r.get("stop_reason") or r.get("error", ""))
+            counts[cause] = counts.get(cause, 0) + 1
     return ", ".join(f"{k} ({v})" for k, v in sorted(counts.items(), key=lambda kv: -kv[1]))
 
 

@@ -199,6 +199,7 @@ def score_run(run: LoopRun) -> dict:
         "views": run.n_views,
         "moves": max(0, run.n_views - 1),
         "stop_reason": run.stop_reason,
+        "stop_cause": run.stop_cause,
         "refused_moves": run.refused_moves,
     }
     if not run.views:

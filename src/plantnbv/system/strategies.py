@@ -125,6 +125,10 @@ class Strategy:
     def stop_reason(self, view) -> str:
         return f"planner: {view.reason}" if view.reason else "planner stopped"
 
+    def stop_cause(self, view) -> str:
+        """The typed form of :meth:`stop_reason`, for grouping runs (no text parsing)."""
+        return f"planner: {view.stop_code}" if view.stop_code else "planner stopped"
+
 
 @dataclass(eq=False)
 class NoMove(Strategy):
@@ -132,6 +136,9 @@ class NoMove(Strategy):
         return None
 
     def stop_reason(self, view) -> str:
+        return "no move (baseline)"
+
+    def stop_cause(self, view) -> str:
         return "no move (baseline)"
 
 

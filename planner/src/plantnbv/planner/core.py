@@ -22,6 +22,7 @@ Stop rule, in order (the first that holds gives ``goal=None`` and its reason):
 
 from __future__ import annotations
 
+import enum
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -68,6 +69,22 @@ class WorldRegion:
     normal: np.ndarray
 
 
+class StopCode(enum.StrEnum):
+    """Why a plan has no goal, typed (the ``reason`` text says the same for people)."""
+
+    NONE = ""
+    NO_VALID_PIXELS = "no_valid_pixels"
+    ALL_JUMP_EDGES = "all_jump_edges"
+    NOT_A_PLANT = "not_a_plant"
+    NO_PLANES = "no_planes"
+    VIEW_BUDGET = "view_budget"
+    SINGLE_LEAF = "single_leaf"
+    NO_CANDIDATE_REGION = "no_candidate_region"
+    TARGET_SEEN = "target_seen"
+    ALL_SERVED = "all_served"
+    UNREACHABLE = "unreachable"
+
+
 @dataclass(eq=False)
 class PlanResult:
     """Result of :meth:`Planner.plan`.
@@ -85,6 +102,7 @@ class PlanResult:
         cpu_timings_s: CPU seconds of the planning thread per stage (``time.thread_time``; the
             same keys): the figure that other processes on a busy machine inflate least.
         notes: rejected candidates and other remarks.
+        stop_code: why there is no goal (``StopCode.NONE`` with a goal).
     """
 
     labels: np.ndarray
@@ -100,6 +118,7 @@ class PlanResult:
     cpu_timings_s: dict[str, float] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
     points_m: np.ndarray | None = field(default=None, repr=False)
+    stop_code: StopCode = StopCode.NONE
     strategy: str = ""  # the NBV rule that chose the goal ("" : no goal)
     score: float = float("nan")  # predicted score of the goal (NaN: not scored)
     score_terms: dict[str, float] = field(default_factory=dict)
@@ -151,6 +170,7 @@ class _FrameContext:
     strategy: str = ""
     score: float = float("nan")
     score_terms: dict[str, float] = field(default_factory=dict)
+    stop_code: StopCode = StopCode.NONE
 
 
 @dataclass
@@ -249,12 +269,28 @@ class Planner:
             valid = ((fl & VALID) != 0) & np.isfinite(depth) & (depth > 0)
         n_valid = int(valid.sum())
         if n_valid == 0:
-            return PlanResult(empty, [], [], None, "no valid pixels", done=True)
+            return PlanResult(
+                empty,
+                [],
+                [],
+                None,
+                "no valid pixels",
+                done=True,
+                stop_code=StopCode.NO_VALID_PIXELS,
+            )
         n_jump = int((valid & ((fl & JUMP_EDGE) != 0)).sum())
         if n_jump >= 0.95 * n_valid:
-            return PlanResult(empty, [], [], None, "every pixel a jump edge", done=True)
+            return PlanResult(
+                empty,
+                [],
+                [],
+                None,
+                "every pixel a jump edge",
+                done=True,
+                stop_code=StopCode.ALL_JUMP_EDGES,
+            )
         if why := implausible_frame(depth, fl, p.segmentation):
-            return PlanResult(empty, [], [], None, why)
+            return PlanResult(empty, [], [], None, why, stop_code=StopCode.NOT_A_PLANT)
 
         t0, c0 = time.perf_counter(), time.thread_time()
         cpu: dict[str, float] = {}
@@ -278,6 +314,7 @@ class Planner:
                 timings_s=timings,
                 cpu_timings_s=cpu,
                 points_m=seg.points_m,
+                stop_code=StopCode.NO_PLANES,
             )
         if why := implausible_segmentation(seg, p.segmentation):
             timings["regions"] = timings["nbv"] = 0.0
@@ -290,6 +327,7 @@ class Planner:
                 timings_s=timings,
                 cpu_timings_s=cpu,
                 points_m=seg.points_m,
+                stop_code=StopCode.NOT_A_PLANT,
             )
         regions = find_regions(fl, seg.labels, seg.points_m, seg.leaves, p.regions)
         t2, c2 = time.perf_counter(), time.thread_time()
@@ -347,6 +385,7 @@ class Planner:
         result.goal, result.reason, result.done, result.notes = goal, reason, done, notes
         result.strategy = ctx.strategy if goal is not None else ""
         result.score, result.score_terms = ctx.score, ctx.score_terms
+        result.stop_code = StopCode.NONE if goal is not None else ctx.stop_code
         return result
 
     def _integrate(self, depth, fl, K, T, distortion, seg, box_world_m) -> None:
@@ -369,14 +408,17 @@ class Planner:
         p = self.params.nbv
         notes: list[str] = []
         if self.views_used >= p.max_views:
+            ctx.stop_code = StopCode.VIEW_BUDGET
             return None, f"view budget spent ({self.views_used}/{p.max_views} views)", True, notes
         cands = order_regions(regions, p.priority)
         if not cands:
             if len(leaves) == 1:  # a single leaf filling the view: nothing to look behind
+                ctx.stop_code = StopCode.SINGLE_LEAF
                 return None, "no candidate region: a single leaf, outline only", True, notes
             goal, reason = self._choose_coverage(T, ctx, notes, commit)
             if goal is not None:
                 return goal, reason, False, notes
+            ctx.stop_code = StopCode.NO_CANDIDATE_REGION
             return None, "no candidate region", True, notes
         R, t = T[:3, :3], T[:3, 3]
         skipped_seen = skipped_served = 0
@@ -394,13 +436,16 @@ class Planner:
             eligible.append((r, pivot_w, target_track))
         if not eligible:
             if skipped_seen and not skipped_served and skipped_seen == len(cands):
+                ctx.stop_code = StopCode.TARGET_SEEN
                 return None, "target leaf seen enough", True, notes
+            ctx.stop_code = StopCode.ALL_SERVED
             return None, "all regions served", True, notes
         if p.strategy == "ours" and self.volume is not None:
             goal, reason = self._choose_scored(eligible, leaves, T, ctx, notes)
         else:
             goal, reason = self._choose_rule(eligible, T, ctx, notes)
         if goal is None:
+            ctx.stop_code = StopCode.UNREACHABLE
             return None, "unreachable: every candidate pose was refused", True, notes
         r = goal.region
         pivot_w = goal.pivot_world_m
