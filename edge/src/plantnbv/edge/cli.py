@@ -38,10 +38,15 @@ from plantnbv.edge.snapshot import snapshot_with_jump_edges
 NPZ_REQUIRED = ("depth_m", "amplitude", "K", "T_world_camera")
 
 
-def _add_scene_args(p: argparse.ArgumentParser) -> None:
-    """``--scene`` (required) and ``--seed`` of a simulated scene."""
+def _add_scene_parser(
+    sub: argparse._SubParsersAction[argparse.ArgumentParser], name: str, help: str, description: str
+) -> argparse.ArgumentParser:
+    """Subcommand ``name`` on one simulated scene: ``--scene`` (required), ``--seed``, ``--log-level``."""
+    p = sub.add_parser(name, help=help, description=description)
     p.add_argument("--scene", required=True, help="scene name (occlusion, ambiguity, ...)")
     p.add_argument("--seed", type=int, default=0, help="scene seed (0)")
+    add_log_level_arg(p, default="warning")
+    return p
 
 
 def _add_filter_args(p: argparse.ArgumentParser) -> None:
@@ -150,22 +155,22 @@ def build_parser() -> argparse.ArgumentParser:
     _add_filter_args(flt)
     add_log_level_arg(flt, default="warning")
 
-    snap = sub.add_parser(
+    snap = _add_scene_parser(
+        sub,
         "snapshot",
         help="render one simulated frame to .npz (and PNG); needs plantnbv-edge[sim]",
         description="Render one frame of a simulated scene: FRAME.npz with depth_m, amplitude, "
         "K, T_world_camera, gt_leaf_id, gt_mixed (see the simulator), and with --png a figure "
         "of depth, amplitude, the mixed-pixel mask and the detected jump-edge pixels.",
     )
-    _add_scene_args(snap)
     snap.add_argument(
         "--pose", metavar="T.json", help="4x4 T_world_camera as JSON (default: start)"
     )
     snap.add_argument("-o", "--output", required=True, metavar="FRAME.npz")
     snap.add_argument("--png", metavar="FIG.png", help="also write the figure")
     snap.add_argument("--camera-file", help="camera model file (default: CamCube 3.0)")
-    add_log_level_arg(snap, default="warning")
-    sp = sub.add_parser(
+    sp = _add_scene_parser(
+        sub,
         "start-pose",
         help="print a simulated scene's start view (4x4 T_world_camera, JSON); needs [sim]",
         description="The paper's initial placement for a simulated scene: the camera 15-20 cm "
@@ -173,9 +178,7 @@ def build_parser() -> argparse.ArgumentParser:
         "bridge so that the arm starts there: plantnbv-arm run --arm sim --start-camera-pose "
         '"$(plantnbv-edge start-pose --scene occlusion)".',
     )
-    _add_scene_args(sp)
     sp.add_argument("--plant-index", type=int, default=0, help="plant of a tray (0)")
-    add_log_level_arg(sp, default="warning")
     from plantnbv.edge.calibration import add_intrinsics_parser
 
     add_intrinsics_parser(sub)
