@@ -223,7 +223,11 @@ class ViewScorer:
         """Flat voxel id (-1: none) and z-depth [m] each ray of a ``cells``-grid meets first."""
         p = self.params
         return self.volume.first_hit(
-            T_world_camera, self.rays(cells), self.blocking, p.min_range_m, p.max_range_m
+            T_world_camera,
+            self.rays(cells),
+            self.blocking,
+            min_range_m=p.min_range_m,
+            max_range_m=p.max_range_m,
         )
 
     def mark_looked(self, T_world_camera: np.ndarray, cells: int) -> int:

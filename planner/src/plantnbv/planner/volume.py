@@ -321,21 +321,20 @@ class OccupancyVolume:
         T_world_camera: np.ndarray,
         rays_camera: np.ndarray,
         blocking: np.ndarray,
-        min_range_m: float = 0.0,
-        max_range_m: float = np.inf,
-        step_voxels: float = 2.0,
+        **march_options: float,
     ) -> tuple[np.ndarray, np.ndarray]:
         """March the rays of one camera to the first ``blocking`` voxel (see :meth:`march`).
 
         Args:
             T_world_camera: the camera pose.
             rays_camera: (R, 3) ray directions in the camera frame scaled so that z = 1.
-            blocking, min_range_m, max_range_m, step_voxels: as :meth:`march`.
+            blocking: as :meth:`march`.
+            **march_options: ``min_range_m``, ``max_range_m``, ``step_voxels``, as :meth:`march`.
         """
         R = np.asarray(T_world_camera[:3, :3], dtype=np.float64)
         d = np.asarray(rays_camera, dtype=np.float64) @ R.T
         o = np.broadcast_to(np.asarray(T_world_camera[:3, 3], dtype=np.float64), d.shape)
-        return self.march(o, d, blocking, min_range_m, max_range_m, step_voxels)
+        return self.march(o, d, blocking, **march_options)
 
     def march(
         self,
