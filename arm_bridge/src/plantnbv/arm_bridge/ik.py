@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -233,18 +234,26 @@ def solve_ik(
 
 
 def solve_ik_world(
-    wam: WamModel,
-    T_world_target: np.ndarray,
-    q_seed,
-    config: IKConfig | None = None,
-    frame: str = "camera",
-    rng: np.random.Generator | None = None,
+    wam: WamModel, T_world_target: np.ndarray, *args: Any, **kwargs: Any
 ) -> IKResult:
-    """:func:`solve_ik` for a target given in the world frame (``T_base_world · T_world_target``)."""
+    """:func:`solve_ik` for a target given in the world frame (``T_base_world · T_world_target``).
+
+    Args:
+        wam: the model.
+        T_world_target: 4×4 target pose of ``frame`` in the world frame.
+        *args, **kwargs: the other arguments of :func:`solve_ik` (``q_seed``, ``config``,
+            ``frame``, ``rng``), forwarded unchanged.
+
+    Returns:
+        :class:`IKResult`.
+
+    Raises:
+        IKError, KinematicsError: as :func:`solve_ik`.
+    """
     T = np.asarray(T_world_target, dtype=np.float64)
     if T.shape != (4, 4):
         raise IKError(f"target must be a 4x4 pose, got shape {T.shape}")
-    return solve_ik(wam, wam.T_base_world @ T, q_seed, config, frame, rng)
+    return solve_ik(wam, wam.T_base_world @ T, *args, **kwargs)
 
 
 __all__ = ["IKConfig", "IKResult", "solve_ik", "solve_ik_world", "pose_error"]
