@@ -1,4 +1,4 @@
-"""The fused plant model across views (issue 7, "The loop"; world frame).
+"""The fused plant model across views, in the world frame (docs/planner.md, "Fused model").
 
 Each segmented leaf of a view is matched to a *tracked leaf* by its plane and its position: the
 normals agree within ``match_angle_deg``, the segment's centroid lies within ``match_dist_m`` of
