@@ -158,6 +158,13 @@ def region_to_world(region: JumpRegion, T_world_camera: np.ndarray) -> WorldRegi
     )
 
 
+def _stopped(
+    labels: np.ndarray, reason: str, code: StopCode, done: bool = True, **kw
+) -> PlanResult:
+    """A result without leaves, regions or goal: the plan stopped early for ``code``."""
+    return PlanResult(labels, [], [], None, reason, done=done, stop_code=code, **kw)
+
+
 @dataclass(eq=False)
 class _FrameContext:
     """What the NBV choice needs of the frame, and what it reports back."""
@@ -269,28 +276,12 @@ class Planner:
             valid = ((fl & VALID) != 0) & np.isfinite(depth) & (depth > 0)
         n_valid = int(valid.sum())
         if n_valid == 0:
-            return PlanResult(
-                empty,
-                [],
-                [],
-                None,
-                "no valid pixels",
-                done=True,
-                stop_code=StopCode.NO_VALID_PIXELS,
-            )
+            return _stopped(empty, "no valid pixels", StopCode.NO_VALID_PIXELS)
         n_jump = int((valid & ((fl & JUMP_EDGE) != 0)).sum())
         if n_jump >= 0.95 * n_valid:
-            return PlanResult(
-                empty,
-                [],
-                [],
-                None,
-                "every pixel a jump edge",
-                done=True,
-                stop_code=StopCode.ALL_JUMP_EDGES,
-            )
+            return _stopped(empty, "every pixel a jump edge", StopCode.ALL_JUMP_EDGES)
         if why := implausible_frame(depth, fl, p.segmentation):
-            return PlanResult(empty, [], [], None, why, stop_code=StopCode.NOT_A_PLANT)
+            return _stopped(empty, why, StopCode.NOT_A_PLANT, done=False)
 
         t0, c0 = time.perf_counter(), time.thread_time()
         cpu: dict[str, float] = {}
@@ -304,30 +295,24 @@ class Planner:
         timings["segmentation"], cpu["segmentation"] = t1 - t0, c1 - c0
         if not seg.leaves:
             timings["regions"] = timings["nbv"] = 0.0
-            return PlanResult(
+            return _stopped(
                 seg.labels,
-                [],
-                [],
-                None,
                 "no planes",
-                done=True,
+                StopCode.NO_PLANES,
                 timings_s=timings,
                 cpu_timings_s=cpu,
                 points_m=seg.points_m,
-                stop_code=StopCode.NO_PLANES,
             )
         if why := implausible_segmentation(seg, p.segmentation):
             timings["regions"] = timings["nbv"] = 0.0
-            return PlanResult(
+            return _stopped(
                 empty,
-                [],
-                [],
-                None,
                 why,
+                StopCode.NOT_A_PLANT,
+                done=False,
                 timings_s=timings,
                 cpu_timings_s=cpu,
                 points_m=seg.points_m,
-                stop_code=StopCode.NOT_A_PLANT,
             )
         regions = find_regions(fl, seg.labels, seg.points_m, seg.leaves, p.regions)
         t2, c2 = time.perf_counter(), time.thread_time()
