@@ -2,14 +2,22 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 import sys
 import time
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 
 from plantnbv.system.deploy.process import ChildProcess
+
+# CI runs the property tests on a fixed seed (`HYPOTHESIS_PROFILE=ci` in .ci/run) so a red run
+# reproduces; locally every run draws new examples and so keeps searching.
+settings.register_profile("ci", derandomize=True, print_blob=True)
+settings.register_profile("dev", print_blob=True)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "dev"))
 
 REPO = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent

@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from plantnbv.arm_bridge.errors import ArmConfigError, TrajectoryError
 from plantnbv.arm_bridge.model import WAM7_LOWER_RAD, WAM7_UPPER_RAD
 from plantnbv.arm_bridge.trajectory import (
+    REST_SPEED_RAD_S,
     TrajectoryLimits,
     check_trajectory_limits,
     plan_from_state,
@@ -60,14 +61,18 @@ def test_rest_to_rest_within_limits_and_reaches_goal(a, b, lim):
 
 @settings(max_examples=100, deadline=None)
 @given(a=unit7, b=unit7, v=st.lists(st.floats(-1.0, 1.0), min_size=7, max_size=7), lim=limits_st)
+# Speeds at the rest threshold: a braking shorter than the sampling's time resolution (CI, stop 17).
+@example(np.zeros(7), np.zeros(7), [0.0] * 6 + [5.960464477539063e-08], TrajectoryLimits(0.0546875, 1.0, 50.0))
+@example(np.zeros(7), np.zeros(7), [0.0] * 6 + [1e-7], TrajectoryLimits(0.05, 5.0, 50.0))
 def test_preempt_from_moving_state_within_limits(a, b, v, lim):
     # Start in the inner half of the range so braking cannot leave the limits.
     q0 = LO + (0.25 + 0.5 * a) * (HI - LO)
     q1 = LO + b * (HI - LO)
     dq0 = np.array(v) * lim.v * 0.3
     traj = plan_from_state(q0, dq0, q1, lim)
-    # The planner treats a speed below 1e-12 rad/s as rest (trajectory.py), so compare to that.
-    np.testing.assert_allclose(traj.dq_rad_s[0], dq0, rtol=1e-7, atol=1e-12)
+    # A state slower than REST_SPEED_RAD_S on every joint is rest: no braking is planned.
+    expected_dq0 = dq0 if np.max(np.abs(dq0)) >= REST_SPEED_RAD_S else np.zeros(7)
+    np.testing.assert_allclose(traj.dq_rad_s[0], expected_dq0, rtol=1e-7, atol=0.0)
     np.testing.assert_array_equal(traj.q_rad[-1], q1)
     T_stop = np.max(np.abs(dq0) / lim.a)
     q_stop = q0 + 0.5 * dq0 * T_stop

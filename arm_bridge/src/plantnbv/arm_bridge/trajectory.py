@@ -26,6 +26,9 @@ from plantnbv.arm_bridge.errors import ArmConfigError, TrajectoryError
 from plantnbv.arm_bridge.model import N_JOINTS
 from plantnbv.common.messages import ReasonCode
 
+REST_SPEED_RAD_S = 1e-9
+"""Below this speed on every joint a state is at rest and no braking is planned."""
+
 
 def _vec7(value, name: str) -> tuple[float, ...]:
     arr = np.asarray(value, dtype=np.float64)
@@ -223,10 +226,12 @@ def plan_stop(q, dq, limits: TrajectoryLimits) -> Trajectory:
     """
     q = _check(q, "q")
     dq = _check(dq, "dq")
-    T = float(np.max(np.abs(dq) / limits.a))
-    if T < 1e-9:
+    if float(np.max(np.abs(dq))) < REST_SPEED_RAD_S:
         return Trajectory(np.zeros(1), q[None].copy(), np.zeros((1, N_JOINTS)))
+    T = float(np.max(np.abs(dq) / limits.a))
     t = _sample_times(T, limits.command_rate_hz)
+    if len(t) == 1:  # a braking shorter than the time resolution still starts at dq
+        t = np.array([0.0, T])
     frac = 1.0 - t / T
     qs = q + dq[None] * (t - 0.5 * t * t / T)[:, None]
     dqs = dq[None] * frac[:, None]
