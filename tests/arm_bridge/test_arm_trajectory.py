@@ -61,8 +61,13 @@ def test_rest_to_rest_within_limits_and_reaches_goal(a, b, lim):
 
 @settings(max_examples=100, deadline=None)
 @given(a=unit7, b=unit7, v=st.lists(st.floats(-1.0, 1.0), min_size=7, max_size=7), lim=limits_st)
-# Speeds at the rest threshold: a braking shorter than the sampling's time resolution (CI, stop 17).
-@example(np.zeros(7), np.zeros(7), [0.0] * 6 + [5.960464477539063e-08], TrajectoryLimits(0.0546875, 1.0, 50.0))
+# Speeds at the rest threshold: a braking shorter than the time resolution (a CI failure).
+@example(
+    np.zeros(7),
+    np.zeros(7),
+    [0.0] * 6 + [5.960464477539063e-08],
+    TrajectoryLimits(0.0546875, 1.0, 50.0),
+)
 @example(np.zeros(7), np.zeros(7), [0.0] * 6 + [1e-7], TrajectoryLimits(0.05, 5.0, 50.0))
 def test_preempt_from_moving_state_within_limits(a, b, v, lim):
     # Start in the inner half of the range so braking cannot leave the limits.

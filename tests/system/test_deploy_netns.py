@@ -236,17 +236,32 @@ def test_multihost_loop_runs_and_reaches_a_goal(lab):
     need_roles("edge", "planner", "arm")
     procs, watch = start_loop(lab)
     goal = watch.wait_for(lambda o: o.get("schema") == "plantnbv.NBVGoal", 40)
-    reached = watch.wait_for(
-        lambda o: (
-            o.get("schema") == "plantnbv.ArmState"
-            and o.get("status") == "reached"
-            and o.get("goal_seq") == goal["seq"]
-        ),
-        60,
-    )
+    try:
+        reached = watch.wait_for(
+            lambda o: (
+                o.get("schema") == "plantnbv.ArmState"
+                and o.get("status") == "reached"
+                and o.get("goal_seq") == goal["seq"]
+            ),
+            60,
+        )
+    except AssertionError as exc:  # say where the goal stopped: each role's last status and log
+        raise AssertionError(f"{exc}\n{_roles_report(procs, watch)}") from None
     assert reached["goal_seq"] == goal["seq"]
     for name in ("router", "edge", "planner", "arm"):
         assert procs[name].alive(), f"{name} died: {procs[name].stderr_tail()}"
+
+
+def _roles_report(procs, watch) -> str:
+    """Each role's newest status message and stderr tail, for a failure message."""
+    lines = watch.snapshot()
+    out = []
+    for name, proc in procs.items():
+        if name == "watch":
+            continue
+        status = [o for o in lines if o.get("node") == name and "counters" in o][-1:]
+        out.append(f"--- {name}: status {status}\n{proc.stderr_tail(800)}")
+    return "\n".join(out)
 
 
 def _executed_goal_seqs(watch) -> list[int]:
