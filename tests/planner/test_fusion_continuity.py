@@ -5,7 +5,12 @@ from __future__ import annotations
 import numpy as np
 
 from plantnbv.planner.config import FusionParams
-from plantnbv.planner.fusion import FusedModel, SegmentObservation, surfaces_continue
+from plantnbv.planner.fusion import (
+    FusedModel,
+    SegmentObservation,
+    group_continuous,
+    surfaces_continue,
+)
 
 NOISE_M = 0.001  # depth noise of the simulated ToF at the working distance
 STEP_M = 0.0013  # point spacing at the working distance
@@ -106,3 +111,34 @@ def test_continuity_off_keeps_the_segments_apart():
     a, b = _cupped_halves(rng)
     ids = fm.integrate([_obs(1, a), _obs(2, b)])
     assert ids[1] != ids[2]
+
+
+def _cupped_thirds(rng, radius_m=0.04):
+    """The bent blade of :func:`_cupped_halves` cut into three pieces along x."""
+    out = []
+    for x0, x1 in ((-0.03, -0.01), (-0.01, 0.01), (0.01, 0.03)):
+        x, y = _grid(x0, x1)
+        out.append(_noisy(rng, x, y, radius_m - np.sqrt(radius_m**2 - x**2)))
+    return out
+
+
+def test_a_curtain_between_two_segments_keeps_them_apart():
+    rng = np.random.default_rng(10)
+    a, b = _cupped_halves(rng)
+    obs = [_obs(1, a), _obs(2, b)]
+    assert group_continuous(obs, FusionParams()) == [[0, 1]]
+    assert sorted(group_continuous(obs, FusionParams(), separated=[(2, 1)])) == [[0], [1]]
+    fm = FusedModel()
+    ids = fm.integrate(obs, separated=[(1, 2)])
+    assert ids[1] != ids[2] and fm.leaf_count == 2
+
+
+def test_a_curtain_is_not_bridged_through_a_third_segment():
+    rng = np.random.default_rng(11)
+    obs = [_obs(lid, p) for lid, p in zip((1, 2, 3), _cupped_thirds(rng), strict=True)]
+    assert group_continuous(obs, FusionParams()) == [[0, 1, 2]]
+    groups = group_continuous(obs, FusionParams(), separated=[(1, 3)])
+    where = {i: k for k, g in enumerate(groups) for i in g}
+    assert where[0] != where[2] and sorted(i for g in groups for i in g) == [0, 1, 2]
+    # Pairs naming leaves the view does not hold are ignored.
+    assert group_continuous(obs, FusionParams(), separated=[(1, 9), (4, 4)]) == [[0, 1, 2]]

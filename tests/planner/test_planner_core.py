@@ -41,6 +41,19 @@ def test_bad_inputs_give_a_null_goal_with_the_reason():
         p.plan(f.depth_m, f.flags, f.K, np.full((4, 4), np.nan))
 
 
+def test_one_leaf_in_view_of_a_plant_of_several_is_not_the_single_leaf_stop():
+    # The fused model already holds two leaves: a view that shows only one of them (a merged
+    # pair, or one leaf close up) is not "a single leaf filling the view"; ``ours`` looks on.
+    f = syn.occlusion_scene()
+    p = Planner()
+    assert p.plan(f.depth_m, f.flags, f.K, np.eye(4)).goal is not None
+    assert p.fused.leaf_count >= 2
+    flat = np.full_like(f.depth_m, 0.18)
+    r = p.plan(flat, np.ones_like(f.flags), f.K, np.eye(4))
+    assert len(r.leaves) == 1 and r.stop_code is not StopCode.SINGLE_LEAF
+    assert r.goal is not None and r.strategy == "ours_coverage", r.reason
+
+
 def test_goal_and_view_budget():
     f = syn.occlusion_scene()
     p = Planner(_params(max_views=1))

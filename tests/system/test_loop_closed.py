@@ -83,3 +83,16 @@ def test_rotate_pose_about_keeps_the_pivot_distance():
         p_c1 = np.linalg.inv(T) @ np.r_[pivot, 1]
         p_c2 = np.linalg.inv(T2) @ np.r_[pivot, 1]
         assert np.allclose(p_c1, p_c2)
+
+
+def test_leaves_a_curtain_separates_are_two_fused_leaves():
+    # Stacked pair (ambiguity seed 56): at the start view the pair is cut into segments with an
+    # occlusion curtain between them; the continuity rule once joined them into one leaf.
+    world = PlantWorld.make("ambiguity", 56)
+    run = run_loop(world, STRATEGIES["none"], LoopConfig(max_views=1), seed=56)
+    first = run.views[0]
+    curtains = [r.leaf_ids for r in first.regions if r.kind == "occlusion"]
+    assert curtains, [v.reason for v in run.views]
+    for a, b in curtains:
+        assert first.label_to_track[a] != first.label_to_track[b], (a, b, first.label_to_track)
+    assert first.n_fused >= 2

@@ -338,7 +338,8 @@ class Planner:
                         transform_points(T, pts[idx]),
                     )
                 )
-            track_ids = self.fused.integrate(obs)
+            curtains = [r.leaf_ids for r in regions if r.kind == "occlusion"]
+            track_ids = self.fused.integrate(obs, separated=[(a, b) for a, b in curtains])
             for r in regions:
                 if r.kind == "ambiguity" and r.leaf_ids[0] in track_ids:
                     self.fused.tracks[track_ids[r.leaf_ids[0]]].ambiguous = True
@@ -397,7 +398,8 @@ class Planner:
             return None, f"view budget spent ({self.views_used}/{p.max_views} views)", True, notes
         cands = order_regions(regions, p.priority)
         if not cands:
-            if len(leaves) == 1:  # a single leaf filling the view: nothing to look behind
+            # A single leaf filling the view, and the plant is one leaf: nothing to look behind.
+            if len(leaves) == 1 and self.fused.leaf_count <= 1:
                 ctx.stop_code = StopCode.SINGLE_LEAF
                 return None, "no candidate region: a single leaf, outline only", True, notes
             goal, reason = self._choose_coverage(T, ctx, notes, commit)

@@ -24,6 +24,7 @@ stream of garbage frames cannot grow it (and the per-frame matching cost) withou
 
 from __future__ import annotations
 
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from functools import lru_cache
 
@@ -226,16 +227,34 @@ def surfaces_continue(
 
 
 def group_continuous(
-    observations: list[SegmentObservation], params: FusionParams
+    observations: list[SegmentObservation],
+    params: FusionParams,
+    separated: Collection[tuple[int, int]] = (),
 ) -> list[list[int]]:
     """Indices of one view's segments grouped into leaves: segments whose surfaces continue
     into each other (:func:`surfaces_continue`) are one leaf (a curved blade cut into planes).
+
+    A jump-edge curtain between two segments (an occlusion region naming both) is a depth
+    discontinuity measured in the image, the paper's own evidence of two surfaces: such a pair
+    never ends up in one group, directly or through a third segment.
+
+    Args:
+        observations: the view's segments (world frame).
+        params: fusion parameters.
+        separated: pairs of leaf ids (``SegmentObservation.leaf_id``) that a curtain separates.
 
     Returns:
         groups of indices into ``observations`` (each index in exactly one group).
     """
     n = len(observations)
     parent = list(range(n))
+    index = {o.leaf_id: i for i, o in enumerate(observations)}
+    apart_pairs = [
+        (index[a], index[b]) for a, b in separated if a in index and b in index and a != b
+    ]
+
+    def splits_a_pair(ri: int, rj: int) -> bool:
+        return any({root(a), root(b)} == {ri, rj} for a, b in apart_pairs)
 
     def root(i: int) -> int:
         while parent[i] != i:
@@ -255,7 +274,7 @@ def group_continuous(
         apart = np.any(lo[:, None] > hi[None] + reach[..., None], axis=2)
         near = ~(apart | apart.T)
         for i, j in zip(*np.nonzero(np.triu(near, 1)), strict=True):
-            if root(i) == root(j):
+            if root(i) == root(j) or splits_a_pair(root(i), root(j)):
                 continue
             a_m, b_m = observations[i].points_m, observations[j].points_m
             s = float(max(spacing[i], spacing[j]))
@@ -342,13 +361,19 @@ class FusedModel:
             abs(float(n @ obs.centroid_m + d)) <= self.params.match_dist_m
         )
 
-    def integrate(self, observations: list[SegmentObservation]) -> dict[int, int]:
+    def integrate(
+        self,
+        observations: list[SegmentObservation],
+        separated: Collection[tuple[int, int]] = (),
+    ) -> dict[int, int]:
         """Add one view's segments; returns ``{leaf_id: track_id}``.
 
         Args:
             observations: the view's segments (world frame).
+            separated: pairs of leaf ids that a jump-edge curtain separates in this view (the
+                occlusion regions' ``leaf_ids``); they are never joined as one leaf.
         """
-        groups = group_continuous(observations, self.params)
+        groups = group_continuous(observations, self.params, separated)
         joined = [_join(observations, g) for g in groups]
         out = self._integrate_leaves(joined)
         for g, o in zip(groups, joined, strict=True):
