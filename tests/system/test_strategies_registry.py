@@ -73,6 +73,20 @@ def test_ablations_of_ours_run_by_name_and_switch_one_term_off_each():
         assert nbv.strategy == "ours"
 
 
+def test_no_split_twins_perceive_without_the_split_and_move_as_their_base():
+    table = all_strategies(ablations=True)
+    for name in NAMED:
+        base, twin = table[name], table[f"{name}_no_split"]
+        assert type(twin) is type(base) and twin.nbv == base.nbv
+        assert twin.use_reachability == base.use_reachability
+        assert base.make_planner().params.segmentation.split_on_evidence
+        params = twin.make_planner(max_views=3).params
+        assert not params.segmentation.split_on_evidence
+        assert params.nbv == base.make_planner(max_views=3).params.nbv
+    assert "broken_no_split" not in table
+    assert table["best_of_n_no_split"].n_samples == table["best_of_n"].n_samples
+
+
 def test_the_scored_planner_proposes_a_coverage_view_when_no_region_is_left():
     from helpers import planner_synthetic as syn
     from plantnbv.planner.core import Planner

@@ -28,7 +28,7 @@ So a comparison measures the choice of view, nothing else.
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -103,6 +103,8 @@ class Strategy:
         nbv: overrides of the planner's ``NBVParams`` (without the ``nbv.`` prefix).
         use_reachability: give the planner the arm bridge's reachability check.
         teleport: move the camera without the arm.
+        perception: overrides of the other planner parameters, dotted keys
+            (``segmentation.split_on_evidence``), for the ablations of perception.
     """
 
     name: str
@@ -110,10 +112,11 @@ class Strategy:
     nbv: dict[str, Any] = field(default_factory=dict)
     use_reachability: bool = False
     teleport: bool = False
+    perception: dict[str, Any] = field(default_factory=dict)
 
     def make_planner(self, reachable=None, max_views: int = 4) -> Planner:
         """A fresh planner (empty fused model) for one plant."""
-        overrides = {f"nbv.{k}": v for k, v in self.nbv.items()}
+        overrides = {**self.perception, **{f"nbv.{k}": v for k, v in self.nbv.items()}}
         overrides.setdefault("nbv.max_views", max(0, max_views - 1))
         params = PlannerParams().with_overrides(overrides)
         return Planner(params, reachable=reachable if self.use_reachability else None)
@@ -260,7 +263,9 @@ def all_strategies(best_of_n: int = 24, ablations: bool = False) -> dict[str, St
     """Every strategy of the evaluation, by name (``STRATEGY_NAMES``, in that order).
 
     With ``ablations``, also the ablations of ``ours`` (``ABLATIONS``: each term of its score
-    off), which run only when asked by name.
+    off) and, for every strategy but ``broken``, its ``<name>_no_split`` twin that perceives
+    without the split on evidence (``NO_SPLIT``: merged leaves are told apart only by moving,
+    the paper's setting of Fig. 7); they run only when asked by name.
 
     The baselines perceive with the planner's defaults, as ``ours`` does, so that they turn
     about the same pivot; they ignore its goal pose.
@@ -290,7 +295,20 @@ def all_strategies(best_of_n: int = 24, ablations: bool = False) -> dict[str, St
             for name, what, nbv in ABLATIONS
         ]
     )
+    if ablations:
+        strategies += [
+            replace(
+                s,
+                name=f"{s.name}_no_split",
+                title=f"{s.title}; no split on evidence",
+                perception={**s.perception, **NO_SPLIT},
+            )
+            for s in strategies[: len(STRATEGY_NAMES) - 1]
+        ]
     return {s.name: s for s in strategies}
+
+
+NO_SPLIT: dict[str, Any] = {"segmentation.split_on_evidence": False}
 
 
 ABLATIONS: tuple[tuple[str, str, dict[str, Any]], ...] = (
