@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
+import pytest
 
 from helpers import planner_synthetic as syn
 from plantnbv.common.geometry import rotate_pose_about, transform_points
 from plantnbv.planner.config import PlannerParams
 from plantnbv.planner.core import Planner
+from plantnbv.planner.errors import PlannerConfigError
+from plantnbv.planner.regions import JumpRegion
 from plantnbv.planner.scoring import ViewScorer, candidate_axes, region_candidates
 
 K = syn.CAMCUBE_K
@@ -171,3 +176,27 @@ def test_the_frontier_prior_is_the_surface_share_near_surface_and_can_be_switche
     t = on.predict(res.goal.T_world_camera, mask)
     assert np.isclose(on.score(t), t["target_m2"] + on.frontier_prior * t["frontier_m2"])
     assert on.score(t) <= off.score(off.predict(res.goal.T_world_camera, mask)) + 1e-12
+
+
+def test_an_ambiguity_region_gets_the_papers_move_unless_asked_to_score_it():
+    m = np.array([0.02, -0.01, 0.2])
+    n = np.array([0.1, 0.3, -1.0])
+    n /= np.linalg.norm(n)
+    region = JumpRegion(
+        "ambiguity", 1, np.zeros((30, 2), int), np.tile(m, (30, 1)), m, (1,), n, np.zeros(3)
+    )
+    (only,) = region_candidates(region, np.eye(4), _params().nbv)
+    axis = np.cross(n, m / np.linalg.norm(m))
+    assert np.allclose(only.axis_world, axis / np.linalg.norm(axis))
+    assert np.isclose(only.angle_rad, np.radians(45.0)) and only.distance_shift_m == 0.0
+    assert only.axis_rule == "paper"
+    # +angle about n × m̂ swings the ray to the pivot towards the frontal view (−n) first.
+    mhat = m / np.linalg.norm(m)
+    assert np.cross(only.axis_world * np.sign(only.angle_rad), mhat) @ -n > 0
+    scored = region_candidates(region, np.eye(4), _params(ambiguity_move="scored").nbv)
+    assert len(scored) > 4 and {round(np.degrees(c.angle_rad)) for c in scored} >= {-45, 45}
+    # an occlusion region is scored over every candidate whatever ambiguity_move says
+    occ = replace(region, kind="occlusion", leaf_ids=(1, 2))
+    assert len(region_candidates(occ, np.eye(4), _params().nbv)) == len(scored)
+    with pytest.raises(PlannerConfigError, match="nbv.ambiguity_move"):
+        _params(ambiguity_move="sideways")

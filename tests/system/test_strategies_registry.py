@@ -67,6 +67,8 @@ def test_ablations_of_ours_run_by_name_and_switch_one_term_off_each():
     assert got["ours_no_target"].nbv["weight_target"] == 0.0
     assert got["ours_no_frontier"].nbv["weight_frontier"] == 0.0
     assert got["ours_prior"].nbv["frontier_prior"] is True
+    assert got["ours_scored_ambiguity"].make_planner().params.nbv.ambiguity_move == "scored"
+    assert table["ours"].make_planner().params.nbv.ambiguity_move == "paper"
     for name, st in got.items():
         assert isinstance(st, PlannerGoal) and st.use_reachability and name in table
         nbv = st.make_planner().params.nbv  # the planner accepts every override

@@ -315,6 +315,7 @@ ABLATIONS: tuple[tuple[str, str, dict[str, Any]], ...] = (
     ("ours_no_target", "target term off", {"weight_target": 0.0}),
     ("ours_no_frontier", "frontier term off", {"weight_frontier": 0.0}),
     ("ours_prior", "frontier weighted by the volume's surface prior", {"frontier_prior": True}),
+    ("ours_scored_ambiguity", "ambiguity regions scored too", {"ambiguity_move": "scored"}),
 )
 
 

@@ -159,6 +159,7 @@ class VolumeParams:
 SIGN_RULES = ("paper", "reveal")
 STRATEGIES = ("ours", "paper45", "incr10", "rule")
 AXIS_RULES = ("paper", "far_side")
+AMBIGUITY_MOVES = ("paper", "scored")
 PRIORITIES = ("n_points", "ambiguity_first", "occlusion_first", "center")
 
 
@@ -201,8 +202,17 @@ class NBVParams:
     weight_frontier: float = 1.0  # ours: weight of the plant's frontier area [-]
     coverage_views: bool = True  # ours: a coverage view when no region is left (loop) [-]
     frontier_prior: bool = False  # ours: frontier area times the volume's surface prior [-]
+    ambiguity_move: str = "paper"  # ours: "paper": an ambiguity region gets the paper's move
+    #                                (n × m̂, +score angle, start distance); "scored": every
+    #                                candidate, as for occlusions (docs/planner.md)
 
     def __post_init__(self) -> None:
+        _check(
+            self.ambiguity_move in AMBIGUITY_MOVES,
+            "nbv.ambiguity_move",
+            self.ambiguity_move,
+            f"one of {AMBIGUITY_MOVES}",
+        )
         _check(self.strategy in STRATEGIES, "nbv.strategy", self.strategy, f"one of {STRATEGIES}")
         object.__setattr__(self, "score_angles_deg", tuple(float(a) for a in self.score_angles_deg))
         _check(

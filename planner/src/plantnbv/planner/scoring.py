@@ -121,6 +121,12 @@ def region_candidates(
     pivot_w = R_wc @ m + t_wc
     axes = candidate_axes(region, params.score_ring_axes)
     thetas = [s * np.radians(a) for a in params.score_angles_deg for s in (1.0, -1.0)]
+    if region.kind == "ambiguity" and params.ambiguity_move == "paper" and axes[0][1] == "paper":
+        # Two leaves merged into one plane: the paper's move, +angle about n × m̂ (the ray to the
+        # pivot swings towards the plane's normal), told the pair apart in 90 % of merged scenes vs
+        # 69 % for the best-scored candidate, whose score values new surface, not the parallax
+        # that separates the pair (docs/planner.md, "Ambiguity: the paper's move").
+        axes, thetas, dists = axes[:1], [np.radians(max(params.score_angles_deg))], [dist]
     # Every (axis, angle) rotation at once (Rodrigues' formula), then the poses.
     a = np.array([ax for ax, _ in axes for _ in thetas]).reshape(-1, 3)
     th = np.tile(np.array(thetas), len(axes))
