@@ -124,6 +124,20 @@ def test_a_driver_fault_aborts_the_motion_and_a_clear_at_rest_recovers():
     assert lc.accept("p", 2, TRAJ, 3.0, 3.0) and lc.setpoint(3.1)[2] == 2
 
 
+def test_a_fault_is_auto_cleared_only_after_it_was_reported():
+    # The driver latches a fault between two state reports (a starved state thread): clearing
+    # it before observe() reports it would make the fault silent (a race seen under load).
+    lc = GoalLifecycle(LifecycleConfig(auto_clear_period_s=0.0))
+    lc.accept("p", 1, TRAJ, 0.0, 0.0)
+    faulted = reading(Q0, ArmStatus.FAULT, message="heartbeat lost")
+    assert lc.faulted(faulted) and not lc.should_auto_clear(faulted, 1.0)
+    assert lc.observe(faulted, 1.0).status == ArmStatus.FAULT
+    assert lc.should_auto_clear(faulted, 1.1)
+    lc.cleared()
+    # the next fault must be reported again before it may be cleared
+    assert not lc.should_auto_clear(faulted, 2.0)
+
+
 def test_a_refused_setpoint_aborts_with_its_cause():
     lc = GoalLifecycle()
     lc.accept("p", 1, TRAJ, 0.0, 0.0)

@@ -136,6 +136,7 @@ class GoalLifecycle:
         self._refusal: Refusal | None = None
         self._accepted: collections.OrderedDict[tuple[str, int], None] = collections.OrderedDict()
         self._last_auto_clear_s = -np.inf
+        self._fault_reported = False  # observe() has reported the current fault at least once
         self.counts = collections.Counter()
 
     # --- goals ---------------------------------------------------------------------------------
@@ -313,6 +314,9 @@ class GoalLifecycle:
             msg = "; ".join(s for s in (refusal.text, msg) if s)
             if code == ReasonCode.NONE:
                 code = refusal.code
+        if status == ArmStatus.FAULT:
+            with self._lock:
+                self._fault_reported = True
         return ArmView(
             status=status,
             goal_seq=goal_seq,
@@ -333,12 +337,15 @@ class GoalLifecycle:
         )
 
     def should_auto_clear(self, reading: ArmReading, now_s: float) -> bool:
-        """A fault may be cleared automatically now: at rest, nothing streaming, not too often."""
+        """A fault may be cleared automatically now: reported at least once by :meth:`observe`
+        (no fault goes unseen), at rest, nothing streaming, not too often."""
         if not self.faulted(reading):
             return False
         if float(np.max(np.abs(reading.dq_rad_s))) > self.cfg.still_velocity_rad_s:
             return False
         with self._lock:
+            if not self._fault_reported:
+                return False
             if now_s - self._last_auto_clear_s < self.cfg.auto_clear_period_s:
                 return False
             self._last_auto_clear_s = now_s
@@ -347,6 +354,7 @@ class GoalLifecycle:
     def cleared(self) -> None:
         """The fault was cleared: a faulted goal outcome becomes idle, nothing resumes."""
         with self._lock:
+            self._fault_reported = False
             if self._outcome is not None and self._outcome.status == ArmStatus.FAULT:
                 self._outcome = _Outcome(ArmStatus.IDLE, ReasonCode.NONE, "")
             self._pending = None
