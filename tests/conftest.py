@@ -13,11 +13,11 @@ from hypothesis import settings
 
 from plantnbv.system.deploy.process import ChildProcess
 
-# CI runs the property tests on a fixed seed (`HYPOTHESIS_PROFILE=ci` in .ci/run) so a red run
-# reproduces; locally every run draws new examples and so keeps searching.
+# `make test` (the README's command, and CI's) runs the property tests on a fixed seed so a red
+# run reproduces; `HYPOTHESIS_PROFILE=explore make test` draws new examples to keep searching.
 settings.register_profile("ci", derandomize=True, print_blob=True)
-settings.register_profile("dev", print_blob=True)
-settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "dev"))
+settings.register_profile("explore", print_blob=True)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 REPO = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent

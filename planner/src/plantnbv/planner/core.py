@@ -338,8 +338,8 @@ class Planner:
                         transform_points(T, pts[idx]),
                     )
                 )
-            curtains = [r.leaf_ids for r in regions if r.kind == "occlusion"]
-            track_ids = self.fused.integrate(obs, separated=[(a, b) for a, b in curtains])
+            curtains = [(r.leaf_ids[0], r.leaf_ids[1]) for r in regions if r.kind == "occlusion"]
+            track_ids = self.fused.integrate(obs, separated=curtains)
             for r in regions:
                 if r.kind == "ambiguity" and r.leaf_ids[0] in track_ids:
                     self.fused.tracks[track_ids[r.leaf_ids[0]]].ambiguous = True
