@@ -12,8 +12,9 @@ from plantnbv.common.geometry import rotate_pose_about, transform_points
 from plantnbv.planner.config import PlannerParams
 from plantnbv.planner.core import Planner
 from plantnbv.planner.errors import PlannerConfigError
+from plantnbv.planner.nbv import choose_axis
 from plantnbv.planner.regions import JumpRegion
-from plantnbv.planner.scoring import ViewScorer, candidate_axes, region_candidates
+from plantnbv.planner.scoring import ViewScorer, candidate_axes, choose_scored, region_candidates
 
 K = syn.CAMCUBE_K
 FRONT = syn.SynthLeaf((-0.015, 0.0, 0.17), (0.0, 0.0, -1.0), (0.025, 0.025))
@@ -185,7 +186,11 @@ def test_an_ambiguity_region_gets_the_papers_move_unless_asked_to_score_it():
     region = JumpRegion(
         "ambiguity", 1, np.zeros((30, 2), int), np.tile(m, (30, 1)), m, (1,), n, np.zeros(3)
     )
-    (only,) = region_candidates(region, np.eye(4), _params().nbv)
+    only, step = region_candidates(region, np.eye(4), _params().nbv)
+    assert not only.fallback and step.fallback  # the paper's incremental step only if refused
+    assert np.allclose(step.axis_world, only.axis_world) and np.isclose(
+        step.angle_rad, np.radians(10.0)
+    )
     axis = np.cross(n, m / np.linalg.norm(m))
     assert np.allclose(only.axis_world, axis / np.linalg.norm(axis))
     assert np.isclose(only.angle_rad, np.radians(45.0)) and only.distance_shift_m == 0.0
@@ -200,3 +205,70 @@ def test_an_ambiguity_region_gets_the_papers_move_unless_asked_to_score_it():
     assert len(region_candidates(occ, np.eye(4), _params().nbv)) == len(scored)
     with pytest.raises(PlannerConfigError, match="nbv.ambiguity_move"):
         _params(ambiguity_move="sideways")
+
+
+def _ambiguity_region(m, n) -> JumpRegion:
+    m, n = np.asarray(m, float), np.asarray(n, float) / np.linalg.norm(n)
+    return JumpRegion(
+        "ambiguity", 1, np.zeros((30, 2), int), np.tile(m, (30, 1)), m, (1,), n, np.zeros(3)
+    )
+
+
+def test_a_face_on_merged_plane_gets_the_paper_rules_own_fallback_axis():
+    # n ∥ m̂: n × m̂ is noise, so the paper's rule (paper45, incr10) takes its degenerate-axis
+    # fallback; the scored NBV's paper move must use the same axis, not the noisy cross product.
+    m = np.array([0.0, 0.0, 0.2])
+    far = np.array([1.0, 0.0, 0.0])
+    region = replace(_ambiguity_region(m, [0.01, 0.0, -1.0]), far_direction=far)
+    params = _params().nbv
+    first = region_candidates(region, np.eye(4), params)[0]
+    axis, _, rule = choose_axis(region, replace(params, axis_rule="paper", sign_rule="paper"))
+    assert rule == "far_side" and first.axis_rule == "far_side"
+    assert np.allclose(first.axis_world, axis)
+
+
+def test_an_ambiguity_pivot_aimed_at_before_gets_every_candidate():
+    region = _ambiguity_region([0.02, -0.01, 0.2], [0.1, 0.3, -1.0])
+    params = _params().nbv
+    assert len(region_candidates(region, np.eye(4), params)) == 2
+    again = region_candidates(region, np.eye(4), params, served_before=True)
+    assert len(again) > 4 and not any(c.fallback for c in again)
+    assert {round(np.degrees(c.angle_rad)) for c in again} >= {-45, -10, 10, 45}
+
+
+class _AngleScorer:
+    """A predictor that values small rotations most (what the volume predicts when the pair's
+    parallax is invisible to it), so that only the ranking rule can pick the paper's move."""
+
+    def region_mask(self, region, T_world_camera, leaves_by_id=None):
+        return None
+
+    def predict_many(self, poses, masks, cells):
+        out = []
+        for T in poses:
+            angle = np.arccos(np.clip((np.trace(T[:3, :3]) - 1.0) / 2.0, -1.0, 1.0))
+            out.append({"s": 1.0 - angle})
+        return out
+
+    def score(self, terms):
+        return terms["s"]
+
+    def clearance_m(self, T_world_camera, candidate):
+        return 1.0
+
+
+def test_the_papers_move_wins_over_a_better_score_and_its_step_serves_when_refused():
+    region = _ambiguity_region([0.02, -0.01, 0.2], [0.1, 0.3, -1.0])
+    params = _params().nbv
+    best, _, n = choose_scored([region], np.eye(4), _AngleScorer(), params)
+    assert n == 2 and np.isclose(best.angle_rad, np.radians(45.0))
+
+    def small_moves_only(T, pivot):
+        return np.arccos(np.clip((np.trace(T[:3, :3]) - 1.0) / 2.0, -1, 1)) < np.radians(20)
+
+    best, notes, _ = choose_scored([region], np.eye(4), _AngleScorer(), params, small_moves_only)
+    assert best is not None and np.isclose(best.angle_rad, np.radians(10.0)) and best.fallback
+    assert any("+45deg" in note for note in notes)
+    # Aimed at before: every candidate, ranked by the score alone.
+    best, _, n = choose_scored([region], np.eye(4), _AngleScorer(), params, served_before={0})
+    assert n > 2 and np.isclose(abs(best.angle_rad), np.radians(10.0))

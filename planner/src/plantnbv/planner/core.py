@@ -234,6 +234,11 @@ class Planner:
                 return
         self._served.append(_Served(pivot_world.copy(), 1, track_ids))
 
+    def _aimed_before(self, pivot_world: np.ndarray, track_id: int) -> bool:
+        """A goal aimed at this pivot or at this fused leaf before."""
+        track = self.fused.tracks.get(track_id)
+        return self._served_count(pivot_world) > 0 or (track is not None and track.targeted > 0)
+
     # -- the plan ----------------------------------------------------------------------------
 
     def plan(
@@ -531,6 +536,9 @@ class Planner:
             p,
             self.reachable,
             leaves_by_id={lf.id: lf for lf in leaves},
+            served_before={
+                i for i, (_, pw, tt) in enumerate(eligible) if self._aimed_before(pw, tt)
+            },
         )
         notes += rej
         if best is None:

@@ -36,7 +36,7 @@ unreachable; the best remaining candidate is the goal.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -45,7 +45,7 @@ from scipy.spatial import cKDTree
 
 from plantnbv.common.geometry import pixel_rays, rotation_about_axis
 from plantnbv.planner.config import NBVParams
-from plantnbv.planner.nbv import NBVGoalPose, _as_bool
+from plantnbv.planner.nbv import NBVGoalPose, _as_bool, choose_axis
 from plantnbv.planner.regions import JumpRegion
 from plantnbv.planner.volume import OCCUPIED, UNKNOWN, OccupancyVolume
 
@@ -59,10 +59,12 @@ class Candidate(NBVGoalPose):
     Attributes:
         score: predicted new surface area [m²] (NaN before scoring).
         terms: the score's terms.
+        fallback: tried only after every candidate that is not a fallback was refused.
     """
 
     score: float = float("nan")
     terms: dict[str, float] = field(default_factory=dict)
+    fallback: bool = False
 
     @property
     def label(self) -> str:
@@ -106,9 +108,17 @@ def candidate_axes(region: JumpRegion, n_ring: int) -> list[tuple[np.ndarray, st
 
 
 def region_candidates(
-    region: JumpRegion, T_world_camera: np.ndarray, params: NBVParams
+    region: JumpRegion, T_world_camera: np.ndarray, params: NBVParams, served_before: bool = False
 ) -> list[Candidate]:
-    """Every candidate pose for one region (unscored)."""
+    """Every candidate pose for one region (unscored).
+
+    Args:
+        region: the region (camera frame).
+        T_world_camera: current camera pose.
+        params: NBV parameters.
+        served_before: the region's pivot was aimed at before; an ambiguity region then gets every
+            candidate, not only the paper's move, which did not tell the pair apart.
+    """
     m = region.median_point_m
     dist = float(np.linalg.norm(m))
     mhat = m / dist
@@ -121,12 +131,21 @@ def region_candidates(
     pivot_w = R_wc @ m + t_wc
     axes = candidate_axes(region, params.score_ring_axes)
     thetas = [s * np.radians(a) for a in params.score_angles_deg for s in (1.0, -1.0)]
-    if region.kind == "ambiguity" and params.ambiguity_move == "paper" and axes[0][1] == "paper":
+    fallback_from = len(thetas)
+    if region.kind == "ambiguity" and params.ambiguity_move == "paper" and not served_before:
         # Two leaves merged into one plane: the paper's move, +angle about n × m̂ (the ray to the
         # pivot swings towards the plane's normal), told the pair apart in 90 % of merged scenes vs
         # 69 % for the best-scored candidate, whose score values new surface, not the parallax
-        # that separates the pair (docs/planner.md, "Ambiguity: the paper's move").
-        axes, thetas, dists = axes[:1], [np.radians(max(params.score_angles_deg))], [dist]
+        # that separates the pair (docs/planner.md, "Ambiguity: the paper's move"). The axis is
+        # the paper rule's own (:func:`~plantnbv.planner.nbv.choose_axis`: n × m̂ is undefined
+        # when the leaf faces the camera); the paper's incremental step is the fallback when
+        # the full move is refused.
+        axis_c, _, rule_c = choose_axis(
+            region, replace(params, axis_rule="paper", sign_rule="paper")
+        )
+        axes, dists = [(axis_c, rule_c)], [dist]
+        thetas = [np.radians(a) for a in sorted(params.score_angles_deg, reverse=True)]
+        fallback_from = 1
     # Every (axis, angle) rotation at once (Rodrigues' formula), then the poses.
     a = np.array([ax for ax, _ in axes for _ in thetas]).reshape(-1, 3)
     th = np.tile(np.array(thetas), len(axes))
@@ -147,7 +166,10 @@ def region_candidates(
             T = T_rot[i].copy()
             if shift != 0.0:
                 T[:3, 3] += shift * (T[:3, :3] @ mhat)  # slide along the ray to the pivot
-            out.append(Candidate(T, axis_w, float(th[i]), pivot_w, rule, float(shift), region))
+            fb = i % len(thetas) >= fallback_from
+            out.append(
+                Candidate(T, axis_w, float(th[i]), pivot_w, rule, float(shift), region, fallback=fb)
+            )
     return out
 
 
@@ -413,6 +435,7 @@ def choose_scored(
     reachable: Callable[[np.ndarray, np.ndarray], object] | None = None,
     max_queries: int = 12,
     leaves_by_id: dict | None = None,
+    served_before: Collection[int] = (),
 ) -> tuple[Candidate | None, list[str], int]:
     """The best predicted candidate over the regions that is safe and reachable.
 
@@ -426,6 +449,8 @@ def choose_scored(
             ``.reachable``); None: every pose is reachable.
         max_queries: at most this many reachability queries (best candidates first).
         leaves_by_id: the frame's leaves by label (for the occluded leaf's plane).
+        served_before: indices (into ``regions``) of regions whose pivot was aimed at before
+            (:func:`region_candidates`).
 
     Returns:
         (best candidate or None, notes on refusals, number of candidates scored).
@@ -434,10 +459,11 @@ def choose_scored(
     # Coarse to fine: every direction (axis, sign) at the largest angle from the start distance,
     # then the other angles and distances of the best ``score_refine`` directions.
     groups: list[tuple[JumpRegion, np.ndarray, list[Candidate]]] = []
-    for region in regions[: params.score_max_regions]:
+    for i_region, region in enumerate(regions[: params.score_max_regions]):
         mask = scorer.region_mask(region, T_world_camera, leaves_by_id)
         by_dir: dict[tuple[float, float, float, float], list[Candidate]] = {}
-        for c in region_candidates(region, T_world_camera, params):
+        again = i_region in served_before
+        for c in region_candidates(region, T_world_camera, params, served_before=again):
             key = (*np.round(c.axis_world, 6), float(np.sign(c.angle_rad)))
             by_dir.setdefault(key, []).append(c)
         groups += [(region, mask, cs) for cs in by_dir.values()]
@@ -466,9 +492,9 @@ def choose_scored(
     fine = scored_batch(
         [(o, groups[i][1]) for i in best_dirs for o in groups[i][2]], params.score_rays
     )
-    fine.sort(key=lambda c: -c.score)
+    fine.sort(key=lambda c: (c.fallback, -c.score))
     rest = [c for i, c in enumerate(coarse) if i not in set(best_dirs)]
-    rest.sort(key=lambda c: -c.score)
+    rest.sort(key=lambda c: (c.fallback, -c.score))
     scored = fine + rest
     queries = 0
     refused_clearance = 0
