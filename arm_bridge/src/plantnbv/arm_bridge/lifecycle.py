@@ -264,58 +264,31 @@ class GoalLifecycle:
     def abort(self, code: ReasonCode, message: str) -> None:
         """Stop the running motion (the driver refused a setpoint or faulted): status fault."""
         with self._lock:
-            m = self._pending or self._active
-            if m is None or self._outcome is not None:
-                return
-            self._pending = None
-            self._outcome = _Outcome(
-                ArmStatus.FAULT, ReasonCode(code), f"goal {m.goal_seq} aborted: {message}"
-            )
-            self.counts["aborted"] += 1
+            self._abort_locked(code, message)
+
+    def _abort_locked(self, code: ReasonCode, message: str) -> None:
+        m = self._pending or self._active
+        if m is None or self._outcome is not None:
+            return
+        self._pending = None
+        self._outcome = _Outcome(
+            ArmStatus.FAULT, ReasonCode(code), f"goal {m.goal_seq} aborted: {message}"
+        )
+        self.counts["aborted"] += 1
 
     # --- state ---------------------------------------------------------------------------------
 
     def observe(self, reading: ArmReading, now_s: float) -> ArmView:
         """The status to report for this reading, judging reached against the measured joints."""
-        if reading.status == ArmStatus.FAULT:
-            self.abort(ReasonCode.FAULT, f"arm fault: {reading.message}")
-        with self._lock:
-            m = self._pending or self._active
-            refusal = self._refusal
-            goal_seq = -1 if m is None else m.goal_seq
+        with self._lock:  # one critical section: the outcome judged is the outcome reported
             if reading.status == ArmStatus.FAULT:
-                status, code, msg = ArmStatus.FAULT, ReasonCode.FAULT, reading.message
-            elif m is None:
-                status, code, msg = ArmStatus.IDLE, ReasonCode.NONE, ""
-            elif self._outcome is not None:
-                status, code, msg = self._outcome.status, self._outcome.code, self._outcome.message
-            elif self._pending is not None or m.t(now_s) <= m.traj.duration_s:
-                status, code, msg = ArmStatus.MOVING, ReasonCode.NONE, ""
-            else:
-                err = float(np.max(np.abs(np.asarray(reading.q_rad) - m.traj.q_end)))
-                still = float(np.max(np.abs(reading.dq_rad_s))) <= self.cfg.still_velocity_rad_s
-                late_s = m.t(now_s) - m.traj.duration_s
-                if err <= self.cfg.goal_tolerance_rad and still:
-                    self._outcome = _Outcome(ArmStatus.REACHED, ReasonCode.NONE, "")
-                    self.counts["reached"] += 1
-                    status, code, msg = ArmStatus.REACHED, ReasonCode.NONE, ""
-                elif late_s > self.cfg.reach_timeout_s:
-                    msg = (
-                        f"goal {m.goal_seq} not reached: joint error {err:.4f} rad "
-                        f"{late_s:.1f} s after the trajectory ended (tolerance "
-                        f"{self.cfg.goal_tolerance_rad} rad)"
-                    )
-                    self._outcome = _Outcome(ArmStatus.FAULT, ReasonCode.TIMEOUT, msg)
-                    self.counts["timeouts"] += 1
-                    status, code = ArmStatus.FAULT, ReasonCode.TIMEOUT
-                else:
-                    status, code, msg = ArmStatus.MOVING, ReasonCode.NONE, ""
-        if refusal is not None:
-            msg = "; ".join(s for s in (refusal.text, msg) if s)
-            if code == ReasonCode.NONE:
-                code = refusal.code
-        if status == ArmStatus.FAULT:
-            with self._lock:
+                self._abort_locked(ReasonCode.FAULT, f"arm fault: {reading.message}")
+            status, code, msg, goal_seq, refusal = self._judge_locked(reading, now_s)
+            if refusal is not None:
+                msg = "; ".join(s for s in (refusal.text, msg) if s)
+                if code == ReasonCode.NONE:
+                    code = refusal.code
+            if status == ArmStatus.FAULT:
                 self._fault_reported = True
         return ArmView(
             status=status,
@@ -325,6 +298,42 @@ class GoalLifecycle:
             refused_goal_seq=-1 if refusal is None else refusal.goal_seq,
             refused_planner_id="" if refusal is None else refusal.planner_id,
         )
+
+    def _judge_locked(
+        self, reading: ArmReading, now_s: float
+    ) -> tuple[ArmStatus, ReasonCode, str, int, Refusal | None]:
+        """(status, code, message, goal seq, refusal) for this reading; the lock is held."""
+        m = self._pending or self._active
+        refusal = self._refusal
+        goal_seq = -1 if m is None else m.goal_seq
+        if reading.status == ArmStatus.FAULT:
+            status, code, msg = ArmStatus.FAULT, ReasonCode.FAULT, reading.message
+        elif m is None:
+            status, code, msg = ArmStatus.IDLE, ReasonCode.NONE, ""
+        elif self._outcome is not None:
+            status, code, msg = self._outcome.status, self._outcome.code, self._outcome.message
+        elif self._pending is not None or m.t(now_s) <= m.traj.duration_s:
+            status, code, msg = ArmStatus.MOVING, ReasonCode.NONE, ""
+        else:
+            err = float(np.max(np.abs(np.asarray(reading.q_rad) - m.traj.q_end)))
+            still = float(np.max(np.abs(reading.dq_rad_s))) <= self.cfg.still_velocity_rad_s
+            late_s = m.t(now_s) - m.traj.duration_s
+            if err <= self.cfg.goal_tolerance_rad and still:
+                self._outcome = _Outcome(ArmStatus.REACHED, ReasonCode.NONE, "")
+                self.counts["reached"] += 1
+                status, code, msg = ArmStatus.REACHED, ReasonCode.NONE, ""
+            elif late_s > self.cfg.reach_timeout_s:
+                msg = (
+                    f"goal {m.goal_seq} not reached: joint error {err:.4f} rad "
+                    f"{late_s:.1f} s after the trajectory ended (tolerance "
+                    f"{self.cfg.goal_tolerance_rad} rad)"
+                )
+                self._outcome = _Outcome(ArmStatus.FAULT, ReasonCode.TIMEOUT, msg)
+                self.counts["timeouts"] += 1
+                status, code = ArmStatus.FAULT, ReasonCode.TIMEOUT
+            else:
+                status, code, msg = ArmStatus.MOVING, ReasonCode.NONE, ""
+        return status, code, msg, goal_seq, refusal
 
     # --- faults --------------------------------------------------------------------------------
 
