@@ -196,14 +196,20 @@ def test_bridge_process_with_in_process_sim():
     assert proc.returncode in (0, -15), out
 
 
-def test_bridge_and_wam_sim_as_separate_processes():
+def test_bridge_and_wam_sim_as_separate_processes(tmp_path):
     port = free_tcp_port()
     robot = _spawn(["wam-sim", "--listen", f"tcp/127.0.0.1:{port}"])
+    # A slow arm (0.15 rad/s), so that the kill below lands mid-motion even when this process
+    # sees "moving" seconds late on a busy machine (at 0.5 rad/s the 3.4 s move once ended first).
+    cfg = tmp_path / "bridge.toml"
+    cfg.write_text("[trajectory]\nmax_velocity_rad_s = 0.15\n")
     bridge = None
     session = None
     try:
         time.sleep(0.5)
-        bridge = _spawn(["run", "--arm", "zenoh", "--connect", f"tcp/127.0.0.1:{port}"])
+        bridge = _spawn(
+            ["run", "--arm", "zenoh", "--connect", f"tcp/127.0.0.1:{port}", "--config", str(cfg)]
+        )
         session = open_session(SessionConfig.loopback(port))
         listener = _Listener(session)
         _exercise_bridge(session, listener)
@@ -216,7 +222,7 @@ def test_bridge_and_wam_sim_as_separate_processes():
             KEYS.joint_state,
             lambda s: js_status.append(codec.decode(s.payload.to_bytes(), JointState).status),
         )
-        # a long move (~3.4 s at 0.5 rad/s), so that the kill lands mid-motion on a loaded machine
+        # a long move (~8 s at 0.15 rad/s), so that the kill lands mid-motion on a loaded machine
         q_far = np.array(DEFAULT_START_Q_RAD) + np.array([1.2, 0, 0, 0, 0, 0, 0])
         T_far = camera_pose_world(wam, q_far)
         pub = session.declare_publisher(KEYS.goal)
@@ -229,10 +235,10 @@ def test_bridge_and_wam_sim_as_separate_processes():
         )
         bridge.kill()
         bridge.wait(5)
-        deadline = time.monotonic() + 5
+        deadline = time.monotonic() + 10
         while time.monotonic() < deadline and (not js_status or js_status[-1] != "fault"):
             time.sleep(0.05)
-        assert js_status and js_status[-1] == "fault"
+        assert js_status and js_status[-1] == "fault", js_status[-8:]
         sub.undeclare()
         pub.undeclare()
     finally:
