@@ -179,13 +179,21 @@ def test_the_frontier_prior_is_the_surface_share_near_surface_and_can_be_switche
     assert on.score(t) <= off.score(off.predict(res.goal.T_world_camera, mask)) + 1e-12
 
 
-def test_an_ambiguity_region_gets_the_papers_move_unless_asked_to_score_it():
-    m = np.array([0.02, -0.01, 0.2])
-    n = np.array([0.1, 0.3, -1.0])
-    n /= np.linalg.norm(n)
-    region = JumpRegion(
+def _ambiguity_region(m, n) -> JumpRegion:
+    m, n = np.asarray(m, float), np.asarray(n, float) / np.linalg.norm(n)
+    return JumpRegion(
         "ambiguity", 1, np.zeros((30, 2), int), np.tile(m, (30, 1)), m, (1,), n, np.zeros(3)
     )
+
+
+def _turn_rad(T: np.ndarray) -> float:
+    """Rotation angle of a pose's rotation [rad]."""
+    return float(np.arccos(np.clip((np.trace(T[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)))
+
+
+def test_an_ambiguity_region_gets_the_papers_move_unless_asked_to_score_it():
+    region = _ambiguity_region([0.02, -0.01, 0.2], [0.1, 0.3, -1.0])
+    m, n = region.median_point_m, region.normal
     only, step = region_candidates(region, np.eye(4), _params().nbv)
     assert not only.fallback and step.fallback  # the paper's incremental step only if refused
     assert np.allclose(step.axis_world, only.axis_world) and np.isclose(
@@ -205,13 +213,6 @@ def test_an_ambiguity_region_gets_the_papers_move_unless_asked_to_score_it():
     assert len(region_candidates(occ, np.eye(4), _params().nbv)) == len(scored)
     with pytest.raises(PlannerConfigError, match="nbv.ambiguity_move"):
         _params(ambiguity_move="sideways")
-
-
-def _ambiguity_region(m, n) -> JumpRegion:
-    m, n = np.asarray(m, float), np.asarray(n, float) / np.linalg.norm(n)
-    return JumpRegion(
-        "ambiguity", 1, np.zeros((30, 2), int), np.tile(m, (30, 1)), m, (1,), n, np.zeros(3)
-    )
 
 
 def test_a_face_on_merged_plane_gets_the_paper_rules_own_fallback_axis():
@@ -244,11 +245,7 @@ class _AngleScorer:
         return None
 
     def predict_many(self, poses, masks, cells):
-        out = []
-        for T in poses:
-            angle = np.arccos(np.clip((np.trace(T[:3, :3]) - 1.0) / 2.0, -1.0, 1.0))
-            out.append({"s": 1.0 - angle})
-        return out
+        return [{"s": 1.0 - _turn_rad(T)} for T in poses]
 
     def score(self, terms):
         return terms["s"]
@@ -264,7 +261,7 @@ def test_the_papers_move_wins_over_a_better_score_and_its_step_serves_when_refus
     assert n == 2 and np.isclose(best.angle_rad, np.radians(45.0))
 
     def small_moves_only(T, pivot):
-        return np.arccos(np.clip((np.trace(T[:3, :3]) - 1.0) / 2.0, -1, 1)) < np.radians(20)
+        return _turn_rad(T) < np.radians(20)
 
     best, notes, _ = choose_scored([region], np.eye(4), _AngleScorer(), params, small_moves_only)
     assert best is not None and np.isclose(best.angle_rad, np.radians(10.0)) and best.fallback

@@ -116,7 +116,7 @@ def region_candidates(
         region: the region (camera frame).
         T_world_camera: current camera pose.
         params: NBV parameters.
-        served_before: the region's pivot was aimed at before; an ambiguity region then gets every
+        served_before: the region's pivot or leaf was aimed at before; an ambiguity region gets every
             candidate, not only the paper's move, which did not tell the pair apart.
     """
     m = region.median_point_m
@@ -449,8 +449,8 @@ def choose_scored(
             ``.reachable``); None: every pose is reachable.
         max_queries: at most this many reachability queries (best candidates first).
         leaves_by_id: the frame's leaves by label (for the occluded leaf's plane).
-        served_before: indices (into ``regions``) of regions whose pivot was aimed at before
-            (:func:`region_candidates`).
+        served_before: indices (into ``regions``) of regions whose pivot or leaf was aimed at
+            before (:func:`region_candidates`).
 
     Returns:
         (best candidate or None, notes on refusals, number of candidates scored).
@@ -492,9 +492,10 @@ def choose_scored(
     fine = scored_batch(
         [(o, groups[i][1]) for i in best_dirs for o in groups[i][2]], params.score_rays
     )
-    fine.sort(key=lambda c: (c.fallback, -c.score))
-    rest = [c for i, c in enumerate(coarse) if i not in set(best_dirs)]
-    rest.sort(key=lambda c: (c.fallback, -c.score))
+    chosen = set(best_dirs)
+    rest = [c for i, c in enumerate(coarse) if i not in chosen]
+    for batch in (fine, rest):  # fallbacks after every other candidate, then by score
+        batch.sort(key=lambda c: (c.fallback, -c.score))
     scored = fine + rest
     queries = 0
     refused_clearance = 0
