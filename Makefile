@@ -33,6 +33,8 @@ $(STAMP): pyproject.toml common/pyproject.toml edge/pyproject.toml planner/pypro
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q -e ./common[foxglove] -e ./edge[sim] -e ./planner[viz,open3d] -e ./arm_bridge -e .[dev]
+	@# Compile the planner's kernels into their disk cache now, not in the first node's first plan.
+	$(BIN)/python -c "from plantnbv.planner import kernels; kernels.warm()"
 	touch $(STAMP)
 
 bench: $(STAMP)

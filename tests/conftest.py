@@ -19,6 +19,15 @@ settings.register_profile("ci", derandomize=True, print_blob=True)
 settings.register_profile("explore", print_blob=True)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    """Compile the planner's kernels once (or load them from the disk cache) before any test:
+    the node processes the tests start then load them instead of compiling on a deadline."""
+    from plantnbv.planner import kernels
+
+    kernels.warm()
+
+
 REPO = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 

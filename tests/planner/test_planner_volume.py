@@ -146,3 +146,56 @@ def test_integration_marks_the_layer_behind_the_measured_surface_as_looked_into(
     assert len(looked) and np.all(np.abs(looked[:, 2] - 0.2) <= 0.016)
     assert np.all(vol.states()[vol.looked] == UNKNOWN)
     assert np.allclose(vol.last_pose, np.eye(4))
+
+
+def _plant_frames(seed: int):
+    """Two filtered frames of a simulated plant: the start view and one turned 30° about it."""
+    from planner_sim import filters, sim_frame
+
+    scene, rd, r, fl = sim_frame("plant", seed)
+    plant = scene.plants[0]
+    pivot = plant.start_pose_world_camera[:3, 3] + 0.2 * plant.start_pose_world_camera[:3, 2]
+    T2 = rotate_pose_about(plant.start_pose_world_camera, [0.0, 0.0, 1.0], 0.5, pivot)
+    r2 = rd.render(T2, seed=seed + 1)
+    box = plant.box_world
+    fp = filters.FilterParams(
+        box_min_m=tuple(box[0]), box_max_m=tuple(box[1]), threshold_deg=10.0, neighbourhood=8
+    )
+    fl2 = filters.compute_flags(
+        r2.depth_m, r2.amplitude, r2.K, r2.distortion, r2.T_world_camera, fp, saturated=r2.saturated
+    )
+    return box, [(r, fl), (r2, fl2)]
+
+
+@pytest.mark.parametrize("seed", [3, 11])
+def test_compiled_integration_and_march_agree_with_the_vectorised_reference(seed):
+    from helpers import volume_reference as ref
+
+    box, frames = _plant_frames(seed)
+    vol = OccupancyVolume(box[0], box[1], VolumeParams())
+    want = OccupancyVolume(box[0], box[1], VolumeParams())
+    for r, fl in frames:
+        vol.integrate(r.depth_m, fl, r.K, r.T_world_camera, r.distortion)
+        ref.integrate(want, r.depth_m, fl, r.K, r.T_world_camera, r.distortion)
+        # Float32 projections in another order of operations: a voxel centre exactly on a
+        # threshold may fall either way; nothing more may differ.
+        for a, b in ((vol.observed, want.observed), (vol.looked, want.looked)):
+            assert (a != b).sum() <= max(3, 1e-4 * vol.n_voxels)
+        assert np.sum(np.abs(vol.log_odds - want.log_odds) > 1e-6) <= max(3, 1e-4 * vol.n_voxels)
+    assert vol.counts()["occupied"] > 100 and vol.counts()["free"] > 1000
+    # March many rays of a third camera to the occupied or unknown voxels.
+    st = vol.states()
+    blocking = st != FREE
+    rng = np.random.default_rng(seed)
+    T = frames[1][0].T_world_camera
+    rays = np.concatenate([rng.uniform(-0.5, 0.5, (4000, 2)), np.ones((4000, 1))], axis=1)
+    d = rays @ T[:3, :3].T
+    d[:3] = np.eye(3)  # rays along the axes: zero components, infinite slab parameters
+    o = np.broadcast_to(T[:3, 3], d.shape)
+    for step in (2.0, 0.5):
+        got_v, got_z = vol.march(o, d, blocking, 0.05, 1.0, step)
+        ref_v, ref_z = ref.march(vol, o, d, blocking, 0.05, 1.0, step)
+        assert (got_v >= 0).sum() > 1000
+        assert np.mean(got_v == ref_v) >= 0.999
+        same = got_v == ref_v
+        assert np.allclose(got_z[same], ref_z[same], rtol=0, atol=1e-6)

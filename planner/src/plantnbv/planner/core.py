@@ -30,6 +30,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from plantnbv.common.geometry import transform_points
+from plantnbv.planner import kernels
 from plantnbv.planner.config import PlannerParams
 from plantnbv.planner.errors import PlannerError, PlannerInputError
 from plantnbv.planner.fusion import FusedModel, SegmentObservation
@@ -208,6 +209,7 @@ class Planner:
         self._served: list[_Served] = []
         self._ambiguity_pivots_world: list[np.ndarray] = []
         self.volume: OccupancyVolume | None = None
+        kernels.warm()  # compiled (or loaded) here, not inside the first timed plan
 
     def reset(self) -> None:
         """Forget the plant: a new fused model and volume, no views used."""

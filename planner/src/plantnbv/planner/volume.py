@@ -29,13 +29,13 @@ Rays, per pixel class (decided per voxel by projecting its centre into the frame
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-from scipy import ndimage
 
 from plantnbv.common.geometry import distort_normalized, pixel_rays
+from plantnbv.planner import kernels
 from plantnbv.planner.config import VolumeParams
 from plantnbv.planner.errors import PlannerInputError
 
@@ -48,7 +48,6 @@ SATURATED = 16
 FREE = 0
 OCCUPIED = 1
 UNKNOWN = 2
-_KEY_NONE = np.int64(2**62)
 
 
 class OccupancyVolume:
@@ -80,7 +79,6 @@ class OccupancyVolume:
         self.looked = np.zeros(n, bool)  # unknown voxels a past view met first (no gain left)
         self.frames = 0
         self.last_pose: np.ndarray | None = None  # the pose of the last integrated frame
-        self._all_centers: np.ndarray | None = None
         self._strides = np.array([self.shape[1] * self.shape[2], self.shape[2], 1], np.int64)
 
     # -- indexing ----------------------------------------------------------------------------
@@ -130,15 +128,13 @@ class OccupancyVolume:
 
     def occupied_centers(self) -> np.ndarray:
         """World centres of the occupied voxels (M, 3) [m]."""
-        return self.voxel_centers()[self.observed & (self.log_odds > 0)].astype(np.float64)
+        return self.centers(np.flatnonzero(self.observed & (self.log_odds > 0)))
 
     # -- integration -------------------------------------------------------------------------
 
     def voxel_centers(self) -> np.ndarray:
-        """(n_voxels, 3) float32 world centres of every voxel (computed once) [m]."""
-        if self._all_centers is None:
-            self._all_centers = self.centers(np.arange(self.n_voxels)).astype(np.float32)
-        return self._all_centers
+        """(n_voxels, 3) world centres of every voxel [m]."""
+        return self.centers(np.arange(self.n_voxels))
 
     def integrate(
         self,
@@ -166,155 +162,36 @@ class OccupancyVolume:
             Voxels updated this frame: ``{"hit": n, "miss": n}``.
         """
         p = self.params
-        depth = np.asarray(depth_m, dtype=np.float64)
-        fl = np.asarray(flags).astype(np.uint8)
+        depth = np.ascontiguousarray(depth_m, dtype=np.float64)
+        fl = np.ascontiguousarray(flags, dtype=np.uint8)
+        if depth.ndim != 2 or fl.shape != depth.shape:
+            raise PlannerInputError(f"depth {depth.shape} and flags {fl.shape} must be one image")
         H, W = depth.shape
-        rays = pixel_rays(K, distortion, H, W)
-        with np.errstate(invalid="ignore"):
-            valid = ((fl & VALID) != 0) & np.isfinite(depth) & (depth > 0)
-        bad = (fl & (LOW_AMPLITUDE | SATURATED)) != 0
-        jump = valid & ((fl & JUMP_EDGE) != 0) & ~bad
-        surface = valid & ~jump & ~bad
-        R, t = T_world_camera[:3, :3], T_world_camera[:3, 3]
-
+        rays = np.ascontiguousarray(pixel_rays(K, distortion, H, W), dtype=np.float64)
+        T = np.asarray(T_world_camera, dtype=np.float64)
+        R, t = np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3])
+        # Per pixel: the voxel of its surface point (hit), the free-space limit (its surface,
+        # or for a mixed pixel the nearest surface it grazed), the surface depth; NaN: none.
         hit = np.zeros(self.n_voxels, bool)
-        pts = (depth[surface, None] * rays[surface]) @ R.T + t
-        fi = self.flat_index(pts)
-        hit[fi[fi >= 0]] = True
-
-        # Free-space limit per pixel (z-depth): its surface, or for a mixed pixel the nearest
-        # surface it grazed (the window's minimum over surface pixels); NaN: no information.
-        z_surf = np.where(surface, depth, np.inf)
-        w = 2 * p.jump_window_px + 1
-        fg = ndimage.minimum_filter(z_surf, size=w, mode="nearest")
-        limit = np.where(surface, depth, np.where(jump, np.minimum(fg, depth), np.inf))
-        # One NaN past the last pixel: voxels outside the image read it (one gather, no masks).
-        limit = np.append(np.where(np.isfinite(limit), limit, np.nan).astype(np.float32), np.nan)
-        surf = np.append(np.where(surface, depth, np.nan).astype(np.float32), np.nan)
-
-        pix, z, ok = self._project(self.voxel_centers(), T_world_camera, K, distortion, H, W)
-        pix = np.where(ok, pix, H * W)
-        lim = limit[pix]
-        surf_lim = surf[pix]
-        band = p.free_margin_voxels * self.voxel_m
-        with np.errstate(invalid="ignore"):
-            miss = z < lim - band
-            # The voxels within the band about a measured surface hold it (a thick surface, as
-            # a TSDF's truncation band): so the unknown space behind a surface starts a band
-            # behind it and is hidden behind it from the view that measured it.
-            hit |= np.abs(z - surf_lim) <= band
-        miss &= ~hit
-        self.log_odds += np.where(
-            hit, np.float32(p.log_odds_hit), np.where(miss, np.float32(p.log_odds_miss), 0)
-        ).astype(np.float32)
-        np.clip(self.log_odds, p.log_odds_min, p.log_odds_max, out=self.log_odds)
-        self.observed |= hit | miss
-        # The first unknown layer behind what this view measured (or grazed) is what it looked
-        # into: no view gains anything there any more (see the scorer).
-        with np.errstate(invalid="ignore"):
-            behind = (z > lim + band) & (z <= lim + band + 2.0 * self.voxel_m)
-        self.looked |= behind & ~self.observed
+        limit = np.empty(H * W + 1, np.float32)
+        surf = np.empty(H * W + 1, np.float32)
+        kernels.frame_rays_prep(
+            depth, fl, rays, R, t, self.origin_m, self.voxel_m, np.asarray(self.shape, np.int64),
+            p.jump_window_px, hit, limit, surf,
+        )  # fmt: skip
+        lut = _pixel_lut(K, distortion, H, W)
+        n_hit, n_miss = kernels.integrate_voxels(
+            self.origin_m, self.voxel_m, np.asarray(self.shape, np.int64),
+            np.ascontiguousarray(R, dtype=np.float32), np.ascontiguousarray(t, dtype=np.float32),
+            lut.pixel, lut.geometry, limit, surf, hit, p.free_margin_voxels * self.voxel_m,
+            p.log_odds_hit, p.log_odds_miss, p.log_odds_min, p.log_odds_max, self.log_odds,
+            self.observed, self.looked,
+        )  # fmt: skip
         self.last_pose = np.asarray(T_world_camera, dtype=np.float64).copy()
         self.frames += 1
-        return {"hit": int(hit.sum()), "miss": int(miss.sum())}
-
-    @staticmethod
-    def _project(points_world, T_world_camera, K, distortion, H, W):
-        """Pixel (flat index v·W + u), z-depth and in-image mask of world points in a camera."""
-        R = np.asarray(T_world_camera[:3, :3], dtype=np.float32)
-        t = np.asarray(T_world_camera[:3, 3], dtype=np.float32)
-        pc = (np.asarray(points_world, dtype=np.float32) - t) @ R
-        z = pc[:, 2]
-        lut = _pixel_lut(K, distortion, H, W)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            gx = (pc[:, 0] / z - lut.x0) * lut.scale_x
-            gy = (pc[:, 1] / z - lut.y0) * lut.scale_y
-        ok = (z > 1e-3) & (gx >= 0) & (gx < lut.n) & (gy >= 0) & (gy < lut.n)
-        gi = np.where(ok, gy, 0).astype(np.int64) * lut.n + np.where(ok, gx, 0).astype(np.int64)
-        pix = lut.pixel[gi]
-        ok &= pix >= 0
-        return np.where(ok, pix, 0), z, ok
+        return {"hit": int(n_hit), "miss": int(n_miss)}
 
     # -- queries -----------------------------------------------------------------------------
-
-    def boundary_voxels(self, states: np.ndarray | None = None) -> np.ndarray:
-        """Flat ids of the voxels a ray through free space can meet first.
-
-        Occupied voxels, and unknown voxels with a free 6-neighbour: interior unknown voxels are
-        hidden behind these, so a z-buffer over this set gives the first non-free voxel of every
-        ray that reaches the plant through observed free space. Unknown voxels on the box's
-        border that face no free space (never-seen margins of the box, where no surface was
-        measured) are left out: they are not assumed to hide the plant.
-        """
-        st = self.states() if states is None else states
-        g = st.reshape(self.shape)
-        free = g == FREE
-        near_free = free.copy()
-        near_free[1:] |= free[:-1]
-        near_free[:-1] |= free[1:]
-        near_free[:, 1:] |= free[:, :-1]
-        near_free[:, :-1] |= free[:, 1:]
-        near_free[:, :, 1:] |= free[:, :, :-1]
-        near_free[:, :, :-1] |= free[:, :, 1:]
-        keep = (g == OCCUPIED) | ((g == UNKNOWN) & near_free)
-        return np.flatnonzero(keep.ravel())
-
-    def first_seen(
-        self,
-        T_world_camera: np.ndarray,
-        K: np.ndarray,
-        distortion,
-        height: int,
-        width: int,
-        cells: int,
-        voxel_ids: np.ndarray,
-        centers_m: np.ndarray | None = None,
-        min_range_m: float = 0.0,
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Z-buffer of ``voxel_ids`` in a camera on a ``cells × cells`` grid over its image.
-
-        Args:
-            T_world_camera: the camera pose.
-            K, distortion, height, width: its intrinsics and image size.
-            cells: grid cells per image side (each cell one sampled view ray).
-            voxel_ids: flat ids of the voxels that can be met (e.g. :meth:`boundary_voxels`).
-            centers_m: their centres (saves recomputing them for many cameras).
-            min_range_m: nearer voxels are not seen (the camera's minimum range) [m].
-
-        Returns:
-            (winner, depth_m): per cell (cells², ) the position in ``voxel_ids`` of the voxel
-            met first (-1: none) and its z-depth in the camera [m] (inf: none).
-        """
-        c = self.voxel_centers()[voxel_ids] if centers_m is None else centers_m
-        lut = _pixel_lut(K, distortion, height, width)
-        cell_of = lut.cells(cells)
-        R = np.asarray(T_world_camera[:3, :3], dtype=np.float32)
-        t = np.asarray(T_world_camera[:3, 3], dtype=np.float32)
-        pc = (np.asarray(c, dtype=np.float32) - t) @ R
-        z = pc[:, 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            gx = (pc[:, 0] / z - lut.x0) * lut.scale_x
-            gy = (pc[:, 1] / z - lut.y0) * lut.scale_y
-        ok = (z > max(min_range_m, 1e-3)) & (gx >= 0) & (gx < lut.n) & (gy >= 0) & (gy < lut.n)
-        pos = np.flatnonzero(ok)
-        if len(c) >= 1 << 24:
-            raise PlannerInputError(f"too many voxels for one z-buffer: {len(c)}")
-        cell = cell_of[gy[pos].astype(np.int64) * lut.n + gx[pos].astype(np.int64)]
-        inside = cell >= 0
-        pos, cell = pos[inside], cell[inside]
-        winner = np.full(cells * cells, -1, np.int64)
-        best = np.full(cells * cells, np.inf)
-        if len(cell):
-            # One integer key per voxel: depth in 0.1 mm steps, then its position in the set;
-            # the minimum key of a cell is its nearest voxel.
-            key = (z[pos] * 1e4).astype(np.int64) * (1 << 24) + pos
-            kmin = np.full(cells * cells, _KEY_NONE, np.int64)
-            np.minimum.at(kmin, cell, key)
-            hit = kmin != _KEY_NONE
-            sel = kmin[hit] & ((1 << 24) - 1)
-            winner[hit] = sel
-            best[hit] = z[sel]
-        return winner, best
 
     def first_hit(
         self,
@@ -366,53 +243,17 @@ class OccupancyVolume:
             (voxel, depth_m): per ray the flat id of the first blocking voxel (-1: none) and its
             z-depth in its camera [m] (inf: none).
         """
-        o = np.asarray(origins_m, dtype=np.float64).reshape(-1, 3)
-        d = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
-        n_rays = len(d)
-        voxel = np.full(n_rays, -1, np.int64)
-        depth = np.full(n_rays, np.inf)
-        # Slab test: the z-depth span of each ray inside the box.
-        with np.errstate(divide="ignore", invalid="ignore"):
-            inv = 1.0 / d
-            t0 = (self.origin_m - o) * inv
-            t1 = (self.box_max_m - o) * inv
-        lo = np.where(np.isnan(t0), -np.inf, np.minimum(t0, t1))
-        hi = np.where(np.isnan(t0), np.inf, np.maximum(t0, t1))
-        z_in = np.maximum(np.max(lo, axis=1), max(min_range_m, 1e-3))
-        z_out = np.minimum(np.min(hi, axis=1), max_range_m)
-        rid = np.flatnonzero(z_out > z_in)
-        if not len(rid):
-            return voxel, depth
-        dz = step_voxels * self.voxel_m / np.linalg.norm(d[rid], axis=1)  # per ray
-        n_last = np.floor((z_out[rid] - z_in[rid]) / dz).astype(np.int64)
-        steps = np.arange(int(n_last.max()) + 1, dtype=np.float32)
-        z = (z_in[rid, None] + dz[:, None] * steps[None, :]).astype(np.float32)  # (r, s)
-        g0 = ((o[rid] - self.origin_m) / self.voxel_m).astype(np.float32)
-        dg = (d[rid] / self.voxel_m).astype(np.float32)
-        flat = np.zeros(z.shape, np.int64)
-        for a in range(3):
-            ia = np.floor(g0[:, a, None] + z * dg[:, a, None]).astype(np.int64)
-            np.clip(ia, 0, self.shape[a] - 1, out=ia)
-            flat += ia * self._strides[a]
-        stop = blocking[flat]
-        stop &= steps[None, :] <= n_last[:, None]
-        first = np.argmax(stop, axis=1)
-        r = np.arange(len(rid))
-        met = stop[r, first]
-        r, first = r[met], first[met]
-        vox = flat[r, first]
-        zh = z[r, first]
-        # One voxel before the stop: the step may have jumped over the set's first voxel.
-        zb = np.maximum(zh - 0.5 * dz[r], z[r, 0])
-        fb = np.zeros(len(r), np.int64)
-        for a in range(3):
-            ia = np.floor(g0[r, a] + zb * dg[r, a]).astype(np.int64)
-            fb += np.clip(ia, 0, self.shape[a] - 1) * self._strides[a]
-        back = blocking[fb]
-        vox = np.where(back, fb, vox)
-        zh = np.where(back, zb, zh)
-        voxel[rid[r]] = vox
-        depth[rid[r]] = zh
+        o = np.ascontiguousarray(origins_m, dtype=np.float64).reshape(-1, 3)
+        d = np.ascontiguousarray(directions, dtype=np.float64).reshape(-1, 3)
+        if o.shape != d.shape:
+            raise PlannerInputError(f"origins {o.shape} and directions {d.shape} differ")
+        voxel = np.full(len(d), -1, np.int64)
+        depth = np.full(len(d), np.inf)
+        kernels.march_rays(
+            o, d, np.ascontiguousarray(blocking, dtype=bool), self.origin_m, self.box_max_m,
+            self.voxel_m, np.asarray(self.shape, np.int64), float(min_range_m),
+            float(max_range_m), float(step_voxels), voxel, depth,
+        )  # fmt: skip
         return voxel, depth
 
 
@@ -428,16 +269,7 @@ class _PixelLUT:
     pixel: np.ndarray  # (n·n,) flat pixel index v·W + u, -1 outside the image
     width: int
     height: int
-    _cells: dict = field(default_factory=dict, compare=False, repr=False)
-
-    def cells(self, cells: int) -> np.ndarray:
-        """(n·n,) index of the ``cells × cells`` image grid cell of each LUT entry, -1 outside."""
-        if cells not in self._cells:
-            u, v = self.pixel % self.width, self.pixel // self.width
-            cu = np.minimum(u * cells // self.width, cells - 1)
-            cv = np.minimum(v * cells // self.height, cells - 1)
-            self._cells[cells] = np.where(self.pixel >= 0, cv * cells + cu, -1)
-        return self._cells[cells]
+    geometry: np.ndarray  # (4,) x0, y0, scale_x, scale_y (for the compiled kernels)
 
 
 @lru_cache(maxsize=8)
@@ -457,7 +289,8 @@ def _pixel_lut_cached(key: tuple) -> _PixelLUT:
     v = np.rint(K[1, 1] * xy[:, 1] + K[1, 2]).astype(np.int64)
     inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
     pixel = np.where(inside, v * W + u, -1).astype(np.int64)
-    return _PixelLUT(x0, y0, n / (x1 - x0), n / (y1 - y0), n, pixel, W, H)
+    sx, sy = n / (x1 - x0), n / (y1 - y0)
+    return _PixelLUT(x0, y0, sx, sy, n, pixel, W, H, np.array([x0, y0, sx, sy]))
 
 
 _LAST_LUT: list = [None, None]
