@@ -121,3 +121,41 @@ def test_smoothing_ignores_unusable_pixels():
     # no smearing across the unusable band (the kernel reaches 2 px)
     np.testing.assert_allclose(zs[:, :10], 0.5, atol=1e-6)
     np.testing.assert_allclose(zs[:, 12:], 0.9, atol=1e-6)
+
+
+def test_compiled_region_growing_agrees_with_the_vectorised_reference():
+    """Normals, the edge test and the component numbering (raster order of the first pixel) of
+    the compiled region growing, against OpenCV's erosion and connected components."""
+    from planner_sim import sim_frame
+
+    from helpers import segmentation_reference as ref
+    from plantnbv.common.geometry import pixel_rays
+    from plantnbv.planner import kernels
+
+    for name, seed in (("plant", 4), ("occlusion", 1), ("random", 2)):
+        _, _, r, fl = sim_frame(name, seed)
+        depth = r.depth_m.astype(np.float64)
+        usable = np.isfinite(depth) & ((fl & 1) != 0) & ((fl & 0b11110) == 0)
+        rays = pixel_rays(r.K, r.distortion, *depth.shape)
+        zs = smooth_depth(depth, usable, 1.0)
+        rx, ry = rays[..., 0].astype(np.float32), rays[..., 1].astype(np.float32)
+        H, W = depth.shape
+        for step, cos_thr, dmax in ((2, 0.978, 0.003), (1, 0.95, 0.002)):
+            n = [np.full((H, W), np.nan, np.float32) for _ in range(3)]
+            lab = np.empty((H, W), np.int32)
+            count = kernels.grow_regions(zs, usable, rx, ry, step, cos_thr, dmax, 10, *n, lab)
+            want, want_n, has_n = ref.grow_regions(zs, usable, rx, ry, step, cos_thr, dmax, 10)
+            assert count == want.max() >= 2
+            np.testing.assert_array_equal(lab, want)
+            np.testing.assert_array_equal(np.isfinite(n[0]), has_n)
+            for got, exp in zip(n, want_n, strict=True):
+                np.testing.assert_array_equal(got[has_n], exp[has_n])
+            # The moments of the regions, summed in the pixels' order as np.bincount does.
+            idx = np.flatnonzero(lab.ravel())
+            X, Y, Z = ((depth * rays[..., i]).ravel() for i in range(3))
+            mom = kernels.label_moments(lab.ravel(), idx, X, Y, Z, count + 1)
+            li = lab.ravel()[idx]
+            for col, w in ((0, None), (1, X[idx]), (6, X[idx] * Z[idx]), (9, Z[idx] ** 2)):
+                np.testing.assert_array_equal(
+                    mom[:, col], np.bincount(li, weights=w, minlength=count + 1)
+                )

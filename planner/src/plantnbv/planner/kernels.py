@@ -19,6 +19,7 @@ import numba
 import numpy as np
 
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+_inline = numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
 
 
 @_jit
@@ -273,6 +274,339 @@ def frame_rays_prep(
             limit[q] = np.float32(min(fg, z))
     limit[H * W] = np.nan
     surf[H * W] = np.nan
+
+
+# -- segmentation ----------------------------------------------------------------------------
+
+
+@_inline
+def _find(parent: np.ndarray, a: int) -> int:
+    root = a
+    while parent[root] != root:
+        root = parent[root]
+    while parent[a] != root:
+        nxt = parent[a]
+        parent[a] = root
+        a = nxt
+    return root
+
+
+@_inline
+def _union(parent: np.ndarray, a: int, b: int) -> None:
+    ra, rb = _find(parent, a), _find(parent, b)
+    if ra != rb:
+        if ra < rb:
+            parent[rb] = ra
+        else:
+            parent[ra] = rb
+
+
+@_jit
+def grow_regions(
+    zs: np.ndarray,
+    usable: np.ndarray,
+    rx: np.ndarray,
+    ry: np.ndarray,
+    step: int,
+    cos_thr: float,
+    dist_max: float,
+    seed_min: int,
+    nx: np.ndarray,
+    ny: np.ndarray,
+    nz: np.ndarray,
+    labels: np.ndarray,
+) -> int:
+    """Normals from the grid and region growing on them (see ``segmentation._segment_crop``).
+
+    Normals: the cross product of the central differences (half-width ``step``) of the
+    smoothed points, oriented towards the camera; a pixel has one when its whole
+    ``(2·step + 1)²`` window is usable (NaN elsewhere). Regions: connected components of the 4-neighbour graph
+    whose edges join pixels with normals within ``acos(cos_thr)`` and point-to-plane distances
+    of at most ``dist_max`` both ways (union-find). Components of at least ``seed_min`` pixels
+    are numbered 1.. in the raster order of their first pixel; the others get 0.
+
+    Args:
+        zs: (H, W) float32 smoothed depth (NaN outside ``usable``); rx, ry: float32 ray x, y.
+        nx, ny, nz: (H, W) float32 outputs, prefilled with NaN.
+        labels: (H, W) int32 output.
+
+    Returns:
+        The number of regions.
+    """
+    H, W = zs.shape
+    s = step
+    dmax = np.float32(dist_max)
+    one = np.float32(1.0)
+    # A normal needs its whole window usable: row runs, then column runs of usable pixels.
+    row_ok = np.zeros((H, W), np.bool_)
+    for y in range(H):
+        c = 0
+        for x in range(W):
+            c = c + 1 if usable[y, x] else 0
+            if x >= 2 * s and c >= 2 * s + 1:
+                row_ok[y, x - s] = True
+    has_n = np.zeros((H, W), np.bool_)
+    for x in range(s, W - s):
+        c = 0
+        for y in range(H):
+            c = c + 1 if row_ok[y, x] else 0
+            if y >= 2 * s and c >= 2 * s + 1:
+                has_n[y - s, x] = True
+    Xs = zs * rx
+    Ys = zs * ry
+    for y in range(s, H - s):
+        for x in range(s, W - s):
+            if not has_n[y, x]:
+                continue
+            dux, duy = Xs[y, x + s] - Xs[y, x - s], Ys[y, x + s] - Ys[y, x - s]
+            duz = zs[y, x + s] - zs[y, x - s]
+            dvx, dvy = Xs[y + s, x] - Xs[y - s, x], Ys[y + s, x] - Ys[y - s, x]
+            dvz = zs[y + s, x] - zs[y - s, x]
+            cx = dvy * duz - dvz * duy
+            cy = dvz * dux - dvx * duz
+            cz = dvx * duy - dvy * dux
+            inv = one / np.sqrt(cx * cx + cy * cy + cz * cz)
+            if cx * Xs[y, x] + cy * Ys[y, x] + cz * zs[y, x] > 0:
+                inv = -inv
+            nx[y, x], ny[y, x], nz[y, x] = cx * inv, cy * inv, cz * inv
+            has_n[y, x] = math.isfinite(nx[y, x])
+    # The edge test of two 4-neighbours a, b (float32 as the vectorised version, the normals'
+    # dot product compared in float64): normals within the angle, each point within dist_max
+    # of the other's tangent plane.
+    parent = np.arange(H * W)
+    for y in range(H):
+        for x in range(W):
+            if not has_n[y, x]:
+                continue
+            ax, ay, az = nx[y, x], ny[y, x], nz[y, x]
+            for dy, dx in ((0, 1), (1, 0)):
+                yb, xb = y + dy, x + dx
+                if yb >= H or xb >= W or not has_n[yb, xb]:
+                    continue
+                bx, by, bz = nx[yb, xb], ny[yb, xb], nz[yb, xb]
+                if not np.float64(ax * bx + ay * by + az * bz) >= cos_thr:
+                    continue
+                ddx, ddy, ddz = Xs[yb, xb] - Xs[y, x], Ys[yb, xb] - Ys[y, x], zs[yb, xb] - zs[y, x]
+                if (
+                    abs(ax * ddx + ay * ddy + az * ddz) <= dmax
+                    and abs(bx * ddx + by * ddy + bz * ddz) <= dmax
+                ):
+                    _union(parent, y * W + x, yb * W + xb)
+    size = np.zeros(H * W, np.int64)
+    for y in range(H):
+        for x in range(W):
+            if has_n[y, x]:
+                size[_find(parent, y * W + x)] += 1
+    ident = np.zeros(H * W, np.int32)
+    n = 0
+    for y in range(H):
+        for x in range(W):
+            labels[y, x] = 0
+            if not has_n[y, x]:
+                continue
+            r = _find(parent, y * W + x)
+            if size[r] < seed_min:
+                continue
+            if ident[r] == 0:
+                n += 1
+                ident[r] = n
+            labels[y, x] = ident[r]
+    return n
+
+
+@_jit
+def label_moments(
+    labels: np.ndarray, idx: np.ndarray, X: np.ndarray, Y: np.ndarray, Z: np.ndarray, n: int
+) -> np.ndarray:
+    """Per label [count, Σx, Σy, Σz, Σxx, Σxy, Σxz, Σyy, Σyz, Σzz] over the flat pixels ``idx``
+    (in their order, as ``np.bincount`` sums them)."""
+    out = np.zeros((n, 10))
+    for q in idx:
+        lab = labels[q]
+        x, y, z = X[q], Y[q], Z[q]
+        out[lab, 0] += 1.0
+        out[lab, 1] += x
+        out[lab, 2] += y
+        out[lab, 3] += z
+        out[lab, 4] += x * x
+        out[lab, 5] += x * y
+        out[lab, 6] += x * z
+        out[lab, 7] += y * y
+        out[lab, 8] += y * z
+        out[lab, 9] += z * z
+    return out
+
+
+@_inline
+def _front_after(
+    taken: np.ndarray,
+    n_taken: int,
+    labels: np.ndarray,
+    open_: np.ndarray,
+    stamp: np.ndarray,
+    round_: int,
+    front: np.ndarray,
+) -> int:
+    """The still unlabelled ``open_`` 8-neighbours of the pixels just taken (each once)."""
+    H, W = labels.shape
+    n = 0
+    for i in range(n_taken):
+        q = taken[i]
+        y, x = q // W, q % W
+        for yy in range(max(y - 1, 0), min(y + 2, H)):
+            for xx in range(max(x - 1, 0), min(x + 2, W)):
+                r = yy * W + xx
+                if labels[yy, xx] == 0 and open_[yy, xx] and stamp[r] != round_:
+                    stamp[r] = round_
+                    front[n] = r
+                    n += 1
+    return n
+
+
+@_inline
+def _first_front(labels: np.ndarray, open_: np.ndarray, front: np.ndarray) -> int:
+    """The unlabelled ``open_`` pixels with a labelled 8-neighbour."""
+    H, W = labels.shape
+    n = 0
+    for y in range(H):
+        for x in range(W):
+            if labels[y, x] != 0 or not open_[y, x]:
+                continue
+            found = False
+            for yy in range(max(y - 1, 0), min(y + 2, H)):
+                for xx in range(max(x - 1, 0), min(x + 2, W)):
+                    if labels[yy, xx] != 0:
+                        found = True
+            if found:
+                front[n] = y * W + x
+                n += 1
+    return n
+
+
+@_jit
+def fill_borders(
+    labels: np.ndarray,
+    usable: np.ndarray,
+    X: np.ndarray,
+    Y: np.ndarray,
+    Z: np.ndarray,
+    n0: np.ndarray,
+    n1: np.ndarray,
+    n2: np.ndarray,
+    off: np.ndarray,
+    fill_dist: float,
+    iterations: int,
+) -> None:
+    """Border filling in place (see ``segmentation._fill``): each round, every unlabelled usable
+    pixel with a labelled 8-neighbour tries the largest and the smallest neighbouring label (of
+    the labels at the round's start) and takes the one whose plane is nearer, if within
+    ``fill_dist``.
+
+    Only the front is examined: after the first round, the pixels next to those just filled (a
+    pixel whose neighbourhood did not change would fail again).
+    """
+    H, W = labels.shape
+    front = np.empty(H * W, np.int64)
+    taken = np.empty(H * W, np.int64)
+    take_l = np.empty(H * W, np.int64)
+    stamp = np.zeros(H * W, np.int32)
+    n_front = _first_front(labels, usable, front)
+    for it in range(iterations):
+        n_take = 0
+        for i in range(n_front):
+            q = front[i]
+            y, x = q // W, q % W
+            hi = 0
+            lo = 1 << 40
+            for yy in range(max(y - 1, 0), min(y + 2, H)):
+                for xx in range(max(x - 1, 0), min(x + 2, W)):
+                    v = labels[yy, xx]
+                    if v > 0:
+                        hi = max(hi, v)
+                        lo = min(lo, v)
+            if hi == 0:
+                continue
+            px, py, pz = X[y, x], Y[y, x], Z[y, x]
+            d_hi = abs(n0[hi] * px + n1[hi] * py + n2[hi] * pz + off[hi])
+            d_lo = abs(n0[lo] * px + n1[lo] * py + n2[lo] * pz + off[lo])
+            best, lab = (d_lo, lo) if d_lo < d_hi else (d_hi, hi)
+            if best <= fill_dist:
+                taken[n_take] = q
+                take_l[n_take] = lab
+                n_take += 1
+        if n_take == 0:
+            break
+        for i in range(n_take):  # the round's takes together
+            labels[taken[i] // W, taken[i] % W] = take_l[i]
+        n_front = _front_after(taken, n_take, labels, usable, stamp, it + 1, front)
+
+
+@_jit
+def spread_labels(labels: np.ndarray, through: np.ndarray, steps: int) -> np.ndarray:
+    """Grow every label ``steps`` times into unlabelled 8-neighbours inside ``through`` (see
+    ``segmentation.spread_labels``): each round a free pixel takes the largest label of its
+    3×3 neighbourhood at the round's start. Only the front is examined."""
+    H, W = labels.shape
+    s = labels.copy()
+    front = np.empty(H * W, np.int64)
+    taken = np.empty(H * W, np.int64)
+    take_l = np.empty(H * W, labels.dtype)
+    stamp = np.zeros(H * W, np.int32)
+    n_front = _first_front(s, through, front)
+    for it in range(steps):
+        n_take = 0
+        for i in range(n_front):
+            q = front[i]
+            y, x = q // W, q % W
+            hi = 0
+            for yy in range(max(y - 1, 0), min(y + 2, H)):
+                for xx in range(max(x - 1, 0), min(x + 2, W)):
+                    hi = max(hi, s[yy, xx])
+            if hi > 0:
+                taken[n_take] = q
+                take_l[n_take] = hi
+                n_take += 1
+        if n_take == 0:
+            break
+        for i in range(n_take):
+            s[taken[i] // W, taken[i] % W] = take_l[i]
+        n_front = _front_after(taken, n_take, s, through, stamp, it + 1, front)
+    return s
+
+
+@_jit
+def meeting_pixels(spread: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Touching 8-neighbour pixel pairs of two labels (see ``segmentation.meeting_pixels``):
+    ``(code, idx_p, idx_q)`` with ``code = lo·L + hi``, ``L`` the largest label + 1, in the
+    raster order of the first pixel and the forward neighbours (0, 1), (1, 0), (1, 1), (1, -1).
+    """
+    H, W = spread.shape
+    L = np.int64(spread.max()) + 1
+    code = np.empty(4 * H * W, np.int64)
+    ip = np.empty(4 * H * W, np.int64)
+    iq = np.empty(4 * H * W, np.int64)
+    n = 0
+    if L <= 2:
+        return code[:0], ip[:0], iq[:0]
+    for y in range(H):
+        for x in range(W):
+            va = np.int64(spread[y, x])
+            if va == 0:
+                continue
+            for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
+                yy, xx = y + dy, x + dx
+                if yy >= H or xx < 0 or xx >= W:
+                    continue
+                vb = np.int64(spread[yy, xx])
+                if vb == 0 or vb == va:
+                    continue
+                a, b = y * W + x, yy * W + xx
+                if va < vb:
+                    code[n], ip[n], iq[n] = va * L + vb, a, b
+                else:
+                    code[n], ip[n], iq[n] = vb * L + va, b, a
+                n += 1
+    return code[:n].copy(), ip[:n].copy(), iq[:n].copy()
 
 
 _WARM = [False]

@@ -40,6 +40,7 @@ from plantnbv.common.messages import (
 from plantnbv.common.node import LatestSlot, Node
 from plantnbv.common.session import SessionConfig
 from plantnbv.common.timeutil import now_ns
+from plantnbv.planner import kernels
 from plantnbv.planner.config import PlannerParams
 from plantnbv.planner.core import Planner, PlanResult
 from plantnbv.planner.errors import PlannerConfigError
@@ -99,6 +100,7 @@ class PlannerNode(Node):
     ) -> None:
         self.params = params or PlannerParams()
         self.node_config = node_config or PlannerNodeConfig()
+        kernels.warm()  # ready to plan before it announces itself (liveliness, status)
         super().__init__(
             "planner",
             session,

@@ -1,6 +1,6 @@
 """Leaves as planes on the organized ToF cloud (paper Sec. 2.1; docs/planner.md, "Algorithm").
 
-Pipeline, every step vectorised over the 200×200 grid:
+Pipeline, over the 200×200 grid (the per-pixel loops compiled: :mod:`plantnbv.planner.kernels`):
 
 1. **Usable pixels**: VALID, finite depth, and none of ``exclude_flags`` (jump edge, out of box,
    low amplitude, saturated). Jump-edge pixels are never part of a leaf; they are the NBV signal.
@@ -46,6 +46,7 @@ import cv2
 import numpy as np
 
 from plantnbv.common.geometry import pixel_rays
+from plantnbv.planner import kernels
 from plantnbv.planner.config import SegmentationParams
 from plantnbv.planner.errors import PlannerInputError
 
@@ -157,46 +158,6 @@ def smooth_depth(depth: np.ndarray, usable: np.ndarray, sigma_px: float) -> np.n
     return zs
 
 
-def grid_normals(
-    X: np.ndarray, Y: np.ndarray, Z: np.ndarray, step: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Normals of an organized cloud from cross products of central differences.
-
-    Args:
-        X, Y, Z: (H, W) point coordinates, NaN where missing.
-        step: half-width of the differences [px].
-
-    Returns:
-        (nx, ny, nz), each (H, W): unit normals oriented towards the camera origin; NaN where a
-        difference is missing and on the ``step``-wide image border.
-    """
-    s = step
-    H, W = Z.shape
-    out = [np.full((H, W), np.nan, dtype=Z.dtype) for _ in range(3)]
-    c = (slice(s, H - s), slice(s, W - s))
-    du = [A[s : H - s, 2 * s :] - A[s : H - s, : W - 2 * s] for A in (X, Y, Z)]
-    dv = [A[2 * s :, s : W - s] - A[: H - 2 * s, s : W - s] for A in (X, Y, Z)]
-    nx = dv[1] * du[2] - dv[2] * du[1]
-    ny = dv[2] * du[0] - dv[0] * du[2]
-    nz = dv[0] * du[1] - dv[1] * du[0]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        inv = 1.0 / np.sqrt(nx * nx + ny * ny + nz * nz)
-        sign = np.where(nx * X[c] + ny * Y[c] + nz * Z[c] > 0, -inv, inv)
-    out[0][c] = nx * sign
-    out[1][c] = ny * sign
-    out[2][c] = nz * sign
-    return out[0], out[1], out[2]
-
-
-def _moments(labels_flat: np.ndarray, x, y, z, n_labels: int) -> np.ndarray:
-    """Per-label [count, Σx, Σy, Σz, Σxx, Σxy, Σxz, Σyy, Σyz, Σzz] (row 0 = label 0)."""
-    cols = (None, x, y, z, x * x, x * y, x * z, y * y, y * z, z * z)
-    out = np.empty((n_labels, 10))
-    for i, wgt in enumerate(cols):
-        out[:, i] = np.bincount(labels_flat, weights=wgt, minlength=n_labels)
-    return out
-
-
 def planes_from_moments(m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Total-least-squares planes from moment rows (see :func:`_moments`).
 
@@ -299,117 +260,32 @@ def _find(parent: list[int], a: int) -> int:
     return root
 
 
-_KERNEL_3 = np.ones((3, 3), np.uint8)
-
-
-def _max3(a: np.ndarray, iterations: int = 1) -> np.ndarray:
-    """3×3 maximum filter, ``iterations`` times (pixels outside the image ignored).
-
-    ``a`` is uint8, uint16 or float (the types OpenCV's morphology takes).
-    """
-    return cv2.dilate(a, _KERNEL_3, iterations=iterations)
-
-
-def erode_square(mask: np.ndarray, radius_px: int) -> np.ndarray:
-    """Binary erosion by a (2r+1)² square, zero outside the image."""
-    k = np.ones((2 * radius_px + 1, 2 * radius_px + 1), np.uint8)
-    out = cv2.erode(mask.view(np.uint8), k, borderType=cv2.BORDER_CONSTANT, borderValue=0)
-    return out.view(bool)
-
-
 def spread_labels(labels: np.ndarray, through: np.ndarray, steps: int) -> np.ndarray:
     """Grow every label ``steps`` times into unlabelled 8-neighbours inside ``through``.
 
     Fronts advance together, so each reached pixel takes (up to ties, which the larger label
     wins) the label nearest to it in chessboard steps through ``through``: a geodesic Voronoi
-    partition of the gaps between regions, limited to ``steps``.
+    partition of the gaps between regions, limited to ``steps``
+    (:func:`plantnbv.planner.kernels.spread_labels`).
 
-    Returns the grown labels (uint16, or float32 holding integers when a label exceeds uint16).
+    Returns the grown labels (int32).
     """
-    s = labels.astype(_label_dtype(labels))
-    free = through & (labels == 0)
-    for _ in range(steps):
-        grown = _max3(s)
-        take = free & (grown > 0)
-        if not take.any():
-            break
-        np.copyto(s, grown, where=take)
-        free &= ~take
-    return s
-
-
-_NEIGHBOURS = ((0, 1), (1, 0), (1, 1), (1, -1))
-
-
-def _label_dtype(labels: np.ndarray) -> type:
-    """A type OpenCV's morphology takes that holds the labels exactly (uint16, else float32)."""
-    return np.uint16 if int(labels.max(initial=0)) < np.iinfo(np.uint16).max else np.float32
+    return kernels.spread_labels(
+        np.ascontiguousarray(labels, dtype=np.int32), np.ascontiguousarray(through, dtype=bool),
+        int(steps),
+    )  # fmt: skip
 
 
 def meeting_pixels(spread: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Where two grown labels touch (8-neighbours): pair codes and the two pixels' flat indices.
 
-    Only the pixels whose 3×3 neighbourhood holds another non-zero label (found with a maximum
-    and a minimum filter) are examined, each against its four forward neighbours.
-
     Returns:
         ``(code, idx_p, idx_q)``: one entry per touching pixel pair (in no particular order),
         ``code = lo·(L+1) + hi`` of the two labels (``lo < hi``, ``L`` the largest label),
-        ``idx_p`` / ``idx_q`` the flat indices of the pixel of label ``lo`` / ``hi``.
+        ``idx_p`` / ``idx_q`` the flat indices of the pixel of label ``lo`` / ``hi``
+        (:func:`plantnbv.planner.kernels.meeting_pixels`).
     """
-    H, W = spread.shape
-    L = int(spread.max()) + 1
-    z = np.zeros(0, np.int64)
-    if L <= 2:
-        return z, z, z
-    s = spread if spread.dtype in (np.uint16, np.float32) else spread.astype(_label_dtype(spread))
-    # The smallest non-zero label around each pixel: a minimum filter with 0 above every label
-    # (uint16: of label − 1, where 0 wraps to the top).
-    if s.dtype == np.uint16:
-        one = np.uint16(1)
-        lo = cv2.erode(s - one, _KERNEL_3) + one
-    else:
-        lo = cv2.erode(np.where(s == 0, np.float32(L), s), _KERNEL_3)
-    cand = (s > 0) & ((_max3(s) != s) | (lo != s))
-    idx = np.flatnonzero(cand)
-    if len(idx) == 0:
-        return z, z, z
-    flat = s.ravel()
-    y, x = np.divmod(idx, W)
-    ia, ib = [], []
-    for dy, dx in _NEIGHBOURS:
-        a = idx[(y + dy < H) & (x + dx >= 0) & (x + dx < W)]
-        ia.append(a)
-        ib.append(a + (dy * W + dx))
-    ia, ib = np.concatenate(ia), np.concatenate(ib)
-    va, vb = flat[ia].astype(np.int64), flat[ib].astype(np.int64)
-    m = (vb > 0) & (va != vb)
-    va, vb, ia, ib = va[m], vb[m], ia[m], ib[m]
-    swap = va > vb
-    code = np.where(swap, vb, va) * L + np.where(swap, va, vb)
-    return code, np.where(swap, ib, ia), np.where(swap, ia, ib)
-
-
-def adjacent_pairs(
-    labels: np.ndarray, gap_px: int, passable: np.ndarray | None = None
-) -> np.ndarray:
-    """Unique (a, b), a < b, of labels that meet within ``gap_px`` steps of each other (0 excluded).
-
-    Each label is grown ``gap_px`` times into its unlabelled 8-neighbours, through the
-    ``passable`` pixels only (:func:`spread_labels`); two labels whose grown areas touch are
-    adjacent. So two regions separated by up to about 2·gap excluded pixels of a jump-edge
-    curtain (mixed pixels lie between the two surfaces) are adjacent, but regions with
-    background between them (invalid or out-of-box pixels: a visible gap, as after an NBV move
-    that separates two merged leaves) are not. Without ``passable`` every pixel is passable.
-    """
-    lab = labels.astype(np.int32)
-    through = np.ones(lab.shape, bool) if passable is None else passable
-    code, _, _ = meeting_pixels(spread_labels(lab, through, max(gap_px, 1)))
-    if len(code) == 0:
-        return np.zeros((0, 2), dtype=np.int64)
-    L = int(lab.max()) + 1
-    u = np.unique(code)
-    return np.stack([u // L, u % L], axis=1)
+    return kernels.meeting_pixels(np.ascontiguousarray(spread, dtype=np.int32))
 
 
 @dataclass(frozen=True)
@@ -600,8 +476,10 @@ def merge_regions(
 ) -> np.ndarray:
     """Greedy merge of adjacent coplanar regions, best pair first, unless evidence splits them.
 
-    Two regions merge when they are adjacent (:func:`adjacent_pairs`, through ``passable``
-    pixels), their normals agree within ``merge_angle_deg`` and the plane through their union
+    Two regions merge when they are adjacent (each grown ``merge_gap_px + normal_step_px``
+    steps through the ``passable`` pixels, :func:`spread_labels`, and the grown areas touch: so
+    regions on both sides of a jump-edge curtain are adjacent, regions with background between
+    them are not, as after an NBV move that separates two merged leaves), their normals agree within ``merge_angle_deg`` and the plane through their union
     has an RMS residual of at most ``merge_dist_m`` (moments are additive, so the union's plane
     is exact and cheap). This is the paper's permissive rule (two leaves merged rather than one
     split), and it alone merges two nearly parallel stacked leaves.
@@ -832,7 +710,7 @@ def segment_leaves(
         measured = np.isfinite(depth) & (depth > 0) & ((fl & VALID) != 0)
         usable = measured & ((fl & p.exclude_flags) == 0)
         # Regions may be merged across these (jump-edge curtains, unlabelled plant pixels), not
-        # across background: see adjacent_pairs.
+        # across background: see merge_regions.
         passable = measured & ((fl & OUT_OF_BOX) == 0)
         jump = measured & ((fl & JUMP_EDGE) != 0)
     pts_full = depth[..., None] * rays
@@ -878,51 +756,24 @@ def _segment_crop(
     X, Y = Z * rx, Z * ry
     labels = np.zeros((H, W), np.uint16)
 
-    # Smoothing and normals; a normal needs its whole (2s+1)² window usable, so that the
-    # differences never reach across an excluded jump-edge curtain into another surface.
+    # Smoothing, normals and region growing. A normal needs its whole (2s+1)² window usable, so
+    # that the differences never reach across an excluded jump-edge curtain into another
+    # surface; regions are the connected components of the compatibility graph of 4-neighbours.
     zs = smooth_depth(depth, usable, p.smoothing_sigma_px)
-    Xs, Ys = zs * rx.astype(np.float32), zs * ry.astype(np.float32)
-    s = p.normal_step_px
-    nx, ny, nz = grid_normals(Xs, Ys, zs, s)
-    has_n = erode_square(usable, s) & np.isfinite(nx)
+    nx, ny, nz = (np.full((H, W), np.nan, np.float32) for _ in range(3))
+    lab = np.empty((H, W), np.int32)
+    n_regions = kernels.grow_regions(
+        zs, np.ascontiguousarray(usable), rx.astype(np.float32), ry.astype(np.float32),
+        p.normal_step_px, float(np.cos(np.radians(p.normal_angle_deg))), p.point_plane_dist_m,
+        max(3, p.min_leaf_pixels // 6), nx, ny, nz, lab,
+    )  # fmt: skip
     normals = np.stack([nx, ny, nz], axis=-1)
-
-    # Region growing = connected components of the compatibility graph of 4-neighbours, computed
-    # with one image labelling on a doubled grid whose odd cells are the graph's edges.
-    cos_thr = np.cos(np.radians(p.normal_angle_deg))
-    dmax = p.point_plane_dist_m
-    grid = np.zeros((2 * H - 1, 2 * W - 1), np.uint8)
-    grid[::2, ::2] = has_n
-    with np.errstate(invalid="ignore"):
-        for axis in (1, 0):
-            a = (slice(None), slice(0, W - 1)) if axis == 1 else (slice(0, H - 1), slice(None))
-            b = (slice(None), slice(1, W)) if axis == 1 else (slice(1, H), slice(None))
-            dx, dy, dz = Xs[b] - Xs[a], Ys[b] - Ys[a], zs[b] - zs[a]
-            ok = has_n[a] & has_n[b]
-            ok &= nx[a] * nx[b] + ny[a] * ny[b] + nz[a] * nz[b] >= cos_thr
-            ok &= np.abs(nx[a] * dx + ny[a] * dy + nz[a] * dz) <= dmax
-            ok &= np.abs(nx[b] * dx + ny[b] * dy + nz[b] * dz) <= dmax
-            if axis == 1:
-                grid[::2, 1::2] = ok
-            else:
-                grid[1::2, ::2] = ok
-    n_comp, lab2 = cv2.connectedComponents(grid, connectivity=4, ltype=cv2.CV_32S)
-    n_comp -= 1
-    comp = lab2[::2, ::2]
-    sizes = np.bincount(comp.ravel(), minlength=n_comp + 1)
-    sizes[0] = 0
-    seed_min = max(3, p.min_leaf_pixels // 6)
-    big = np.flatnonzero(sizes >= seed_min)
-    if len(big) == 0:
+    if n_regions == 0:
         return labels, [], normals
-    lut = np.zeros(n_comp + 1, dtype=np.int32)
-    lut[big] = np.arange(1, len(big) + 1)
-    lab = lut[comp]
 
     # Plane refit per region (raw points) and merging of regions on one plane.
-    sel = lab.ravel() > 0
     Xf, Yf, Zf = X.ravel(), Y.ravel(), Z.ravel()
-    mom = _moments(lab.ravel()[sel], Xf[sel], Yf[sel], Zf[sel], len(big) + 1)
+    mom = kernels.label_moments(lab.ravel(), np.flatnonzero(lab.ravel()), Xf, Yf, Zf, n_regions + 1)
     rep = merge_regions(lab, mom, p, passable, split_hints, jump, pts)
     lab = rep[lab].astype(np.int32)
     merged = np.zeros_like(mom)
@@ -943,7 +794,7 @@ def _segment_crop(
     sel = flat > 0
     new = np.flatnonzero(before & sel)
     n_lab = merged.shape[0]
-    mom = merged + _moments(flat[new], Xf[new], Yf[new], Zf[new], n_lab)
+    mom = merged + kernels.label_moments(flat, new, Xf, Yf, Zf, n_lab)
     nrm, off, cen, rms = planes_from_moments(mom)
     li = flat[sel]
     rxs, rys = rx.ravel()[sel], ry.ravel()[sel]
@@ -1007,40 +858,17 @@ def _fill(lab: np.ndarray, usable, X, Y, Z, p: SegmentationParams, mom: np.ndarr
 
     ``mom`` holds the moments of every label of ``lab`` (the planes the pixels are tested on).
     Each round an unlabelled pixel tries the largest and the smallest label among its
-    8-neighbours (3×3 maximum and minimum filters) and takes the one whose plane is nearer, if
-    within ``fill_dist_m``.
+    8-neighbours and takes the one whose plane is nearer, if within ``fill_dist_m``
+    (:func:`plantnbv.planner.kernels.fill_borders`).
     """
     if p.fill_iterations == 0 or lab.max() == 0:
         return lab
     nrm, off, _, _ = planes_from_moments(mom)
     n0, n1, n2 = (np.ascontiguousarray(nrm[:, i]) for i in range(3))
-    top = np.iinfo(np.uint16).max
-    if lab.max() >= top:
-        raise PlannerInputError(f"too many regions to fill ({int(lab.max())})")
-    lab16 = lab.astype(np.uint16)
-    near = _max3((lab16 > 0).view(np.uint8), iterations=p.fill_iterations)
-    free = np.flatnonzero((usable & (lab16 == 0) & (near > 0)).ravel())
-    qx, qy, qz = X.ravel()[free], Y.ravel()[free], Z.ravel()[free]
-    flat = lab16.ravel()
-    alive = np.ones(len(free), bool)
-    one = np.uint16(1)
-    for _ in range(p.fill_iterations):
-        # Only the front (free pixels with a labelled neighbour) can be filled this round.
-        hi = _max3(lab16).ravel()[free]
-        front = np.flatnonzero(hi.astype(bool) & alive)
-        if len(front) == 0:
-            break
-        idx, hi = free[front], hi[front].astype(np.intp)
-        # The largest and the smallest neighbouring label are both tried: the nearer plane wins.
-        # The smallest non-zero one by a minimum filter of label − 1 (0 wraps to the top).
-        lo = (cv2.erode(lab16 - one, _KERNEL_3).ravel()[idx] + one).astype(np.intp)
-        x, y, z = qx[front], qy[front], qz[front]
-        d_hi = np.abs(n0[hi] * x + n1[hi] * y + n2[hi] * z + off[hi])
-        d_lo = np.abs(n0[lo] * x + n1[lo] * y + n2[lo] * z + off[lo])
-        use_lo = d_lo < d_hi
-        acc = np.where(use_lo, d_lo, d_hi) <= p.fill_dist_m
-        if not acc.any():
-            break
-        flat[idx[acc]] = np.where(use_lo, lo, hi)[acc]
-        alive[front[acc]] = False
-    return lab16.astype(lab.dtype)
+    out = np.ascontiguousarray(lab, dtype=np.int32).copy()
+    kernels.fill_borders(
+        out, np.ascontiguousarray(usable, dtype=bool), np.ascontiguousarray(X, dtype=np.float64),
+        np.ascontiguousarray(Y, dtype=np.float64), np.ascontiguousarray(Z, dtype=np.float64),
+        n0, n1, n2, np.ascontiguousarray(off), float(p.fill_dist_m), int(p.fill_iterations),
+    )  # fmt: skip
+    return out.astype(lab.dtype)

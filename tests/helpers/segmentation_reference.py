@@ -1,0 +1,58 @@
+"""The segmentation's region growing written as whole-image NumPy/OpenCV passes.
+
+The planner grows regions in one compiled loop (:func:`plantnbv.planner.kernels.grow_regions`);
+this vectorised version (the planner's own before the kernel) states the same arithmetic another
+way (OpenCV's erosion for the windows, its connected components for the graph), so the tests can
+hold the kernel to it.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+
+def grow_regions(zs, usable, rx, ry, step, cos_thr, dist_max, seed_min):
+    """(labels int32, (nx, ny, nz) float32, has_n) as the kernel computes them."""
+    H, W = zs.shape
+    s = step
+    Xs, Ys = zs * rx.astype(np.float32), zs * ry.astype(np.float32)
+    n = [np.full((H, W), np.nan, np.float32) for _ in range(3)]
+    c = (slice(s, H - s), slice(s, W - s))
+    du = [A[s : H - s, 2 * s :] - A[s : H - s, : W - 2 * s] for A in (Xs, Ys, zs)]
+    dv = [A[2 * s :, s : W - s] - A[: H - 2 * s, s : W - s] for A in (Xs, Ys, zs)]
+    cx = dv[1] * du[2] - dv[2] * du[1]
+    cy = dv[2] * du[0] - dv[0] * du[2]
+    cz = dv[0] * du[1] - dv[1] * du[0]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        inv = 1.0 / np.sqrt(cx * cx + cy * cy + cz * cz)
+        sign = np.where(cx * Xs[c] + cy * Ys[c] + cz * zs[c] > 0, -inv, inv)
+    for a, v in zip(n, (cx, cy, cz), strict=True):
+        a[c] = v * sign
+    k = np.ones((2 * s + 1, 2 * s + 1), np.uint8)
+    window = cv2.erode(usable.astype(np.uint8), k, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    has_n = (window > 0) & np.isfinite(n[0])
+    nx, ny, nz = n
+    grid = np.zeros((2 * H - 1, 2 * W - 1), np.uint8)
+    grid[::2, ::2] = has_n
+    with np.errstate(invalid="ignore"):
+        for axis in (1, 0):
+            a = (slice(None), slice(0, W - 1)) if axis == 1 else (slice(0, H - 1), slice(None))
+            b = (slice(None), slice(1, W)) if axis == 1 else (slice(1, H), slice(None))
+            dx, dy, dz = Xs[b] - Xs[a], Ys[b] - Ys[a], zs[b] - zs[a]
+            ok = has_n[a] & has_n[b]
+            ok &= nx[a] * nx[b] + ny[a] * ny[b] + nz[a] * nz[b] >= np.float64(cos_thr)
+            ok &= np.abs(nx[a] * dx + ny[a] * dy + nz[a] * dz) <= dist_max
+            ok &= np.abs(nx[b] * dx + ny[b] * dy + nz[b] * dz) <= dist_max
+            if axis == 1:
+                grid[::2, 1::2] = ok
+            else:
+                grid[1::2, ::2] = ok
+    n_comp, lab2 = cv2.connectedComponents(grid, connectivity=4, ltype=cv2.CV_32S)
+    comp = lab2[::2, ::2]
+    sizes = np.bincount(comp.ravel(), minlength=n_comp)
+    sizes[0] = 0
+    big = np.flatnonzero(sizes >= seed_min)
+    lut = np.zeros(n_comp, np.int32)
+    lut[big] = np.arange(1, len(big) + 1)
+    return lut[comp], (nx, ny, nz), has_n
