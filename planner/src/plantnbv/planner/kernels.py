@@ -609,6 +609,62 @@ def meeting_pixels(spread: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
     return code[:n].copy(), ip[:n].copy(), iq[:n].copy()
 
 
+# -- jump-edge regions --------------------------------------------------------------------------
+
+
+@_jit
+def classify_jump_pixels(
+    labels: np.ndarray, walk: np.ndarray, ys: np.ndarray, xs: np.ndarray, window: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What each jump-edge pixel lies between (see ``regions.classify_pixels``).
+
+    From each pixel, eight searches (the lines (0, 1), (1, 0), (1, 1), (1, −1), both ways) walk
+    over ``walk`` pixels for up to ``window`` steps and stop at the first other pixel inside the
+    image, taking its label (0: unlabelled); a search that leaves the image or walks the whole
+    window finds nothing. The first line whose two ends hold two different leaves makes an
+    occlusion (1) between them; else a line with the same leaf at both ends and no line with a
+    leaf at one end only makes an ambiguity (2); else a line with a leaf at one end only makes
+    an outline pixel (3) of the first such line's leaf; else none (0).
+
+    Returns:
+        (kind int8, a int32, b int32) per pixel, leaf ids ``a < b`` for occlusions.
+    """
+    H, W = labels.shape
+    n = len(ys)
+    kind = np.zeros(n, np.int8)
+    pa = np.zeros(n, np.int32)
+    pb = np.zeros(n, np.int32)
+    lines = ((0, 1), (1, 0), (1, 1), (1, -1))
+    h = np.empty(2, np.int64)
+    for i in range(n):
+        two_a = two_b = same_leaf = edge_leaf = -1
+        for dy, dx in lines:
+            for side in range(2):
+                sg = 1 if side == 0 else -1
+                h[side] = -1
+                for k in range(1, window + 1):
+                    y, x = ys[i] + sg * k * dy, xs[i] + sg * k * dx
+                    if y < 0 or y >= H or x < 0 or x >= W:
+                        break
+                    if not walk[y, x]:
+                        h[side] = labels[y, x]
+                        break
+            h1, h2 = h[0], h[1]
+            if two_a < 0 and h1 > 0 and h2 > 0 and h1 != h2:
+                two_a, two_b = min(h1, h2), max(h1, h2)
+            if same_leaf < 0 and h1 > 0 and h1 == h2:
+                same_leaf = h1
+            if edge_leaf < 0 and ((h1 > 0 and h2 == 0) or (h1 == 0 and h2 > 0)):
+                edge_leaf = max(h1, h2)
+        if two_a >= 0:
+            kind[i], pa[i], pb[i] = 1, two_a, two_b
+        elif edge_leaf >= 0:
+            kind[i], pa[i], pb[i] = 3, edge_leaf, edge_leaf
+        elif same_leaf >= 0:
+            kind[i], pa[i], pb[i] = 2, same_leaf, same_leaf
+    return kind, pa, pb
+
+
 _WARM = [False]
 
 
@@ -636,5 +692,9 @@ def warm() -> None:
         np.full((2, 2), 0.01), np.ones((2, 2), np.uint8), rays, np.eye(3),
         np.zeros(3), origin, 0.01, shape, 1, np.zeros(8, bool), np.zeros(5, np.float32),
         np.zeros(5, np.float32),
+    )  # fmt: skip
+    classify_jump_pixels(
+        np.zeros((3, 3), np.int32), np.zeros((3, 3), bool), np.zeros(1, np.int64),
+        np.zeros(1, np.int64), 2,
     )  # fmt: skip
     _WARM[0] = True

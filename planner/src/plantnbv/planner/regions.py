@@ -29,6 +29,7 @@ import cv2
 import numpy as np
 from scipy import ndimage
 
+from plantnbv.planner import kernels
 from plantnbv.planner.config import RegionParams
 from plantnbv.planner.segmentation import JUMP_EDGE, OUT_OF_BOX, VALID, LeafPlane
 
@@ -36,7 +37,6 @@ OCCLUSION = "occlusion"
 AMBIGUITY = "ambiguity"
 OUTLINE = "outline"
 
-_LINES = ((0, 1), (1, 0), (1, 1), (1, -1))
 _KERNEL_3 = np.ones((3, 3), np.uint8)
 
 
@@ -97,55 +97,11 @@ def classify_pixels(
     """
     if ys is None:
         ys, xs = np.nonzero(jump)
-    w = window_px
-    lab = np.pad(labels.astype(np.int32), w, mode="constant", constant_values=-1)
     walk = jump.astype(bool) if transparent is None else (jump.astype(bool) | transparent)
-    jp = np.pad(walk, w, mode="constant", constant_values=True)
-    # A pixel that a search can stop at: not walked over, inside the image. The searches run on
-    # flat indices of the padded images and only for the pixels still searching.
-    lab_f = lab.ravel()
-    stop_f = ~jp.ravel() & (lab_f >= 0)
-    Wp = lab.shape[1]
-    base = (ys + w) * Wp + (xs + w)
-    n = len(ys)
-    # All eight searches (four lines, two directions each) advance together.
-    steps = np.array([sg * (dy * Wp + dx) for dy, dx in _LINES for sg in (1, -1)])
-    hit = np.full(len(steps) * n, -1, np.int32)
-    at = (base[None, :] + steps[:, None]).ravel()
-    pend = np.arange(len(at))
-    step_of = np.repeat(steps, n)
-    for k in range(w):
-        if k:
-            at += step_of
-        stop = stop_f[at]
-        hit[pend[stop]] = lab_f[at[stop]]
-        keep = ~stop
-        pend, at, step_of = pend[keep], at[keep], step_of[keep]
-        if len(pend) == 0:
-            break
-    hit = hit.reshape(len(_LINES), 2, n)
-    h1, h2 = hit[:, 0], hit[:, 1]
-    cols = np.arange(n)
-    # The first line (in _LINES order) that shows a condition gives its leaf (pair).
-    t = (h1 > 0) & (h2 > 0) & (h1 != h2)
-    first = np.argmax(t, axis=0)
-    two = t.any(axis=0)
-    pa = np.where(two, np.minimum(h1, h2)[first, cols], 0).astype(np.int32)
-    pb = np.where(two, np.maximum(h1, h2)[first, cols], 0).astype(np.int32)
-    sm = (h1 > 0) & (h1 == h2)
-    same = sm.any(axis=0)
-    same_leaf = h1[np.argmax(sm, axis=0), cols]
-    e = ((h1 > 0) & (h2 == 0)) | ((h1 == 0) & (h2 > 0))
-    edge = e.any(axis=0)
-    edge_leaf = np.maximum(h1, h2)[np.argmax(e, axis=0), cols]
-    kind = np.zeros(n, np.int8)
-    amb = ~two & same & ~edge
-    out = ~two & ~amb & edge
-    kind[two] = 1
-    kind[amb] = 2
-    kind[out] = 3
-    pa[amb] = pb[amb] = same_leaf[amb]
-    pa[out] = pb[out] = edge_leaf[out]
+    kind, pa, pb = kernels.classify_jump_pixels(
+        np.ascontiguousarray(labels, dtype=np.int32), np.ascontiguousarray(walk),
+        np.asarray(ys, dtype=np.int64), np.asarray(xs, dtype=np.int64), int(window_px),
+    )  # fmt: skip
     return ys, xs, kind, pa, pb
 
 
