@@ -1,9 +1,11 @@
-"""The segmentation's region growing written as whole-image NumPy/OpenCV passes.
+"""The segmentation's region growing and the regions' pixel classification as whole-image
+NumPy/OpenCV passes.
 
-The planner grows regions in one compiled loop (:func:`plantnbv.planner.kernels.grow_regions`);
-this vectorised version (the planner's own before the kernel) states the same arithmetic another
-way (OpenCV's erosion for the windows, its connected components for the graph), so the tests can
-hold the kernel to it.
+The planner runs both as compiled loops (:func:`plantnbv.planner.kernels.grow_regions`,
+:func:`plantnbv.planner.kernels.classify_jump_pixels`); these vectorised versions (the planner's
+own before the kernels) state the same arithmetic another way (OpenCV's erosion for the windows,
+its connected components for the graph; all eight line searches advancing together), so the
+tests can hold the kernels to them.
 """
 
 from __future__ import annotations
@@ -56,3 +58,78 @@ def grow_regions(zs, usable, rx, ry, step, cos_thr, dist_max, seed_min):
     lut = np.zeros(n_comp, np.int32)
     lut[big] = np.arange(1, len(big) + 1)
     return lut[comp], (nx, ny, nz), has_n
+
+
+LINES = ((0, 1), (1, 0), (1, 1), (1, -1))
+
+
+def classify_pixels(
+    labels: np.ndarray, jump: np.ndarray, window_px: int, ys=None, xs=None, transparent=None
+):
+    """Condition of jump-edge pixels and the leaf (pair) each refers to.
+
+    Args:
+        labels: (H, W) leaf labels.
+        jump: (H, W) jump-edge mask (the pixels a search walks over).
+        transparent: (H, W) further pixels a search walks over (unlabelled pixels inside the
+            plant's box: border pixels no plane took); default none.
+        window_px: search radius along each line [px].
+        ys, xs: the pixels to classify (default: every jump-edge pixel).
+
+    Returns:
+        (ys, xs, kind, a, b): kind int8 per pixel: 0 none, 1 occlusion (between two leaves),
+        2 ambiguity (inside one leaf), 3 outline; leaf ids ``a < b`` for occlusions, ``a == b``
+        otherwise, 0 for none.
+    """
+    if ys is None:
+        ys, xs = np.nonzero(jump)
+    w = window_px
+    lab = np.pad(labels.astype(np.int32), w, mode="constant", constant_values=-1)
+    walk = jump.astype(bool) if transparent is None else (jump.astype(bool) | transparent)
+    jp = np.pad(walk, w, mode="constant", constant_values=True)
+    # A pixel that a search can stop at: not walked over, inside the image. The searches run on
+    # flat indices of the padded images and only for the pixels still searching.
+    lab_f = lab.ravel()
+    stop_f = ~jp.ravel() & (lab_f >= 0)
+    Wp = lab.shape[1]
+    base = (ys + w) * Wp + (xs + w)
+    n = len(ys)
+    # All eight searches (four lines, two directions each) advance together.
+    steps = np.array([sg * (dy * Wp + dx) for dy, dx in LINES for sg in (1, -1)])
+    hit = np.full(len(steps) * n, -1, np.int32)
+    at = (base[None, :] + steps[:, None]).ravel()
+    pend = np.arange(len(at))
+    step_of = np.repeat(steps, n)
+    for k in range(w):
+        if k:
+            at += step_of
+        stop = stop_f[at]
+        hit[pend[stop]] = lab_f[at[stop]]
+        keep = ~stop
+        pend, at, step_of = pend[keep], at[keep], step_of[keep]
+        if len(pend) == 0:
+            break
+    hit = hit.reshape(len(LINES), 2, n)
+    h1, h2 = hit[:, 0], hit[:, 1]
+    cols = np.arange(n)
+    # The first line (in LINES order) that shows a condition gives its leaf (pair).
+    t = (h1 > 0) & (h2 > 0) & (h1 != h2)
+    first = np.argmax(t, axis=0)
+    two = t.any(axis=0)
+    pa = np.where(two, np.minimum(h1, h2)[first, cols], 0).astype(np.int32)
+    pb = np.where(two, np.maximum(h1, h2)[first, cols], 0).astype(np.int32)
+    sm = (h1 > 0) & (h1 == h2)
+    same = sm.any(axis=0)
+    same_leaf = h1[np.argmax(sm, axis=0), cols]
+    e = ((h1 > 0) & (h2 == 0)) | ((h1 == 0) & (h2 > 0))
+    edge = e.any(axis=0)
+    edge_leaf = np.maximum(h1, h2)[np.argmax(e, axis=0), cols]
+    kind = np.zeros(n, np.int8)
+    amb = ~two & same & ~edge
+    out = ~two & ~amb & edge
+    kind[two] = 1
+    kind[amb] = 2
+    kind[out] = 3
+    pa[amb] = pb[amb] = same_leaf[amb]
+    pa[out] = pb[out] = edge_leaf[out]
+    return ys, xs, kind, pa, pb

@@ -113,3 +113,35 @@ def march(vol: OccupancyVolume, o, d, blocking, min_range_m=0.0, max_range_m=np.
     voxel[rid[r]] = np.where(back, fb, vox)
     depth[rid[r]] = np.where(back, zb, zh)
     return voxel, depth
+
+
+def predict_terms(scorer, poses, target_masks, cells):
+    """``ViewScorer.predict_many``'s terms with the rays marched and tallied as whole arrays."""
+    from plantnbv.planner.volume import OCCUPIED, UNKNOWN
+
+    p = scorer.params
+    rays = scorer.rays(cells)
+    Rs = np.stack([np.asarray(T)[:3, :3] for T in poses])
+    d = np.einsum("cij,rj->cri", Rs, rays).reshape(-1, 3)
+    o = np.repeat(np.stack([np.asarray(T)[:3, 3] for T in poses]), len(rays), axis=0)
+    vox, rng = march(scorer.volume, o, d, scorer.blocking, p.min_range_m, p.max_range_m)
+    which = np.repeat(np.arange(len(poses)), len(rays))
+    met = vox >= 0
+    pos, rr, which = vox[met], rng[met], which[met]
+    st = scorer.state[pos]
+    seen = (st == UNKNOWN) & ~scorer.looked[pos]
+    area = rr * rr * scorer.cell_sr * (p.score_rays / cells) ** 2
+    masks = np.stack(target_masks)
+    tgt = seen & masks[which, pos]
+    fr = seen & ~tgt & scorer.frontier[pos]
+    k = len(poses)
+    pairs = np.unique(which[tgt] * np.int64(len(scorer.state)) + pos[tgt])
+    return np.stack(
+        [
+            np.bincount(which[tgt], area[tgt], minlength=k),
+            np.bincount(which[fr], area[fr], minlength=k),
+            np.bincount(pairs // len(scorer.state), minlength=k),
+            np.bincount(which[st == OCCUPIED], minlength=k),
+        ],
+        axis=1,
+    )

@@ -125,3 +125,25 @@ def test_sim_single_leaf_gives_no_goal():
     res = Planner(PlannerParams()).plan(r.depth_m, fl, r.K, r.T_world_camera, r.distortion)
     assert res.goal is None and res.regions == []
     assert "no candidate region" in res.reason
+
+
+def test_compiled_pixel_classification_agrees_with_the_vectorised_reference():
+    """The eight line searches per jump-edge pixel, against all of them advancing together."""
+    from planner_sim import sim_frame
+
+    from helpers import segmentation_reference as ref
+    from plantnbv.planner.regions import classify_pixels
+    from plantnbv.planner.segmentation import segment_leaves
+
+    for name, seed in (("plant", 5), ("occlusion", 2), ("ambiguity", 3)):
+        _, _, r, fl = sim_frame(name, seed)
+        seg = segment_leaves(r.depth_m, fl, r.K, r.distortion, with_outlines=False)
+        jump = (fl & 2) != 0
+        transparent = (seg.labels == 0) & ((fl & 1) != 0) & ((fl & 4) == 0) & ~jump
+        for window, tr in ((6, transparent), (3, None)):
+            got = classify_pixels(seg.labels, jump, window, transparent=tr)
+            want = ref.classify_pixels(seg.labels, jump, window, transparent=tr)
+            for g, w in zip(got, want, strict=True):
+                np.testing.assert_array_equal(g, w)
+            kinds = set(got[2].tolist())
+            assert 1 in kinds or 2 in kinds  # occlusion or ambiguity pixels were classified

@@ -269,3 +269,34 @@ def test_the_papers_move_wins_over_a_better_score_and_its_step_serves_when_refus
     # Aimed at before: every candidate, ranked by the score alone.
     best, _, n = choose_scored([region], np.eye(4), _AngleScorer(), params, served_before={0})
     assert n > 2 and np.isclose(abs(best.angle_rad), np.radians(10.0))
+
+
+@pytest.mark.parametrize("name", ["plant", "occlusion"])
+def test_compiled_view_prediction_agrees_with_the_vectorised_reference(name):
+    """The candidates' predicted terms (rays marched and tallied in one compiled loop) against
+    the same rays marched and tallied as whole arrays."""
+    from planner_sim import sim_frame
+
+    from helpers import volume_reference as ref
+
+    _, _, r, fl = sim_frame(name, 7)
+    planner = Planner(PlannerParams())
+    res = planner.plan(r.depth_m, fl, r.K, r.T_world_camera, r.distortion)
+    assert res.regions and planner.volume is not None
+    scorer = ViewScorer(
+        planner.volume, r.K, r.distortion, *r.depth_m.shape, planner.params.nbv, None
+    )
+    poses, masks = [], []
+    for region in res.regions[:3]:
+        mask = scorer.region_mask(region, r.T_world_camera)
+        for c in region_candidates(region, r.T_world_camera, planner.params.nbv):
+            poses.append(c.T_world_camera)
+            masks.append(mask)
+    for cells in (8, 16):
+        got = scorer.predict_many(poses, masks, cells)
+        want = ref.predict_terms(scorer, poses, masks, cells)
+        keys = ("target_m2", "frontier_m2", "unknown_m3", "known_rays")
+        table = np.array([[g[k] for k in keys] for g in got])
+        table[:, 2] /= planner.volume.voxel_m**3
+        np.testing.assert_allclose(table, want, rtol=1e-12, atol=1e-15)
+        assert table[:, 0].max() > 0 and table[:, 1].max() > 0

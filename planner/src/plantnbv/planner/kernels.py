@@ -19,7 +19,80 @@ import numba
 import numpy as np
 
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
-_inline = numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+
+
+@_jit
+def _slab(z_in: float, z_out: float, lo: float, hi: float, o: float, d: float):
+    """One axis of the slab test (NaN: the ray runs in the slab's boundary plane)."""
+    if math.isnan(z_in):
+        return z_in, z_out
+    inv = 1.0 / d
+    t0 = (lo - o) * inv
+    t1 = (hi - o) * inv
+    if math.isnan(t0):
+        return z_in, z_out
+    if math.isnan(t1):
+        return np.nan, z_out
+    return max(z_in, min(t0, t1)), min(z_out, max(t0, t1))
+
+
+@_jit
+def _march_one(
+    ox: float,
+    oy: float,
+    oz: float,
+    dx: float,
+    dy: float,
+    dz_: float,
+    blocking: np.ndarray,
+    origin: np.ndarray,
+    box_max: np.ndarray,
+    voxel: float,
+    shape: np.ndarray,
+    z_min: float,
+    max_range: float,
+    step_voxels: float,
+) -> tuple[int, float]:
+    """One ray of :func:`march_rays`: (flat id of its first blocking voxel or -1, z-depth)."""
+    # Slab test: the z-depth span of the ray inside the box.
+    z_in, z_out = _slab(-np.inf, np.inf, origin[0], box_max[0], ox, dx)
+    z_in, z_out = _slab(z_in, z_out, origin[1], box_max[1], oy, dy)
+    z_in, z_out = _slab(z_in, z_out, origin[2], box_max[2], oz, dz_)
+    if math.isnan(z_in):
+        return -1, np.inf
+    z_in = max(z_in, z_min)
+    z_out = min(z_out, max_range)
+    if not z_out > z_in:
+        return -1, np.inf
+    dz = step_voxels * voxel / math.sqrt(dx * dx + dy * dy + dz_ * dz_)
+    n_last = int(math.floor((z_out - z_in) / dz))
+    g0x = np.float32((ox - origin[0]) / voxel)
+    g0y = np.float32((oy - origin[1]) / voxel)
+    g0z = np.float32((oz - origin[2]) / voxel)
+    dgx = np.float32(dx / voxel)
+    dgy = np.float32(dy / voxel)
+    dgz = np.float32(dz_ / voxel)
+    sy = shape[2]
+    sx = shape[1] * shape[2]
+    z_first = np.float32(z_in)
+    for s in range(n_last + 1):
+        z = np.float32(z_in + dz * np.float32(s))
+        i = min(max(int(math.floor(g0x + z * dgx)), 0), shape[0] - 1)
+        j = min(max(int(math.floor(g0y + z * dgy)), 0), shape[1] - 1)
+        k = min(max(int(math.floor(g0z + z * dgz)), 0), shape[2] - 1)
+        flat = i * sx + j * sy + k
+        if not blocking[flat]:
+            continue
+        # One voxel before the stop: the step may have jumped over the set's first voxel.
+        zb = max(np.float64(z) - 0.5 * dz, np.float64(z_first))
+        i = min(max(int(math.floor(g0x + zb * dgx)), 0), shape[0] - 1)
+        j = min(max(int(math.floor(g0y + zb * dgy)), 0), shape[1] - 1)
+        k = min(max(int(math.floor(g0z + zb * dgz)), 0), shape[2] - 1)
+        fb = i * sx + j * sy + k
+        if blocking[fb]:
+            return fb, zb
+        return flat, np.float64(z)
+    return -1, np.inf
 
 
 @_jit
@@ -47,61 +120,80 @@ def march_rays(
         min_range, max_range: z-depth span searched [m]; ``step_voxels`` the sampling step.
         out_voxel, out_depth: (R,) outputs, prefilled with -1 and inf.
     """
-    sy = shape[2]
-    sx = shape[1] * shape[2]
     z_min = max(min_range, 1e-3)
     for r in range(o.shape[0]):
-        # Slab test: the z-depth span of the ray inside the box.
-        z_in = -np.inf
-        z_out = np.inf
-        for a in range(3):
-            inv = 1.0 / d[r, a]
-            t0 = (origin[a] - o[r, a]) * inv
-            t1 = (box_max[a] - o[r, a]) * inv
-            if math.isnan(t0):
+        out_voxel[r], out_depth[r] = _march_one(
+            o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], blocking, origin, box_max,
+            voxel, shape, z_min, max_range, step_voxels,
+        )  # fmt: skip
+
+
+@_jit
+def score_poses(
+    poses: np.ndarray,
+    rays: np.ndarray,
+    blocking: np.ndarray,
+    origin: np.ndarray,
+    box_max: np.ndarray,
+    voxel: float,
+    shape: np.ndarray,
+    min_range: float,
+    max_range: float,
+    state: np.ndarray,
+    looked: np.ndarray,
+    frontier: np.ndarray,
+    masks: np.ndarray,
+    mask_of: np.ndarray,
+    cell_sr: float,
+    cell_scale: float,
+) -> np.ndarray:
+    """What each camera pose would see first along its rays (see ``ViewScorer.predict_many``).
+
+    Each ray is marched to its first blocking voxel; an unknown voxel that no view has looked
+    into is new area ``z² · cell_sr · cell_scale``: target area when the pose's target mask holds
+    it, frontier area when the frontier does.
+
+    Args:
+        poses: (P, 4, 4) camera poses; rays: (R, 3) their view rays (z = 1, camera frame).
+        blocking, state, looked, frontier: per voxel (bool, uint8 state, bool, bool).
+        masks: (M, n_voxels) bool target masks; mask_of: (P,) the mask of each pose.
+
+    Returns:
+        (P, 4): target area [m²], frontier area [m²], distinct target voxels, rays that met an
+        occupied voxel.
+    """
+    z_min = max(min_range, 1e-3)
+    out = np.zeros((poses.shape[0], 4))
+    stamp = np.full(state.shape[0], -1, np.int64)
+    for c in range(poses.shape[0]):
+        R = poses[c, :3, :3]
+        ox, oy, oz = poses[c, 0, 3], poses[c, 1, 3], poses[c, 2, 3]
+        m = mask_of[c]
+        for r in range(rays.shape[0]):
+            rx, ry, rz = rays[r, 0], rays[r, 1], rays[r, 2]
+            dx = R[0, 0] * rx + R[0, 1] * ry + R[0, 2] * rz
+            dy = R[1, 0] * rx + R[1, 1] * ry + R[1, 2] * rz
+            dz = R[2, 0] * rx + R[2, 1] * ry + R[2, 2] * rz
+            pos, rng = _march_one(
+                ox, oy, oz, dx, dy, dz, blocking, origin, box_max, voxel, shape, z_min,
+                max_range, 2.0,
+            )  # fmt: skip
+            if pos < 0:
                 continue
-            if math.isnan(t1):
-                z_in = np.nan
-                break
-            z_in = max(z_in, min(t0, t1))
-            z_out = min(z_out, max(t0, t1))
-        if math.isnan(z_in):
-            continue
-        z_in = max(z_in, z_min)
-        z_out = min(z_out, max_range)
-        if not z_out > z_in:
-            continue
-        norm = math.sqrt(d[r, 0] * d[r, 0] + d[r, 1] * d[r, 1] + d[r, 2] * d[r, 2])
-        dz = step_voxels * voxel / norm
-        n_last = int(math.floor((z_out - z_in) / dz))
-        g0x = np.float32((o[r, 0] - origin[0]) / voxel)
-        g0y = np.float32((o[r, 1] - origin[1]) / voxel)
-        g0z = np.float32((o[r, 2] - origin[2]) / voxel)
-        dgx = np.float32(d[r, 0] / voxel)
-        dgy = np.float32(d[r, 1] / voxel)
-        dgz = np.float32(d[r, 2] / voxel)
-        z_first = np.float32(z_in)
-        for s in range(n_last + 1):
-            z = np.float32(z_in + dz * np.float32(s))
-            i = min(max(int(math.floor(g0x + z * dgx)), 0), shape[0] - 1)
-            j = min(max(int(math.floor(g0y + z * dgy)), 0), shape[1] - 1)
-            k = min(max(int(math.floor(g0z + z * dgz)), 0), shape[2] - 1)
-            flat = i * sx + j * sy + k
-            if not blocking[flat]:
+            st = state[pos]
+            if st == 1:
+                out[c, 3] += 1.0
+            if st != 2 or looked[pos]:
                 continue
-            # One voxel before the stop: the step may have jumped over the set's first voxel.
-            zb = max(np.float64(z) - 0.5 * dz, np.float64(z_first))
-            i = min(max(int(math.floor(g0x + zb * dgx)), 0), shape[0] - 1)
-            j = min(max(int(math.floor(g0y + zb * dgy)), 0), shape[1] - 1)
-            k = min(max(int(math.floor(g0z + zb * dgz)), 0), shape[2] - 1)
-            fb = i * sx + j * sy + k
-            if blocking[fb]:
-                out_voxel[r] = fb
-                out_depth[r] = zb
-            else:
-                out_voxel[r] = flat
-                out_depth[r] = np.float64(z)
-            break
+            area = rng * rng * cell_sr * cell_scale
+            if masks[m, pos]:
+                out[c, 0] += area
+                if stamp[pos] != c:
+                    stamp[pos] = c
+                    out[c, 2] += 1.0
+            elif frontier[pos]:
+                out[c, 1] += area
+    return out
 
 
 @_jit
@@ -279,7 +371,7 @@ def frame_rays_prep(
 # -- segmentation ----------------------------------------------------------------------------
 
 
-@_inline
+@_jit
 def _find(parent: np.ndarray, a: int) -> int:
     root = a
     while parent[root] != root:
@@ -291,7 +383,7 @@ def _find(parent: np.ndarray, a: int) -> int:
     return root
 
 
-@_inline
+@_jit
 def _union(parent: np.ndarray, a: int, b: int) -> None:
     ra, rb = _find(parent, a), _find(parent, b)
     if ra != rb:
@@ -437,7 +529,7 @@ def label_moments(
     return out
 
 
-@_inline
+@_jit
 def _front_after(
     taken: np.ndarray,
     n_taken: int,
@@ -463,7 +555,7 @@ def _front_after(
     return n
 
 
-@_inline
+@_jit
 def _first_front(labels: np.ndarray, open_: np.ndarray, front: np.ndarray) -> int:
     """The unlabelled ``open_`` pixels with a labelled 8-neighbour."""
     H, W = labels.shape
@@ -679,6 +771,11 @@ def warm() -> None:
     d = np.array([[0.0, 0.0, 1.0]])
     vox, dep = np.full(1, -1, np.int64), np.full(1, np.inf)
     march_rays(o, d, blocking, origin, origin + 0.02, 0.01, shape, 0.0, np.inf, 2.0, vox, dep)
+    score_poses(
+        np.eye(4)[None], np.array([[0.0, 0.0, 1.0]]), blocking, origin, origin + 0.02, 0.01,
+        shape, 0.0, np.inf, np.zeros(8, np.uint8), blocking, blocking, blocking[None],
+        np.zeros(1, np.int64), 1.0, 1.0,
+    )  # fmt: skip
     lo = np.zeros(8, np.float32)
     integrate_voxels(
         origin, 0.01, shape, np.eye(3, dtype=np.float32), np.zeros(3, np.float32),

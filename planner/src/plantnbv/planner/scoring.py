@@ -44,6 +44,7 @@ from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from plantnbv.common.geometry import pixel_rays, rotation_about_axis
+from plantnbv.planner import kernels
 from plantnbv.planner.config import NBVParams
 from plantnbv.planner.nbv import NBVGoalPose, _as_bool, choose_axis
 from plantnbv.planner.regions import JumpRegion
@@ -366,40 +367,26 @@ class ViewScorer:
         n = p.score_rays if cells is None else int(cells)
         if not poses:
             return []
-        rays = self.rays(n)
-        Rs = np.stack([np.asarray(T)[:3, :3] for T in poses])
-        d = np.einsum("cij,rj->cri", Rs, rays).reshape(-1, 3)
-        o = np.repeat(np.stack([np.asarray(T)[:3, 3] for T in poses]), len(rays), axis=0)
-        vox, rng = self.volume.march(o, d, self.blocking, p.min_range_m, p.max_range_m)
-        which = np.repeat(np.arange(len(poses)), len(rays))
-        met = vox >= 0
-        pos, rr, which = vox[met], rng[met], which[met]
-        st = self.state[pos]
-        seen = (st == UNKNOWN) & ~self.looked[pos]
-        area = rr * rr * self.cell_sr * (p.score_rays / n) ** 2
         by_id = {id(m): m for m in target_masks}  # a region's mask is shared by its candidates
         slot = {key: i for i, key in enumerate(by_id)}
-        mask_of = np.array([slot[id(m)] for m in target_masks])
-        masks = np.stack(list(by_id.values()))
-        tgt = seen & masks[mask_of[which], pos]
-        fr = seen & ~tgt & self.frontier[pos]
-        k = len(poses)
-        tgt_m2 = np.bincount(which[tgt], area[tgt], minlength=k)
-        fr_m2 = np.bincount(which[fr], area[fr], minlength=k)
-        known = np.bincount(which[st == OCCUPIED], minlength=k)
-        # Distinct target voxels per candidate.
-        pairs = np.unique(which[tgt] * np.int64(len(self.state)) + pos[tgt])
-        n_unknown = np.bincount(pairs // len(self.state), minlength=k)
-        v3 = self.volume.voxel_m**3
+        vol = self.volume
+        out = kernels.score_poses(
+            np.ascontiguousarray(np.stack(poses), dtype=np.float64), self.rays(n), self.blocking,
+            vol.origin_m, vol.box_max_m, vol.voxel_m, np.asarray(vol.shape, np.int64),
+            float(p.min_range_m), float(p.max_range_m), self.state, self.looked, self.frontier,
+            np.stack(list(by_id.values())), np.array([slot[id(m)] for m in target_masks]),
+            float(self.cell_sr), float((p.score_rays / n) ** 2),
+        )  # fmt: skip
+        v3 = vol.voxel_m**3
         return [
             {
-                "target_m2": float(tgt_m2[i]),
-                "frontier_m2": float(fr_m2[i]),
-                "unknown_m3": float(n_unknown[i]) * v3,
-                "known_rays": float(known[i]),
+                "target_m2": float(row[0]),
+                "frontier_m2": float(row[1]),
+                "unknown_m3": float(row[2]) * v3,
+                "known_rays": float(row[3]),
                 "frontier_prior": float(self.frontier_prior),
             }
-            for i in range(k)
+            for row in out
         ]
 
     def score(self, terms: dict[str, float]) -> float:
