@@ -199,3 +199,27 @@ def test_compiled_integration_and_march_agree_with_the_vectorised_reference(seed
         assert np.mean(got_v == ref_v) >= 0.999
         same = got_v == ref_v
         assert np.allclose(got_z[same], ref_z[same], rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize("radius", [0, 1, 3])
+def test_frontier_masks_agree_with_a_maximum_filter(radius):
+    """Unknown space within a cube of an occupied voxel, against SciPy's maximum filter."""
+    from scipy import ndimage
+
+    from plantnbv.planner import kernels
+
+    rng = np.random.default_rng(radius)
+    shape = (9, 13, 7)
+    state = rng.choice(
+        np.array([FREE, OCCUPIED, UNKNOWN], np.uint8), size=shape, p=[0.5, 0.03, 0.47]
+    )
+    occ = state == OCCUPIED
+    near = ndimage.maximum_filter(occ.view(np.uint8), size=2 * radius + 1, mode="constant") > 0
+    frontier, blocking, n_near_obs, n_occ = kernels.frontier_masks(
+        state.ravel(), np.array(shape, np.int64), radius
+    )
+    want = (state == UNKNOWN) & near
+    np.testing.assert_array_equal(frontier, want.ravel())
+    np.testing.assert_array_equal(blocking, (occ | want).ravel())
+    assert n_occ == occ.sum() > 0
+    assert n_near_obs == (near & (state != UNKNOWN)).sum()

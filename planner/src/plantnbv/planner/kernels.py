@@ -197,6 +197,73 @@ def score_poses(
 
 
 @_jit
+def _dilate_lines(src: np.ndarray, starts: np.ndarray, stride: int, n: int, r: int) -> np.ndarray:
+    """Binary dilation by ``2r + 1`` along the lines ``start + i·stride``, i < n (flat grid)."""
+    out = np.zeros_like(src)
+    for start in starts:
+        count = 0
+        for i in range(min(r, n)):
+            count += src[start + i * stride]
+        for i in range(n):
+            if i + r < n:
+                count += src[start + (i + r) * stride]
+            if i - r - 1 >= 0:
+                count -= src[start + (i - r - 1) * stride]
+            if count > 0:
+                out[start + i * stride] = 1
+    return out
+
+
+@_jit
+def _dilate_cube(src: np.ndarray, shape: np.ndarray, r: int) -> np.ndarray:
+    """Binary dilation of a flat 3-D grid by a ``(2r + 1)³`` cube (zero outside the grid)."""
+    nx, ny, nz = shape[0], shape[1], shape[2]
+    along_x = np.arange(ny * nz)
+    along_y = np.empty(nx * nz, np.int64)
+    for i in range(nx):
+        for k in range(nz):
+            along_y[i * nz + k] = i * ny * nz + k
+    along_z = np.arange(nx * ny) * nz
+    out = _dilate_lines(src, along_x, ny * nz, nx, r)
+    out = _dilate_lines(out, along_y, nz, ny, r)
+    return _dilate_lines(out, along_z, 1, nz, r)
+
+
+@_jit
+def frontier_masks(
+    state: np.ndarray, shape: np.ndarray, radius: int
+) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """The unknown space near observed surface (see ``ViewScorer``).
+
+    Args:
+        state: (n_voxels,) uint8 FREE 0 / OCCUPIED 1 / UNKNOWN 2.
+        shape: (3,) grid shape; radius: the cube's half side [voxels] (0: the voxel itself).
+
+    Returns:
+        (frontier, blocking, n_near_observed, n_occupied): unknown voxels within ``radius`` (L∞)
+        of an occupied one; those or occupied ones; the observed voxels that near; the occupied.
+    """
+    occ = np.zeros(state.shape[0], np.uint8)
+    n_occ = 0
+    for v in range(state.shape[0]):
+        if state[v] == 1:
+            occ[v] = 1
+            n_occ += 1
+    near_f = _dilate_cube(occ, shape, radius) if radius > 0 else occ
+    frontier = np.zeros(state.shape[0], np.bool_)
+    blocking = np.zeros(state.shape[0], np.bool_)
+    n_near_obs = 0
+    for v in range(state.shape[0]):
+        if near_f[v]:
+            if state[v] == 2:
+                frontier[v] = True
+            else:
+                n_near_obs += 1
+        blocking[v] = state[v] == 1 or frontier[v]
+    return frontier, blocking, n_near_obs, n_occ
+
+
+@_jit
 def integrate_voxels(
     origin: np.ndarray,
     voxel: float,
@@ -790,6 +857,7 @@ def warm() -> None:
         np.zeros(3), origin, 0.01, shape, 1, np.zeros(8, bool), np.zeros(5, np.float32),
         np.zeros(5, np.float32),
     )  # fmt: skip
+    frontier_masks(np.zeros(8, np.uint8), shape, 1)
     classify_jump_pixels(
         np.zeros((3, 3), np.int32), np.zeros((3, 3), bool), np.zeros(1, np.int64),
         np.zeros(1, np.int64), 2,

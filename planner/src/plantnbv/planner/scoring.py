@@ -40,7 +40,6 @@ from collections.abc import Callable, Collection
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from plantnbv.common.geometry import pixel_rays, rotation_about_axis
@@ -48,7 +47,7 @@ from plantnbv.planner import kernels
 from plantnbv.planner.config import NBVParams
 from plantnbv.planner.nbv import NBVGoalPose, _as_bool, choose_axis
 from plantnbv.planner.regions import JumpRegion
-from plantnbv.planner.volume import OCCUPIED, UNKNOWN, OccupancyVolume
+from plantnbv.planner.volume import UNKNOWN, OccupancyVolume
 
 COVERAGE = "coverage"  # the region kind of a coverage view (no jump-edge region left)
 
@@ -207,29 +206,22 @@ class ViewScorer:
         self.params = params
         st = volume.states()
         self.state = st
-        occ_grid = (st == OCCUPIED).reshape(volume.shape)
         occ = volume.occupied_centers()
         pts = [occ]
         if surface_points_world_m is not None and len(surface_points_world_m):
             pts.append(np.asarray(surface_points_world_m, dtype=np.float64).reshape(-1, 3))
         allpts = np.concatenate(pts)
         self.tree = cKDTree(allpts) if len(allpts) else None
-        # Unknown space within frontier_radius_m (a cube, L∞) of an occupied voxel.
+        # Unknown space within frontier_radius_m (a cube, L∞) of an occupied voxel; it blocks
+        # rays as the occupied voxels do.
         r = int(np.floor(params.frontier_radius_m / volume.voxel_m + 1e-9))
-        near = (
-            ndimage.maximum_filter(occ_grid.view(np.uint8), size=2 * r + 1, mode="constant") > 0
-            if r > 0
-            else occ_grid
+        self.frontier, self.blocking, n_near_obs, n_occ = kernels.frontier_masks(
+            st, np.asarray(volume.shape, np.int64), r
         )
-        near = near.ravel()
-        self.frontier = (st == UNKNOWN) & near
         # Prior that an unknown voxel near observed surface holds surface: the share of the
         # observed voxels near surface that are surface (about a sheet's thickness over the
         # shell's; 1 when nothing near surface was observed free).
-        n_near_obs = int((near & (st != UNKNOWN)).sum())
-        n_occ = int(occ_grid.sum())
         self.frontier_prior = n_occ / n_near_obs if n_near_obs and params.frontier_prior else 1.0
-        self.blocking = (st == OCCUPIED) | self.frontier
         # The first unknown layer the current view itself meets is no gain for any view (the
         # thin skin behind measured surfaces, and what the current view already looked into).
         self.looked = volume.looked.copy()
