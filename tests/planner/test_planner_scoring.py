@@ -300,3 +300,23 @@ def test_compiled_view_prediction_agrees_with_the_vectorised_reference(name):
         table[:, 2] /= planner.volume.voxel_m**3
         np.testing.assert_allclose(table, want, rtol=1e-12, atol=1e-15)
         assert table[:, 0].max() > 0 and table[:, 1].max() > 0
+
+
+def test_near_samples_agrees_with_a_kd_tree():
+    """Voxel centres within one voxel side of a sample, against SciPy's KD-tree."""
+    from scipy.spatial import cKDTree
+
+    from plantnbv.planner import kernels
+    from plantnbv.planner.volume import OccupancyVolume
+
+    vol = OccupancyVolume([0.0, 0.0, 0.0], [0.1, 0.08, 0.06])
+    rng = np.random.default_rng(4)
+    ids = np.sort(rng.choice(vol.n_voxels, size=vol.n_voxels // 3, replace=False))
+    c = vol.centers(ids)
+    samples = rng.uniform([0.0, 0.0, 0.0], [0.1, 0.08, 0.06], size=(200, 3))
+    got = kernels.near_samples(
+        samples, ids, c, vol.origin_m, vol.voxel_m, np.asarray(vol.shape, np.int64), vol.n_voxels
+    )
+    dd, _ = cKDTree(samples).query(c, distance_upper_bound=vol.voxel_m)
+    np.testing.assert_array_equal(got, np.isfinite(dd))
+    assert 0 < got.sum() < len(ids)

@@ -197,6 +197,51 @@ def score_poses(
 
 
 @_jit
+def near_samples(
+    samples: np.ndarray,
+    ids: np.ndarray,
+    centers: np.ndarray,
+    origin: np.ndarray,
+    voxel: float,
+    shape: np.ndarray,
+    n_voxels: int,
+) -> np.ndarray:
+    """Which of the voxels ``ids`` (centres ``centers``) lie within one voxel side of a sample.
+
+    A centre nearer than one voxel side to a sample is in the sample's voxel or one of its 26
+    neighbours, so each sample looks at those 27 only.
+
+    Args:
+        samples: (S, 3) world points [m]; ids: (N,) flat voxel ids; centers: (N, 3) their centres.
+        origin, voxel, shape: the grid; n_voxels: its size.
+
+    Returns:
+        (N,) bool.
+    """
+    slot = np.full(n_voxels, -1, np.int64)
+    for i in range(ids.shape[0]):
+        slot[ids[i]] = i
+    out = np.zeros(ids.shape[0], np.bool_)
+    r2 = voxel * voxel
+    for s in range(samples.shape[0]):
+        g0 = int(math.floor((samples[s, 0] - origin[0]) / voxel))
+        g1 = int(math.floor((samples[s, 1] - origin[1]) / voxel))
+        g2 = int(math.floor((samples[s, 2] - origin[2]) / voxel))
+        for i in range(max(g0 - 1, 0), min(g0 + 2, shape[0])):
+            for j in range(max(g1 - 1, 0), min(g1 + 2, shape[1])):
+                for k in range(max(g2 - 1, 0), min(g2 + 2, shape[2])):
+                    q = slot[(i * shape[1] + j) * shape[2] + k]
+                    if q < 0 or out[q]:
+                        continue
+                    d0 = centers[q, 0] - samples[s, 0]
+                    d1 = centers[q, 1] - samples[s, 1]
+                    d2 = centers[q, 2] - samples[s, 2]
+                    if d0 * d0 + d1 * d1 + d2 * d2 < r2:
+                        out[q] = True
+    return out
+
+
+@_jit
 def _dilate_lines(src: np.ndarray, starts: np.ndarray, stride: int, n: int, r: int) -> np.ndarray:
     """Binary dilation by ``2r + 1`` along the lines ``start + i·stride``, i < n (flat grid)."""
     out = np.zeros_like(src)
@@ -858,6 +903,7 @@ def warm() -> None:
         np.zeros(5, np.float32),
     )  # fmt: skip
     frontier_masks(np.zeros(8, np.uint8), shape, 1)
+    near_samples(np.zeros((1, 3)), np.zeros(1, np.int64), np.zeros((1, 3)), origin, 0.01, shape, 8)
     classify_jump_pixels(
         np.zeros((3, 3), np.int32), np.zeros((3, 3), bool), np.zeros(1, np.int64),
         np.zeros(1, np.int64), 2,

@@ -307,8 +307,12 @@ class ViewScorer:
             depths = np.arange(0.0, p.shadow_depth_m + 1e-9, step)
             rays = pts / np.linalg.norm(pts, axis=1, keepdims=True)
             sh = (pts[:, None, :] + depths[None, :, None] * rays[:, None, :]).reshape(-1, 3)
-            dd, _ = cKDTree(sh @ R.T + t).query(c, distance_upper_bound=step)
-            sel |= np.isfinite(dd)
+            vol = self.volume
+            sel |= kernels.near_samples(
+                np.ascontiguousarray(sh @ R.T + t), np.ascontiguousarray(ids, dtype=np.int64),
+                np.ascontiguousarray(c), vol.origin_m, step, np.asarray(vol.shape, np.int64),
+                vol.n_voxels,
+            )  # fmt: skip
         mask = np.zeros(len(self.state), bool)
         mask[ids[sel]] = True
         return mask
