@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from typing import Any
+from collections.abc import Callable
+from typing import Concatenate, ParamSpec
 
 import numpy as np
 import pinocchio as pin
@@ -233,27 +234,41 @@ def solve_ik(
     )
 
 
-def solve_ik_world(
-    wam: WamModel, T_world_target: np.ndarray, *args: Any, **kwargs: Any
-) -> IKResult:
-    """:func:`solve_ik` for a target given in the world frame (``T_base_world · T_world_target``).
+_P = ParamSpec("_P")
 
-    Args:
-        wam: the model.
-        T_world_target: 4×4 target pose of ``frame`` in the world frame.
-        *args, **kwargs: the other arguments of :func:`solve_ik` (``q_seed``, ``config``,
-            ``frame``, ``rng``), forwarded unchanged.
 
-    Returns:
-        :class:`IKResult`.
+def _in_world_frame(
+    solve: Callable[Concatenate[WamModel, np.ndarray, _P], IKResult],
+) -> Callable[Concatenate[WamModel, np.ndarray, _P], IKResult]:
+    """``solve`` for a target in the world frame; the other arguments keep ``solve``'s types."""
 
-    Raises:
-        IKError, KinematicsError: as :func:`solve_ik`.
-    """
-    T = np.asarray(T_world_target, dtype=np.float64)
-    if T.shape != (4, 4):
-        raise IKError(f"target must be a 4x4 pose, got shape {T.shape}")
-    return solve_ik(wam, wam.T_base_world @ T, *args, **kwargs)
+    def solve_ik_world(
+        wam: WamModel, T_world_target: np.ndarray, /, *args: _P.args, **kwargs: _P.kwargs
+    ) -> IKResult:
+        """:func:`solve_ik` for a target in the world frame (``T_base_world · T_world_target``).
+
+        Args:
+            wam: the model.
+            T_world_target: 4×4 target pose of ``frame`` in the world frame.
+            *args, **kwargs: the other arguments of :func:`solve_ik` (``q_seed``, ``config``,
+                ``frame``, ``rng``), forwarded unchanged and type-checked as its own.
+
+        Returns:
+            :class:`IKResult`.
+
+        Raises:
+            IKError, KinematicsError: as :func:`solve_ik`.
+        """
+        T = np.asarray(T_world_target, dtype=np.float64)
+        if T.shape != (4, 4):
+            raise IKError(f"target must be a 4x4 pose, got shape {T.shape}")
+        return solve(wam, wam.T_base_world @ T, *args, **kwargs)
+
+    solve_ik_world.__qualname__ = "solve_ik_world"
+    return solve_ik_world
+
+
+solve_ik_world = _in_world_frame(solve_ik)
 
 
 __all__ = ["IKConfig", "IKResult", "solve_ik", "solve_ik_world", "pose_error"]

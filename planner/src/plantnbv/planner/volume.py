@@ -31,6 +31,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import TypedDict, Unpack
 
 import numpy as np
 
@@ -48,6 +49,14 @@ SATURATED = 16
 FREE = 0
 OCCUPIED = 1
 UNKNOWN = 2
+
+
+class MarchOptions(TypedDict, total=False):
+    """The optional arguments of :meth:`OccupancyVolume.march` (see there)."""
+
+    min_range_m: float
+    max_range_m: float
+    step_voxels: float
 
 
 class OccupancyVolume:
@@ -198,7 +207,7 @@ class OccupancyVolume:
         T_world_camera: np.ndarray,
         rays_camera: np.ndarray,
         blocking: np.ndarray,
-        **march_options: float,
+        **march_options: Unpack[MarchOptions],
     ) -> tuple[np.ndarray, np.ndarray]:
         """March the rays of one camera to the first ``blocking`` voxel (see :meth:`march`).
 
