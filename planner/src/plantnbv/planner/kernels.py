@@ -873,39 +873,34 @@ _WARM = [False]
 
 
 def warm() -> None:
-    """Compile (or load from the cache) every kernel, on tiny inputs; once per process."""
+    """Compile (or load from the disk cache) every kernel, once per process.
+
+    A small synthetic frame (a square leaf in front of a wall, a curtain of mixed pixels between
+    them) is planned end to end, so that every kernel is compiled for exactly the argument types
+    the planner passes it; a later plan compiles nothing (tests/planner/test_planner_kernels.py).
+    """
     if _WARM[0]:
         return
-    shape = np.array([2, 2, 2], np.int64)
-    origin = np.zeros(3)
-    blocking = np.ones(8, bool)
-    o = np.array([[0.01, 0.01, -1.0]])
-    d = np.array([[0.0, 0.0, 1.0]])
-    vox, dep = np.full(1, -1, np.int64), np.full(1, np.inf)
-    march_rays(o, d, blocking, origin, origin + 0.02, 0.01, shape, 0.0, np.inf, 2.0, vox, dep)
-    score_poses(
-        np.eye(4)[None], np.array([[0.0, 0.0, 1.0]]), blocking, origin, origin + 0.02, 0.01,
-        shape, 0.0, np.inf, np.zeros(8, np.uint8), blocking, blocking, blocking[None],
-        np.zeros(1, np.int64), 1.0, 1.0,
-    )  # fmt: skip
-    lo = np.zeros(8, np.float32)
-    integrate_voxels(
-        origin, 0.01, shape, np.eye(3, dtype=np.float32), np.zeros(3, np.float32),
-        np.zeros(4, np.int64), np.zeros(4), np.full(2, np.nan, np.float32),
-        np.full(2, np.nan, np.float32), np.zeros(8, bool), 0.01, 0.85, -0.4, -2.0, 3.5, lo,
-        np.zeros(8, bool), np.zeros(8, bool),
-    )  # fmt: skip
-    rays = np.ones((2, 2, 3))
-    rays.setflags(write=False)  # the camera's rays are a shared, read-only cache
-    frame_rays_prep(
-        np.full((2, 2), 0.01), np.ones((2, 2), np.uint8), rays, np.eye(3),
-        np.zeros(3), origin, 0.01, shape, 1, np.zeros(8, bool), np.zeros(5, np.float32),
-        np.zeros(5, np.float32),
-    )  # fmt: skip
-    frontier_masks(np.zeros(8, np.uint8), shape, 1)
-    near_samples(np.zeros((1, 3)), np.zeros(1, np.int64), np.zeros((1, 3)), origin, 0.01, shape, 8)
-    classify_jump_pixels(
-        np.zeros((3, 3), np.int32), np.zeros((3, 3), bool), np.zeros(1, np.int64),
-        np.zeros(1, np.int64), 2,
-    )  # fmt: skip
-    _WARM[0] = True
+    _WARM[0] = True  # before planning: the planner's constructor calls warm() too
+    try:
+        _plan_synthetic_frame()
+    except BaseException:
+        _WARM[0] = False
+        raise
+
+
+def _plan_synthetic_frame() -> None:
+    from plantnbv.planner.core import Planner
+
+    n, f = 96, 120.0
+    K = np.array([[f, 0.0, n / 2], [0.0, f, n / 2], [0.0, 0.0, 1.0]])
+    depth = np.full((n, n), 0.45)
+    depth[24:60, 20:56] = 0.30  # the leaf
+    flags = np.ones((n, n), np.uint8)  # VALID
+    ring = np.zeros((n, n), bool)
+    ring[22:62, 18:58] = True
+    ring[26:58, 22:54] = False
+    depth[ring] = 0.37  # mixed pixels between the leaf and the wall
+    flags[ring] |= 2  # JUMP_EDGE
+    T = np.eye(4)
+    Planner().plan(depth, flags, K, T, distortion=None)

@@ -100,7 +100,8 @@ def classify_pixels(
     walk = jump.astype(bool) if transparent is None else (jump.astype(bool) | transparent)
     kind, pa, pb = kernels.classify_jump_pixels(
         np.ascontiguousarray(labels, dtype=np.int32), np.ascontiguousarray(walk),
-        np.asarray(ys, dtype=np.int64), np.asarray(xs, dtype=np.int64), int(window_px),
+        np.ascontiguousarray(ys, dtype=np.int64), np.ascontiguousarray(xs, dtype=np.int64),
+        int(window_px),
     )  # fmt: skip
     return ys, xs, kind, pa, pb
 
