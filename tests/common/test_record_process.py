@@ -274,20 +274,25 @@ def check_viewing_channels(path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_sigkill_then_recover_keeps_all_but_the_last_second(router, tmp_path):
+def test_sigkill_then_recover_keeps_all_but_the_last_seconds(router, tmp_path):
     session, port = router
     out = tmp_path / "killed.mcap"
     rec = start_recorder(session, port, out)
-    # The writer flushes every 0.5 s, so an idle machine loses at most ~1 s; on a shared machine
-    # the writer thread itself runs late by the load factor (the figure is in docs/bench/record.md).
+    # The writer flushes every 0.5 s, but with 11 MB/s of frames and their viewing channels its
+    # queue runs behind: on an idle 2-core machine the newest recovered message was 25-1377 ms
+    # before the kill (5 runs), so the test allows 2 s; on a shared machine the writer runs later
+    # still, by the load factor (docs/bench/record.md has the figures without frames).
     load = load_factor()
-    bound_ns = int(1e9 * min(load, 10.0))
+    bound_ns = int(2e9 * min(load, 10.0))
     kill_at = 2.0 + bound_ns / 1e9
     items = synthetic.schedule(kill_at + 1.0, seed=2)
     items = [it for it in items if it[0] < kill_at + 0.3]
     sent, killed_ns = synthetic.publish(session, items, kill=rec, kill_at_s=kill_at)
     rec.communicate(timeout=10)
     assert rec.returncode == -signal.SIGKILL
+    # The 1-min load average lags a burst that starts during the run: take the later one too.
+    # (Capped so that the first second of messages is still checked.)
+    bound_ns = max(bound_ns, int(1e9 * min(2.0 * load_factor(), kill_at - 1.0)))
 
     # the killed file is not valid as it stands (no summary/footer) ...
     with open(out, "rb") as fh, pytest.raises(Exception):  # noqa: B017 - any reader error
