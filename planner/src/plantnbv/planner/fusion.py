@@ -41,6 +41,46 @@ def _keys(i: np.ndarray, j: np.ndarray) -> np.ndarray:
     return (i.astype(np.int64) + _OFF) * (1 << 21) + (j.astype(np.int64) + _OFF)
 
 
+def _unique_sorted(keys: np.ndarray) -> np.ndarray:
+    """``np.unique`` of a 1-D integer array by one sort (same values, far less overhead)."""
+    s = np.sort(keys)
+    if len(s) < 2:
+        return s
+    keep = np.empty(len(s), dtype=bool)
+    keep[0] = True
+    np.not_equal(s[1:], s[:-1], out=keep[1:])
+    return s[keep]
+
+
+def _found_in(sorted_keys: np.ndarray, keys: np.ndarray) -> np.ndarray:
+    """Mask of ``keys`` present in the sorted unique array ``sorted_keys``."""
+    if len(sorted_keys) == 0:
+        return np.zeros(len(keys), dtype=bool)
+    pos = np.searchsorted(sorted_keys, keys)
+    np.minimum(pos, len(sorted_keys) - 1, out=pos)
+    return sorted_keys[pos] == keys
+
+
+def _union_sorted(sorted_keys: np.ndarray, keys: np.ndarray) -> np.ndarray:
+    """``np.union1d`` of two sorted unique arrays: the keys not yet present, merged in."""
+    new = keys[~_found_in(sorted_keys, keys)]
+    if len(new) == 0:
+        return sorted_keys
+    return np.sort(np.concatenate([sorted_keys, new]))
+
+
+def _cross3(a: np.ndarray | list[float], b: np.ndarray | list[float]) -> np.ndarray:
+    """``np.cross`` of two 3-vectors in plain floats (the same products and differences)."""
+    a0, a1, a2 = (float(x) for x in a)
+    b0, b1, b2 = (float(x) for x in b)
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
+def _row_dots(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise dot products of two (P, 3) arrays, each as ``a[k] @ b[k]`` (the same BLAS dot)."""
+    return (a[:, None, :] @ b[:, :, None])[:, 0, 0]
+
+
 @dataclass(eq=False)
 class TrackedLeaf:
     """A leaf tracked across views (world frame).
@@ -80,51 +120,69 @@ class TrackedLeaf:
 
     def plane(self) -> tuple[np.ndarray, float, np.ndarray]:
         """(unit normal, offset d in n·x + d = 0, centroid) from the accumulated moments."""
-        from plantnbv.planner.segmentation import planes_from_moments
-
         # Points are only ever added, so the count identifies the moments (cached fit).
         if self._plane is not None and self._plane[0] == self.moments[0]:
             return self._plane[1]
-        n, d, c, _ = planes_from_moments(self.moments[None])
-        nn = n[0]
+        from plantnbv.planner.segmentation import planes_from_moments
+
+        n, _, c, _ = planes_from_moments(self.moments[None])
+        self._set_plane(n[0], c[0])
+        assert self._plane is not None
+        return self._plane[1]
+
+    def _set_plane(self, n: np.ndarray, c: np.ndarray) -> None:
+        """Cache the plane fitted to the current moments (normal ``n``, centroid ``c``)."""
         # Keep the orientation of the grid's normal (towards the first camera).
-        ref = np.cross(self.u, self.v)
-        if nn @ ref < 0:
-            nn = -nn
-        out = (nn, float(-nn @ c[0]), c[0])
-        self._plane = (float(self.moments[0]), out)
-        return out
+        if n @ _cross3(self.u, self.v) < 0:
+            n = -n
+        self._plane = (float(self.moments[0]), (n, float(-n @ c), c))
 
     def cells_of(self, points_world: np.ndarray) -> np.ndarray:
         """Cell keys of ``points_world`` on this track's grid (unique, sorted)."""
         rel = points_world - self.origin_m
         i = np.floor(rel @ self.u / self.cell_m)
         j = np.floor(rel @ self.v / self.cell_m)
-        return np.unique(_keys(i, j))
+        # _keys(i, j) in place (equal in int64 arithmetic).
+        keys = i.astype(np.int64)
+        keys *= 1 << 21
+        keys += j.astype(np.int64)
+        keys += _OFF * (1 << 21) + _OFF
+        return _unique_sorted(keys)
+
+
+def _refresh_planes(tracks: list[TrackedLeaf]) -> None:
+    """Refit, in one batch, the planes of the tracks whose moments changed since their last fit."""
+    from plantnbv.planner.segmentation import planes_from_moments
+
+    stale = [t for t in tracks if t._plane is None or t._plane[0] != t.moments[0]]
+    if not stale:
+        return
+    n, _, c, _ = planes_from_moments(np.array([t.moments for t in stale]))
+    for k, t in enumerate(stale):
+        t._set_plane(n[k], c[k])
 
 
 def _moments(p: np.ndarray) -> np.ndarray:
-    x, y, z = p[:, 0], p[:, 1], p[:, 2]
-    return np.array(
-        [
-            len(p),
-            x.sum(),
-            y.sum(),
-            z.sum(),
-            (x * x).sum(),
-            (x * y).sum(),
-            (x * z).sum(),
-            (y * y).sum(),
-            (y * z).sum(),
-            (z * z).sum(),
-        ]
-    )
+    # One (9, N) array reduced along its rows: each row is summed as its own 1-D array would be.
+    q = np.empty((9, len(p)))
+    q[0:3] = p.T
+    x, y, z = q[0], q[1], q[2]
+    np.multiply(x, x, out=q[3])
+    np.multiply(x, y, out=q[4])
+    np.multiply(x, z, out=q[5])
+    np.multiply(y, y, out=q[6])
+    np.multiply(y, z, out=q[7])
+    np.multiply(z, z, out=q[8])
+    out = np.empty(10)
+    out[0] = len(p)
+    q.sum(axis=1, out=out[1:])
+    return out
 
 
 def _basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    u = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
-    u /= np.linalg.norm(u)
-    return u, np.cross(n, u)
+    u = _cross3(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    u /= np.sqrt(u.dot(u))  # as np.linalg.norm
+    return u, _cross3(n, u)
 
 
 def _quadric_ss(p: np.ndarray, origin_m: np.ndarray, frame: np.ndarray) -> float:
@@ -148,6 +206,55 @@ def point_spacing_m(points_m: np.ndarray, sample: int = 200, tree: cKDTree | Non
     step = max(1, len(points_m) // sample)
     d, _ = (tree or cKDTree(points_m)).query(points_m[::step], k=2)
     return float(np.median(d[:, 1]))
+
+
+def _boxes_and_spacing_bounds(
+    pts: list[np.ndarray], sample: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Bounding boxes (lo, hi: (K, 3), zeros when empty) of the point sets ``pts`` [m], and an
+    upper bound (K,) of each set's :func:`point_spacing_m` (same ``sample``), without KD-trees.
+
+    A sampled point's nearest neighbour is no farther than the point next to it in the array,
+    so the upper median of those distances bounds the median of the nearest-neighbour ones
+    (with a margin for the rounding of either distance).
+    """
+    sizes = np.array([len(q) for q in pts])
+    if sizes.min() == 0:
+        empty = np.zeros(3)
+        lo = np.array([q.min(axis=0) if len(q) else empty for q in pts])
+        hi = np.array([q.max(axis=0) if len(q) else empty for q in pts])
+        bound = np.array([_spacing_bound_m(q, sample) for q in pts])
+        return lo, hi, bound
+    allp = np.concatenate(pts)
+    starts = np.cumsum(sizes) - sizes
+    lo = np.minimum.reduceat(allp, starts, axis=0)
+    hi = np.maximum.reduceat(allp, starts, axis=0)
+    # The samples of point_spacing_m: every step-th point of each set.
+    step = np.maximum(1, sizes // sample)
+    count = -(-sizes // step)
+    seg = np.repeat(np.arange(len(pts)), count)
+    first = np.cumsum(count) - count
+    local = (np.arange(int(count.sum())) - first[seg]) * step[seg]
+    nxt = np.where(local + 1 < sizes[seg], local + 1, local - 1)
+    diff = allp[starts[seg] + local] - allp[starts[seg] + nxt]
+    d = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+    order = np.lexsort((d, seg))
+    bound = d[order[first + count // 2]] * (1.0 + 1e-6)
+    bound[sizes < 2] = 0.0
+    return lo, hi, bound
+
+
+def _spacing_bound_m(points_m: np.ndarray, sample: int) -> float:
+    """Upper bound of :func:`point_spacing_m` of one point set (see
+    :func:`_boxes_and_spacing_bounds`) [m]."""
+    n = len(points_m)
+    if n < 2:
+        return 0.0
+    idx = np.arange(0, n, max(1, n // sample))
+    nxt = np.where(idx + 1 < n, idx + 1, idx - 1)
+    diff = points_m[idx] - points_m[nxt]
+    d = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+    return float(np.partition(d, len(d) // 2)[len(d) // 2]) * (1.0 + 1e-6)
 
 
 def _distances_near(
@@ -263,22 +370,33 @@ def group_continuous(
         return i
 
     if n > 1 and params.continuity_alpha > 0:
-        trees = [cKDTree(o.points_m) for o in observations]
-        spacing = np.array(
-            [point_spacing_m(o.points_m, 50, t) for o, t in zip(observations, trees, strict=True)]
-        )
-        empty = np.zeros(3)
-        lo = np.array([o.points_m.min(axis=0) if len(o.points_m) else empty for o in observations])
-        hi = np.array([o.points_m.max(axis=0) if len(o.points_m) else empty for o in observations])
-        reach = params.continuity_contact_spacings * np.maximum(spacing[:, None], spacing[None])
-        apart = np.any(lo[:, None] > hi[None] + reach[..., None], axis=2)
-        near = ~(apart | apart.T)
-        for i, j in zip(*np.nonzero(np.triu(near, 1)), strict=True):
+        pts = [o.points_m for o in observations]
+        lo, hi, bound = _boxes_and_spacing_bounds(pts, 50)
+        contact = params.continuity_contact_spacings
+
+        def apart(reach: np.ndarray | float) -> np.ndarray:
+            return np.any(lo[:, None] > hi[None] + reach[..., None], axis=2)
+
+        # Pairs near under an upper bound of the spacing: a superset of the near pairs, so that
+        # the trees and the spacings are only built for the segments of pairs tested below.
+        apart_ub = apart(contact * np.maximum(bound[:, None], bound[None]))
+        trees: dict[int, cKDTree] = {}
+        spacing: dict[int, float] = {}
+
+        def spacing_of(i: int) -> float:
+            if i not in spacing:
+                trees[i] = cKDTree(pts[i])
+                spacing[i] = point_spacing_m(pts[i], 50, trees[i])
+            return spacing[i]
+
+        for i, j in zip(*np.nonzero(np.triu(~(apart_ub | apart_ub.T), 1)), strict=True):
             if root(i) == root(j) or splits_a_pair(root(i), root(j)):
                 continue
-            a_m, b_m = observations[i].points_m, observations[j].points_m
-            s = float(max(spacing[i], spacing[j]))
-            if surfaces_continue(a_m, b_m, params, s, (trees[i], trees[j])):
+            s = float(max(spacing_of(i), spacing_of(j)))
+            reach = contact * s
+            if np.any(lo[i] > hi[j] + reach) or np.any(lo[j] > hi[i] + reach):
+                continue
+            if surfaces_continue(pts[i], pts[j], params, s, (trees[i], trees[j])):
                 parent[root(j)] = root(i)
     groups: dict[int, list[int]] = {}
     for i in range(n):
@@ -309,6 +427,61 @@ def _join(observations: list[SegmentObservation], idx: list[int]) -> SegmentObse
     n, _, c, _ = planes_from_moments(_moments(pts)[None])
     nn = n[0] if n[0] @ first.normal >= 0 else -n[0]
     return SegmentObservation(first.leaf_id, nn, float(-nn @ c[0]), c[0], pts)
+
+
+def _plane_arrays(tracks: list[TrackedLeaf]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Normals (T, 3), offsets (T,) and centroids (T, 3) of the tracks' current planes."""
+    _refresh_planes(tracks)
+    planes = [t.plane() for t in tracks]
+    return (
+        np.array([pl[0] for pl in planes]),
+        np.array([pl[1] for pl in planes]),
+        np.array([pl[2] for pl in planes]),
+    )
+
+
+def _compatible_pairs(
+    tracks: list[TrackedLeaf], observations: list[SegmentObservation], params: FusionParams
+) -> np.ndarray:
+    """(O, T) mask: segment ``o`` may be track ``t`` (normals within ``match_angle_deg``, the
+    segment's centroid within ``match_dist_m`` of the track's plane)."""
+    n_t, d_t, _ = _plane_arrays(tracks)
+    n_o = np.array([o.normal for o in observations], dtype=float)
+    c_o = np.array([o.centroid_m for o in observations], dtype=float)
+    t_of = np.tile(np.arange(len(tracks)), len(observations))
+    o_of = np.repeat(np.arange(len(observations)), len(tracks))
+    cos = np.abs(_row_dots(n_t[t_of], n_o[o_of]))
+    dist = np.abs(_row_dots(n_t[t_of], c_o[o_of]) + d_t[t_of])
+    ok = (cos >= np.cos(np.radians(params.match_angle_deg))) & (dist <= params.match_dist_m)
+    return ok.reshape(len(observations), len(tracks))
+
+
+def _coplanar_pairs(
+    tracks: list[TrackedLeaf], big_of: np.ndarray, small_of: np.ndarray, params: FusionParams
+) -> np.ndarray:
+    """:func:`_coplanar` of the pairs ``(tracks[big_of[k]], tracks[small_of[k]])`` (a mask)."""
+    used = np.unique(np.concatenate([big_of, small_of]))
+    n_u, d_u, c_u = _plane_arrays([tracks[k] for k in used])
+    n, d, c = (np.zeros((len(tracks),) + x.shape[1:]) for x in (n_u, d_u, c_u))
+    n[used], d[used], c[used] = n_u, d_u, c_u
+    a, b = big_of, small_of
+    cos = np.abs(_row_dots(n[a], n[b]))
+    far_ab = np.abs(_row_dots(n[a], c[b]) + d[a]) > params.match_dist_m
+    far_ba = np.abs(_row_dots(n[b], c[a]) + d[b]) > params.match_dist_m
+    return ~(cos < np.cos(np.radians(params.match_angle_deg))) & ~far_ab & ~far_ba
+
+
+def _coplanar(big: TrackedLeaf, small: TrackedLeaf, params: FusionParams) -> bool:
+    """The two tracks' normals agree within ``match_angle_deg`` and each centroid lies within
+    ``match_dist_m`` of the other's plane."""
+    n, d, c = big.plane()
+    ns, ds, cs = small.plane()
+    if abs(float(n @ ns)) < np.cos(np.radians(params.match_angle_deg)):
+        return False
+    return not (
+        abs(float(n @ cs + d)) > params.match_dist_m
+        or abs(float(ns @ c + ds)) > params.match_dist_m
+    )
 
 
 @dataclass
@@ -354,13 +527,6 @@ class FusedModel:
         self._next_id += 1
         return t
 
-    def _compatible(self, t: TrackedLeaf, obs: SegmentObservation) -> bool:
-        n, d, _ = t.plane()
-        cos = abs(float(n @ obs.normal))
-        return cos >= np.cos(np.radians(self.params.match_angle_deg)) and (
-            abs(float(n @ obs.centroid_m + d)) <= self.params.match_dist_m
-        )
-
     def integrate(
         self,
         observations: list[SegmentObservation],
@@ -388,49 +554,61 @@ class FusedModel:
         live = self.live_tracks()
         # Overlap of each segment with each compatible track: |cells(seg) ∩ cells(track)|.
         cov: dict[tuple[int, int], tuple[int, np.ndarray]] = {}
+        by_track: dict[int, list[tuple[int, int]]] = {}
+        if live and observations:
+            compatible = _compatible_pairs(live, observations, p)
+            for o, row in zip(observations, compatible, strict=True):
+                for k in np.flatnonzero(row).tolist():
+                    t = live[k]
+                    c = t.cells_of(o.points_m)
+                    n = int(np.count_nonzero(_found_in(t.cells, c)))
+                    cov[(o.leaf_id, t.track_id)] = (n, c)
+        for (lid, tid), (n, _) in cov.items():
+            by_track.setdefault(tid, []).append((lid, n))
+        first = {}
         for o in observations:
-            for t in live:
-                if not self._compatible(t, o):
-                    continue
-                c = t.cells_of(o.points_m)
-                inter = np.intersect1d(c, t.cells, assume_unique=True)
-                cov[(o.leaf_id, t.track_id)] = (len(inter), c)
+            first.setdefault(o.leaf_id, o)
         assignment: dict[int, int] = {}
         # Splits: a track covered substantially by two or more segments.
         for t in live:
             parts = [
                 (lid, n)
-                for (lid, tid), (n, _) in cov.items()
-                if tid == t.track_id and n >= p.split_overlap * max(len(t.cells), 1)
+                for lid, n in by_track.get(t.track_id, [])
+                if n >= p.split_overlap * max(len(t.cells), 1)
             ]
             if len(parts) >= 2:
                 t.alive = False
                 new_ids = []
                 for lid, _ in sorted(parts):
-                    o = next(o for o in observations if o.leaf_id == lid)
-                    nt = self._new_track(o, view, split_from=t.track_id)
+                    nt = self._new_track(first[lid], view, split_from=t.track_id)
                     nt.targeted = t.targeted
                     nt.last_gain = float("inf")
                     assignment[lid] = nt.track_id
                     new_ids.append(nt.track_id)
                 self.splits.append((t.track_id, tuple(new_ids)))
-        # Matches: best overlapping live track per remaining segment.
+        # Matches: best overlapping live track per remaining segment (in the tracks' order).
+        order = {t.track_id: k for k, t in enumerate(live)}
+        candidates: dict[int, list[int]] = {}
+        for lid, tid in cov:
+            candidates.setdefault(lid, []).append(tid)
         for o in observations:
             if o.leaf_id in assignment:
                 continue
             best, best_share, best_cells = None, 0.0, None
-            for t in self.live_tracks():
-                if (o.leaf_id, t.track_id) not in cov:
+            for tid in sorted(candidates.get(o.leaf_id, []), key=order.__getitem__):
+                t = self.tracks[tid]
+                if not t.alive:
                     continue
-                n, c = cov[(o.leaf_id, t.track_id)]
+                n, c = cov[(o.leaf_id, tid)]
                 # Overlap of the smaller support: a leaf first seen in part, then whole, is
                 # one leaf (the part lies inside the whole, on the same plane).
                 share = n / max(min(len(c), len(t.cells)), 1)
                 if share > best_share:
                     best, best_share, best_cells = t, share, c
             if best is not None and best_share >= p.match_overlap:
+                assert best_cells is not None
                 old = best.area_m2
-                best.cells = np.union1d(best.cells, best_cells)
+                best.cells = _union_sorted(best.cells, best_cells)
                 best.moments = best.moments + _moments(o.points_m)
                 best.views.append(view)
                 best.last_gain = (best.area_m2 - old) / old if old > 0 else float("inf")
@@ -463,30 +641,48 @@ class FusedModel:
         p = self.params
         out: dict[int, int] = {}
         live = sorted(self.live_tracks(), key=lambda t: -len(t.cells))
-        for k, small in enumerate(reversed(live)):
-            for big in live[: len(live) - 1 - k]:
-                if not big.alive or big is small or set(big.views) & set(small.views):
+        m = len(live)
+        if m < 2:
+            return out
+        # Coplanarity and shared views of every pair as they stand now; a track that absorbs
+        # another ("changed") is tested again pair by pair.
+        member = np.zeros((m, self.n_views), dtype=np.int64)
+        for k, t in enumerate(live):
+            member[k, t.views] = 1
+        big_of, small_of = np.nonzero(np.triu((member @ member.T) == 0, 1))
+        candidate = np.zeros((m, m), dtype=bool)
+        if len(big_of):
+            candidate[big_of, small_of] = _coplanar_pairs(live, big_of, small_of, p)
+        view_sets = [set(t.views) for t in live]
+        changed: set[int] = set()
+        for s in range(m - 1, 0, -1):
+            small = live[s]
+            if s in changed:
+                bigs = list(range(s))
+            else:
+                bigs = sorted(
+                    set(np.flatnonzero(candidate[:s, s]).tolist()) | {k for k in changed if k < s}
+                )
+            for k in bigs:
+                big = live[k]
+                if not big.alive or big is small or view_sets[k] & view_sets[s]:
                     continue
-                n, d, c = big.plane()
-                ns, ds, cs = small.plane()
-                if abs(float(n @ ns)) < np.cos(np.radians(p.match_angle_deg)):
-                    continue
-                if abs(float(n @ cs + d)) > p.match_dist_m or abs(float(ns @ c + ds)) > (
-                    p.match_dist_m
-                ):
+                if (k in changed or s in changed) and not _coplanar(big, small, p):
                     continue
                 on_big = big.cells_of(self.cell_centres(small))
-                inter = np.intersect1d(on_big, big.cells, assume_unique=True)
-                if len(inter) < p.match_overlap * max(len(small.cells), 1):
+                n_on = int(np.count_nonzero(_found_in(big.cells, on_big)))
+                if n_on < p.match_overlap * max(len(small.cells), 1):
                     continue
-                big.cells = np.union1d(big.cells, on_big)
+                big.cells = _union_sorted(big.cells, on_big)
                 big.moments = big.moments + small.moments
-                big.views = sorted(set(big.views) | set(small.views))
+                view_sets[k] = view_sets[k] | view_sets[s]
+                big.views = sorted(view_sets[k])
                 big.targeted += small.targeted
                 big.ambiguous = big.ambiguous or small.ambiguous
                 del self.tracks[small.track_id]
                 small.alive = False
                 out[small.track_id] = big.track_id
+                changed.add(k)
                 break
         return out
 
