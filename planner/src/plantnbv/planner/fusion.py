@@ -140,8 +140,12 @@ class TrackedLeaf:
     def cells_of(self, points_world: np.ndarray) -> np.ndarray:
         """Cell keys of ``points_world`` on this track's grid (unique, sorted)."""
         rel = points_world - self.origin_m
-        i = np.floor(rel @ self.u / self.cell_m)
-        j = np.floor(rel @ self.v / self.cell_m)
+        i = rel @ self.u
+        i /= self.cell_m
+        np.floor(i, out=i)
+        j = rel @ self.v
+        j /= self.cell_m
+        np.floor(j, out=j)
         # _keys(i, j) in place (equal in int64 arithmetic).
         keys = i.astype(np.int64)
         keys *= 1 << 21
@@ -205,7 +209,14 @@ def point_spacing_m(points_m: np.ndarray, sample: int = 200, tree: cKDTree | Non
         return 0.0
     step = max(1, len(points_m) // sample)
     d, _ = (tree or cKDTree(points_m)).query(points_m[::step], k=2)
-    return float(np.median(d[:, 1]))
+    return _median(d[:, 1])
+
+
+def _median(x: np.ndarray) -> float:
+    """``np.median`` of a non-empty 1-D array without NaN (the same value, far less overhead)."""
+    s = np.sort(x)
+    h = len(s) // 2
+    return float(s[h] if len(s) % 2 else (s[h - 1] + s[h]) / 2.0)
 
 
 def _boxes_and_spacing_bounds(
@@ -234,12 +245,16 @@ def _boxes_and_spacing_bounds(
     count = -(-sizes // step)
     seg = np.repeat(np.arange(len(pts)), count)
     first = np.cumsum(count) - count
-    local = (np.arange(int(count.sum())) - first[seg]) * step[seg]
+    pos = np.arange(int(count.sum())) - first[seg]
+    local = pos * step[seg]
     nxt = np.where(local + 1 < sizes[seg], local + 1, local - 1)
-    diff = allp[starts[seg] + local] - allp[starts[seg] + nxt]
+    diff = np.take(allp, starts[seg] + local, axis=0) - np.take(allp, starts[seg] + nxt, axis=0)
     d = np.sqrt(np.einsum("ij,ij->i", diff, diff))
-    order = np.lexsort((d, seg))
-    bound = d[order[first + count // 2]] * (1.0 + 1e-6)
+    # Upper median per set: the distances of each set in one row (inf-padded), rows sorted.
+    rows = np.full((len(pts), int(count.max())), np.inf)
+    rows[seg, pos] = d
+    rows.sort(axis=1)
+    bound = rows[np.arange(len(pts)), count // 2] * (1.0 + 1e-6)
     bound[sizes < 2] = 0.0
     return lo, hi, bound
 
@@ -258,10 +273,19 @@ def _spacing_bound_m(points_m: np.ndarray, sample: int) -> float:
 
 
 def _distances_near(
-    a_m: np.ndarray, b_m: np.ndarray, tree_b: cKDTree, bound_m: float
+    a_m: np.ndarray,
+    b_m: np.ndarray,
+    tree_b: cKDTree,
+    bound_m: float,
+    box_b_m: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
-    """Distance of each point of ``a_m`` to ``b_m`` up to ``bound_m`` (inf beyond)."""
-    box = np.all((a_m >= b_m.min(axis=0) - bound_m) & (a_m <= b_m.max(axis=0) + bound_m), axis=1)
+    """Distance of each point of ``a_m`` to ``b_m`` up to ``bound_m`` (inf beyond).
+
+    ``box_b_m``: ``(min, max)`` of ``b_m`` over its points when the caller has them.
+    """
+    lo, hi = box_b_m if box_b_m is not None else (b_m.min(axis=0), b_m.max(axis=0))
+    inside = (a_m >= lo - bound_m) & (a_m <= hi + bound_m)
+    box = inside[:, 0] & inside[:, 1] & inside[:, 2]
     out = np.full(len(a_m), np.inf)
     if box.any():
         out[box] = tree_b.query(a_m[box], distance_upper_bound=bound_m)[0]
@@ -302,6 +326,18 @@ def surfaces_continue(
     Returns:
         True when the surfaces continue into each other within the noise.
     """
+    return _surfaces_continue(a_m, b_m, params, spacing_m, trees)
+
+
+def _surfaces_continue(
+    a_m: np.ndarray,
+    b_m: np.ndarray,
+    params: FusionParams,
+    spacing_m: float | None = None,
+    trees: tuple[cKDTree, cKDTree] | None = None,
+    boxes: tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]] | None = None,
+) -> bool:
+    """:func:`surfaces_continue`, with the patches' bounding boxes when the caller has them."""
     p = params
     if len(a_m) < 3 or len(b_m) < 3:
         return False
@@ -311,10 +347,11 @@ def surfaces_continue(
     band = p.continuity_band_spacings * s
     contact = p.continuity_contact_spacings * s
     tree_a, tree_b = trees or (cKDTree(a_m), cKDTree(b_m))
-    d_ab = _distances_near(a_m, b_m, tree_b, band)
+    box_a, box_b = boxes or (None, None)
+    d_ab = _distances_near(a_m, b_m, tree_b, band, box_b)
     if int((d_ab <= contact).sum()) < p.continuity_min_contact:
         return False
-    d_ba = _distances_near(b_m, a_m, tree_a, band)
+    d_ba = _distances_near(b_m, a_m, tree_a, band, box_a)
     if int((d_ba <= contact).sum()) < p.continuity_min_contact:
         return False
     ba, bb = a_m[np.isfinite(d_ab)], b_m[np.isfinite(d_ba)]
@@ -389,14 +426,23 @@ def group_continuous(
                 spacing[i] = point_spacing_m(pts[i], 50, trees[i])
             return spacing[i]
 
+        def touching(i: int, j: int, s_m: float) -> bool:
+            reach = contact * s_m
+            return not (np.any(lo[i] > hi[j] + reach) or np.any(lo[j] > hi[i] + reach))
+
         for i, j in zip(*np.nonzero(np.triu(~(apart_ub | apart_ub.T), 1)), strict=True):
             if root(i) == root(j) or splits_a_pair(root(i), root(j)):
                 continue
-            s = float(max(spacing_of(i), spacing_of(j)))
-            reach = contact * s
-            if np.any(lo[i] > hi[j] + reach) or np.any(lo[j] > hi[i] + reach):
+            # A spacing not measured yet enters by its bound (never below it): apart stays apart.
+            if (i not in spacing or j not in spacing) and not touching(
+                i, j, max(spacing.get(i, bound[i]), spacing.get(j, bound[j]))
+            ):
                 continue
-            if surfaces_continue(pts[i], pts[j], params, s, (trees[i], trees[j])):
+            s = float(max(spacing_of(i), spacing_of(j)))
+            if not touching(i, j, s):
+                continue
+            boxes = ((lo[i], hi[i]), (lo[j], hi[j]))
+            if _surfaces_continue(pts[i], pts[j], params, s, (trees[i], trees[j]), boxes):
                 parent[root(j)] = root(i)
     groups: dict[int, list[int]] = {}
     for i in range(n):
