@@ -71,8 +71,8 @@ def _union_sorted(sorted_keys: np.ndarray, keys: np.ndarray) -> np.ndarray:
 
 def _cross3(a: np.ndarray | list[float], b: np.ndarray | list[float]) -> np.ndarray:
     """``np.cross`` of two 3-vectors in plain floats (the same products and differences)."""
-    a0, a1, a2 = (float(x) for x in a)
-    b0, b1, b2 = (float(x) for x in b)
+    a0, a1, a2 = np.asarray(a, dtype=float).tolist()
+    b0, b1, b2 = np.asarray(b, dtype=float).tolist()
     return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
@@ -112,6 +112,7 @@ class TrackedLeaf:
     split_from: int = -1
     alive: bool = True
     _plane: tuple | None = field(default=None, repr=False)
+    _grid_normal: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def area_m2(self) -> float:
@@ -133,7 +134,9 @@ class TrackedLeaf:
     def _set_plane(self, n: np.ndarray, c: np.ndarray) -> None:
         """Cache the plane fitted to the current moments (normal ``n``, centroid ``c``)."""
         # Keep the orientation of the grid's normal (towards the first camera).
-        if n @ _cross3(self.u, self.v) < 0:
+        if self._grid_normal is None:
+            self._grid_normal = _cross3(self.u, self.v)
+        if n @ self._grid_normal < 0:
             n = -n
         self._plane = (float(self.moments[0]), (n, float(-n @ c), c))
 
@@ -167,6 +170,10 @@ def _refresh_planes(tracks: list[TrackedLeaf]) -> None:
 
 
 def _moments(p: np.ndarray) -> np.ndarray:
+    if p.dtype != np.float64:
+        x, y, z = p[:, 0], p[:, 1], p[:, 2]
+        sums = [x, y, z, x * x, x * y, x * z, y * y, y * z, z * z]
+        return np.array([len(p)] + [v.sum() for v in sums])
     # One (9, N) array reduced along its rows: each row is summed as its own 1-D array would be.
     q = np.empty((9, len(p)))
     q[0:3] = p.T
@@ -213,8 +220,10 @@ def point_spacing_m(points_m: np.ndarray, sample: int = 200, tree: cKDTree | Non
 
 
 def _median(x: np.ndarray) -> float:
-    """``np.median`` of a non-empty 1-D array without NaN (the same value, far less overhead)."""
+    """``np.median`` of a non-empty 1-D array (the same value, far less overhead)."""
     s = np.sort(x)
+    if np.isnan(s[-1]):
+        return float("nan")
     h = len(s) // 2
     return float(s[h] if len(s) % 2 else (s[h - 1] + s[h]) / 2.0)
 
@@ -248,7 +257,8 @@ def _boxes_and_spacing_bounds(
     pos = np.arange(int(count.sum())) - first[seg]
     local = pos * step[seg]
     nxt = np.where(local + 1 < sizes[seg], local + 1, local - 1)
-    diff = np.take(allp, starts[seg] + local, axis=0) - np.take(allp, starts[seg] + nxt, axis=0)
+    p64 = allp.astype(np.float64, copy=False)
+    diff = np.take(p64, starts[seg] + local, axis=0) - np.take(p64, starts[seg] + nxt, axis=0)
     d = np.sqrt(np.einsum("ij,ij->i", diff, diff))
     # Upper median per set: the distances of each set in one row (inf-padded), rows sorted.
     rows = np.full((len(pts), int(count.max())), np.inf)
@@ -411,12 +421,10 @@ def group_continuous(
         lo, hi, bound = _boxes_and_spacing_bounds(pts, 50)
         contact = params.continuity_contact_spacings
 
-        def apart(reach: np.ndarray | float) -> np.ndarray:
-            return np.any(lo[:, None] > hi[None] + reach[..., None], axis=2)
-
         # Pairs near under an upper bound of the spacing: a superset of the near pairs, so that
         # the trees and the spacings are only built for the segments of pairs tested below.
-        apart_ub = apart(contact * np.maximum(bound[:, None], bound[None]))
+        reach_ub = contact * np.maximum(bound[:, None], bound[None])
+        apart_ub = np.any(lo[:, None] > hi[None] + reach_ub[..., None], axis=2)
         trees: dict[int, cKDTree] = {}
         spacing: dict[int, float] = {}
 
@@ -426,21 +434,13 @@ def group_continuous(
                 spacing[i] = point_spacing_m(pts[i], 50, trees[i])
             return spacing[i]
 
-        def touching(i: int, j: int, s_m: float) -> bool:
-            reach = contact * s_m
-            return not (np.any(lo[i] > hi[j] + reach) or np.any(lo[j] > hi[i] + reach))
-
         for i, j in zip(*np.nonzero(np.triu(~(apart_ub | apart_ub.T), 1)), strict=True):
             if root(i) == root(j) or splits_a_pair(root(i), root(j)):
                 continue
-            # A spacing not measured yet enters by its bound (never below it): apart stays apart.
-            if (i not in spacing or j not in spacing) and not touching(
-                i, j, max(spacing.get(i, bound[i]), spacing.get(j, bound[j]))
-            ):
-                continue
             s = float(max(spacing_of(i), spacing_of(j)))
-            if not touching(i, j, s):
-                continue
+            reach = contact * s
+            if np.any(lo[i] > hi[j] + reach) or np.any(lo[j] > hi[i] + reach):
+                continue  # apart by the measured spacings
             boxes = ((lo[i], hi[i]), (lo[j], hi[j]))
             if _surfaces_continue(pts[i], pts[j], params, s, (trees[i], trees[j]), boxes):
                 parent[root(j)] = root(i)
@@ -692,7 +692,7 @@ class FusedModel:
             return out
         # Coplanarity and shared views of every pair as they stand now; a track that absorbs
         # another ("changed") is tested again pair by pair.
-        member = np.zeros((m, self.n_views), dtype=np.int64)
+        member = np.zeros((m, 1 + max(max(t.views, default=0) for t in live)), dtype=np.int64)
         for k, t in enumerate(live):
             member[k, t.views] = 1
         big_of, small_of = np.nonzero(np.triu((member @ member.T) == 0, 1))
@@ -700,15 +700,20 @@ class FusedModel:
         if len(big_of):
             candidate[big_of, small_of] = _coplanar_pairs(live, big_of, small_of, p)
         view_sets = [set(t.views) for t in live]
+        bigs_of: dict[int, list[int]] = {}
+        for s, k in zip(*np.nonzero(candidate.T), strict=True):
+            bigs_of.setdefault(int(s), []).append(int(k))
         changed: set[int] = set()
         for s in range(m - 1, 0, -1):
             small = live[s]
             if s in changed:
                 bigs = list(range(s))
+            elif changed:
+                bigs = sorted(set(bigs_of.get(s, [])) | {k for k in changed if k < s})
+            elif s in bigs_of:
+                bigs = bigs_of[s]
             else:
-                bigs = sorted(
-                    set(np.flatnonzero(candidate[:s, s]).tolist()) | {k for k in changed if k < s}
-                )
+                continue
             for k in bigs:
                 big = live[k]
                 if not big.alive or big is small or view_sets[k] & view_sets[s]:
