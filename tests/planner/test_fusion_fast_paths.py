@@ -41,6 +41,8 @@ def test_cross_and_dots_equal_numpys():
         assert np.array_equal(fusion._cross3(x, y), np.cross(x, y))
         assert np.array_equal(fusion._cross3(x, [1.0, 0.0, 0.0]), np.cross(x, [1.0, 0.0, 0.0]))
     assert np.array_equal(fusion._row_dots(a, b), [x @ y for x, y in zip(a, b, strict=True)])
+    outer = fusion._outer_dots(a[:40], b[:15])
+    assert np.array_equal(outer, [[x @ y for x in a[:40]] for y in b[:15]])
 
 
 def test_batched_planes_equal_one_by_one():

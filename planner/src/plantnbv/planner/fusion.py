@@ -81,6 +81,11 @@ def _row_dots(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return (a[:, None, :] @ b[:, :, None])[:, 0, 0]
 
 
+def _outer_dots(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(O, T) dot products of the rows of ``a`` (T, 3) and ``b`` (O, 3), each as ``a[t] @ b[o]``."""
+    return (a[None, :, None, :] @ b[:, None, :, None])[..., 0, 0]
+
+
 @dataclass(eq=False)
 class TrackedLeaf:
     """A leaf tracked across views (world frame).
@@ -494,12 +499,9 @@ def _compatible_pairs(
     n_t, d_t, _ = _plane_arrays(tracks)
     n_o = np.array([o.normal for o in observations], dtype=float)
     c_o = np.array([o.centroid_m for o in observations], dtype=float)
-    t_of = np.tile(np.arange(len(tracks)), len(observations))
-    o_of = np.repeat(np.arange(len(observations)), len(tracks))
-    cos = np.abs(_row_dots(n_t[t_of], n_o[o_of]))
-    dist = np.abs(_row_dots(n_t[t_of], c_o[o_of]) + d_t[t_of])
-    ok = (cos >= np.cos(np.radians(params.match_angle_deg))) & (dist <= params.match_dist_m)
-    return ok.reshape(len(observations), len(tracks))
+    cos = np.abs(_outer_dots(n_t, n_o))
+    dist = np.abs(_outer_dots(n_t, c_o) + d_t)
+    return (cos >= np.cos(np.radians(params.match_angle_deg))) & (dist <= params.match_dist_m)
 
 
 def _coplanar_pairs(
