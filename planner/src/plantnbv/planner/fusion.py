@@ -175,6 +175,7 @@ def _refresh_planes(tracks: list[TrackedLeaf]) -> None:
 
 
 def _moments(p: np.ndarray) -> np.ndarray:
+    """[count, Σx, Σy, Σz, Σxx, Σxy, Σxz, Σyy, Σyz, Σzz] of the points ``p`` (N, 3)."""
     if p.dtype != np.float64:
         x, y, z = p[:, 0], p[:, 1], p[:, 2]
         sums = [x, y, z, x * x, x * y, x * z, y * y, y * z, z * z]
