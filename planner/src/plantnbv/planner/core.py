@@ -331,7 +331,9 @@ class Planner:
             obs = []
             flat = seg.labels.ravel()
             pts = seg.points_m.reshape(-1, 3)
-            order = np.argsort(flat, kind="stable")
+            # Each leaf's pixels in image order: the labelled pixels, stably sorted by label.
+            labelled = np.flatnonzero(flat)
+            order = labelled[np.argsort(flat[labelled], kind="stable")]
             bounds = np.searchsorted(flat[order], np.arange(1, len(seg.leaves) + 2))
             for leaf in seg.leaves:
                 idx = order[bounds[leaf.id - 1] : bounds[leaf.id]]
