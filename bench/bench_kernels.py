@@ -93,7 +93,8 @@ def _same(a: dict, b: dict) -> list[str]:
         for (ga, ra, sa, ta), (gb, rb, sb, tb) in zip(seq, other, strict=False):
             ok &= (ga is None) == (gb is None) and ra == rb and ta == tb
             ok &= ga is None or bool(np.allclose(ga, gb, rtol=0, atol=1e-9))
-            ok &= sa is None or sb is None or abs(sa - sb) <= 1e-9 * max(1.0, abs(sb))
+            ok &= (sa is None) == (sb is None)
+            ok &= sa is None or bool(np.isclose(sa, sb, rtol=1e-9, atol=0.0, equal_nan=True))
         if not ok:
             bad.append(f"{key[0]} seed {key[1]}")
     return bad
@@ -144,7 +145,7 @@ def main() -> int:
     (rows_b, cpu_b), (rows_k, cpu_k) = results["baseline"], results["kernels"]
     differ = _same(rows_k, rows_b)
     lines = [
-        "# Compiled kernels against the vectorised planner",
+        "## Compiled kernels against the vectorised planner",
         "",
         f"`python bench/bench_kernels.py` — {len(cases)} sequences ({', '.join(KINDS)} × seeds "
         f"301–{300 + a.scenes}), up to {a.views} views each (the goal view rendered at the "

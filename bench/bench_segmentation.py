@@ -118,9 +118,10 @@ def main() -> None:
         "Command: `.venv/bin/python bench/bench_segmentation.py "
         f"--seeds {len(seeds)} --reps {reps}"
         + (f" --kinds {a.kinds}" if a.kinds != KINDS else "")
-        + (" --baseline main_segmentation.py`" if baseline else "`")
+        + (f" --baseline {a.baseline.name}`" if baseline else "`")
         + (
-            " (baseline = `git show main:planner/src/plantnbv/planner/segmentation.py`)"
+            f" (baseline: {a.baseline.name}, another version's segmentation.py, e.g. "
+            "`git show REV:planner/src/plantnbv/planner/segmentation.py`)"
             if baseline
             else ""
         ),

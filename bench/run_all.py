@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-ORDER = ["common", "sim", "edge", "planner", "arm", "record", "loop", "load"]
+ORDER = ["common", "sim", "edge", "planner", "kernels", "arm", "record", "loop", "load"]
 
 
 def main() -> int:

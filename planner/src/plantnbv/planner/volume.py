@@ -4,7 +4,8 @@ Why a dense numpy grid (docs/planner.md, "Volume"): the next best view needs to 
 space (a ray passed through it) from *unknown* space (no ray has reached it) everywhere in the
 plant's box, not only near surfaces. A TSDF (Open3D's VoxelBlockGrid) allocates blocks only
 around measured surfaces, so it cannot answer "unknown" far from them, and the planner host
-carries numpy and scipy only. The box of a plant (≈ 0.3–0.5 m) at 6 mm voxels is 50–85³ voxels,
+needs no Open3D (its per-voxel and per-ray loops are compiled: :mod:`plantnbv.planner.kernels`).
+The box of a plant (≈ 0.3–0.5 m) at 6 mm voxels is 50–85³ voxels,
 a few MB.
 
 Every voxel holds a log-odds of occupancy and an "observed" bit. Per frame, each voxel is
