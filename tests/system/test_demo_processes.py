@@ -30,6 +30,8 @@ def test_demo_exit_code_reflects_the_checks(tmp_path):
     assert any(n.startswith("ambiguity") for n in names)
     all_pass = all(v == "PASS" for v, _ in verdicts)
     assert (p.returncode == 0) == all_pass, text
+    # The README's main job: the loop does what it should on both of the paper's situations.
+    assert all_pass, text
     # what it wrote is there and consistent with its verdicts
     assert (out / "session.mcap").stat().st_size > 0
     assert (out / "report.csv").exists()
