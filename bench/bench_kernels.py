@@ -36,44 +36,38 @@ SRC_DIRS = ("common/src", "edge/src", "planner/src", "arm_bridge/src", "src")
 
 # Run inside each version's tree (its own sources first on sys.path): plan every sequence.
 _WORKER = r"""
-import pickle, sys, time
+import pickle, sys
 import numpy as np
 from plantnbv.planner.config import PlannerParams
 from plantnbv.planner.core import Planner
 from plantnbv.edge.filters import FilterParams, compute_flags
 from plantnbv.edge.sim import CameraModel, Renderer, make_scene
 
-cases, views, reps, stages, out = pickle.loads(open(sys.argv[1], "rb").read())
+cases, views, stages, out = pickle.loads(open(sys.argv[1], "rb").read())
 cam = CameraModel.camcube3()
-frames = {}  # rendered once per process: the renderer is the same in both versions
 rows, cpu = {}, []
-for rep in range(reps):
-    for kind, seed in cases:
-        scene = make_scene(kind, seed=seed)
-        plant = scene.plants[0]
-        box = plant.box_world
-        fp = FilterParams(box_min_m=tuple(box[0]), box_max_m=tuple(box[1]), threshold_deg=10.0,
-                          neighbourhood=8)
-        planner = Planner(PlannerParams())
-        T = plant.start_pose_world_camera
-        seq = []
-        for v in range(views):
-            key = (kind, seed, v, T.tobytes())
-            if key not in frames:
-                r = Renderer(scene, cam).render(T, seed=seed + v)
-                fl = compute_flags(r.depth_m, r.amplitude, r.K, r.distortion, r.T_world_camera,
-                                   fp, saturated=r.saturated)
-                frames[key] = (r.depth_m, fl, r.K, r.distortion)
-            depth, fl, K, dist = frames[key]
-            res = planner.plan(depth, fl, K, T, dist, box_world_m=box)
-            if all(s in res.cpu_timings_s for s in stages):
-                cpu.append({s: res.cpu_timings_s[s] * 1e3 for s in stages})
-            goal = None if res.goal is None else res.goal.T_world_camera.copy()
-            seq.append((goal, res.reason, res.score, dict(res.track_ids)))
-            if res.goal is None:
-                break
-            T = res.goal.T_world_camera
-        rows[(kind, seed)] = seq
+for kind, seed in cases:
+    scene = make_scene(kind, seed=seed)
+    plant = scene.plants[0]
+    box = plant.box_world
+    fp = FilterParams(box_min_m=tuple(box[0]), box_max_m=tuple(box[1]), threshold_deg=10.0,
+                      neighbourhood=8)
+    planner = Planner(PlannerParams())
+    T = plant.start_pose_world_camera
+    seq = []
+    for v in range(views):
+        r = Renderer(scene, cam).render(T, seed=seed + v)  # the same renderer in both versions
+        fl = compute_flags(r.depth_m, r.amplitude, r.K, r.distortion, r.T_world_camera, fp,
+                           saturated=r.saturated)
+        res = planner.plan(r.depth_m, fl, r.K, T, r.distortion, box_world_m=box)
+        if all(s in res.cpu_timings_s for s in stages):
+            cpu.append({s: res.cpu_timings_s[s] * 1e3 for s in stages})
+        goal = None if res.goal is None else res.goal.T_world_camera.copy()
+        seq.append((goal, res.reason, res.score, dict(res.track_ids)))
+        if res.goal is None:
+            break
+        T = res.goal.T_world_camera
+    rows[(kind, seed)] = seq
 open(out, "wb").write(pickle.dumps((rows, cpu)))
 """
 
@@ -133,7 +127,7 @@ def main() -> int:
             for rep in range(a.reps):
                 for name, tree in (("baseline", base), ("kernels", ROOT)):
                     job, out = tmp / f"{name}{rep}.job", tmp / f"{name}{rep}.out"
-                    job.write_bytes(pickle.dumps((cases, a.views, 1, STAGES, str(out))))
+                    job.write_bytes(pickle.dumps((cases, a.views, STAGES, str(out))))
                     rows, cpu = _run_version(tree, job, out)
                     prev = results.get(name, (rows, []))
                     results[name] = (rows, prev[1] + cpu)

@@ -66,21 +66,7 @@ LINES = ((0, 1), (1, 0), (1, 1), (1, -1))
 def classify_pixels(
     labels: np.ndarray, jump: np.ndarray, window_px: int, ys=None, xs=None, transparent=None
 ):
-    """Condition of jump-edge pixels and the leaf (pair) each refers to.
-
-    Args:
-        labels: (H, W) leaf labels.
-        jump: (H, W) jump-edge mask (the pixels a search walks over).
-        transparent: (H, W) further pixels a search walks over (unlabelled pixels inside the
-            plant's box: border pixels no plane took); default none.
-        window_px: search radius along each line [px].
-        ys, xs: the pixels to classify (default: every jump-edge pixel).
-
-    Returns:
-        (ys, xs, kind, a, b): kind int8 per pixel: 0 none, 1 occlusion (between two leaves),
-        2 ambiguity (inside one leaf), 3 outline; leaf ids ``a < b`` for occlusions, ``a == b``
-        otherwise, 0 for none.
-    """
+    """``regions.classify_pixels`` (same arguments and returns), all searches at once."""
     if ys is None:
         ys, xs = np.nonzero(jump)
     w = window_px

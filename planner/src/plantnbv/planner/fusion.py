@@ -319,6 +319,7 @@ def surfaces_continue(
     params: FusionParams,
     spacing_m: float | None = None,
     trees: tuple[cKDTree, cKDTree] | None = None,
+    boxes: tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]] | None = None,
 ) -> bool:
     """Two point patches are one smooth surface across their shared boundary (world frame).
 
@@ -338,22 +339,11 @@ def surfaces_continue(
         params: fusion parameters.
         spacing_m: point spacing [m] (default: measured on the patches).
         trees: KD-trees of ``a_m`` and ``b_m`` when the caller has them.
+        boxes: the patches' bounding boxes ((min, max) of each) when the caller has them.
 
     Returns:
         True when the surfaces continue into each other within the noise.
     """
-    return _surfaces_continue(a_m, b_m, params, spacing_m, trees)
-
-
-def _surfaces_continue(
-    a_m: np.ndarray,
-    b_m: np.ndarray,
-    params: FusionParams,
-    spacing_m: float | None = None,
-    trees: tuple[cKDTree, cKDTree] | None = None,
-    boxes: tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]] | None = None,
-) -> bool:
-    """:func:`surfaces_continue`, with the patches' bounding boxes when the caller has them."""
     p = params
     if len(a_m) < 3 or len(b_m) < 3:
         return False
@@ -448,7 +438,7 @@ def group_continuous(
             if np.any(lo[i] > hi[j] + reach) or np.any(lo[j] > hi[i] + reach):
                 continue  # apart by the measured spacings
             boxes = ((lo[i], hi[i]), (lo[j], hi[j]))
-            if _surfaces_continue(pts[i], pts[j], params, s, (trees[i], trees[j]), boxes):
+            if surfaces_continue(pts[i], pts[j], params, s, (trees[i], trees[j]), boxes):
                 parent[root(j)] = root(i)
     groups: dict[int, list[int]] = {}
     for i in range(n):

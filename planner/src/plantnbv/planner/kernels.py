@@ -642,8 +642,9 @@ def label_moments(
 
 
 @_jit
-def _front_after(
+def _apply_takes(
     taken: np.ndarray,
+    take_l: np.ndarray,
     n_taken: int,
     labels: np.ndarray,
     open_: np.ndarray,
@@ -651,8 +652,11 @@ def _front_after(
     round_: int,
     front: np.ndarray,
 ) -> int:
-    """The still unlabelled ``open_`` 8-neighbours of the pixels just taken (each once)."""
+    """Label the pixels a round took (all together), then list the next front: their still
+    unlabelled ``open_`` 8-neighbours, each once. Returns the front's length."""
     H, W = labels.shape
+    for i in range(n_taken):
+        labels[taken[i] // W, taken[i] % W] = take_l[i]
     n = 0
     for i in range(n_taken):
         q = taken[i]
@@ -740,9 +744,7 @@ def fill_borders(
                 n_take += 1
         if n_take == 0:
             break
-        for i in range(n_take):  # the round's takes together
-            labels[taken[i] // W, taken[i] % W] = take_l[i]
-        n_front = _front_after(taken, n_take, labels, usable, stamp, it + 1, front)
+        n_front = _apply_takes(taken, take_l, n_take, labels, usable, stamp, it + 1, front)
 
 
 @_jit
@@ -772,9 +774,7 @@ def spread_labels(labels: np.ndarray, through: np.ndarray, steps: int) -> np.nda
                 n_take += 1
         if n_take == 0:
             break
-        for i in range(n_take):
-            s[taken[i] // W, taken[i] % W] = take_l[i]
-        n_front = _front_after(taken, n_take, s, through, stamp, it + 1, front)
+        n_front = _apply_takes(taken, take_l, n_take, s, through, stamp, it + 1, front)
     return s
 
 

@@ -871,4 +871,4 @@ def _fill(lab: np.ndarray, usable, X, Y, Z, p: SegmentationParams, mom: np.ndarr
         np.ascontiguousarray(Y, dtype=np.float64), np.ascontiguousarray(Z, dtype=np.float64),
         n0, n1, n2, np.ascontiguousarray(off), float(p.fill_dist_m), int(p.fill_iterations),
     )  # fmt: skip
-    return out.astype(lab.dtype)
+    return out.astype(lab.dtype, copy=False)
