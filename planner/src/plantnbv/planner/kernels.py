@@ -619,6 +619,60 @@ def grow_regions(
 
 
 @_jit
+def plane_covariances(m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Centroids and covariance matrices of moment rows (see ``segmentation.planes_from_moments``).
+
+    Args:
+        m: (R, 10) float64 rows ``[count, Σx, Σy, Σz, Σxx, Σxy, Σxz, Σyy, Σyz, Σzz]``.
+
+    Returns:
+        ``(cov, c)``: (R, 3, 3) covariances and (R, 3) centroids (a count below 1 counts as 1).
+    """
+    R = m.shape[0]
+    cov = np.empty((R, 3, 3))
+    c = np.empty((R, 3))
+    for i in range(R):
+        cnt = max(m[i, 0], 1.0)
+        c0, c1, c2 = m[i, 1] / cnt, m[i, 2] / cnt, m[i, 3] / cnt
+        c[i, 0], c[i, 1], c[i, 2] = c0, c1, c2
+        cov[i, 0, 0] = m[i, 4] / cnt - c0 * c0
+        cov[i, 0, 1] = cov[i, 1, 0] = m[i, 5] / cnt - c0 * c1
+        cov[i, 0, 2] = cov[i, 2, 0] = m[i, 6] / cnt - c0 * c2
+        cov[i, 1, 1] = m[i, 7] / cnt - c1 * c1
+        cov[i, 1, 2] = cov[i, 2, 1] = m[i, 8] / cnt - c1 * c2
+        cov[i, 2, 2] = m[i, 9] / cnt - c2 * c2
+    return cov, c
+
+
+@_jit
+def orient_planes(
+    w: np.ndarray, v: np.ndarray, c: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Plane normals (towards the origin), offsets and RMS from batched eigen-decompositions.
+
+    Args:
+        w, v: ``np.linalg.eigh`` of the covariances (ascending eigenvalues, vectors in columns).
+        c: (R, 3) centroids.
+
+    Returns:
+        ``(n, d, rms)``: (R, 3) unit normals with ``n · c <= 0``, offsets ``-n · c``, and the
+        square root of the smallest eigenvalue (clipped at 0).
+    """
+    R = w.shape[0]
+    n = np.empty((R, 3))
+    d = np.empty(R)
+    rms = np.empty(R)
+    for i in range(R):
+        a0, a1, a2 = v[i, 0, 0], v[i, 1, 0], v[i, 2, 0]
+        if a0 * c[i, 0] + a1 * c[i, 1] + a2 * c[i, 2] > 0:
+            a0, a1, a2 = -a0, -a1, -a2
+        n[i, 0], n[i, 1], n[i, 2] = a0, a1, a2
+        d[i] = -(a0 * c[i, 0] + a1 * c[i, 1] + a2 * c[i, 2])
+        rms[i] = math.sqrt(max(w[i, 0], 0.0))
+    return n, d, rms
+
+
+@_jit
 def label_moments(
     labels: np.ndarray, idx: np.ndarray, X: np.ndarray, Y: np.ndarray, Z: np.ndarray, n: int
 ) -> np.ndarray:
@@ -642,53 +696,52 @@ def label_moments(
 
 
 @_jit
-def _apply_takes(
-    taken: np.ndarray,
-    take_l: np.ndarray,
-    n_taken: int,
-    labels: np.ndarray,
-    open_: np.ndarray,
-    stamp: np.ndarray,
-    round_: int,
-    front: np.ndarray,
-) -> int:
-    """Label the pixels a round took (all together), then list the next front: their still
-    unlabelled ``open_`` 8-neighbours, each once. Returns the front's length."""
-    H, W = labels.shape
-    for i in range(n_taken):
-        labels[taken[i] // W, taken[i] % W] = take_l[i]
-    n = 0
-    for i in range(n_taken):
-        q = taken[i]
-        y, x = q // W, q % W
-        for yy in range(max(y - 1, 0), min(y + 2, H)):
-            for xx in range(max(x - 1, 0), min(x + 2, W)):
-                r = yy * W + xx
-                if labels[yy, xx] == 0 and open_[yy, xx] and stamp[r] != round_:
-                    stamp[r] = round_
-                    front[n] = r
-                    n += 1
-    return n
+def _max3x3(src: np.ndarray, tmp: np.ndarray, out: np.ndarray) -> None:
+    """``out`` = the largest value of each pixel's 3×3 neighbourhood (clipped to the image).
+
+    Separable (rows, then columns) and branch-free inside the image, so that it vectorizes.
+    """
+    H, W = src.shape
+    for y in range(H):
+        if W == 1:
+            tmp[y, 0] = src[y, 0]
+            continue
+        tmp[y, 0] = max(src[y, 0], src[y, 1])
+        for x in range(1, W - 1):
+            tmp[y, x] = max(max(src[y, x - 1], src[y, x]), src[y, x + 1])
+        tmp[y, W - 1] = max(src[y, W - 2], src[y, W - 1])
+    if H == 1:
+        out[0, :] = tmp[0, :]
+        return
+    for x in range(W):
+        out[0, x] = max(tmp[0, x], tmp[1, x])
+        out[H - 1, x] = max(tmp[H - 2, x], tmp[H - 1, x])
+    for y in range(1, H - 1):
+        for x in range(W):
+            out[y, x] = max(max(tmp[y - 1, x], tmp[y, x]), tmp[y + 1, x])
 
 
 @_jit
-def _first_front(labels: np.ndarray, open_: np.ndarray, front: np.ndarray) -> int:
-    """The unlabelled ``open_`` pixels with a labelled 8-neighbour."""
-    H, W = labels.shape
-    n = 0
+def _min3x3(src: np.ndarray, tmp: np.ndarray, out: np.ndarray) -> None:
+    """``out`` = the smallest value of each pixel's 3×3 neighbourhood (clipped to the image)."""
+    H, W = src.shape
     for y in range(H):
+        if W == 1:
+            tmp[y, 0] = src[y, 0]
+            continue
+        tmp[y, 0] = min(src[y, 0], src[y, 1])
+        for x in range(1, W - 1):
+            tmp[y, x] = min(min(src[y, x - 1], src[y, x]), src[y, x + 1])
+        tmp[y, W - 1] = min(src[y, W - 2], src[y, W - 1])
+    if H == 1:
+        out[0, :] = tmp[0, :]
+        return
+    for x in range(W):
+        out[0, x] = min(tmp[0, x], tmp[1, x])
+        out[H - 1, x] = min(tmp[H - 2, x], tmp[H - 1, x])
+    for y in range(1, H - 1):
         for x in range(W):
-            if labels[y, x] != 0 or not open_[y, x]:
-                continue
-            found = False
-            for yy in range(max(y - 1, 0), min(y + 2, H)):
-                for xx in range(max(x - 1, 0), min(x + 2, W)):
-                    if labels[yy, xx] != 0:
-                        found = True
-            if found:
-                front[n] = y * W + x
-                n += 1
-    return n
+            out[y, x] = min(min(tmp[y - 1, x], tmp[y, x]), tmp[y + 1, x])
 
 
 @_jit
@@ -710,71 +763,59 @@ def fill_borders(
     the labels at the round's start) and takes the one whose plane is nearer, if within
     ``fill_dist``.
 
-    Only the front is examined: after the first round, the pixels next to those just filled (a
-    pixel whose neighbourhood did not change would fail again).
+    The neighbourhood's largest and smallest labels come from whole-image 3×3 filters, computed
+    before the round writes any pixel (so the round's takes are simultaneous).
     """
     H, W = labels.shape
-    front = np.empty(H * W, np.int64)
-    taken = np.empty(H * W, np.int64)
-    take_l = np.empty(H * W, np.int64)
-    stamp = np.zeros(H * W, np.int32)
-    n_front = _first_front(labels, usable, front)
-    for it in range(iterations):
+    tmp = np.empty((H, W), labels.dtype)
+    hi_img = np.empty((H, W), labels.dtype)
+    lo_img = np.empty((H, W), labels.dtype)
+    pos = np.empty((H, W), labels.dtype)
+    none = np.iinfo(labels.dtype).max
+    for _ in range(iterations):
+        _max3x3(labels, tmp, hi_img)
+        for y in range(H):
+            for x in range(W):
+                v = labels[y, x]
+                pos[y, x] = v if v > 0 else none
+        _min3x3(pos, tmp, lo_img)
         n_take = 0
-        for i in range(n_front):
-            q = front[i]
-            y, x = q // W, q % W
-            hi = 0
-            lo = 1 << 40
-            for yy in range(max(y - 1, 0), min(y + 2, H)):
-                for xx in range(max(x - 1, 0), min(x + 2, W)):
-                    v = labels[yy, xx]
-                    if v > 0:
-                        hi = max(hi, v)
-                        lo = min(lo, v)
-            if hi == 0:
-                continue
-            px, py, pz = X[y, x], Y[y, x], Z[y, x]
-            d_hi = abs(n0[hi] * px + n1[hi] * py + n2[hi] * pz + off[hi])
-            d_lo = abs(n0[lo] * px + n1[lo] * py + n2[lo] * pz + off[lo])
-            best, lab = (d_lo, lo) if d_lo < d_hi else (d_hi, hi)
-            if best <= fill_dist:
-                taken[n_take] = q
-                take_l[n_take] = lab
-                n_take += 1
+        for y in range(H):
+            for x in range(W):
+                hi = hi_img[y, x]
+                if hi == 0 or labels[y, x] != 0 or not usable[y, x]:
+                    continue
+                lo = lo_img[y, x]
+                px, py, pz = X[y, x], Y[y, x], Z[y, x]
+                d_hi = abs(n0[hi] * px + n1[hi] * py + n2[hi] * pz + off[hi])
+                d_lo = abs(n0[lo] * px + n1[lo] * py + n2[lo] * pz + off[lo])
+                best, lab = (d_lo, lo) if d_lo < d_hi else (d_hi, hi)
+                if best <= fill_dist:
+                    labels[y, x] = lab
+                    n_take += 1
         if n_take == 0:
             break
-        n_front = _apply_takes(taken, take_l, n_take, labels, usable, stamp, it + 1, front)
 
 
 @_jit
 def spread_labels(labels: np.ndarray, through: np.ndarray, steps: int) -> np.ndarray:
     """Grow every label ``steps`` times into unlabelled 8-neighbours inside ``through`` (see
     ``segmentation.spread_labels``): each round a free pixel takes the largest label of its
-    3×3 neighbourhood at the round's start. Only the front is examined."""
+    3×3 neighbourhood at the round's start (a whole-image 3×3 maximum filter)."""
     H, W = labels.shape
     s = labels.copy()
-    front = np.empty(H * W, np.int64)
-    taken = np.empty(H * W, np.int64)
-    take_l = np.empty(H * W, labels.dtype)
-    stamp = np.zeros(H * W, np.int32)
-    n_front = _first_front(s, through, front)
-    for it in range(steps):
+    tmp = np.empty((H, W), labels.dtype)
+    grown = np.empty((H, W), labels.dtype)
+    for _ in range(steps):
+        _max3x3(s, tmp, grown)
         n_take = 0
-        for i in range(n_front):
-            q = front[i]
-            y, x = q // W, q % W
-            hi = 0
-            for yy in range(max(y - 1, 0), min(y + 2, H)):
-                for xx in range(max(x - 1, 0), min(x + 2, W)):
-                    hi = max(hi, s[yy, xx])
-            if hi > 0:
-                taken[n_take] = q
-                take_l[n_take] = hi
-                n_take += 1
+        for y in range(H):
+            for x in range(W):
+                if s[y, x] == 0 and through[y, x] and grown[y, x] > 0:
+                    s[y, x] = grown[y, x]
+                    n_take += 1
         if n_take == 0:
             break
-        n_front = _apply_takes(taken, take_l, n_take, s, through, stamp, it + 1, front)
     return s
 
 

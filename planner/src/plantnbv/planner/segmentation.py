@@ -164,22 +164,9 @@ def planes_from_moments(m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
     Returns:
         normals (R, 3) oriented towards the origin, offsets (R,), centroids (R, 3), rms (R,).
     """
-    cnt = np.maximum(m[:, 0], 1.0)
-    c = m[:, 1:4] / cnt[:, None]
-    xx, xy, xz, yy, yz, zz = (m[:, i] / cnt for i in range(4, 10))
-    cov = np.empty((m.shape[0], 3, 3))
-    cov[:, 0, 0] = xx - c[:, 0] ** 2
-    cov[:, 0, 1] = cov[:, 1, 0] = xy - c[:, 0] * c[:, 1]
-    cov[:, 0, 2] = cov[:, 2, 0] = xz - c[:, 0] * c[:, 2]
-    cov[:, 1, 1] = yy - c[:, 1] ** 2
-    cov[:, 1, 2] = cov[:, 2, 1] = yz - c[:, 1] * c[:, 2]
-    cov[:, 2, 2] = zz - c[:, 2] ** 2
+    cov, c = kernels.plane_covariances(np.ascontiguousarray(m, dtype=np.float64))
     w, v = np.linalg.eigh(cov)
-    n = v[:, :, 0]
-    flip = np.einsum("ij,ij->i", n, c) > 0
-    n[flip] *= -1.0
-    d = -np.einsum("ij,ij->i", n, c)
-    rms = np.sqrt(np.maximum(w[:, 0], 0.0))
+    n, d, rms = kernels.orient_planes(w, v, c)
     return n, d, c, rms
 
 
