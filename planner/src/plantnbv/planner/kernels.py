@@ -619,6 +619,62 @@ def grow_regions(
 
 
 @_jit
+def points_from_depth(depth: np.ndarray, rays: np.ndarray) -> np.ndarray:
+    """(H, W, 3) points ``depth · ray`` (NaN depth gives NaN points), as ``depth[..., None] * rays``.
+
+    Args:
+        depth: (H, W) float64 z-depth [m]; rays: (H, W, 3) float64 z = 1 rays.
+    """
+    H, W = depth.shape
+    out = np.empty((H, W, 3))
+    for y in range(H):
+        for x in range(W):
+            z = depth[y, x]
+            out[y, x, 0] = z * rays[y, x, 0]
+            out[y, x, 1] = z * rays[y, x, 1]
+            out[y, x, 2] = z * rays[y, x, 2]
+    return out
+
+
+@_jit
+def leaf_areas(
+    labels: np.ndarray,
+    rx: np.ndarray,
+    ry: np.ndarray,
+    Z: np.ndarray,
+    jac: np.ndarray,
+    n0: np.ndarray,
+    n1: np.ndarray,
+    n2: np.ndarray,
+    cos_min: float,
+    n_labels: int,
+) -> np.ndarray:
+    """Surface area per label: Σ over its pixels of the pixel's footprint on the label's plane.
+
+    A pixel of depth z and ray r (z = 1, image Jacobian ``jac``) covers ``z² jac / |n·r|`` on a
+    plane of normal n, the incidence clipped at ``acos(cos_min)`` (``|n·r| ≥ ‖r‖ cos_min``).
+    Summed in raster order (as ``np.bincount``).
+
+    Args:
+        labels: (N,) int32 flat labels (0: none); rx, ry, Z, jac: (N,) float64 flat images.
+        n0, n1, n2: per-label normal components; ``n_labels`` the output length.
+    """
+    area = np.zeros(n_labels)
+    for q in range(labels.shape[0]):
+        li = labels[q]
+        if li <= 0:
+            continue
+        a, b = rx[q], ry[q]
+        ndotr = abs(n0[li] * a + n1[li] * b + n2[li])
+        floor = math.sqrt(a * a + b * b + 1.0) * cos_min
+        if floor > ndotr:
+            ndotr = floor
+        z = Z[q]
+        area[li] += z * z * jac[q] / ndotr
+    return area
+
+
+@_jit
 def plane_covariances(m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Centroids and covariance matrices of moment rows (see ``segmentation.planes_from_moments``).
 

@@ -700,7 +700,9 @@ def segment_leaves(
         # across background: see merge_regions.
         passable = measured & ((fl & OUT_OF_BOX) == 0)
         jump = measured & ((fl & JUMP_EDGE) != 0)
-    pts_full = depth[..., None] * rays
+    pts_full = kernels.points_from_depth(
+        np.ascontiguousarray(depth, dtype=np.float64), np.ascontiguousarray(rays, dtype=np.float64)
+    )
     labels_full = np.zeros((H, W), np.uint16)
     normals_full = np.full((H, W, 3), np.nan)
     if usable.sum() < p.min_leaf_pixels:
@@ -783,15 +785,12 @@ def _segment_crop(
     n_lab = merged.shape[0]
     mom = merged + kernels.label_moments(flat, new, Xf, Yf, Zf, n_lab)
     nrm, off, cen, rms = planes_from_moments(mom)
-    li = flat[sel]
-    rxs, rys = rx.ravel()[sel], ry.ravel()[sel]
-    n0, n1, n2 = (np.ascontiguousarray(nrm[:, i]) for i in range(3))
-    ndotr = np.abs(n0[li] * rxs + n1[li] * rys + n2[li])
-    rn = np.sqrt(rxs * rxs + rys * rys + 1.0)
-    ndotr = np.maximum(ndotr, rn * np.cos(np.radians(p.max_incidence_deg)))
-    zsel = Zf[sel]
-    foot = zsel * zsel * np.ascontiguousarray(jac).ravel()[sel] / ndotr
-    area = np.bincount(li, weights=foot, minlength=n_lab)
+    area = kernels.leaf_areas(
+        flat.astype(np.int32, copy=False), rx.ravel(), ry.ravel(), Zf,
+        np.ascontiguousarray(jac, dtype=np.float64).ravel(), np.ascontiguousarray(nrm[:, 0]),
+        np.ascontiguousarray(nrm[:, 1]), np.ascontiguousarray(nrm[:, 2]),
+        float(np.cos(np.radians(p.max_incidence_deg))), n_lab,
+    )  # fmt: skip
     count = mom[:, 0]
     ok = (count >= p.min_leaf_pixels) & (area >= p.min_leaf_area_m2)
     ok[0] = False
