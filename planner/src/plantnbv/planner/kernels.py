@@ -619,6 +619,42 @@ def grow_regions(
 
 
 @_jit
+def frame_masks(
+    depth: np.ndarray, flags: np.ndarray, exclude: int, valid: int, out_of_box: int, jump: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+    """The segmentation's pixel classes of one frame (see ``segmentation.segment_leaves``).
+
+    Args:
+        depth: (H, W) float64 z-depth [m]; flags: (H, W) uint8 PixelFlag bits; ``exclude`` the
+            bits that keep a pixel out of leaves; ``valid``, ``out_of_box``, ``jump`` the bits.
+
+    Returns:
+        ``(measured, usable, passable, jump_edge, n_usable)``: (H, W) bool masks — finite
+        positive depth and VALID; and none of ``exclude``; and not out of the box; and a jump
+        edge — and the number of usable pixels.
+    """
+    H, W = depth.shape
+    measured = np.zeros((H, W), np.bool_)
+    usable = np.zeros((H, W), np.bool_)
+    passable = np.zeros((H, W), np.bool_)
+    jump_edge = np.zeros((H, W), np.bool_)
+    n = 0
+    for y in range(H):
+        for x in range(W):
+            z = depth[y, x]
+            f = flags[y, x]
+            if not (math.isfinite(z) and z > 0 and (f & valid) != 0):
+                continue
+            measured[y, x] = True
+            if (f & exclude) == 0:
+                usable[y, x] = True
+                n += 1
+            passable[y, x] = (f & out_of_box) == 0
+            jump_edge[y, x] = (f & jump) != 0
+    return measured, usable, passable, jump_edge, n
+
+
+@_jit
 def points_from_depth(depth: np.ndarray, rays: np.ndarray) -> np.ndarray:
     """(H, W, 3) points ``depth · ray`` (NaN depth gives NaN points), as ``depth[..., None] * rays``.
 

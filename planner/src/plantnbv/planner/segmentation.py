@@ -693,19 +693,18 @@ def segment_leaves(
     depth, fl, Km = check_frame_arrays(depth_m, flags, K)
     H, W = depth.shape
     rays = pixel_rays(Km, distortion, H, W)
-    with np.errstate(invalid="ignore"):
-        measured = np.isfinite(depth) & (depth > 0) & ((fl & VALID) != 0)
-        usable = measured & ((fl & p.exclude_flags) == 0)
-        # Regions may be merged across these (jump-edge curtains, unlabelled plant pixels), not
-        # across background: see merge_regions.
-        passable = measured & ((fl & OUT_OF_BOX) == 0)
-        jump = measured & ((fl & JUMP_EDGE) != 0)
+    # ``passable``: regions may be merged across these pixels (jump-edge curtains, unlabelled
+    # plant pixels), not across background: see merge_regions.
+    _, usable, passable, jump, n_usable = kernels.frame_masks(
+        np.ascontiguousarray(depth), np.ascontiguousarray(fl), int(p.exclude_flags), VALID,
+        OUT_OF_BOX, JUMP_EDGE,
+    )  # fmt: skip
     pts_full = kernels.points_from_depth(
         np.ascontiguousarray(depth, dtype=np.float64), np.ascontiguousarray(rays, dtype=np.float64)
     )
     labels_full = np.zeros((H, W), np.uint16)
     normals_full = np.full((H, W, 3), np.nan)
-    if usable.sum() < p.min_leaf_pixels:
+    if n_usable < p.min_leaf_pixels:
         return SegmentationResult(labels_full, [], pts_full, usable, normals_full)
     # Work on the bounding box of the usable pixels (the box filter leaves the plant only).
     rows = np.flatnonzero(usable.any(axis=1))
