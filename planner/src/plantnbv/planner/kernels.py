@@ -946,6 +946,48 @@ def meeting_pixels(spread: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
     return code[:n].copy(), ip[:n].copy(), iq[:n].copy()
 
 
+@_jit
+def pair_table(
+    code: np.ndarray, idx_p: np.ndarray, idx_q: np.ndarray, jump: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The meeting pixel pairs sorted by pair code, and per distinct pair its extent.
+
+    Args:
+        code, idx_p, idx_q: as :func:`meeting_pixels` returns them.
+        jump: flat bool jump-edge mask of the image.
+
+    Returns:
+        ``(code, idx_p, idx_q, pairs, starts, n_jump)``: the meeting pixel pairs in a stable
+        order of their code; the distinct codes (ascending), the index of each one's first
+        entry, and how many of its pixel pairs touch a jump-edge pixel.
+    """
+    order = np.argsort(code, kind="mergesort")
+    n = code.shape[0]
+    c_s = np.empty(n, np.int64)
+    p_s = np.empty(n, np.int64)
+    q_s = np.empty(n, np.int64)
+    for i in range(n):
+        c_s[i] = code[order[i]]
+        p_s[i] = idx_p[order[i]]
+        q_s[i] = idx_q[order[i]]
+    n_u = 0
+    for i in range(n):
+        if i == 0 or c_s[i] != c_s[i - 1]:
+            n_u += 1
+    pairs = np.empty(n_u, np.int64)
+    starts = np.empty(n_u, np.int64)
+    n_jump = np.zeros(n_u, np.int64)
+    k = -1
+    for i in range(n):
+        if i == 0 or c_s[i] != c_s[i - 1]:
+            k += 1
+            pairs[k] = c_s[i]
+            starts[k] = i
+        if jump[p_s[i]] or jump[q_s[i]]:
+            n_jump[k] += 1
+    return c_s, p_s, q_s, pairs, starts, n_jump
+
+
 # -- jump-edge regions --------------------------------------------------------------------------
 
 

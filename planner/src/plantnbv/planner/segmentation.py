@@ -495,10 +495,9 @@ def merge_regions(
     code, idx_p, idx_q = meeting_pixels(spread_labels(labels, through, gap))
     if len(code) == 0:
         return np.arange(n_labels)
-    order = np.argsort(code, kind="stable")
-    code, idx_p, idx_q = code[order], idx_p[order], idx_q[order]
+    jump_flat = np.zeros(labels.size, bool) if jump is None else np.ascontiguousarray(jump).ravel()
+    code, idx_p, idx_q, u, _, n_jump = kernels.pair_table(code, idx_p, idx_q, jump_flat)
     L = int(labels.max()) + 1
-    u = np.unique(code)
     pairs = np.stack([u // L, u % L], axis=1)
     curtains = None
     if params.split_on_evidence and jump is not None and points_m is not None:
@@ -523,10 +522,6 @@ def merge_regions(
     # Lazy and eager evaluation give the same merges (the links depend on the pair only).
     suspects: dict[int, list[int]] = {}
     if curtains is not None:
-        n_jump = np.add.reduceat(
-            (curtains.jump.ravel()[idx_p] | curtains.jump.ravel()[idx_q]).astype(np.int64),
-            np.searchsorted(code, u),
-        )
         for i in np.flatnonzero(
             (n_jump >= params.split_min_curtain_px) & (jrms <= params.merge_dist_m)
         ):
