@@ -23,8 +23,19 @@ def _moment_row(pts: np.ndarray) -> np.ndarray:
     )
 
 
+def _lapack_plane(m: np.ndarray) -> tuple[np.ndarray, float, np.ndarray, float]:
+    """The reference: LAPACK's eigen-decomposition of the row's covariance."""
+    cnt = max(m[0], 1.0)
+    c = m[1:4] / cnt
+    s = np.array([[m[4], m[5], m[6]], [m[5], m[7], m[8]], [m[6], m[8], m[9]]]) / cnt
+    w, v = np.linalg.eigh(s - np.outer(c, c))
+    n = v[:, 0] if v[:, 0] @ c <= 0 else -v[:, 0]
+    return n, float(-(n @ c)), c, float(np.sqrt(max(w[0], 0.0)))
+
+
 def test_closed_form_plane_agrees_with_lapack_and_falls_back_when_degenerate():
     rng = np.random.default_rng(3)
+    rows = []
     for _ in range(300):
         n = rng.normal(size=3)
         n /= np.linalg.norm(n)
@@ -39,19 +50,29 @@ def test_closed_form_plane_agrees_with_lapack_and_falls_back_when_degenerate():
             + rng.normal(0.0, noise, (k, 1)) * n
             + [0.01, -0.02, 0.3]
         )
-        m = _moment_row(pts)
-        normal, offset, centroid, rms = _plane_of(m.tolist())
-        ln, ld, lc, lrms = planes_from_moments(m[None])
-        np.testing.assert_allclose(normal, ln[0], atol=1e-7)
-        assert abs(offset - ld[0]) < 1e-9
-        np.testing.assert_allclose(centroid, lc[0], atol=1e-12)
-        assert abs(rms - lrms[0]) <= 1e-6 * lrms[0]
-        # the RMS about the region's own plane is its residual
-        assert abs(_rms_about(m.tolist(), normal, offset) - rms) <= 1e-3 * rms + 1e-9
+        rows.append(_moment_row(pts))
     # all points equal (zero covariance) and a line (double eigenvalue): LAPACK's answer
-    for pts in (np.tile([0.0, 0.0, 0.4], (10, 1)), np.outer(np.linspace(0, 0.1, 30), [1, 0, 0])):
-        normal, _, _, rms = _plane_of(_moment_row(pts + [0, 0, 0.3]).tolist())
-        assert abs(np.linalg.norm(normal) - 1.0) < 1e-12 and rms < 1e-9
+    degenerate = [np.tile([0.0, 0.0, 0.4], (10, 1)), np.outer(np.linspace(0, 0.1, 30), [1, 0, 0])]
+    rows += [_moment_row(pts + [0, 0, 0.3]) for pts in degenerate]
+    m = np.array(rows)
+    bn, bd, bc, brms = planes_from_moments(m)
+    for k, row in enumerate(m):
+        ln, ld, lc, lrms = _lapack_plane(row)
+        normal, offset, centroid, rms = _plane_of(row.tolist())
+        for got_n, got_d, got_c, got_rms in ((normal, offset, centroid, rms),
+                                             (bn[k], bd[k], bc[k], brms[k])):  # fmt: skip
+            assert abs(np.linalg.norm(got_n) - 1.0) < 1e-12
+            if k < 300:
+                np.testing.assert_allclose(got_n, ln, atol=1e-7)
+                assert abs(got_d - ld) < 1e-9
+                assert abs(got_rms - lrms) <= 1e-6 * lrms
+            else:  # degenerate: the fallback gives LAPACK's vector exactly
+                np.testing.assert_array_equal(got_n, ln)
+                assert got_rms < 1e-9
+            np.testing.assert_allclose(got_c, lc, atol=1e-12)
+        # the RMS about the region's own plane is its residual
+        if k < 300:
+            assert abs(_rms_about(row.tolist(), normal, offset) - rms) <= 1e-3 * rms + 1e-9
 
 
 def test_spread_and_meeting_pixels_against_a_plain_loop():

@@ -711,6 +711,77 @@ def leaf_areas(
 
 
 @_jit
+def plane_fits(
+    m: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Total-least-squares planes of moment rows in closed form (``segmentation._plane_of``).
+
+    The smallest eigenvalue of each covariance by the trigonometric solution of the
+    characteristic cubic (Smith, "Eigenvalues of a symmetric 3 × 3 matrix", CACM 4(4), 1961),
+    its vector as the largest cross product of two rows of ``A − λI``.
+
+    Args:
+        m: (R, 10) float64 moment rows ``[count, Σx, Σy, Σz, Σxx, Σxy, Σxz, Σyy, Σyz, Σzz]``.
+
+    Returns:
+        ``(n, d, c, rms, ok)``: (R, 3) unit normals with ``n · c <= 0``, offsets, (R, 3)
+        centroids, RMS residuals, and whether the closed form held: False where the covariance
+        is (nearly) a multiple of the identity or the smallest eigenvalue (nearly) double, where
+        the vector is ill-determined (the caller decomposes those rows with LAPACK).
+    """
+    R = m.shape[0]
+    n = np.zeros((R, 3))
+    d = np.zeros(R)
+    c = np.empty((R, 3))
+    rms = np.zeros(R)
+    ok = np.zeros(R, np.bool_)
+    for i in range(R):
+        cnt = max(m[i, 0], 1.0)
+        cx, cy, cz = m[i, 1] / cnt, m[i, 2] / cnt, m[i, 3] / cnt
+        c[i, 0], c[i, 1], c[i, 2] = cx, cy, cz
+        a00, a01, a02 = m[i, 4] / cnt - cx * cx, m[i, 5] / cnt - cx * cy, m[i, 6] / cnt - cx * cz
+        a11, a12, a22 = m[i, 7] / cnt - cy * cy, m[i, 8] / cnt - cy * cz, m[i, 9] / cnt - cz * cz
+        q = (a00 + a11 + a22) / 3.0
+        b00, b11, b22 = a00 - q, a11 - q, a22 - q
+        p2 = b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * (a01 * a01 + a02 * a02 + a12 * a12)
+        if not p2 > 0.0:
+            continue
+        p = math.sqrt(p2 / 6.0)
+        det = (
+            b00 * (b11 * b22 - a12 * a12)
+            - a01 * (a01 * b22 - a12 * a02)
+            + a02 * (a01 * a12 - b11 * a02)
+        )
+        r = min(max(det / (2.0 * p * p * p), -1.0), 1.0)
+        lam = q + 2.0 * p * math.cos(math.acos(r) / 3.0 + 2.0 * math.pi / 3.0)
+        r00, r11, r22 = a00 - lam, a11 - lam, a22 - lam
+        best0, best1, best2, best_n2 = 0.0, 0.0, 0.0, 0.0
+        for k in range(3):
+            if k == 0:  # rows 0 × 1
+                u0, u1, u2, v0, v1, v2 = r00, a01, a02, a01, r11, a12
+            elif k == 1:  # rows 0 × 2
+                u0, u1, u2, v0, v1, v2 = r00, a01, a02, a02, a12, r22
+            else:  # rows 1 × 2
+                u0, u1, u2, v0, v1, v2 = a01, r11, a12, a02, a12, r22
+            x0, x1, x2 = u1 * v2 - u2 * v1, u2 * v0 - u0 * v2, u0 * v1 - u1 * v0
+            n2 = x0 * x0 + x1 * x1 + x2 * x2
+            if n2 > best_n2:
+                best0, best1, best2, best_n2 = x0, x1, x2, n2
+        # |r_i × r_j| is about the product of the two other eigenvalues' distances to λ.
+        if best_n2 <= 1e-16 * p2 * p2:
+            continue
+        inv = 1.0 / math.sqrt(best_n2)
+        v0, v1, v2 = best0 * inv, best1 * inv, best2 * inv
+        if v0 * cx + v1 * cy + v2 * cz > 0:
+            v0, v1, v2 = -v0, -v1, -v2
+        n[i, 0], n[i, 1], n[i, 2] = v0, v1, v2
+        d[i] = -(v0 * cx + v1 * cy + v2 * cz)
+        rms[i] = math.sqrt(max(lam, 0.0))
+        ok[i] = True
+    return n, d, c, rms, ok
+
+
+@_jit
 def plane_covariances(m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Centroids and covariance matrices of moment rows (see ``segmentation.planes_from_moments``).
 
@@ -1079,3 +1150,7 @@ def _plan_synthetic_frame() -> None:
     flags[ring] |= 2  # JUMP_EDGE
     T = np.eye(4)
     Planner().plan(depth, flags, K, T, distortion=None)
+    from plantnbv.planner.segmentation import planes_from_moments
+
+    # A row the closed form leaves to LAPACK (zero covariance: all points equal).
+    planes_from_moments(np.array([[2.0, 0.0, 0.0, 0.6, 0.0, 0.0, 0.0, 0.0, 0.0, 0.18]]))

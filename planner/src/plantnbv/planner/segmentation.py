@@ -161,71 +161,27 @@ def smooth_depth(depth: np.ndarray, usable: np.ndarray, sigma_px: float) -> np.n
 def planes_from_moments(m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Total-least-squares planes from moment rows (see :func:`_moments`).
 
+    In closed form (:func:`plantnbv.planner.kernels.plane_fits`); rows whose smallest
+    eigenvalue is (nearly) double, where the closed form's vector is ill-determined, go through
+    LAPACK's symmetric eigen-decomposition.
+
     Returns:
         normals (R, 3) oriented towards the origin, offsets (R,), centroids (R, 3), rms (R,).
     """
-    cov, c = kernels.plane_covariances(np.ascontiguousarray(m, dtype=np.float64))
-    w, v = np.linalg.eigh(cov)
-    n, d, rms = kernels.orient_planes(w, v, c)
+    m = np.ascontiguousarray(m, dtype=np.float64)
+    n, d, c, rms, ok = kernels.plane_fits(m)
+    if not ok.all():
+        bad = np.flatnonzero(~ok)
+        cov, cb = kernels.plane_covariances(m[bad])
+        w, v = np.linalg.eigh(cov)
+        n[bad], d[bad], rms[bad] = kernels.orient_planes(w, v, cb)
     return n, d, c, rms
-
-
-def _smallest_eig_sym3(a00, a01, a02, a11, a12, a22) -> tuple[float, list[float]] | None:
-    """Smallest eigenvalue and its unit eigenvector of a symmetric 3×3 matrix, in closed form.
-
-    The eigenvalue by the trigonometric solution of the characteristic cubic (Smith, "Eigenvalues
-    of a symmetric 3 × 3 matrix", CACM 4(4), 1961), the vector as the largest cross product of
-    two rows of ``A − λI``. Plain floats: one small matrix is far cheaper so than through LAPACK.
-
-    Returns None when the matrix is (nearly) a multiple of the identity or the eigenvalue is
-    (nearly) double, where the vector is ill-determined (the caller falls back to LAPACK).
-    """
-    q = (a00 + a11 + a22) / 3.0
-    b00, b11, b22 = a00 - q, a11 - q, a22 - q
-    p2 = b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * (a01 * a01 + a02 * a02 + a12 * a12)
-    if not p2 > 0.0:
-        return None
-    p = math.sqrt(p2 / 6.0)
-    det = (
-        b00 * (b11 * b22 - a12 * a12)
-        - a01 * (a01 * b22 - a12 * a02)
-        + a02 * (a01 * a12 - b11 * a02)
-    )
-    r = min(max(det / (2.0 * p * p * p), -1.0), 1.0)
-    lam = q + 2.0 * p * math.cos(math.acos(r) / 3.0 + 2.0 * math.pi / 3.0)
-    r0 = (a00 - lam, a01, a02)
-    r1 = (a01, a11 - lam, a12)
-    r2 = (a02, a12, a22 - lam)
-    best, best_n2 = None, 0.0
-    for u, v in ((r0, r1), (r0, r2), (r1, r2)):
-        c = (u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0])
-        n2 = c[0] * c[0] + c[1] * c[1] + c[2] * c[2]
-        if n2 > best_n2:
-            best, best_n2 = c, n2
-    # |r_i × r_j| is about the product of the two other eigenvalues' distances to λ.
-    if best is None or best_n2 <= 1e-16 * p2 * p2:
-        return None
-    inv = 1.0 / math.sqrt(best_n2)
-    return lam, [best[0] * inv, best[1] * inv, best[2] * inv]
 
 
 def _plane_of(m: list[float]) -> tuple[list[float], float, list[float], float]:
     """:func:`planes_from_moments` for one moment row: (normal, offset, centroid, rms)."""
-    c0, sx, sy, sz, xx, xy, xz, yy, yz, zz = m
-    cnt = max(c0, 1.0)
-    cx, cy, cz = sx / cnt, sy / cnt, sz / cnt
-    a00, a01, a02 = xx / cnt - cx * cx, xy / cnt - cx * cy, xz / cnt - cx * cz
-    a11, a12, a22 = yy / cnt - cy * cy, yz / cnt - cy * cz, zz / cnt - cz * cz
-    eig = _smallest_eig_sym3(a00, a01, a02, a11, a12, a22)
-    if eig is None:
-        w, v = np.linalg.eigh(np.array([[a00, a01, a02], [a01, a11, a12], [a02, a12, a22]]))
-        lam, nv = float(w[0]), v[:, 0].tolist()
-    else:
-        lam, nv = eig
-    if nv[0] * cx + nv[1] * cy + nv[2] * cz > 0:
-        nv = [-nv[0], -nv[1], -nv[2]]
-    d = -(nv[0] * cx + nv[1] * cy + nv[2] * cz)
-    return nv, d, [cx, cy, cz], math.sqrt(max(lam, 0.0))
+    n, d, c, rms = planes_from_moments(np.array([m], dtype=np.float64))
+    return n[0].tolist(), float(d[0]), c[0].tolist(), float(rms[0])
 
 
 def _rms_about(m: list[float], n: list[float], d: float) -> float:
