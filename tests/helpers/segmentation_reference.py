@@ -119,3 +119,67 @@ def classify_pixels(
     pa[amb] = pb[amb] = same_leaf[amb]
     pa[out] = pb[out] = edge_leaf[out]
     return ys, xs, kind, pa, pb
+
+
+def _median(x: np.ndarray) -> float:
+    k = (len(x) - 1) // 2
+    return float(np.partition(x, k)[k])
+
+
+def _inverse_depth_plane(pts: np.ndarray):
+    w = 1.0 / pts[:, 2]
+    A = pts * w[:, None]  # (x/z, y/z, 1)
+    keep = None
+    for _ in range(2):
+        Ak, wk = (A, w) if keep is None else (A[keep], w[keep])
+        AtA = Ak.T @ Ak
+        try:
+            inv = np.linalg.inv(AtA)
+        except np.linalg.LinAlgError:
+            return np.zeros(3), np.full((3, 3), np.inf), np.inf, len(wk)
+        coef = inv @ (Ak.T @ wk)
+        res = w - A @ coef
+        rk = res if keep is None else res[keep]
+        med = _median(rk)
+        sigma = 1.4826 * _median(np.abs(rk - med))
+        new = np.abs(res - med) <= 3.0 * max(sigma, 1e-12)
+        if keep is not None or new.all() or new.sum() < 10:
+            break
+        keep = new
+    return coef, inv, sigma, len(w) if keep is None else int(keep.sum())
+
+
+def curtain_step(pts_a, pts_b, curtain_rays, max_side=300):
+    """``(step_m, noise_m, z_score, n_a, n_b, angle_deg)`` or None, as
+    :func:`plantnbv.planner.segmentation.curtain_step` (whose docstring states the method), in
+    whole-array NumPy with LAPACK's inverse."""
+    pts_a = pts_a[np.all(np.isfinite(pts_a), axis=1) & (pts_a[:, 2] > 0)]
+    pts_b = pts_b[np.all(np.isfinite(pts_b), axis=1) & (pts_b[:, 2] > 0)]
+    if len(pts_a) < 10 or len(pts_b) < 10 or len(curtain_rays) == 0:
+        return None
+    pts_a = pts_a[:: max(1, len(pts_a) // max_side)]
+    pts_b = pts_b[:: max(1, len(pts_b) // max_side)]
+    ca, inv_a, sa, na = _inverse_depth_plane(pts_a)
+    cb, inv_b, sb, nb = _inverse_depth_plane(pts_b)
+    r = curtain_rays / curtain_rays[:, 2:3]
+    wa, wb = r @ ca, r @ cb
+    noise_w = max(sa, sb)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        za, zb = 1.0 / wa, 1.0 / wb
+        zc = 0.5 * (za + zb)
+        var_a = sa**2 * np.einsum("ij,jk,ik->i", r, inv_a, r)
+        var_b = sb**2 * np.einsum("ij,jk,ik->i", r, inv_b, r)
+        dz = np.abs(za - zb)
+        t = dz / (zc**2 * np.sqrt(noise_w**2 + var_a + var_b))
+    good = np.isfinite(t) & (wa > 0) & (wb > 0)
+    if not good.any():
+        return None
+    cos = abs(float(ca @ cb)) / max(float(np.linalg.norm(ca) * np.linalg.norm(cb)), 1e-300)
+    return (
+        _median(dz[good]),
+        float(noise_w * _median(zc[good] ** 2)),
+        _median(t[good]),
+        na,
+        nb,
+        float(np.degrees(np.arccos(min(cos, 1.0)))),
+    )

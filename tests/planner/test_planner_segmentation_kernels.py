@@ -180,3 +180,35 @@ def test_compiled_region_growing_agrees_with_the_vectorised_reference():
                 np.testing.assert_array_equal(
                     mom[:, col], np.bincount(li, weights=w, minlength=count + 1)
                 )
+
+
+def test_compiled_curtain_step_agrees_with_the_array_reference():
+    """The split test's local fits (outlier refit, prediction errors, medians) against NumPy
+    with LAPACK's inverse, on random pairs of sides: gaps, outliers, invalid points, slivers."""
+    from helpers import segmentation_reference as ref
+    from plantnbv.planner.segmentation import curtain_step
+
+    rng = np.random.default_rng(11)
+    curtain = np.stack([np.zeros(20), np.linspace(-0.05, 0.05, 20), np.ones(20)], axis=1)
+    seen_none = seen_step = 0
+    for _ in range(200):
+        scale = [0.03, 0.03, 10 ** rng.uniform(-4, -2.5)]
+        pa = rng.normal(size=(int(rng.integers(5, 900)), 3)) * scale + [-0.04, 0.0, 0.3]
+        pb = rng.normal(size=(int(rng.integers(5, 900)), 3)) * scale + [0.04, 0.0, 0.3]
+        pb[:, 2] += rng.uniform(0.0, 0.02)
+        pa[rng.random(len(pa)) < 0.05] = np.nan
+        pb[rng.random(len(pb)) < 0.03, 2] += 0.05  # outliers the refit drops
+        if rng.random() < 0.1:
+            pa[:, 1] = 0.0  # a sliver: its tilt is undetermined
+        got, want = curtain_step(pa, pb, curtain), ref.curtain_step(pa, pb, curtain)
+        assert (got is None) == (want is None)
+        if got is None:
+            seen_none += 1
+            continue
+        seen_step += 1
+        assert (got.n_a, got.n_b) == want[3:5]
+        np.testing.assert_allclose(
+            [got.step_m, got.noise_m, got.z_score], want[:3], rtol=1e-6, atol=1e-12
+        )
+        assert abs(got.angle_deg - want[5]) < 1e-4
+    assert seen_none > 0 and seen_step > 100

@@ -1059,6 +1059,253 @@ def pair_table(
     return c_s, p_s, q_s, pairs, starts, n_jump
 
 
+@_jit
+def _lower_median(x: np.ndarray) -> float:
+    """The lower middle element (as ``segmentation._median``)."""
+    return np.sort(x)[(x.shape[0] - 1) // 2]
+
+
+@_jit
+def _inverse_depth_plane(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, int]:
+    """Least-squares plane in inverse depth, refitted once without the outliers beyond 3σ (see
+    ``segmentation.curtain_step``): ``1/z`` on ``(x/z, y/z, 1)``, by the 3×3 normal equations.
+
+    Returns:
+        (coefficients (3,), inverse normal matrix (3, 3), robust σ of 1/z, points used); a
+        singular system gives zeros, an infinite matrix and σ.
+    """
+    n = pts.shape[0]
+    w = np.empty(n)
+    A = np.empty((n, 3))
+    for i in range(n):
+        w[i] = 1.0 / pts[i, 2]
+        for j in range(3):
+            A[i, j] = pts[i, j] * w[i]
+    keep = np.ones(n, np.bool_)
+    coef = np.zeros(3)
+    inv = np.zeros((3, 3))
+    sigma = 0.0
+    used = n
+    for rnd in range(2):
+        AtA = np.zeros((3, 3))
+        Atw = np.zeros(3)
+        used = 0
+        for i in range(n):
+            if not keep[i]:
+                continue
+            used += 1
+            for j in range(3):
+                Atw[j] += A[i, j] * w[i]
+                for k in range(3):
+                    AtA[j, k] += A[i, j] * A[i, k]
+        # inverse by cofactors (symmetric positive semi-definite 3×3)
+        c00 = AtA[1, 1] * AtA[2, 2] - AtA[1, 2] * AtA[2, 1]
+        c01 = AtA[1, 2] * AtA[2, 0] - AtA[1, 0] * AtA[2, 2]
+        c02 = AtA[1, 0] * AtA[2, 1] - AtA[1, 1] * AtA[2, 0]
+        det = AtA[0, 0] * c00 + AtA[0, 1] * c01 + AtA[0, 2] * c02
+        if det == 0.0 or not math.isfinite(det):
+            return np.zeros(3), np.full((3, 3), np.inf), np.inf, used
+        inv[0, 0], inv[1, 0], inv[2, 0] = c00 / det, c01 / det, c02 / det
+        inv[0, 1] = (AtA[0, 2] * AtA[2, 1] - AtA[0, 1] * AtA[2, 2]) / det
+        inv[1, 1] = (AtA[0, 0] * AtA[2, 2] - AtA[0, 2] * AtA[2, 0]) / det
+        inv[2, 1] = (AtA[0, 1] * AtA[2, 0] - AtA[0, 0] * AtA[2, 1]) / det
+        inv[0, 2] = (AtA[0, 1] * AtA[1, 2] - AtA[0, 2] * AtA[1, 1]) / det
+        inv[1, 2] = (AtA[0, 2] * AtA[1, 0] - AtA[0, 0] * AtA[1, 2]) / det
+        inv[2, 2] = (AtA[0, 0] * AtA[1, 1] - AtA[0, 1] * AtA[1, 0]) / det
+        for j in range(3):
+            coef[j] = inv[j, 0] * Atw[0] + inv[j, 1] * Atw[1] + inv[j, 2] * Atw[2]
+        res = np.empty(n)
+        rk = np.empty(used)
+        m = 0
+        for i in range(n):
+            res[i] = w[i] - (A[i, 0] * coef[0] + A[i, 1] * coef[1] + A[i, 2] * coef[2])
+            if keep[i]:
+                rk[m] = res[i]
+                m += 1
+        med = _lower_median(rk)
+        sigma = 1.4826 * _lower_median(np.abs(rk - med))
+        lim = 3.0 * max(sigma, 1e-12)
+        n_new = 0
+        for i in range(n):
+            if abs(res[i] - med) <= lim:
+                n_new += 1
+        if rnd == 1 or n_new == n or n_new < 10:
+            break
+        for i in range(n):
+            keep[i] = abs(res[i] - med) <= lim
+    return coef, inv, sigma, used
+
+
+@_jit
+def _finite_front(pts: np.ndarray, max_points: int) -> np.ndarray:
+    """The finite points in front of the camera, every k-th so that about ``max_points`` stay."""
+    ok = np.zeros(pts.shape[0], np.bool_)
+    n = 0
+    for i in range(pts.shape[0]):
+        if (
+            math.isfinite(pts[i, 0]) and math.isfinite(pts[i, 1]) and math.isfinite(pts[i, 2])
+            and pts[i, 2] > 0
+        ):  # fmt: skip
+            ok[i] = True
+            n += 1
+    kept = pts[ok]
+    if n < 10:
+        return kept
+    return kept[:: max(1, n // max_points)].copy()
+
+
+@_jit
+def curtain_fit(
+    pts_a: np.ndarray, pts_b: np.ndarray, curtain_rays: np.ndarray, max_side: int
+) -> tuple[bool, float, float, float, int, int, float]:
+    """The depth step across a curtain (see ``segmentation.curtain_step``).
+
+    Args:
+        pts_a, pts_b: (N, 3) float64 points of the two sides; curtain_rays: (M, 3) rays of the
+            curtain pixels (any scale, z > 0); ``max_side`` points per side kept at most.
+
+    Returns:
+        ``(found, step_m, noise_m, z_score, n_a, n_b, angle_deg)``; ``found`` False when a side
+        has fewer than 10 usable points, there is no curtain ray, or no ray meets both planes.
+    """
+    pa = _finite_front(pts_a, max_side)
+    pb = _finite_front(pts_b, max_side)
+    nan = np.nan
+    if pa.shape[0] < 10 or pb.shape[0] < 10 or curtain_rays.shape[0] == 0:
+        return False, nan, nan, nan, 0, 0, nan
+    ca, inv_a, sa, na = _inverse_depth_plane(pa)
+    cb, inv_b, sb, nb = _inverse_depth_plane(pb)
+    noise_w = max(sa, sb)
+    M = curtain_rays.shape[0]
+    dz = np.empty(M)
+    zc2 = np.empty(M)
+    t = np.empty(M)
+    g = 0
+    for i in range(M):
+        r0 = curtain_rays[i, 0] / curtain_rays[i, 2]
+        r1 = curtain_rays[i, 1] / curtain_rays[i, 2]
+        r2 = curtain_rays[i, 2] / curtain_rays[i, 2]
+        wa = r0 * ca[0] + r1 * ca[1] + r2 * ca[2]
+        wb = r0 * cb[0] + r1 * cb[1] + r2 * cb[2]
+        qa = 0.0
+        qb = 0.0
+        for j in range(3):
+            rj = r0 if j == 0 else (r1 if j == 1 else r2)
+            qa += rj * (inv_a[j, 0] * r0 + inv_a[j, 1] * r1 + inv_a[j, 2] * r2)
+            qb += rj * (inv_b[j, 0] * r0 + inv_b[j, 1] * r1 + inv_b[j, 2] * r2)
+        za, zb = 1.0 / wa, 1.0 / wb
+        zc = 0.5 * (za + zb)
+        d = abs(za - zb)
+        ti = d / (zc * zc * math.sqrt(noise_w * noise_w + sa * sa * qa + sb * sb * qb))
+        if math.isfinite(ti) and wa > 0 and wb > 0:
+            dz[g], zc2[g], t[g] = d, zc * zc, ti
+            g += 1
+    if g == 0:
+        return False, nan, nan, nan, na, nb, nan
+    # 1/z = −(n·r)/d: the inverse-depth coefficients are the plane normal up to scale.
+    dot = abs(ca[0] * cb[0] + ca[1] * cb[1] + ca[2] * cb[2])
+    norms = math.sqrt(ca[0] ** 2 + ca[1] ** 2 + ca[2] ** 2) * math.sqrt(
+        cb[0] ** 2 + cb[1] ** 2 + cb[2] ** 2
+    )
+    cos = dot / max(norms, 1e-300)
+    return (
+        True,
+        _lower_median(dz[:g]),
+        noise_w * _lower_median(zc2[:g]),
+        _lower_median(t[:g]),
+        na,
+        nb,
+        math.degrees(math.acos(min(cos, 1.0))),
+    )
+
+
+@_jit
+def curtain_sides(
+    idx_p: np.ndarray,
+    idx_q: np.ndarray,
+    lo: int,
+    hi: int,
+    jump: np.ndarray,
+    labels: np.ndarray,
+    pts: np.ndarray,
+    band: int,
+    a: int,
+    b: int,
+    min_curtain: int,
+    max_samples: int,
+) -> tuple[bool, np.ndarray, np.ndarray, np.ndarray]:
+    """The two sides of the curtain between regions ``a`` and ``b`` (see ``_Curtains.step``).
+
+    The curtain is the jump-edge pixels among the meeting pixel pairs ``lo:hi`` (flat indices
+    ``idx_p``, ``idx_q``), every k-th of them so that about ``max_samples`` stay; each side is
+    the pixels of its region within ``band`` pixels (chessboard, clipped to the image) of them,
+    in raster order.
+
+    Args:
+        jump: (H, W) bool; labels: (H, W) region labels; pts: (H, W, 3) float64 points.
+
+    Returns:
+        ``(found, pts_a, pts_b, curtain_pts)``; ``found`` False when the curtain has fewer
+        than ``min_curtain`` pixels.
+    """
+    H, W = labels.shape
+    m = hi - lo
+    meet = np.empty(2 * m, np.int64)
+    for i in range(m):
+        meet[i] = idx_p[lo + i]
+        meet[m + i] = idx_q[lo + i]
+    meet = np.sort(meet)
+    on = np.empty(2 * m, np.int64)
+    n_on = 0
+    for i in range(2 * m):
+        if (i == 0 or meet[i] != meet[i - 1]) and jump[meet[i] // W, meet[i] % W]:
+            on[n_on] = meet[i]
+            n_on += 1
+    empty = np.empty((0, 3))
+    if n_on < min_curtain:
+        return False, empty, empty, empty
+    on = on[: n_on : max(1, n_on // max_samples)]
+    mark = np.zeros((H, W), np.bool_)
+    cur = np.empty((on.shape[0], 3))
+    for i in range(on.shape[0]):
+        y, x = on[i] // W, on[i] % W
+        cur[i, 0], cur[i, 1], cur[i, 2] = pts[y, x, 0], pts[y, x, 1], pts[y, x, 2]
+        for yy in range(y - band, y + band + 1):
+            for xx in range(x - band, x + band + 1):
+                mark[min(max(yy, 0), H - 1), min(max(xx, 0), W - 1)] = True
+    n_a = 0
+    n_b = 0
+    for y in range(H):
+        for x in range(W):
+            if mark[y, x]:
+                if labels[y, x] == a:
+                    n_a += 1
+                elif labels[y, x] == b:
+                    n_b += 1
+    side_a = np.empty((n_a, 3))
+    side_b = np.empty((n_b, 3))
+    ia = 0
+    ib = 0
+    for y in range(H):
+        for x in range(W):
+            if mark[y, x]:
+                if labels[y, x] == a:
+                    side_a[ia, 0], side_a[ia, 1], side_a[ia, 2] = (
+                        pts[y, x, 0],
+                        pts[y, x, 1],
+                        pts[y, x, 2],
+                    )
+                    ia += 1
+                elif labels[y, x] == b:
+                    side_b[ib, 0], side_b[ib, 1], side_b[ib, 2] = (
+                        pts[y, x, 0],
+                        pts[y, x, 1],
+                        pts[y, x, 2],
+                    )
+                    ib += 1
+    return True, side_a, side_b, cur
+
+
 # -- jump-edge regions --------------------------------------------------------------------------
 
 
@@ -1154,3 +1401,14 @@ def _plan_synthetic_frame() -> None:
 
     # A row the closed form leaves to LAPACK (zero covariance: all points equal).
     planes_from_moments(np.array([[2.0, 0.0, 0.0, 0.6, 0.0, 0.0, 0.0, 0.0, 0.0, 0.18]]))
+    # The split test's curtain between two regions (the synthetic frame has no stacked pair).
+    labels = np.zeros((8, 8), np.int32)
+    labels[:, :3], labels[:, 5:] = 1, 2
+    jump = np.zeros((8, 8), np.bool_)
+    jump[:, 3:5] = True
+    pts = np.ones((8, 8, 3))
+    pix = np.arange(64, dtype=np.int64)
+    found, side_a, side_b, curtain = curtain_sides(
+        pix, pix, 0, 8, jump, labels, pts, 2, 1, 2, 1, 40
+    )
+    curtain_fit(side_a, side_b, curtain, 300)

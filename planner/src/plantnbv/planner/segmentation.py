@@ -39,6 +39,7 @@ divided by the cosine of incidence |n·r̂|); without distortion ``‖r_u × r_v
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -257,44 +258,6 @@ class CurtainStep:
 _MAX_SIDE_POINTS = 300
 
 
-def _median(x: np.ndarray) -> float:
-    """Median (lower middle for even sizes) by partial sort: cheaper than ``np.median``."""
-    k = (len(x) - 1) // 2
-    return float(np.partition(x, k)[k])
-
-
-def _inverse_depth_plane(pts: np.ndarray):
-    """Least-squares plane in inverse depth, refitted once without the outliers beyond 3σ.
-
-    A plane ``n·p + d = 0`` seen along the ray ``r = (x/z, y/z, 1)`` has an inverse depth linear
-    in the ray, ``1/z = −(n·r)/d``, so the fit is ordinary least squares of ``w = 1/z`` on
-    ``(r_x, r_y, 1)`` (normal equations; 3×3).
-
-    Returns:
-        (coefficients (3,), inverse normal matrix (3, 3), robust σ of w, points used).
-    """
-    w = 1.0 / pts[:, 2]
-    A = pts * w[:, None]  # (x/z, y/z, 1)
-    keep = None
-    for _ in range(2):
-        Ak, wk = (A, w) if keep is None else (A[keep], w[keep])
-        AtA = Ak.T @ Ak
-        try:
-            inv = np.linalg.inv(AtA)
-        except np.linalg.LinAlgError:
-            return np.zeros(3), np.full((3, 3), np.inf), np.inf, len(wk)
-        coef = inv @ (Ak.T @ wk)
-        res = w - A @ coef
-        rk = res if keep is None else res[keep]
-        med = _median(rk)
-        sigma = 1.4826 * _median(np.abs(rk - med))
-        new = np.abs(res - med) <= 3.0 * max(sigma, 1e-12)
-        if keep is not None or new.all() or new.sum() < 10:
-            break
-        keep = new
-    return coef, inv, sigma, len(w) if keep is None else int(keep.sum())
-
-
 def curtain_step(
     pts_a: np.ndarray, pts_b: np.ndarray, curtain_rays: np.ndarray
 ) -> CurtainStep | None:
@@ -316,39 +279,15 @@ def curtain_step(
     Returns:
         The step and its z-score, or None when a side has fewer than 10 usable points.
     """
-    pts_a = pts_a[np.all(np.isfinite(pts_a), axis=1) & (pts_a[:, 2] > 0)]
-    pts_b = pts_b[np.all(np.isfinite(pts_b), axis=1) & (pts_b[:, 2] > 0)]
-    if len(pts_a) < 10 or len(pts_b) < 10 or len(curtain_rays) == 0:
-        return None
-    # A few hundred points per side fix a plane well; more only cost time.
-    pts_a = pts_a[:: max(1, len(pts_a) // _MAX_SIDE_POINTS)]
-    pts_b = pts_b[:: max(1, len(pts_b) // _MAX_SIDE_POINTS)]
-    ca, inv_a, sa, na = _inverse_depth_plane(pts_a)
-    cb, inv_b, sb, nb = _inverse_depth_plane(pts_b)
-    r = curtain_rays / curtain_rays[:, 2:3]
-    wa, wb = r @ ca, r @ cb
-    noise_w = max(sa, sb)
-    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        za, zb = 1.0 / wa, 1.0 / wb
-        zc = 0.5 * (za + zb)
-        var_a = sa**2 * np.einsum("ij,jk,ik->i", r, inv_a, r)
-        var_b = sb**2 * np.einsum("ij,jk,ik->i", r, inv_b, r)
-        dz = np.abs(za - zb)
-        # Inverse-depth errors to depth errors: |dz| = z² |dw|.
-        t = dz / (zc**2 * np.sqrt(noise_w**2 + var_a + var_b))
-    good = np.isfinite(t) & (wa > 0) & (wb > 0)
-    if not good.any():
-        return None
-    # 1/z = −(n·r)/d: the inverse-depth coefficients are the plane normal up to scale.
-    cos = abs(float(ca @ cb)) / max(float(np.linalg.norm(ca) * np.linalg.norm(cb)), 1e-300)
-    return CurtainStep(
-        _median(dz[good]),
-        float(noise_w * _median(zc[good] ** 2)),
-        _median(t[good]),
-        na,
-        nb,
-        float(np.degrees(np.arccos(min(cos, 1.0)))),
+    found, step_m, noise_m, z_score, n_a, n_b, angle_deg = kernels.curtain_fit(
+        np.ascontiguousarray(pts_a, dtype=np.float64).reshape(-1, 3),
+        np.ascontiguousarray(pts_b, dtype=np.float64).reshape(-1, 3),
+        np.ascontiguousarray(curtain_rays, dtype=np.float64).reshape(-1, 3),
+        _MAX_SIDE_POINTS,
     )
+    if not found:
+        return None
+    return CurtainStep(step_m, noise_m, z_score, n_a, n_b, angle_deg)
 
 
 @dataclass
@@ -365,47 +304,33 @@ class _Curtains:
     band_px: int
     min_curtain_px: int
 
+    @functools.cached_property
+    def _images(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Contiguous jump mask, labels and points (the kernel's types), once per merge."""
+        return (
+            np.ascontiguousarray(self.jump, dtype=bool),
+            np.ascontiguousarray(self.labels, dtype=np.int32),
+            np.ascontiguousarray(self.pts, dtype=np.float64),
+        )
+
     def step(self, a: int, b: int) -> CurtainStep | None:
         """The step across the jump-edge curtain between regions ``a < b`` (None: no curtain)."""
         code = a * self.n_labels + b
         lo, hi = np.searchsorted(self.code, [code, code + 1])
         if hi <= lo:
             return None
-        meet = np.unique(np.concatenate([self.idx_p[lo:hi], self.idx_q[lo:hi]]))
-        on_curtain = meet[self.jump.ravel()[meet]]
-        if len(on_curtain) < self.min_curtain_px:
-            return None
-        H, W = self.labels.shape
         # A few dozen curtain pixels along it describe the step; the sides are the pixels of
-        # each region within band_px of them (gathered through window offsets, no image-wide
-        # operation, so the cost does not grow with the curtain's bounding box).
-        on_curtain = on_curtain[:: max(1, len(on_curtain) // _MAX_CURTAIN_SAMPLES)]
-        my, mx = np.divmod(on_curtain, W)
-        r = self.band_px
-        dy, dx = _window_offsets(r)
-        yy = np.clip(my[:, None] + dy, 0, H - 1)
-        xx = np.clip(mx[:, None] + dx, 0, W - 1)
-        mark = np.zeros(H * W, bool)
-        mark[yy * W + xx] = True
-        near = np.flatnonzero(mark)
-        lab = self.labels.ravel()[near]
-        ny, nx = np.divmod(near, W)
-        side_a, side_b = lab == a, lab == b
-        return curtain_step(
-            self.pts[ny[side_a], nx[side_a]], self.pts[ny[side_b], nx[side_b]], self.pts[my, mx]
-        )
+        # each region within band_px of them.
+        found, side_a, side_b, curtain = kernels.curtain_sides(
+            self.idx_p, self.idx_q, int(lo), int(hi), *self._images, self.band_px, a, b,
+            self.min_curtain_px, _MAX_CURTAIN_SAMPLES,
+        )  # fmt: skip
+        if not found:
+            return None
+        return curtain_step(side_a, side_b, curtain)
 
 
 _MAX_CURTAIN_SAMPLES = 40
-_WINDOWS: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-
-
-def _window_offsets(r: int) -> tuple[np.ndarray, np.ndarray]:
-    """Row and column offsets of a (2r+1)² window (cached)."""
-    if r not in _WINDOWS:
-        dy, dx = np.mgrid[-r : r + 1, -r : r + 1]
-        _WINDOWS[r] = (dy.ravel(), dx.ravel())
-    return _WINDOWS[r]
 
 
 def merge_regions(
