@@ -10,7 +10,9 @@ fused model could count at best). ``seen − segmented`` is lost before fusion (
 ``fused − segmented`` is the fusion's own error.
 
 Run: ``.venv/bin/python bench/bench_fusion_count.py [--seeds 10] [--first-seed 201]
-[--kinds random,plant] [--strategy random45]``.
+[--kinds random,plant] [--strategy random45] [--out FILE]``. The table is printed; with
+``--out`` it is also written there (docs/bench/fusion_count.md holds the analysis built from such
+runs and is edited by hand).
 """
 
 from __future__ import annotations
@@ -21,8 +23,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-
-OUT = Path(__file__).resolve().parents[1] / "docs" / "bench" / "fusion_count.md"
 
 
 def run_one(kind: str, seed: int, views: int = 4, strategy_name: str = "random45"):
@@ -55,8 +55,12 @@ def main() -> None:
     ap.add_argument("--first-seed", type=int, default=201, help="first seed (201)")
     ap.add_argument("--strategy", default="random45", help="loop strategy (random45)")
     ap.add_argument("--kinds", default="random,plant")
-    ap.add_argument("--out", type=Path, default=None, help="report path (default: docs/bench)")
-    ap.add_argument("--no-report", action="store_true")
+    ap.add_argument(
+        "--out", type=Path, default=None,
+        help="write the table here (default: print only; docs/bench/fusion_count.md is the "
+        "written analysis around such tables, not overwritten)",
+    )  # fmt: skip
+    ap.add_argument("--no-report", action="store_true", help="print only (the default)")
     a = ap.parse_args()
     rows = []
     for kind in a.kinds.split(","):
@@ -106,10 +110,9 @@ def main() -> None:
         )
     text = "\n".join(lines) + "\n"
     print(text)
-    if not a.no_report:
-        out = a.out or OUT
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(text)
+    if a.out is not None and not a.no_report:
+        a.out.parent.mkdir(parents=True, exist_ok=True)
+        a.out.write_text(text)
 
 
 if __name__ == "__main__":

@@ -3,7 +3,9 @@
 Each ``bench/bench_<area>.py`` measures its stage side by side with a baseline in the same run and
 writes ``docs/bench/<area>.md``; this script runs them one after another (never in parallel, so
 they do not disturb each other) and concatenates the sections under a header that records the
-machine. ``--only AREA`` reruns one area and reassembles.
+machine. ``--only AREA`` reruns one area and reassembles. The analyses (``ANALYSES``: the fused leaf
+count, the lost leaves) run only when named with ``--only``; their sections are assembled as
+they stand.
 """
 
 from __future__ import annotations
@@ -18,6 +20,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 ORDER = ["common", "sim", "edge", "planner", "kernels", "arm", "record", "loop", "load"]
+# Analyses, not speed benchmarks: minutes of closed loops each, and their reports in docs/bench
+# carry written findings around the tables. They run only when named with --only.
+ANALYSES = {"fusion_count", "lost_leaves"}
 
 
 def main() -> int:
@@ -31,7 +36,7 @@ def main() -> int:
     areas = [a for a in ORDER if a in scripts] + sorted(set(scripts) - set(ORDER))
     failed = []
     if not args.assemble_only:
-        for area in args.only or areas:
+        for area in args.only or [a for a in areas if a not in ANALYSES]:
             print(f"== bench {area}", flush=True)
             t = time.monotonic()
             rc = subprocess.call([sys.executable, str(scripts[area])], cwd=ROOT)

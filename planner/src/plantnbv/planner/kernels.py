@@ -745,6 +745,10 @@ def plane_fits(
         b00, b11, b22 = a00 - q, a11 - q, a22 - q
         p2 = b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * (a01 * a01 + a02 * a02 + a12 * a12)
         if not p2 > 0.0:
+            if q == 0.0:  # a zero covariance (no points, or all equal): LAPACK's answer, I
+                n[i, 0] = 1.0
+                d[i] = -cx
+                ok[i] = math.isfinite(cx) and cx <= 0.0
             continue
         p = math.sqrt(p2 / 6.0)
         det = (
