@@ -84,3 +84,44 @@ def test_bad_target_raises(wam):
         solve_ik(wam, np.full((4, 4), np.nan), np.zeros(7))
     with pytest.raises(IKError, match="rotation"):
         solve_ik(wam, np.diag([2.0, 1.0, 1.0, 1.0]), np.zeros(7))
+
+
+def test_an_iteration_budget_gives_the_same_answer_however_slow_the_clock(wam, monkeypatch):
+    """With ``max_total_iters`` the solver stops after a fixed amount of work: the same starts,
+    the same answer, on a machine 50× slower (a clock that runs 1 ms per call). A wall-clock
+    budget alone stops early there and gives up on a target the fast run reaches."""
+    import time
+
+    from plantnbv.arm_bridge import ik as ik_mod
+
+    rng = np.random.default_rng(4)
+    targets = [frame_pose(wam, wam.random_q(rng), "camera") for _ in range(6)]
+    far = np.eye(4)
+    far[:3, 3] = [2.0, 0.0, 0.5]  # out of reach: every restart runs until the budget ends
+    cfg = IKConfig(time_budget_s=5.0, max_total_iters=600)
+
+    def run():
+        out = []
+        for k, T in enumerate([*targets, far]):
+            try:
+                r = solve_ik(wam, T, np.zeros(7), cfg, rng=np.random.default_rng(k))
+                out.append((r.q.round(12).tolist(), r.iterations, r.attempts))
+            except IKError as exc:
+                out.append(("refused", exc.attempts))
+        return out
+
+    fast = run()
+    real = time.perf_counter
+    ticks = [0]
+
+    def slow_clock():
+        ticks[0] += 1
+        return real() + 1e-3 * ticks[0]
+
+    monkeypatch.setattr(ik_mod.time, "perf_counter", slow_clock)
+    assert run() == fast
+    assert fast[-1][0] == "refused" and fast[-1][1] > 1  # the far target used restarts
+    # the wall-clock budget alone on the slow clock: fewer restarts on the far target
+    with pytest.raises(IKError) as info:
+        solve_ik(wam, far, np.zeros(7), IKConfig(time_budget_s=0.05), rng=np.random.default_rng(6))
+    assert info.value.attempts < fast[-1][1]

@@ -223,6 +223,19 @@ class Move:
 
 
 PATH_SAMPLES = 40  # camera positions kept along an executed trajectory (clearance metric)
+# IK iterations the loop allows per second of its IK budget: about the rate of this project's
+# reference machine (2 cores, ~75 µs per damped least-squares iteration). The loop bounds IK by
+# iterations, not by the wall clock, so that a seeded run gives the same moves on any machine
+# and under any load; the wall clock only caps a pathological case (10× the budget).
+IK_ITERATIONS_PER_S = 13_000
+
+
+def loop_ik_config(budget_s: float) -> IKConfig:
+    """The loop's IK settings for a budget of ``budget_s`` (see ``IK_ITERATIONS_PER_S``)."""
+    return IKConfig(
+        time_budget_s=max(1.0, 10.0 * budget_s),
+        max_total_iters=max(1, round(budget_s * IK_ITERATIONS_PER_S)),
+    )
 
 
 class InProcessArm:
@@ -240,8 +253,8 @@ class InProcessArm:
         if teleport:
             return
         self.wam = WamModel()
-        self.ik_config = IKConfig(time_budget_s=ik_budget_s)
-        self.start_ik_config = IKConfig(time_budget_s=max(0.2, ik_budget_s))
+        self.ik_config = loop_ik_config(ik_budget_s)
+        self.start_ik_config = loop_ik_config(max(0.2, ik_budget_s))
         self.limits = TrajectoryLimits()
         self.safety = SafetyConfig()
         self.plan_cache = PlanCache(max_age_s=float("inf"))  # the loop has no wall-clock goals
@@ -458,7 +471,8 @@ class LoopConfig:
         teleport: move the camera without the arm (no IK, no joint travel).
         keep_images: keep depth, amplitude and flags of every view (for figures).
         box_margin_m: margin added around the plant's box for the edge's box filter [m].
-        ik_budget_s: IK time budget per query [s].
+        ik_budget_s: IK budget per query [s], as iterations (``loop_ik_config``), so that a
+            seeded loop is deterministic.
         max_attempts: poses a strategy may ask for after one view when the arm refuses.
     """
 

@@ -37,6 +37,9 @@ class IKConfig:
         max_step_rad: cap on the largest joint change per iteration [rad].
         nullspace_gain: gain k of the joint-limit-avoidance nullspace term [1].
         stall_iters: restart when the error has not improved by 1 % over this many iterations.
+        max_total_iters: iterations over all starts (0: no limit but the time budget). A run
+            bounded by iterations gives the same answer on any machine and under any load (the
+            evaluation bounds its IK so); the time budget still caps the wall clock.
     """
 
     tol_position_m: float = 1e-5
@@ -48,6 +51,7 @@ class IKConfig:
     max_step_rad: float = 0.5
     nullspace_gain: float = 0.05
     stall_iters: int = 12
+    max_total_iters: int = 0
 
     def __post_init__(self) -> None:
         for name in (
@@ -64,6 +68,10 @@ class IKConfig:
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 1):
                 raise ArmConfigError(f"IKConfig.{name} must be an integer >= 1, got {v!r}")
+        if not (isinstance(self.max_total_iters, int) and self.max_total_iters >= 0):
+            raise ArmConfigError(
+                f"IKConfig.max_total_iters must be an integer >= 0, got {self.max_total_iters!r}"
+            )
         if not (isinstance(self.max_restarts, int) and self.max_restarts >= 0):
             raise ArmConfigError(f"IKConfig.max_restarts must be >= 0, got {self.max_restarts!r}")
         if not (np.isfinite(self.nullspace_gain) and self.nullspace_gain >= 0):
@@ -103,8 +111,13 @@ def _solve_from(
     mid: np.ndarray,
     inv_range2: np.ndarray,
     deadline: float,
+    max_iters: int,
 ):
-    """One DLS run from ``q0``. Returns (converged, q, err_pos, err_rot, iterations)."""
+    """One DLS run from ``q0`` of at most ``max_iters`` iterations.
+
+    Returns:
+        (converged, q, err_pos, err_rot, iterations).
+    """
     model = wam.model
     lo, hi = wam.lower_rad, wam.upper_rad
     q = np.clip(q0, lo, hi)
@@ -115,7 +128,7 @@ def _solve_from(
     tol_p2 = cfg.tol_position_m**2
     tol_r2 = cfg.tol_rotation_rad**2
     it = 0
-    for it in range(1, cfg.max_iters + 1):
+    for it in range(1, max_iters + 1):
         # one forward pass (computeJointJacobians updates data.oMi) for the pose and the Jacobian
         pin.computeJointJacobians(model, data, q)
         M = pin.updateFramePlacement(model, data, fid)
@@ -210,8 +223,11 @@ def solve_ik(
     q0 = q_seed
     while True:
         attempts += 1
+        cap = cfg.max_iters
+        if cfg.max_total_iters:
+            cap = min(cap, cfg.max_total_iters - iterations)
         ok, q, ep, er, it = _solve_from(
-            wam, data, fid, M_target, q0, cfg, mid, inv_range2, deadline
+            wam, data, fid, M_target, q0, cfg, mid, inv_range2, deadline, cap
         )
         iterations += it
         if ok:
@@ -221,6 +237,8 @@ def solve_ik(
         if ep + er < best[0] + best[1]:
             best = (ep, er, q.copy())
         if attempts > cfg.max_restarts or time.perf_counter() > deadline:
+            break
+        if cfg.max_total_iters and iterations >= cfg.max_total_iters:
             break
         q0 = wam.random_q(rng)
     raise IKError(
