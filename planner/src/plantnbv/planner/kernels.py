@@ -889,29 +889,6 @@ def _max3x3(src: np.ndarray, tmp: np.ndarray, out: np.ndarray) -> None:
 
 
 @_jit
-def _min3x3(src: np.ndarray, tmp: np.ndarray, out: np.ndarray) -> None:
-    """``out`` = the smallest value of each pixel's 3×3 neighbourhood (clipped to the image)."""
-    H, W = src.shape
-    for y in range(H):
-        if W == 1:
-            tmp[y, 0] = src[y, 0]
-            continue
-        tmp[y, 0] = min(src[y, 0], src[y, 1])
-        for x in range(1, W - 1):
-            tmp[y, x] = min(min(src[y, x - 1], src[y, x]), src[y, x + 1])
-        tmp[y, W - 1] = min(src[y, W - 2], src[y, W - 1])
-    if H == 1:
-        out[0, :] = tmp[0, :]
-        return
-    for x in range(W):
-        out[0, x] = min(tmp[0, x], tmp[1, x])
-        out[H - 1, x] = min(tmp[H - 2, x], tmp[H - 1, x])
-    for y in range(1, H - 1):
-        for x in range(W):
-            out[y, x] = min(min(tmp[y - 1, x], tmp[y, x]), tmp[y + 1, x])
-
-
-@_jit
 def fill_borders(
     labels: np.ndarray,
     usable: np.ndarray,
@@ -937,22 +914,23 @@ def fill_borders(
     tmp = np.empty((H, W), labels.dtype)
     hi_img = np.empty((H, W), labels.dtype)
     lo_img = np.empty((H, W), labels.dtype)
-    pos = np.empty((H, W), labels.dtype)
-    none = np.iinfo(labels.dtype).max
+    flip = np.empty((H, W), labels.dtype)
+    top = np.iinfo(labels.dtype).max
     for _ in range(iterations):
         _max3x3(labels, tmp, hi_img)
+        # The smallest positive label as a maximum: of top − label over the labelled pixels.
         for y in range(H):
             for x in range(W):
                 v = labels[y, x]
-                pos[y, x] = v if v > 0 else none
-        _min3x3(pos, tmp, lo_img)
+                flip[y, x] = top - v if v > 0 else 0
+        _max3x3(flip, tmp, lo_img)
         n_take = 0
         for y in range(H):
             for x in range(W):
                 hi = hi_img[y, x]
                 if hi == 0 or labels[y, x] != 0 or not usable[y, x]:
                     continue
-                lo = lo_img[y, x]
+                lo = top - lo_img[y, x]
                 px, py, pz = X[y, x], Y[y, x], Z[y, x]
                 d_hi = abs(n0[hi] * px + n1[hi] * py + n2[hi] * pz + off[hi])
                 d_lo = abs(n0[lo] * px + n1[lo] * py + n2[lo] * pz + off[lo])
