@@ -107,18 +107,62 @@ def candidate_axes(region: JumpRegion, n_ring: int) -> list[tuple[np.ndarray, st
     return out
 
 
-def region_candidates(
-    region: JumpRegion, T_world_camera: np.ndarray, params: NBVParams, served_before: bool = False
-) -> list[Candidate]:
-    """Every candidate pose for one region (unscored).
+@dataclass(frozen=True, eq=False)
+class _RegionMoves:
+    """The candidate moves of one region before their poses are made (see :func:`_region_moves`).
 
-    Args:
-        region: the region (camera frame).
-        T_world_camera: current camera pose.
-        params: NBV parameters.
-        served_before: the region's pivot or leaf was aimed at before; an ambiguity region gets every
-            candidate, not only the paper's move, which did not tell the pair apart.
+    Row ``i`` is one (axis, angle) rotation; each row has one candidate per start distance in
+    ``dists``. Poses and candidates are made only for the rows and distances asked for.
     """
+
+    region: JumpRegion
+    T_rot: np.ndarray  # (rows, 4, 4) the rotated poses, before the slide along the ray
+    axes: np.ndarray  # (rows, 3) rotation axis per row (camera frame)
+    thetas: np.ndarray  # (rows,) angle per row [rad]
+    rules: list[str]  # the axis rule per row
+    n_thetas: int  # rows per axis
+    fallback_from: int  # rows of an axis from this angle index on are fallbacks
+    dists: list[float]  # the candidates' distances to the pivot [m]
+    dist_m: float  # the pivot's current distance [m]
+    mhat: np.ndarray  # unit ray to the pivot (camera frame)
+    R_wc: np.ndarray
+    pivot_w: np.ndarray
+
+    def pose(self, i: int, j: int) -> np.ndarray:
+        """Pose of row ``i`` at distance ``dists[j]``."""
+        shift = self.dist_m - self.dists[j]
+        T = self.T_rot[i].copy()
+        if shift != 0.0:
+            T[:3, 3] += shift * (T[:3, :3] @ self.mhat)  # slide along the ray to the pivot
+        return T
+
+    def candidate(
+        self,
+        i: int,
+        j: int,
+        T: np.ndarray | None = None,
+        score: float = float("nan"),
+        terms: dict[str, float] | None = None,
+    ) -> Candidate:
+        """The candidate of row ``i`` at distance ``dists[j]`` (its pose ``T`` if made)."""
+        return Candidate(
+            self.pose(i, j) if T is None else T,
+            self.R_wc @ self.axes[i],
+            float(self.thetas[i]),
+            self.pivot_w,
+            self.rules[i],
+            float(self.dist_m - self.dists[j]),
+            self.region,
+            score=score,
+            terms={} if terms is None else terms,
+            fallback=i % self.n_thetas >= self.fallback_from,
+        )
+
+
+def _region_moves(
+    region: JumpRegion, T_world_camera: np.ndarray, params: NBVParams, served_before: bool
+) -> _RegionMoves:
+    """Every (axis, angle) rotation of one region's candidates (see :func:`region_candidates`)."""
     m = region.median_point_m
     dist = float(np.linalg.norm(m))
     mhat = m / dist
@@ -156,21 +200,29 @@ def region_candidates(
     T_cg = np.tile(np.eye(4), (len(a), 1, 1))
     T_cg[:, :3, :3] = Rm
     T_cg[:, :3, 3] = m - Rm @ m
-    T_rot = T_world_camera @ T_cg
-    out: list[Candidate] = []
-    for i in range(len(a)):
-        rule = axes[i // len(thetas)][1]
-        axis_w = R_wc @ a[i]
-        for d in dists:
-            shift = dist - d
-            T = T_rot[i].copy()
-            if shift != 0.0:
-                T[:3, 3] += shift * (T[:3, :3] @ mhat)  # slide along the ray to the pivot
-            fb = i % len(thetas) >= fallback_from
-            out.append(
-                Candidate(T, axis_w, float(th[i]), pivot_w, rule, float(shift), region, fallback=fb)
-            )
-    return out
+    rules = [rule for _, rule in axes for _ in thetas]
+    return _RegionMoves(
+        region, T_world_camera @ T_cg, a, th, rules, len(thetas), fallback_from, dists, dist,
+        mhat, R_wc, pivot_w,
+    )  # fmt: skip
+
+
+def region_candidates(
+    region: JumpRegion, T_world_camera: np.ndarray, params: NBVParams, served_before: bool = False
+) -> list[Candidate]:
+    """Every candidate pose for one region (unscored).
+
+    Args:
+        region: the region (camera frame).
+        T_world_camera: current camera pose.
+        params: NBV parameters.
+        served_before: the region's pivot or leaf was aimed at before; an ambiguity region gets every
+            candidate, not only the paper's move, which did not tell the pair apart.
+    """
+    moves = _region_moves(region, T_world_camera, params, served_before)
+    return [
+        moves.candidate(i, j) for i in range(len(moves.thetas)) for j in range(len(moves.dists))
+    ]
 
 
 class ViewScorer:
@@ -440,43 +492,68 @@ def choose_scored(
     """
     notes: list[str] = []
     # Coarse to fine: every direction (axis, sign) at the largest angle from the start distance,
-    # then the other angles and distances of the best ``score_refine`` directions.
-    groups: list[tuple[JumpRegion, np.ndarray, list[Candidate]]] = []
+    # then the other angles and distances of the best ``score_refine`` directions. A direction's
+    # candidates are (row, distance) pairs of its region's moves; poses are made only for the
+    # candidates scored.
+    groups: list[tuple[_RegionMoves, np.ndarray, list[tuple[int, int]]]] = []
     for i_region, region in enumerate(regions[: params.score_max_regions]):
         mask = scorer.region_mask(region, T_world_camera, leaves_by_id)
-        by_dir: dict[tuple[float, float, float, float], list[Candidate]] = {}
-        again = i_region in served_before
-        for c in region_candidates(region, T_world_camera, params, served_before=again):
-            key = (*np.round(c.axis_world, 6), float(np.sign(c.angle_rad)))
-            by_dir.setdefault(key, []).append(c)
-        groups += [(region, mask, cs) for cs in by_dir.values()]
+        moves = _region_moves(region, T_world_camera, params, i_region in served_before)
+        # The axes differ by more than 8° (candidate_axes), so a direction is (axis, sign).
+        by_dir: dict[tuple[int, float], list[tuple[int, int]]] = {}
+        for i in range(len(moves.thetas)):
+            key = (i // moves.n_thetas, float(np.sign(moves.thetas[i])))
+            by_dir.setdefault(key, []).extend((i, j) for j in range(len(moves.dists)))
+        groups += [(moves, mask, cs) for cs in by_dir.values()]
     big_rad = float(np.radians(max(params.score_angles_deg)))
 
-    def scored_batch(pairs: list[tuple[Candidate, np.ndarray]], cells: int) -> list[Candidate]:
-        terms = scorer.predict_many(
-            [c.T_world_camera for c, _ in pairs], [m for _, m in pairs], cells
-        )
-        return [
-            replace(c, score=scorer.score(t), terms=t)
-            for (c, _), t in zip(pairs, terms, strict=True)
-        ]
+    def scored_batch(
+        items: list[tuple[_RegionMoves, np.ndarray, int, int, np.ndarray]], cells: int
+    ) -> list[dict[str, float]]:
+        return scorer.predict_many([T for *_, T in items], [m for _, m, *_ in items], cells)
 
     leads = []
-    for _, mask, cs in groups:
-        lead = next(
-            (c for c in cs if c.distance_shift_m == 0.0 and abs(abs(c.angle_rad) - big_rad) < 1e-9),
+    for moves, mask, cs in groups:
+        i, j = next(
+            (
+                (i, j)
+                for i, j in cs
+                if moves.dist_m - moves.dists[j] == 0.0
+                and abs(abs(float(moves.thetas[i])) - big_rad) < 1e-9
+            ),
             cs[0],
         )
-        leads.append((lead, mask))
+        leads.append((moves, mask, i, j, moves.pose(i, j)))
     # Every direction on a coarse ray grid, then every variant of the best directions on the
     # full grid; the coarse rest stay as fallbacks for refused candidates.
-    coarse = scored_batch(leads, params.score_coarse_rays)
-    best_dirs = sorted(range(len(groups)), key=lambda i: -coarse[i].score)[: params.score_refine]
-    fine = scored_batch(
-        [(o, groups[i][1]) for i in best_dirs for o in groups[i][2]], params.score_rays
-    )
+    coarse_terms = scored_batch(leads, params.score_coarse_rays)
+    coarse_scores = [scorer.score(t) for t in coarse_terms]
+    best_dirs = sorted(range(len(groups)), key=lambda g: -coarse_scores[g])[: params.score_refine]
+    # A lead scored on the same grid is not cast again (a pose's terms depend on it alone).
+    same_grid = params.score_coarse_rays == params.score_rays
+    fine_items, fine_terms = [], []
+    for g in best_dirs:
+        moves, mask, cs = groups[g]
+        for i, j in cs:
+            if same_grid and (i, j) == leads[g][2:4]:
+                fine_items.append(leads[g])
+                fine_terms.append(dict(coarse_terms[g]))
+            else:
+                fine_items.append((moves, mask, i, j, moves.pose(i, j)))
+                fine_terms.append(None)
+    todo = [k for k, t in enumerate(fine_terms) if t is None]
+    for k, t in zip(todo, scored_batch([fine_items[k] for k in todo], params.score_rays)):
+        fine_terms[k] = t
+    fine = [
+        moves.candidate(i, j, T, scorer.score(t), t)
+        for (moves, _, i, j, T), t in zip(fine_items, fine_terms, strict=True)
+    ]
     chosen = set(best_dirs)
-    rest = [c for i, c in enumerate(coarse) if i not in chosen]
+    rest = [
+        moves.candidate(i, j, T, coarse_scores[g], coarse_terms[g])
+        for g, (moves, _, i, j, T) in enumerate(leads)
+        if g not in chosen
+    ]
     for batch in (fine, rest):  # fallbacks after every other candidate, then by score
         batch.sort(key=lambda c: (c.fallback, -c.score))
     scored = fine + rest
