@@ -242,6 +242,80 @@ def near_samples(
 
 
 @_jit
+def frontier_near(
+    frontier: np.ndarray,
+    shape: np.ndarray,
+    origin: np.ndarray,
+    voxel: float,
+    point: np.ndarray,
+    radius: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The frontier voxels whose centres lie within ``radius`` of a point (see ``region_mask``).
+
+    The voxels of the cube of half-side ``radius`` about the point are visited in flat-index
+    order; a centre's distance is ``sqrt((dx² + dy²) + dz²)``, as ``np.linalg.norm(axis=1)``.
+
+    Args:
+        frontier: (n_voxels,) bool; shape: (3,) int64 grid shape; origin, voxel: the grid.
+        point: (3,) float64 world point [m]; radius: [m].
+
+    Returns:
+        (ids, centers): (N,) int64 flat ids ascending and (N, 3) float64 world centres [m].
+    """
+    lo = np.empty(3, np.int64)
+    hi = np.empty(3, np.int64)
+    for a in range(3):
+        lo[a] = min(max(int(math.floor((point[a] - radius - origin[a]) / voxel)), 0), shape[a])
+        hi[a] = min(max(int(math.floor((point[a] + radius - origin[a]) / voxel)) + 1, 0), shape[a])
+        if hi[a] <= lo[a]:
+            return np.zeros(0, np.int64), np.zeros((0, 3))
+    n = (hi[0] - lo[0]) * (hi[1] - lo[1]) * (hi[2] - lo[2])
+    ids = np.empty(n, np.int64)
+    centers = np.empty((n, 3))
+    m = 0
+    for i in range(lo[0], hi[0]):
+        cx = origin[0] + (i + 0.5) * voxel
+        dx = cx - point[0]
+        for j in range(lo[1], hi[1]):
+            cy = origin[1] + (j + 0.5) * voxel
+            dy = cy - point[1]
+            base = (i * shape[1] + j) * shape[2]
+            for k in range(lo[2], hi[2]):
+                if not frontier[base + k]:
+                    continue
+                cz = origin[2] + (k + 0.5) * voxel
+                dz = cz - point[2]
+                if math.sqrt((dx * dx + dy * dy) + dz * dz) <= radius:
+                    ids[m] = base + k
+                    centers[m, 0], centers[m, 1], centers[m, 2] = cx, cy, cz
+                    m += 1
+    return ids[:m], centers[:m]
+
+
+@_jit
+def nearest_distance_m(queries: np.ndarray, points: np.ndarray) -> float:
+    """Smallest Euclidean distance from any query point to any point [m] (inf: no points).
+
+    Each squared distance is summed over x, y, z in that order, as ``cKDTree.query`` sums it, so
+    the result is the k-d tree's nearest distance to the last bit.
+
+    Args:
+        queries: (Q, 3) float64 points [m]; points: (N, 3) float64 points [m].
+    """
+    best = np.inf
+    for a in range(queries.shape[0]):
+        qx, qy, qz = queries[a, 0], queries[a, 1], queries[a, 2]
+        for b in range(points.shape[0]):
+            d0 = qx - points[b, 0]
+            d1 = qy - points[b, 1]
+            d2 = qz - points[b, 2]
+            s = d0 * d0 + d1 * d1 + d2 * d2
+            if s < best:
+                best = s
+    return math.sqrt(best)
+
+
+@_jit
 def _dilate_lines(src: np.ndarray, starts: np.ndarray, stride: int, n: int, r: int) -> np.ndarray:
     """Binary dilation by ``2r + 1`` along the lines ``start + i·stride``, i < n (flat grid)."""
     out = np.zeros_like(src)

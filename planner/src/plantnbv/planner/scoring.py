@@ -50,6 +50,8 @@ from plantnbv.planner.regions import JumpRegion
 from plantnbv.planner.volume import UNKNOWN, OccupancyVolume
 
 COVERAGE = "coverage"  # the region kind of a coverage view (no jump-edge region left)
+# Clearance tests measured against every surface point before the k-d tree pays for itself.
+_BRUTE_CLEARANCE_CALLS = 4
 
 
 @dataclass(frozen=True, eq=False)
@@ -262,8 +264,9 @@ class ViewScorer:
         pts = [occ]
         if surface_points_world_m is not None and len(surface_points_world_m):
             pts.append(np.asarray(surface_points_world_m, dtype=np.float64).reshape(-1, 3))
-        allpts = np.concatenate(pts)
-        self.tree = cKDTree(allpts) if len(allpts) else None
+        self._surface_points = np.ascontiguousarray(np.concatenate(pts))
+        self._tree: cKDTree | None = None
+        self._clearance_calls = 0
         # Unknown space within frontier_radius_m (a cube, L∞) of an occupied voxel; it blocks
         # rays as the occupied voxels do.
         r = int(np.floor(params.frontier_radius_m / volume.voxel_m + 1e-9))
@@ -342,10 +345,11 @@ class ViewScorer:
             return np.zeros(len(self.state), bool)
         R, t = T_world_camera[:3, :3], T_world_camera[:3, 3]
         pivot = R @ region.median_point_m + t
-        ids = self._frontier_near(pivot, p.target_radius_m)
-        c = self.volume.centers(ids)
-        near = np.linalg.norm(c - pivot, axis=1) <= p.target_radius_m
-        ids, c = ids[near], c[near]
+        vol = self.volume
+        ids, c = kernels.frontier_near(
+            self.frontier, np.asarray(vol.shape, np.int64), vol.origin_m, vol.voxel_m, pivot,
+            float(p.target_radius_m),
+        )  # fmt: skip
         sel = np.zeros(len(ids), bool)
         # The target leaf's plane patch: the occluded leaf (occlusion) or the merged plane.
         plane_normal, plane_point = self._target_plane(region, leaves_by_id or {})
@@ -355,11 +359,10 @@ class ViewScorer:
         # The curtain's shadow: behind each mixed point along its ray.
         pts = region.points_m
         if len(pts) and len(c):
-            step = self.volume.voxel_m
+            step = vol.voxel_m
             depths = np.arange(0.0, p.shadow_depth_m + 1e-9, step)
             rays = pts / np.linalg.norm(pts, axis=1, keepdims=True)
             sh = (pts[:, None, :] + depths[None, :, None] * rays[:, None, :]).reshape(-1, 3)
-            vol = self.volume
             sel |= kernels.near_samples(
                 np.ascontiguousarray(sh @ R.T + t), np.ascontiguousarray(ids, dtype=np.int64),
                 np.ascontiguousarray(c), vol.origin_m, step, np.asarray(vol.shape, np.int64),
@@ -368,20 +371,6 @@ class ViewScorer:
         mask = np.zeros(len(self.state), bool)
         mask[ids[sel]] = True
         return mask
-
-    def _frontier_near(self, point_m: np.ndarray, radius_m: float) -> np.ndarray:
-        """Flat ids of the frontier voxels in the cube of half-side ``radius_m`` about a point."""
-        vol = self.volume
-        lo = np.floor((point_m - radius_m - vol.origin_m) / vol.voxel_m).astype(int)
-        hi = np.floor((point_m + radius_m - vol.origin_m) / vol.voxel_m).astype(int) + 1
-        lo = np.clip(lo, 0, vol.shape)
-        hi = np.clip(hi, 0, vol.shape)
-        if np.any(hi <= lo):
-            return np.zeros(0, np.int64)
-        grid = self.frontier.reshape(vol.shape)
-        sub = grid[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]]
-        i, j, k = np.nonzero(sub)
-        return ((i + lo[0]) * vol.shape[1] + (j + lo[1])) * vol.shape[2] + (k + lo[2])
 
     @staticmethod
     def _target_plane(region: JumpRegion, leaves_by_id: dict):
@@ -445,9 +434,21 @@ class ViewScorer:
             p.weight_target * terms["target_m2"] + p.weight_frontier * prior * terms["frontier_m2"]
         )
 
+    @property
+    def tree(self) -> cKDTree | None:
+        """k-d tree of the observed surface points (None without points), built on first use."""
+        if self._tree is None and len(self._surface_points):
+            self._tree = cKDTree(self._surface_points)
+        return self._tree
+
     def clearance_m(self, T_from: np.ndarray, cand: Candidate, n_path: int = 8) -> float:
-        """Smallest distance of the candidate camera and its path to observed surface [m]."""
-        if self.tree is None:
+        """Smallest distance of the candidate camera and its path to observed surface [m].
+
+        The first few candidates (usually the first is the goal) are measured point by point
+        against every surface point; the k-d tree is built only when more are asked for. Both
+        give the same distance to the last bit.
+        """
+        if not len(self._surface_points):
             return float("inf")
         a, b = T_from[:3, 3], cand.T_world_camera[:3, 3]
         s = np.linspace(0.0, 1.0, n_path + 1)[:, None]
@@ -458,7 +459,12 @@ class ViewScorer:
             Rm = rotation_about_axis(cand.axis_world, f * cand.angle_rad)
             arc.append(Rm @ (a - cand.pivot_world_m) + cand.pivot_world_m)
         pts = np.concatenate([straight, np.array(arc).reshape(-1, 3)])
-        d, _ = self.tree.query(pts)
+        self._clearance_calls += 1
+        if self._tree is None and self._clearance_calls <= _BRUTE_CLEARANCE_CALLS:
+            return float(kernels.nearest_distance_m(pts, self._surface_points))
+        tree = self.tree
+        assert tree is not None
+        d, _ = tree.query(pts)
         return float(np.min(d))
 
 
