@@ -74,20 +74,22 @@ def _march_one(
     dgz = np.float32(dz_ / voxel)
     sy = shape[2]
     sx = shape[1] * shape[2]
+    nx1, ny1, nz1 = shape[0] - 1, shape[1] - 1, shape[2] - 1
     z_first = np.float32(z_in)
     for s in range(n_last + 1):
-        z = np.float32(z_in + dz * np.float32(s))
-        i = min(max(int(math.floor(g0x + z * dgx)), 0), shape[0] - 1)
-        j = min(max(int(math.floor(g0y + z * dgy)), 0), shape[1] - 1)
-        k = min(max(int(math.floor(g0z + z * dgz)), 0), shape[2] - 1)
+        z = np.float32(z_in + dz * s)  # s < 2^24: exact as float32, as the float32 step was
+        # Truncation, not floor: the two differ only below 0, where both clamp to 0.
+        i = min(max(int(g0x + z * dgx), 0), nx1)
+        j = min(max(int(g0y + z * dgy), 0), ny1)
+        k = min(max(int(g0z + z * dgz), 0), nz1)
         flat = i * sx + j * sy + k
         if not blocking[flat]:
             continue
         # One voxel before the stop: the step may have jumped over the set's first voxel.
         zb = max(np.float64(z) - 0.5 * dz, np.float64(z_first))
-        i = min(max(int(math.floor(g0x + zb * dgx)), 0), shape[0] - 1)
-        j = min(max(int(math.floor(g0y + zb * dgy)), 0), shape[1] - 1)
-        k = min(max(int(math.floor(g0z + zb * dgz)), 0), shape[2] - 1)
+        i = min(max(int(g0x + zb * dgx), 0), nx1)
+        j = min(max(int(g0y + zb * dgy), 0), ny1)
+        k = min(max(int(g0z + zb * dgz), 0), nz1)
         fb = i * sx + j * sy + k
         if blocking[fb]:
             return fb, zb
