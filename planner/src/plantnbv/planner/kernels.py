@@ -318,36 +318,35 @@ def nearest_distance_m(queries: np.ndarray, points: np.ndarray) -> float:
 
 
 @_jit
-def _dilate_lines(src: np.ndarray, starts: np.ndarray, stride: int, n: int, r: int) -> np.ndarray:
-    """Binary dilation by ``2r + 1`` along the lines ``start + i·stride``, i < n (flat grid)."""
-    out = np.zeros_like(src)
-    for start in starts:
-        count = 0
-        for i in range(min(r, n)):
-            count += src[start + i * stride]
-        for i in range(n):
-            if i + r < n:
-                count += src[start + (i + r) * stride]
-            if i - r - 1 >= 0:
-                count -= src[start + (i - r - 1) * stride]
-            if count > 0:
-                out[start + i * stride] = 1
-    return out
-
-
-@_jit
 def _dilate_cube(src: np.ndarray, shape: np.ndarray, r: int) -> np.ndarray:
     """Binary dilation of a flat 3-D grid by a ``(2r + 1)³`` cube (zero outside the grid)."""
     nx, ny, nz = shape[0], shape[1], shape[2]
-    along_x = np.arange(ny * nz)
-    along_y = np.empty(nx * nz, np.int64)
+    a = src.reshape((nx, ny, nz))
+    b = np.zeros((nx, ny, nz), np.uint8)
     for i in range(nx):
-        for k in range(nz):
-            along_y[i * nz + k] = i * ny * nz + k
-    along_z = np.arange(nx * ny) * nz
-    out = _dilate_lines(src, along_x, ny * nz, nx, r)
-    out = _dilate_lines(out, along_y, nz, ny, r)
-    return _dilate_lines(out, along_z, 1, nz, r)
+        for j in range(ny):
+            count = 0
+            for k in range(min(r, nz)):
+                count += a[i, j, k]
+            for k in range(nz):
+                if k + r < nz:
+                    count += a[i, j, k + r]
+                if k - r - 1 >= 0:
+                    count -= a[i, j, k - r - 1]
+                b[i, j, k] = count > 0
+    c = np.zeros((nx, ny, nz), np.uint8)
+    for i in range(nx):
+        for j in range(ny):
+            for jj in range(max(j - r, 0), min(j + r + 1, ny)):
+                for k in range(nz):
+                    c[i, j, k] |= b[i, jj, k]
+    out = np.zeros((nx, ny, nz), np.uint8)
+    for i in range(nx):
+        for ii in range(max(i - r, 0), min(i + r + 1, nx)):
+            for j in range(ny):
+                for k in range(nz):
+                    out[i, j, k] |= c[ii, j, k]
+    return out.ravel()
 
 
 @_jit
@@ -364,24 +363,56 @@ def frontier_masks(
         (frontier, blocking, n_near_observed, n_occupied): unknown voxels within ``radius`` (L∞)
         of an occupied one; those or occupied ones; the observed voxels that near; the occupied.
     """
-    occ = np.zeros(state.shape[0], np.uint8)
+    n = state.shape[0]
+    occ = np.zeros(n, np.uint8)
     n_occ = 0
-    for v in range(state.shape[0]):
+    for v in range(n):
         if state[v] == 1:
             occ[v] = 1
             n_occ += 1
     near_f = _dilate_cube(occ, shape, radius) if radius > 0 else occ
-    frontier = np.zeros(state.shape[0], np.bool_)
-    blocking = np.zeros(state.shape[0], np.bool_)
+    frontier = np.zeros(n, np.bool_)
+    blocking = np.zeros(n, np.bool_)
     n_near_obs = 0
-    for v in range(state.shape[0]):
-        if near_f[v]:
-            if state[v] == 2:
-                frontier[v] = True
-            else:
-                n_near_obs += 1
-        blocking[v] = state[v] == 1 or frontier[v]
+    for v in range(n):
+        near = near_f[v] != 0
+        unknown = state[v] == 2
+        frontier[v] = near and unknown
+        blocking[v] = state[v] == 1 or (near and unknown)
+        n_near_obs += near and not unknown
     return frontier, blocking, n_near_obs, n_occ
+
+
+@_jit
+def voxel_states(log_odds: np.ndarray, observed: np.ndarray) -> np.ndarray:
+    """(n_voxels,) uint8 FREE 0 / OCCUPIED 1 / UNKNOWN 2 (see ``OccupancyVolume.states``)."""
+    out = np.empty(log_odds.shape[0], np.uint8)
+    for v in range(log_odds.shape[0]):
+        out[v] = (1 if log_odds[v] > 0 else 0) if observed[v] else 2
+    return out
+
+
+@_jit
+def state_centers(
+    state: np.ndarray, value: int, shape: np.ndarray, origin: np.ndarray, voxel: float
+) -> np.ndarray:
+    """(N, 3) world centres [m] of the voxels in state ``value``, in flat order."""
+    n = 0
+    for v in range(state.shape[0]):
+        n += state[v] == value
+    out = np.empty((n, 3))
+    m = 0
+    v = 0
+    for i in range(shape[0]):
+        for j in range(shape[1]):
+            for k in range(shape[2]):
+                if state[v] == value:
+                    out[m, 0] = origin[0] + (i + 0.5) * voxel
+                    out[m, 1] = origin[1] + (j + 0.5) * voxel
+                    out[m, 2] = origin[2] + (k + 0.5) * voxel
+                    m += 1
+                v += 1
+    return out
 
 
 @_jit

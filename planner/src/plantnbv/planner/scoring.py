@@ -260,7 +260,7 @@ class ViewScorer:
         self.params = params
         st = volume.states()
         self.state = st
-        occ = volume.occupied_centers()
+        occ = volume.occupied_centers_of(st)
         pts = [occ]
         if surface_points_world_m is not None and len(surface_points_world_m):
             pts.append(np.asarray(surface_points_world_m, dtype=np.float64).reshape(-1, 3))

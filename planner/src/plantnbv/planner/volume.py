@@ -122,10 +122,7 @@ class OccupancyVolume:
 
     def states(self) -> np.ndarray:
         """(n_voxels,) uint8 FREE / OCCUPIED / UNKNOWN."""
-        s = np.full(self.n_voxels, UNKNOWN, np.uint8)
-        s[self.observed] = FREE
-        s[self.observed & (self.log_odds > 0)] = OCCUPIED
-        return s
+        return kernels.voxel_states(self.log_odds, self.observed)
 
     def counts(self) -> dict[str, int]:
         """Voxels per state."""
@@ -137,8 +134,14 @@ class OccupancyVolume:
         }
 
     def occupied_centers(self) -> np.ndarray:
-        """World centres of the occupied voxels (M, 3) [m]."""
-        return self.centers(np.flatnonzero(self.observed & (self.log_odds > 0)))
+        """World centres of the occupied voxels (M, 3) [m] (flat order)."""
+        return self.occupied_centers_of(self.states())
+
+    def occupied_centers_of(self, states: np.ndarray) -> np.ndarray:
+        """:meth:`occupied_centers` from the volume's :meth:`states`, already at hand."""
+        return kernels.state_centers(
+            states, OCCUPIED, np.asarray(self.shape, np.int64), self.origin_m, self.voxel_m
+        )
 
     # -- integration -------------------------------------------------------------------------
 
