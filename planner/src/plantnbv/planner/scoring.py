@@ -36,6 +36,7 @@ unreachable; the best remaining candidate is the goal.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Collection
 from dataclasses import dataclass, field, replace
 
@@ -52,6 +53,7 @@ from plantnbv.planner.volume import UNKNOWN, OccupancyVolume
 COVERAGE = "coverage"  # the region kind of a coverage view (no jump-edge region left)
 # Clearance tests measured against every surface point before the k-d tree pays for itself.
 _BRUTE_CLEARANCE_CALLS = 4
+_COS_8DEG = float(np.cos(np.radians(8.0)))  # axes nearer than 8° (either sign) are one
 
 
 @dataclass(frozen=True, eq=False)
@@ -75,6 +77,13 @@ class Candidate(NBVGoalPose):
         return f"{self.axis_rule}{s}{abs(np.degrees(self.angle_rad)):.0f}deg"
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.cross`` of two 3-vectors (the same products and differences), without its overhead."""
+    a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
+    b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def candidate_axes(region: JumpRegion, n_ring: int) -> list[tuple[np.ndarray, str]]:
     """Rotation axes (camera frame, unit, ⟂ m̂) to try for a region, without near-duplicates.
 
@@ -87,22 +96,22 @@ def candidate_axes(region: JumpRegion, n_ring: int) -> list[tuple[np.ndarray, st
 
     def add(a: np.ndarray, rule: str) -> None:
         a = a - (a @ mhat) * mhat
-        na = np.linalg.norm(a)
+        na = math.sqrt(a.dot(a))  # np.linalg.norm of a vector, without its overhead
         if na < 1e-6:
             return
         a = a / na
         # Both signs are tried, so an axis and its opposite are the same candidate set.
-        if all(abs(a @ b) < np.cos(np.radians(8.0)) for b, _ in out):
+        if all(abs(a @ b) < _COS_8DEG for b, _ in out):
             out.append((a, rule))
 
-    add(np.cross(region.normal, mhat), "paper")
+    add(_cross(region.normal, mhat), "paper")
     if np.linalg.norm(region.far_direction) > 0.5:
-        add(np.cross(-mhat, region.far_direction), "far_side")
+        add(_cross(-mhat, region.far_direction), "far_side")
     base = out[0][0] if out else None
     if base is None:
         x = np.array([1.0, 0.0, 0.0]) - mhat[0] * mhat
         base = x / np.linalg.norm(x)
-    other = np.cross(mhat, base)
+    other = _cross(mhat, base)
     for k in range(n_ring):
         phi = np.pi * k / max(n_ring, 1)  # axes over a half turn: signs cover the other half
         add(np.cos(phi) * base + np.sin(phi) * other, "ring")
