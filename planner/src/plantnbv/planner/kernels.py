@@ -587,6 +587,79 @@ def frame_rays_prep(
     surf[H * W] = np.nan
 
 
+# -- jump-edge regions ----------------------------------------------------------------------
+
+
+@_jit
+def finite_points(points: np.ndarray) -> np.ndarray:
+    """(H, W) bool: the point's coordinate sum ``(x + y) + z`` is finite (NaN, ±inf propagate)."""
+    H, W = points.shape[0], points.shape[1]
+    out = np.empty((H, W), np.bool_)
+    for y in range(H):
+        for x in range(W):
+            out[y, x] = math.isfinite((points[y, x, 0] + points[y, x, 1]) + points[y, x, 2])
+    return out
+
+
+@_jit
+def column_medians(pts: np.ndarray) -> np.ndarray:
+    """(3,) median of each column of (N, 3) finite points, as ``np.median(pts, axis=0)``.
+
+    Odd N: the middle value; even N: ``(lower + upper) / 2`` of the two middle values.
+    """
+    n = pts.shape[0]
+    out = np.empty(3)
+    for a in range(3):
+        v = np.sort(pts[:, a].copy())
+        out[a] = v[n // 2] if n % 2 else (v[n // 2 - 1] + v[n // 2]) / 2.0
+    return out
+
+
+@_jit
+def ring_points(
+    labels: np.ndarray, points: np.ndarray, rows: np.ndarray, cols: np.ndarray, w: int, leaf: int
+) -> np.ndarray:
+    """(N, 3) points of leaf ``leaf`` within ``w`` pixels (L∞) of the given pixels, row-major.
+
+    The pixels near the region are those of its ``(2w + 1)²`` dilation (clipped to the image).
+    """
+    H, W = labels.shape
+    r0, r1 = max(rows.min() - w, 0), min(rows.max() + w + 1, H)
+    c0, c1 = max(cols.min() - w, 0), min(cols.max() + w + 1, W)
+    near = np.zeros((r1 - r0, c1 - c0), np.bool_)
+    for q in range(rows.shape[0]):
+        y, x = rows[q] - r0, cols[q] - c0
+        for yy in range(max(y - w, 0), min(y + w + 1, r1 - r0)):
+            for xx in range(max(x - w, 0), min(x + w + 1, c1 - c0)):
+                near[yy, xx] = True
+    n = 0
+    for y in range(r0, r1):
+        for x in range(c0, c1):
+            n += near[y - r0, x - c0] and labels[y, x] == leaf
+    out = np.empty((n, 3))
+    m = 0
+    for y in range(r0, r1):
+        for x in range(c0, c1):
+            if near[y - r0, x - c0] and labels[y, x] == leaf:
+                out[m, 0], out[m, 1], out[m, 2] = points[y, x, 0], points[y, x, 1], points[y, x, 2]
+                m += 1
+    return out
+
+
+@_jit
+def unit_mean(pts: np.ndarray) -> np.ndarray:
+    """(3,) mean of the unit vectors of (N ≥ 1, 3) points (norm ``sqrt((x² + y²) + z²)``, rows
+    summed in order, then divided by N: ``(pts / norm(pts, axis=1)).mean(0)``)."""
+    acc = np.zeros(3)
+    for q in range(pts.shape[0]):
+        x, y, z = pts[q, 0], pts[q, 1], pts[q, 2]
+        n = math.sqrt((x * x + y * y) + z * z)
+        acc[0] += x / n
+        acc[1] += y / n
+        acc[2] += z / n
+    return acc / pts.shape[0]
+
+
 # -- segmentation ----------------------------------------------------------------------------
 
 

@@ -146,7 +146,8 @@ def find_regions(
     p = params or RegionParams()
     fl = np.asarray(flags)
     # A point is finite when the sum of its coordinates is (NaN and ±inf propagate).
-    jump = ((fl & JUMP_EDGE) != 0) & np.isfinite(points_m.sum(axis=-1))
+    points_m = np.ascontiguousarray(points_m, dtype=np.float64)
+    jump = ((fl & JUMP_EDGE) != 0) & kernels.finite_points(points_m)
     if p.exclude_out_of_box:
         jump &= (fl & OUT_OF_BOX) == 0
     if jump.sum() < p.min_points:
@@ -193,7 +194,7 @@ def find_regions(
         sel = inv == j
         pix = np.stack([ys[sel], xs[sel]], axis=1)
         pts = points_m[pix[:, 0], pix[:, 1]]
-        m = np.median(pts, axis=0)
+        m = kernels.column_medians(pts)
         mhat = m / np.linalg.norm(m)
         if rk == 1:
             la, lb = by_id[ra], by_id[rb]
@@ -224,30 +225,15 @@ def find_regions(
     return regions
 
 
-def _ring(labels: np.ndarray, pix: np.ndarray, w: int):
-    """Local window around ``pix``: (row slice, col slice, mask of pixels within w of pix)."""
-    H, W = labels.shape
-    r0, r1 = max(pix[:, 0].min() - w, 0), min(pix[:, 0].max() + w + 1, H)
-    c0, c1 = max(pix[:, 1].min() - w, 0), min(pix[:, 1].max() + w + 1, W)
-    m = np.zeros((r1 - r0, c1 - c0), bool)
-    m[pix[:, 0] - r0, pix[:, 1] - c0] = True
-    near = _dilate(m, w)
-    return slice(r0, r1), slice(c0, c1), near
-
-
 def _side_direction(labels, points_m, pix, front_id, back_id, w, mhat) -> np.ndarray:
     """Unit direction ⟂ m̂ from the occluder's pixels next to the edge to the occluded leaf's."""
-    rs, cs, near = _ring(labels, pix, w)
-    lab = labels[rs, cs]
-    pts = points_m[rs, cs]
-    f = pts[near & (lab == front_id)]
-    b = pts[near & (lab == back_id)]
+    rows, cols = np.ascontiguousarray(pix[:, 0]), np.ascontiguousarray(pix[:, 1])
+    f = kernels.ring_points(labels, points_m, rows, cols, w, front_id)
+    b = kernels.ring_points(labels, points_m, rows, cols, w, back_id)
     if len(f) == 0 or len(b) == 0:
         return np.zeros(3)
     # Compare directions (unit rays), so that the depth difference does not dominate.
-    fd = f / np.linalg.norm(f, axis=1, keepdims=True)
-    bd = b / np.linalg.norm(b, axis=1, keepdims=True)
-    return _perp_unit(bd.mean(0) - fd.mean(0), mhat)
+    return _perp_unit(kernels.unit_mean(b) - kernels.unit_mean(f), mhat)
 
 
 def _step_direction(labels, points_m, pix, leaf: LeafPlane, w, mhat) -> np.ndarray:
@@ -256,9 +242,8 @@ def _step_direction(labels, points_m, pix, leaf: LeafPlane, w, mhat) -> np.ndarr
     The leaf's pixels next to the region are split by their signed distance to the leaf's plane
     (positive = towards the camera): the deeper half is the far side.
     """
-    rs, cs, near = _ring(labels, pix, w)
-    lab = labels[rs, cs]
-    pts = points_m[rs, cs][near & (lab == leaf.id)]
+    rows, cols = np.ascontiguousarray(pix[:, 0]), np.ascontiguousarray(pix[:, 1])
+    pts = kernels.ring_points(labels, points_m, rows, cols, w, leaf.id)
     if len(pts) < 4:
         return np.zeros(3)
     s = pts @ leaf.normal + leaf.offset_m
