@@ -445,7 +445,7 @@ def integrate_voxels(
     Args:
         origin: (3,) float64 box corner [m]; ``voxel`` the voxel side [m]; ``shape`` (3,) int64.
         R, t: (3, 3) and (3,) float32 camera rotation and centre (world).
-        lut_pixel: (n·n,) int64 pixel of each LUT cell (-1: outside the image).
+        lut_pixel: (n·n,) int32 pixel of each LUT cell (-1: outside the image).
         lut_geom: (4,) float64 ``x0, y0, scale_x, scale_y`` of the LUT grid.
         limit, surf: (H·W + 1,) float32 free-space limit and surface depth per pixel (NaN: none;
             the last entry NaN for voxels outside the image).
@@ -550,6 +550,12 @@ def frame_rays_prep(
             if (f & 2) != 0:
                 continue
             surface[y, x] = True
+    # Surface depth per pixel (inf elsewhere): a window's nearest surface is its minimum.
+    surface_z = np.full((H, W), np.inf)
+    for y in range(H):
+        for x in range(W):
+            if surface[y, x]:
+                surface_z[y, x] = depth[y, x]
     for y in range(H):
         for x in range(W):
             q = y * W + x
@@ -580,8 +586,7 @@ def frame_rays_prep(
             fg = np.inf
             for yy in range(max(y - window, 0), min(y + window + 1, H)):
                 for xx in range(max(x - window, 0), min(x + window + 1, W)):
-                    if surface[yy, xx] and depth[yy, xx] < fg:
-                        fg = depth[yy, xx]
+                    fg = min(fg, surface_z[yy, xx])
             limit[q] = np.float32(min(fg, z))
     limit[H * W] = np.nan
     surf[H * W] = np.nan

@@ -279,7 +279,7 @@ class _PixelLUT:
     scale_x: float
     scale_y: float
     n: int
-    pixel: np.ndarray  # (n·n,) flat pixel index v·W + u, -1 outside the image
+    pixel: np.ndarray  # (n·n,) int32 flat pixel index v·W + u, -1 outside the image
     width: int
     height: int
     geometry: np.ndarray  # (4,) x0, y0, scale_x, scale_y (for the compiled kernels)
@@ -301,7 +301,8 @@ def _pixel_lut_cached(key: tuple) -> _PixelLUT:
     u = np.rint(K[0, 0] * xy[:, 0] + K[0, 1] * xy[:, 1] + K[0, 2]).astype(np.int64)
     v = np.rint(K[1, 1] * xy[:, 1] + K[1, 2]).astype(np.int64)
     inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
-    pixel = np.where(inside, v * W + u, -1).astype(np.int64)
+    # int32: half the memory of int64 for the integration's scattered look-ups
+    pixel = np.where(inside, v * W + u, -1).astype(np.int32)
     sx, sy = n / (x1 - x0), n / (y1 - y0)
     return _PixelLUT(x0, y0, sx, sy, n, pixel, W, H, np.array([x0, y0, sx, sy]))
 
