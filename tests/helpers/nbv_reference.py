@@ -84,8 +84,12 @@ def ranked_candidates(regions, T_world_camera, scorer, params, leaves_by_id=None
     big = float(np.radians(max(params.score_angles_deg)))
 
     def scored(pairs, cells):
-        terms = scorer.predict_many([c.T_world_camera for c, _ in pairs], [m for _, m in pairs], cells)
-        return [replace(c, score=scorer.score(t), terms=t) for (c, _), t in zip(pairs, terms)]
+        poses, masks = [c.T_world_camera for c, _ in pairs], [m for _, m in pairs]
+        terms = scorer.predict_many(poses, masks, cells)
+        return [
+            replace(c, score=scorer.score(t), terms=t)
+            for (c, _), t in zip(pairs, terms, strict=True)
+        ]
 
     leads = []
     for mask, cs in groups:

@@ -95,17 +95,13 @@ def test_choose_scored_ranks_as_scoring_every_candidate(planned):
         scorer = planner._scorer(T, ctx)
         want = ref.ranked_candidates(res.regions, T, scorer, p, leaves, served)
 
-        def refuse(n):
-            seen = []
-
-            def reachable(T_goal, pivot):
-                seen.append(T_goal)
-                return len(seen) > n
-
-            return reachable, seen
-
         for n_refused in (0, 3):
-            reachable, seen = refuse(n_refused)
+            seen: list[np.ndarray] = []
+
+            def reachable(T_goal, pivot, seen=seen, n_refused=n_refused):
+                seen.append(T_goal)
+                return len(seen) > n_refused
+
             got, _, n = choose_scored(
                 res.regions, T, scorer, p, reachable, leaves_by_id=leaves, served_before=served
             )

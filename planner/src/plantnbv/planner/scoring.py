@@ -546,7 +546,8 @@ def choose_scored(
     best_dirs = sorted(range(len(groups)), key=lambda g: -coarse_scores[g])[: params.score_refine]
     # A lead scored on the same grid is not cast again (a pose's terms depend on it alone).
     same_grid = params.score_coarse_rays == params.score_rays
-    fine_items, fine_terms = [], []
+    fine_items: list[tuple[_RegionMoves, np.ndarray, int, int, np.ndarray]] = []
+    fine_terms: list[dict[str, float] | None] = []
     for g in best_dirs:
         moves, mask, cs = groups[g]
         for i, j in cs:
@@ -557,12 +558,13 @@ def choose_scored(
                 fine_items.append((moves, mask, i, j, moves.pose(i, j)))
                 fine_terms.append(None)
     todo = [k for k, t in enumerate(fine_terms) if t is None]
-    for k, t in zip(todo, scored_batch([fine_items[k] for k in todo], params.score_rays)):
-        fine_terms[k] = t
-    fine = [
-        moves.candidate(i, j, T, scorer.score(t), t)
-        for (moves, _, i, j, T), t in zip(fine_items, fine_terms, strict=True)
-    ]
+    new_terms = scored_batch([fine_items[k] for k in todo], params.score_rays)
+    for k, new in zip(todo, new_terms, strict=True):
+        fine_terms[k] = new
+    fine = []
+    for (moves, _, i, j, T), terms in zip(fine_items, fine_terms, strict=True):
+        assert terms is not None
+        fine.append(moves.candidate(i, j, T, scorer.score(terms), terms))
     chosen = set(best_dirs)
     rest = [
         moves.candidate(i, j, T, coarse_scores[g], coarse_terms[g])
