@@ -114,3 +114,16 @@ def test_choose_scored_ranks_as_scoring_every_candidate(planned):
             np.testing.assert_array_equal(got.T_world_camera, want_goal.T_world_camera)
             assert got.score == want_goal.score and got.axis_rule == want_goal.axis_rule
             assert got.terms["target_m2"] == want_goal.terms["target_m2"]
+
+
+def test_arc_points_are_the_rotations_about_the_axis_to_the_last_bit():
+    from plantnbv.common.geometry import rotation_about_axis
+    from plantnbv.planner.scoring import _arc_points
+
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        axis = rng.normal(size=3)
+        start, pivot = rng.normal(size=3), rng.normal(size=3)
+        angles = np.linspace(0.0, 1.0, 9)[1:-1] * rng.uniform(-1.6, 1.6)
+        want = np.array([rotation_about_axis(axis, t) @ (start - pivot) + pivot for t in angles])
+        np.testing.assert_array_equal(_arc_points(axis, angles, start, pivot), want)

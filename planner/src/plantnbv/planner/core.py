@@ -460,7 +460,8 @@ class Planner:
         assert self.volume is not None
         H, W = ctx.shape
         pts = ctx.points_m[::3, ::3]
-        ok = np.all(np.isfinite(pts), axis=-1) & ((ctx.flags[::3, ::3] & JUMP_EDGE) == 0)
+        fin = np.isfinite(pts)
+        ok = fin[..., 0] & fin[..., 1] & fin[..., 2] & ((ctx.flags[::3, ::3] & JUMP_EDGE) == 0)
         scorer = ViewScorer(
             self.volume, ctx.K, ctx.distortion, H, W, self.params.nbv, transform_points(T, pts[ok])
         )

@@ -327,7 +327,10 @@ class ViewScorer:
             How many voxels were marked here.
         """
         last = self.volume.last_pose
-        if last is not None and np.allclose(last, T_world_camera, atol=1e-9):
+        # np.allclose(last, T, atol=1e-9) of two finite poses, without its overhead
+        if last is not None and np.all(
+            np.abs(last - T_world_camera) <= 1e-9 + 1e-5 * np.abs(T_world_camera)
+        ):
             cells = min(cells, self.params.score_rays)
         vox, _ = self.first_hit(T_world_camera, cells)
         vox = vox[vox >= 0]
@@ -463,11 +466,8 @@ class ViewScorer:
         s = np.linspace(0.0, 1.0, n_path + 1)[:, None]
         straight = a + s * (b - a)
         # The arc about the pivot that a pure rotation sweeps (then the slide along the ray).
-        arc = []
-        for f in s[1:-1, 0]:
-            Rm = rotation_about_axis(cand.axis_world, f * cand.angle_rad)
-            arc.append(Rm @ (a - cand.pivot_world_m) + cand.pivot_world_m)
-        pts = np.concatenate([straight, np.array(arc).reshape(-1, 3)])
+        arc = _arc_points(cand.axis_world, s[1:-1, 0] * cand.angle_rad, a, cand.pivot_world_m)
+        pts = np.concatenate([straight, arc.reshape(-1, 3)])
         self._clearance_calls += 1
         if self._tree is None and self._clearance_calls <= _BRUTE_CLEARANCE_CALLS:
             return float(kernels.nearest_distance_m(pts, self._surface_points))
@@ -475,6 +475,29 @@ class ViewScorer:
         assert tree is not None
         d, _ = tree.query(pts)
         return float(np.min(d))
+
+
+def _arc_points(
+    axis: np.ndarray, angles_rad: np.ndarray, start_m: np.ndarray, pivot_m: np.ndarray
+) -> np.ndarray:
+    """(A, 3) ``start_m`` rotated about the axis through ``pivot_m`` by each angle.
+
+    Each rotation is :func:`~plantnbv.common.geometry.rotation_about_axis`'s Rodrigues matrix
+    (the same operations), with the axis' cross-product matrix made once for all angles.
+    """
+    if not len(angles_rad):
+        return np.zeros((0, 3))
+    first = rotation_about_axis(axis, float(angles_rad[0]))  # checks and normalises the axis
+    a = np.asarray(axis, dtype=np.float64)
+    a = a / np.linalg.norm(a)
+    Kx = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+    KK = Kx @ Kx
+    eye = np.eye(3)
+    rel = start_m - pivot_m
+    out = [first @ rel + pivot_m]
+    for t in angles_rad[1:]:
+        out.append((eye + np.sin(t) * Kx + (1.0 - np.cos(t)) * KK) @ rel + pivot_m)
+    return np.array(out)
 
 
 def choose_scored(
