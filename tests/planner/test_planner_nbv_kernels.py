@@ -80,6 +80,17 @@ def test_region_medians_and_side_rays_agree_with_numpy(planned):
             np.testing.assert_array_equal(got, want)
             if len(got):
                 np.testing.assert_array_equal(kernels.unit_mean(got), ref.unit_mean(want))
+        if len(reg.leaf_ids) == 2:
+            a, b = reg.leaf_ids
+            mean_a, n_a, mean_b, n_b = kernels.ring_unit_means(
+                labels, seg_points, rows, cols, w, a, b
+            )
+            want_a = ref.ring_points(labels, seg_points, reg.pixels, w, a)
+            want_b = ref.ring_points(labels, seg_points, reg.pixels, w, b)
+            assert (n_a, n_b) == (len(want_a), len(want_b))
+            if n_a and n_b:
+                np.testing.assert_array_equal(mean_a, ref.unit_mean(want_a))
+                np.testing.assert_array_equal(mean_b, ref.unit_mean(want_b))
     even = np.random.default_rng(2).normal(size=(10, 3))
     np.testing.assert_array_equal(kernels.column_medians(even), np.median(even, axis=0))
 

@@ -621,14 +621,11 @@ def column_medians(pts: np.ndarray) -> np.ndarray:
 
 
 @_jit
-def ring_points(
-    labels: np.ndarray, points: np.ndarray, rows: np.ndarray, cols: np.ndarray, w: int, leaf: int
-) -> np.ndarray:
-    """(N, 3) points of leaf ``leaf`` within ``w`` pixels (L∞) of the given pixels, row-major.
-
-    The pixels near the region are those of its ``(2w + 1)²`` dilation (clipped to the image).
-    """
-    H, W = labels.shape
+def _ring_near(
+    H: int, W: int, rows: np.ndarray, cols: np.ndarray, w: int
+) -> tuple[int, int, np.ndarray]:
+    """(r0, c0, near): the window about the pixels and the mask of its pixels within ``w``
+    (L∞) of one of them (a ``(2w + 1)²`` dilation, clipped to the image)."""
     r0, r1 = max(rows.min() - w, 0), min(rows.max() + w + 1, H)
     c0, c1 = max(cols.min() - w, 0), min(cols.max() + w + 1, W)
     near = np.zeros((r1 - r0, c1 - c0), np.bool_)
@@ -637,32 +634,81 @@ def ring_points(
         for yy in range(max(y - w, 0), min(y + w + 1, r1 - r0)):
             for xx in range(max(x - w, 0), min(x + w + 1, c1 - c0)):
                 near[yy, xx] = True
+    return r0, c0, near
+
+
+@_jit
+def ring_points(
+    labels: np.ndarray, points: np.ndarray, rows: np.ndarray, cols: np.ndarray, w: int, leaf: int
+) -> np.ndarray:
+    """(N, 3) points of leaf ``leaf`` within ``w`` pixels (L∞) of the given pixels, row-major."""
+    r0, c0, near = _ring_near(labels.shape[0], labels.shape[1], rows, cols, w)
     n = 0
-    for y in range(r0, r1):
-        for x in range(c0, c1):
-            n += near[y - r0, x - c0] and labels[y, x] == leaf
+    for y in range(near.shape[0]):
+        for x in range(near.shape[1]):
+            n += near[y, x] and labels[r0 + y, c0 + x] == leaf
     out = np.empty((n, 3))
     m = 0
-    for y in range(r0, r1):
-        for x in range(c0, c1):
-            if near[y - r0, x - c0] and labels[y, x] == leaf:
-                out[m, 0], out[m, 1], out[m, 2] = points[y, x, 0], points[y, x, 1], points[y, x, 2]
+    for y in range(near.shape[0]):
+        for x in range(near.shape[1]):
+            if near[y, x] and labels[r0 + y, c0 + x] == leaf:
+                out[m, 0] = points[r0 + y, c0 + x, 0]
+                out[m, 1] = points[r0 + y, c0 + x, 1]
+                out[m, 2] = points[r0 + y, c0 + x, 2]
                 m += 1
     return out
 
 
 @_jit
+def _add_unit(acc: np.ndarray, p: np.ndarray) -> None:
+    """``acc += p / ‖p‖`` (the norm as ``sqrt((x² + y²) + z²)``)."""
+    x, y, z = p[0], p[1], p[2]
+    n = math.sqrt((x * x + y * y) + z * z)
+    acc[0] += x / n
+    acc[1] += y / n
+    acc[2] += z / n
+
+
+@_jit
 def unit_mean(pts: np.ndarray) -> np.ndarray:
-    """(3,) mean of the unit vectors of (N ≥ 1, 3) points (norm ``sqrt((x² + y²) + z²)``, rows
-    summed in order, then divided by N: ``(pts / norm(pts, axis=1)).mean(0)``)."""
+    """(3,) mean of the unit vectors of (N ≥ 1, 3) points, as
+    ``(pts / np.linalg.norm(pts, axis=1, keepdims=True)).mean(0)`` (rows summed in order)."""
     acc = np.zeros(3)
     for q in range(pts.shape[0]):
-        x, y, z = pts[q, 0], pts[q, 1], pts[q, 2]
-        n = math.sqrt((x * x + y * y) + z * z)
-        acc[0] += x / n
-        acc[1] += y / n
-        acc[2] += z / n
+        _add_unit(acc, pts[q])
     return acc / pts.shape[0]
+
+
+@_jit
+def ring_unit_means(
+    labels: np.ndarray,
+    points: np.ndarray,
+    rows: np.ndarray,
+    cols: np.ndarray,
+    w: int,
+    leaf_a: int,
+    leaf_b: int,
+) -> tuple[np.ndarray, int, np.ndarray, int]:
+    """:func:`unit_mean` of the :func:`ring_points` of two different leaves, in one pass.
+
+    Returns:
+        (mean_a, n_a, mean_b, n_b); a mean is NaN when its leaf has no point there.
+    """
+    r0, c0, near = _ring_near(labels.shape[0], labels.shape[1], rows, cols, w)
+    acc_a, acc_b = np.zeros(3), np.zeros(3)
+    n_a = n_b = 0
+    for y in range(near.shape[0]):
+        for x in range(near.shape[1]):
+            if not near[y, x]:
+                continue
+            lab = labels[r0 + y, c0 + x]
+            if lab == leaf_a:
+                _add_unit(acc_a, points[r0 + y, c0 + x])
+                n_a += 1
+            elif lab == leaf_b:
+                _add_unit(acc_b, points[r0 + y, c0 + x])
+                n_b += 1
+    return acc_a / n_a, n_a, acc_b / n_b, n_b
 
 
 # -- segmentation ----------------------------------------------------------------------------

@@ -23,6 +23,7 @@ footnote 5).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -177,6 +178,7 @@ def find_regions(
     n_lab = len(leaves) + 1
     code = ((cl * 4 + k) * n_lab + a) * n_lab + b
     uniq, inv, counts = np.unique(code, return_inverse=True, return_counts=True)
+    yx = np.stack([ys, xs], axis=1)
     regions: list[JumpRegion] = []
     by_id = {leaf.id: leaf for leaf in leaves}
     for j in np.flatnonzero(counts >= p.min_points):
@@ -191,11 +193,10 @@ def find_regions(
             continue
         if ra not in by_id or rb not in by_id:
             continue
-        sel = inv == j
-        pix = np.stack([ys[sel], xs[sel]], axis=1)
+        pix = yx[inv == j]
         pts = points_m[pix[:, 0], pix[:, 1]]
         m = kernels.column_medians(pts)
-        mhat = m / np.linalg.norm(m)
+        mhat = m / math.sqrt(m.dot(m))  # as np.linalg.norm
         if rk == 1:
             la, lb = by_id[ra], by_id[rb]
             front, back = (la, lb) if _plane_range(la, mhat) <= _plane_range(lb, mhat) else (lb, la)
@@ -228,12 +229,11 @@ def find_regions(
 def _side_direction(labels, points_m, pix, front_id, back_id, w, mhat) -> np.ndarray:
     """Unit direction ⟂ m̂ from the occluder's pixels next to the edge to the occluded leaf's."""
     rows, cols = np.ascontiguousarray(pix[:, 0]), np.ascontiguousarray(pix[:, 1])
-    f = kernels.ring_points(labels, points_m, rows, cols, w, front_id)
-    b = kernels.ring_points(labels, points_m, rows, cols, w, back_id)
-    if len(f) == 0 or len(b) == 0:
-        return np.zeros(3)
     # Compare directions (unit rays), so that the depth difference does not dominate.
-    return _perp_unit(kernels.unit_mean(b) - kernels.unit_mean(f), mhat)
+    f, n_f, b, n_b = kernels.ring_unit_means(labels, points_m, rows, cols, w, front_id, back_id)
+    if n_f == 0 or n_b == 0:
+        return np.zeros(3)
+    return _perp_unit(b - f, mhat)
 
 
 def _step_direction(labels, points_m, pix, leaf: LeafPlane, w, mhat) -> np.ndarray:
