@@ -78,8 +78,6 @@ def test_region_medians_and_side_rays_agree_with_numpy(planned):
             got = kernels.ring_points(labels, seg_points, rows, cols, w, leaf)
             want = ref.ring_points(labels, seg_points, reg.pixels, w, leaf)
             np.testing.assert_array_equal(got, want)
-            if len(got):
-                np.testing.assert_array_equal(kernels.unit_mean(got), ref.unit_mean(want))
         if len(reg.leaf_ids) == 2:
             a, b = reg.leaf_ids
             mean_a, n_a, mean_b, n_b = kernels.ring_unit_means(

@@ -670,16 +670,6 @@ def _add_unit(acc: np.ndarray, p: np.ndarray) -> None:
 
 
 @_jit
-def unit_mean(pts: np.ndarray) -> np.ndarray:
-    """(3,) mean of the unit vectors of (N ≥ 1, 3) points, as
-    ``(pts / np.linalg.norm(pts, axis=1, keepdims=True)).mean(0)`` (rows summed in order)."""
-    acc = np.zeros(3)
-    for q in range(pts.shape[0]):
-        _add_unit(acc, pts[q])
-    return acc / pts.shape[0]
-
-
-@_jit
 def ring_unit_means(
     labels: np.ndarray,
     points: np.ndarray,
@@ -689,7 +679,8 @@ def ring_unit_means(
     leaf_a: int,
     leaf_b: int,
 ) -> tuple[np.ndarray, int, np.ndarray, int]:
-    """:func:`unit_mean` of the :func:`ring_points` of two different leaves, in one pass.
+    """Mean unit ray of the :func:`ring_points` of two different leaves, in one pass: as
+    ``(p / np.linalg.norm(p, axis=1, keepdims=True)).mean(0)`` (rows summed in order).
 
     Returns:
         (mean_a, n_a, mean_b, n_b); a mean is NaN when its leaf has no point there.
@@ -1134,4 +1125,7 @@ def _plan_synthetic_frame() -> None:
     depth[ring] = 0.37  # mixed pixels between the leaf and the wall
     flags[ring] |= 2  # JUMP_EDGE
     T = np.eye(4)
-    Planner().plan(depth, flags, K, T, distortion=None)
+    res = Planner().plan(depth, flags, K, T, distortion=None)
+    # The ring of an ambiguity region (the frame has none), with a plan's labels and points.
+    px = np.zeros(1, np.int64)
+    ring_points(res.labels, np.ascontiguousarray(res.points_m, dtype=np.float64), px, px, 1, 1)
