@@ -74,20 +74,22 @@ def _march_one(
     dgz = np.float32(dz_ / voxel)
     sy = shape[2]
     sx = shape[1] * shape[2]
+    nx1, ny1, nz1 = shape[0] - 1, shape[1] - 1, shape[2] - 1
     z_first = np.float32(z_in)
     for s in range(n_last + 1):
-        z = np.float32(z_in + dz * np.float32(s))
-        i = min(max(int(math.floor(g0x + z * dgx)), 0), shape[0] - 1)
-        j = min(max(int(math.floor(g0y + z * dgy)), 0), shape[1] - 1)
-        k = min(max(int(math.floor(g0z + z * dgz)), 0), shape[2] - 1)
+        z = np.float32(z_in + dz * s)  # s < 2^24: exact as float32, as the float32 step was
+        # Truncation, not floor: the two differ only below 0, where both clamp to 0.
+        i = min(max(int(g0x + z * dgx), 0), nx1)
+        j = min(max(int(g0y + z * dgy), 0), ny1)
+        k = min(max(int(g0z + z * dgz), 0), nz1)
         flat = i * sx + j * sy + k
         if not blocking[flat]:
             continue
         # One voxel before the stop: the step may have jumped over the set's first voxel.
         zb = max(np.float64(z) - 0.5 * dz, np.float64(z_first))
-        i = min(max(int(math.floor(g0x + zb * dgx)), 0), shape[0] - 1)
-        j = min(max(int(math.floor(g0y + zb * dgy)), 0), shape[1] - 1)
-        k = min(max(int(math.floor(g0z + zb * dgz)), 0), shape[2] - 1)
+        i = min(max(int(g0x + zb * dgx), 0), nx1)
+        j = min(max(int(g0y + zb * dgy), 0), ny1)
+        k = min(max(int(g0z + zb * dgz), 0), nz1)
         fb = i * sx + j * sy + k
         if blocking[fb]:
             return fb, zb
@@ -242,36 +244,109 @@ def near_samples(
 
 
 @_jit
-def _dilate_lines(src: np.ndarray, starts: np.ndarray, stride: int, n: int, r: int) -> np.ndarray:
-    """Binary dilation by ``2r + 1`` along the lines ``start + i·stride``, i < n (flat grid)."""
-    out = np.zeros_like(src)
-    for start in starts:
-        count = 0
-        for i in range(min(r, n)):
-            count += src[start + i * stride]
-        for i in range(n):
-            if i + r < n:
-                count += src[start + (i + r) * stride]
-            if i - r - 1 >= 0:
-                count -= src[start + (i - r - 1) * stride]
-            if count > 0:
-                out[start + i * stride] = 1
-    return out
+def frontier_near(
+    frontier: np.ndarray,
+    shape: np.ndarray,
+    origin: np.ndarray,
+    voxel: float,
+    point: np.ndarray,
+    radius: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The frontier voxels whose centres lie within ``radius`` of a point (see ``region_mask``).
+
+    The voxels of the cube of half-side ``radius`` about the point are visited in flat-index
+    order; a centre's distance is ``sqrt((dx² + dy²) + dz²)``, as ``np.linalg.norm(axis=1)``.
+
+    Args:
+        frontier: (n_voxels,) bool; shape: (3,) int64 grid shape; origin, voxel: the grid.
+        point: (3,) float64 world point [m]; radius: [m].
+
+    Returns:
+        (ids, centers): (N,) int64 flat ids ascending and (N, 3) float64 world centres [m].
+    """
+    lo = np.empty(3, np.int64)
+    hi = np.empty(3, np.int64)
+    for a in range(3):
+        lo[a] = min(max(int(math.floor((point[a] - radius - origin[a]) / voxel)), 0), shape[a])
+        hi[a] = min(max(int(math.floor((point[a] + radius - origin[a]) / voxel)) + 1, 0), shape[a])
+        if hi[a] <= lo[a]:
+            return np.zeros(0, np.int64), np.zeros((0, 3))
+    n = (hi[0] - lo[0]) * (hi[1] - lo[1]) * (hi[2] - lo[2])
+    ids = np.empty(n, np.int64)
+    centers = np.empty((n, 3))
+    m = 0
+    for i in range(lo[0], hi[0]):
+        cx = origin[0] + (i + 0.5) * voxel
+        dx = cx - point[0]
+        for j in range(lo[1], hi[1]):
+            cy = origin[1] + (j + 0.5) * voxel
+            dy = cy - point[1]
+            base = (i * shape[1] + j) * shape[2]
+            for k in range(lo[2], hi[2]):
+                if not frontier[base + k]:
+                    continue
+                cz = origin[2] + (k + 0.5) * voxel
+                dz = cz - point[2]
+                if math.sqrt((dx * dx + dy * dy) + dz * dz) <= radius:
+                    ids[m] = base + k
+                    centers[m, 0], centers[m, 1], centers[m, 2] = cx, cy, cz
+                    m += 1
+    return ids[:m], centers[:m]
+
+
+@_jit
+def nearest_distance_m(queries: np.ndarray, points: np.ndarray) -> float:
+    """Smallest Euclidean distance from any query point to any point [m] (inf: no points).
+
+    Each squared distance is summed over x, y, z in that order, as ``cKDTree.query`` sums it, so
+    the result is the k-d tree's nearest distance to the last bit.
+
+    Args:
+        queries: (Q, 3) float64 points [m]; points: (N, 3) float64 points [m].
+    """
+    best = np.inf
+    for a in range(queries.shape[0]):
+        qx, qy, qz = queries[a, 0], queries[a, 1], queries[a, 2]
+        for b in range(points.shape[0]):
+            d0 = qx - points[b, 0]
+            d1 = qy - points[b, 1]
+            d2 = qz - points[b, 2]
+            s = d0 * d0 + d1 * d1 + d2 * d2
+            if s < best:
+                best = s
+    return math.sqrt(best)
 
 
 @_jit
 def _dilate_cube(src: np.ndarray, shape: np.ndarray, r: int) -> np.ndarray:
     """Binary dilation of a flat 3-D grid by a ``(2r + 1)³`` cube (zero outside the grid)."""
     nx, ny, nz = shape[0], shape[1], shape[2]
-    along_x = np.arange(ny * nz)
-    along_y = np.empty(nx * nz, np.int64)
+    a = src.reshape((nx, ny, nz))
+    b = np.zeros((nx, ny, nz), np.uint8)
     for i in range(nx):
-        for k in range(nz):
-            along_y[i * nz + k] = i * ny * nz + k
-    along_z = np.arange(nx * ny) * nz
-    out = _dilate_lines(src, along_x, ny * nz, nx, r)
-    out = _dilate_lines(out, along_y, nz, ny, r)
-    return _dilate_lines(out, along_z, 1, nz, r)
+        for j in range(ny):
+            count = 0
+            for k in range(min(r, nz)):
+                count += a[i, j, k]
+            for k in range(nz):
+                if k + r < nz:
+                    count += a[i, j, k + r]
+                if k - r - 1 >= 0:
+                    count -= a[i, j, k - r - 1]
+                b[i, j, k] = count > 0
+    c = np.zeros((nx, ny, nz), np.uint8)
+    for i in range(nx):
+        for j in range(ny):
+            for jj in range(max(j - r, 0), min(j + r + 1, ny)):
+                for k in range(nz):
+                    c[i, j, k] |= b[i, jj, k]
+    out = np.zeros((nx, ny, nz), np.uint8)
+    for i in range(nx):
+        for ii in range(max(i - r, 0), min(i + r + 1, nx)):
+            for j in range(ny):
+                for k in range(nz):
+                    out[i, j, k] |= c[ii, j, k]
+    return out.ravel()
 
 
 @_jit
@@ -288,24 +363,56 @@ def frontier_masks(
         (frontier, blocking, n_near_observed, n_occupied): unknown voxels within ``radius`` (L∞)
         of an occupied one; those or occupied ones; the observed voxels that near; the occupied.
     """
-    occ = np.zeros(state.shape[0], np.uint8)
+    n = state.shape[0]
+    occ = np.zeros(n, np.uint8)
     n_occ = 0
-    for v in range(state.shape[0]):
+    for v in range(n):
         if state[v] == 1:
             occ[v] = 1
             n_occ += 1
     near_f = _dilate_cube(occ, shape, radius) if radius > 0 else occ
-    frontier = np.zeros(state.shape[0], np.bool_)
-    blocking = np.zeros(state.shape[0], np.bool_)
+    frontier = np.zeros(n, np.bool_)
+    blocking = np.zeros(n, np.bool_)
     n_near_obs = 0
-    for v in range(state.shape[0]):
-        if near_f[v]:
-            if state[v] == 2:
-                frontier[v] = True
-            else:
-                n_near_obs += 1
-        blocking[v] = state[v] == 1 or frontier[v]
+    for v in range(n):
+        near = near_f[v] != 0
+        unknown = state[v] == 2
+        frontier[v] = near and unknown
+        blocking[v] = state[v] == 1 or (near and unknown)
+        n_near_obs += near and not unknown
     return frontier, blocking, n_near_obs, n_occ
+
+
+@_jit
+def voxel_states(log_odds: np.ndarray, observed: np.ndarray) -> np.ndarray:
+    """(n_voxels,) uint8 FREE 0 / OCCUPIED 1 / UNKNOWN 2 (see ``OccupancyVolume.states``)."""
+    out = np.empty(log_odds.shape[0], np.uint8)
+    for v in range(log_odds.shape[0]):
+        out[v] = (1 if log_odds[v] > 0 else 0) if observed[v] else 2
+    return out
+
+
+@_jit
+def state_centers(
+    state: np.ndarray, value: int, shape: np.ndarray, origin: np.ndarray, voxel: float
+) -> np.ndarray:
+    """(N, 3) world centres [m] of the voxels in state ``value``, in flat order."""
+    n = 0
+    for v in range(state.shape[0]):
+        n += state[v] == value
+    out = np.empty((n, 3))
+    m = 0
+    v = 0
+    for i in range(shape[0]):
+        for j in range(shape[1]):
+            for k in range(shape[2]):
+                if state[v] == value:
+                    out[m, 0] = origin[0] + (i + 0.5) * voxel
+                    out[m, 1] = origin[1] + (j + 0.5) * voxel
+                    out[m, 2] = origin[2] + (k + 0.5) * voxel
+                    m += 1
+                v += 1
+    return out
 
 
 @_jit
@@ -338,7 +445,7 @@ def integrate_voxels(
     Args:
         origin: (3,) float64 box corner [m]; ``voxel`` the voxel side [m]; ``shape`` (3,) int64.
         R, t: (3, 3) and (3,) float32 camera rotation and centre (world).
-        lut_pixel: (n·n,) int64 pixel of each LUT cell (-1: outside the image).
+        lut_pixel: (n·n,) int32 pixel of each LUT cell (-1: outside the image).
         lut_geom: (4,) float64 ``x0, y0, scale_x, scale_y`` of the LUT grid.
         limit, surf: (H·W + 1,) float32 free-space limit and surface depth per pixel (NaN: none;
             the last entry NaN for voxels outside the image).
@@ -443,6 +550,12 @@ def frame_rays_prep(
             if (f & 2) != 0:
                 continue
             surface[y, x] = True
+    # Surface depth per pixel (inf elsewhere): a window's nearest surface is its minimum.
+    surface_z = np.full((H, W), np.inf)
+    for y in range(H):
+        for x in range(W):
+            if surface[y, x]:
+                surface_z[y, x] = depth[y, x]
     for y in range(H):
         for x in range(W):
             q = y * W + x
@@ -473,11 +586,120 @@ def frame_rays_prep(
             fg = np.inf
             for yy in range(max(y - window, 0), min(y + window + 1, H)):
                 for xx in range(max(x - window, 0), min(x + window + 1, W)):
-                    if surface[yy, xx] and depth[yy, xx] < fg:
-                        fg = depth[yy, xx]
+                    fg = min(fg, surface_z[yy, xx])
             limit[q] = np.float32(min(fg, z))
     limit[H * W] = np.nan
     surf[H * W] = np.nan
+
+
+# -- jump-edge regions: region geometry (finite points, medians, the ring beside a region) --
+
+
+@_jit
+def finite_points(points: np.ndarray) -> np.ndarray:
+    """(H, W) bool: the point's coordinate sum ``(x + y) + z`` is finite (NaN, ±inf propagate)."""
+    H, W = points.shape[0], points.shape[1]
+    out = np.empty((H, W), np.bool_)
+    for y in range(H):
+        for x in range(W):
+            out[y, x] = math.isfinite((points[y, x, 0] + points[y, x, 1]) + points[y, x, 2])
+    return out
+
+
+@_jit
+def column_medians(pts: np.ndarray) -> np.ndarray:
+    """(3,) median of each column of (N, 3) finite points, as ``np.median(pts, axis=0)``.
+
+    Odd N: the middle value; even N: ``(lower + upper) / 2`` of the two middle values.
+    """
+    n = pts.shape[0]
+    out = np.empty(3)
+    for a in range(3):
+        v = np.sort(pts[:, a].copy())
+        out[a] = v[n // 2] if n % 2 else (v[n // 2 - 1] + v[n // 2]) / 2.0
+    return out
+
+
+@_jit
+def _ring_near(
+    H: int, W: int, rows: np.ndarray, cols: np.ndarray, w: int
+) -> tuple[int, int, np.ndarray]:
+    """(r0, c0, near): the window about the pixels and the mask of its pixels within ``w``
+    (L∞) of one of them (a ``(2w + 1)²`` dilation, clipped to the image)."""
+    r0, r1 = max(rows.min() - w, 0), min(rows.max() + w + 1, H)
+    c0, c1 = max(cols.min() - w, 0), min(cols.max() + w + 1, W)
+    near = np.zeros((r1 - r0, c1 - c0), np.bool_)
+    for q in range(rows.shape[0]):
+        y, x = rows[q] - r0, cols[q] - c0
+        for yy in range(max(y - w, 0), min(y + w + 1, r1 - r0)):
+            for xx in range(max(x - w, 0), min(x + w + 1, c1 - c0)):
+                near[yy, xx] = True
+    return r0, c0, near
+
+
+@_jit
+def ring_points(
+    labels: np.ndarray, points: np.ndarray, rows: np.ndarray, cols: np.ndarray, w: int, leaf: int
+) -> np.ndarray:
+    """(N, 3) points of leaf ``leaf`` within ``w`` pixels (L∞) of the given pixels, row-major."""
+    r0, c0, near = _ring_near(labels.shape[0], labels.shape[1], rows, cols, w)
+    n = 0
+    for y in range(near.shape[0]):
+        for x in range(near.shape[1]):
+            n += near[y, x] and labels[r0 + y, c0 + x] == leaf
+    out = np.empty((n, 3))
+    m = 0
+    for y in range(near.shape[0]):
+        for x in range(near.shape[1]):
+            if near[y, x] and labels[r0 + y, c0 + x] == leaf:
+                out[m, 0] = points[r0 + y, c0 + x, 0]
+                out[m, 1] = points[r0 + y, c0 + x, 1]
+                out[m, 2] = points[r0 + y, c0 + x, 2]
+                m += 1
+    return out
+
+
+@_jit
+def _add_unit(acc: np.ndarray, p: np.ndarray) -> None:
+    """``acc += p / ‖p‖`` (the norm as ``sqrt((x² + y²) + z²)``)."""
+    x, y, z = p[0], p[1], p[2]
+    n = math.sqrt((x * x + y * y) + z * z)
+    acc[0] += x / n
+    acc[1] += y / n
+    acc[2] += z / n
+
+
+@_jit
+def ring_unit_means(
+    labels: np.ndarray,
+    points: np.ndarray,
+    rows: np.ndarray,
+    cols: np.ndarray,
+    w: int,
+    leaf_a: int,
+    leaf_b: int,
+) -> tuple[np.ndarray, int, np.ndarray, int]:
+    """Mean unit ray of the :func:`ring_points` of two different leaves, in one pass: as
+    ``(p / np.linalg.norm(p, axis=1, keepdims=True)).mean(0)`` (rows summed in order).
+
+    Returns:
+        (mean_a, n_a, mean_b, n_b); a mean is NaN when its leaf has no point there.
+    """
+    r0, c0, near = _ring_near(labels.shape[0], labels.shape[1], rows, cols, w)
+    acc_a, acc_b = np.zeros(3), np.zeros(3)
+    n_a = n_b = 0
+    for y in range(near.shape[0]):
+        for x in range(near.shape[1]):
+            if not near[y, x]:
+                continue
+            lab = labels[r0 + y, c0 + x]
+            if lab == leaf_a:
+                _add_unit(acc_a, points[r0 + y, c0 + x])
+                n_a += 1
+            elif lab == leaf_b:
+                _add_unit(acc_b, points[r0 + y, c0 + x])
+                n_b += 1
+    return acc_a / n_a, n_a, acc_b / n_b, n_b
 
 
 # -- segmentation ----------------------------------------------------------------------------
@@ -1288,7 +1510,7 @@ def curtain_sides(
     return True, side_a, side_b, cur
 
 
-# -- jump-edge regions --------------------------------------------------------------------------
+# -- jump-edge regions: pixel classification ------------------------------------------------
 
 
 @_jit
@@ -1378,11 +1600,14 @@ def _plan_synthetic_frame() -> None:
     depth[ring] = 0.37  # mixed pixels between the leaf and the wall
     flags[ring] |= 2  # JUMP_EDGE
     T = np.eye(4)
-    Planner().plan(depth, flags, K, T, distortion=None)
+    res = Planner().plan(depth, flags, K, T, distortion=None)
+    # The ring of an ambiguity region (the frame has none), with a plan's labels and points.
+    px = np.zeros(1, np.int64)
+    ring_points(res.labels, np.ascontiguousarray(res.points_m, dtype=np.float64), px, px, 1, 1)
     from plantnbv.planner.segmentation import planes_from_moments
 
-    # A row the closed form leaves to LAPACK (zero covariance: all points equal).
-    planes_from_moments(np.array([[2.0, 0.0, 0.0, 0.6, 0.0, 0.0, 0.0, 0.0, 0.0, 0.18]]))
+    # A row the closed form leaves to LAPACK (two points: a double zero eigenvalue).
+    planes_from_moments(np.array([[2.0, 0.1, 0.0, 0.6, 0.01, 0.0, 0.03, 0.0, 0.0, 0.18]]))
     # The split test's curtain between two regions (the synthetic frame has no stacked pair).
     labels = np.zeros((8, 8), np.int32)
     labels[:, :3], labels[:, 5:] = 1, 2

@@ -36,6 +36,7 @@ unreachable; the best remaining candidate is the goal.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Collection
 from dataclasses import dataclass, field, replace
 
@@ -50,6 +51,9 @@ from plantnbv.planner.regions import JumpRegion
 from plantnbv.planner.volume import UNKNOWN, OccupancyVolume
 
 COVERAGE = "coverage"  # the region kind of a coverage view (no jump-edge region left)
+# Clearance tests measured against every surface point before the k-d tree pays for itself.
+_BRUTE_CLEARANCE_CALLS = 4
+_COS_8DEG = float(np.cos(np.radians(8.0)))  # axes nearer than 8° (either sign) are one
 
 
 @dataclass(frozen=True, eq=False)
@@ -73,6 +77,13 @@ class Candidate(NBVGoalPose):
         return f"{self.axis_rule}{s}{abs(np.degrees(self.angle_rad)):.0f}deg"
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.cross`` of two 3-vectors (the same products and differences), without its overhead."""
+    a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
+    b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def candidate_axes(region: JumpRegion, n_ring: int) -> list[tuple[np.ndarray, str]]:
     """Rotation axes (camera frame, unit, ⟂ m̂) to try for a region, without near-duplicates.
 
@@ -85,40 +96,84 @@ def candidate_axes(region: JumpRegion, n_ring: int) -> list[tuple[np.ndarray, st
 
     def add(a: np.ndarray, rule: str) -> None:
         a = a - (a @ mhat) * mhat
-        na = np.linalg.norm(a)
+        na = math.sqrt(a.dot(a))  # np.linalg.norm of a vector, without its overhead
         if na < 1e-6:
             return
         a = a / na
         # Both signs are tried, so an axis and its opposite are the same candidate set.
-        if all(abs(a @ b) < np.cos(np.radians(8.0)) for b, _ in out):
+        if all(abs(a @ b) < _COS_8DEG for b, _ in out):
             out.append((a, rule))
 
-    add(np.cross(region.normal, mhat), "paper")
+    add(_cross(region.normal, mhat), "paper")
     if np.linalg.norm(region.far_direction) > 0.5:
-        add(np.cross(-mhat, region.far_direction), "far_side")
+        add(_cross(-mhat, region.far_direction), "far_side")
     base = out[0][0] if out else None
     if base is None:
         x = np.array([1.0, 0.0, 0.0]) - mhat[0] * mhat
         base = x / np.linalg.norm(x)
-    other = np.cross(mhat, base)
+    other = _cross(mhat, base)
     for k in range(n_ring):
         phi = np.pi * k / max(n_ring, 1)  # axes over a half turn: signs cover the other half
         add(np.cos(phi) * base + np.sin(phi) * other, "ring")
     return out
 
 
-def region_candidates(
-    region: JumpRegion, T_world_camera: np.ndarray, params: NBVParams, served_before: bool = False
-) -> list[Candidate]:
-    """Every candidate pose for one region (unscored).
+@dataclass(frozen=True, eq=False)
+class _RegionMoves:
+    """The candidate moves of one region before their poses are made (see :func:`_region_moves`).
 
-    Args:
-        region: the region (camera frame).
-        T_world_camera: current camera pose.
-        params: NBV parameters.
-        served_before: the region's pivot or leaf was aimed at before; an ambiguity region gets every
-            candidate, not only the paper's move, which did not tell the pair apart.
+    Row ``i`` is one (axis, angle) rotation; each row has one candidate per start distance in
+    ``dists``. Poses and candidates are made only for the rows and distances asked for.
     """
+
+    region: JumpRegion
+    T_rot: np.ndarray  # (rows, 4, 4) the rotated poses, before the slide along the ray
+    axes: np.ndarray  # (rows, 3) rotation axis per row (camera frame)
+    thetas: np.ndarray  # (rows,) angle per row [rad]
+    rules: list[str]  # the axis rule per row
+    n_thetas: int  # rows per axis
+    fallback_from: int  # rows of an axis from this angle index on are fallbacks
+    dists: list[float]  # the candidates' distances to the pivot [m]
+    dist_m: float  # the pivot's current distance [m]
+    mhat: np.ndarray  # unit ray to the pivot (camera frame)
+    R_wc: np.ndarray
+    pivot_w: np.ndarray
+
+    def pose(self, i: int, j: int) -> np.ndarray:
+        """Pose of row ``i`` at distance ``dists[j]``."""
+        shift = self.dist_m - self.dists[j]
+        T = self.T_rot[i].copy()
+        if shift != 0.0:
+            T[:3, 3] += shift * (T[:3, :3] @ self.mhat)  # slide along the ray to the pivot
+        return T
+
+    def candidate(
+        self,
+        i: int,
+        j: int,
+        T: np.ndarray | None = None,
+        score: float = float("nan"),
+        terms: dict[str, float] | None = None,
+    ) -> Candidate:
+        """The candidate of row ``i`` at distance ``dists[j]`` (its pose ``T`` if made)."""
+        return Candidate(
+            self.pose(i, j) if T is None else T,
+            self.R_wc @ self.axes[i],
+            float(self.thetas[i]),
+            self.pivot_w,
+            self.rules[i],
+            float(self.dist_m - self.dists[j]),
+            self.region,
+            score=score,
+            terms={} if terms is None else terms,
+            fallback=i % self.n_thetas >= self.fallback_from,
+        )
+
+
+def _region_moves(
+    region: JumpRegion, T_world_camera: np.ndarray, params: NBVParams, served_before: bool
+) -> _RegionMoves:
+    """Every (axis, angle) rotation of one region's candidates (see :func:`region_candidates`)."""
     m = region.median_point_m
     dist = float(np.linalg.norm(m))
     mhat = m / dist
@@ -156,21 +211,29 @@ def region_candidates(
     T_cg = np.tile(np.eye(4), (len(a), 1, 1))
     T_cg[:, :3, :3] = Rm
     T_cg[:, :3, 3] = m - Rm @ m
-    T_rot = T_world_camera @ T_cg
-    out: list[Candidate] = []
-    for i in range(len(a)):
-        rule = axes[i // len(thetas)][1]
-        axis_w = R_wc @ a[i]
-        for d in dists:
-            shift = dist - d
-            T = T_rot[i].copy()
-            if shift != 0.0:
-                T[:3, 3] += shift * (T[:3, :3] @ mhat)  # slide along the ray to the pivot
-            fb = i % len(thetas) >= fallback_from
-            out.append(
-                Candidate(T, axis_w, float(th[i]), pivot_w, rule, float(shift), region, fallback=fb)
-            )
-    return out
+    rules = [rule for _, rule in axes for _ in thetas]
+    return _RegionMoves(
+        region, T_world_camera @ T_cg, a, th, rules, len(thetas), fallback_from, dists, dist,
+        mhat, R_wc, pivot_w,
+    )  # fmt: skip
+
+
+def region_candidates(
+    region: JumpRegion, T_world_camera: np.ndarray, params: NBVParams, served_before: bool = False
+) -> list[Candidate]:
+    """Every candidate pose for one region (unscored).
+
+    Args:
+        region: the region (camera frame).
+        T_world_camera: current camera pose.
+        params: NBV parameters.
+        served_before: the region's pivot or leaf was aimed at before; an ambiguity region gets every
+            candidate, not only the paper's move, which did not tell the pair apart.
+    """
+    moves = _region_moves(region, T_world_camera, params, served_before)
+    return [
+        moves.candidate(i, j) for i in range(len(moves.thetas)) for j in range(len(moves.dists))
+    ]
 
 
 class ViewScorer:
@@ -206,12 +269,13 @@ class ViewScorer:
         self.params = params
         st = volume.states()
         self.state = st
-        occ = volume.occupied_centers()
+        occ = volume.occupied_centers_of(st)
         pts = [occ]
         if surface_points_world_m is not None and len(surface_points_world_m):
             pts.append(np.asarray(surface_points_world_m, dtype=np.float64).reshape(-1, 3))
-        allpts = np.concatenate(pts)
-        self.tree = cKDTree(allpts) if len(allpts) else None
+        self._surface_points = np.ascontiguousarray(np.concatenate(pts))
+        self._tree: cKDTree | None = None
+        self._clearance_calls = 0
         # Unknown space within frontier_radius_m (a cube, L∞) of an occupied voxel; it blocks
         # rays as the occupied voxels do.
         r = int(np.floor(params.frontier_radius_m / volume.voxel_m + 1e-9))
@@ -263,7 +327,10 @@ class ViewScorer:
             How many voxels were marked here.
         """
         last = self.volume.last_pose
-        if last is not None and np.allclose(last, T_world_camera, atol=1e-9):
+        # np.allclose(last, T, atol=1e-9) of two finite poses, without its overhead
+        if last is not None and np.all(
+            np.abs(last - T_world_camera) <= 1e-9 + 1e-5 * np.abs(T_world_camera)
+        ):
             cells = min(cells, self.params.score_rays)
         vox, _ = self.first_hit(T_world_camera, cells)
         vox = vox[vox >= 0]
@@ -290,10 +357,11 @@ class ViewScorer:
             return np.zeros(len(self.state), bool)
         R, t = T_world_camera[:3, :3], T_world_camera[:3, 3]
         pivot = R @ region.median_point_m + t
-        ids = self._frontier_near(pivot, p.target_radius_m)
-        c = self.volume.centers(ids)
-        near = np.linalg.norm(c - pivot, axis=1) <= p.target_radius_m
-        ids, c = ids[near], c[near]
+        vol = self.volume
+        ids, c = kernels.frontier_near(
+            self.frontier, np.asarray(vol.shape, np.int64), vol.origin_m, vol.voxel_m, pivot,
+            float(p.target_radius_m),
+        )  # fmt: skip
         sel = np.zeros(len(ids), bool)
         # The target leaf's plane patch: the occluded leaf (occlusion) or the merged plane.
         plane_normal, plane_point = self._target_plane(region, leaves_by_id or {})
@@ -303,11 +371,10 @@ class ViewScorer:
         # The curtain's shadow: behind each mixed point along its ray.
         pts = region.points_m
         if len(pts) and len(c):
-            step = self.volume.voxel_m
+            step = vol.voxel_m
             depths = np.arange(0.0, p.shadow_depth_m + 1e-9, step)
             rays = pts / np.linalg.norm(pts, axis=1, keepdims=True)
             sh = (pts[:, None, :] + depths[None, :, None] * rays[:, None, :]).reshape(-1, 3)
-            vol = self.volume
             sel |= kernels.near_samples(
                 np.ascontiguousarray(sh @ R.T + t), np.ascontiguousarray(ids, dtype=np.int64),
                 np.ascontiguousarray(c), vol.origin_m, step, np.asarray(vol.shape, np.int64),
@@ -316,20 +383,6 @@ class ViewScorer:
         mask = np.zeros(len(self.state), bool)
         mask[ids[sel]] = True
         return mask
-
-    def _frontier_near(self, point_m: np.ndarray, radius_m: float) -> np.ndarray:
-        """Flat ids of the frontier voxels in the cube of half-side ``radius_m`` about a point."""
-        vol = self.volume
-        lo = np.floor((point_m - radius_m - vol.origin_m) / vol.voxel_m).astype(int)
-        hi = np.floor((point_m + radius_m - vol.origin_m) / vol.voxel_m).astype(int) + 1
-        lo = np.clip(lo, 0, vol.shape)
-        hi = np.clip(hi, 0, vol.shape)
-        if np.any(hi <= lo):
-            return np.zeros(0, np.int64)
-        grid = self.frontier.reshape(vol.shape)
-        sub = grid[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]]
-        i, j, k = np.nonzero(sub)
-        return ((i + lo[0]) * vol.shape[1] + (j + lo[1])) * vol.shape[2] + (k + lo[2])
 
     @staticmethod
     def _target_plane(region: JumpRegion, leaves_by_id: dict):
@@ -393,21 +446,58 @@ class ViewScorer:
             p.weight_target * terms["target_m2"] + p.weight_frontier * prior * terms["frontier_m2"]
         )
 
+    @property
+    def tree(self) -> cKDTree | None:
+        """k-d tree of the observed surface points (None without points), built on first use."""
+        if self._tree is None and len(self._surface_points):
+            self._tree = cKDTree(self._surface_points)
+        return self._tree
+
     def clearance_m(self, T_from: np.ndarray, cand: Candidate, n_path: int = 8) -> float:
-        """Smallest distance of the candidate camera and its path to observed surface [m]."""
-        if self.tree is None:
+        """Smallest distance of the candidate camera and its path to observed surface [m].
+
+        The first few candidates (usually the first is the goal) are measured point by point
+        against every surface point; the k-d tree is built only when more are asked for. Both
+        give the same distance to the last bit.
+        """
+        if not len(self._surface_points):
             return float("inf")
         a, b = T_from[:3, 3], cand.T_world_camera[:3, 3]
         s = np.linspace(0.0, 1.0, n_path + 1)[:, None]
         straight = a + s * (b - a)
         # The arc about the pivot that a pure rotation sweeps (then the slide along the ray).
-        arc = []
-        for f in s[1:-1, 0]:
-            Rm = rotation_about_axis(cand.axis_world, f * cand.angle_rad)
-            arc.append(Rm @ (a - cand.pivot_world_m) + cand.pivot_world_m)
-        pts = np.concatenate([straight, np.array(arc).reshape(-1, 3)])
-        d, _ = self.tree.query(pts)
+        arc = _arc_points(cand.axis_world, s[1:-1, 0] * cand.angle_rad, a, cand.pivot_world_m)
+        pts = np.concatenate([straight, arc.reshape(-1, 3)])
+        self._clearance_calls += 1
+        if self._tree is None and self._clearance_calls <= _BRUTE_CLEARANCE_CALLS:
+            return float(kernels.nearest_distance_m(pts, self._surface_points))
+        tree = self.tree
+        assert tree is not None
+        d, _ = tree.query(pts)
         return float(np.min(d))
+
+
+def _arc_points(
+    axis: np.ndarray, angles_rad: np.ndarray, start_m: np.ndarray, pivot_m: np.ndarray
+) -> np.ndarray:
+    """(A, 3) ``start_m`` rotated about the axis through ``pivot_m`` by each angle.
+
+    Each rotation is :func:`~plantnbv.common.geometry.rotation_about_axis`'s Rodrigues matrix
+    (the same operations), with the axis' cross-product matrix made once for all angles.
+    """
+    if not len(angles_rad):
+        return np.zeros((0, 3))
+    first = rotation_about_axis(axis, float(angles_rad[0]))  # checks and normalises the axis
+    a = np.asarray(axis, dtype=np.float64)
+    a = a / np.linalg.norm(a)
+    Kx = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+    KK = Kx @ Kx
+    eye = np.eye(3)
+    rel = start_m - pivot_m
+    out = [first @ rel + pivot_m]
+    for t in angles_rad[1:]:
+        out.append((eye + np.sin(t) * Kx + (1.0 - np.cos(t)) * KK) @ rel + pivot_m)
+    return np.array(out)
 
 
 def choose_scored(
@@ -440,43 +530,70 @@ def choose_scored(
     """
     notes: list[str] = []
     # Coarse to fine: every direction (axis, sign) at the largest angle from the start distance,
-    # then the other angles and distances of the best ``score_refine`` directions.
-    groups: list[tuple[JumpRegion, np.ndarray, list[Candidate]]] = []
+    # then the other angles and distances of the best ``score_refine`` directions. A direction's
+    # candidates are (row, distance) pairs of its region's moves; poses are made only for the
+    # candidates scored.
+    groups: list[tuple[_RegionMoves, np.ndarray, list[tuple[int, int]]]] = []
     for i_region, region in enumerate(regions[: params.score_max_regions]):
         mask = scorer.region_mask(region, T_world_camera, leaves_by_id)
-        by_dir: dict[tuple[float, float, float, float], list[Candidate]] = {}
-        again = i_region in served_before
-        for c in region_candidates(region, T_world_camera, params, served_before=again):
-            key = (*np.round(c.axis_world, 6), float(np.sign(c.angle_rad)))
-            by_dir.setdefault(key, []).append(c)
-        groups += [(region, mask, cs) for cs in by_dir.values()]
+        moves = _region_moves(region, T_world_camera, params, i_region in served_before)
+        # The axes differ by more than 8° (candidate_axes), so a direction is (axis, sign).
+        by_dir: dict[tuple[int, float], list[tuple[int, int]]] = {}
+        for i in range(len(moves.thetas)):
+            key = (i // moves.n_thetas, float(np.sign(moves.thetas[i])))
+            by_dir.setdefault(key, []).extend((i, j) for j in range(len(moves.dists)))
+        groups += [(moves, mask, cs) for cs in by_dir.values()]
     big_rad = float(np.radians(max(params.score_angles_deg)))
 
-    def scored_batch(pairs: list[tuple[Candidate, np.ndarray]], cells: int) -> list[Candidate]:
-        terms = scorer.predict_many(
-            [c.T_world_camera for c, _ in pairs], [m for _, m in pairs], cells
-        )
-        return [
-            replace(c, score=scorer.score(t), terms=t)
-            for (c, _), t in zip(pairs, terms, strict=True)
-        ]
+    def scored_batch(
+        items: list[tuple[_RegionMoves, np.ndarray, int, int, np.ndarray]], cells: int
+    ) -> list[dict[str, float]]:
+        return scorer.predict_many([T for *_, T in items], [m for _, m, *_ in items], cells)
 
     leads = []
-    for _, mask, cs in groups:
-        lead = next(
-            (c for c in cs if c.distance_shift_m == 0.0 and abs(abs(c.angle_rad) - big_rad) < 1e-9),
+    for moves, mask, cs in groups:
+        i, j = next(
+            (
+                (i, j)
+                for i, j in cs
+                if moves.dist_m - moves.dists[j] == 0.0
+                and abs(abs(float(moves.thetas[i])) - big_rad) < 1e-9
+            ),
             cs[0],
         )
-        leads.append((lead, mask))
+        leads.append((moves, mask, i, j, moves.pose(i, j)))
     # Every direction on a coarse ray grid, then every variant of the best directions on the
     # full grid; the coarse rest stay as fallbacks for refused candidates.
-    coarse = scored_batch(leads, params.score_coarse_rays)
-    best_dirs = sorted(range(len(groups)), key=lambda i: -coarse[i].score)[: params.score_refine]
-    fine = scored_batch(
-        [(o, groups[i][1]) for i in best_dirs for o in groups[i][2]], params.score_rays
-    )
+    coarse_terms = scored_batch(leads, params.score_coarse_rays)
+    coarse_scores = [scorer.score(t) for t in coarse_terms]
+    best_dirs = sorted(range(len(groups)), key=lambda g: -coarse_scores[g])[: params.score_refine]
+    # A lead scored on the same grid is not cast again (a pose's terms depend on it alone).
+    same_grid = params.score_coarse_rays == params.score_rays
+    fine_items: list[tuple[_RegionMoves, np.ndarray, int, int, np.ndarray]] = []
+    fine_terms: list[dict[str, float] | None] = []
+    for g in best_dirs:
+        moves, mask, cs = groups[g]
+        for i, j in cs:
+            if same_grid and (i, j) == leads[g][2:4]:
+                fine_items.append(leads[g])
+                fine_terms.append(dict(coarse_terms[g]))
+            else:
+                fine_items.append((moves, mask, i, j, moves.pose(i, j)))
+                fine_terms.append(None)
+    todo = [k for k, t in enumerate(fine_terms) if t is None]
+    new_terms = scored_batch([fine_items[k] for k in todo], params.score_rays)
+    for k, new in zip(todo, new_terms, strict=True):
+        fine_terms[k] = new
+    fine = []
+    for (moves, _, i, j, T), terms in zip(fine_items, fine_terms, strict=True):
+        assert terms is not None
+        fine.append(moves.candidate(i, j, T, scorer.score(terms), terms))
     chosen = set(best_dirs)
-    rest = [c for i, c in enumerate(coarse) if i not in chosen]
+    rest = [
+        moves.candidate(i, j, T, coarse_scores[g], coarse_terms[g])
+        for g, (moves, _, i, j, T) in enumerate(leads)
+        if g not in chosen
+    ]
     for batch in (fine, rest):  # fallbacks after every other candidate, then by score
         batch.sort(key=lambda c: (c.fallback, -c.score))
     scored = fine + rest

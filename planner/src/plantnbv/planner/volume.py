@@ -122,10 +122,7 @@ class OccupancyVolume:
 
     def states(self) -> np.ndarray:
         """(n_voxels,) uint8 FREE / OCCUPIED / UNKNOWN."""
-        s = np.full(self.n_voxels, UNKNOWN, np.uint8)
-        s[self.observed] = FREE
-        s[self.observed & (self.log_odds > 0)] = OCCUPIED
-        return s
+        return kernels.voxel_states(self.log_odds, self.observed)
 
     def counts(self) -> dict[str, int]:
         """Voxels per state."""
@@ -137,8 +134,14 @@ class OccupancyVolume:
         }
 
     def occupied_centers(self) -> np.ndarray:
-        """World centres of the occupied voxels (M, 3) [m]."""
-        return self.centers(np.flatnonzero(self.observed & (self.log_odds > 0)))
+        """World centres of the occupied voxels (M, 3) [m] (flat order)."""
+        return self.occupied_centers_of(self.states())
+
+    def occupied_centers_of(self, states: np.ndarray) -> np.ndarray:
+        """:meth:`occupied_centers` from the volume's :meth:`states`, already at hand."""
+        return kernels.state_centers(
+            states, OCCUPIED, np.asarray(self.shape, np.int64), self.origin_m, self.voxel_m
+        )
 
     # -- integration -------------------------------------------------------------------------
 
@@ -276,7 +279,7 @@ class _PixelLUT:
     scale_x: float
     scale_y: float
     n: int
-    pixel: np.ndarray  # (n·n,) flat pixel index v·W + u, -1 outside the image
+    pixel: np.ndarray  # (n·n,) int32 flat pixel index v·W + u, -1 outside the image
     width: int
     height: int
     geometry: np.ndarray  # (4,) x0, y0, scale_x, scale_y (for the compiled kernels)
@@ -298,7 +301,8 @@ def _pixel_lut_cached(key: tuple) -> _PixelLUT:
     u = np.rint(K[0, 0] * xy[:, 0] + K[0, 1] * xy[:, 1] + K[0, 2]).astype(np.int64)
     v = np.rint(K[1, 1] * xy[:, 1] + K[1, 2]).astype(np.int64)
     inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
-    pixel = np.where(inside, v * W + u, -1).astype(np.int64)
+    # int32: half the memory of int64 for the integration's scattered look-ups
+    pixel = np.where(inside, v * W + u, -1).astype(np.int32)
     sx, sy = n / (x1 - x0), n / (y1 - y0)
     return _PixelLUT(x0, y0, sx, sy, n, pixel, W, H, np.array([x0, y0, sx, sy]))
 
