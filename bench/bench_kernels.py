@@ -61,7 +61,7 @@ for kind, seed in cases:
                            saturated=r.saturated)
         res = planner.plan(r.depth_m, fl, r.K, T, r.distortion, box_world_m=box)
         if all(s in res.cpu_timings_s for s in stages):
-            cpu.append({s: res.cpu_timings_s[s] * 1e3 for s in stages})
+            cpu.append({s: res.cpu_timings_s[s] * 1e3 for s in stages} | {"kind": kind})
         goal = None if res.goal is None else res.goal.T_world_camera.copy()
         seq.append((goal, res.reason, res.score, dict(res.track_ids)))
         if res.goal is None:
@@ -161,6 +161,25 @@ def main() -> int:
         name = "whole plan" if stage is None else stage
         lines.append(
             f"| {name} | {bm:.2f} | {bp:.2f} | {km:.2f} | {kp:.2f} | {bm / max(km, 1e-9):.2f}× |"
+        )
+    lines += [
+        "",
+        "Per scene kind, median [ms] (baseline → kernels; the issue's targets: segmentation "
+        "≤ 5 ms on `plant`, whole plan ≤ 30 ms):",
+        "",
+        "| kind | views | segmentation | whole plan | whole plan p95 |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for kind in KINDS:
+        kb = [c for c in cpu_b if c.get("kind") == kind]
+        kk = [c for c in cpu_k if c.get("kind") == kind]
+        if not kb or not kk:
+            continue
+        (sb, _), (sk, _) = _stats(kb, "segmentation"), _stats(kk, "segmentation")
+        (wb, wpb), (wk, wpk) = _stats(kb, None), _stats(kk, None)
+        lines.append(
+            f"| {kind} | {len(kk)} | {sb:.2f} → {sk:.2f} | {wb:.2f} → {wk:.2f} | "
+            f"{wpb:.2f} → {wpk:.2f} |"
         )
     lines += [
         "",
