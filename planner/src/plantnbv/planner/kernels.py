@@ -4,7 +4,9 @@ The planner's per-ray and per-voxel work is a loop with an early exit or a handf
 operations per element, which NumPy can only express as whole-array passes (every step of every
 ray, temporaries per operation). These kernels run the same arithmetic, element by element, in
 machine code: the float32/float64 types of each quantity are those of the vectorised versions
-they replace, so the results agree with them to the rounding of a fused multiply-add.
+they replace, so the results agree with them to the rounding of a fused multiply-add. Two
+kernels use closed forms instead of LAPACK (``plane_fits``, ``curtain_fit``: 3×3 problems, where
+the call overhead dominated) and agree with it to the last digits (docs/design.md).
 
 Compiled on first use and cached on disk next to this file (``cache=True``); ``warm()`` compiles
 every kernel ahead of a timed run. ``nogil``: a planner thread does not hold up the node's
