@@ -233,11 +233,27 @@ def test_one_huge_command_seq_does_not_lock_out_the_wam_sim(cell):
     assert np.linalg.norm(camera_pose_world(WAM, js.q_rad)[:3, 3] - T[:3, 3]) < 1e-3
 
 
-def _stall_streaming(bridge: ArmBridgeNode) -> threading.Event:
-    """Make the bridge's setpoint stream stop while the event is set (a stalled process)."""
+def _stall_streaming(bridge: ArmBridgeNode, after_setpoints: int = 5) -> threading.Event:
+    """Make the bridge's setpoint stream stop while the event is set (a stalled process).
+
+    The event sets itself after ``after_setpoints`` streamed setpoints, so the stall always
+    falls inside the motion, however late an observer sees that the arm is moving.
+    """
     stalled = threading.Event()
     setpoint = bridge.lifecycle.setpoint
-    bridge.lifecycle.setpoint = lambda now_s: None if stalled.is_set() else setpoint(now_s)
+    streamed = [0]
+
+    def stalling(now_s):
+        if stalled.is_set():
+            return None
+        out = setpoint(now_s)
+        if out is not None:
+            streamed[0] += 1
+            if streamed[0] == after_setpoints:
+                stalled.set()
+        return out
+
+    bridge.lifecycle.setpoint = stalling
     return stalled
 
 
@@ -251,7 +267,7 @@ def test_a_latched_wam_sim_fault_refuses_goals_until_the_operator_clears_it(cell
     stalled = _stall_streaming(c.bridge)
     c.put_goal(_far_goal(10))
     c.watch.until(lambda w: w.state(lambda m: m.goal_seq == 10 and m.status == "moving"), "moving")
-    stalled.set()
+    assert stalled.wait(30.0)
     st = c.watch.until(
         lambda w: w.state(lambda m: m.status == ArmStatus.FAULT and "heartbeat" in m.message),
         "heartbeat fault",
@@ -289,7 +305,7 @@ def test_after_a_heartbeat_fault_the_bridge_recovers_by_itself_when_configured(c
     stalled = _stall_streaming(c.bridge)
     c.put_goal(_far_goal(20))
     c.watch.until(lambda w: w.state(lambda m: m.goal_seq == 20 and m.status == "moving"), "moving")
-    stalled.set()
+    assert stalled.wait(30.0)
     c.watch.until(
         lambda w: w.state(lambda m: m.status == ArmStatus.FAULT and "heartbeat" in m.message),
         "heartbeat fault",
