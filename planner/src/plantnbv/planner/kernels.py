@@ -845,7 +845,7 @@ def grow_regions(
 @_jit
 def frame_masks(
     depth: np.ndarray, flags: np.ndarray, exclude: int, valid: int, out_of_box: int, jump: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """The segmentation's pixel classes of one frame (see ``segmentation.segment_leaves``).
 
     Args:
@@ -853,12 +853,11 @@ def frame_masks(
             bits that keep a pixel out of leaves; ``valid``, ``out_of_box``, ``jump`` the bits.
 
     Returns:
-        ``(measured, usable, passable, jump_edge, n_usable)``: (H, W) bool masks — finite
-        positive depth and VALID; and none of ``exclude``; and not out of the box; and a jump
-        edge — and the number of usable pixels.
+        ``(usable, passable, jump_edge, n_usable)``: (H, W) bool masks of the measured pixels
+        (finite positive depth, VALID) that carry none of ``exclude``, that are not out of the
+        box, and that are jump edges; and the number of usable pixels.
     """
     H, W = depth.shape
-    measured = np.zeros((H, W), np.bool_)
     usable = np.zeros((H, W), np.bool_)
     passable = np.zeros((H, W), np.bool_)
     jump_edge = np.zeros((H, W), np.bool_)
@@ -869,13 +868,12 @@ def frame_masks(
             f = flags[y, x]
             if not (math.isfinite(z) and z > 0 and (f & valid) != 0):
                 continue
-            measured[y, x] = True
             if (f & exclude) == 0:
                 usable[y, x] = True
                 n += 1
             passable[y, x] = (f & out_of_box) == 0
             jump_edge[y, x] = (f & jump) != 0
-    return measured, usable, passable, jump_edge, n
+    return usable, passable, jump_edge, n
 
 
 @_jit
@@ -1426,6 +1424,25 @@ def curtain_fit(
 
 
 @_jit
+def _marked_points(mark: np.ndarray, labels: np.ndarray, pts: np.ndarray, lab: int) -> np.ndarray:
+    """(N, 3) points of the ``mark`` pixels labelled ``lab``, in raster order."""
+    H, W = labels.shape
+    n = 0
+    for y in range(H):
+        for x in range(W):
+            if mark[y, x] and labels[y, x] == lab:
+                n += 1
+    out = np.empty((n, 3))
+    i = 0
+    for y in range(H):
+        for x in range(W):
+            if mark[y, x] and labels[y, x] == lab:
+                out[i, 0], out[i, 1], out[i, 2] = pts[y, x, 0], pts[y, x, 1], pts[y, x, 2]
+                i += 1
+    return out
+
+
+@_jit
 def curtain_sides(
     idx_p: np.ndarray,
     idx_q: np.ndarray,
@@ -1479,37 +1496,7 @@ def curtain_sides(
         for yy in range(y - band, y + band + 1):
             for xx in range(x - band, x + band + 1):
                 mark[min(max(yy, 0), H - 1), min(max(xx, 0), W - 1)] = True
-    n_a = 0
-    n_b = 0
-    for y in range(H):
-        for x in range(W):
-            if mark[y, x]:
-                if labels[y, x] == a:
-                    n_a += 1
-                elif labels[y, x] == b:
-                    n_b += 1
-    side_a = np.empty((n_a, 3))
-    side_b = np.empty((n_b, 3))
-    ia = 0
-    ib = 0
-    for y in range(H):
-        for x in range(W):
-            if mark[y, x]:
-                if labels[y, x] == a:
-                    side_a[ia, 0], side_a[ia, 1], side_a[ia, 2] = (
-                        pts[y, x, 0],
-                        pts[y, x, 1],
-                        pts[y, x, 2],
-                    )
-                    ia += 1
-                elif labels[y, x] == b:
-                    side_b[ib, 0], side_b[ib, 1], side_b[ib, 2] = (
-                        pts[y, x, 0],
-                        pts[y, x, 1],
-                        pts[y, x, 2],
-                    )
-                    ib += 1
-    return True, side_a, side_b, cur
+    return True, _marked_points(mark, labels, pts, a), _marked_points(mark, labels, pts, b), cur
 
 
 # -- jump-edge regions: pixel classification ------------------------------------------------

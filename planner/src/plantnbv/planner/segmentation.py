@@ -571,7 +571,7 @@ def segment_leaves(
     rays = pixel_rays(Km, distortion, H, W)
     # ``passable``: regions may be merged across these pixels (jump-edge curtains, unlabelled
     # plant pixels), not across background: see merge_regions.
-    _, usable, passable, jump, n_usable = kernels.frame_masks(
+    usable, passable, jump, n_usable = kernels.frame_masks(
         np.ascontiguousarray(depth), np.ascontiguousarray(fl), int(p.exclude_flags), VALID,
         OUT_OF_BOX, JUMP_EDGE,
     )  # fmt: skip
