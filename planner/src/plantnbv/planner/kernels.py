@@ -845,7 +845,7 @@ def grow_regions(
 @_jit
 def frame_masks(
     depth: np.ndarray, flags: np.ndarray, exclude: int, valid: int, out_of_box: int, jump: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, tuple[int, int, int, int]]:
     """The segmentation's pixel classes of one frame (see ``segmentation.segment_leaves``).
 
     Args:
@@ -853,16 +853,20 @@ def frame_masks(
             bits that keep a pixel out of leaves; ``valid``, ``out_of_box``, ``jump`` the bits.
 
     Returns:
-        ``(usable, passable, jump_edge, n_usable)``: (H, W) bool masks of the measured pixels
-        (finite positive depth, VALID) that carry none of ``exclude``, that are not out of the
-        box, and that are jump edges; and the number of usable pixels.
+        ``(usable, passable, jump_edge, n_usable, box)``: (H, W) bool masks of the measured
+        pixels (finite positive depth, VALID) that carry none of ``exclude``, that are not out
+        of the box, and that are jump edges; the number of usable pixels; and the bounding box
+        ``(row_min, row_max, col_min, col_max)`` (inclusive) of the usable pixels (all -1 when
+        there are none).
     """
     H, W = depth.shape
     usable = np.zeros((H, W), np.bool_)
     passable = np.zeros((H, W), np.bool_)
     jump_edge = np.zeros((H, W), np.bool_)
     n = 0
+    r_lo, r_hi, c_lo, c_hi = -1, -1, W, -1
     for y in range(H):
+        n_row = n
         for x in range(W):
             z = depth[y, x]
             f = flags[y, x]
@@ -871,9 +875,16 @@ def frame_masks(
             if (f & exclude) == 0:
                 usable[y, x] = True
                 n += 1
+                c_lo = min(c_lo, x)
+                c_hi = max(c_hi, x)
             passable[y, x] = (f & out_of_box) == 0
             jump_edge[y, x] = (f & jump) != 0
-    return usable, passable, jump_edge, n
+        if n > n_row:
+            r_lo = y if r_lo < 0 else r_lo
+            r_hi = y
+    if n == 0:
+        c_lo = -1
+    return usable, passable, jump_edge, n, (r_lo, r_hi, c_lo, c_hi)
 
 
 @_jit
@@ -1082,6 +1093,253 @@ def label_moments(
         out[lab, 8] += y * z
         out[lab, 9] += z * z
     return out
+
+
+@_jit
+def crop_images(
+    depth: np.ndarray,
+    rays: np.ndarray,
+    jac: np.ndarray,
+    usable: np.ndarray,
+    passable: np.ndarray,
+    jump: np.ndarray,
+    r0: int,
+    r1: int,
+    c0: int,
+    c1: int,
+) -> tuple[
+    np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+    np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+]:  # fmt: skip
+    """The contiguous crop images the segmentation reads (see ``segmentation.segment_leaves``).
+
+    Args:
+        depth: (H, W) float64 z-depth [m]; rays: (H, W, 3) float64 z = 1 rays; jac: (H, W)
+            float64 ray Jacobian; usable, passable, jump: (H, W) bool masks.
+        r0, r1, c0, c1: the crop ``[r0:r1, c0:c1]``.
+
+    Returns:
+        ``(Z, X, Y, rx, ry, rx32, ry32, jac, usable, passable, jump)`` of the crop: the depth,
+        the points' x = z·rx and y = z·ry, the rays' x and y (float64 and float32), the
+        Jacobian (float64) and the three masks.
+    """
+    h, w = r1 - r0, c1 - c0
+    Z = np.empty((h, w))
+    X = np.empty((h, w))
+    Y = np.empty((h, w))
+    rx = np.empty((h, w))
+    ry = np.empty((h, w))
+    rx32 = np.empty((h, w), np.float32)
+    ry32 = np.empty((h, w), np.float32)
+    jc = np.empty((h, w))
+    us = np.empty((h, w), np.bool_)
+    ps = np.empty((h, w), np.bool_)
+    jp = np.empty((h, w), np.bool_)
+    for y in range(h):
+        for x in range(w):
+            z = depth[r0 + y, c0 + x]
+            a, b = rays[r0 + y, c0 + x, 0], rays[r0 + y, c0 + x, 1]
+            Z[y, x] = z
+            X[y, x] = z * a
+            Y[y, x] = z * b
+            rx[y, x] = a
+            ry[y, x] = b
+            rx32[y, x] = np.float32(a)
+            ry32[y, x] = np.float32(b)
+            jc[y, x] = jac[r0 + y, c0 + x]
+            us[y, x] = usable[r0 + y, c0 + x]
+            ps[y, x] = passable[r0 + y, c0 + x]
+            jp[y, x] = jump[r0 + y, c0 + x]
+    return Z, X, Y, rx, ry, rx32, ry32, jc, us, ps, jp
+
+
+@_jit
+def masked_depth32(depth: np.ndarray, usable: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The images the normalized-convolution smoothing filters (see ``segmentation.smooth_depth``).
+
+    Args:
+        depth: (H, W) float64 z-depth [m]; usable: (H, W) bool mask.
+
+    Returns:
+        ``(num, den)``: float32 depth on the usable pixels (0 elsewhere), as
+        ``np.where(usable, depth, 0.0).astype(np.float32)``, and the float32 mask.
+    """
+    H, W = depth.shape
+    num = np.empty((H, W), np.float32)
+    den = np.empty((H, W), np.float32)
+    zero, one = np.float32(0.0), np.float32(1.0)
+    for y in range(H):
+        for x in range(W):
+            u = usable[y, x]
+            num[y, x] = np.float32(depth[y, x]) if u else zero
+            den[y, x] = one if u else zero
+    return num, den
+
+
+@_jit
+def normalized_depth(num: np.ndarray, den: np.ndarray, usable: np.ndarray) -> np.ndarray:
+    """The smoothed depth ``num / den`` in float32, NaN outside ``usable`` or where ``den``
+    is at most 1e-6 (see ``segmentation.smooth_depth``).
+
+    Args:
+        num, den: (H, W) float32 filtered numerator and denominator; usable: (H, W) bool mask.
+
+    Returns:
+        (H, W) float32 smoothed depth.
+    """
+    H, W = num.shape
+    zs = np.empty((H, W), np.float32)
+    tiny = np.float32(1e-6)
+    nan = np.float32(np.nan)
+    for y in range(H):
+        for x in range(W):
+            d = den[y, x]
+            q = num[y, x] / d
+            zs[y, x] = q if usable[y, x] and d > tiny else nan
+    return zs
+
+
+@_jit
+def regions_and_moments(
+    zs: np.ndarray,
+    usable: np.ndarray,
+    rx: np.ndarray,
+    ry: np.ndarray,
+    step: int,
+    cos_thr: float,
+    dist_max: float,
+    seed_min: int,
+    X: np.ndarray,
+    Y: np.ndarray,
+    Z: np.ndarray,
+) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`grow_regions` on fresh outputs, and the regions' moments (:func:`label_moments`).
+
+    Args:
+        zs, usable, rx, ry, step, cos_thr, dist_max, seed_min: as for :func:`grow_regions`.
+        X, Y, Z: (H, W) float64 raw point coordinates [m].
+
+    Returns:
+        ``(n_regions, nx, ny, nz, labels, moments)``: the float32 normal images (NaN where
+        none), the int32 labels and the (n_regions + 1, 10) moments of the labelled pixels
+        summed in raster order.
+    """
+    H, W = zs.shape
+    nx = np.full((H, W), np.nan, np.float32)
+    ny = np.full((H, W), np.nan, np.float32)
+    nz = np.full((H, W), np.nan, np.float32)
+    labels = np.empty((H, W), np.int32)
+    n = grow_regions(zs, usable, rx, ry, step, cos_thr, dist_max, seed_min, nx, ny, nz, labels)
+    flat = labels.ravel()
+    mom = label_moments(flat, np.flatnonzero(flat), X.ravel(), Y.ravel(), Z.ravel(), n + 1)
+    return n, nx, ny, nz, labels, mom
+
+
+@_jit
+def apply_merge(
+    labels: np.ndarray, rep: np.ndarray, mom: np.ndarray, min_pixels: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Relabel by a merge map and drop the small merged regions (see ``segmentation``).
+
+    Args:
+        labels: (H, W) int32 region labels; rep: (R,) int64 representative of every label;
+        mom: (R, 10) moments of the labels; ``min_pixels``: smaller merged regions (other than
+        label 0) are dropped.
+
+    Returns:
+        ``(labels, merged)``: the int32 labels ``rep[labels]`` with the dropped regions' pixels
+        0, and the moments of the merged regions (summed in label order, as ``np.add.at``),
+        zero for the dropped ones.
+    """
+    R = mom.shape[0]
+    merged = np.zeros_like(mom)
+    for i in range(rep.shape[0]):
+        for j in range(mom.shape[1]):
+            merged[rep[i], j] += mom[i, j]
+    keep_lut = np.empty(R, np.int32)
+    for i in range(R):
+        small = i > 0 and merged[i, 0] < min_pixels
+        if small:
+            merged[i, :] = 0.0
+        keep_lut[i] = 0 if small else i
+    H, W = labels.shape
+    out = np.empty((H, W), np.int32)
+    for y in range(H):
+        for x in range(W):
+            out[y, x] = keep_lut[rep[labels[y, x]]]
+    return out, merged
+
+
+@_jit
+def filled_moments(
+    before: np.ndarray,
+    after: np.ndarray,
+    X: np.ndarray,
+    Y: np.ndarray,
+    Z: np.ndarray,
+    merged: np.ndarray,
+) -> np.ndarray:
+    """The moments after border filling: ``merged`` plus those of the filled pixels.
+
+    Args:
+        before, after: (H, W) int32 labels before and after the filling.
+        X, Y, Z: (H, W) float64 point coordinates [m]; merged: (R, 10) moments before filling.
+
+    Returns:
+        (R, 10) ``merged + label_moments(filled pixels)`` (the filled pixels' sums in raster
+        order, then added).
+    """
+    b, a = before.ravel(), after.ravel()
+    idx = np.empty(a.shape[0], np.int64)
+    k = 0
+    for q in range(a.shape[0]):
+        if b[q] == 0 and a[q] > 0:
+            idx[k] = q
+            k += 1
+    lm = label_moments(a, idx[:k], X.ravel(), Y.ravel(), Z.ravel(), merged.shape[0])
+    return merged + lm
+
+
+@_jit
+def frame_outputs(
+    labels: np.ndarray,
+    keep: np.ndarray,
+    nx: np.ndarray,
+    ny: np.ndarray,
+    nz: np.ndarray,
+    r0: int,
+    c0: int,
+    H: int,
+    W: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The full-frame label and normal images from the crop's (see ``segmentation``).
+
+    Args:
+        labels: (h, w) int32 crop labels; keep: the labels kept, in their new order (label
+            ``keep[i]`` becomes ``i + 1``, the others 0); nx, ny, nz: (h, w) float32 normals.
+        r0, c0: the crop's first row and column; H, W: the frame's size.
+
+    Returns:
+        ``(labels, normals)``: (H, W) uint16 new labels (0 outside the crop) and (H, W, 3)
+        float64 normals (NaN outside the crop).
+    """
+    h, w = labels.shape
+    top = 0
+    for y in range(h):
+        for x in range(w):
+            top = max(top, labels[y, x])
+    lut = np.zeros(top + 1, np.uint16)
+    for i in range(keep.shape[0]):
+        lut[keep[i]] = i + 1
+    out = np.zeros((H, W), np.uint16)
+    nrm = np.full((H, W, 3), np.nan)
+    for y in range(h):
+        for x in range(w):
+            out[r0 + y, c0 + x] = lut[labels[y, x]]
+            nrm[r0 + y, c0 + x, 0] = nx[y, x]
+            nrm[r0 + y, c0 + x, 1] = ny[y, x]
+            nrm[r0 + y, c0 + x, 2] = nz[y, x]
+    return out, nrm
 
 
 @_jit
@@ -1608,3 +1866,12 @@ def _plan_synthetic_frame() -> None:
         pix, pix, 0, 8, jump, labels, pts, 2, 1, 2, 1, 40
     )
     curtain_fit(side_a, side_b, curtain, 300)
+    # Region growing and the moments, which a plan runs inside regions_and_moments, as entry
+    # points of their own (the reference tests and the benchmarks call them).
+    zs = np.full((8, 8), 0.3, np.float32)
+    ray = np.zeros((8, 8), np.float32)
+    nrm = [np.full((8, 8), np.nan, np.float32) for _ in range(3)]
+    lab = np.empty((8, 8), np.int32)
+    n_reg = grow_regions(zs, np.ones((8, 8), np.bool_), ray, ray, 1, 0.9, 0.01, 3, *nrm, lab)
+    flat, xyz = lab.ravel(), np.zeros(64)
+    label_moments(flat, np.flatnonzero(flat), xyz, xyz, xyz, n_reg + 1)

@@ -131,10 +131,14 @@ def check_frame_arrays(depth_m, flags, K) -> tuple[np.ndarray, np.ndarray, np.nd
     return depth.astype(np.float64), fl.astype(np.uint8), Km
 
 
-def _gauss_weights(sigma_px: float) -> np.ndarray:
+@functools.lru_cache(maxsize=8)
+def _gauss_weights32(sigma_px: float) -> np.ndarray:
+    """The normalized Gaussian taps truncated at 2σ, in float32 (read-only, cached)."""
     r = max(int(np.ceil(2.0 * sigma_px)), 1)
     w = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma_px) ** 2)
-    return w / w.sum()
+    w = (w / w.sum()).astype(np.float32)
+    w.setflags(write=False)
+    return w
 
 
 def smooth_depth(depth: np.ndarray, usable: np.ndarray, sigma_px: float) -> np.ndarray:
@@ -148,15 +152,12 @@ def smooth_depth(depth: np.ndarray, usable: np.ndarray, sigma_px: float) -> np.n
     """
     if sigma_px <= 0:
         return np.where(usable, depth, np.nan).astype(np.float32)
-    w = _gauss_weights(sigma_px).astype(np.float32)
-    den = usable.astype(np.float32)
-    num = np.where(usable, depth, 0.0).astype(np.float32)
+    w = _gauss_weights32(float(sigma_px))
+    usable = np.ascontiguousarray(usable, dtype=bool)
+    num, den = kernels.masked_depth32(np.ascontiguousarray(depth, dtype=np.float64), usable)
     num = cv2.sepFilter2D(num, -1, w, w, borderType=cv2.BORDER_CONSTANT)
     den = cv2.sepFilter2D(den, -1, w, w, borderType=cv2.BORDER_CONSTANT)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        zs = num / den
-    zs[~(usable & (den > 1e-6))] = np.nan
-    return zs
+    return kernels.normalized_depth(num, den, usable)
 
 
 def planes_from_moments(m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -565,132 +566,129 @@ def segment_leaves(
     Raises:
         PlannerInputError: arrays of the wrong shape or type.
     """
-    p = params or SegmentationParams()
+    p = params or _default_params()
     depth, fl, Km = check_frame_arrays(depth_m, flags, K)
     H, W = depth.shape
-    rays = pixel_rays(Km, distortion, H, W)
+    rays = _rays_of(Km, distortion, H, W)
     # ``passable``: regions may be merged across these pixels (jump-edge curtains, unlabelled
     # plant pixels), not across background: see merge_regions.
-    usable, passable, jump, n_usable = kernels.frame_masks(
-        np.ascontiguousarray(depth), np.ascontiguousarray(fl), int(p.exclude_flags), VALID,
-        OUT_OF_BOX, JUMP_EDGE,
-    )  # fmt: skip
-    pts_full = kernels.points_from_depth(
-        np.ascontiguousarray(depth, dtype=np.float64), np.ascontiguousarray(rays, dtype=np.float64)
+    usable, passable, jump, n_usable, box = kernels.frame_masks(
+        depth, np.ascontiguousarray(fl), int(p.exclude_flags), VALID, OUT_OF_BOX, JUMP_EDGE
     )
-    labels_full = np.zeros((H, W), np.uint16)
-    normals_full = np.full((H, W, 3), np.nan)
+    pts_full = kernels.points_from_depth(depth, np.ascontiguousarray(rays, dtype=np.float64))
     if n_usable < p.min_leaf_pixels:
+        labels_full = np.zeros((H, W), np.uint16)
+        normals_full = np.full((H, W, 3), np.nan)
         return SegmentationResult(labels_full, [], pts_full, usable, normals_full)
     # Work on the bounding box of the usable pixels (the box filter leaves the plant only).
-    rows = np.flatnonzero(usable.any(axis=1))
-    cols = np.flatnonzero(usable.any(axis=0))
     m = p.normal_step_px + 1
-    crop = (
-        slice(max(rows[0] - m, 0), min(rows[-1] + m + 1, H)),
-        slice(max(cols[0] - m, 0), min(cols[-1] + m + 1, W)),
+    r0, r1 = max(box[0] - m, 0), min(box[1] + m + 1, H)
+    c0, c1 = max(box[2] - m, 0), min(box[3] + m + 1, W)
+    crop = kernels.crop_images(
+        depth, rays, _jacobian_of(rays), usable, passable, jump, r0, r1, c0, c1
     )
-    jac = _jacobian_of(rays)[crop]
-    result = _segment_crop(
-        depth[crop], usable[crop], rays[crop], jac, pts_full[crop], p, with_outlines,
-        passable[crop], split_hints, jump[crop],
-    )  # fmt: skip
-    labels_crop, leaves, normals_crop = result
-    labels_full[crop] = labels_crop
-    normals_full[crop] = normals_crop
-    return SegmentationResult(labels_full, leaves, pts_full, usable, normals_full)
-
-
-def _segment_crop(
-    depth,
-    usable,
-    rays,
-    jac,
-    pts,
-    p: SegmentationParams,
-    with_outlines: bool,
-    passable=None,
-    split_hints=None,
-    jump=None,
-):
-    H, W = depth.shape
-    # Contiguous per-coordinate images: every flat gather below reads them without a copy.
-    rx, ry = np.ascontiguousarray(rays[..., 0]), np.ascontiguousarray(rays[..., 1])
-    Z = np.ascontiguousarray(depth)
-    X, Y = Z * rx, Z * ry
-    labels = np.zeros((H, W), np.uint16)
-
-    # Smoothing, normals and region growing. A normal needs its whole (2s+1)² window usable, so
-    # that the differences never reach across an excluded jump-edge curtain into another
-    # surface; regions are the connected components of the compatibility graph of 4-neighbours.
-    zs = smooth_depth(depth, usable, p.smoothing_sigma_px)
-    nx, ny, nz = (np.full((H, W), np.nan, np.float32) for _ in range(3))
-    lab = np.empty((H, W), np.int32)
-    n_regions = kernels.grow_regions(
-        zs, np.ascontiguousarray(usable), rx.astype(np.float32), ry.astype(np.float32),
-        p.normal_step_px, float(np.cos(np.radians(p.normal_angle_deg))), p.point_plane_dist_m,
-        max(3, p.min_leaf_pixels // 6), nx, ny, nz, lab,
-    )  # fmt: skip
-    normals = np.stack([nx, ny, nz], axis=-1)
-    if n_regions == 0:
-        return labels, [], normals
-
-    # Plane refit per region (raw points) and merging of regions on one plane.
-    Xf, Yf, Zf = X.ravel(), Y.ravel(), Z.ravel()
-    mom = kernels.label_moments(lab.ravel(), np.flatnonzero(lab.ravel()), Xf, Yf, Zf, n_regions + 1)
-    rep = merge_regions(lab, mom, p, passable, split_hints, jump, pts)
-    lab = rep[lab].astype(np.int32)
-    merged = np.zeros_like(mom)
-    np.add.at(merged, rep, mom)
-    # Small leftovers (curtain-like bits at edges) are dropped before filling, so that they do
-    # not capture the border pixels of a real leaf.
-    small = merged[:, 0] < max(3, p.min_leaf_pixels // 2)
-    small[0] = False
-    lab[small[lab]] = 0
-    merged[small] = 0.0
-
-    # Border filling: unlabelled usable pixels next to a leaf, on its plane.
-    before = lab.ravel() == 0
-    lab = _fill(lab, usable, X, Y, Z, p, merged)
-
-    # Final planes (the merged moments plus the filled pixels'), area, size filter, order.
-    flat = lab.ravel()
-    sel = flat > 0
-    new = np.flatnonzero(before & sel)
-    n_lab = merged.shape[0]
-    mom = merged + kernels.label_moments(flat, new, Xf, Yf, Zf, n_lab)
-    nrm, off, cen, rms = planes_from_moments(mom)
-    area = kernels.leaf_areas(
-        flat.astype(np.int32, copy=False), rx.ravel(), ry.ravel(), Zf,
-        np.ascontiguousarray(jac, dtype=np.float64).ravel(), np.ascontiguousarray(nrm[:, 0]),
-        np.ascontiguousarray(nrm[:, 1]), np.ascontiguousarray(nrm[:, 2]),
-        float(np.cos(np.radians(p.max_incidence_deg))), n_lab,
-    )  # fmt: skip
-    count = mom[:, 0]
-    ok = (count >= p.min_leaf_pixels) & (area >= p.min_leaf_area_m2)
-    ok[0] = False
-    keep = np.flatnonzero(ok)
-    keep = keep[np.argsort(-count[keep], kind="stable")]
-    labels = _relabel(lab, keep)
+    pts = pts_full[r0:r1, c0:c1]
+    lab, keep, (nx, ny, nz), fits = _segment_crop(crop, pts, p, split_hints)
+    labels_full, normals_full = kernels.frame_outputs(lab, keep, nx, ny, nz, r0, c0, H, W)
+    if not len(keep):
+        return SegmentationResult(labels_full, [], pts_full, usable, normals_full)
+    nrm, off, cen, area, count, rms = fits
     lines = (
-        outlines(labels, pts, nrm[keep], cen[keep])
+        outlines(labels_full[r0:r1, c0:c1], pts, nrm[keep], cen[keep])
         if with_outlines
         else [np.zeros((0, 3))] * len(keep)
     )
+    off_l, area_l, count_l, rms_l = off.tolist(), area.tolist(), count.tolist(), rms.tolist()
     leaves = [
         LeafPlane(
             id=new_id,
             normal=nrm[old].copy(),
-            offset_m=float(off[old]),
+            offset_m=off_l[old],
             centroid_m=cen[old].copy(),
-            area_m2=float(area[old]),
-            n_pixels=int(count[old]),
-            rms_m=float(rms[old]),
+            area_m2=area_l[old],
+            n_pixels=int(count_l[old]),
+            rms_m=rms_l[old],
             outline_m=line,
         )
-        for new_id, (old, line) in enumerate(zip(keep, lines, strict=True), start=1)
+        for new_id, (old, line) in enumerate(zip(keep.tolist(), lines, strict=True), start=1)
     ]
-    return labels, leaves, normals
+    return SegmentationResult(labels_full, leaves, pts_full, usable, normals_full)
+
+
+@functools.lru_cache(maxsize=1)
+def _default_params() -> SegmentationParams:
+    """The default parameters, built (and validated) once: they are frozen."""
+    return SegmentationParams()
+
+
+_RAYS_CACHE: dict[tuple, np.ndarray] = {}
+
+
+def _rays_of(Km: np.ndarray, distortion, H: int, W: int) -> np.ndarray:
+    """:func:`pixel_rays`, memoized on the raw bytes of K and the distortion (cheaper keys)."""
+    try:
+        dist = None if distortion is None else np.asarray(distortion, dtype=np.float64)
+    except (TypeError, ValueError):
+        return pixel_rays(Km, distortion, H, W)
+    key = (Km.tobytes(), None if dist is None else (dist.shape, dist.tobytes()), H, W)
+    hit = _RAYS_CACHE.get(key)
+    if hit is None:
+        if len(_RAYS_CACHE) > 8:
+            _RAYS_CACHE.clear()
+        hit = _RAYS_CACHE[key] = pixel_rays(Km, distortion, H, W)
+    return hit
+
+
+def _segment_crop(crop, pts, p: SegmentationParams, split_hints):
+    """Segmentation of the crop images (:func:`plantnbv.planner.kernels.crop_images`).
+
+    Returns:
+        ``(labels, keep, (nx, ny, nz), fits)``: the crop's int32 labels, the labels kept as
+        leaves (int64, in leaf order), the float32 normal images, and per label the plane fits
+        ``(normals, offsets, centroids, areas, counts, rms)`` (None without regions).
+    """
+    Z, X, Y, rx, ry, rx32, ry32, jac, usable, passable, jump = crop
+    # Smoothing, normals and region growing. A normal needs its whole (2s+1)² window usable, so
+    # that the differences never reach across an excluded jump-edge curtain into another
+    # surface; regions are the connected components of the compatibility graph of 4-neighbours.
+    zs = smooth_depth(Z, usable, p.smoothing_sigma_px)
+    n_regions, nx, ny, nz, lab, mom = kernels.regions_and_moments(
+        zs, usable, rx32, ry32, p.normal_step_px, float(np.cos(np.radians(p.normal_angle_deg))),
+        p.point_plane_dist_m, max(3, p.min_leaf_pixels // 6), X, Y, Z,
+    )  # fmt: skip
+    if n_regions == 0:
+        return lab, np.zeros(0, np.int64), (nx, ny, nz), None
+
+    # Plane refit per region (raw points) and merging of regions on one plane.
+    rep = merge_regions(lab, mom, p, passable, split_hints, jump, pts)
+    # Small leftovers (curtain-like bits at edges) are dropped before filling, so that they do
+    # not capture the border pixels of a real leaf.
+    lab, merged = kernels.apply_merge(
+        lab, np.ascontiguousarray(rep, dtype=np.int64), mom, max(3, p.min_leaf_pixels // 2)
+    )
+
+    # Border filling: unlabelled usable pixels next to a leaf, on its plane.
+    filled = _fill(lab, usable, X, Y, Z, p, merged)
+
+    # Final planes (the merged moments plus the filled pixels'), area, size filter, order.
+    mom = kernels.filled_moments(lab, filled, X, Y, Z, merged)
+    n_lab = mom.shape[0]
+    nrm, off, cen, rms = planes_from_moments(mom)
+    n0, n1, n2 = np.ascontiguousarray(nrm.T)
+    area = kernels.leaf_areas(
+        filled.ravel(), rx.ravel(), ry.ravel(), Z.ravel(), jac.ravel(), n0, n1, n2,
+        float(np.cos(np.radians(p.max_incidence_deg))), n_lab,
+    )  # fmt: skip
+    count = mom[:, 0]
+    count_l, area_l = count.tolist(), area.tolist()
+    keep_l = [
+        k
+        for k in range(1, n_lab)
+        if count_l[k] >= p.min_leaf_pixels and area_l[k] >= p.min_leaf_area_m2
+    ]
+    keep_l.sort(key=lambda k: -count_l[k])  # stable: ties keep the label order
+    keep = np.array(keep_l, dtype=np.int64)
+    return filled, keep, (nx, ny, nz), (nrm, off, cen, area, count, rms)
 
 
 _JAC_CACHE: dict[int, tuple[np.ndarray, np.ndarray]] = {}
