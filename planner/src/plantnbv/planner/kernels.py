@@ -1522,6 +1522,43 @@ def pair_table(
 
 
 @_jit
+def region_pairs(
+    labels: np.ndarray, through: np.ndarray, steps: int, jump: np.ndarray, mom: np.ndarray
+) -> tuple[
+    np.ndarray, np.ndarray, np.ndarray, int, np.ndarray, np.ndarray, np.ndarray, np.ndarray
+]:  # fmt: skip
+    """The adjacent region pairs of ``segmentation.merge_regions``, in one call.
+
+    :func:`spread_labels`, :func:`meeting_pixels` and :func:`pair_table` in turn, then each
+    distinct pair's two labels and the sum of their moment rows.
+
+    Args:
+        labels: (H, W) int32 region labels; through: (H, W) bool pixels the labels grow
+            through; steps: growth steps; jump: flat bool jump-edge mask; mom: (R, 10) moments.
+
+    Returns:
+        ``(code, idx_p, idx_q, L, a, b, n_jump, joint)``: the meeting pixel pairs sorted by
+        code (as :func:`pair_table`), ``L`` the largest label + 1 (``code = a·L + b``), per
+        distinct pair (ascending code) its labels ``a < b``, its pixel pairs touching a
+        jump edge, and its joint moments ``mom[a] + mom[b]``.
+    """
+    spread = spread_labels(labels, through, steps)
+    code, ip, iq = meeting_pixels(spread)
+    c_s, p_s, q_s, u, _, n_jump = pair_table(code, ip, iq, jump)
+    L = np.int64(labels.max()) + 1
+    R = u.shape[0]
+    pa = np.empty(R, np.int64)
+    pb = np.empty(R, np.int64)
+    joint = np.empty((R, mom.shape[1]))
+    for k in range(R):
+        a, b = u[k] // L, u[k] % L
+        pa[k], pb[k] = a, b
+        for j in range(mom.shape[1]):
+            joint[k, j] = mom[a, j] + mom[b, j]
+    return c_s, p_s, q_s, L, pa, pb, n_jump, joint
+
+
+@_jit
 def _lower_median(x: np.ndarray) -> float:
     """The lower middle element (as ``segmentation._median``)."""
     return np.sort(x)[(x.shape[0] - 1) // 2]
@@ -1866,8 +1903,10 @@ def _plan_synthetic_frame() -> None:
         pix, pix, 0, 8, jump, labels, pts, 2, 1, 2, 1, 40
     )
     curtain_fit(side_a, side_b, curtain, 300)
-    # Region growing and the moments, which a plan runs inside regions_and_moments, as entry
-    # points of their own (the reference tests and the benchmarks call them).
+    # The kernels a plan runs inside regions_and_moments and region_pairs, as entry points of
+    # their own (segmentation's wrappers, the reference tests and the benchmarks call them).
+    code, idx_p, idx_q = meeting_pixels(spread_labels(labels, np.ones((8, 8), np.bool_), 2))
+    pair_table(code, idx_p, idx_q, jump.ravel())
     zs = np.full((8, 8), 0.3, np.float32)
     ray = np.zeros((8, 8), np.float32)
     nrm = [np.full((8, 8), np.nan, np.float32) for _ in range(3)]

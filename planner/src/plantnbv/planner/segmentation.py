@@ -374,13 +374,13 @@ def merge_regions(
     # Before filling, a band of normal_step_px pixels lacks normals on each side of a curtain.
     gap = params.merge_gap_px + params.normal_step_px
     through = np.ones(labels.shape, bool) if passable is None else passable
-    code, idx_p, idx_q = meeting_pixels(spread_labels(labels, through, gap))
+    jump_flat = np.zeros(labels.size, bool) if jump is None else np.ascontiguousarray(jump).ravel()
+    code, idx_p, idx_q, L, pair_a, pair_b, n_jump, joint = kernels.region_pairs(
+        np.ascontiguousarray(labels, dtype=np.int32), np.ascontiguousarray(through, dtype=bool),
+        int(gap), jump_flat, np.ascontiguousarray(mom, dtype=np.float64),
+    )  # fmt: skip
     if len(code) == 0:
         return np.arange(n_labels)
-    jump_flat = np.zeros(labels.size, bool) if jump is None else np.ascontiguousarray(jump).ravel()
-    code, idx_p, idx_q, u, _, n_jump = kernels.pair_table(code, idx_p, idx_q, jump_flat)
-    L = int(labels.max()) + 1
-    pairs = np.stack([u // L, u % L], axis=1)
     curtains = None
     if params.split_on_evidence and jump is not None and points_m is not None:
         curtains = _Curtains(
@@ -394,7 +394,7 @@ def merge_regions(
     acc = mom.tolist()
     n0, d0, c0, _ = planes_from_moments(mom)
     planes = dict(enumerate(zip(n0.tolist(), d0.tolist(), c0.tolist(), strict=True)))
-    _, _, _, jrms = planes_from_moments(mom[pairs[:, 0]] + mom[pairs[:, 1]])
+    _, _, _, jrms = planes_from_moments(joint)
     merged_into = [False] * n_labels
     fragment = max(3, params.min_leaf_pixels // 2)
     # Split on evidence, evaluated lazily: a pair that the plane test could merge and that meets
@@ -404,11 +404,10 @@ def merge_regions(
     # Lazy and eager evaluation give the same merges (the links depend on the pair only).
     suspects: dict[int, list[int]] = {}
     if curtains is not None:
-        for i in np.flatnonzero(
-            (n_jump >= params.split_min_curtain_px) & (jrms <= params.merge_dist_m)
-        ):
-            a, b = int(pairs[i, 0]), int(pairs[i, 1])
-            if min(mom[a, 0], mom[b, 0]) >= fragment:
+        count = mom[:, 0].tolist()
+        sel = (n_jump >= params.split_min_curtain_px) & (jrms <= params.merge_dist_m)
+        for a, b in zip(pair_a[sel].tolist(), pair_b[sel].tolist(), strict=True):
+            if min(count[a], count[b]) >= fragment:
                 suspects.setdefault(a, []).append(b)
                 suspects.setdefault(b, []).append(a)
     members = {k: [k] for k in suspects}
@@ -433,7 +432,7 @@ def merge_regions(
                     return True
         return False
 
-    pair_list = pairs.tolist()
+    pair_list = list(zip(pair_a.tolist(), pair_b.tolist(), strict=True))
     jrms_list = jrms.tolist()
     for i in np.argsort(jrms).tolist():
         if jrms_list[i] > params.merge_dist_m:
