@@ -844,31 +844,44 @@ def grow_regions(
 
 @_jit
 def frame_masks(
-    depth: np.ndarray, flags: np.ndarray, exclude: int, valid: int, out_of_box: int, jump: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, tuple[int, int, int, int]]:
-    """The segmentation's pixel classes of one frame (see ``segmentation.segment_leaves``).
+    depth: np.ndarray,
+    flags: np.ndarray,
+    rays: np.ndarray,
+    exclude: int,
+    valid: int,
+    out_of_box: int,
+    jump: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, tuple[int, int, int, int], np.ndarray]:
+    """The segmentation's pixel classes and points of one frame (see
+    ``segmentation.segment_leaves``), in one pass.
 
     Args:
-        depth: (H, W) float64 z-depth [m]; flags: (H, W) uint8 PixelFlag bits; ``exclude`` the
-            bits that keep a pixel out of leaves; ``valid``, ``out_of_box``, ``jump`` the bits.
+        depth: (H, W) float64 z-depth [m]; flags: (H, W) uint8 PixelFlag bits; rays: (H, W, 3)
+            float64 z = 1 rays; ``exclude`` the bits that keep a pixel out of leaves;
+            ``valid``, ``out_of_box``, ``jump`` the bits.
 
     Returns:
         ``(usable, passable, jump_edge, n_usable, box)``: (H, W) bool masks of the measured
         pixels (finite positive depth, VALID) that carry none of ``exclude``, that are not out
         of the box, and that are jump edges; the number of usable pixels; and the bounding box
         ``(row_min, row_max, col_min, col_max)`` (inclusive) of the usable pixels (all -1 when
-        there are none).
+        there are none); and the (H, W, 3) points ``depth · ray`` (NaN depth gives NaN
+        points, as ``depth[..., None] * rays``).
     """
     H, W = depth.shape
     usable = np.zeros((H, W), np.bool_)
     passable = np.zeros((H, W), np.bool_)
     jump_edge = np.zeros((H, W), np.bool_)
+    points = np.empty((H, W, 3))
     n = 0
     r_lo, r_hi, c_lo, c_hi = -1, -1, W, -1
     for y in range(H):
         n_row = n
         for x in range(W):
             z = depth[y, x]
+            points[y, x, 0] = z * rays[y, x, 0]
+            points[y, x, 1] = z * rays[y, x, 1]
+            points[y, x, 2] = z * rays[y, x, 2]
             f = flags[y, x]
             if not (math.isfinite(z) and z > 0 and (f & valid) != 0):
                 continue
@@ -884,34 +897,17 @@ def frame_masks(
             r_hi = y
     if n == 0:
         c_lo = -1
-    return usable, passable, jump_edge, n, (r_lo, r_hi, c_lo, c_hi)
-
-
-@_jit
-def points_from_depth(depth: np.ndarray, rays: np.ndarray) -> np.ndarray:
-    """(H, W, 3) points ``depth · ray`` (NaN depth gives NaN points), as ``depth[..., None] * rays``.
-
-    Args:
-        depth: (H, W) float64 z-depth [m]; rays: (H, W, 3) float64 z = 1 rays.
-    """
-    H, W = depth.shape
-    out = np.empty((H, W, 3))
-    for y in range(H):
-        for x in range(W):
-            z = depth[y, x]
-            out[y, x, 0] = z * rays[y, x, 0]
-            out[y, x, 1] = z * rays[y, x, 1]
-            out[y, x, 2] = z * rays[y, x, 2]
-    return out
+    return usable, passable, jump_edge, n, (r_lo, r_hi, c_lo, c_hi), points
 
 
 @_jit
 def leaf_areas(
     labels: np.ndarray,
-    rx: np.ndarray,
-    ry: np.ndarray,
     Z: np.ndarray,
+    rays: np.ndarray,
     jac: np.ndarray,
+    r0: int,
+    c0: int,
     n0: np.ndarray,
     n1: np.ndarray,
     n2: np.ndarray,
@@ -925,21 +921,25 @@ def leaf_areas(
     Summed in raster order (as ``np.bincount``).
 
     Args:
-        labels: (N,) int32 flat labels (0: none); rx, ry, Z, jac: (N,) float64 flat images.
+        labels: (h, w) int32 labels of a crop (0: none); Z: (h, w) float64 crop depth.
+        rays: (H, W, 3) float64 frame rays; jac: (H, W) float64 frame Jacobian; r0, c0: the
+            crop's first row and column in the frame.
         n0, n1, n2: per-label normal components; ``n_labels`` the output length.
     """
     area = np.zeros(n_labels)
-    for q in range(labels.shape[0]):
-        li = labels[q]
-        if li <= 0:
-            continue
-        a, b = rx[q], ry[q]
-        ndotr = abs(n0[li] * a + n1[li] * b + n2[li])
-        floor = math.sqrt(a * a + b * b + 1.0) * cos_min
-        if floor > ndotr:
-            ndotr = floor
-        z = Z[q]
-        area[li] += z * z * jac[q] / ndotr
+    h, w = labels.shape
+    for y in range(h):
+        for x in range(w):
+            li = labels[y, x]
+            if li <= 0:
+                continue
+            a, b = rays[r0 + y, c0 + x, 0], rays[r0 + y, c0 + x, 1]
+            ndotr = abs(n0[li] * a + n1[li] * b + n2[li])
+            floor = math.sqrt(a * a + b * b + 1.0) * cos_min
+            if floor > ndotr:
+                ndotr = floor
+            z = Z[y, x]
+            area[li] += z * z * jac[r0 + y, c0 + x] / ndotr
     return area
 
 
@@ -1099,7 +1099,6 @@ def label_moments(
 def crop_images(
     depth: np.ndarray,
     rays: np.ndarray,
-    jac: np.ndarray,
     usable: np.ndarray,
     passable: np.ndarray,
     jump: np.ndarray,
@@ -1109,29 +1108,25 @@ def crop_images(
     c1: int,
 ) -> tuple[
     np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
-    np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+    np.ndarray,
 ]:  # fmt: skip
     """The contiguous crop images the segmentation reads (see ``segmentation.segment_leaves``).
 
     Args:
-        depth: (H, W) float64 z-depth [m]; rays: (H, W, 3) float64 z = 1 rays; jac: (H, W)
-            float64 ray Jacobian; usable, passable, jump: (H, W) bool masks.
+        depth: (H, W) float64 z-depth [m]; rays: (H, W, 3) float64 z = 1 rays; usable,
+            passable, jump: (H, W) bool masks.
         r0, r1, c0, c1: the crop ``[r0:r1, c0:c1]``.
 
     Returns:
-        ``(Z, X, Y, rx, ry, rx32, ry32, jac, usable, passable, jump)`` of the crop: the depth,
-        the points' x = z·rx and y = z·ry, the rays' x and y (float64 and float32), the
-        Jacobian (float64) and the three masks.
+        ``(Z, X, Y, rx32, ry32, usable, passable, jump)`` of the crop: the depth, the points'
+        x = z·rx and y = z·ry (float64), the rays' x and y in float32, and the three masks.
     """
     h, w = r1 - r0, c1 - c0
     Z = np.empty((h, w))
     X = np.empty((h, w))
     Y = np.empty((h, w))
-    rx = np.empty((h, w))
-    ry = np.empty((h, w))
     rx32 = np.empty((h, w), np.float32)
     ry32 = np.empty((h, w), np.float32)
-    jc = np.empty((h, w))
     us = np.empty((h, w), np.bool_)
     ps = np.empty((h, w), np.bool_)
     jp = np.empty((h, w), np.bool_)
@@ -1142,15 +1137,12 @@ def crop_images(
             Z[y, x] = z
             X[y, x] = z * a
             Y[y, x] = z * b
-            rx[y, x] = a
-            ry[y, x] = b
             rx32[y, x] = np.float32(a)
             ry32[y, x] = np.float32(b)
-            jc[y, x] = jac[r0 + y, c0 + x]
             us[y, x] = usable[r0 + y, c0 + x]
             ps[y, x] = passable[r0 + y, c0 + x]
             jp[y, x] = jump[r0 + y, c0 + x]
-    return Z, X, Y, rx, ry, rx32, ry32, jc, us, ps, jp
+    return Z, X, Y, rx32, ry32, us, ps, jp
 
 
 @_jit

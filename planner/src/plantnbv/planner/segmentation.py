@@ -571,10 +571,11 @@ def segment_leaves(
     rays = _rays_of(Km, distortion, H, W)
     # ``passable``: regions may be merged across these pixels (jump-edge curtains, unlabelled
     # plant pixels), not across background: see merge_regions.
-    usable, passable, jump, n_usable, box = kernels.frame_masks(
-        depth, np.ascontiguousarray(fl), int(p.exclude_flags), VALID, OUT_OF_BOX, JUMP_EDGE
-    )
-    pts_full = kernels.points_from_depth(depth, np.ascontiguousarray(rays, dtype=np.float64))
+    rays = np.ascontiguousarray(rays, dtype=np.float64)
+    usable, passable, jump, n_usable, box, pts_full = kernels.frame_masks(
+        depth, np.ascontiguousarray(fl), rays, int(p.exclude_flags), VALID, OUT_OF_BOX,
+        JUMP_EDGE,
+    )  # fmt: skip
     if n_usable < p.min_leaf_pixels:
         labels_full = np.zeros((H, W), np.uint16)
         normals_full = np.full((H, W, 3), np.nan)
@@ -583,11 +584,11 @@ def segment_leaves(
     m = p.normal_step_px + 1
     r0, r1 = max(box[0] - m, 0), min(box[1] + m + 1, H)
     c0, c1 = max(box[2] - m, 0), min(box[3] + m + 1, W)
-    crop = kernels.crop_images(
-        depth, rays, _jacobian_of(rays), usable, passable, jump, r0, r1, c0, c1
-    )
+    crop = kernels.crop_images(depth, rays, usable, passable, jump, r0, r1, c0, c1)
     pts = pts_full[r0:r1, c0:c1]
-    lab, keep, (nx, ny, nz), fits = _segment_crop(crop, pts, p, split_hints)
+    lab, keep, (nx, ny, nz), fits = _segment_crop(
+        crop, pts, rays, _jacobian_of(rays), (r0, c0), p, split_hints
+    )
     labels_full, normals_full = kernels.frame_outputs(lab, keep, nx, ny, nz, r0, c0, H, W)
     if not len(keep):
         return SegmentationResult(labels_full, [], pts_full, usable, normals_full)
@@ -638,15 +639,16 @@ def _rays_of(Km: np.ndarray, distortion, H: int, W: int) -> np.ndarray:
     return hit
 
 
-def _segment_crop(crop, pts, p: SegmentationParams, split_hints):
-    """Segmentation of the crop images (:func:`plantnbv.planner.kernels.crop_images`).
+def _segment_crop(crop, pts, rays, jac, origin, p: SegmentationParams, split_hints):
+    """Segmentation of the crop images (:func:`plantnbv.planner.kernels.crop_images`) of a
+    frame with ``rays`` and ray Jacobian ``jac``, the crop starting at ``origin`` (row, col).
 
     Returns:
         ``(labels, keep, (nx, ny, nz), fits)``: the crop's int32 labels, the labels kept as
         leaves (int64, in leaf order), the float32 normal images, and per label the plane fits
         ``(normals, offsets, centroids, areas, counts, rms)`` (None without regions).
     """
-    Z, X, Y, rx, ry, rx32, ry32, jac, usable, passable, jump = crop
+    Z, X, Y, rx32, ry32, usable, passable, jump = crop
     # Smoothing, normals and region growing. A normal needs its whole (2s+1)² window usable, so
     # that the differences never reach across an excluded jump-edge curtain into another
     # surface; regions are the connected components of the compatibility graph of 4-neighbours.
@@ -675,7 +677,7 @@ def _segment_crop(crop, pts, p: SegmentationParams, split_hints):
     nrm, off, cen, rms = planes_from_moments(mom)
     n0, n1, n2 = np.ascontiguousarray(nrm.T)
     area = kernels.leaf_areas(
-        filled.ravel(), rx.ravel(), ry.ravel(), Z.ravel(), jac.ravel(), n0, n1, n2,
+        filled, Z, rays, jac, origin[0], origin[1], n0, n1, n2,
         float(np.cos(np.radians(p.max_incidence_deg))), n_lab,
     )  # fmt: skip
     count = mom[:, 0]
