@@ -183,3 +183,46 @@ def curtain_step(pts_a, pts_b, curtain_rays, max_side=300):
         nb,
         float(np.degrees(np.arccos(min(cos, 1.0)))),
     )
+
+
+def smooth_depth(depth, usable, sigma_px):
+    """The normalized-convolution smoothing as NumPy passes around OpenCV's filter (the
+    planner's own before :func:`plantnbv.planner.kernels.masked_depth32` and
+    :func:`plantnbv.planner.kernels.normalized_depth`)."""
+    r = max(int(np.ceil(2.0 * sigma_px)), 1)
+    w = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma_px) ** 2)
+    w = (w / w.sum()).astype(np.float32)
+    den = usable.astype(np.float32)
+    num = np.where(usable, depth, 0.0).astype(np.float32)
+    num = cv2.sepFilter2D(num, -1, w, w, borderType=cv2.BORDER_CONSTANT)
+    den = cv2.sepFilter2D(den, -1, w, w, borderType=cv2.BORDER_CONSTANT)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        zs = num / den
+    zs[~(usable & (den > 1e-6))] = np.nan
+    return zs
+
+
+def apply_merge(labels, rep, mom, min_pixels):
+    """Relabelling by a merge map and dropping the small merged regions, as NumPy calls (the
+    planner's own before :func:`plantnbv.planner.kernels.apply_merge`)."""
+    lab = rep[labels].astype(np.int32)
+    merged = np.zeros_like(mom)
+    np.add.at(merged, rep, mom)
+    small = merged[:, 0] < min_pixels
+    small[0] = False
+    lab[small[lab]] = 0
+    merged[small] = 0.0
+    return lab, merged
+
+
+def frame_outputs(labels, keep, normals, r0, c0, H, W):
+    """Full-frame uint16 labels (``keep[i]`` → ``i + 1``) and float64 normals from a crop's, as
+    NumPy calls (the planner's own before :func:`plantnbv.planner.kernels.frame_outputs`)."""
+    lut = np.zeros(int(labels.max()) + 1, dtype=np.uint16)
+    lut[keep] = np.arange(1, len(keep) + 1, dtype=np.uint16)
+    out = np.zeros((H, W), np.uint16)
+    nrm = np.full((H, W, 3), np.nan)
+    h, w = labels.shape
+    out[r0 : r0 + h, c0 : c0 + w] = lut[labels]
+    nrm[r0 : r0 + h, c0 : c0 + w] = normals
+    return out, nrm

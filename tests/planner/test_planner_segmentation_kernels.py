@@ -212,3 +212,83 @@ def test_compiled_curtain_step_agrees_with_the_array_reference():
         )
         assert abs(got.angle_deg - want[5]) < 1e-4
     assert seen_none > 0 and seen_step > 100
+
+
+def test_segmentation_glue_kernels_agree_bit_for_bit_with_the_numpy_calls_they_replace():
+    """Smoothing, merge relabelling, filled moments, areas and the full-frame outputs of the
+    compiled stages, against the NumPy calls that did the same (bit-identical: same float32 and
+    float64 operations in the same order)."""
+    from planner_sim import sim_frame
+
+    from helpers import segmentation_reference as ref
+    from plantnbv.common.geometry import pixel_rays
+    from plantnbv.planner import kernels
+    from plantnbv.planner.segmentation import _jacobian_of
+
+    rng = np.random.default_rng(3)
+    for name, seed in (("plant", 4), ("occlusion", 1)):
+        _, _, r, fl = sim_frame(name, seed)
+        depth = r.depth_m.astype(np.float64)
+        usable = np.isfinite(depth) & ((fl & 1) != 0) & ((fl & 0b11110) == 0)
+        for sigma in (1.0, 1.5):
+            got, want = smooth_depth(depth, usable, sigma), ref.smooth_depth(depth, usable, sigma)
+            assert got.dtype == want.dtype == np.float32
+            np.testing.assert_array_equal(got.view(np.uint32)[usable], want.view(np.uint32)[usable])
+            np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
+        rays = pixel_rays(r.K, r.distortion, *depth.shape)
+        H, W = depth.shape
+        zs = smooth_depth(depth, usable, 1.0)
+        rx, ry = rays[..., 0].astype(np.float32), rays[..., 1].astype(np.float32)
+        X, Y = depth * rays[..., 0], depth * rays[..., 1]
+        n, nx, ny, nz, lab, mom = kernels.regions_and_moments(
+            zs, usable, rx, ry, 2, 0.978, 0.003, 10, X, Y, depth
+        )
+        assert n >= 2
+        rep = np.arange(n + 1)
+        rep[1:] = rng.integers(1, n + 1, n)  # any map of labels to labels
+        got_lab, got_m = kernels.apply_merge(lab, rep, mom, 30)
+        want_lab, want_m = ref.apply_merge(lab, rep, mom, 30)
+        np.testing.assert_array_equal(got_lab, want_lab)
+        np.testing.assert_array_equal(got_m, want_m)
+        # Border-filled labels: a random half of the unlabelled pixels joins label 1.
+        filled = got_lab.copy()
+        free = (filled == 0) & (rng.random(filled.shape) < 0.5)
+        filled[free] = 1
+        new = np.flatnonzero((got_lab.ravel() == 0) & (filled.ravel() > 0))
+        Zf = np.ascontiguousarray(depth).ravel()
+        want_f = got_m + kernels.label_moments(filled.ravel(), new, X.ravel(), Y.ravel(), Zf, n + 1)
+        np.testing.assert_array_equal(
+            kernels.filled_moments(got_lab, filled, X, Y, np.ascontiguousarray(depth), got_m),
+            want_f,
+        )
+        # Areas read at a crop offset of the frame's rays, against the flat sums.
+        r0, c0 = 7, 11
+        crop = filled[r0:, c0:].copy()
+        nrm = rng.normal(size=(n + 1, 3))
+        nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+        n0, n1, n2 = np.ascontiguousarray(nrm.T)
+        jac = _jacobian_of(rays)
+        got_a = kernels.leaf_areas(
+            crop, np.ascontiguousarray(depth[r0:, c0:]), rays, jac, r0, c0, n0, n1, n2, 0.2, n + 1
+        )
+        li = crop.ravel()
+        z, a, b = depth[r0:, c0:].ravel(), rays[r0:, c0:, 0].ravel(), rays[r0:, c0:, 1].ravel()
+        ndotr = np.maximum(
+            np.abs(n0[li] * a + n1[li] * b + n2[li]), np.sqrt(a * a + b * b + 1.0) * 0.2
+        )
+        fp = z * z * jac[r0:, c0:].ravel() / ndotr
+        sel = li > 0
+        np.testing.assert_allclose(
+            got_a, np.bincount(li[sel], fp[sel], minlength=n + 1), rtol=1e-12
+        )
+        # Full-frame outputs of a crop.
+        present = np.unique(crop[crop > 0])
+        keep = rng.permutation(present)[: max(1, len(present) // 2)].astype(np.int64)
+        got_o, got_n = kernels.frame_outputs(
+            crop, keep, nx[r0:, c0:].copy(), ny[r0:, c0:].copy(), nz[r0:, c0:].copy(), r0, c0, H, W
+        )
+        want_o, want_n = ref.frame_outputs(
+            crop, keep, np.stack([nx, ny, nz], axis=-1)[r0:, c0:], r0, c0, H, W
+        )
+        np.testing.assert_array_equal(got_o, want_o)
+        np.testing.assert_array_equal(got_n, want_n)
