@@ -1537,7 +1537,7 @@ def region_pairs(
     spread = spread_labels(labels, through, steps)
     code, ip, iq = meeting_pixels(spread)
     c_s, p_s, q_s, u, _, n_jump = pair_table(code, ip, iq, jump)
-    L = np.int64(labels.max()) + 1
+    L = int(labels.max()) + 1
     R = u.shape[0]
     pa = np.empty(R, np.int64)
     pb = np.empty(R, np.int64)
@@ -1901,8 +1901,9 @@ def _plan_synthetic_frame() -> None:
     pair_table(code, idx_p, idx_q, jump.ravel())
     zs = np.full((8, 8), 0.3, np.float32)
     ray = np.zeros((8, 8), np.float32)
-    nrm = [np.full((8, 8), np.nan, np.float32) for _ in range(3)]
+    nx, ny, nz = (np.full((8, 8), np.nan, np.float32) for _ in range(3))
     lab = np.empty((8, 8), np.int32)
-    n_reg = grow_regions(zs, np.ones((8, 8), np.bool_), ray, ray, 1, 0.9, 0.01, 3, *nrm, lab)
+    usable = np.ones((8, 8), np.bool_)
+    n_reg = grow_regions(zs, usable, ray, ray, 1, 0.9, 0.01, 3, nx, ny, nz, lab)
     flat, xyz = lab.ravel(), np.zeros(64)
     label_moments(flat, np.flatnonzero(flat), xyz, xyz, xyz, n_reg + 1)
