@@ -32,7 +32,8 @@ from plantnbv.planner.metrics import symmetric_best_dice
 OUT = Path(__file__).resolve().parents[1] / "docs" / "bench" / "planner.md"
 
 
-def _frames(names, seeds):
+def _frames(names, seeds, **scene_params):
+    """Start-view frames of seeded scenes (``scene_params`` go to ``make_scene``)."""
     from plantnbv.edge.filters import FilterParams, compute_flags
     from plantnbv.edge.sim import CameraModel, Renderer, make_scene
 
@@ -40,7 +41,7 @@ def _frames(names, seeds):
     out = []
     for name in names:
         for seed in seeds:
-            scene = make_scene(name, seed=seed)
+            scene = make_scene(name, seed=seed, **scene_params)
             rd = Renderer(scene, cam)
             plant = scene.plants[0]
             r = rd.render(plant.start_pose_world_camera, seed=seed)
@@ -230,55 +231,65 @@ def _clearance_m(res, T) -> float:
 STRATS = ("ours", "paper45", "incr10", "random45", "best_of_24")
 
 
-def bench_goal_views(kinds, seeds):
-    """Per scene kind, per seed: what each strategy's goal view adds (module docstring)."""
+def goal_view_row(fr: dict) -> dict | None:
+    """What each strategy's goal view adds from one start-view frame (None: ``ours`` has no goal).
+
+    Returns:
+        Per strategy of ``STRATS``: (coverage added, target leaf's new area [m²], clearance [m]);
+        ``random45`` is the mean of 24 random 45° rotations through the pivot of ``ours``,
+        ``best_of_24`` their best; ``random_all``: the 24 coverages; ``target``: the leaf id.
+    """
     from plantnbv.common.geometry import rotate_pose_about
 
+    r, fl, rd, plant = fr["r"], fr["flags"], fr["rd"], fr["plant"]
+    T = np.asarray(r.T_world_camera, dtype=np.float64)
+    ids = [int(i) for i in plant.leaf_ids]
+    area = {i: rd.sample_area_m2(i) for i in ids}
+    vis0 = _truth(rd, plant, T)
+    total = sum(len(vis0[i]) * area[i] for i in ids)
+
+    def gain(T2):
+        v = _truth(rd, plant, T2)
+        new = {i: float((v[i] & ~vis0[i]).sum()) * area[i] for i in v}
+        return sum(new.values()) / total, new
+
+    row: dict = {}
+    ours = None
+    box = np.asarray(plant.box_world, dtype=np.float64)
+    for strategy in STRATS[:3]:
+        p = Planner(PlannerParams().with_overrides({"nbv.strategy": strategy}))
+        res = p.plan(r.depth_m, fl, r.K, T, r.distortion, box_world_m=box)
+        if res.goal is None:
+            continue
+        cov, new = gain(res.goal.T_world_camera)
+        tl = _target_leaf(res, r, getattr(plant, "target_leaf_id", None))
+        row[strategy] = (cov, new.get(tl, np.nan), _clearance_m(res, T))
+        if strategy == "ours":
+            ours, row["target"] = res, tl
+    if ours is None:
+        return None
+    pivot = ours.goal.pivot_world_m
+    m = pivot - T[:3, 3]
+    rng = np.random.default_rng(fr["seed"])
+    rand = []
+    for _ in range(24):
+        u = rng.normal(size=3)
+        u -= (u @ m) * m / (m @ m)
+        T2 = rotate_pose_about(T, u / np.linalg.norm(u), np.radians(45.0), pivot)
+        cov, new = gain(T2)
+        rand.append((cov, new.get(row["target"], np.nan)))
+    rand = np.array(rand)
+    row["random45"] = (float(rand[:, 0].mean()), float(np.nanmean(rand[:, 1])), np.nan)
+    row["best_of_24"] = (float(rand[:, 0].max()), float(np.nanmax(rand[:, 1])), np.nan)
+    row["random_all"] = rand[:, 0]
+    return row
+
+
+def bench_goal_views(kinds, seeds):
+    """Per scene kind, per seed: what each strategy's goal view adds (module docstring)."""
     out = {}
     for kind in kinds:
-        rows = []
-        for fr in _frames([kind], seeds):
-            r, fl, rd, plant = fr["r"], fr["flags"], fr["rd"], fr["plant"]
-            T = np.asarray(r.T_world_camera, dtype=np.float64)
-            ids = [int(i) for i in plant.leaf_ids]
-            area = {i: rd.sample_area_m2(i) for i in ids}
-            vis0 = _truth(rd, plant, T)
-            total = sum(len(vis0[i]) * area[i] for i in ids)
-
-            def gain(T2, vis0=vis0, rd=rd, plant=plant, area=area, total=total):
-                v = _truth(rd, plant, T2)
-                new = {i: float((v[i] & ~vis0[i]).sum()) * area[i] for i in v}
-                return sum(new.values()) / total, new
-
-            row: dict = {}
-            ours = None
-            box = np.asarray(plant.box_world, dtype=np.float64)
-            for strategy in STRATS[:3]:
-                p = Planner(PlannerParams().with_overrides({"nbv.strategy": strategy}))
-                res = p.plan(r.depth_m, fl, r.K, T, r.distortion, box_world_m=box)
-                if res.goal is None:
-                    continue
-                cov, new = gain(res.goal.T_world_camera)
-                tl = _target_leaf(res, r, getattr(plant, "target_leaf_id", None))
-                row[strategy] = (cov, new.get(tl, np.nan), _clearance_m(res, T))
-                if strategy == "ours":
-                    ours, row["target"] = res, tl
-            if ours is None:
-                continue
-            pivot = ours.goal.pivot_world_m
-            m = pivot - T[:3, 3]
-            rng = np.random.default_rng(fr["seed"])
-            rand = []
-            for _ in range(24):
-                u = rng.normal(size=3)
-                u -= (u @ m) * m / (m @ m)
-                T2 = rotate_pose_about(T, u / np.linalg.norm(u), np.radians(45.0), pivot)
-                cov, new = gain(T2)
-                rand.append((cov, new.get(row["target"], np.nan)))
-            rand = np.array(rand)
-            row["random45"] = (float(rand[:, 0].mean()), float(np.nanmean(rand[:, 1])), np.nan)
-            row["best_of_24"] = (float(rand[:, 0].max()), float(np.nanmax(rand[:, 1])), np.nan)
-            rows.append(row)
+        rows = [row for fr in _frames([kind], seeds) if (row := goal_view_row(fr)) is not None]
         out[kind] = rows
     return out
 

@@ -22,7 +22,7 @@ ROOT = Path(__file__).resolve().parents[1]
 ORDER = ["common", "sim", "edge", "planner", "kernels", "arm", "record", "loop", "load"]
 # Analyses, not speed benchmarks: minutes of closed loops each, and their reports in docs/bench
 # carry written findings around the tables. They run only when named with --only.
-ANALYSES = {"fusion_count", "lost_leaves"}
+ANALYSES = {"fusion_count", "lost_leaves", "generality"}
 
 
 def main() -> int:
