@@ -11,7 +11,7 @@ speed benchmark: ``make bench`` runs it only when named (``bench/run_all.py --on
    seen by the goal view of ``ours`` and ``paper45``, against 24 random 45° rotations through the
    pivot of ``ours`` (their mean, ``random45``, and their best). The same protocol as
    docs/bench/planner.md, "What the goal view adds" (:func:`bench_planner.goal_view_row`).
-2. **Where the prediction goes wrong.** For the default condition, every ray of a 16×16 grid of
+2. **Where the prediction goes wrong.** For the first two conditions, every ray of a 16×16 grid of
    12 random 45° views per start view is classified twice: by what the scorer's ray cast meets
    first in the volume (nothing, an occupied voxel, unknown space the current view looked into,
    frontier: unknown space near observed surface), and by what the renderer shows on that ray
@@ -68,8 +68,11 @@ def _summary(rows: list[dict]) -> dict:
     return med | {"gap": gap, "beats": beats, "rank": float(np.median(ranks)), "n": len(rows)}
 
 
-def ray_confusion(seeds, n_views: int = 12, cells: int = 16) -> tuple[np.ndarray, float]:
-    """Counts (PRED × TRUTH) of the scorer's first hit against the rendered truth (module doc).
+def ray_confusion(
+    seeds, params: dict, n_views: int = 12, cells: int = 16
+) -> tuple[np.ndarray, float]:
+    """Counts (PRED × TRUTH) of the scorer's first hit against the rendered truth (module doc),
+    on `plant` scenes drawn with ``params``.
 
     Returns:
         (counts, median Spearman correlation of the predicted score with the true coverage added
@@ -79,7 +82,7 @@ def ray_confusion(seeds, n_views: int = 12, cells: int = 16) -> tuple[np.ndarray
 
     counts = np.zeros((len(PRED), len(TRUTH)), np.int64)
     rhos = []
-    for fr in _frames(["plant"], seeds):
+    for fr in _frames(["plant"], seeds, **params):
         r, fl, rd, plant = fr["r"], fr["flags"], fr["rd"], fr["plant"]
         T = np.asarray(r.T_world_camera, dtype=np.float64)
         box = np.asarray(plant.box_world, dtype=np.float64)
@@ -172,26 +175,28 @@ def main(argv=None) -> int:
         )
         print(lines[-1], flush=True)
     cseeds = list(range(ns.first_seed, ns.first_seed + ns.confusion_seeds))
-    counts, rho = ray_confusion(cseeds)
-    lines += [
-        "",
-        '### Where the prediction goes wrong (condition "as drawn")',
-        "",
-        f"Seeds {cseeds[0]}–{cseeds[-1]}, 12 random 45° views per start view, 16×16 rays each. "
-        "Rows: what the scorer's ray cast meets first in the volume; columns: what the renderer "
-        "shows on the same ray. Median Spearman correlation of the predicted score with the "
-        f"true coverage added, over each start view's 12 views: **{rho:.2f}**.",
-        "",
-        "| predicted \\ true | " + " | ".join(TRUTH) + " | share new |",
-        "|---" * (len(TRUTH) + 2) + "|",
-    ]
-    for i, p in enumerate(PRED):
-        row = counts[i]
-        lines.append(
-            f"| {p} | "
-            + " | ".join(str(int(x)) for x in row)
-            + f" | {row[2] / max(row.sum(), 1):.2f} |"
-        )
+    for name, _what, params in CONDITIONS[:2]:  # as drawn, far start
+        counts, rho = ray_confusion(cseeds, params)
+        lines += [
+            "",
+            f'### Where the prediction goes wrong (condition "{name}")',
+            "",
+            f"Seeds {cseeds[0]}–{cseeds[-1]}, 12 random 45° views per start view, 16×16 rays "
+            "each. Rows: what the scorer's ray cast meets first in the volume; columns: what "
+            "the renderer shows on the same ray. Median Spearman correlation of the predicted "
+            f"score with the true coverage added, over each start view's 12 views: **{rho:.2f}**.",
+            "",
+            "| predicted \\ true | " + " | ".join(TRUTH) + " | share new |",
+            "|---" * (len(TRUTH) + 2) + "|",
+        ]
+        for i, p in enumerate(PRED):
+            row = counts[i]
+            lines.append(
+                f"| {p} | "
+                + " | ".join(str(int(x)) for x in row)
+                + f" | {row[2] / max(row.sum(), 1):.2f} |"
+            )
+        print("\n".join(lines[-8:]), flush=True)
     lines += [
         "",
         f"Load average at the end {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores.",
