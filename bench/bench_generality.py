@@ -32,10 +32,9 @@ from scipy.spatial import cKDTree
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_planner import _frames, goal_view_row  # noqa: E402
 
-from plantnbv.common.geometry import rotate_pose_about, transform_points  # noqa: E402
+from plantnbv.common.geometry import rotate_pose_about  # noqa: E402
 from plantnbv.planner.config import PlannerParams  # noqa: E402
-from plantnbv.planner.core import Planner  # noqa: E402
-from plantnbv.planner.scoring import ViewScorer  # noqa: E402
+from plantnbv.planner.core import Planner, _FrameContext  # noqa: E402
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "bench" / "generality.md"
 
@@ -91,13 +90,10 @@ def ray_confusion(
         if res.goal is None or planner.volume is None:
             continue
         vol = planner.volume
-        pts = res.points_m[::3, ::3]
-        ok = np.all(np.isfinite(pts), axis=-1) & ((fl[::3, ::3] & 2) == 0)
         H, W = r.depth_m.shape
-        sc = ViewScorer(
-            vol, r.K, r.distortion, H, W, planner.params.nbv, transform_points(T, pts[ok])
-        )
-        sc.mark_looked(T, 3 * planner.params.nbv.score_rays)
+        # The scorer the plan itself used (its construction is the planner's, not copied here).
+        ctx = _FrameContext(r.K, r.distortion, (H, W), res.points_m, fl)
+        sc = planner._scorer(T, ctx)
         ids = [int(i) for i in plant.leaf_ids]
         vis0 = rd.visible_samples(T)
         # The renderer's fixed leaf samples, and which of them the start view saw.

@@ -150,6 +150,20 @@ def pixel_rays(K: np.ndarray, distortion, height: int, width: int) -> np.ndarray
     Returns:
         Read-only (H, W, 3) float64 array; ``depth_m[..., None] * rays`` are the 3-D points.
     """
+    # Fast path for the per-frame callers: the raw bytes of arguments seen (and validated)
+    # before; the checks and the canonical key below cost tens of µs a call.
+    try:
+        Kb = np.asarray(K, dtype=np.float64)
+        db = None if distortion is None else np.asarray(distortion, dtype=np.float64)
+        fast = (
+            Kb.shape, Kb.tobytes(), None if db is None else (db.shape, db.tobytes()),
+            int(height), int(width),
+        )  # fmt: skip
+    except (TypeError, ValueError):
+        fast = None
+    hit = None if fast is None else _PIXEL_RAYS_SEEN.get(fast)
+    if hit is not None:
+        return hit
     K = check_intrinsics(K)
     if height <= 0 or width <= 0:
         raise GeometryError(f"image size must be positive, got {height}x{width}")
@@ -159,7 +173,15 @@ def pixel_rays(K: np.ndarray, distortion, height: int, width: int) -> np.ndarray
         int(height),
         int(width),
     )
-    return _pixel_rays_cached(key)
+    rays = _pixel_rays_cached(key)
+    if fast is not None:
+        if len(_PIXEL_RAYS_SEEN) >= 16:
+            _PIXEL_RAYS_SEEN.clear()
+        _PIXEL_RAYS_SEEN[fast] = rays
+    return rays
+
+
+_PIXEL_RAYS_SEEN: dict[tuple, np.ndarray] = {}
 
 
 def backproject(depth_m: np.ndarray, rays: np.ndarray) -> np.ndarray:

@@ -568,7 +568,7 @@ def segment_leaves(
     p = params or _default_params()
     depth, fl, Km = check_frame_arrays(depth_m, flags, K)
     H, W = depth.shape
-    rays = _rays_of(Km, distortion, H, W)
+    rays = pixel_rays(Km, distortion, H, W)
     # ``passable``: regions may be merged across these pixels (jump-edge curtains, unlabelled
     # plant pixels), not across background: see merge_regions.
     rays = np.ascontiguousarray(rays, dtype=np.float64)
@@ -619,24 +619,6 @@ def segment_leaves(
 def _default_params() -> SegmentationParams:
     """The default parameters, built (and validated) once: they are frozen."""
     return SegmentationParams()
-
-
-_RAYS_CACHE: dict[tuple, np.ndarray] = {}
-
-
-def _rays_of(Km: np.ndarray, distortion, H: int, W: int) -> np.ndarray:
-    """:func:`pixel_rays`, memoized on the raw bytes of K and the distortion (cheaper keys)."""
-    try:
-        dist = None if distortion is None else np.asarray(distortion, dtype=np.float64)
-    except (TypeError, ValueError):
-        return pixel_rays(Km, distortion, H, W)
-    key = (Km.tobytes(), None if dist is None else (dist.shape, dist.tobytes()), H, W)
-    hit = _RAYS_CACHE.get(key)
-    if hit is None:
-        if len(_RAYS_CACHE) > 8:
-            _RAYS_CACHE.clear()
-        hit = _RAYS_CACHE[key] = pixel_rays(Km, distortion, H, W)
-    return hit
 
 
 def _segment_crop(crop, pts, rays, jac, origin, p: SegmentationParams, split_hints):
