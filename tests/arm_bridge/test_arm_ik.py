@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from plantnbv.arm_bridge.analytic_ik import forward_flange, swivel_solutions
 from plantnbv.arm_bridge.errors import IKError
 from plantnbv.arm_bridge.ik import IKConfig, solve_ik, solve_ik_world
 from plantnbv.arm_bridge.kinematics import frame_pose, pose_error
@@ -98,7 +99,8 @@ def test_an_iteration_budget_gives_the_same_answer_however_slow_the_clock(wam, m
     targets = [frame_pose(wam, wam.random_q(rng), "camera") for _ in range(6)]
     far = np.eye(4)
     far[:3, 3] = [2.0, 0.0, 0.5]  # out of reach: every restart runs until the budget ends
-    cfg = IKConfig(time_budget_s=5.0, max_total_iters=600)
+    # random restarts only: the closed-form sweep would refuse the far target at once
+    cfg = IKConfig(time_budget_s=5.0, max_total_iters=600, analytic_restarts=False)
 
     def run():
         out = []
@@ -123,5 +125,81 @@ def test_an_iteration_budget_gives_the_same_answer_however_slow_the_clock(wam, m
     assert fast[-1][0] == "refused" and fast[-1][1] > 1  # the far target used restarts
     # the wall-clock budget alone on the slow clock: fewer restarts on the far target
     with pytest.raises(IKError) as info:
-        solve_ik(wam, far, np.zeros(7), IKConfig(time_budget_s=0.05), rng=np.random.default_rng(6))
+        solve_ik(
+            wam, far, np.zeros(7), IKConfig(time_budget_s=0.05, analytic_restarts=False),
+            rng=np.random.default_rng(6),
+        )  # fmt: skip
     assert info.value.attempts < fast[-1][1]
+
+
+def test_closed_form_chain_is_the_pinocchio_model(wam):
+    rng = np.random.default_rng(11)
+    q = np.array([wam.random_q(rng) for _ in range(50)])
+    T = forward_flange(q)
+    for qi, Ti in zip(q, T, strict=True):
+        np.testing.assert_allclose(Ti, frame_pose(wam, qi, "flange"), atol=1e-12)
+
+
+def test_swivel_sweep_solves_random_reachable_poses(wam):
+    """Every returned configuration lies in the limits and reproduces the pose (pinocchio FK);
+    a configuration drawn in the limits is found again up to the swivel step."""
+    rng = np.random.default_rng(12)
+    nearest = []
+    for _ in range(100):
+        q_true = wam.random_q(rng)
+        T = frame_pose(wam, q_true, "flange")
+        sols = swivel_solutions(wam, T)
+        assert len(sols) > 0
+        assert all(wam.within_limits(s) for s in sols)
+        for s in sols[:: max(1, len(sols) // 8)]:
+            ep, er = pose_error(frame_pose(wam, s, "flange"), T)
+            assert ep < 1e-9 and er < 1e-7  # log of a near-identity rotation: ~√ε
+        nearest.append(np.abs(sols - q_true).max(axis=1).min())
+    assert np.median(nearest) < 0.02
+
+
+def test_swivel_sweep_is_empty_out_of_reach_and_beyond_the_limits(wam):
+    far = np.eye(4)
+    far[:3, 3] = [0.95, 0.0, 0.346]  # wrist centre 0.89 m from the shoulder: reach is 0.855
+    assert len(swivel_solutions(wam, far)) == 0
+    near = np.eye(4)
+    near[:3, 3] = [0.05, 0.0, 0.346 + 0.06]  # wrist centre at the shoulder
+    assert len(swivel_solutions(wam, near)) == 0
+    # in reach, but only with the elbow bent past its limit: narrow the limit and the pose goes
+    q = np.array([0.3, 0.8, -0.2, 2.6, 0.4, 0.5, 0.1])
+    T = frame_pose(wam, q, "flange")
+    assert len(swivel_solutions(wam, T)) > 0
+    upper = list(wam.upper_rad)
+    upper[3] = 1.5
+    narrow = WamModel(ArmModelConfig(upper_rad=tuple(upper)))
+    assert len(swivel_solutions(narrow, T)) == 0
+
+
+def test_unreachable_pose_is_refused_without_random_restarts(wam):
+    far = np.eye(4)
+    far[:3, 3] = [2.0, 0.0, 0.5]
+    with pytest.raises(IKError, match="closed-form sweep") as info:
+        solve_ik(wam, far, np.zeros(7), IKConfig(time_budget_s=5.0), rng=np.random.default_rng(0))
+    assert info.value.attempts == 1
+    assert info.value.position_error_m > 0.5
+
+
+def test_closed_form_starts_rescue_a_cold_seed(wam):
+    """From a random seed, one closed-form restart reaches what the DLS start alone misses."""
+    rng = np.random.default_rng(13)
+    one = IKConfig(time_budget_s=10.0, max_restarts=1)
+    plain = IKConfig(time_budget_s=10.0, max_restarts=1, analytic_restarts=False)
+    ok = {"closed_form": 0, "random": 0}
+    for _ in range(100):
+        T = frame_pose(wam, wam.random_q(rng), "camera")
+        seed = wam.random_q(rng)
+        for name, cfg in (("closed_form", one), ("random", plain)):
+            try:
+                r = solve_ik(wam, T, seed, cfg, "camera", np.random.default_rng(0))
+            except IKError:
+                continue
+            ok[name] += 1
+            ep, er = pose_error(frame_pose(wam, r.q, "camera"), T)
+            assert ep < 1e-5 and er < 1e-4 and wam.within_limits(r.q)
+    assert ok["closed_form"] == 100
+    assert ok["random"] < ok["closed_form"]

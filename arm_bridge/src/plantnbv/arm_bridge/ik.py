@@ -18,6 +18,7 @@ import numpy as np
 import pinocchio as pin
 from scipy.linalg.lapack import dposv as _dposv
 
+from plantnbv.arm_bridge.analytic_ik import DEFAULT_SWIVEL_SAMPLES, swivel_solutions
 from plantnbv.arm_bridge.errors import ArmConfigError, IKError
 from plantnbv.arm_bridge.kinematics import pose_error
 from plantnbv.arm_bridge.model import WamModel
@@ -40,6 +41,12 @@ class IKConfig:
         max_total_iters: iterations over all starts (0: no limit but the time budget). A run
             bounded by iterations gives the same answer on any machine and under any load (the
             evaluation bounds its IK so); the time budget still caps the wall clock.
+        analytic_restarts: when the seeded start fails, sweep the closed-form solutions over
+            the swivel angle (:func:`~plantnbv.arm_bridge.analytic_ik.swivel_solutions`):
+            none inside the limits refuses the pose at once, otherwise the ones nearest the
+            seed are the next starts (before any random one).
+        analytic_starts: how many closed-form solutions to try as starts.
+        swivel_samples: swivel angles of the sweep over a full turn.
     """
 
     tol_position_m: float = 1e-5
@@ -52,6 +59,9 @@ class IKConfig:
     nullspace_gain: float = 0.05
     stall_iters: int = 12
     max_total_iters: int = 0
+    analytic_restarts: bool = True
+    analytic_starts: int = 3
+    swivel_samples: int = DEFAULT_SWIVEL_SAMPLES
 
     def __post_init__(self) -> None:
         for name in (
@@ -64,7 +74,7 @@ class IKConfig:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and np.isfinite(v) and v > 0):
                 raise ArmConfigError(f"IKConfig.{name} must be a positive number, got {v!r}")
-        for name in ("max_iters", "stall_iters"):
+        for name in ("max_iters", "stall_iters", "analytic_starts", "swivel_samples"):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 1):
                 raise ArmConfigError(f"IKConfig.{name} must be an integer >= 1, got {v!r}")
@@ -221,6 +231,7 @@ def solve_ik(
     iterations = 0
     attempts = 0
     q0 = q_seed
+    exact_starts: list[np.ndarray] | None = None  # closed-form starts, swept after the seed's
     while True:
         attempts += 1
         cap = cfg.max_iters
@@ -236,14 +247,44 @@ def solve_ik(
             )
         if ep + er < best[0] + best[1]:
             best = (ep, er, q.copy())
+        if cfg.analytic_restarts and exact_starts is None:
+            exact_starts = _exact_starts(wam, T, frame, q_seed, cfg)
+            if not exact_starts:
+                raise _not_converged(
+                    frame, attempts, t0, best, cfg,
+                    f"no configuration within the joint limits reaches the pose (closed-form "
+                    f"sweep of {cfg.swivel_samples} swivel angles)",
+                )  # fmt: skip
         if attempts > cfg.max_restarts or time.perf_counter() > deadline:
             break
         if cfg.max_total_iters and iterations >= cfg.max_total_iters:
             break
-        q0 = wam.random_q(rng)
-    raise IKError(
-        f"IK did not converge for frame {frame!r} after {attempts} starts in "
-        f"{(time.perf_counter() - t0) * 1e3:.1f} ms: best residual {best[0]:.3g} m / "
+        q0 = exact_starts.pop(0) if exact_starts else wam.random_q(rng)
+    raise _not_converged(frame, attempts, t0, best, cfg)
+
+
+def _exact_starts(
+    wam: WamModel, T_base_target: np.ndarray, frame: str, q_seed: np.ndarray, cfg: IKConfig
+) -> list[np.ndarray]:
+    """The closed-form solutions of the target nearest ``q_seed`` (max-norm), nearest first."""
+    T_base_flange = T_base_target
+    if frame == "camera":
+        T_base_flange = T_base_target @ np.linalg.inv(wam.T_flange_camera)
+    sols = swivel_solutions(wam, T_base_flange, cfg.swivel_samples)
+    if len(sols) == 0:
+        return []
+    order = np.argsort(np.abs(sols - q_seed).max(axis=1), kind="stable")[: cfg.analytic_starts]
+    return [sols[i] for i in order]
+
+
+def _not_converged(
+    frame: str, attempts: int, t0: float, best: tuple, cfg: IKConfig, why: str = ""
+) -> IKError:
+    head = f"IK did not converge for frame {frame!r} after {attempts} starts in "
+    if why:
+        head = f"IK: {why}; the seeded start stopped after "
+    return IKError(
+        f"{head}{(time.perf_counter() - t0) * 1e3:.1f} ms: best residual {best[0]:.3g} m / "
         f"{best[1]:.3g} rad, tolerance {cfg.tol_position_m:g} m / {cfg.tol_rotation_rad:g} rad",
         position_error_m=best[0],
         rotation_error_rad=best[1],
