@@ -18,7 +18,7 @@ import pinocchio as pin
 from scipy.optimize import least_squares
 
 from plantnbv.arm_bridge.errors import IKError, SafetyError
-from plantnbv.arm_bridge.ik import IKConfig, solve_ik
+from plantnbv.arm_bridge.ik import IKConfig, solve_ik, solve_ik_world
 from plantnbv.arm_bridge.kinematics import frame_pose
 from plantnbv.arm_bridge.model import DEFAULT_START_Q_RAD, WamModel
 from plantnbv.arm_bridge.planning import check_reachability, plan_goal
@@ -73,9 +73,13 @@ def run_ik(n: int, seed: int = 0) -> list[tuple]:
     cold = [wam.random_q(rng) for _ in range(n)]
     warm = [wam.clamp_to_limits(q + rng.normal(0.0, 0.1, 7)) for q in q_true]
     cfg = IKConfig()
+    cfg_random = IKConfig(analytic_restarts=False)
     solvers = {
-        "plantnbv DLS+LM damping+nullspace+restarts": lambda T, q0: (
+        "plantnbv DLS+LM damping+nullspace, closed-form then random restarts": lambda T, q0: (
             solve_ik(wam, T, q0, cfg, "flange", rng).q
+        ),
+        "plantnbv, random restarts only (before the closed-form sweep)": lambda T, q0: (
+            solve_ik(wam, T, q0, cfg_random, "flange", rng).q
         ),
         "baseline: pseudo-inverse, no damping/restarts": lambda T, q0: pinv_ik(wam, T, q0),
         "baseline: scipy least_squares (TRF), one start": lambda T, q0: scipy_ik(wam, T, q0),
@@ -160,6 +164,54 @@ def run_views(n: int, seed: int = 1) -> dict:
     out["reasons"] = reasons
     out["plan_ms_median"] = float(np.median(plan_ms))
     out["plan_ms_p95"] = float(np.percentile(plan_ms, 95))
+    return out
+
+
+def run_refusals(n: int, seed: int = 2) -> dict:
+    """Closed-form sweep against random restarts on the goals a planner sends: 45° rotations of
+    reachable plant views (as :func:`run_views` draws them), each solved by both settings from
+    the start view's solution. Counts agreement and times answers, refusals apart."""
+    wam = WamModel()
+    rng = np.random.default_rng(seed)
+    q0 = np.array(DEFAULT_START_Q_RAD)
+    configs = {"closed_form": IKConfig(), "random": IKConfig(analytic_restarts=False)}
+    start_cfg = IKConfig(time_budget_s=2.0)
+    out: dict = {"goals": 0, "both": 0, "neither": 0, "only_random": 0, "only_closed_form": 0}
+    times: dict[str, dict[str, list[float]]] = {k: {"ok": [], "refused": []} for k in configs}
+    while out["goals"] < n:
+        T, p = _view(rng)
+        try:
+            qs = solve_ik_world(wam, T, q0, start_cfg, "camera", rng).q
+        except IKError:
+            continue
+        th = rng.uniform(0, 2 * np.pi)
+        axis = np.array([np.cos(th), np.sin(th), rng.uniform(-0.3, 0.3)])
+        G = _rotate(T, p, axis, np.radians(45) * rng.choice([-1, 1]))
+        got = {}
+        for name, cfg in configs.items():
+            t0 = time.perf_counter()
+            try:
+                solve_ik_world(wam, G, qs, cfg, "camera", np.random.default_rng(out["goals"]))
+                got[name] = True
+            except IKError:
+                got[name] = False
+            times[name]["ok" if got[name] else "refused"].append((time.perf_counter() - t0) * 1e3)
+        out["goals"] += 1
+        if got["closed_form"] and got["random"]:
+            out["both"] += 1
+        elif got["closed_form"]:
+            out["only_closed_form"] += 1
+        elif got["random"]:
+            out["only_random"] += 1
+        else:
+            out["neither"] += 1
+
+    def stats(xs: list[float]) -> str:
+        if not xs:
+            return "–"
+        return f"{np.median(xs):.2f} / {np.percentile(xs, 95):.2f} ms ({len(xs)})"
+
+    out["times"] = {k: {m: stats(v) for m, v in d.items()} for k, d in times.items()}
     return out
 
 
@@ -256,6 +308,7 @@ def main() -> int:
         return 0
     rows = run_ik(args.n)
     views = run_views(args.views)
+    refusals = run_refusals(args.views)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     lines = [
         "## Arm bridge (IK, reachability of plant views)",
@@ -296,7 +349,31 @@ def main() -> int:
         "close low views looking outwards (camera x < 0.4 m); a shorter camera offset helps a little "
         "(0 cm: ~90 %, 5 cm: ~85 %, 10 cm: ~79 % on 150 views in a side study).",
         "",
+        "### Refusals: closed-form sweep against random restarts, same goals",
+        "",
+        f"{refusals['goals']} goals = 45° rotations of reachable start views drawn as above, "
+        "each solved from the start view's solution with the node's settings (50 ms budget), "
+        "once with the closed-form sweep after a failed seeded start (the default) and once with "
+        "random restarts only (before). A goal that only random restarts reach is one the "
+        "sweep's sampling missed.",
+        "",
+        "| | goals |",
+        "|---|---:|",
+        f"| both reach | {refusals['both']} |",
+        f"| both refuse | {refusals['neither']} |",
+        f"| only the closed-form sweep reaches | {refusals['only_closed_form']} |",
+        f"| only random restarts reach | {refusals['only_random']} |",
+        "",
+        "| settings | answer time when reached, median / p95 (n) | when refused, median / p95 (n) |",
+        "|---|---|---|",
     ]
+    for name, label in (
+        ("closed_form", "closed-form sweep (default)"),
+        ("random", "random restarts only"),
+    ):
+        t = refusals["times"][name]
+        lines.append(f"| {label} | {t['ok']} | {t['refused']} |")
+    lines.append("")
     out = ROOT / "docs" / "bench" / "arm.md"
     write_bench_doc(out, lines)
     return 0

@@ -82,6 +82,10 @@ class IKConfig:
             raise ArmConfigError(
                 f"IKConfig.max_total_iters must be an integer >= 0, got {self.max_total_iters!r}"
             )
+        if not isinstance(self.analytic_restarts, bool):
+            raise ArmConfigError(
+                f"IKConfig.analytic_restarts must be true or false, got {self.analytic_restarts!r}"
+            )
         if not (isinstance(self.max_restarts, int) and self.max_restarts >= 0):
             raise ArmConfigError(f"IKConfig.max_restarts must be >= 0, got {self.max_restarts!r}")
         if not (np.isfinite(self.nullspace_gain) and self.nullspace_gain >= 0):
