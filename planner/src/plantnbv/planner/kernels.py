@@ -21,6 +21,10 @@ import numba
 import numpy as np
 
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+# An index that is not a range variable (``r0 + y``, ``x - s``) is wrapped around when negative
+# (``i + n``): a select per access that keeps LLVM from vectorizing the loop. The hot loops cast
+# such indices, non-negative by construction, to unsigned (``_U(r0 + y)``), which skips it.
+_U = np.uint64
 
 
 @_jit
@@ -710,11 +714,11 @@ def ring_unit_means(
 @_jit
 def _find(parent: np.ndarray, a: int) -> int:
     root = a
-    while parent[root] != root:
-        root = parent[root]
-    while parent[a] != root:
-        nxt = parent[a]
-        parent[a] = root
+    while parent[_U(root)] != root:
+        root = parent[_U(root)]
+    while parent[_U(a)] != root:
+        nxt = parent[_U(a)]
+        parent[_U(a)] = root
         a = nxt
     return root
 
@@ -724,9 +728,9 @@ def _union(parent: np.ndarray, a: int, b: int) -> None:
     ra, rb = _find(parent, a), _find(parent, b)
     if ra != rb:
         if ra < rb:
-            parent[rb] = ra
+            parent[_U(rb)] = ra
         else:
-            parent[ra] = rb
+            parent[_U(ra)] = rb
 
 
 @_jit
@@ -772,73 +776,95 @@ def grow_regions(
         for x in range(W):
             c = c + 1 if usable[y, x] else 0
             if x >= 2 * s and c >= 2 * s + 1:
-                row_ok[y, x - s] = True
+                row_ok[y, _U(x - s)] = True
     has_n = np.zeros((H, W), np.bool_)
     for x in range(s, W - s):
         c = 0
         for y in range(H):
             c = c + 1 if row_ok[y, x] else 0
             if y >= 2 * s and c >= 2 * s + 1:
-                has_n[y - s, x] = True
+                has_n[_U(y - s), x] = True
     Xs = zs * rx
     Ys = zs * ry
+    nan = np.float32(np.nan)
+    # Branch-free (selects), so that the loop vectorizes; pixels without a window stay NaN.
     for y in range(s, H - s):
+        yp, ym = _U(y + s), _U(y - s)
         for x in range(s, W - s):
-            if not has_n[y, x]:
-                continue
-            dux, duy = Xs[y, x + s] - Xs[y, x - s], Ys[y, x + s] - Ys[y, x - s]
-            duz = zs[y, x + s] - zs[y, x - s]
-            dvx, dvy = Xs[y + s, x] - Xs[y - s, x], Ys[y + s, x] - Ys[y - s, x]
-            dvz = zs[y + s, x] - zs[y - s, x]
+            xp, xm = _U(x + s), _U(x - s)
+            dux, duy = Xs[y, xp] - Xs[y, xm], Ys[y, xp] - Ys[y, xm]
+            duz = zs[y, xp] - zs[y, xm]
+            dvx, dvy = Xs[yp, x] - Xs[ym, x], Ys[yp, x] - Ys[ym, x]
+            dvz = zs[yp, x] - zs[ym, x]
             cx = dvy * duz - dvz * duy
             cy = dvz * dux - dvx * duz
             cz = dvx * duy - dvy * dux
             inv = one / np.sqrt(cx * cx + cy * cy + cz * cz)
-            if cx * Xs[y, x] + cy * Ys[y, x] + cz * zs[y, x] > 0:
-                inv = -inv
-            nx[y, x], ny[y, x], nz[y, x] = cx * inv, cy * inv, cz * inv
-            has_n[y, x] = math.isfinite(nx[y, x])
+            inv = -inv if cx * Xs[y, x] + cy * Ys[y, x] + cz * zs[y, x] > 0 else inv
+            h = has_n[y, x]
+            vx = cx * inv if h else nan
+            nx[y, x], ny[y, x], nz[y, x] = vx, cy * inv if h else nan, cz * inv if h else nan
+            has_n[y, x] = h & math.isfinite(vx)
     # The edge test of two 4-neighbours a, b (float32 as the vectorised version, the normals'
     # dot product compared in float64): normals within the angle, each point within dist_max
-    # of the other's tangent plane.
-    parent = np.arange(H * W)
-    for y in range(H):
-        for x in range(W):
-            if not has_n[y, x]:
-                continue
-            ax, ay, az = nx[y, x], ny[y, x], nz[y, x]
-            for dy, dx in ((0, 1), (1, 0)):
-                yb, xb = y + dy, x + dx
-                if yb >= H or xb >= W or not has_n[yb, xb]:
-                    continue
+    # of the other's tangent plane (NaN normals fail it). Edges to the right, then down.
+    right = np.zeros((H, W), np.bool_)
+    down = np.zeros((H, W), np.bool_)
+    for k in range(2):
+        edge = right if k == 0 else down
+        for y in range(H - k):
+            yb = _U(y + k)
+            for x in range(W - 1 + k):
+                xb = _U(x + 1 - k)
+                ax, ay, az = nx[y, x], ny[y, x], nz[y, x]
                 bx, by, bz = nx[yb, xb], ny[yb, xb], nz[yb, xb]
-                if not np.float64(ax * bx + ay * by + az * bz) >= cos_thr:
-                    continue
-                ddx, ddy, ddz = Xs[yb, xb] - Xs[y, x], Ys[yb, xb] - Ys[y, x], zs[yb, xb] - zs[y, x]
-                if (
-                    abs(ax * ddx + ay * ddy + az * ddz) <= dmax
-                    and abs(bx * ddx + by * ddy + bz * ddz) <= dmax
-                ):
-                    _union(parent, y * W + x, yb * W + xb)
-    size = np.zeros(H * W, np.int64)
+                ddx, ddy = Xs[yb, xb] - Xs[y, x], Ys[yb, xb] - Ys[y, x]
+                ddz = zs[yb, xb] - zs[y, x]
+                edge[y, x] = (
+                    (np.float64(ax * bx + ay * by + az * bz) >= cos_thr)
+                    & (abs(ax * ddx + ay * ddy + az * ddz) <= dmax)
+                    & (abs(bx * ddx + by * ddy + bz * ddz) <= dmax)
+                )
+    # Components: runs of right edges along the rows (numbered 1.. in raster order), joined
+    # by the down edges (union-find on the runs).
+    run = np.zeros((H, W), np.int32)
+    run_len = np.zeros(H * W + 1, np.int64)
+    n_run = 0
     for y in range(H):
         for x in range(W):
-            if has_n[y, x]:
-                size[_find(parent, y * W + x)] += 1
-    ident = np.zeros(H * W, np.int32)
-    n = 0
-    for y in range(H):
-        for x in range(W):
-            labels[y, x] = 0
             if not has_n[y, x]:
                 continue
-            r = _find(parent, y * W + x)
-            if size[r] < seed_min:
-                continue
-            if ident[r] == 0:
-                n += 1
-                ident[r] = n
-            labels[y, x] = ident[r]
+            if x == 0 or not right[y, _U(x - 1)]:
+                n_run += 1
+            run[y, x] = n_run
+            run_len[n_run] += 1
+    parent = np.arange(n_run + 1)
+    for y in range(H - 1):
+        last_a, last_b = 0, 0
+        for x in range(W):
+            if down[y, x]:
+                a, b = run[y, x], run[_U(y + 1), x]
+                if a != last_a or b != last_b:
+                    _union(parent, a, b)
+                    last_a, last_b = a, b
+    size = np.zeros(n_run + 1, np.int64)
+    for r in range(1, n_run + 1):
+        size[_U(_find(parent, r))] += run_len[r]
+    # Regions numbered in the raster order of their first pixel, the start of their first run.
+    ident = np.zeros(n_run + 1, np.int32)
+    lut = np.zeros(n_run + 1, np.int32)
+    n = 0
+    for r in range(1, n_run + 1):
+        root = _U(_find(parent, r))
+        if size[root] < seed_min:
+            continue
+        if ident[root] == 0:
+            n += 1
+            ident[root] = n
+        lut[r] = ident[root]
+    for y in range(H):
+        for x in range(W):
+            labels[y, x] = lut[_U(run[y, x])]
     return n
 
 
@@ -929,17 +955,19 @@ def leaf_areas(
     area = np.zeros(n_labels)
     h, w = labels.shape
     for y in range(h):
+        yy = _U(r0 + y)
         for x in range(w):
             li = labels[y, x]
             if li <= 0:
                 continue
-            a, b = rays[r0 + y, c0 + x, 0], rays[r0 + y, c0 + x, 1]
-            ndotr = abs(n0[li] * a + n1[li] * b + n2[li])
+            xx, ui = _U(c0 + x), _U(li)
+            a, b = rays[yy, xx, 0], rays[yy, xx, 1]
+            ndotr = abs(n0[ui] * a + n1[ui] * b + n2[ui])
             floor = math.sqrt(a * a + b * b + 1.0) * cos_min
             if floor > ndotr:
                 ndotr = floor
             z = Z[y, x]
-            area[li] += z * z * jac[r0 + y, c0 + x] / ndotr
+            area[ui] += z * z * jac[yy, xx] / ndotr
     return area
 
 
@@ -1079,8 +1107,9 @@ def label_moments(
     """Per label [count, Σx, Σy, Σz, Σxx, Σxy, Σxz, Σyy, Σyz, Σzz] over the flat pixels ``idx``
     (in their order, as ``np.bincount`` sums them)."""
     out = np.zeros((n, 10))
-    for q in idx:
-        lab = labels[q]
+    for i in range(idx.shape[0]):
+        q = _U(idx[i])
+        lab = _U(labels[q])
         x, y, z = X[q], Y[q], Z[q]
         out[lab, 0] += 1.0
         out[lab, 1] += x
@@ -1131,17 +1160,22 @@ def crop_images(
     ps = np.empty((h, w), np.bool_)
     jp = np.empty((h, w), np.bool_)
     for y in range(h):
+        yy = _U(r0 + y)
         for x in range(w):
-            z = depth[r0 + y, c0 + x]
-            a, b = rays[r0 + y, c0 + x, 0], rays[r0 + y, c0 + x, 1]
+            xx = _U(c0 + x)
+            z = depth[yy, xx]
+            a, b = rays[yy, xx, 0], rays[yy, xx, 1]
             Z[y, x] = z
             X[y, x] = z * a
             Y[y, x] = z * b
             rx32[y, x] = np.float32(a)
             ry32[y, x] = np.float32(b)
-            us[y, x] = usable[r0 + y, c0 + x]
-            ps[y, x] = passable[r0 + y, c0 + x]
-            jp[y, x] = jump[r0 + y, c0 + x]
+        for x in range(w):
+            us[y, x] = usable[yy, _U(c0 + x)]
+        for x in range(w):
+            ps[y, x] = passable[yy, _U(c0 + x)]
+        for x in range(w):
+            jp[y, x] = jump[yy, _U(c0 + x)]
     return Z, X, Y, rx32, ry32, us, ps, jp
 
 
@@ -1247,7 +1281,7 @@ def apply_merge(
     merged = np.zeros_like(mom)
     for i in range(rep.shape[0]):
         for j in range(mom.shape[1]):
-            merged[rep[i], j] += mom[i, j]
+            merged[_U(rep[i]), j] += mom[i, j]
     keep_lut = np.empty(R, np.int32)
     for i in range(R):
         small = i > 0 and merged[i, 0] < min_pixels
@@ -1258,7 +1292,7 @@ def apply_merge(
     out = np.empty((H, W), np.int32)
     for y in range(H):
         for x in range(W):
-            out[y, x] = keep_lut[rep[labels[y, x]]]
+            out[y, x] = keep_lut[_U(rep[_U(labels[y, x])])]
     return out, merged
 
 
@@ -1326,11 +1360,13 @@ def frame_outputs(
     out = np.zeros((H, W), np.uint16)
     nrm = np.full((H, W, 3), np.nan)
     for y in range(h):
+        yy = _U(r0 + y)
         for x in range(w):
-            out[r0 + y, c0 + x] = lut[labels[y, x]]
-            nrm[r0 + y, c0 + x, 0] = nx[y, x]
-            nrm[r0 + y, c0 + x, 1] = ny[y, x]
-            nrm[r0 + y, c0 + x, 2] = nz[y, x]
+            xx = _U(c0 + x)
+            out[yy, xx] = lut[_U(labels[y, x])]
+            nrm[yy, xx, 0] = nx[y, x]
+            nrm[yy, xx, 1] = ny[y, x]
+            nrm[yy, xx, 2] = nz[y, x]
     return out, nrm
 
 
@@ -1347,7 +1383,7 @@ def _max3x3(src: np.ndarray, tmp: np.ndarray, out: np.ndarray) -> None:
             continue
         tmp[y, 0] = max(src[y, 0], src[y, 1])
         for x in range(1, W - 1):
-            tmp[y, x] = max(max(src[y, x - 1], src[y, x]), src[y, x + 1])
+            tmp[y, x] = max(max(src[y, _U(x - 1)], src[y, x]), src[y, _U(x + 1)])
         tmp[y, W - 1] = max(src[y, W - 2], src[y, W - 1])
     if H == 1:
         out[0, :] = tmp[0, :]
@@ -1356,8 +1392,9 @@ def _max3x3(src: np.ndarray, tmp: np.ndarray, out: np.ndarray) -> None:
         out[0, x] = max(tmp[0, x], tmp[1, x])
         out[H - 1, x] = max(tmp[H - 2, x], tmp[H - 1, x])
     for y in range(1, H - 1):
+        ym, yp = _U(y - 1), _U(y + 1)
         for x in range(W):
-            out[y, x] = max(max(tmp[y - 1, x], tmp[y, x]), tmp[y + 1, x])
+            out[y, x] = max(max(tmp[ym, x], tmp[y, x]), tmp[yp, x])
 
 
 @_jit
