@@ -292,3 +292,16 @@ def test_segmentation_glue_kernels_agree_bit_for_bit_with_the_numpy_calls_they_r
         )
         np.testing.assert_array_equal(got_o, want_o)
         np.testing.assert_array_equal(got_n, want_n)
+
+
+def test_pair_codes_are_ordered_as_a_stable_argsort():
+    """The radix sort of the meeting pixels' pair codes gives NumPy's stable order (ties keep
+    the raster order of the pixels, which the curtain samples depend on)."""
+    from plantnbv.planner import kernels
+
+    rng = np.random.default_rng(11)
+    for n, top in ((0, 1), (1, 0), (40, 3), (5000, 2601), (3000, 10**6), (500, 10**12)):
+        code = rng.integers(0, top + 1, n).astype(np.int64)
+        np.testing.assert_array_equal(
+            kernels._stable_code_order(code), np.argsort(code, kind="stable")
+        )

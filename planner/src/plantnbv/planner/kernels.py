@@ -1496,16 +1496,45 @@ def meeting_pixels(spread: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
                 yy, xx = y + dy, x + dx
                 if yy >= H or xx < 0 or xx >= W:
                     continue
-                vb = np.int64(spread[yy, xx])
+                vb = np.int64(spread[_U(yy), _U(xx)])
                 if vb == 0 or vb == va:
                     continue
                 a, b = y * W + x, yy * W + xx
+                un = _U(n)
                 if va < vb:
-                    code[n], ip[n], iq[n] = va * L + vb, a, b
+                    code[un], ip[un], iq[un] = va * L + vb, a, b
                 else:
-                    code[n], ip[n], iq[n] = vb * L + va, b, a
+                    code[un], ip[un], iq[un] = vb * L + va, b, a
                 n += 1
     return code[:n].copy(), ip[:n].copy(), iq[:n].copy()
+
+
+@_jit
+def _stable_code_order(code: np.ndarray) -> np.ndarray:
+    """``np.argsort(code, kind="stable")`` of non-negative codes: two stable counting sorts by
+    the digits of the codes in a radix ``L`` with ``L² > max(code)``, the low digit first."""
+    n = code.shape[0]
+    order = np.arange(n)
+    if n == 0:
+        return order
+    top = code.max()
+    L = np.int64(math.sqrt(top)) + 2  # a radix with L² > top: both digits below L
+    tmp = np.empty(n, np.int64)
+    count = np.empty(L + 1, np.int64)
+    for digit in range(2):
+        count[:] = 0
+        for i in range(n):
+            c = code[_U(order[i])]
+            count[_U((c % L if digit == 0 else c // L) + 1)] += 1
+        for j in range(1, count.shape[0]):
+            count[j] += count[j - 1]
+        for i in range(n):
+            c = code[_U(order[i])]
+            d = _U(c % L if digit == 0 else c // L)
+            tmp[_U(count[d])] = order[i]
+            count[d] += 1
+        order, tmp = tmp, order
+    return order
 
 
 @_jit
@@ -1523,15 +1552,16 @@ def pair_table(
         order of their code; the distinct codes (ascending), the index of each one's first
         entry, and how many of its pixel pairs touch a jump-edge pixel.
     """
-    order = np.argsort(code, kind="mergesort")
+    order = _stable_code_order(code)
     n = code.shape[0]
     c_s = np.empty(n, np.int64)
     p_s = np.empty(n, np.int64)
     q_s = np.empty(n, np.int64)
     for i in range(n):
-        c_s[i] = code[order[i]]
-        p_s[i] = idx_p[order[i]]
-        q_s[i] = idx_q[order[i]]
+        o = _U(order[i])
+        c_s[i] = code[o]
+        p_s[i] = idx_p[o]
+        q_s[i] = idx_q[o]
     n_u = 0
     for i in range(n):
         if i == 0 or c_s[i] != c_s[i - 1]:
@@ -1545,8 +1575,8 @@ def pair_table(
             k += 1
             pairs[k] = c_s[i]
             starts[k] = i
-        if jump[p_s[i]] or jump[q_s[i]]:
-            n_jump[k] += 1
+        if jump[_U(p_s[i])] or jump[_U(q_s[i])]:
+            n_jump[_U(k)] += 1
     return c_s, p_s, q_s, pairs, starts, n_jump
 
 
@@ -1748,18 +1778,21 @@ def curtain_fit(
 
 
 @_jit
-def _marked_points(mark: np.ndarray, labels: np.ndarray, pts: np.ndarray, lab: int) -> np.ndarray:
-    """(N, 3) points of the ``mark`` pixels labelled ``lab``, in raster order."""
-    H, W = labels.shape
+def _marked_points(
+    mark: np.ndarray, labels: np.ndarray, pts: np.ndarray, lab: int, box: tuple[int, int, int, int]
+) -> np.ndarray:
+    """(N, 3) points of the ``mark`` pixels labelled ``lab``, in raster order (all marks inside
+    ``box`` = rows ``[y0, y1)``, columns ``[x0, x1)``)."""
+    y0, y1, x0, x1 = box
     n = 0
-    for y in range(H):
-        for x in range(W):
+    for y in range(y0, y1):
+        for x in range(x0, x1):
             if mark[y, x] and labels[y, x] == lab:
                 n += 1
     out = np.empty((n, 3))
     i = 0
-    for y in range(H):
-        for x in range(W):
+    for y in range(y0, y1):
+        for x in range(x0, x1):
             if mark[y, x] and labels[y, x] == lab:
                 out[i, 0], out[i, 1], out[i, 2] = pts[y, x, 0], pts[y, x, 1], pts[y, x, 2]
                 i += 1
@@ -1814,13 +1847,19 @@ def curtain_sides(
     on = on[: n_on : max(1, n_on // max_samples)]
     mark = np.zeros((H, W), np.bool_)
     cur = np.empty((on.shape[0], 3))
+    y0, y1, x0, x1 = H, 0, W, 0  # the marks' bounding box
     for i in range(on.shape[0]):
         y, x = on[i] // W, on[i] % W
         cur[i, 0], cur[i, 1], cur[i, 2] = pts[y, x, 0], pts[y, x, 1], pts[y, x, 2]
-        for yy in range(y - band, y + band + 1):
-            for xx in range(x - band, x + band + 1):
-                mark[min(max(yy, 0), H - 1), min(max(xx, 0), W - 1)] = True
-    return True, _marked_points(mark, labels, pts, a), _marked_points(mark, labels, pts, b), cur
+        ya, yb = max(y - band, 0), min(y + band, H - 1)
+        xa, xb = max(x - band, 0), min(x + band, W - 1)
+        y0, y1, x0, x1 = min(y0, ya), max(y1, yb + 1), min(x0, xa), max(x1, xb + 1)
+        for yy in range(ya, yb + 1):
+            for xx in range(xa, xb + 1):
+                mark[yy, xx] = True
+    box = (y0, y1, x0, x1)
+    side_a = _marked_points(mark, labels, pts, a, box)
+    return True, side_a, _marked_points(mark, labels, pts, b, box), cur
 
 
 # -- jump-edge regions: pixel classification ------------------------------------------------
@@ -1931,6 +1970,8 @@ def _plan_synthetic_frame() -> None:
     found, side_a, side_b, curtain = curtain_sides(
         pix, pix, 0, 8, jump, labels, pts, 2, 1, 2, 1, 40
     )
+    # ... and on the view of a crop of the frame's points (a strided array).
+    curtain_sides(pix, pix, 0, 8, jump, labels, np.ones((9, 9, 3))[:8, :8], 2, 1, 2, 1, 40)
     curtain_fit(side_a, side_b, curtain, 300)
     # The kernels a plan runs inside regions_and_moments and region_pairs, as entry points of
     # their own (segmentation's wrappers, the reference tests and the benchmarks call them).

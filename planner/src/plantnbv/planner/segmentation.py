@@ -307,11 +307,15 @@ class _Curtains:
 
     @functools.cached_property
     def _images(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Contiguous jump mask, labels and points (the kernel's types), once per merge."""
+        """Contiguous jump mask and labels, and the points (the kernel's types), once per merge.
+
+        The points stay a view when they are float64 (the crop of the frame's points): the
+        kernel reads a few thousand of them, a copy would touch all.
+        """
         return (
             np.ascontiguousarray(self.jump, dtype=bool),
             np.ascontiguousarray(self.labels, dtype=np.int32),
-            np.ascontiguousarray(self.pts, dtype=np.float64),
+            np.asarray(self.pts, dtype=np.float64),
         )
 
     def step(self, a: int, b: int) -> CurtainStep | None:
