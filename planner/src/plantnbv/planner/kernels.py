@@ -908,16 +908,18 @@ def frame_masks(
             points[y, x, 0] = z * rays[y, x, 0]
             points[y, x, 1] = z * rays[y, x, 1]
             points[y, x, 2] = z * rays[y, x, 2]
+        # Branch-free: the flags of real frames change every few pixels.
+        for x in range(W):
+            z = depth[y, x]
             f = flags[y, x]
-            if not (math.isfinite(z) and z > 0 and (f & valid) != 0):
-                continue
-            if (f & exclude) == 0:
-                usable[y, x] = True
-                n += 1
-                c_lo = min(c_lo, x)
-                c_hi = max(c_hi, x)
-            passable[y, x] = (f & out_of_box) == 0
-            jump_edge[y, x] = (f & jump) != 0
+            meas = math.isfinite(z) & (z > 0) & ((f & valid) != 0)
+            u = meas & ((f & exclude) == 0)
+            usable[y, x] = u
+            passable[y, x] = meas & ((f & out_of_box) == 0)
+            jump_edge[y, x] = meas & ((f & jump) != 0)
+            n += u
+            c_lo = min(c_lo, x) if u else c_lo
+            c_hi = max(c_hi, x) if u else c_hi
         if n > n_row:
             r_lo = y if r_lo < 0 else r_lo
             r_hi = y
