@@ -21,6 +21,10 @@ import numba
 import numpy as np
 
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+# An index that is not a range variable (``r0 + y``, ``x - s``) is wrapped around when negative
+# (``i + n``): a select per access that keeps LLVM from vectorizing the loop. The hot loops cast
+# such indices, non-negative by construction, to unsigned (``_U(r0 + y)``), which skips it.
+_U = np.uint64
 
 
 @_jit
@@ -710,11 +714,11 @@ def ring_unit_means(
 @_jit
 def _find(parent: np.ndarray, a: int) -> int:
     root = a
-    while parent[root] != root:
-        root = parent[root]
-    while parent[a] != root:
-        nxt = parent[a]
-        parent[a] = root
+    while parent[_U(root)] != root:
+        root = parent[_U(root)]
+    while parent[_U(a)] != root:
+        nxt = parent[_U(a)]
+        parent[_U(a)] = root
         a = nxt
     return root
 
@@ -724,9 +728,9 @@ def _union(parent: np.ndarray, a: int, b: int) -> None:
     ra, rb = _find(parent, a), _find(parent, b)
     if ra != rb:
         if ra < rb:
-            parent[rb] = ra
+            parent[_U(rb)] = ra
         else:
-            parent[ra] = rb
+            parent[_U(ra)] = rb
 
 
 @_jit
@@ -772,73 +776,95 @@ def grow_regions(
         for x in range(W):
             c = c + 1 if usable[y, x] else 0
             if x >= 2 * s and c >= 2 * s + 1:
-                row_ok[y, x - s] = True
+                row_ok[y, _U(x - s)] = True
     has_n = np.zeros((H, W), np.bool_)
     for x in range(s, W - s):
         c = 0
         for y in range(H):
             c = c + 1 if row_ok[y, x] else 0
             if y >= 2 * s and c >= 2 * s + 1:
-                has_n[y - s, x] = True
+                has_n[_U(y - s), x] = True
     Xs = zs * rx
     Ys = zs * ry
+    nan = np.float32(np.nan)
+    # Branch-free (selects), so that the loop vectorizes; pixels without a window stay NaN.
     for y in range(s, H - s):
+        yp, ym = _U(y + s), _U(y - s)
         for x in range(s, W - s):
-            if not has_n[y, x]:
-                continue
-            dux, duy = Xs[y, x + s] - Xs[y, x - s], Ys[y, x + s] - Ys[y, x - s]
-            duz = zs[y, x + s] - zs[y, x - s]
-            dvx, dvy = Xs[y + s, x] - Xs[y - s, x], Ys[y + s, x] - Ys[y - s, x]
-            dvz = zs[y + s, x] - zs[y - s, x]
+            xp, xm = _U(x + s), _U(x - s)
+            dux, duy = Xs[y, xp] - Xs[y, xm], Ys[y, xp] - Ys[y, xm]
+            duz = zs[y, xp] - zs[y, xm]
+            dvx, dvy = Xs[yp, x] - Xs[ym, x], Ys[yp, x] - Ys[ym, x]
+            dvz = zs[yp, x] - zs[ym, x]
             cx = dvy * duz - dvz * duy
             cy = dvz * dux - dvx * duz
             cz = dvx * duy - dvy * dux
             inv = one / np.sqrt(cx * cx + cy * cy + cz * cz)
-            if cx * Xs[y, x] + cy * Ys[y, x] + cz * zs[y, x] > 0:
-                inv = -inv
-            nx[y, x], ny[y, x], nz[y, x] = cx * inv, cy * inv, cz * inv
-            has_n[y, x] = math.isfinite(nx[y, x])
+            inv = -inv if cx * Xs[y, x] + cy * Ys[y, x] + cz * zs[y, x] > 0 else inv
+            h = has_n[y, x]
+            vx = cx * inv if h else nan
+            nx[y, x], ny[y, x], nz[y, x] = vx, cy * inv if h else nan, cz * inv if h else nan
+            has_n[y, x] = h & math.isfinite(vx)
     # The edge test of two 4-neighbours a, b (float32 as the vectorised version, the normals'
     # dot product compared in float64): normals within the angle, each point within dist_max
-    # of the other's tangent plane.
-    parent = np.arange(H * W)
-    for y in range(H):
-        for x in range(W):
-            if not has_n[y, x]:
-                continue
-            ax, ay, az = nx[y, x], ny[y, x], nz[y, x]
-            for dy, dx in ((0, 1), (1, 0)):
-                yb, xb = y + dy, x + dx
-                if yb >= H or xb >= W or not has_n[yb, xb]:
-                    continue
+    # of the other's tangent plane (NaN normals fail it). Edges to the right, then down.
+    right = np.zeros((H, W), np.bool_)
+    down = np.zeros((H, W), np.bool_)
+    for k in range(2):
+        edge = right if k == 0 else down
+        for y in range(H - k):
+            yb = _U(y + k)
+            for x in range(W - 1 + k):
+                xb = _U(x + 1 - k)
+                ax, ay, az = nx[y, x], ny[y, x], nz[y, x]
                 bx, by, bz = nx[yb, xb], ny[yb, xb], nz[yb, xb]
-                if not np.float64(ax * bx + ay * by + az * bz) >= cos_thr:
-                    continue
-                ddx, ddy, ddz = Xs[yb, xb] - Xs[y, x], Ys[yb, xb] - Ys[y, x], zs[yb, xb] - zs[y, x]
-                if (
-                    abs(ax * ddx + ay * ddy + az * ddz) <= dmax
-                    and abs(bx * ddx + by * ddy + bz * ddz) <= dmax
-                ):
-                    _union(parent, y * W + x, yb * W + xb)
-    size = np.zeros(H * W, np.int64)
+                ddx, ddy = Xs[yb, xb] - Xs[y, x], Ys[yb, xb] - Ys[y, x]
+                ddz = zs[yb, xb] - zs[y, x]
+                edge[y, x] = (
+                    (np.float64(ax * bx + ay * by + az * bz) >= cos_thr)
+                    & (abs(ax * ddx + ay * ddy + az * ddz) <= dmax)
+                    & (abs(bx * ddx + by * ddy + bz * ddz) <= dmax)
+                )
+    # Components: runs of right edges along the rows (numbered 1.. in raster order), joined
+    # by the down edges (union-find on the runs).
+    run = np.zeros((H, W), np.int32)
+    run_len = np.zeros(H * W + 1, np.int64)
+    n_run = 0
     for y in range(H):
         for x in range(W):
-            if has_n[y, x]:
-                size[_find(parent, y * W + x)] += 1
-    ident = np.zeros(H * W, np.int32)
-    n = 0
-    for y in range(H):
-        for x in range(W):
-            labels[y, x] = 0
             if not has_n[y, x]:
                 continue
-            r = _find(parent, y * W + x)
-            if size[r] < seed_min:
-                continue
-            if ident[r] == 0:
-                n += 1
-                ident[r] = n
-            labels[y, x] = ident[r]
+            if x == 0 or not right[y, _U(x - 1)]:
+                n_run += 1
+            run[y, x] = n_run
+            run_len[n_run] += 1
+    parent = np.arange(n_run + 1)
+    for y in range(H - 1):
+        last_a, last_b = 0, 0
+        for x in range(W):
+            if down[y, x]:
+                a, b = run[y, x], run[_U(y + 1), x]
+                if a != last_a or b != last_b:
+                    _union(parent, a, b)
+                    last_a, last_b = a, b
+    size = np.zeros(n_run + 1, np.int64)
+    for r in range(1, n_run + 1):
+        size[_U(_find(parent, r))] += run_len[r]
+    # Regions numbered in the raster order of their first pixel, the start of their first run.
+    ident = np.zeros(n_run + 1, np.int32)
+    lut = np.zeros(n_run + 1, np.int32)
+    n = 0
+    for r in range(1, n_run + 1):
+        root = _U(_find(parent, r))
+        if size[root] < seed_min:
+            continue
+        if ident[root] == 0:
+            n += 1
+            ident[root] = n
+        lut[r] = ident[root]
+    for y in range(H):
+        for x in range(W):
+            labels[y, x] = lut[_U(run[y, x])]
     return n
 
 
@@ -882,16 +908,18 @@ def frame_masks(
             points[y, x, 0] = z * rays[y, x, 0]
             points[y, x, 1] = z * rays[y, x, 1]
             points[y, x, 2] = z * rays[y, x, 2]
+        # Branch-free: the flags of real frames change every few pixels.
+        for x in range(W):
+            z = depth[y, x]
             f = flags[y, x]
-            if not (math.isfinite(z) and z > 0 and (f & valid) != 0):
-                continue
-            if (f & exclude) == 0:
-                usable[y, x] = True
-                n += 1
-                c_lo = min(c_lo, x)
-                c_hi = max(c_hi, x)
-            passable[y, x] = (f & out_of_box) == 0
-            jump_edge[y, x] = (f & jump) != 0
+            meas = math.isfinite(z) & (z > 0) & ((f & valid) != 0)
+            u = meas & ((f & exclude) == 0)
+            usable[y, x] = u
+            passable[y, x] = meas & ((f & out_of_box) == 0)
+            jump_edge[y, x] = meas & ((f & jump) != 0)
+            n += u
+            c_lo = min(c_lo, x) if u else c_lo
+            c_hi = max(c_hi, x) if u else c_hi
         if n > n_row:
             r_lo = y if r_lo < 0 else r_lo
             r_hi = y
@@ -929,17 +957,19 @@ def leaf_areas(
     area = np.zeros(n_labels)
     h, w = labels.shape
     for y in range(h):
+        yy = _U(r0 + y)
         for x in range(w):
             li = labels[y, x]
             if li <= 0:
                 continue
-            a, b = rays[r0 + y, c0 + x, 0], rays[r0 + y, c0 + x, 1]
-            ndotr = abs(n0[li] * a + n1[li] * b + n2[li])
+            xx, ui = _U(c0 + x), _U(li)
+            a, b = rays[yy, xx, 0], rays[yy, xx, 1]
+            ndotr = abs(n0[ui] * a + n1[ui] * b + n2[ui])
             floor = math.sqrt(a * a + b * b + 1.0) * cos_min
             if floor > ndotr:
                 ndotr = floor
             z = Z[y, x]
-            area[li] += z * z * jac[r0 + y, c0 + x] / ndotr
+            area[ui] += z * z * jac[yy, xx] / ndotr
     return area
 
 
@@ -1079,8 +1109,9 @@ def label_moments(
     """Per label [count, Σx, Σy, Σz, Σxx, Σxy, Σxz, Σyy, Σyz, Σzz] over the flat pixels ``idx``
     (in their order, as ``np.bincount`` sums them)."""
     out = np.zeros((n, 10))
-    for q in idx:
-        lab = labels[q]
+    for i in range(idx.shape[0]):
+        q = _U(idx[i])
+        lab = _U(labels[q])
         x, y, z = X[q], Y[q], Z[q]
         out[lab, 0] += 1.0
         out[lab, 1] += x
@@ -1131,17 +1162,22 @@ def crop_images(
     ps = np.empty((h, w), np.bool_)
     jp = np.empty((h, w), np.bool_)
     for y in range(h):
+        yy = _U(r0 + y)
         for x in range(w):
-            z = depth[r0 + y, c0 + x]
-            a, b = rays[r0 + y, c0 + x, 0], rays[r0 + y, c0 + x, 1]
+            xx = _U(c0 + x)
+            z = depth[yy, xx]
+            a, b = rays[yy, xx, 0], rays[yy, xx, 1]
             Z[y, x] = z
             X[y, x] = z * a
             Y[y, x] = z * b
             rx32[y, x] = np.float32(a)
             ry32[y, x] = np.float32(b)
-            us[y, x] = usable[r0 + y, c0 + x]
-            ps[y, x] = passable[r0 + y, c0 + x]
-            jp[y, x] = jump[r0 + y, c0 + x]
+        for x in range(w):
+            us[y, x] = usable[yy, _U(c0 + x)]
+        for x in range(w):
+            ps[y, x] = passable[yy, _U(c0 + x)]
+        for x in range(w):
+            jp[y, x] = jump[yy, _U(c0 + x)]
     return Z, X, Y, rx32, ry32, us, ps, jp
 
 
@@ -1247,7 +1283,7 @@ def apply_merge(
     merged = np.zeros_like(mom)
     for i in range(rep.shape[0]):
         for j in range(mom.shape[1]):
-            merged[rep[i], j] += mom[i, j]
+            merged[_U(rep[i]), j] += mom[i, j]
     keep_lut = np.empty(R, np.int32)
     for i in range(R):
         small = i > 0 and merged[i, 0] < min_pixels
@@ -1258,7 +1294,7 @@ def apply_merge(
     out = np.empty((H, W), np.int32)
     for y in range(H):
         for x in range(W):
-            out[y, x] = keep_lut[rep[labels[y, x]]]
+            out[y, x] = keep_lut[_U(rep[_U(labels[y, x])])]
     return out, merged
 
 
@@ -1326,11 +1362,13 @@ def frame_outputs(
     out = np.zeros((H, W), np.uint16)
     nrm = np.full((H, W, 3), np.nan)
     for y in range(h):
+        yy = _U(r0 + y)
         for x in range(w):
-            out[r0 + y, c0 + x] = lut[labels[y, x]]
-            nrm[r0 + y, c0 + x, 0] = nx[y, x]
-            nrm[r0 + y, c0 + x, 1] = ny[y, x]
-            nrm[r0 + y, c0 + x, 2] = nz[y, x]
+            xx = _U(c0 + x)
+            out[yy, xx] = lut[_U(labels[y, x])]
+            nrm[yy, xx, 0] = nx[y, x]
+            nrm[yy, xx, 1] = ny[y, x]
+            nrm[yy, xx, 2] = nz[y, x]
     return out, nrm
 
 
@@ -1347,7 +1385,7 @@ def _max3x3(src: np.ndarray, tmp: np.ndarray, out: np.ndarray) -> None:
             continue
         tmp[y, 0] = max(src[y, 0], src[y, 1])
         for x in range(1, W - 1):
-            tmp[y, x] = max(max(src[y, x - 1], src[y, x]), src[y, x + 1])
+            tmp[y, x] = max(max(src[y, _U(x - 1)], src[y, x]), src[y, _U(x + 1)])
         tmp[y, W - 1] = max(src[y, W - 2], src[y, W - 1])
     if H == 1:
         out[0, :] = tmp[0, :]
@@ -1356,8 +1394,9 @@ def _max3x3(src: np.ndarray, tmp: np.ndarray, out: np.ndarray) -> None:
         out[0, x] = max(tmp[0, x], tmp[1, x])
         out[H - 1, x] = max(tmp[H - 2, x], tmp[H - 1, x])
     for y in range(1, H - 1):
+        ym, yp = _U(y - 1), _U(y + 1)
         for x in range(W):
-            out[y, x] = max(max(tmp[y - 1, x], tmp[y, x]), tmp[y + 1, x])
+            out[y, x] = max(max(tmp[ym, x], tmp[y, x]), tmp[yp, x])
 
 
 @_jit
@@ -1459,16 +1498,45 @@ def meeting_pixels(spread: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
                 yy, xx = y + dy, x + dx
                 if yy >= H or xx < 0 or xx >= W:
                     continue
-                vb = np.int64(spread[yy, xx])
+                vb = np.int64(spread[_U(yy), _U(xx)])
                 if vb == 0 or vb == va:
                     continue
                 a, b = y * W + x, yy * W + xx
+                un = _U(n)
                 if va < vb:
-                    code[n], ip[n], iq[n] = va * L + vb, a, b
+                    code[un], ip[un], iq[un] = va * L + vb, a, b
                 else:
-                    code[n], ip[n], iq[n] = vb * L + va, b, a
+                    code[un], ip[un], iq[un] = vb * L + va, b, a
                 n += 1
     return code[:n].copy(), ip[:n].copy(), iq[:n].copy()
+
+
+@_jit
+def _stable_code_order(code: np.ndarray) -> np.ndarray:
+    """``np.argsort(code, kind="stable")`` of non-negative codes: two stable counting sorts by
+    the digits of the codes in a radix ``L`` with ``L² > max(code)``, the low digit first."""
+    n = code.shape[0]
+    order = np.arange(n)
+    if n == 0:
+        return order
+    top = code.max()
+    L = np.int64(math.sqrt(top)) + 2  # a radix with L² > top: both digits below L
+    tmp = np.empty(n, np.int64)
+    count = np.empty(L + 1, np.int64)
+    for digit in range(2):
+        count[:] = 0
+        for i in range(n):
+            c = code[_U(order[i])]
+            count[_U((c % L if digit == 0 else c // L) + 1)] += 1
+        for j in range(1, count.shape[0]):
+            count[j] += count[j - 1]
+        for i in range(n):
+            c = code[_U(order[i])]
+            d = _U(c % L if digit == 0 else c // L)
+            tmp[_U(count[d])] = order[i]
+            count[d] += 1
+        order, tmp = tmp, order
+    return order
 
 
 @_jit
@@ -1486,15 +1554,16 @@ def pair_table(
         order of their code; the distinct codes (ascending), the index of each one's first
         entry, and how many of its pixel pairs touch a jump-edge pixel.
     """
-    order = np.argsort(code, kind="mergesort")
+    order = _stable_code_order(code)
     n = code.shape[0]
     c_s = np.empty(n, np.int64)
     p_s = np.empty(n, np.int64)
     q_s = np.empty(n, np.int64)
     for i in range(n):
-        c_s[i] = code[order[i]]
-        p_s[i] = idx_p[order[i]]
-        q_s[i] = idx_q[order[i]]
+        o = _U(order[i])
+        c_s[i] = code[o]
+        p_s[i] = idx_p[o]
+        q_s[i] = idx_q[o]
     n_u = 0
     for i in range(n):
         if i == 0 or c_s[i] != c_s[i - 1]:
@@ -1508,8 +1577,8 @@ def pair_table(
             k += 1
             pairs[k] = c_s[i]
             starts[k] = i
-        if jump[p_s[i]] or jump[q_s[i]]:
-            n_jump[k] += 1
+        if jump[_U(p_s[i])] or jump[_U(q_s[i])]:
+            n_jump[_U(k)] += 1
     return c_s, p_s, q_s, pairs, starts, n_jump
 
 
@@ -1711,18 +1780,21 @@ def curtain_fit(
 
 
 @_jit
-def _marked_points(mark: np.ndarray, labels: np.ndarray, pts: np.ndarray, lab: int) -> np.ndarray:
-    """(N, 3) points of the ``mark`` pixels labelled ``lab``, in raster order."""
-    H, W = labels.shape
+def _marked_points(
+    mark: np.ndarray, labels: np.ndarray, pts: np.ndarray, lab: int, box: tuple[int, int, int, int]
+) -> np.ndarray:
+    """(N, 3) points of the ``mark`` pixels labelled ``lab``, in raster order (all marks inside
+    ``box`` = rows ``[y0, y1)``, columns ``[x0, x1)``)."""
+    y0, y1, x0, x1 = box
     n = 0
-    for y in range(H):
-        for x in range(W):
+    for y in range(y0, y1):
+        for x in range(x0, x1):
             if mark[y, x] and labels[y, x] == lab:
                 n += 1
     out = np.empty((n, 3))
     i = 0
-    for y in range(H):
-        for x in range(W):
+    for y in range(y0, y1):
+        for x in range(x0, x1):
             if mark[y, x] and labels[y, x] == lab:
                 out[i, 0], out[i, 1], out[i, 2] = pts[y, x, 0], pts[y, x, 1], pts[y, x, 2]
                 i += 1
@@ -1777,13 +1849,19 @@ def curtain_sides(
     on = on[: n_on : max(1, n_on // max_samples)]
     mark = np.zeros((H, W), np.bool_)
     cur = np.empty((on.shape[0], 3))
+    y0, y1, x0, x1 = H, 0, W, 0  # the marks' bounding box
     for i in range(on.shape[0]):
         y, x = on[i] // W, on[i] % W
         cur[i, 0], cur[i, 1], cur[i, 2] = pts[y, x, 0], pts[y, x, 1], pts[y, x, 2]
-        for yy in range(y - band, y + band + 1):
-            for xx in range(x - band, x + band + 1):
-                mark[min(max(yy, 0), H - 1), min(max(xx, 0), W - 1)] = True
-    return True, _marked_points(mark, labels, pts, a), _marked_points(mark, labels, pts, b), cur
+        ya, yb = max(y - band, 0), min(y + band, H - 1)
+        xa, xb = max(x - band, 0), min(x + band, W - 1)
+        y0, y1, x0, x1 = min(y0, ya), max(y1, yb + 1), min(x0, xa), max(x1, xb + 1)
+        for yy in range(ya, yb + 1):
+            for xx in range(xa, xb + 1):
+                mark[yy, xx] = True
+    box = (y0, y1, x0, x1)
+    side_a = _marked_points(mark, labels, pts, a, box)
+    return True, side_a, _marked_points(mark, labels, pts, b, box), cur
 
 
 # -- jump-edge regions: pixel classification ------------------------------------------------
@@ -1894,6 +1972,8 @@ def _plan_synthetic_frame() -> None:
     found, side_a, side_b, curtain = curtain_sides(
         pix, pix, 0, 8, jump, labels, pts, 2, 1, 2, 1, 40
     )
+    # ... and on the view of a crop of the frame's points (a strided array).
+    curtain_sides(pix, pix, 0, 8, jump, labels, np.ones((9, 9, 3))[:8, :8], 2, 1, 2, 1, 40)
     curtain_fit(side_a, side_b, curtain, 300)
     # The kernels a plan runs inside regions_and_moments and region_pairs, as entry points of
     # their own (segmentation's wrappers, the reference tests and the benchmarks call them).
