@@ -22,6 +22,7 @@ Options: ``--scenes N`` start views per kind (6), ``--reps R`` repetitions per f
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import platform
 import statistics
@@ -158,11 +159,18 @@ def run(n_per_kind: int = 6, reps: int = 5, n_baseline: int = 3, kinds=KINDS) ->
     by_kind: dict[str, list[dict]] = {k: [] for k in kinds}
     ransac: dict[str, list[tuple[float, float, int]]] = {k: [] for k in kinds}
     baseline: list[dict] = []
+    before_ik: dict[str, list[dict]] = {k: [] for k in kinds}
     for i, (kind, seed, w, rr) in enumerate(data):
         arm = InProcessArm(seed=seed)
         arm.start_at(w.start_pose)
         # the rendered frame is from the scene's start pose; the arm holds it to < 0.01 mm
+        closed_form_ik = arm.ik_config
+        random_ik = dataclasses.replace(closed_form_ik, analytic_restarts=False)
         for r in range(reps):
+            # the arm bridge's IK before its closed-form restarts, interleaved on the same view
+            arm.ik_config = random_ik
+            before_ik[kind].append(one_view(w, rr, arm, vectorised))
+            arm.ik_config = closed_form_ik
             v = one_view(w, rr, arm, vectorised)
             by_kind[kind].append(v | {"warm": r > 0})
             fl = v["flags"]
@@ -189,7 +197,10 @@ def run(n_per_kind: int = 6, reps: int = 5, n_baseline: int = 3, kinds=KINDS) ->
         "trajectory is planned, not executed). Target: ≤ 50 ms p95 per view; measured "
         f"**{p95:.1f} ms p95** wall ({'met' if p95 <= 50 else 'not met'}) and {p95_cpu:.1f} ms "
         "p95 CPU time (the process's threads; on a loaded machine the wall time grows, the CPU "
-        "time much less — compare the two before reading the wall figures).",
+        'time much less — compare the two before reading the wall figures). The rows "IK '
+        'with random restarts only (before)" plan the same views, interleaved with the others, '
+        "with the arm bridge's IK as it was before its closed-form restarts "
+        "(`analytic_restarts = false`).",
         "",
         "| path | views | flags median ms | segmentation median ms | planner median ms | "
         "arm plan median ms (views with a goal) | total median ms | total p95 ms | "
@@ -200,6 +211,14 @@ def run(n_per_kind: int = 6, reps: int = 5, n_baseline: int = 3, kinds=KINDS) ->
         if rs:
             lines.append(_row(f"vectorised, `{kind}`", rs))
     lines.append(_row("vectorised, every kind", rs_all))
+    if before_ik.get("plant"):
+        lines.append(_row("IK with random restarts only (before), `plant`", before_ik["plant"]))
+    lines.append(
+        _row(
+            "IK with random restarts only (before), every kind",
+            [r for rs in before_ik.values() for r in rs],
+        )
+    )
     if baseline:
         lines.append(_row("plain-loop jump edges (baseline)", baseline))
     lines += [
