@@ -173,6 +173,7 @@ def test_swivel_sweep_is_empty_out_of_reach_and_beyond_the_limits(wam):
     upper[3] = 1.5
     narrow = WamModel(ArmModelConfig(upper_rad=tuple(upper)))
     assert len(swivel_solutions(narrow, T)) == 0
+    assert swivel_solutions(wam, np.full((4, 4), np.nan)).shape == (0, 7)
 
 
 def test_unreachable_pose_is_refused_without_random_restarts(wam):

@@ -147,9 +147,10 @@ def swivel_solutions(
 
     Returns:
         (M, 7) joint positions [rad], each within the limits and reproducing the pose exactly
-        (to rounding; singular shoulder or wrist samples are dropped); M = 0 when no sampled swivel angle, elbow or Euler branch fits the limits
-        (the pose is then out of reach, or reachable only in a swivel interval narrower than
-        the sampling step).
+        (to rounding; singular shoulder or wrist samples are dropped). M = 0 when no sampled
+        swivel angle, elbow or Euler branch fits the limits: the pose is then out of reach, or
+        reachable only in a swivel interval narrower than the sampling step. A non-finite
+        pose gives M = 0 too.
     """
     T = np.asarray(T_base_flange, dtype=np.float64)
     lo, hi = wam.lower_rad, wam.upper_rad
