@@ -199,10 +199,12 @@ def test_bridge_process_with_in_process_sim():
 def test_bridge_and_wam_sim_as_separate_processes(tmp_path):
     port = free_tcp_port()
     robot = _spawn(["wam-sim", "--listen", f"tcp/127.0.0.1:{port}"])
-    # A slow arm (0.15 rad/s), so that the kill below lands mid-motion even when this process
-    # sees "moving" seconds late on a busy machine (at 0.5 rad/s the 3.4 s move once ended first).
+    # A slow arm (0.06 rad/s), so that the kill below lands mid-motion even when this process
+    # sees "moving" seconds late on a busy machine (at 0.5 rad/s the 3.4 s move once ended first,
+    # and at 0.15 rad/s the 7.6 s move once did too, in the full suite). The kill ends the move,
+    # so a slower arm costs time only in the short moves before it.
     cfg = tmp_path / "bridge.toml"
-    cfg.write_text("[trajectory]\nmax_velocity_rad_s = 0.15\n")
+    cfg.write_text("[trajectory]\nmax_velocity_rad_s = 0.06\n")
     bridge = None
     session = None
     try:
@@ -222,7 +224,7 @@ def test_bridge_and_wam_sim_as_separate_processes(tmp_path):
             KEYS.joint_state,
             lambda s: js_status.append(codec.decode(s.payload.to_bytes(), JointState).status),
         )
-        # a long move (~8 s at 0.15 rad/s), so that the kill lands mid-motion on a loaded machine
+        # a long move (~19 s at 0.06 rad/s), so that the kill lands mid-motion on a loaded machine
         q_far = np.array(DEFAULT_START_Q_RAD) + np.array([1.2, 0, 0, 0, 0, 0, 0])
         T_far = camera_pose_world(wam, q_far)
         pub = session.declare_publisher(KEYS.goal)
