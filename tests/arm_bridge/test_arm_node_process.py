@@ -199,12 +199,10 @@ def test_bridge_process_with_in_process_sim():
 def test_bridge_and_wam_sim_as_separate_processes(tmp_path):
     port = free_tcp_port()
     robot = _spawn(["wam-sim", "--listen", f"tcp/127.0.0.1:{port}"])
-    # A slow arm (0.06 rad/s), so that the kill below lands mid-motion even when this process
-    # sees "moving" seconds late on a busy machine (at 0.5 rad/s the 3.4 s move once ended first,
-    # and at 0.15 rad/s the 7.6 s move once did too, in the full suite). The kill ends the move,
-    # so a slower arm costs time only in the short moves before it.
+    # A slow arm (0.15 rad/s), so that the kill below lands mid-motion even when this process
+    # sees the motion seconds late on a busy machine (at 0.5 rad/s the 3.4 s move once ended first).
     cfg = tmp_path / "bridge.toml"
-    cfg.write_text("[trajectory]\nmax_velocity_rad_s = 0.06\n")
+    cfg.write_text("[trajectory]\nmax_velocity_rad_s = 0.15\n")
     bridge = None
     session = None
     try:
@@ -218,13 +216,16 @@ def test_bridge_and_wam_sim_as_separate_processes(tmp_path):
         # Kill the bridge mid-motion: the robot process must fault on the missing heartbeat.
         wam = WamModel()
         js_status: list[str] = []
+        js_q1: list[float] = []
         from plantnbv.common.messages import JointState
 
-        sub = session.declare_subscriber(
-            KEYS.joint_state,
-            lambda s: js_status.append(codec.decode(s.payload.to_bytes(), JointState).status),
-        )
-        # a long move (~19 s at 0.06 rad/s), so that the kill lands mid-motion on a loaded machine
+        def on_js(sample) -> None:
+            m = codec.decode(sample.payload.to_bytes(), JointState)
+            js_status.append(m.status)
+            js_q1.append(float(m.q_rad[0]))
+
+        sub = session.declare_subscriber(KEYS.joint_state, on_js)
+        # a long move (~8 s at 0.15 rad/s), so that the kill lands mid-motion on a loaded machine
         q_far = np.array(DEFAULT_START_Q_RAD) + np.array([1.2, 0, 0, 0, 0, 0, 0])
         T_far = camera_pose_world(wam, q_far)
         pub = session.declare_publisher(KEYS.goal)
@@ -235,6 +236,14 @@ def test_bridge_and_wam_sim_as_separate_processes(tmp_path):
             20,
             "moving 10",
         )
+        # Kill only once the robot itself has left its start: the bridge reports "moving" as it
+        # sends the trajectory's first setpoint, which holds the start at rest, and a kill right
+        # then leaves the robot at a reached setpoint, with nothing to fault on.
+        q1_start = js_q1[0]
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and abs(js_q1[-1] - q1_start) < 0.005:
+            time.sleep(0.01)
+        assert abs(js_q1[-1] - q1_start) >= 0.005, "the robot did not start the move"
         bridge.kill()
         bridge.wait(5)
         deadline = time.monotonic() + 10
