@@ -18,6 +18,7 @@ from plantnbv.common import codec
 from plantnbv.common.errors import MessageError
 from plantnbv.common.geometry import rotation_about_axis
 from plantnbv.common.messages import (
+    COVERAGE_GOAL,
     MESSAGE_TYPES,
     Frame,
     NBVGoal,
@@ -157,6 +158,15 @@ def test_region_kind_is_checked():
     bad = dataclasses.replace(EXAMPLES[Region], kind="outline")
     with pytest.raises(MessageError, match="Region.kind"):
         codec.encode(bad)
+    # A goal's kind is a region's, or a coverage view's (no region); a segmentation region is
+    # never a coverage region.
+    for kind in ("", "occlusion", "ambiguity", COVERAGE_GOAL):
+        goal = dataclasses.replace(EXAMPLES[NBVGoal], region_kind=kind)
+        assert codec.decode(codec.encode(goal), NBVGoal).region_kind == kind
+    with pytest.raises(MessageError, match="NBVGoal.region_kind"):
+        codec.encode(dataclasses.replace(EXAMPLES[NBVGoal], region_kind="outline"))
+    with pytest.raises(MessageError, match="Region.kind"):
+        codec.encode(dataclasses.replace(EXAMPLES[Region], kind=COVERAGE_GOAL))
 
 
 poses = st.builds(

@@ -166,6 +166,51 @@ def test_a_coverage_view_is_scored_when_no_jump_edge_region_is_left():
     assert coverage_region(np.zeros((3, 3))) is None
 
 
+def test_coverage_candidates_compete_with_the_regions_on_one_score():
+    from plantnbv.planner.scoring import COVERAGE
+
+    _, _, off = _plan()  # the default: the regions' candidates only
+    assert off.goal is not None and off.strategy == "ours" and off.goal.region.kind != COVERAGE
+    region_pivots = [r.median_point_m for r in off.regions]  # the identity camera: world frame
+
+    def at_a_region(pivot):
+        return any(np.allclose(pivot, q) for q in region_pivots)
+
+    # Refuse every region's candidate: the goal is a coverage candidate, charged to the budget,
+    # and no region is marked served (its jump edges are still there to look behind).
+    on = _params(coverage_candidates=True)
+    p, _, cov = _plan(on, reachable=lambda T, pivot: not at_a_region(pivot))
+    assert cov.goal is not None and cov.goal.region.kind == COVERAGE
+    assert cov.strategy == "ours_coverage" and cov.reason.startswith("coverage: ours")
+    assert "above every region" in cov.reason and cov.score > 0
+    assert p.views_used == 1 and p._served == []
+    # Refuse every coverage candidate: the regions' best, exactly as without coverage candidates.
+    _, _, reg = _plan(on, reachable=lambda T, pivot: at_a_region(pivot))
+    assert reg.strategy == "ours" and np.allclose(reg.goal.T_world_camera, off.goal.T_world_camera)
+    n_scored = [int(r.reason.rsplit("best of ", 1)[1].split()[0]) for r in (off, reg)]
+    assert n_scored[1] > n_scored[0]  # the coverage pseudo-region's candidates were scored too
+
+
+def test_the_plants_middle_is_taken_over_in_box_points_only():
+    from plantnbv.common.messages import PixelFlag
+    from plantnbv.planner.core import _FrameContext
+    from plantnbv.planner.scoring import coverage_region
+
+    rng = np.random.default_rng(3)
+    pts = np.concatenate([rng.normal((0.0, 0.0, 0.2), 0.01, (100, 100, 3))])
+    pts[:, 60:] += (0.0, 0.0, 0.5)  # the table, 0.5 m behind the plant
+    flags = np.full((100, 100), int(PixelFlag.VALID), np.uint8)
+    flags[:, 60:] |= int(PixelFlag.OUT_OF_BOX)
+    flags[:5] |= int(PixelFlag.LOW_AMPLITUDE)
+    flags[5:10] |= int(PixelFlag.JUMP_EDGE)
+    pts[10:12] = np.nan
+    ctx = _FrameContext(K, None, (100, 100), pts, flags)
+    got = ctx.plant_points()
+    assert got.shape == (60 * 88, 3) and np.all(np.isfinite(got))
+    region = coverage_region(got)
+    assert region is not None and abs(region.median_point_m[2] - 0.2) < 0.005
+
+
 def test_the_frontier_prior_is_the_surface_share_near_surface_and_can_be_switched_on():
     p, f, res = _plan()
     pts = res.points_m[np.all(np.isfinite(res.points_m), axis=-1)]

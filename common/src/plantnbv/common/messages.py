@@ -37,6 +37,11 @@ class ArmStatus(enum.StrEnum):
     FAULT = "fault"
 
 
+#: ``NBVGoal.region_kind`` of a coverage view: rotated about the observed plant's middle, not
+#: about a jump-edge region (the planner's ``ours`` strategy, docs/planner.md, "Coverage view").
+COVERAGE_GOAL = "coverage"
+
+
 class RegionKind(enum.StrEnum):
     """Kind of a jump-edge region of interest (paper Sec. 2.3)."""
 
@@ -253,9 +258,10 @@ class NBVGoal(Message):
         I, -1, doc="fused-leaf track id of the leaf to see better (-1: none)"
     )
     region_kind: str = field(
-        Spec("str", choices=("", *(k.value for k in RegionKind))),
+        Spec("str", choices=("", *(k.value for k in RegionKind), COVERAGE_GOAL)),
         "",
-        doc="kind of the jump-edge region served: occlusion|ambiguity ('' : none)",
+        doc="kind of the jump-edge region served: occlusion|ambiguity; coverage: a view about "
+        "the plant's middle, no region ('' : none)",
     )
     region_points: int = field(I, 0, doc="jump-edge points in the served region")
     strategy: str = field(S, "", doc="NBV rule that chose the pose (ours, paper45, incr10, ...)")

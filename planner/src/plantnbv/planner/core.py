@@ -30,6 +30,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from plantnbv.common.geometry import transform_points
+from plantnbv.common.messages import PixelFlag
 from plantnbv.planner import kernels
 from plantnbv.planner.config import PlannerParams
 from plantnbv.planner.errors import PlannerError, PlannerInputError
@@ -37,7 +38,13 @@ from plantnbv.planner.fusion import FusedModel, SegmentObservation
 from plantnbv.planner.nbv import NBVGoalPose, order_regions, plan_region
 from plantnbv.planner.plausibility import implausible_frame, implausible_segmentation
 from plantnbv.planner.regions import JumpRegion, find_regions
-from plantnbv.planner.scoring import ViewScorer, choose_coverage, choose_scored
+from plantnbv.planner.scoring import (
+    COVERAGE,
+    ViewScorer,
+    choose_coverage,
+    choose_scored,
+    coverage_region,
+)
 from plantnbv.planner.segmentation import (
     JUMP_EDGE,
     VALID,
@@ -179,6 +186,19 @@ class _FrameContext:
     score: float = float("nan")
     score_terms: dict[str, float] = field(default_factory=dict)
     stop_code: StopCode = StopCode.NONE
+
+    def plant_points(self) -> np.ndarray:
+        """(N, 3) the frame's usable points inside the plant's box (camera frame).
+
+        Valid, finite, and neither jump edge, out of the box, low amplitude nor saturated: the
+        middle of the observed plant is taken over these, not over the table and pot behind it.
+        """
+        pts = self.points_m
+        bad = int(PixelFlag.JUMP_EDGE | PixelFlag.OUT_OF_BOX | PixelFlag.LOW_AMPLITUDE)
+        bad |= int(PixelFlag.SATURATED)
+        ok = np.all(np.isfinite(pts), axis=-1) & ((self.flags & VALID) != 0)
+        ok &= (self.flags & bad) == 0
+        return pts[ok]
 
 
 @dataclass
@@ -445,6 +465,10 @@ class Planner:
             return None, "unreachable: every candidate pose was refused", True, notes
         r = goal.region
         pivot_w = goal.pivot_world_m
+        if r.kind == COVERAGE:  # a coverage candidate won: no region served, no leaf aimed at
+            if commit:
+                self.views_used += 1
+            return goal, reason, False, notes
         target_track = next(tt for rr, _, tt in eligible if rr is r)
         if commit:
             self.views_used += 1
@@ -479,8 +503,7 @@ class Planner:
         if p.strategy != "ours" or not p.coverage_views or self.volume is None:
             return None, ""
         scorer = self._scorer(T, ctx)
-        fin = np.all(np.isfinite(ctx.points_m), axis=-1) & ((ctx.flags & JUMP_EDGE) == 0)
-        best, rej, n = choose_coverage(T, scorer, p, ctx.points_m[fin], self.reachable)
+        best, rej, n = choose_coverage(T, scorer, p, ctx.plant_points(), self.reachable)
         notes += rej
         if best is None:
             return None, ""
@@ -534,6 +557,10 @@ class Planner:
         if self.volume is None:
             raise PlannerError("the scored NBV needs the volume: it is integrated before choosing")
         scorer = self._scorer(T, ctx)
+        extra = []
+        if p.coverage_candidates:
+            cov = coverage_region(ctx.plant_points())
+            extra = [cov] if cov is not None else []
         best, rej, n_scored = choose_scored(
             [r for r, _, _ in eligible],
             T,
@@ -544,6 +571,7 @@ class Planner:
             served_before={
                 i for i, (_, pw, tt) in enumerate(eligible) if self._aimed_before(pw, tt)
             },
+            extra_regions=extra,
         )
         notes += rej
         if best is None:
@@ -551,6 +579,17 @@ class Planner:
         r = best.region
         tm = best.terms
         goal = best
+        if r.kind == COVERAGE:
+            sign = "+" if best.angle_rad >= 0 else "-"
+            ctx.strategy = "ours_coverage"
+            ctx.score = float(best.score)
+            ctx.score_terms = {k: float(v) for k, v in tm.items()}
+            return goal, (
+                f"coverage: ours, score {best.score * 1e4:.2f} cm² "
+                f"(frontier {tm['frontier_m2'] * 1e4:.2f} cm²) above every region's, rotate "
+                f"{sign}{abs(np.degrees(best.angle_rad)):.0f} deg about the plant's middle, "
+                f"best of {n_scored} candidates"
+            )
         dist = float(np.linalg.norm(r.median_point_m)) - best.distance_shift_m
         sign = "+" if best.angle_rad >= 0 else "-"
         reason = (

@@ -37,20 +37,21 @@ unreachable; the best remaining candidate is the goal.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Collection
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from plantnbv.common.geometry import pixel_rays, rotation_about_axis
+from plantnbv.common.messages import COVERAGE_GOAL
 from plantnbv.planner import kernels
 from plantnbv.planner.config import NBVParams
 from plantnbv.planner.nbv import NBVGoalPose, _as_bool, choose_axis
 from plantnbv.planner.regions import JumpRegion
 from plantnbv.planner.volume import UNKNOWN, OccupancyVolume
 
-COVERAGE = "coverage"  # the region kind of a coverage view (no jump-edge region left)
+COVERAGE = COVERAGE_GOAL  # the region kind of a coverage view (NBVGoal.region_kind)
 # Clearance tests measured against every surface point before the k-d tree pays for itself.
 _BRUTE_CLEARANCE_CALLS = 4
 _COS_8DEG = float(np.cos(np.radians(8.0)))  # axes nearer than 8° (either sign) are one
@@ -509,6 +510,7 @@ def choose_scored(
     max_queries: int = 12,
     leaves_by_id: dict | None = None,
     served_before: Collection[int] = (),
+    extra_regions: Sequence[JumpRegion] = (),
 ) -> tuple[Candidate | None, list[str], int]:
     """The best predicted candidate over the regions that is safe and reachable.
 
@@ -524,6 +526,8 @@ def choose_scored(
         leaves_by_id: the frame's leaves by label (for the occluded leaf's plane).
         served_before: indices (into ``regions``) of regions whose pivot or leaf was aimed at
             before (:func:`region_candidates`).
+        extra_regions: scored after the first ``score_max_regions`` of ``regions`` (a
+            :func:`coverage_region`, whose candidates compete with the regions' on one score).
 
     Returns:
         (best candidate or None, notes on refusals, number of candidates scored).
@@ -534,9 +538,13 @@ def choose_scored(
     # candidates are (row, distance) pairs of its region's moves; poses are made only for the
     # candidates scored.
     groups: list[tuple[_RegionMoves, np.ndarray, list[tuple[int, int]]]] = []
-    for i_region, region in enumerate(regions[: params.score_max_regions]):
+    served = set(served_before)
+    scored_regions = [
+        (region, i in served) for i, region in enumerate(regions[: params.score_max_regions])
+    ] + [(region, False) for region in extra_regions]
+    for region, aimed_before in scored_regions:
         mask = scorer.region_mask(region, T_world_camera, leaves_by_id)
-        moves = _region_moves(region, T_world_camera, params, i_region in served_before)
+        moves = _region_moves(region, T_world_camera, params, aimed_before)
         # The axes differ by more than 8° (candidate_axes), so a direction is (axis, sign).
         by_dir: dict[tuple[int, float], list[tuple[int, int]]] = {}
         for i in range(len(moves.thetas)):
