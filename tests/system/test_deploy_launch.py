@@ -231,11 +231,13 @@ def test_a_killed_child_is_restarted_and_a_killed_supervisor_leaves_no_orphans(g
     # SIGKILL of the supervisor: children get SIGTERM from the kernel (PR_SET_PDEATHSIG)
     os.kill(launcher.popen.pid, signal.SIGKILL)
     launcher.popen.wait(5)
-    live = [kids2[k][-1] for k in ("router", "sub", "pub")]
-    deadline = time.monotonic() + 5
-    while any(_pid_alive(p) for p in live) and time.monotonic() < deadline:
+    live = {k: kids2[k][-1] for k in ("router", "sub", "pub")}
+    # Each child stops as on SIGTERM (its Zenoh session closed, with the router gone too): on a
+    # busy machine that took over 5 s once; an orphan would live on indefinitely.
+    deadline = time.monotonic() + 20
+    while any(_pid_alive(p) for p in live.values()) and time.monotonic() < deadline:
         time.sleep(0.1)
-    assert not any(_pid_alive(p) for p in live)
+    assert not [k for k, p in live.items() if _pid_alive(p)], "orphans left alive"
 
 
 def test_umbrella_cli_wires_launch():
