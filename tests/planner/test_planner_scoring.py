@@ -191,6 +191,27 @@ def test_coverage_candidates_compete_with_the_regions_on_one_score():
     assert n_scored[1] > n_scored[0]  # the coverage pseudo-region's candidates were scored too
 
 
+def test_a_coverage_view_follows_when_every_regions_candidate_is_refused():
+    from plantnbv.planner.core import StopCode
+    from plantnbv.planner.scoring import COVERAGE
+
+    _, _, free = _plan()
+    region_pivots = [r.median_point_m for r in free.regions]  # the identity camera: world frame
+
+    def refuse_regions(T, pivot):
+        return not any(np.allclose(pivot, q) for q in region_pivots)
+
+    # The default: the plant is still there to be seen, so the loop does not stop.
+    p, _, res = _plan(reachable=refuse_regions)
+    assert res.goal is not None and res.goal.region.kind == COVERAGE
+    assert res.strategy == "ours_coverage" and p.views_used == 1
+    assert res.reason.startswith("coverage: ours, every region's candidate refused")
+    assert any(n.endswith("unreachable") for n in res.notes)  # the refusals are reported
+    # Off: the plan stops, as the paper's rules do.
+    p2, _, stop = _plan(_params(coverage_when_refused=False), reachable=refuse_regions)
+    assert stop.goal is None and stop.stop_code is StopCode.UNREACHABLE and p2.views_used == 0
+
+
 def test_the_plants_middle_is_taken_over_in_box_points_only():
     from plantnbv.common.messages import PixelFlag
     from plantnbv.planner.core import _FrameContext

@@ -202,6 +202,7 @@ class NBVParams:
     weight_frontier: float = 1.0  # ours: weight of the plant's frontier area [-]
     coverage_views: bool = True  # ours: a coverage view when no region is left (loop) [-]
     coverage_candidates: bool = False  # ours: coverage candidates scored beside the regions' [-]
+    coverage_when_refused: bool = True  # ours: a coverage view when every region's is refused
     frontier_prior: bool = False  # ours: frontier area times the volume's surface prior [-]
     ambiguity_move: str = "paper"  # ours: "paper": an ambiguity region gets the paper's move
     #                                (n × m̂, +score angle, start distance); "scored": every

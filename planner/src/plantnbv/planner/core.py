@@ -458,6 +458,13 @@ class Planner:
             return None, "all regions served", True, notes
         if p.strategy == "ours" and self.volume is not None:
             goal, reason = self._choose_scored(eligible, leaves, T, ctx, notes)
+            if goal is None and p.coverage_when_refused:
+                # Every region's candidate was refused: look at the rest of the plant instead.
+                goal, reason = self._choose_coverage(
+                    T, ctx, notes, commit, why="every region's candidate refused"
+                )
+                if goal is not None:
+                    return goal, reason, False, notes
         else:
             goal, reason = self._choose_rule(eligible, T, ctx, notes)
         if goal is None:
@@ -492,10 +499,19 @@ class Planner:
         scorer.mark_looked(T, 3 * self.params.nbv.score_rays)
         return scorer
 
-    def _choose_coverage(self, T, ctx: _FrameContext, notes: list[str], commit: bool):
+    def _choose_coverage(
+        self,
+        T,
+        ctx: _FrameContext,
+        notes: list[str],
+        commit: bool,
+        why: str = "no jump-edge region left",
+    ):
         """A coverage view when no jump-edge region is left (``ours`` with ``nbv.coverage_views``).
 
-        The paper's rules (``paper45``, ``incr10``) keep their stop rule. The view is the best
+        Also when every region's candidate was refused (``nbv.coverage_when_refused``); ``why``
+        says which, in the reason. The paper's rules (``paper45``, ``incr10``) keep their stop
+        rule. The view is the best
         predicted one about the middle of the observed plant
         (:func:`plantnbv.planner.scoring.choose_coverage`) and is charged to the view budget.
         """
@@ -511,7 +527,7 @@ class Planner:
             self.views_used += 1
         sign = "+" if best.angle_rad >= 0 else "-"
         reason = (
-            f"coverage: ours, no jump-edge region left, score {best.score * 1e4:.2f} cm² "
+            f"coverage: ours, {why}, score {best.score * 1e4:.2f} cm² "
             f"(frontier {best.terms['frontier_m2'] * 1e4:.2f} cm²), rotate "
             f"{sign}{abs(np.degrees(best.angle_rad)):.0f} deg about the plant's middle, "
             f"best of {n} candidates"
