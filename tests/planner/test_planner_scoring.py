@@ -218,7 +218,7 @@ def test_the_plants_middle_is_taken_over_in_box_points_only():
     from plantnbv.planner.scoring import coverage_region
 
     rng = np.random.default_rng(3)
-    pts = np.concatenate([rng.normal((0.0, 0.0, 0.2), 0.01, (100, 100, 3))])
+    pts = rng.normal((0.0, 0.0, 0.2), 0.01, (100, 100, 3))
     pts[:, 60:] += (0.0, 0.0, 0.5)  # the table, 0.5 m behind the plant
     flags = np.full((100, 100), int(PixelFlag.VALID), np.uint8)
     flags[:, 60:] |= int(PixelFlag.OUT_OF_BOX)

@@ -186,6 +186,7 @@ class _FrameContext:
     score: float = float("nan")
     score_terms: dict[str, float] = field(default_factory=dict)
     stop_code: StopCode = StopCode.NONE
+    scorer: ViewScorer | None = None  # the view's ray caster, made once (Planner._scorer)
 
     def plant_points(self) -> np.ndarray:
         """(N, 3) the frame's usable points inside the plant's box (camera frame).
@@ -196,9 +197,23 @@ class _FrameContext:
         pts = self.points_m
         bad = int(PixelFlag.JUMP_EDGE | PixelFlag.OUT_OF_BOX | PixelFlag.LOW_AMPLITUDE)
         bad |= int(PixelFlag.SATURATED)
-        ok = np.all(np.isfinite(pts), axis=-1) & ((self.flags & VALID) != 0)
+        ok = np.all(np.isfinite(pts), axis=-1) & ((self.flags & int(PixelFlag.VALID)) != 0)
         ok &= (self.flags & bad) == 0
         return pts[ok]
+
+
+def _coverage_reason(best, why: str, n_scored: int, ctx: _FrameContext) -> str:
+    """The reason of a coverage goal (``why`` it was taken); records its score in ``ctx``."""
+    ctx.strategy = "ours_coverage"
+    ctx.score = float(best.score)
+    ctx.score_terms = {k: float(v) for k, v in best.terms.items()}
+    sign = "+" if best.angle_rad >= 0 else "-"
+    return (
+        f"coverage: ours, {why}, score {best.score * 1e4:.2f} cm² "
+        f"(frontier {best.terms['frontier_m2'] * 1e4:.2f} cm²), rotate "
+        f"{sign}{abs(np.degrees(best.angle_rad)):.0f} deg about the plant's middle, "
+        f"best of {n_scored} candidates"
+    )
 
 
 @dataclass
@@ -487,8 +502,11 @@ class Planner:
         return goal, reason, False, notes
 
     def _scorer(self, T, ctx: _FrameContext) -> ViewScorer:
-        """The volume's ray caster for this view (observed points on a 3-pixel grid)."""
+        """The volume's ray caster for this view (observed points on a 3-pixel grid), made once
+        per frame: a coverage view after refused regions' candidates reuses it."""
         assert self.volume is not None
+        if ctx.scorer is not None:
+            return ctx.scorer
         H, W = ctx.shape
         pts = ctx.points_m[::3, ::3]
         fin = np.isfinite(pts)
@@ -497,6 +515,7 @@ class Planner:
             self.volume, ctx.K, ctx.distortion, H, W, self.params.nbv, transform_points(T, pts[ok])
         )
         scorer.mark_looked(T, 3 * self.params.nbv.score_rays)
+        ctx.scorer = scorer
         return scorer
 
     def _choose_coverage(
@@ -525,17 +544,7 @@ class Planner:
             return None, ""
         if commit:
             self.views_used += 1
-        sign = "+" if best.angle_rad >= 0 else "-"
-        reason = (
-            f"coverage: ours, {why}, score {best.score * 1e4:.2f} cm² "
-            f"(frontier {best.terms['frontier_m2'] * 1e4:.2f} cm²), rotate "
-            f"{sign}{abs(np.degrees(best.angle_rad)):.0f} deg about the plant's middle, "
-            f"best of {n} candidates"
-        )
-        ctx.strategy = "ours_coverage"
-        ctx.score = float(best.score)
-        ctx.score_terms = {k: float(v) for k, v in best.terms.items()}
-        return best, reason
+        return best, _coverage_reason(best, why, n, ctx)
 
     def _choose_rule(self, eligible, T, ctx: _FrameContext, notes: list[str]):
         """The first region whose unscored rule gives an acceptable pose (paper45, incr10, rule)."""
@@ -596,16 +605,7 @@ class Planner:
         tm = best.terms
         goal = best
         if r.kind == COVERAGE:
-            sign = "+" if best.angle_rad >= 0 else "-"
-            ctx.strategy = "ours_coverage"
-            ctx.score = float(best.score)
-            ctx.score_terms = {k: float(v) for k, v in tm.items()}
-            return goal, (
-                f"coverage: ours, score {best.score * 1e4:.2f} cm² "
-                f"(frontier {tm['frontier_m2'] * 1e4:.2f} cm²) above every region's, rotate "
-                f"{sign}{abs(np.degrees(best.angle_rad)):.0f} deg about the plant's middle, "
-                f"best of {n_scored} candidates"
-            )
+            return goal, _coverage_reason(best, "above every region's candidates", n_scored, ctx)
         dist = float(np.linalg.norm(r.median_point_m)) - best.distance_shift_m
         sign = "+" if best.angle_rad >= 0 else "-"
         reason = (
