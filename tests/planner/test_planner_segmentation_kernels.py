@@ -182,6 +182,46 @@ def test_compiled_region_growing_agrees_with_the_vectorised_reference():
                 )
 
 
+def test_cross_normals_keep_the_window_normals_and_are_exact_on_a_plane():
+    """``cross``: the window normals unchanged where the whole window is usable; elsewhere every
+    usable pixel with a usable neighbour on both axes gets a normal, the plane's own on a
+    noise-free plane intercut by excluded pixels; isolated usable pixels get none."""
+    from helpers import segmentation_reference as ref
+    from plantnbv.common.geometry import pixel_rays
+    from plantnbv.planner import kernels
+
+    K = np.array([[120.0, 0.0, 100.0], [0.0, 120.0, 100.0], [0.0, 0.0, 1.0]])
+    rays = pixel_rays(K, None, 200, 200)
+    n_true = np.array([0.3, -0.2, -1.0]) / np.linalg.norm([0.3, -0.2, -1.0])
+    depth = 0.3 / -(rays @ n_true)  # the plane n·x = 0.3, facing the camera
+    rng = np.random.default_rng(3)
+    usable = rng.random((200, 200)) > 0.25  # intercut: most 5×5 windows are not usable
+    zs = np.where(usable, depth, np.nan).astype(np.float32)
+    rx, ry = rays[..., 0].astype(np.float32), rays[..., 1].astype(np.float32)
+    out = {}
+    for cross in (False, True):
+        n = [np.full((200, 200), np.nan, np.float32) for _ in range(3)]
+        lab = np.empty((200, 200), np.int32)
+        kernels.grow_regions(zs, usable, rx, ry, 2, 0.978, 0.003, 10, *n, lab, cross)
+        out[cross] = np.stack(n, -1)
+    _, _, has_window = ref.grow_regions(zs, usable, rx, ry, 2, 0.978, 0.003, 10)
+    win, crs = out[False], out[True]
+    np.testing.assert_array_equal(np.isfinite(win[..., 0]), has_window)
+    np.testing.assert_array_equal(crs[has_window], win[has_window])
+    u = usable
+    row_nb = np.zeros_like(u)
+    row_nb[:, 1:] |= u[:, :-1]
+    row_nb[:, :-1] |= u[:, 1:]
+    col_nb = np.zeros_like(u)
+    col_nb[1:] |= u[:-1]
+    col_nb[:-1] |= u[1:]
+    want = u & row_nb & col_nb
+    assert want.sum() > 5 * has_window.sum()
+    np.testing.assert_array_equal(np.isfinite(crs[..., 0]), want)
+    err = np.degrees(np.arccos(np.clip(np.abs(crs[want] @ n_true), 0, 1)))
+    assert err.max() < 0.1
+
+
 def test_compiled_curtain_step_agrees_with_the_array_reference():
     """The split test's local fits (outlier refit, prediction errors, medians) against NumPy
     with LAPACK's inverse, on random pairs of sides: gaps, outliers, invalid points, slivers."""

@@ -177,3 +177,69 @@ def test_sim_stacked_pairs_merged_by_the_plane_test_are_split_at_the_start_view(
     split = segment_leaves(r.depth_m, fl, r.K, r.distortion)
     assert difference_in_count(split.labels, gt) == 0
     assert symmetric_best_dice(split.labels, gt) > 0.9
+
+
+def _folded_leaf_frame(half_angle_deg, noise_m, seed, crease_line=True, z0_m=0.2):
+    """An ellipse leaf (35 × 25 mm) folded along its midrib (the y axis): each half tilted by
+    ``half_angle_deg`` away from the camera; its outline, and optionally the fold (2 px wide),
+    flagged as jump edges (as the edge filter flags a sharp fold)."""
+    K = syn.CAMCUBE_K
+    rx, ry = _ray_grid(K)
+    z = z0_m / (1.0 - np.tan(np.radians(half_angle_deg)) * np.abs(rx))  # z = z0 + t·|x|
+    x, y = z * rx, z * ry
+    leaf = (x / 0.035) ** 2 + (y / 0.025) ** 2 <= 1.0
+    rng = np.random.default_rng(seed)
+    depth = np.where(leaf, z + rng.normal(0.0, noise_m, z.shape), 0.4)
+    flags = np.ones(z.shape, np.uint8)
+    flags[~leaf] |= 4
+    edge = leaf & ~(
+        np.roll(leaf, 1, 0) & np.roll(leaf, -1, 0) & np.roll(leaf, 1, 1) & np.roll(leaf, -1, 1)
+    )
+    flags[edge] |= 2
+    if crease_line:
+        u = np.arange(z.shape[1])[None, :].repeat(z.shape[0], 0)
+        flags[leaf & (np.abs(u - K[0, 2]) < 1.0)] |= 2
+    return depth, flags, K
+
+
+@pytest.mark.parametrize("half_angle_deg", [10.0, 20.0])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_leaf_folded_at_a_flagged_midrib_is_one_leaf_with_the_crease_rule(half_angle_deg, seed):
+    depth, flags, K = _folded_leaf_frame(half_angle_deg, 0.001, seed)
+    # the halves' normals differ by 20-40°: more than the plane test's merge angle
+    assert len(segment_leaves(depth, flags, K).leaves) == 2
+    crease = SegmentationParams(crease_max_deg=45.0)
+    r = segment_leaves(depth, flags, K, params=crease)
+    assert len(r.leaves) == 1
+    assert r.leaves[0].n_pixels > 0.8 * ((flags & 6) == 0).sum()
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_crease_rule_keeps_a_stacked_pair_and_an_occlusion_apart(seed):
+    f, _ = _stacked_pair(0.0015, seed)
+    crease = SegmentationParams(crease_max_deg=45.0)
+    assert len(segment_leaves(f.depth_m, f.flags, f.K, params=crease).leaves) == 2
+    # a fold whose far half is pushed 15 mm back (a leaf behind the other's edge) stays two
+    depth, flags, K = _folded_leaf_frame(15.0, 0.001, seed)
+    rx, _ = _ray_grid(K)
+    depth = np.where((rx > 0) & ((flags & 4) == 0), depth + 0.015, depth)
+    assert len(segment_leaves(depth, flags, K, params=crease).leaves) == 2
+
+
+def test_cross_normals_segment_a_narrow_leaf():
+    """A strip 6 px wide (4 usable inside its flagged rim) has no usable 5×5 window: no normal,
+    no leaf; with normals along its row and column runs it is one leaf."""
+    K = syn.CAMCUBE_K
+    depth = np.full((200, 200), 0.4)
+    flags = np.full((200, 200), 1 | 4, np.uint8)
+    leaf = np.zeros((200, 200), bool)
+    leaf[60:140, 100:106] = True
+    depth[leaf] = 0.25 + np.random.default_rng(0).normal(0.0, 0.001, leaf.sum())
+    flags[leaf] = 1
+    edge = leaf & ~(
+        np.roll(leaf, 1, 0) & np.roll(leaf, -1, 0) & np.roll(leaf, 1, 1) & np.roll(leaf, -1, 1)
+    )
+    flags[edge] |= 2
+    assert segment_leaves(depth, flags, K).leaves == []
+    r = segment_leaves(depth, flags, K, params=SegmentationParams(normal_support="cross"))
+    assert len(r.leaves) == 1 and r.leaves[0].n_pixels > 0.4 * (leaf & (flags == 1)).sum()

@@ -44,6 +44,10 @@ class SegmentationParams:
 
     smoothing_sigma_px: float = 1.0  # Gaussian σ of the normalized depth smoothing [px]; 0 = off
     normal_step_px: int = 2  # half-width of the central differences for normals [px]
+    # Which pixels get a normal: "window" = those whose whole (2·normal_step_px + 1)² window is
+    # usable; "cross" = also the others, from differences along their usable row and column
+    # runs (narrow and intercut leaves get normals; docs/planner.md, "Segmentation options").
+    normal_support: str = "window"
     normal_angle_deg: float = 12.0  # max angle between neighbouring normals while growing [deg]
     point_plane_dist_m: float = 0.0015  # max |n·(p_j − p_i)| between grown neighbours [m]
     merge_angle_deg: float = 15.0  # max angle between two regions' planes to merge them [deg]
@@ -59,6 +63,8 @@ class SegmentationParams:
     #                                    both regions' centroids makes the merge test strict [m]
     split_on_evidence: bool = True  # never merge two regions across a jump-edge curtain whose
     #                                 two sides differ in depth by more than the noise
+    crease_max_deg: float = 0.0  # adjacent regions this far apart whose surfaces meet where they
+    #                              touch are one (bent or folded) leaf; 0 = off [deg]
     split_noise_sigmas: float = 3.0  # the step must exceed this many σ of the measured noise [-]
     split_band_px: int = 8  # each side's local plane is fitted within this of the curtain [px]
     split_min_curtain_px: int = 5  # fewer curtain pixels between two regions: no split test [px]
@@ -81,6 +87,7 @@ class SegmentationParams:
                 ("split_hint_radius_m", lambda v: 0 < v <= 0.5, "0 < r <= 0.5 m"),
                 ("smoothing_sigma_px", lambda v: 0 <= v <= 5, "0..5 px"),
                 ("normal_step_px", lambda v: 1 <= v <= 5, "1..5 px"),
+                ("normal_support", lambda v: v in ("window", "cross"), '"window" or "cross"'),
                 ("normal_angle_deg", lambda v: 0 < v < 90, "0 < angle < 90 deg"),
                 ("merge_angle_deg", lambda v: 0 < v < 90, "0 < angle < 90 deg"),
                 ("point_plane_dist_m", lambda v: 0 < v < 0.1, "0 < distance < 0.1 m"),

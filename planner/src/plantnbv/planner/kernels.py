@@ -734,40 +734,20 @@ def _union(parent: np.ndarray, a: int, b: int) -> None:
 
 
 @_jit
-def grow_regions(
+def _window_normals(
     zs: np.ndarray,
+    Xs: np.ndarray,
+    Ys: np.ndarray,
     usable: np.ndarray,
-    rx: np.ndarray,
-    ry: np.ndarray,
-    step: int,
-    cos_thr: float,
-    dist_max: float,
-    seed_min: int,
+    s: int,
     nx: np.ndarray,
     ny: np.ndarray,
     nz: np.ndarray,
-    labels: np.ndarray,
-) -> int:
-    """Normals from the grid and region growing on them (see ``segmentation._segment_crop``).
-
-    Normals: the cross product of the central differences (half-width ``step``) of the
-    smoothed points, oriented towards the camera; a pixel has one when its whole
-    ``(2·step + 1)²`` window is usable (NaN elsewhere). Regions: connected components of the 4-neighbour graph
-    whose edges join pixels with normals within ``acos(cos_thr)`` and point-to-plane distances
-    of at most ``dist_max`` both ways (union-find). Components of at least ``seed_min`` pixels
-    are numbered 1.. in the raster order of their first pixel; the others get 0.
-
-    Args:
-        zs: (H, W) float32 smoothed depth (NaN outside ``usable``); rx, ry: float32 ray x, y.
-        nx, ny, nz: (H, W) float32 outputs, prefilled with NaN.
-        labels: (H, W) int32 output.
-
-    Returns:
-        The number of regions.
-    """
+    has_n: np.ndarray,
+) -> None:
+    """Normals of half-width ``s`` at the pixels that have none yet (``has_n`` False) and whose
+    whole ``(2s + 1)²`` window is usable; ``has_n`` is updated (see :func:`grow_regions`)."""
     H, W = zs.shape
-    s = step
-    dmax = np.float32(dist_max)
     one = np.float32(1.0)
     # A normal needs its whole window usable: row runs, then column runs of usable pixels.
     row_ok = np.zeros((H, W), np.bool_)
@@ -777,17 +757,14 @@ def grow_regions(
             c = c + 1 if usable[y, x] else 0
             if x >= 2 * s and c >= 2 * s + 1:
                 row_ok[y, _U(x - s)] = True
-    has_n = np.zeros((H, W), np.bool_)
+    ok = np.zeros((H, W), np.bool_)
     for x in range(s, W - s):
         c = 0
         for y in range(H):
             c = c + 1 if row_ok[y, x] else 0
             if y >= 2 * s and c >= 2 * s + 1:
-                has_n[_U(y - s), x] = True
-    Xs = zs * rx
-    Ys = zs * ry
-    nan = np.float32(np.nan)
-    # Branch-free (selects), so that the loop vectorizes; pixels without a window stay NaN.
+                ok[_U(y - s), x] = not has_n[_U(y - s), x]
+    # Branch-free (selects), so that the loop vectorizes; pixels without a window keep theirs.
     for y in range(s, H - s):
         yp, ym = _U(y + s), _U(y - s)
         for x in range(s, W - s):
@@ -801,10 +778,138 @@ def grow_regions(
             cz = dvx * duy - dvy * dux
             inv = one / np.sqrt(cx * cx + cy * cy + cz * cz)
             inv = -inv if cx * Xs[y, x] + cy * Ys[y, x] + cz * zs[y, x] > 0 else inv
-            h = has_n[y, x]
-            vx = cx * inv if h else nan
-            nx[y, x], ny[y, x], nz[y, x] = vx, cy * inv if h else nan, cz * inv if h else nan
-            has_n[y, x] = h & math.isfinite(vx)
+            h = ok[y, x]
+            vx = cx * inv if h else nx[y, x]
+            ny[y, x] = cy * inv if h else ny[y, x]
+            nz[y, x] = cz * inv if h else nz[y, x]
+            nx[y, x] = vx
+            has_n[y, x] = has_n[y, x] | (h & math.isfinite(vx))
+
+
+@_jit
+def _cross_normals(
+    zs: np.ndarray,
+    Xs: np.ndarray,
+    Ys: np.ndarray,
+    usable: np.ndarray,
+    s: int,
+    nx: np.ndarray,
+    ny: np.ndarray,
+    nz: np.ndarray,
+    has_n: np.ndarray,
+) -> None:
+    """Normals at every usable pixel that has none yet from the widest differences that stay on
+    contiguous usable pixels through it, along its row and its column separately.
+
+    Along each axis the half-width is the largest ``k <= s`` with the ``2k + 1`` pixels centred
+    on the pixel all usable (a central difference); with none (``k = 0``) a one-sided difference
+    to a usable neighbour; no usable neighbour on the axis, no normal. The runs never cross an
+    excluded pixel, so a difference never reaches across a jump-edge curtain.
+    """
+    H, W = zs.shape
+    left = np.zeros((H, W), np.int32)
+    right = np.zeros((H, W), np.int32)
+    up = np.zeros((H, W), np.int32)
+    down = np.zeros((H, W), np.int32)
+    for y in range(H):
+        c = 0
+        for x in range(W):
+            c = c + 1 if usable[y, x] else 0
+            left[y, x] = c
+        c = 0
+        for x in range(W - 1, -1, -1):
+            c = c + 1 if usable[y, x] else 0
+            right[y, x] = c
+    for x in range(W):
+        c = 0
+        for y in range(H):
+            c = c + 1 if usable[y, x] else 0
+            up[y, x] = c
+        c = 0
+        for y in range(H - 1, -1, -1):
+            c = c + 1 if usable[y, x] else 0
+            down[y, x] = c
+    for y in range(H):
+        for x in range(W):
+            if has_n[y, x] or not usable[y, x]:
+                continue
+            k = min(left[y, x] - 1, right[y, x] - 1, s)
+            if k >= 1:
+                xa, xb = x - k, x + k
+            elif right[y, x] >= 2:
+                xa, xb = x, x + 1
+            elif left[y, x] >= 2:
+                xa, xb = x - 1, x
+            else:
+                continue
+            k = min(up[y, x] - 1, down[y, x] - 1, s)
+            if k >= 1:
+                ya, yb = y - k, y + k
+            elif down[y, x] >= 2:
+                ya, yb = y, y + 1
+            elif up[y, x] >= 2:
+                ya, yb = y - 1, y
+            else:
+                continue
+            dux, duy = Xs[y, xb] - Xs[y, xa], Ys[y, xb] - Ys[y, xa]
+            duz = zs[y, xb] - zs[y, xa]
+            dvx, dvy = Xs[yb, x] - Xs[ya, x], Ys[yb, x] - Ys[ya, x]
+            dvz = zs[yb, x] - zs[ya, x]
+            cx = dvy * duz - dvz * duy
+            cy = dvz * dux - dvx * duz
+            cz = dvx * duy - dvy * dux
+            nrm = np.sqrt(cx * cx + cy * cy + cz * cz)
+            if not (nrm > 0):
+                continue
+            inv = np.float32(1.0) / nrm
+            if cx * Xs[y, x] + cy * Ys[y, x] + cz * zs[y, x] > 0:
+                inv = -inv
+            nx[y, x], ny[y, x], nz[y, x] = cx * inv, cy * inv, cz * inv
+            has_n[y, x] = True
+
+
+@_jit
+def grow_regions(
+    zs: np.ndarray,
+    usable: np.ndarray,
+    rx: np.ndarray,
+    ry: np.ndarray,
+    step: int,
+    cos_thr: float,
+    dist_max: float,
+    seed_min: int,
+    nx: np.ndarray,
+    ny: np.ndarray,
+    nz: np.ndarray,
+    labels: np.ndarray,
+    cross: bool = False,
+) -> int:
+    """Normals from the grid and region growing on them (see ``segmentation._segment_crop``).
+
+    Normals: the cross product of the central differences (half-width ``step``) of the
+    smoothed points, oriented towards the camera; a pixel has one when its whole
+    ``(2·step + 1)²`` window is usable (NaN elsewhere). With ``cross``, the other usable
+    pixels get one from :func:`_cross_normals` (differences along their row and column runs). Regions: connected components of the 4-neighbour graph
+    whose edges join pixels with normals within ``acos(cos_thr)`` and point-to-plane distances
+    of at most ``dist_max`` both ways (union-find). Components of at least ``seed_min`` pixels
+    are numbered 1.. in the raster order of their first pixel; the others get 0.
+
+    Args:
+        zs: (H, W) float32 smoothed depth (NaN outside ``usable``); rx, ry: float32 ray x, y.
+        nx, ny, nz: (H, W) float32 outputs, prefilled with NaN.
+        labels: (H, W) int32 output.
+
+    Returns:
+        The number of regions.
+    """
+    H, W = zs.shape
+    dmax = np.float32(dist_max)
+    Xs = zs * rx
+    Ys = zs * ry
+    has_n = np.zeros((H, W), np.bool_)
+    _window_normals(zs, Xs, Ys, usable, step, nx, ny, nz, has_n)
+    if cross:  # and every other usable pixel with a usable neighbour on both axes
+        _cross_normals(zs, Xs, Ys, usable, step, nx, ny, nz, has_n)
     # The edge test of two 4-neighbours a, b (float32 as the vectorised version, the normals'
     # dot product compared in float64): normals within the angle, each point within dist_max
     # of the other's tangent plane (NaN normals fail it). Edges to the right, then down.
@@ -1240,6 +1345,7 @@ def regions_and_moments(
     X: np.ndarray,
     Y: np.ndarray,
     Z: np.ndarray,
+    cross: bool = False,
 ) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """:func:`grow_regions` on fresh outputs, and the regions' moments (:func:`label_moments`).
 
@@ -1257,7 +1363,9 @@ def regions_and_moments(
     ny = np.full((H, W), np.nan, np.float32)
     nz = np.full((H, W), np.nan, np.float32)
     labels = np.empty((H, W), np.int32)
-    n = grow_regions(zs, usable, rx, ry, step, cos_thr, dist_max, seed_min, nx, ny, nz, labels)
+    n = grow_regions(
+        zs, usable, rx, ry, step, cos_thr, dist_max, seed_min, nx, ny, nz, labels, cross
+    )
     flat = labels.ravel()
     mom = label_moments(flat, np.flatnonzero(flat), X.ravel(), Y.ravel(), Z.ravel(), n + 1)
     return n, nx, ny, nz, labels, mom

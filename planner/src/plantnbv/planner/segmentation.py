@@ -334,6 +334,27 @@ class _Curtains:
             return None
         return curtain_step(side_a, side_b, curtain)
 
+    @functools.cached_property
+    def _measured(self) -> np.ndarray:
+        """Pixels with a finite point: where two regions touch without a curtain between."""
+        return np.ascontiguousarray(np.isfinite(self.pts[..., 2]))
+
+    def contact_step(self, a: int, b: int) -> CurtainStep | None:
+        """The step where regions ``a < b`` meet, over all their measured meeting pixels
+        (a curtain or direct contact; None: they do not meet on enough pixels)."""
+        code = a * self.n_labels + b
+        lo, hi = np.searchsorted(self.code, [code, code + 1])
+        if hi <= lo:
+            return None
+        _, labels, pts = self._images
+        found, side_a, side_b, curtain = kernels.curtain_sides(
+            self.idx_p, self.idx_q, int(lo), int(hi), self._measured, labels, pts, self.band_px,
+            a, b, self.min_curtain_px, _MAX_CURTAIN_SAMPLES,
+        )  # fmt: skip
+        if not found:
+            return None
+        return curtain_step(side_a, side_b, curtain)
+
 
 _MAX_CURTAIN_SAMPLES = 40
 
@@ -484,7 +505,44 @@ def merge_regions(
                 cannot[other].discard(rb)
                 cannot[other].add(ra)
                 cannot.setdefault(ra, set()).add(other)
+    if params.crease_max_deg > 0 and curtains is not None:
+        _merge_creases(params, curtains, pair_list, n0, mom[:, 0].tolist(), fragment, parent,
+                       cannot)  # fmt: skip
     return np.array([_find(parent, k) for k in range(n_labels)])
+
+
+def _merge_creases(params, curtains, pair_list, normals, count, fragment, parent, cannot):
+    """Join adjacent regions whose surfaces meet where they touch (a fold or bend of one leaf).
+
+    A leaf bent or folded along its midrib is two planes that the plane test keeps apart (their
+    normals differ by more than ``merge_angle_deg``). Two leaves that touch in the image lie at
+    different depths where they meet (an occlusion) or meet at a crease only by chance. So two
+    regions, each at least a fragment, whose normals are within ``crease_max_deg`` and whose
+    local planes agree where they meet (:meth:`_Curtains.contact_step` z-score at most
+    ``split_noise_sigmas``) are one leaf.
+    """
+    cos_max = float(np.cos(np.radians(params.crease_max_deg)))
+    cands = []
+    for a, b in pair_list:
+        if min(count[a], count[b]) < fragment:
+            continue
+        c = abs(float(normals[a] @ normals[b]))
+        if c >= cos_max:
+            cands.append((-c, a, b))
+    cands.sort()
+    for _, a, b in cands:
+        ra, rb = _find(parent, a), _find(parent, b)
+        if ra == rb or rb in cannot.get(ra, ()):
+            continue
+        st = curtains.contact_step(min(a, b), max(a, b))
+        if st is None or not st.z_score <= params.split_noise_sigmas:
+            continue
+        parent[rb] = ra
+        if rb in cannot:
+            for other in cannot.pop(rb):
+                cannot[other].discard(rb)
+                cannot[other].add(ra)
+                cannot.setdefault(ra, set()).add(other)
 
 
 def _hinted_split(
@@ -641,7 +699,7 @@ def _segment_crop(crop, pts, rays, jac, origin, p: SegmentationParams, split_hin
     zs = smooth_depth(Z, usable, p.smoothing_sigma_px)
     n_regions, nx, ny, nz, lab, mom = kernels.regions_and_moments(
         zs, usable, rx32, ry32, p.normal_step_px, float(np.cos(np.radians(p.normal_angle_deg))),
-        p.point_plane_dist_m, max(3, p.min_leaf_pixels // 6), X, Y, Z,
+        p.point_plane_dist_m, max(3, p.min_leaf_pixels // 6), X, Y, Z, p.normal_support == "cross",
     )  # fmt: skip
     if n_regions == 0:
         return lab, np.zeros(0, np.int64), (nx, ny, nz), None
