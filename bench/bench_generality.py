@@ -6,8 +6,8 @@ speed benchmark: ``make bench`` runs it only when named (``bench/run_all.py --on
 
 1. **What the goal view adds, per condition.** `plant` scenes drawn with one parameter of the
    simulator held away from the evaluation's draw (start distance 0.40 m instead of 0.18–0.25 m,
-   start tilt 45° instead of 5–30°, one leaf type, 12 or 60 leaves), seeds from 2001 (never used
-   for a choice). Per start view, one goal, no arm (teleported): the plant's leaf surface newly
+   start tilt 45° instead of 5–30°, one leaf type, 12 or 60 leaves, a plant 2.5 times larger),
+   seeds from 2001 (never used for a choice). Per start view, one goal, no arm (teleported): the plant's leaf surface newly
    seen by the goal view of ``ours`` and ``paper45``, against 24 random 45° rotations through the
    pivot of ``ours`` (their mean, ``random45``, and their best). The same protocol as
    docs/bench/planner.md, "What the goal view adds" (:func:`bench_planner.goal_view_row`).
@@ -48,14 +48,32 @@ CONDITIONS: tuple[tuple[str, str, dict], ...] = (
     ("lanceolate", "lanceolate leaves only", {"leaf_type": "lanceolate"}),
     ("dense", "60 leaves (drawn: 10–60)", {"n_leaves": 60}),
     ("sparse", "12 leaves", {"n_leaves": 12}),
+    (
+        "large plant",
+        "leaves, petioles and stem × 2.5 and 50 leaves: 0.35–0.55 m² of leaf, a view at the "
+        "working distance sees a few leaves (the issue's independent plant: ~50 leaves, 1.25 m²)",
+        {"scale": 2.5, "n_leaves": 50},
+    ),
 )
 PRED = ("nothing", "occupied", "looked", "frontier")
 TRUTH = ("nothing", "seen leaf", "new leaf", "other, in box", "other, outside")
 
 
+def _seed_row(args: tuple[int, dict]) -> dict | None:
+    seed, params = args
+    (fr,) = _frames(["plant"], [seed], **params)
+    return goal_view_row(fr)
+
+
 def condition_rows(seeds, params: dict) -> list[dict]:
-    """:func:`bench_planner.goal_view_row` of every seed's start view under ``params``."""
-    return [row for fr in _frames(["plant"], seeds, **params) if (row := goal_view_row(fr))]
+    """:func:`bench_planner.goal_view_row` of every seed's start view under ``params`` (the
+    seeds in parallel over the cores: the rows do not depend on each other)."""
+    import multiprocessing as mp
+
+    jobs = [(int(s), params) for s in seeds]
+    with mp.get_context("spawn").Pool(max(1, min(2, os.cpu_count() or 1))) as pool:
+        rows = pool.map(_seed_row, jobs)
+    return [row for row in rows if row]
 
 
 def _summary(rows: list[dict]) -> dict:

@@ -152,3 +152,27 @@ def test_plant_bad_parameters() -> None:
         make_scene("plant", 0, leaf_type="fern")
     with pytest.raises(SceneError, match="n_leaves_min"):
         make_scene("plant", 0, n_leaves_min=20, n_leaves_max=10)
+
+
+def test_plant_scale_makes_the_same_plant_larger() -> None:
+    base, same = make_scene("plant", 7), make_scene("plant", 7, scale=1.0)
+    assert base.leaves == same.leaves  # scale 1 is the drawn plant, bit for bit
+    big = make_scene("plant", 7, scale=2.0)
+    assert len(big.leaves) == len(base.leaves)
+    # the same draws until a placement is redrawn (the larger leaves collide differently)
+    a, b = base.leaves[0], big.leaves[0]
+    assert b.shape == a.shape
+    assert (b.length_m, b.width_m) == pytest.approx((2.0 * a.length_m, 2.0 * a.width_m))
+    ratio = np.median([lf.length_m for lf in big.leaves]) / np.median(
+        [lf.length_m for lf in base.leaves]
+    )
+    assert 1.7 < ratio < 2.3
+    top = [max(lf.base_world[2] for lf in s.leaves) for s in (base, big)]
+    assert top[1] > top[0] + 0.08  # a taller stem, not the same stem crowded
+    # the start view still sees its leaf at the working distance
+    T = big.plants[0].start_pose_world_camera
+    roi = np.asarray(big.plants[0].roi_world)
+    d = float(np.linalg.norm(T[:3, 3] - roi))
+    assert WORKING_DISTANCE_M[0] - 1e-6 <= d <= WORKING_DISTANCE_M[1] + 1e-6
+    with pytest.raises(SceneError, match="scale"):
+        make_scene("plant", 0, scale=5.0)

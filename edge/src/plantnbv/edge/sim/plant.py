@@ -53,6 +53,7 @@ _PLANT_PARAMS = {
     "leaf_type",
     "distance_m",
     "tilt_deg",
+    "scale",
 }
 
 
@@ -62,9 +63,12 @@ def _shape_of(rng: np.random.Generator, leaf_type: str) -> str:
     return str(rng.choice(["ovate", "lanceolate", "lobed", "compound"]))
 
 
-def _leaf_dims(rng: np.random.Generator, shape: str, f: float) -> tuple[float, float, dict]:
-    """Length, width and shape extras of a leaf at relative height ``f`` (0 low, 1 top)."""
-    scale = 1.0 - 0.35 * f  # lower leaves are larger
+def _leaf_dims(
+    rng: np.random.Generator, shape: str, f: float, size: float = 1.0
+) -> tuple[float, float, dict]:
+    """Length, width and shape extras of a leaf at relative height ``f`` (0 low, 1 top), the
+    drawn sizes times ``size``."""
+    scale = (1.0 - 0.35 * f) * size  # lower leaves are larger
     extra: dict[str, Any] = {}
     if shape == "lanceolate":
         L = rng.uniform(0.07, 0.12) * scale
@@ -95,6 +99,7 @@ def _draw_leaf(
     stem: tuple[np.ndarray, float, float],
     yaw0: float,
     leaf_type: str,
+    size: float = 1.0,
 ) -> LeafSpec:
     base, z_lo, z_hi = stem
     golden = math.pi * (3.0 - math.sqrt(5.0))
@@ -102,9 +107,9 @@ def _draw_leaf(
     z_att = z_lo + (z_hi - z_lo) * f**0.9 + rng.normal(0.0, 0.004)
     yaw = yaw0 + k * golden + rng.normal(0.0, 10.0 * _DEG)
     shape = _shape_of(rng, leaf_type)
-    L, W, extra = _leaf_dims(rng, shape, f)
+    L, W, extra = _leaf_dims(rng, shape, f, size)
     # Lower leaves sit on longer, flatter petioles: a wide, layered canopy.
-    pet = rng.uniform(0.02, 0.07) * (1.0 - 0.5 * f)
+    pet = rng.uniform(0.02, 0.07) * (1.0 - 0.5 * f) * size
     rise = rng.uniform(20.0, 55.0) * _DEG
     d = np.array([math.cos(yaw), math.sin(yaw), 0.0])
     att = np.array([base[0], base[1], z_att])
@@ -228,7 +233,9 @@ def make_plant(seed: int, **params: Any) -> Scene:
         **params: ``n_leaves`` (exact count) or ``n_leaves_min``/``n_leaves_max`` (the seeded
             range, default 10–60); ``leaf_type`` (one of :data:`PLANT_LEAF_TYPES`, default drawn);
             ``distance_m`` (start view to ROI, default drawn in 0.18–0.25 m); ``tilt_deg``
-            (start view from vertical, default drawn in 5–30°).
+            (start view from vertical, default drawn in 5–30°); ``scale`` (the plant's leaves,
+            petioles and stem height times this, default 1: a larger plant, of which a view at
+            the working distance sees a part only).
 
     Raises:
         SceneError: unknown parameter or a bad value.
@@ -256,12 +263,16 @@ def make_plant(seed: int, **params: Any) -> Scene:
     if t is not None and not (0.0 <= float(t) <= 60.0):
         raise SceneError(f"tilt_deg={t!r}: expected 0..60 degrees")
 
+    size = float(params.get("scale", 1.0))
+    if not (0.5 <= size <= 3.0):
+        raise SceneError(f"scale={size!r}: expected 0.5..3")
+
     pot = np.array(_POT)
     pot_h, r_top, r_bot = 0.09, 0.07, 0.05
     soil_z = pot[2] + pot_h - 0.01
     rim_z = pot[2] + pot_h
-    z_lo = soil_z + rng.uniform(0.04, 0.06)
-    z_hi = soil_z + rng.uniform(0.16, 0.26)
+    z_lo = soil_z + rng.uniform(0.04, 0.06) * size
+    z_hi = soil_z + rng.uniform(0.16, 0.26) * size
     stem = (pot, z_lo, z_hi)
     yaw0 = rng.uniform(-math.pi, math.pi)
     leaves: list[LeafSpec] = []
@@ -269,7 +280,7 @@ def make_plant(seed: int, **params: Any) -> Scene:
     for k in range(n):
         leaf = None
         for _ in range(6):
-            cand = _draw_leaf(rng, k + 1, k, n, stem, yaw0, leaf_type)
+            cand = _draw_leaf(rng, k + 1, k, n, stem, yaw0, leaf_type, size)
             cv = _coarse(cand)
             if cv[:, 2].min() < rim_z + 0.008:
                 continue  # would hang below the pot rim (out of the plant's box)
