@@ -52,6 +52,30 @@ def _ray_grid(K, size=200):
     return (u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1]
 
 
+def _outline(mask):
+    """The pixels of ``mask`` with a 4-neighbour outside it."""
+    inner = np.roll(mask, 1, 0) & np.roll(mask, -1, 0) & np.roll(mask, 1, 1) & np.roll(mask, -1, 1)
+    return mask & ~inner
+
+
+def _ellipse_leaf_before_a_wall(z, rx, ry, noise_m, seed):
+    """The ellipse (semi-axes 35 × 25 mm) of the surface ``z`` on rays ``rx, ry`` as a leaf
+    before a wall at 0.4 m (out of box), its outline flagged as jump edges.
+
+    Returns:
+        ``(depth, flags, x, leaf)``: the noisy depth, the flags, the surface's x [m] and the
+        leaf mask.
+    """
+    x, y = z * rx, z * ry
+    leaf = (x / 0.035) ** 2 + (y / 0.025) ** 2 <= 1.0
+    rng = np.random.default_rng(seed)
+    depth = np.where(leaf, z + rng.normal(0.0, noise_m, z.shape), 0.4)
+    flags = np.ones(z.shape, np.uint8)
+    flags[~leaf] |= 4
+    flags[_outline(leaf)] |= 2
+    return depth, flags, x, leaf
+
+
 def _curved_leaf_frame(radius_m, noise_m, seed, false_line_x_m=None, z0_m=0.2):
     """A leaf bent about the y axis (z = z0 + x²/2R), an ellipse of semi-axes 35 × 25 mm seen
     from the front, before a wall at 0.4 m (out of box); its outline flagged as jump edges, and
@@ -61,16 +85,7 @@ def _curved_leaf_frame(radius_m, noise_m, seed, false_line_x_m=None, z0_m=0.2):
     a = rx**2 / (2.0 * radius_m) if np.isfinite(radius_m) else np.zeros_like(rx)
     with np.errstate(invalid="ignore", divide="ignore"):
         z = np.where(a > 1e-12, (1.0 - np.sqrt(1.0 - 4.0 * a * z0_m)) / (2.0 * a), z0_m)
-    x, y = z * rx, z * ry
-    leaf = (x / 0.035) ** 2 + (y / 0.025) ** 2 <= 1.0
-    rng = np.random.default_rng(seed)
-    depth = np.where(leaf, z + rng.normal(0.0, noise_m, z.shape), 0.4)
-    flags = np.ones(z.shape, np.uint8)
-    flags[~leaf] |= 4
-    edge = leaf & ~(
-        np.roll(leaf, 1, 0) & np.roll(leaf, -1, 0) & np.roll(leaf, 1, 1) & np.roll(leaf, -1, 1)
-    )
-    flags[edge] |= 2
+    depth, flags, x, leaf = _ellipse_leaf_before_a_wall(z, rx, ry, noise_m, seed)
     if false_line_x_m is not None:
         col = int(np.nanargmin(np.abs(x[100] - false_line_x_m)))
         line = np.zeros_like(leaf)
@@ -186,16 +201,7 @@ def _folded_leaf_frame(half_angle_deg, noise_m, seed, crease_line=True, z0_m=0.2
     K = syn.CAMCUBE_K
     rx, ry = _ray_grid(K)
     z = z0_m / (1.0 - np.tan(np.radians(half_angle_deg)) * np.abs(rx))  # z = z0 + t·|x|
-    x, y = z * rx, z * ry
-    leaf = (x / 0.035) ** 2 + (y / 0.025) ** 2 <= 1.0
-    rng = np.random.default_rng(seed)
-    depth = np.where(leaf, z + rng.normal(0.0, noise_m, z.shape), 0.4)
-    flags = np.ones(z.shape, np.uint8)
-    flags[~leaf] |= 4
-    edge = leaf & ~(
-        np.roll(leaf, 1, 0) & np.roll(leaf, -1, 0) & np.roll(leaf, 1, 1) & np.roll(leaf, -1, 1)
-    )
-    flags[edge] |= 2
+    depth, flags, _, leaf = _ellipse_leaf_before_a_wall(z, rx, ry, noise_m, seed)
     if crease_line:
         u = np.arange(z.shape[1])[None, :].repeat(z.shape[0], 0)
         flags[leaf & (np.abs(u - K[0, 2]) < 1.0)] |= 2
@@ -236,10 +242,7 @@ def test_cross_normals_segment_a_narrow_leaf():
     leaf[60:140, 100:106] = True
     depth[leaf] = 0.25 + np.random.default_rng(0).normal(0.0, 0.001, leaf.sum())
     flags[leaf] = 1
-    edge = leaf & ~(
-        np.roll(leaf, 1, 0) & np.roll(leaf, -1, 0) & np.roll(leaf, 1, 1) & np.roll(leaf, -1, 1)
-    )
-    flags[edge] |= 2
+    flags[_outline(leaf)] |= 2
     assert segment_leaves(depth, flags, K).leaves == []
     r = segment_leaves(depth, flags, K, params=SegmentationParams(normal_support="cross"))
     assert len(r.leaves) == 1 and r.leaves[0].n_pixels > 0.4 * (leaf & (flags == 1)).sum()

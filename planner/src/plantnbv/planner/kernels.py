@@ -734,6 +734,28 @@ def _union(parent: np.ndarray, a: int, b: int) -> None:
 
 
 @_jit
+def _oriented_normal(
+    dux: float,
+    duy: float,
+    duz: float,
+    dvx: float,
+    dvy: float,
+    dvz: float,
+    px: float,
+    py: float,
+    pz: float,
+) -> tuple[float, float, float]:
+    """Unit normal ``dv × du`` turned towards the camera (``n·p < 0`` at the point ``p``); NaN
+    when the two differences are parallel or zero."""
+    cx = dvy * duz - dvz * duy
+    cy = dvz * dux - dvx * duz
+    cz = dvx * duy - dvy * dux
+    inv = np.float32(1.0) / np.sqrt(cx * cx + cy * cy + cz * cz)
+    inv = -inv if cx * px + cy * py + cz * pz > 0 else inv
+    return cx * inv, cy * inv, cz * inv
+
+
+@_jit
 def _window_normals(
     zs: np.ndarray,
     Xs: np.ndarray,
@@ -743,12 +765,10 @@ def _window_normals(
     nx: np.ndarray,
     ny: np.ndarray,
     nz: np.ndarray,
-    has_n: np.ndarray,
-) -> None:
-    """Normals of half-width ``s`` at the pixels that have none yet (``has_n`` False) and whose
-    whole ``(2s + 1)²`` window is usable; ``has_n`` is updated (see :func:`grow_regions`)."""
+) -> np.ndarray:
+    """Normals of half-width ``s`` at the pixels whose whole ``(2s + 1)²`` window is usable
+    (the others keep their NaN); returns which pixels got one (see :func:`grow_regions`)."""
     H, W = zs.shape
-    one = np.float32(1.0)
     # A normal needs its whole window usable: row runs, then column runs of usable pixels.
     row_ok = np.zeros((H, W), np.bool_)
     for y in range(H):
@@ -757,33 +777,30 @@ def _window_normals(
             c = c + 1 if usable[y, x] else 0
             if x >= 2 * s and c >= 2 * s + 1:
                 row_ok[y, _U(x - s)] = True
-    ok = np.zeros((H, W), np.bool_)
+    has_n = np.zeros((H, W), np.bool_)
     for x in range(s, W - s):
         c = 0
         for y in range(H):
             c = c + 1 if row_ok[y, x] else 0
             if y >= 2 * s and c >= 2 * s + 1:
-                ok[_U(y - s), x] = not has_n[_U(y - s), x]
-    # Branch-free (selects), so that the loop vectorizes; pixels without a window keep theirs.
+                has_n[_U(y - s), x] = True
+    nan = np.float32(np.nan)
+    # Branch-free (selects), so that the loop vectorizes; pixels without a window stay NaN.
     for y in range(s, H - s):
         yp, ym = _U(y + s), _U(y - s)
         for x in range(s, W - s):
             xp, xm = _U(x + s), _U(x - s)
-            dux, duy = Xs[y, xp] - Xs[y, xm], Ys[y, xp] - Ys[y, xm]
-            duz = zs[y, xp] - zs[y, xm]
-            dvx, dvy = Xs[yp, x] - Xs[ym, x], Ys[yp, x] - Ys[ym, x]
-            dvz = zs[yp, x] - zs[ym, x]
-            cx = dvy * duz - dvz * duy
-            cy = dvz * dux - dvx * duz
-            cz = dvx * duy - dvy * dux
-            inv = one / np.sqrt(cx * cx + cy * cy + cz * cz)
-            inv = -inv if cx * Xs[y, x] + cy * Ys[y, x] + cz * zs[y, x] > 0 else inv
-            h = ok[y, x]
-            vx = cx * inv if h else nx[y, x]
-            ny[y, x] = cy * inv if h else ny[y, x]
-            nz[y, x] = cz * inv if h else nz[y, x]
-            nx[y, x] = vx
-            has_n[y, x] = has_n[y, x] | (h & math.isfinite(vx))
+            vx, vy, vz = _oriented_normal(
+                Xs[y, xp] - Xs[y, xm], Ys[y, xp] - Ys[y, xm], zs[y, xp] - zs[y, xm],
+                Xs[yp, x] - Xs[ym, x], Ys[yp, x] - Ys[ym, x], zs[yp, x] - zs[ym, x],
+                Xs[y, x], Ys[y, x], zs[y, x],
+            )  # fmt: skip
+            h = has_n[y, x]
+            nx[y, x] = vx if h else nan
+            ny[y, x] = vy if h else nan
+            nz[y, x] = vz if h else nan
+            has_n[y, x] = h & math.isfinite(vx)
+    return has_n
 
 
 @_jit
@@ -851,21 +868,14 @@ def _cross_normals(
                 ya, yb = y - 1, y
             else:
                 continue
-            dux, duy = Xs[y, xb] - Xs[y, xa], Ys[y, xb] - Ys[y, xa]
-            duz = zs[y, xb] - zs[y, xa]
-            dvx, dvy = Xs[yb, x] - Xs[ya, x], Ys[yb, x] - Ys[ya, x]
-            dvz = zs[yb, x] - zs[ya, x]
-            cx = dvy * duz - dvz * duy
-            cy = dvz * dux - dvx * duz
-            cz = dvx * duy - dvy * dux
-            nrm = np.sqrt(cx * cx + cy * cy + cz * cz)
-            if not (nrm > 0):
-                continue
-            inv = np.float32(1.0) / nrm
-            if cx * Xs[y, x] + cy * Ys[y, x] + cz * zs[y, x] > 0:
-                inv = -inv
-            nx[y, x], ny[y, x], nz[y, x] = cx * inv, cy * inv, cz * inv
-            has_n[y, x] = True
+            vx, vy, vz = _oriented_normal(
+                Xs[y, xb] - Xs[y, xa], Ys[y, xb] - Ys[y, xa], zs[y, xb] - zs[y, xa],
+                Xs[yb, x] - Xs[ya, x], Ys[yb, x] - Ys[ya, x], zs[yb, x] - zs[ya, x],
+                Xs[y, x], Ys[y, x], zs[y, x],
+            )  # fmt: skip
+            if math.isfinite(vx):
+                nx[y, x], ny[y, x], nz[y, x] = vx, vy, vz
+                has_n[y, x] = True
 
 
 @_jit
@@ -906,8 +916,7 @@ def grow_regions(
     dmax = np.float32(dist_max)
     Xs = zs * rx
     Ys = zs * ry
-    has_n = np.zeros((H, W), np.bool_)
-    _window_normals(zs, Xs, Ys, usable, step, nx, ny, nz, has_n)
+    has_n = _window_normals(zs, Xs, Ys, usable, step, nx, ny, nz)
     if cross:  # and every other usable pixel with a usable neighbour on both axes
         _cross_normals(zs, Xs, Ys, usable, step, nx, ny, nz, has_n)
     # The edge test of two 4-neighbours a, b (float32 as the vectorised version, the normals'

@@ -320,19 +320,7 @@ class _Curtains:
 
     def step(self, a: int, b: int) -> CurtainStep | None:
         """The step across the jump-edge curtain between regions ``a < b`` (None: no curtain)."""
-        code = a * self.n_labels + b
-        lo, hi = np.searchsorted(self.code, [code, code + 1])
-        if hi <= lo:
-            return None
-        # A few dozen curtain pixels along it describe the step; the sides are the pixels of
-        # each region within band_px of them.
-        found, side_a, side_b, curtain = kernels.curtain_sides(
-            self.idx_p, self.idx_q, int(lo), int(hi), *self._images, self.band_px, a, b,
-            self.min_curtain_px, _MAX_CURTAIN_SAMPLES,
-        )  # fmt: skip
-        if not found:
-            return None
-        return curtain_step(side_a, side_b, curtain)
+        return self._step_over(a, b, self._images[0])
 
     @functools.cached_property
     def _measured(self) -> np.ndarray:
@@ -342,14 +330,20 @@ class _Curtains:
     def contact_step(self, a: int, b: int) -> CurtainStep | None:
         """The step where regions ``a < b`` meet, over all their measured meeting pixels
         (a curtain or direct contact; None: they do not meet on enough pixels)."""
+        return self._step_over(a, b, self._measured)
+
+    def _step_over(self, a: int, b: int, line: np.ndarray) -> CurtainStep | None:
+        """The step between regions ``a < b`` measured at their meeting pixels in ``line``."""
         code = a * self.n_labels + b
         lo, hi = np.searchsorted(self.code, [code, code + 1])
         if hi <= lo:
             return None
+        # A few dozen line pixels along it describe the step; the sides are the pixels of
+        # each region within band_px of them.
         _, labels, pts = self._images
         found, side_a, side_b, curtain = kernels.curtain_sides(
-            self.idx_p, self.idx_q, int(lo), int(hi), self._measured, labels, pts, self.band_px,
-            a, b, self.min_curtain_px, _MAX_CURTAIN_SAMPLES,
+            self.idx_p, self.idx_q, int(lo), int(hi), line, labels, pts, self.band_px, a, b,
+            self.min_curtain_px, _MAX_CURTAIN_SAMPLES,
         )  # fmt: skip
         if not found:
             return None
@@ -500,11 +494,7 @@ def merge_regions(
         planes[ra] = (union or _plane_of(acc[ra]))[:3]
         if rb in members:
             members.setdefault(ra, []).extend(members.pop(rb))
-        if rb in cannot:
-            for other in cannot.pop(rb):
-                cannot[other].discard(rb)
-                cannot[other].add(ra)
-                cannot.setdefault(ra, set()).add(other)
+        _move_cannot_links(cannot, rb, ra)
     if params.crease_max_deg > 0 and curtains is not None:
         _merge_creases(params, curtains, pair_list, n0, mom[:, 0].tolist(), fragment, parent,
                        cannot)  # fmt: skip
@@ -538,11 +528,15 @@ def _merge_creases(params, curtains, pair_list, normals, count, fragment, parent
         if st is None or not st.z_score <= params.split_noise_sigmas:
             continue
         parent[rb] = ra
-        if rb in cannot:
-            for other in cannot.pop(rb):
-                cannot[other].discard(rb)
-                cannot[other].add(ra)
-                cannot.setdefault(ra, set()).add(other)
+        _move_cannot_links(cannot, rb, ra)
+
+
+def _move_cannot_links(cannot: dict[int, set[int]], rb: int, ra: int) -> None:
+    """Group ``rb`` joined group ``ra``: its cannot-links are now ``ra``'s."""
+    for other in cannot.pop(rb, ()):
+        cannot[other].discard(rb)
+        cannot[other].add(ra)
+        cannot.setdefault(ra, set()).add(other)
 
 
 def _hinted_split(
