@@ -6,7 +6,8 @@ speed benchmark: ``make bench`` runs it only when named (``bench/run_all.py --on
 
 1. **What the goal view adds, per condition.** `plant` scenes drawn with one parameter of the
    simulator held away from the evaluation's draw (start distance 0.40 m instead of 0.18–0.25 m,
-   start tilt 45° instead of 5–30°, one leaf type, 12 or 60 leaves, a plant 2.5 times larger),
+   start tilt 45° instead of 5–30°, one leaf type, 12 or 60 leaves, a plant 2.5 times larger,
+   and that plant seen from 0.39 m),
    seeds from 2001 (never used for a choice). Per start view, one goal, no arm (teleported): the plant's leaf surface newly
    seen by the goal view of ``ours`` and ``paper45``, against 24 random 45° rotations through the
    pivot of ``ours`` (their mean, ``random45``, and their best). The same protocol as
@@ -53,6 +54,12 @@ CONDITIONS: tuple[tuple[str, str, dict], ...] = (
         "leaves, petioles and stem × 2.5 and 50 leaves: 0.35–0.55 m² of leaf, a view at the "
         "working distance sees a few leaves (the issue's independent plant: ~50 leaves, 1.25 m²)",
         {"scale": 2.5, "n_leaves": 50},
+    ),
+    (
+        "large plant, far start",
+        "the large plant above, start view 0.39 m from its leaf: the setting of the issue's "
+        "first measurement (NBV 1.4 %, random 4.8 %, best 8.3 %, NBV > random in 1 of 20)",
+        {"scale": 2.5, "n_leaves": 50, "distance_m": 0.39},
     ),
 )
 PRED = ("nothing", "occupied", "looked", "frontier")
