@@ -131,6 +131,13 @@ def predict_terms(scorer, poses, target_masks, cells):
     st = scorer.state[pos]
     seen = (st == UNKNOWN) & ~scorer.looked[pos]
     area = rr * rr * scorer.cell_sr * (p.score_rays / cells) ** 2
+    if len(scorer.normals) == len(scorer.state) and scorer.cos_min < 1.0:
+        # footprint on the nearest observed surface's plane (a zero normal: facing the ray)
+        nv = scorer.normals[pos].astype(np.float64)
+        dm = d[met]
+        cos = np.abs(np.einsum("ij,ij->i", dm, nv)) / np.linalg.norm(dm, axis=1)
+        cos = np.where(np.any(nv != 0, axis=1), np.maximum(cos, scorer.cos_min), 1.0)
+        area = area / cos
     masks = np.stack(target_masks)
     tgt = seen & masks[which, pos]
     fr = seen & ~tgt & scorer.frontier[pos]

@@ -338,15 +338,19 @@ def test_the_papers_move_wins_over_a_better_score_and_its_step_serves_when_refus
 
 
 @pytest.mark.parametrize("name", ["plant", "occlusion"])
-def test_compiled_view_prediction_agrees_with_the_vectorised_reference(name):
+@pytest.mark.parametrize("incidence_deg", [0.0, 70.0])
+def test_compiled_view_prediction_agrees_with_the_vectorised_reference(name, incidence_deg):
     """The candidates' predicted terms (rays marched and tallied in one compiled loop) against
-    the same rays marched and tallied as whole arrays."""
+    the same rays marched and tallied as whole arrays, footprints ⟂ the ray and on the nearest
+    observed surface's plane."""
     from planner_sim import sim_frame
 
     from helpers import volume_reference as ref
 
     _, _, r, fl = sim_frame(name, 7)
-    planner = Planner(PlannerParams())
+    planner = Planner(
+        PlannerParams().with_overrides({"nbv.surface_incidence_max_deg": incidence_deg})
+    )
     res = planner.plan(r.depth_m, fl, r.K, r.T_world_camera, r.distortion)
     assert res.regions and planner.volume is not None
     scorer = ViewScorer(
@@ -386,3 +390,77 @@ def test_near_samples_agrees_with_a_kd_tree():
     dd, _ = cKDTree(samples).query(c, distance_upper_bound=vol.voxel_m)
     np.testing.assert_array_equal(got, np.isfinite(dd))
     assert 0 < got.sum() < len(ids)
+
+
+def test_the_closed_form_plane_normal_is_the_least_variance_axis():
+    from plantnbv.planner import kernels
+
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        n = rng.normal(size=3)
+        n /= np.linalg.norm(n)
+        u = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+        u /= np.linalg.norm(u)
+        v = np.cross(n, u)
+        pts = rng.normal(size=(30, 2)) * rng.uniform(0.5, 3.0, 2)
+        P = pts[:, :1] * u + pts[:, 1:] * v + rng.normal(scale=0.05, size=(30, 1)) * n
+        C = np.cov(P.T, bias=True)
+        ok, x, y, z = kernels._plane_normal_3x3(C)
+        w, vec = np.linalg.eigh(C)
+        assert ok
+        assert abs(abs(np.dot([x, y, z], vec[:, 0])) - 1.0) < 1e-6
+        assert abs(np.linalg.norm([x, y, z]) - 1.0) < 1e-9
+    line = np.outer([1.0, 2.0, 3.0], [1.0, 2.0, 3.0])  # points on a line: no plane
+    assert not kernels._plane_normal_3x3(line)[0]
+    assert not kernels._plane_normal_3x3(np.eye(3) * 0.0)[0]
+
+
+def test_frontier_voxels_take_the_normal_of_the_nearest_observed_plane():
+    from plantnbv.planner import kernels
+    from plantnbv.planner.volume import FREE, OCCUPIED, UNKNOWN
+
+    shape = np.array([12, 12, 12], np.int64)
+    state = np.full(12**3, UNKNOWN, np.uint8).reshape(12, 12, 12)
+    state[:, :, :4] = FREE
+    state[2:10, 2:10, 4] = OCCUPIED  # a sheet facing +z
+    frontier = np.zeros_like(state, bool)
+    frontier[5, 5, 5] = frontier[5, 5, 6] = True  # just above it
+    frontier[9, 9, 11] = True  # beyond the radius of every occupied voxel
+    out = kernels.frontier_normals(state.ravel(), shape, frontier.ravel(), 2).reshape(12, 12, 12, 3)
+    for k in (5, 6):
+        assert np.allclose(np.abs(out[5, 5, k]), [0.0, 0.0, 1.0], atol=1e-6)
+    assert np.all(out[9, 9, 11] == 0.0)
+    assert np.all(out[~frontier] == 0.0)
+
+
+def test_a_rays_new_area_is_its_footprint_on_the_observed_surfaces_plane():
+    """With the incidence on, every ray's area is its footprint divided by |cos θ| (clamped): no
+    term shrinks, none grows by more than 1 / cos(max incidence); off, the footprint alone."""
+    p, _, res = _plan()
+    assert res.goal is not None
+    pts = res.points_m[np.all(np.isfinite(res.points_m), axis=-1)]
+    assert p.params.nbv.surface_incidence_max_deg == 0.0  # off by default
+    cap = 70.0
+    on = replace(p.params.nbv, surface_incidence_max_deg=cap)
+    sc_on = ViewScorer(p.volume, K, None, 200, 200, on, pts)
+    sc_off = ViewScorer(p.volume, K, None, 200, 200, p.params.nbv, pts)
+    assert len(sc_off.normals) == 0 and len(sc_on.normals) == len(sc_on.state)
+    leaves = {lf.id: lf for lf in res.leaves}
+    grew = 0
+    for sign in (1.0, -1.0):
+        T = rotate_pose_about(
+            np.eye(4), np.array([0.0, 1.0, 0.0]), sign * np.radians(45.0), res.goal.pivot_world_m
+        )
+        t_on = sc_on.predict(T, sc_on.region_mask(res.goal.region, np.eye(4), leaves))
+        t_off = sc_off.predict(T, sc_off.region_mask(res.goal.region, np.eye(4), leaves))
+        for key in ("target_m2", "frontier_m2"):
+            assert t_off[key] - 1e-12 <= t_on[key] <= t_off[key] / np.cos(np.radians(cap)) + 1e-12
+            grew += t_on[key] > t_off[key] * 1.01
+        assert t_on["known_rays"] == t_off["known_rays"]  # the same rays meet the same voxels
+    assert grew > 0  # an oblique view of the leaves' planes counts more surface than footprint
+
+
+@pytest.mark.parametrize("deg", [-1.0, 90.0, 120.0])
+def test_an_incidence_cap_outside_0_to_90_degrees_is_refused(deg):
+    with pytest.raises(PlannerConfigError, match="nbv.surface_incidence_max_deg"):
+        _params(surface_incidence_max_deg=deg)

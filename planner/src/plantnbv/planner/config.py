@@ -204,6 +204,10 @@ class NBVParams:
     target_radius_m: float = 0.06  # ours: target patch radius about the pivot [m]
     target_plane_tol_m: float = 0.015  # ours: target patch half-thickness about its plane [m]
     frontier_radius_m: float = 0.015  # ours: unknown space this near observed surface [m]
+    surface_incidence_max_deg: float = 0.0  # ours: > 0: a ray's area is its footprint on the
+    #                                nearest observed surface's plane, footprint / cos θ, θ clamped
+    #                                to this (70 for start views far from the plant); 0 = the
+    #                                footprint ⟂ the ray (docs/planner.md) [deg]
     shadow_depth_m: float = 0.04  # ours: depth of the unknown space behind a curtain [m]
     weight_target: float = 1.0  # ours: weight of the target leaf's expected area [-]
     weight_frontier: float = 1.0  # ours: weight of the plant's frontier area [-]
@@ -248,6 +252,12 @@ class NBVParams:
         )
         _check(0 <= self.score_refine <= 64, "nbv.score_refine", self.score_refine, "0..64")
         _check(self.clearance_m >= 0, "nbv.clearance_m", self.clearance_m, ">= 0 m")
+        _check(
+            0 <= self.surface_incidence_max_deg < 90,
+            "nbv.surface_incidence_max_deg",
+            self.surface_incidence_max_deg,
+            "in [0, 90) deg (0: off)",
+        )
         _check(
             0 <= self.min_range_m < self.max_range_m,
             "nbv.min_range_m/max_range_m",

@@ -154,23 +154,29 @@ def score_poses(
     mask_of: np.ndarray,
     cell_sr: float,
     cell_scale: float,
+    normals: np.ndarray,
+    cos_min: float,
 ) -> np.ndarray:
     """What each camera pose would see first along its rays (see ``ViewScorer.predict_many``).
 
     Each ray is marched to its first blocking voxel; an unknown voxel that no view has looked
-    into is new area ``z² · cell_sr · cell_scale``: target area when the pose's target mask holds
-    it, frontier area when the frontier does.
+    into is new area ``z² · cell_sr · cell_scale / max(|cos θ|, cos_min)``, θ the angle between
+    the ray and the voxel's surface normal (``normals``; a zero normal counts as facing the
+    ray): target area when the pose's target mask holds it, frontier area when the frontier does.
 
     Args:
         poses: (P, 4, 4) camera poses; rays: (R, 3) their view rays (z = 1, camera frame).
         blocking, state, looked, frontier: per voxel (bool, uint8 state, bool, bool).
         masks: (M, n_voxels) bool target masks; mask_of: (P,) the mask of each pose.
+        normals: (n_voxels, 3) float32 unit normals (zero: none), or (0, 3) for no weighting.
+        cos_min: the incidence's cosine is clamped to at least this (1: footprint area only).
 
     Returns:
         (P, 4): target area [m²], frontier area [m²], distinct target voxels, rays that met an
         occupied voxel.
     """
     z_min = max(min_range, 1e-3)
+    use_n = normals.shape[0] == state.shape[0] and cos_min < 1.0
     out = np.zeros((poses.shape[0], 4))
     stamp = np.full(state.shape[0], -1, np.int64)
     for c in range(poses.shape[0]):
@@ -194,6 +200,11 @@ def score_poses(
             if st != 2 or looked[pos]:
                 continue
             area = rng * rng * cell_sr * cell_scale
+            if use_n:
+                ax, ay, az = normals[pos, 0], normals[pos, 1], normals[pos, 2]
+                if ax != 0.0 or ay != 0.0 or az != 0.0:
+                    cos = abs(ax * dx + ay * dy + az * dz) / math.sqrt(dx * dx + dy * dy + dz * dz)
+                    area /= max(cos, cos_min)
             if masks[m, pos]:
                 out[c, 0] += area
                 if stamp[pos] != c:
@@ -387,6 +398,145 @@ def frontier_masks(
         blocking[v] = state[v] == 1 or (near and unknown)
         n_near_obs += near and not unknown
     return frontier, blocking, n_near_obs, n_occ
+
+
+@_jit
+def _plane_normal_3x3(c: np.ndarray) -> tuple[bool, float, float, float]:
+    """Unit eigenvector of the smallest eigenvalue of a symmetric 3×3 covariance ``c``.
+
+    The eigenvalues in closed form (O. K. Smith, "Eigenvalues of a symmetric 3 × 3 matrix",
+    Commun. ACM 4(4), 1961: the trigonometric solution of the characteristic cubic), the vector
+    as the largest cross product of two rows of ``c − λ_min I``.
+
+    Returns:
+        (ok, x, y, z); ok is False when the two larger eigenvalues are not both above 1e-9 (the
+        points lie on a line or a point: no plane).
+    """
+    p1 = c[0, 1] * c[0, 1] + c[0, 2] * c[0, 2] + c[1, 2] * c[1, 2]
+    q = (c[0, 0] + c[1, 1] + c[2, 2]) / 3.0
+    d0, d1, d2 = c[0, 0] - q, c[1, 1] - q, c[2, 2] - q
+    p2 = d0 * d0 + d1 * d1 + d2 * d2 + 2.0 * p1
+    if p2 <= 1e-18:  # isotropic: every axis is an eigenvector, no plane
+        return False, 0.0, 0.0, 0.0
+    pp = math.sqrt(p2 / 6.0)
+    b00, b11, b22 = d0 / pp, d1 / pp, d2 / pp
+    b01, b02, b12 = c[0, 1] / pp, c[0, 2] / pp, c[1, 2] / pp
+    det = (
+        b00 * (b11 * b22 - b12 * b12)
+        - b01 * (b01 * b22 - b12 * b02)
+        + b02 * (b01 * b12 - b11 * b02)
+    )
+    r = min(1.0, max(-1.0, det / 2.0))
+    phi = math.acos(r) / 3.0
+    lam_max = q + 2.0 * pp * math.cos(phi)
+    lam_min = q + 2.0 * pp * math.cos(phi + 2.0 * math.pi / 3.0)
+    lam_mid = 3.0 * q - lam_max - lam_min
+    if lam_mid < 1e-9:
+        return False, 0.0, 0.0, 0.0
+    r0 = (c[0, 0] - lam_min, c[0, 1], c[0, 2])
+    r1 = (c[0, 1], c[1, 1] - lam_min, c[1, 2])
+    r2 = (c[0, 2], c[1, 2], c[2, 2] - lam_min)
+    best, bx, by, bz = -1.0, 0.0, 0.0, 0.0
+    for a, b in ((r0, r1), (r0, r2), (r1, r2)):
+        x = a[1] * b[2] - a[2] * b[1]
+        y = a[2] * b[0] - a[0] * b[2]
+        z = a[0] * b[1] - a[1] * b[0]
+        n2 = x * x + y * y + z * z
+        if n2 > best:
+            best, bx, by, bz = n2, x, y, z
+    if best <= 0.0:
+        return False, 0.0, 0.0, 0.0
+    inv = 1.0 / math.sqrt(best)
+    return True, bx * inv, by * inv, bz * inv
+
+
+@_jit
+def frontier_normals(
+    state: np.ndarray, shape: np.ndarray, frontier: np.ndarray, radius: int
+) -> np.ndarray:
+    """Unit normal of the observed surface nearest to each frontier voxel (see ``ViewScorer``).
+
+    The normal of an occupied voxel is the least-variance axis of the occupied voxel centres
+    within 2.5 voxel sides of it (a local plane fit, at least 4 of them, none for a line); a
+    frontier voxel takes the normal of the nearest occupied voxel with one within ``radius``
+    voxels (L∞, where the frontier's occupied voxel lies), ties to the first in raster order.
+
+    Args:
+        state: (n_voxels,) uint8 FREE 0 / OCCUPIED 1 / UNKNOWN 2; shape: (3,) grid shape.
+        frontier: (n_voxels,) bool, the voxels that get a normal.
+        radius: the frontier's half side [voxels] (``frontier_masks``).
+
+    Returns:
+        (n_voxels, 3) float32: the normal (sign arbitrary); zero where none.
+    """
+    nx, ny, nz = shape[0], shape[1], shape[2]
+    n = state.shape[0]
+    occ_n = np.zeros((n, 3), np.float64)
+    has = np.zeros(n, np.bool_)
+    need = _dilate_cube(frontier.astype(np.uint8), shape, radius)
+    cov = np.zeros((3, 3))
+    for v in range(n):
+        if state[v] != 1 or need[v] == 0:
+            continue
+        i0, j0, k0 = v // (ny * nz), (v // nz) % ny, v % nz
+        cnt = 0
+        sx, sy, sz = 0.0, 0.0, 0.0
+        cov[:, :] = 0.0
+        for di in range(-2, 3):
+            for dj in range(-2, 3):
+                for dk in range(-2, 3):
+                    if di * di + dj * dj + dk * dk > 6:  # 2.5² voxels
+                        continue
+                    i, j, k = i0 + di, j0 + dj, k0 + dk
+                    if i < 0 or j < 0 or k < 0 or i >= nx or j >= ny or k >= nz:
+                        continue
+                    if state[(i * ny + j) * nz + k] != 1:
+                        continue
+                    cnt += 1
+                    sx += di
+                    sy += dj
+                    sz += dk
+                    cov[0, 0] += di * di
+                    cov[0, 1] += di * dj
+                    cov[0, 2] += di * dk
+                    cov[1, 1] += dj * dj
+                    cov[1, 2] += dj * dk
+                    cov[2, 2] += dk * dk
+        if cnt < 4:
+            continue
+        mx, my, mz = sx / cnt, sy / cnt, sz / cnt
+        c = np.empty((3, 3))
+        c[0, 0] = cov[0, 0] / cnt - mx * mx
+        c[0, 1] = cov[0, 1] / cnt - mx * my
+        c[0, 2] = cov[0, 2] / cnt - mx * mz
+        c[1, 1] = cov[1, 1] / cnt - my * my
+        c[1, 2] = cov[1, 2] / cnt - my * mz
+        c[2, 2] = cov[2, 2] / cnt - mz * mz
+        c[1, 0], c[2, 0], c[2, 1] = c[0, 1], c[0, 2], c[1, 2]
+        ok, ex, ey, ez = _plane_normal_3x3(c)
+        if ok:
+            occ_n[v, 0], occ_n[v, 1], occ_n[v, 2] = ex, ey, ez
+            has[v] = True
+    # Each occupied voxel with a normal hands it to the frontier voxels of its cube for which it
+    # is nearer than any before it (raster order): the nearest one's normal, first on ties.
+    out = np.zeros((n, 3), np.float32)
+    best_d = np.full(n, 1 << 30, np.int64)
+    rr = radius
+    for v in range(n):
+        if not has[v]:
+            continue
+        i0, j0, k0 = v // (ny * nz), (v // nz) % ny, v % nz
+        for i in range(max(i0 - rr, 0), min(i0 + rr + 1, nx)):
+            for j in range(max(j0 - rr, 0), min(j0 + rr + 1, ny)):
+                for k in range(max(k0 - rr, 0), min(k0 + rr + 1, nz)):
+                    u = (i * ny + j) * nz + k
+                    if not frontier[u]:
+                        continue
+                    d = (i - i0) * (i - i0) + (j - j0) * (j - j0) + (k - k0) * (k - k0)
+                    if d < best_d[u]:
+                        best_d[u] = d
+                        out[u, 0], out[u, 1], out[u, 2] = occ_n[v, 0], occ_n[v, 1], occ_n[v, 2]
+    return out
 
 
 @_jit
@@ -2104,3 +2254,7 @@ def _plan_synthetic_frame() -> None:
     n_reg = grow_regions(zs, usable, ray, ray, 1, 0.9, 0.01, 3, nx, ny, nz, lab)
     flat, xyz = lab.ravel(), np.zeros(64)
     label_moments(flat, np.flatnonzero(flat), xyz, xyz, xyz, n_reg + 1)
+    # The scorer's surface normals (off by default, nbv.surface_incidence_max_deg).
+    state = np.full(64, 2, np.uint8)
+    state[:16] = 1
+    frontier_normals(state, np.array([4, 4, 4], np.int64), state == 2, 2)

@@ -24,8 +24,11 @@ new there; what it is likely to be decides its weight:
   continues near what was seen: new surface of the plant, the system's coverage metric).
 
 Each ray stands for its footprint at the range it meets unknown space, ``range² · Ω`` with Ω the
-solid angle of a grid cell, so the terms are areas [m²] and the score
-``weight_target · target + weight_frontier · frontier`` is the predicted new surface area.
+solid angle of a grid cell (with ``surface_incidence_max_deg`` = θ_max > 0, its footprint on the
+plane of the observed surface nearest to that voxel, ``range² · Ω / max(|cos θ|, cos θ_max)``:
+a leaf goes on in its own plane, :func:`~plantnbv.planner.kernels.frontier_normals`), so the
+terms are areas [m²] and the score ``weight_target · target + weight_frontier · frontier`` is
+the predicted new surface area.
 ``unknown_m3`` is the volume of the distinct target / shadow voxels met.
 
 A candidate is refused when its camera centre, or a point of its straight path from the current
@@ -283,6 +286,15 @@ class ViewScorer:
         self.frontier, self.blocking, n_near_obs, n_occ = kernels.frontier_masks(
             st, np.asarray(volume.shape, np.int64), r
         )
+        # The plane a ray's new surface lies in: the nearest observed surface's (a leaf goes on
+        # in its own plane), so the area a ray stands for is its footprint on that plane.
+        if params.surface_incidence_max_deg > 0:
+            self.normals = kernels.frontier_normals(
+                st, np.asarray(volume.shape, np.int64), self.frontier, r
+            )
+            self.cos_min = float(np.cos(np.radians(params.surface_incidence_max_deg)))
+        else:
+            self.normals, self.cos_min = np.zeros((0, 3), np.float32), 1.0
         # Prior that an unknown voxel near observed surface holds surface: the share of the
         # observed voxels near surface that are surface (about a sheet's thickness over the
         # shell's; 1 when nothing near surface was observed free).
@@ -425,7 +437,7 @@ class ViewScorer:
             vol.origin_m, vol.box_max_m, vol.voxel_m, np.asarray(vol.shape, np.int64),
             float(p.min_range_m), float(p.max_range_m), self.state, self.looked, self.frontier,
             np.stack(list(by_id.values())), np.array([slot[id(m)] for m in target_masks]),
-            float(self.cell_sr), float((p.score_rays / n) ** 2),
+            float(self.cell_sr), float((p.score_rays / n) ** 2), self.normals, self.cos_min,
         )  # fmt: skip
         v3 = vol.voxel_m**3
         return [
