@@ -392,29 +392,6 @@ def test_near_samples_agrees_with_a_kd_tree():
     assert 0 < got.sum() < len(ids)
 
 
-def test_the_closed_form_plane_normal_is_the_least_variance_axis():
-    from plantnbv.planner import kernels
-
-    rng = np.random.default_rng(7)
-    for _ in range(200):
-        n = rng.normal(size=3)
-        n /= np.linalg.norm(n)
-        u = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
-        u /= np.linalg.norm(u)
-        v = np.cross(n, u)
-        pts = rng.normal(size=(30, 2)) * rng.uniform(0.5, 3.0, 2)
-        P = pts[:, :1] * u + pts[:, 1:] * v + rng.normal(scale=0.05, size=(30, 1)) * n
-        C = np.cov(P.T, bias=True)
-        ok, x, y, z = kernels._plane_normal_3x3(C)
-        w, vec = np.linalg.eigh(C)
-        assert ok
-        assert abs(abs(np.dot([x, y, z], vec[:, 0])) - 1.0) < 1e-6
-        assert abs(np.linalg.norm([x, y, z]) - 1.0) < 1e-9
-    line = np.outer([1.0, 2.0, 3.0], [1.0, 2.0, 3.0])  # points on a line: no plane
-    assert not kernels._plane_normal_3x3(line)[0]
-    assert not kernels._plane_normal_3x3(np.eye(3) * 0.0)[0]
-
-
 def test_frontier_voxels_take_the_normal_of_the_nearest_observed_plane():
     from plantnbv.planner import kernels
     from plantnbv.planner.volume import FREE, OCCUPIED, UNKNOWN

@@ -401,53 +401,18 @@ def frontier_masks(
 
 
 @_jit
-def _plane_normal_3x3(c: np.ndarray) -> tuple[bool, float, float, float]:
-    """Unit eigenvector of the smallest eigenvalue of a symmetric 3×3 covariance ``c``.
-
-    The eigenvalues in closed form (O. K. Smith, "Eigenvalues of a symmetric 3 × 3 matrix",
-    Commun. ACM 4(4), 1961: the trigonometric solution of the characteristic cubic), the vector
-    as the largest cross product of two rows of ``c − λ_min I``.
-
-    Returns:
-        (ok, x, y, z); ok is False when the two larger eigenvalues are not both above 1e-9 (the
-        points lie on a line or a point: no plane).
-    """
-    p1 = c[0, 1] * c[0, 1] + c[0, 2] * c[0, 2] + c[1, 2] * c[1, 2]
-    q = (c[0, 0] + c[1, 1] + c[2, 2]) / 3.0
-    d0, d1, d2 = c[0, 0] - q, c[1, 1] - q, c[2, 2] - q
-    p2 = d0 * d0 + d1 * d1 + d2 * d2 + 2.0 * p1
-    if p2 <= 1e-18:  # isotropic: every axis is an eigenvector, no plane
-        return False, 0.0, 0.0, 0.0
-    pp = math.sqrt(p2 / 6.0)
-    b00, b11, b22 = d0 / pp, d1 / pp, d2 / pp
-    b01, b02, b12 = c[0, 1] / pp, c[0, 2] / pp, c[1, 2] / pp
-    det = (
-        b00 * (b11 * b22 - b12 * b12)
-        - b01 * (b01 * b22 - b12 * b02)
-        + b02 * (b01 * b12 - b11 * b02)
-    )
-    r = min(1.0, max(-1.0, det / 2.0))
-    phi = math.acos(r) / 3.0
-    lam_max = q + 2.0 * pp * math.cos(phi)
-    lam_min = q + 2.0 * pp * math.cos(phi + 2.0 * math.pi / 3.0)
-    lam_mid = 3.0 * q - lam_max - lam_min
-    if lam_mid < 1e-9:
-        return False, 0.0, 0.0, 0.0
-    r0 = (c[0, 0] - lam_min, c[0, 1], c[0, 2])
-    r1 = (c[0, 1], c[1, 1] - lam_min, c[1, 2])
-    r2 = (c[0, 2], c[1, 2], c[2, 2] - lam_min)
-    best, bx, by, bz = -1.0, 0.0, 0.0, 0.0
-    for a, b in ((r0, r1), (r0, r2), (r1, r2)):
-        x = a[1] * b[2] - a[2] * b[1]
-        y = a[2] * b[0] - a[0] * b[2]
-        z = a[0] * b[1] - a[1] * b[0]
-        n2 = x * x + y * y + z * z
-        if n2 > best:
-            best, bx, by, bz = n2, x, y, z
-    if best <= 0.0:
-        return False, 0.0, 0.0, 0.0
-    inv = 1.0 / math.sqrt(best)
-    return True, bx * inv, by * inv, bz * inv
+def _add_moment(out: np.ndarray, row, x: float, y: float, z: float) -> None:
+    """Add one point to moment row ``row``: [count, Σx, Σy, Σz, Σxx, Σxy, Σxz, Σyy, Σyz, Σzz]."""
+    out[row, 0] += 1.0
+    out[row, 1] += x
+    out[row, 2] += y
+    out[row, 3] += z
+    out[row, 4] += x * x
+    out[row, 5] += x * y
+    out[row, 6] += x * z
+    out[row, 7] += y * y
+    out[row, 8] += y * z
+    out[row, 9] += z * z
 
 
 @_jit
@@ -456,10 +421,11 @@ def frontier_normals(
 ) -> np.ndarray:
     """Unit normal of the observed surface nearest to each frontier voxel (see ``ViewScorer``).
 
-    The normal of an occupied voxel is the least-variance axis of the occupied voxel centres
-    within 2.5 voxel sides of it (a local plane fit, at least 4 of them, none for a line); a
-    frontier voxel takes the normal of the nearest occupied voxel with one within ``radius``
-    voxels (L∞, where the frontier's occupied voxel lies), ties to the first in raster order.
+    The normal of an occupied voxel is that of the total-least-squares plane of the occupied
+    voxel centres within 2.5 voxel sides of it (:func:`plane_fits`; at least 4 of them, none for
+    a line); a frontier voxel takes the normal of the nearest occupied voxel with one within
+    ``radius`` voxels (L∞, where the frontier's occupied voxel lies), ties to the first in raster
+    order.
 
     Args:
         state: (n_voxels,) uint8 FREE 0 / OCCUPIED 1 / UNKNOWN 2; shape: (3,) grid shape.
@@ -471,17 +437,13 @@ def frontier_normals(
     """
     nx, ny, nz = shape[0], shape[1], shape[2]
     n = state.shape[0]
-    occ_n = np.zeros((n, 3), np.float64)
-    has = np.zeros(n, np.bool_)
     need = _dilate_cube(frontier.astype(np.uint8), shape, radius)
-    cov = np.zeros((3, 3))
-    for v in range(n):
-        if state[v] != 1 or need[v] == 0:
-            continue
+    ids = np.flatnonzero((state == 1) & (need != 0))
+    # Moment rows [count, Σx, Σy, Σz, Σxx, Σxy, Σxz, Σyy, Σyz, Σzz] of the neighbours' offsets.
+    mom = np.zeros((ids.shape[0], 10))
+    for r in range(ids.shape[0]):
+        v = ids[r]
         i0, j0, k0 = v // (ny * nz), (v // nz) % ny, v % nz
-        cnt = 0
-        sx, sy, sz = 0.0, 0.0, 0.0
-        cov[:, :] = 0.0
         for di in range(-2, 3):
             for dj in range(-2, 3):
                 for dk in range(-2, 3):
@@ -492,39 +454,17 @@ def frontier_normals(
                         continue
                     if state[(i * ny + j) * nz + k] != 1:
                         continue
-                    cnt += 1
-                    sx += di
-                    sy += dj
-                    sz += dk
-                    cov[0, 0] += di * di
-                    cov[0, 1] += di * dj
-                    cov[0, 2] += di * dk
-                    cov[1, 1] += dj * dj
-                    cov[1, 2] += dj * dk
-                    cov[2, 2] += dk * dk
-        if cnt < 4:
-            continue
-        mx, my, mz = sx / cnt, sy / cnt, sz / cnt
-        c = np.empty((3, 3))
-        c[0, 0] = cov[0, 0] / cnt - mx * mx
-        c[0, 1] = cov[0, 1] / cnt - mx * my
-        c[0, 2] = cov[0, 2] / cnt - mx * mz
-        c[1, 1] = cov[1, 1] / cnt - my * my
-        c[1, 2] = cov[1, 2] / cnt - my * mz
-        c[2, 2] = cov[2, 2] / cnt - mz * mz
-        c[1, 0], c[2, 0], c[2, 1] = c[0, 1], c[0, 2], c[1, 2]
-        ok, ex, ey, ez = _plane_normal_3x3(c)
-        if ok:
-            occ_n[v, 0], occ_n[v, 1], occ_n[v, 2] = ex, ey, ez
-            has[v] = True
+                    _add_moment(mom, r, float(di), float(dj), float(dk))
+    normal, _d, _c, _rms, ok = plane_fits(mom)
     # Each occupied voxel with a normal hands it to the frontier voxels of its cube for which it
     # is nearer than any before it (raster order): the nearest one's normal, first on ties.
     out = np.zeros((n, 3), np.float32)
     best_d = np.full(n, 1 << 30, np.int64)
     rr = radius
-    for v in range(n):
-        if not has[v]:
+    for r in range(ids.shape[0]):
+        if not ok[r] or mom[r, 0] < 4.0:
             continue
+        v = ids[r]
         i0, j0, k0 = v // (ny * nz), (v // nz) % ny, v % nz
         for i in range(max(i0 - rr, 0), min(i0 + rr + 1, nx)):
             for j in range(max(j0 - rr, 0), min(j0 + rr + 1, ny)):
@@ -535,7 +475,7 @@ def frontier_normals(
                     d = (i - i0) * (i - i0) + (j - j0) * (j - j0) + (k - k0) * (k - k0)
                     if d < best_d[u]:
                         best_d[u] = d
-                        out[u, 0], out[u, 1], out[u, 2] = occ_n[v, 0], occ_n[v, 1], occ_n[v, 2]
+                        out[u, 0], out[u, 1], out[u, 2] = normal[r, 0], normal[r, 1], normal[r, 2]
     return out
 
 
@@ -1377,16 +1317,7 @@ def label_moments(
         q = _U(idx[i])
         lab = _U(labels[q])
         x, y, z = X[q], Y[q], Z[q]
-        out[lab, 0] += 1.0
-        out[lab, 1] += x
-        out[lab, 2] += y
-        out[lab, 3] += z
-        out[lab, 4] += x * x
-        out[lab, 5] += x * y
-        out[lab, 6] += x * z
-        out[lab, 7] += y * y
-        out[lab, 8] += y * z
-        out[lab, 9] += z * z
+        _add_moment(out, lab, x, y, z)
     return out
 
 
