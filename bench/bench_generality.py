@@ -1,6 +1,7 @@
 """Held-out conditions: does ``ours`` still earn its move where the evaluation does not look?
 
-Run: ``.venv/bin/python bench/bench_generality.py [--seeds N] [--first-seed S] [--out FILE]``
+Run: ``.venv/bin/python bench/bench_generality.py [--seeds N] [--first-seed S] [--out FILE]
+[--only CONDITION] [--set STAGE.FIELD=VALUE]``
 (writes docs/bench/generality.md; about 20 min on two cores with the defaults). An analysis, not a
 speed benchmark: ``make bench`` runs it only when named (``bench/run_all.py --only generality``).
 
@@ -34,8 +35,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_planner import _frames, goal_view_row  # noqa: E402
 
 from plantnbv.common.geometry import rotate_pose_about  # noqa: E402
+from plantnbv.planner.cli import _parse_value  # noqa: E402
 from plantnbv.planner.config import PlannerParams  # noqa: E402
 from plantnbv.planner.core import Planner, _FrameContext  # noqa: E402
+from plantnbv.planner.errors import PlannerConfigError  # noqa: E402
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "bench" / "generality.md"
 
@@ -66,18 +69,19 @@ PRED = ("nothing", "occupied", "looked", "frontier")
 TRUTH = ("nothing", "seen leaf", "new leaf", "other, in box", "other, outside")
 
 
-def _seed_row(args: tuple[int, dict]) -> dict | None:
-    seed, params = args
+def _seed_row(args: tuple[int, dict, dict]) -> dict | None:
+    seed, params, overrides = args
     (fr,) = _frames(["plant"], [seed], **params)
-    return goal_view_row(fr)
+    return goal_view_row(fr, overrides)
 
 
-def condition_rows(seeds, params: dict) -> list[dict]:
+def condition_rows(seeds, params: dict, overrides: dict | None = None) -> list[dict]:
     """:func:`bench_planner.goal_view_row` of every seed's start view under ``params`` (the
-    seeds in parallel over the cores: the rows do not depend on each other)."""
+    seeds in parallel over the cores: the rows do not depend on each other), the planner with
+    ``overrides`` (``{"nbv.X": value}``)."""
     import multiprocessing as mp
 
-    jobs = [(int(s), params) for s in seeds]
+    jobs = [(int(s), params, dict(overrides or {})) for s in seeds]
     with mp.get_context("spawn").Pool(max(1, min(2, os.cpu_count() or 1))) as pool:
         rows = pool.map(_seed_row, jobs)
     return [row for row in rows if row]
@@ -170,7 +174,29 @@ def main(argv=None) -> int:
     ap.add_argument("--first-seed", type=int, default=2001, help="first seed (2001)")
     ap.add_argument("--confusion-seeds", type=int, default=16, help="seeds of part 2 (16)")
     ap.add_argument("--out", default=str(OUT), help="markdown to write (docs/bench/generality.md)")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="STAGE.FIELD=VALUE",
+        help="planner parameter override for every strategy, as plantnbv-planner's --set "
+        "(repeatable; e.g. nbv.surface_incidence_max_deg=70)",
+    )
+    ap.add_argument("--only", action="append", default=[], help="run only these conditions")
     ns = ap.parse_args(argv)
+    overrides = {}
+    for item in ns.set:
+        key, sep, value = item.partition("=")
+        if not sep:
+            ap.error(f"--set {item!r}: expected STAGE.FIELD=VALUE")
+        overrides[key.strip()] = _parse_value(value.strip())
+    try:
+        PlannerParams().with_overrides(overrides)  # a bad key or value fails here, before a run
+    except PlannerConfigError as exc:
+        ap.error(str(exc))
+    conditions = [c for c in CONDITIONS if not ns.only or c[0] in ns.only]
+    if ns.only and len(conditions) != len(set(ns.only)):
+        ap.error(f"--only: unknown condition in {ns.only}; known: {[c[0] for c in CONDITIONS]}")
     seeds = list(range(ns.first_seed, ns.first_seed + ns.seeds))
     lines = [
         "## Held-out conditions: what the goal view adds",
@@ -187,8 +213,12 @@ def main(argv=None) -> int:
         "| gap closed | ours > random45 (seeds) | rank of ours in 24 |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for name, what, params in CONDITIONS:
-        s = _summary(condition_rows(seeds, params))
+    if overrides:
+        lines[2] += (
+            " Planner overrides: " + ", ".join(f"`{k}={v}`" for k, v in overrides.items()) + "."
+        )
+    for name, what, params in conditions:
+        s = _summary(condition_rows(seeds, params, overrides))
         lines.append(
             f"| {name} | {what} | {s['n']} | {s['ours'] * 100:.1f} % | {s['paper45'] * 100:.1f} % "
             f"| {s['random45'] * 100:.1f} % | {s['best_of_24'] * 100:.1f} % | {s['gap']:.2f} | "
@@ -196,7 +226,7 @@ def main(argv=None) -> int:
         )
         print(lines[-1], flush=True)
     cseeds = list(range(ns.first_seed, ns.first_seed + ns.confusion_seeds))
-    for name, _what, params in CONDITIONS[:2]:  # as drawn, far start
+    for name, _what, params in [c for c in CONDITIONS[:2] if c in conditions]:  # drawn, far
         counts, rho = ray_confusion(cseeds, params)
         lines += [
             "",

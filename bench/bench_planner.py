@@ -231,8 +231,12 @@ def _clearance_m(res, T) -> float:
 STRATS = ("ours", "paper45", "incr10", "random45", "best_of_24")
 
 
-def goal_view_row(fr: dict) -> dict | None:
+def goal_view_row(fr: dict, overrides: dict | None = None) -> dict | None:
     """What each strategy's goal view adds from one start-view frame (None: ``ours`` has no goal).
+
+    Args:
+        fr: the frame (:func:`_frames`).
+        overrides: planner parameter overrides (``{"nbv.X": value}``) for every strategy.
 
     Returns:
         Per strategy of ``STRATS``: (coverage added, target leaf's new area [m²], clearance [m]);
@@ -257,7 +261,7 @@ def goal_view_row(fr: dict) -> dict | None:
     ours = None
     box = np.asarray(plant.box_world, dtype=np.float64)
     for strategy in STRATS[:3]:
-        p = Planner(PlannerParams().with_overrides({"nbv.strategy": strategy}))
+        p = Planner(PlannerParams().with_overrides({**(overrides or {}), "nbv.strategy": strategy}))
         res = p.plan(r.depth_m, fl, r.K, T, r.distortion, box_world_m=box)
         if res.goal is None:
             continue
