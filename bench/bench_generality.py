@@ -8,10 +8,10 @@ speed benchmark: ``make bench`` runs it only when named (``bench/run_all.py --on
 1. **What the goal view adds, per condition.** `plant` scenes drawn with one parameter of the
    simulator held away from the evaluation's draw (start distance 0.40 m instead of 0.18–0.25 m,
    start tilt 45° instead of 5–30°, one leaf type, 12 or 60 leaves, a plant 2.5 times larger,
-   and that plant seen from 0.39 m),
-   seeds from 2001 (never used for a choice). Per start view, one goal, no arm (teleported): the plant's leaf surface newly
-   seen by the goal view of ``ours`` and ``paper45``, against 24 random 45° rotations through the
-   pivot of ``ours`` (their mean, ``random45``, and their best). The same protocol as
+   and that plant seen from 0.39 m), seeds from 2001 (never used for a choice). Per start view,
+   one goal, no arm (teleported): the plant's leaf surface newly seen by the goal view of
+   ``ours`` and ``paper45``, against 24 random 45° rotations through the pivot of ``ours``
+   (their mean, ``random45``, and their best). The same protocol as
    docs/bench/planner.md, "What the goal view adds" (:func:`bench_planner.goal_view_row`).
 2. **Where the prediction goes wrong.** For the first two conditions, every ray of a 16×16 grid of
    12 random 45° views per start view is classified twice: by what the scorer's ray cast meets
@@ -35,7 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_planner import _frames, goal_view_row  # noqa: E402
 
 from plantnbv.common.geometry import rotate_pose_about  # noqa: E402
-from plantnbv.planner.cli import _parse_value  # noqa: E402
+from plantnbv.planner.cli import parse_overrides  # noqa: E402
 from plantnbv.planner.config import PlannerParams  # noqa: E402
 from plantnbv.planner.core import Planner, _FrameContext  # noqa: E402
 from plantnbv.planner.errors import PlannerConfigError  # noqa: E402
@@ -184,13 +184,8 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--only", action="append", default=[], help="run only these conditions")
     ns = ap.parse_args(argv)
-    overrides = {}
-    for item in ns.set:
-        key, sep, value = item.partition("=")
-        if not sep:
-            ap.error(f"--set {item!r}: expected STAGE.FIELD=VALUE")
-        overrides[key.strip()] = _parse_value(value.strip())
     try:
+        overrides = parse_overrides(ns.set)
         PlannerParams().with_overrides(overrides)  # a bad key or value fails here, before a run
     except PlannerConfigError as exc:
         ap.error(str(exc))

@@ -34,14 +34,25 @@ def _parse_value(text: str):
         return text
 
 
-def _params_from_args(ns: argparse.Namespace) -> PlannerParams:
-    params = PlannerParams.load(ns.config) if ns.config else PlannerParams()
+def parse_overrides(items) -> dict:
+    """``--set STAGE.FIELD=VALUE`` items as overrides for :meth:`PlannerParams.with_overrides`
+    (each value JSON where it parses, else the text).
+
+    Raises:
+        PlannerConfigError: an item without ``=``.
+    """
     overrides = {}
-    for item in ns.set or ():
+    for item in items or ():
         key, sep, value = item.partition("=")
         if not sep:
             raise PlannerConfigError(f"--set {item!r} must be stage.field=value")
         overrides[key.strip()] = _parse_value(value.strip())
+    return overrides
+
+
+def _params_from_args(ns: argparse.Namespace) -> PlannerParams:
+    params = PlannerParams.load(ns.config) if ns.config else PlannerParams()
+    overrides = parse_overrides(ns.set)
     if ns.angle_deg is not None:
         overrides["nbv.angle_deg"] = float(ns.angle_deg)
     if getattr(ns, "max_views", None) is not None:

@@ -283,15 +283,12 @@ class ViewScorer:
         # Unknown space within frontier_radius_m (a cube, L∞) of an occupied voxel; it blocks
         # rays as the occupied voxels do.
         r = int(np.floor(params.frontier_radius_m / volume.voxel_m + 1e-9))
-        self.frontier, self.blocking, n_near_obs, n_occ = kernels.frontier_masks(
-            st, np.asarray(volume.shape, np.int64), r
-        )
+        shape = np.asarray(volume.shape, np.int64)
+        self.frontier, self.blocking, n_near_obs, n_occ = kernels.frontier_masks(st, shape, r)
         # The plane a ray's new surface lies in: the nearest observed surface's (a leaf goes on
         # in its own plane), so the area a ray stands for is its footprint on that plane.
         if params.surface_incidence_max_deg > 0:
-            self.normals = kernels.frontier_normals(
-                st, np.asarray(volume.shape, np.int64), self.frontier, r
-            )
+            self.normals = kernels.frontier_normals(st, shape, self.frontier, r)
             self.cos_min = float(np.cos(np.radians(params.surface_incidence_max_deg)))
         else:
             self.normals, self.cos_min = np.zeros((0, 3), np.float32), 1.0
