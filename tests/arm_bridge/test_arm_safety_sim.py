@@ -7,7 +7,7 @@ import time
 import numpy as np
 import pytest
 
-from plantnbv.arm_bridge.errors import ArmDriverError, SafetyError
+from plantnbv.arm_bridge.errors import ArmConfigError, ArmDriverError, SafetyError
 from plantnbv.arm_bridge.ik import IKConfig
 from plantnbv.arm_bridge.kinematics import camera_pose_world, camera_positions_world
 from plantnbv.arm_bridge.model import DEFAULT_START_Q_RAD, WamModel
@@ -64,6 +64,28 @@ def test_workspace_and_plant_distance_rules():
     boxed = SafetyConfig(plant_box_min_m=(0.4, -0.1, 0.0), plant_box_max_m=(0.7, 0.1, 0.2))
     with pytest.raises(SafetyError, match="plant_distance"):
         check_camera_positions(boxed, np.array([[0.55, 0, 0.5], [0.55, 0, 0.3]]), None)
+
+
+def test_a_path_may_not_cut_in_towards_the_pivot_of_a_far_turn():
+    cfg = SafetyConfig()
+    pivot = np.array([0.55, 0.0, 0.2])
+
+    def path(*dist_m):  # camera samples straight above the pivot at these distances
+        return np.array([[0.55, 0.0, 0.2 + d] for d in dist_m])
+
+    # A turn about the plant's middle from 0.32 m: cutting in to 0.22 m sweeps the plant, though
+    # it stays beyond min_plant_distance_m; 4 cm nearer than the ends is within the margin.
+    with pytest.raises(SafetyError) as info:
+        check_camera_positions(cfg, path(0.32, 0.22, 0.32), pivot)
+    assert info.value.reason == "plant_distance" and "nearer than at the ends" in str(info.value)
+    check_camera_positions(cfg, path(0.32, 0.28, 0.32), pivot)
+    # A turn about a leaf at the working distance: the minimum distance rule alone, as before.
+    check_camera_positions(cfg, path(0.20, 0.151, 0.18), pivot)
+    # The goal pose alone (two samples) and a configuration without the pivot rule.
+    check_camera_positions(cfg, path(0.32, 0.22), pivot)
+    check_camera_positions(SafetyConfig(pivot_path_margin_m=1.0), path(0.32, 0.22, 0.32), pivot)
+    with pytest.raises(ArmConfigError, match="pivot_path_margin_m"):
+        SafetyConfig(pivot_path_margin_m=-0.1)
 
 
 def _nbv_goal(rng, wam):

@@ -103,6 +103,66 @@ def test_candidates_cover_both_signs_axes_angles_and_distances():
         assert np.allclose(pc / pc[2], region.median_point_m / region.median_point_m[2])
 
 
+@pytest.mark.parametrize("tilt_deg", [0.0, 30.0])
+def test_view_sphere_candidates_look_at_the_plants_middle_from_every_sphere_direction(tilt_deg):
+    from plantnbv.planner.scoring import (
+        COVERAGE,
+        SPHERE_RULE,
+        coverage_region,
+        sphere_directions_world,
+    )
+
+    params = _params(coverage_family="sphere").nbv
+    middle_w = np.array([0.02, -0.01, 0.0])
+    # A camera 0.3 m above the middle, tilted about world x (its optical axis points down).
+    T = rotate_pose_about(
+        np.array([[1, 0, 0, 0.02], [0, -1, 0, -0.01], [0, 0, -1, 0.3], [0, 0, 0, 1.0]]),
+        np.array([1.0, 0.0, 0.0]), np.radians(tilt_deg), middle_w,
+    )  # fmt: skip
+    pts_c = transform_points(
+        np.linalg.inv(T), middle_w[None] + 1e-3 * np.random.default_rng(0).normal(size=(50, 3))
+    )
+    region = coverage_region(pts_c)
+    assert region.kind == COVERAGE
+    pivot_w = T[:3, :3] @ region.median_point_m + T[:3, 3]
+    cands = region_candidates(region, T, params)
+    assert cands and all(c.axis_rule == SPHERE_RULE for c in cands)
+    dirs = sphere_directions_world(params)
+    assert len(dirs) == 1 + 4 * params.sphere_azimuths and np.allclose(
+        np.linalg.norm(dirs, axis=1), 1
+    )
+    d_now = (T[:3, 3] - pivot_w) / np.linalg.norm(T[:3, 3] - pivot_w)
+    want = [u for u in dirs if np.degrees(np.arccos(np.clip(u @ d_now, -1, 1))) >= 5.0]
+    dist = float(np.linalg.norm(region.median_point_m))
+    got = {}
+    for c in cands:
+        off = c.T_world_camera[:3, 3] - c.pivot_world_m
+        got.setdefault(round(float(np.linalg.norm(off)), 4), []).append(off / np.linalg.norm(off))
+        # the pivot keeps its pixel: the camera still looks at the plant's middle
+        pc = transform_points(np.linalg.inv(c.T_world_camera), c.pivot_world_m[None])[0]
+        assert np.allclose(pc / pc[2], region.median_point_m / region.median_point_m[2])
+        assert np.allclose(c.pivot_world_m, pivot_w)
+    # every direction of the sphere but the current one, at the current and the working distance
+    wd = min(max(dist, params.working_distance_m[0]), params.working_distance_m[1])
+    assert sorted(got) == sorted({round(dist, 4), round(wd, 4)})
+    for offs in got.values():
+        assert len(offs) == len(want)
+        for u in want:
+            assert min(np.linalg.norm(o - u) for o in offs) < 1e-9
+    assert tilt_deg == 0.0 or max(abs(c.angle_rad) for c in cands) > np.radians(90.0)
+
+
+def test_the_view_sphere_is_validated():
+    with pytest.raises(PlannerConfigError, match="coverage_family"):
+        _params(coverage_family="cube")
+    with pytest.raises(PlannerConfigError, match="sphere_tilts_deg"):
+        _params(sphere_tilts_deg=(200.0,))
+    with pytest.raises(PlannerConfigError, match="sphere_up_world"):
+        _params(sphere_up_world=(0.0, 0.0, 0.0))
+    with pytest.raises(PlannerConfigError, match="sphere_azimuths"):
+        _params(sphere_azimuths=0)
+
+
 def test_candidates_near_observed_surface_are_refused():
     _, f, res = _plan()
     g = res.goal
@@ -169,8 +229,12 @@ def test_a_coverage_view_is_scored_when_no_jump_edge_region_is_left():
 def test_coverage_candidates_compete_with_the_regions_on_one_score():
     from plantnbv.planner.scoring import COVERAGE
 
-    _, _, off = _plan()  # the default: the regions' candidates only
+    _, _, off = _plan(_params(coverage_candidates=False))  # the regions' candidates only
     assert off.goal is not None and off.strategy == "ours" and off.goal.region.kind != COVERAGE
+    # The default: the first move is the regions' alone (the paper's NBV), bit for bit.
+    _, _, first = _plan()
+    assert first.reason == off.reason
+    assert np.array_equal(first.goal.T_world_camera, off.goal.T_world_camera)
     region_pivots = [r.median_point_m for r in off.regions]  # the identity camera: world frame
 
     def at_a_region(pivot):
@@ -178,7 +242,7 @@ def test_coverage_candidates_compete_with_the_regions_on_one_score():
 
     # Refuse every region's candidate: the goal is a coverage candidate, charged to the budget,
     # and no region is marked served (its jump edges are still there to look behind).
-    on = _params(coverage_candidates=True)
+    on = _params(coverage_candidates_from_move=0)
     p, _, cov = _plan(on, reachable=lambda T, pivot: not at_a_region(pivot))
     assert cov.goal is not None and cov.goal.region.kind == COVERAGE
     assert cov.strategy == "ours_coverage" and cov.reason.startswith("coverage: ours")
@@ -189,6 +253,15 @@ def test_coverage_candidates_compete_with_the_regions_on_one_score():
     assert reg.strategy == "ours" and np.allclose(reg.goal.T_world_camera, off.goal.T_world_camera)
     n_scored = [int(r.reason.rsplit("best of ", 1)[1].split()[0]) for r in (off, reg)]
     assert n_scored[1] > n_scored[0]  # the coverage pseudo-region's candidates were scored too
+    # From the second move on (the default) they compete: more candidates are scored.
+    f = _render_from(np.eye(4))
+    counts = []
+    for params in (_params(coverage_candidates_from_move=2), _params()):
+        planner = Planner(params)
+        planner.views_used = 1  # one goal sent already (this plant's second view)
+        second = planner.plan(f.depth_m, f.flags, f.K, np.eye(4))
+        counts.append(int(second.reason.rsplit("best of ", 1)[1].split()[0]))
+    assert counts[0] == n_scored[0] and counts[1] > counts[0]
 
 
 def test_a_coverage_view_follows_when_every_regions_candidate_is_refused():

@@ -62,6 +62,9 @@ class SafetyConfig:
         pivot_max_distance_m: and at most this far from it [m] (the far end).
         pivot_max_off_axis_rad: and within this angle of the optical axis [rad] (the camera's
             half field of view, diagonal).
+        pivot_path_margin_m: along the path the camera may come at most this much nearer the
+            goal's pivot than at both ends of the move [m] (a turn about the pivot keeps its
+            distance; a path that cuts in sweeps through the plant about it).
     """
 
     workspace_min_m: tuple = (0.05, -0.7, 0.05)
@@ -77,6 +80,7 @@ class SafetyConfig:
     pivot_min_distance_m: float = 0.10
     pivot_max_distance_m: float = 1.0
     pivot_max_off_axis_rad: float = 0.8
+    pivot_path_margin_m: float = 0.05
 
     def __post_init__(self) -> None:
         lo = _vec3(self.workspace_min_m, "workspace_min_m")
@@ -101,6 +105,7 @@ class SafetyConfig:
             "pivot_min_distance_m",
             "pivot_max_distance_m",
             "pivot_max_off_axis_rad",
+            "pivot_path_margin_m",
         ):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
@@ -298,6 +303,20 @@ def check_camera_positions(cfg: SafetyConfig, p_world: np.ndarray, pivot_m=None)
             f"camera comes {d[i]:.3f} m from the plant ({_sample_name(i, len(p))}); minimum is "
             f"{cfg.min_plant_distance_m} m",
         )
+    if cfg.use_goal_pivot and pivot_m is not None and len(p) > 2:
+        # A move about the pivot keeps its distance along the arc; a joint-space path that cuts
+        # in nearer than both ends by more than the margin sweeps through what lies about the
+        # pivot (the plant's middle, for a view of the whole plant, is 0.3 m away).
+        dp = np.linalg.norm(p - np.asarray(pivot_m, dtype=np.float64), axis=-1)
+        inner = min(float(dp[0]), float(dp[-1])) - cfg.pivot_path_margin_m
+        if inner > limit and np.any(dp[1:-1] < inner - cfg.distance_tolerance_m):
+            i = int(np.argmin(dp[1:-1])) + 1
+            raise SafetyError(
+                ReasonCode.PLANT_DISTANCE,
+                f"camera comes {dp[i]:.3f} m from the goal's pivot ({_sample_name(i, len(p))}), "
+                f"{min(float(dp[0]), float(dp[-1])) - dp[i]:.3f} m nearer than at the ends of "
+                f"the move; at most {cfg.pivot_path_margin_m} m is allowed",
+            )
 
 
 def check_path(

@@ -166,6 +166,7 @@ class VolumeParams:
 SIGN_RULES = ("paper", "reveal")
 STRATEGIES = ("ours", "paper45", "incr10", "rule")
 AXIS_RULES = ("paper", "far_side")
+COVERAGE_FAMILIES = ("ring", "sphere")
 AMBIGUITY_MOVES = ("paper", "scored")
 PRIORITIES = ("n_points", "ambiguity_first", "occlusion_first", "center")
 
@@ -212,8 +213,18 @@ class NBVParams:
     weight_target: float = 1.0  # ours: weight of the target leaf's expected area [-]
     weight_frontier: float = 1.0  # ours: weight of the plant's frontier area [-]
     coverage_views: bool = True  # ours: a coverage view when no region is left (loop) [-]
-    coverage_candidates: bool = False  # ours: coverage candidates scored beside the regions' [-]
+    coverage_candidates: bool = True  # ours: coverage candidates scored beside the regions' [-]
+    coverage_candidates_from_move: int = 1  # ours: ... from this move on (0: the first too;
+    #                                         1: the first move is the regions', the paper's) [-]
     coverage_when_refused: bool = True  # ours: a coverage view when every region's is refused
+    # ours: the coverage view's moves: "sphere" = turns onto every direction of the upper view
+    # sphere about the middle of the plant seen so far, at the distance that frames it; "ring" =
+    # 10° / 45° turns about the ring of axes, as the regions' (docs/planner.md, "Coverage
+    # view") [-]
+    coverage_family: str = "sphere"
+    sphere_tilts_deg: tuple[float, ...] = (0.0, 20.0, 40.0, 60.0, 80.0)  # from sphere_up_world
+    sphere_azimuths: int = 12  # directions per tilt (but 0°) of the view sphere [-]
+    sphere_up_world: tuple[float, float, float] = (0.0, 0.0, 1.0)  # the sphere's pole (world)
     frontier_prior: bool = False  # ours: frontier area times the volume's surface prior [-]
     ambiguity_move: str = "paper"  # ours: "paper": an ambiguity region gets the paper's move
     #                                (n × m̂, +score angle, start distance); "scored": every
@@ -227,6 +238,36 @@ class NBVParams:
             f"one of {AMBIGUITY_MOVES}",
         )
         _check(self.strategy in STRATEGIES, "nbv.strategy", self.strategy, f"one of {STRATEGIES}")
+        _check(
+            self.coverage_family in COVERAGE_FAMILIES,
+            "nbv.coverage_family",
+            self.coverage_family,
+            f"one of {COVERAGE_FAMILIES}",
+        )
+        object.__setattr__(self, "sphere_tilts_deg", tuple(float(a) for a in self.sphere_tilts_deg))
+        _check(
+            len(self.sphere_tilts_deg) >= 1 and all(0 <= a < 180 for a in self.sphere_tilts_deg),
+            "nbv.sphere_tilts_deg",
+            self.sphere_tilts_deg,
+            "one or more tilts in [0, 180) deg",
+        )
+        _check(
+            self.coverage_candidates_from_move >= 0,
+            "nbv.coverage_candidates_from_move",
+            self.coverage_candidates_from_move,
+            ">= 0",
+        )
+        _check(
+            1 <= self.sphere_azimuths <= 72, "nbv.sphere_azimuths", self.sphere_azimuths, "1..72"
+        )
+        up = tuple(float(x) for x in self.sphere_up_world)
+        object.__setattr__(self, "sphere_up_world", up)
+        _check(
+            len(up) == 3 and all(math.isfinite(x) for x in up) and math.hypot(*up) > 1e-6,
+            "nbv.sphere_up_world",
+            up,
+            "a finite non-zero 3-vector",
+        )
         object.__setattr__(self, "score_angles_deg", tuple(float(a) for a in self.score_angles_deg))
         _check(
             len(self.score_angles_deg) >= 1 and all(0 < a <= 90 for a in self.score_angles_deg),

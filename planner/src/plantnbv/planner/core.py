@@ -518,6 +518,15 @@ class Planner:
         ctx.scorer = scorer
         return scorer
 
+    def _coverage_points(self, T, ctx: _FrameContext, scorer: ViewScorer) -> np.ndarray:
+        """The points whose middle a coverage view turns about (camera frame): the frame's
+        plant points; for the view sphere (``nbv.coverage_family = "sphere"``) the volume's
+        occupied voxels, the plant seen in every view so far (a side view sees only its side)."""
+        occ = scorer.occupied_m
+        if self.params.nbv.coverage_family == "sphere" and len(occ) >= 10:
+            return (occ - T[:3, 3]) @ T[:3, :3]
+        return ctx.plant_points()
+
     def _choose_coverage(
         self,
         T,
@@ -538,7 +547,9 @@ class Planner:
         if p.strategy != "ours" or not p.coverage_views or self.volume is None:
             return None, ""
         scorer = self._scorer(T, ctx)
-        best, rej, n = choose_coverage(T, scorer, p, ctx.plant_points(), self.reachable)
+        best, rej, n = choose_coverage(
+            T, scorer, p, self._coverage_points(T, ctx, scorer), self.reachable
+        )
         notes += rej
         if best is None:
             return None, ""
@@ -583,8 +594,8 @@ class Planner:
             raise PlannerError("the scored NBV needs the volume: it is integrated before choosing")
         scorer = self._scorer(T, ctx)
         extra = []
-        if p.coverage_candidates:
-            cov = coverage_region(ctx.plant_points())
+        if p.coverage_candidates and self.views_used >= p.coverage_candidates_from_move:
+            cov = coverage_region(self._coverage_points(T, ctx, scorer))
             extra = [cov] if cov is not None else []
         best, rej, n_scored = choose_scored(
             [r for r, _, _ in eligible],

@@ -11,6 +11,11 @@ the viewing ray m̂ (the paper's family of moves, Sec. 2.3):
 - the start distance and the working distance (``working_distance_m``), the pivot keeping its
   pixel.
 
+A *coverage* pseudo-region (:func:`coverage_region`: the middle of the plant, no target term)
+gets, with ``coverage_family = "sphere"``, turns about that middle onto every direction of the
+upper view sphere instead (:func:`sphere_moves`), at the distance that frames the plant seen so
+far (:meth:`ViewScorer.framing_distance_m`).
+
 Each candidate camera casts a ``score_rays × score_rays`` grid of view rays (same intrinsics)
 through the occupancy volume (:class:`~plantnbv.planner.volume.OccupancyVolume`, a z-buffer over
 the voxels a ray can meet first). A ray that first meets *unknown* space will measure something
@@ -58,6 +63,9 @@ COVERAGE = COVERAGE_GOAL  # the region kind of a coverage view (NBVGoal.region_k
 # Clearance tests measured against every surface point before the k-d tree pays for itself.
 _BRUTE_CLEARANCE_CALLS = 4
 _COS_8DEG = float(np.cos(np.radians(8.0)))  # axes nearer than 8° (either sign) are one
+_PATH_STEP_RAD = float(np.radians(10.0))  # a long arc is checked at least every 10°
+_SPHERE_MIN_RAD = float(np.radians(5.0))  # a view-sphere direction this near the current: no move
+SPHERE_RULE = "sphere"  # the axis rule of a view-sphere candidate (the goal's reason)
 
 
 @dataclass(frozen=True, eq=False)
@@ -175,9 +183,17 @@ class _RegionMoves:
 
 
 def _region_moves(
-    region: JumpRegion, T_world_camera: np.ndarray, params: NBVParams, served_before: bool
+    region: JumpRegion,
+    T_world_camera: np.ndarray,
+    params: NBVParams,
+    served_before: bool,
+    framing_m: float | None = None,
 ) -> _RegionMoves:
-    """Every (axis, angle) rotation of one region's candidates (see :func:`region_candidates`)."""
+    """Every (axis, angle) rotation of one region's candidates (see :func:`region_candidates`).
+
+    ``framing_m``: the distance of view-sphere candidates to the pivot (default: the current
+    one and the working distance, as every region's).
+    """
     m = region.median_point_m
     dist = float(np.linalg.norm(m))
     mhat = m / dist
@@ -188,6 +204,15 @@ def _region_moves(
         dists.append(wd)
     R_wc, t_wc = T_world_camera[:3, :3], T_world_camera[:3, 3]
     pivot_w = R_wc @ m + t_wc
+    if region.kind == COVERAGE and params.coverage_family == "sphere":
+        if framing_m is not None:
+            dists = [float(framing_m)]
+        a, th = sphere_moves(region, R_wc, params)
+        rules = [SPHERE_RULE] * len(a)
+        return _RegionMoves(
+            region, T_world_camera @ _rotations_about(a, th, m), a, th, rules, 1, 1, dists,
+            dist, mhat, R_wc, pivot_w,
+        )  # fmt: skip
     axes = candidate_axes(region, params.score_ring_axes)
     thetas = [s * np.radians(a) for a in params.score_angles_deg for s in (1.0, -1.0)]
     fallback_from = len(thetas)
@@ -205,9 +230,18 @@ def _region_moves(
         axes, dists = [(axis_c, rule_c)], [dist]
         thetas = [np.radians(a) for a in sorted(params.score_angles_deg, reverse=True)]
         fallback_from = 1
-    # Every (axis, angle) rotation at once (Rodrigues' formula), then the poses.
     a = np.array([ax for ax, _ in axes for _ in thetas]).reshape(-1, 3)
     th = np.tile(np.array(thetas), len(axes))
+    rules = [rule for _, rule in axes for _ in thetas]
+    return _RegionMoves(
+        region, T_world_camera @ _rotations_about(a, th, m), a, th, rules, len(thetas),
+        fallback_from, dists, dist, mhat, R_wc, pivot_w,
+    )  # fmt: skip
+
+
+def _rotations_about(a: np.ndarray, th: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """(rows, 4, 4) rotations by ``th[i]`` about unit axes ``a[i]`` through the point ``m``
+    (camera frame), every one at once (Rodrigues' formula)."""
     Kx = np.zeros((len(a), 3, 3))
     Kx[:, 0, 1], Kx[:, 0, 2], Kx[:, 1, 2] = -a[:, 2], a[:, 1], -a[:, 0]
     Kx -= Kx.transpose(0, 2, 1)
@@ -215,11 +249,54 @@ def _region_moves(
     T_cg = np.tile(np.eye(4), (len(a), 1, 1))
     T_cg[:, :3, :3] = Rm
     T_cg[:, :3, 3] = m - Rm @ m
-    rules = [rule for _, rule in axes for _ in thetas]
-    return _RegionMoves(
-        region, T_world_camera @ T_cg, a, th, rules, len(thetas), fallback_from, dists, dist,
-        mhat, R_wc, pivot_w,
-    )  # fmt: skip
+    return T_cg
+
+
+def sphere_directions_world(params: NBVParams) -> np.ndarray:
+    """(D, 3) unit directions of the view sphere, from the pivot towards the camera (world).
+
+    ``sphere_tilts_deg`` from ``sphere_up_world`` (0: straight above), each tilt but 0 at
+    ``sphere_azimuths`` evenly spaced azimuths: the upper view sphere of the object-centred
+    NBV literature (Delmerico et al., "A comparison of volumetric information gain metrics for
+    active 3D object reconstruction", Autonomous Robots 42, 2018: candidates on a sphere about
+    the object, each looking at its centre).
+    """
+    up = np.asarray(params.sphere_up_world, dtype=np.float64)
+    up = up / np.linalg.norm(up)
+    x = np.cross(up, [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(up, x)
+    out = []
+    for tilt in np.radians(params.sphere_tilts_deg):
+        n_az = 1 if tilt < 1e-9 else params.sphere_azimuths
+        for az in 2 * np.pi * np.arange(n_az) / n_az:
+            out.append(np.cos(tilt) * up + np.sin(tilt) * (np.cos(az) * x + np.sin(az) * y))
+    return np.array(out).reshape(-1, 3)
+
+
+def sphere_moves(
+    region: JumpRegion, R_wc: np.ndarray, params: NBVParams
+) -> tuple[np.ndarray, np.ndarray]:
+    """(axes (rows, 3), angles (rows,)) in the camera frame that turn the camera about the
+    region's pivot onto each direction of the view sphere (:func:`sphere_directions_world`).
+
+    A turn about ``d0 × u`` by the angle between them takes the camera's direction from the
+    pivot, ``d0``, onto ``u``; the camera keeps looking at the pivot (it is a rotation about
+    an axis through it, as every other candidate, so the path check and the arm's move are the
+    same). Directions within 5° of the current one are no move and are left out.
+    """
+    d0 = -region.median_point_m / np.linalg.norm(region.median_point_m)
+    axes, thetas = [], []
+    for u_w in sphere_directions_world(params):
+        u = R_wc.T @ u_w
+        c = np.cross(d0, u)
+        sin_t, cos_t = float(np.linalg.norm(c)), float(d0 @ u)
+        theta = math.atan2(sin_t, cos_t)
+        if theta < _SPHERE_MIN_RAD or sin_t < 1e-6:
+            continue
+        axes.append(c / sin_t)
+        thetas.append(theta)
+    return np.array(axes).reshape(-1, 3), np.array(thetas)
 
 
 def region_candidates(
@@ -274,6 +351,7 @@ class ViewScorer:
         st = volume.states()
         self.state = st
         occ = volume.occupied_centers_of(st)
+        self._occupied_m = occ
         pts = [occ]
         if surface_points_world_m is not None and len(surface_points_world_m):
             pts.append(np.asarray(surface_points_world_m, dtype=np.float64).reshape(-1, 3))
@@ -304,6 +382,29 @@ class ViewScorer:
         self.cell_sr = (self.width / n / self.K[0, 0]) * (self.height / n / self.K[1, 1])
         self.n_voxels = int(self.blocking.sum())
         self._rays: dict[int, np.ndarray] = {}
+
+    @property
+    def occupied_m(self) -> np.ndarray:
+        """(N, 3) centres of the volume's occupied voxels, world frame [m]."""
+        return self._occupied_m
+
+    def framing_distance_m(self, pivot_world_m: np.ndarray) -> float:
+        """Distance from ``pivot_world_m`` at which the observed plant fills the field of view.
+
+        The plant's radius is the 90th percentile of the occupied voxels' distances to the
+        pivot (every view so far); a sphere of that radius fits a cone of half-angle α (the
+        narrower half field of view) at radius / sin α. Kept between the working distance's
+        lower bound and 3/4 of the prediction's range (``max_range_m``): the view must still
+        see the plant's far side.
+        """
+        p = self.params
+        lo, far = p.working_distance_m[0], 0.75 * p.max_range_m
+        occ = self._occupied_m
+        if not len(occ):
+            return lo
+        radius = float(np.percentile(np.linalg.norm(occ - pivot_world_m, axis=1), 90.0))
+        alpha = math.atan(min(0.5 * self.width / self.K[0, 0], 0.5 * self.height / self.K[1, 1]))
+        return float(min(max(radius / math.sin(alpha), lo), far))
 
     def rays(self, cells: int) -> np.ndarray:
         """(cells², 3) view rays (z = 1) through the centres of a ``cells × cells`` image grid."""
@@ -473,6 +574,7 @@ class ViewScorer:
         if not len(self._surface_points):
             return float("inf")
         a, b = T_from[:3, 3], cand.T_world_camera[:3, 3]
+        n_path = max(n_path, math.ceil(abs(cand.angle_rad) / _PATH_STEP_RAD))
         s = np.linspace(0.0, 1.0, n_path + 1)[:, None]
         straight = a + s * (b - a)
         # The arc about the pivot that a pure rotation sweeps (then the slide along the ray).
@@ -542,6 +644,7 @@ def choose_scored(
         (best candidate or None, notes on refusals, number of candidates scored).
     """
     notes: list[str] = []
+    R_wc, t_wc = T_world_camera[:3, :3], T_world_camera[:3, 3]
     # Coarse to fine: every direction (axis, sign) at the largest angle from the start distance,
     # then the other angles and distances of the best ``score_refine`` directions. A direction's
     # candidates are (row, distance) pairs of its region's moves; poses are made only for the
@@ -553,7 +656,10 @@ def choose_scored(
     ] + [(region, False) for region in extra_regions]
     for region, aimed_before in scored_regions:
         mask = scorer.region_mask(region, T_world_camera, leaves_by_id)
-        moves = _region_moves(region, T_world_camera, params, aimed_before)
+        framing = None
+        if region.kind == COVERAGE and params.coverage_family == "sphere":
+            framing = scorer.framing_distance_m(R_wc @ region.median_point_m + t_wc)
+        moves = _region_moves(region, T_world_camera, params, aimed_before, framing)
         # The axes differ by more than 8° (candidate_axes), so a direction is (axis, sign).
         by_dir: dict[tuple[int, float], list[tuple[int, int]]] = {}
         for i in range(len(moves.thetas)):
