@@ -308,14 +308,15 @@ def check_camera_positions(cfg: SafetyConfig, p_world: np.ndarray, pivot_m=None)
         # in nearer than both ends by more than the margin sweeps through what lies about the
         # pivot (the plant's middle, for a view of the whole plant, is 0.3 m away).
         dp = np.linalg.norm(p - np.asarray(pivot_m, dtype=np.float64), axis=-1)
-        inner = min(float(dp[0]), float(dp[-1])) - cfg.pivot_path_margin_m
+        ends = min(float(dp[0]), float(dp[-1]))
+        inner = ends - cfg.pivot_path_margin_m
         if inner > limit and np.any(dp[1:-1] < inner - cfg.distance_tolerance_m):
             i = int(np.argmin(dp[1:-1])) + 1
             raise SafetyError(
                 ReasonCode.PLANT_DISTANCE,
                 f"camera comes {dp[i]:.3f} m from the goal's pivot ({_sample_name(i, len(p))}), "
-                f"{min(float(dp[0]), float(dp[-1])) - dp[i]:.3f} m nearer than at the ends of "
-                f"the move; at most {cfg.pivot_path_margin_m} m is allowed",
+                f"{ends - dp[i]:.3f} m nearer than at the ends of the move; at most "
+                f"{cfg.pivot_path_margin_m} m is allowed",
             )
 
 

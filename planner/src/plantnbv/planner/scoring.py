@@ -351,7 +351,7 @@ class ViewScorer:
         st = volume.states()
         self.state = st
         occ = volume.occupied_centers_of(st)
-        self._occupied_m = occ
+        self.occupied_m = occ  # (N, 3) centres of the occupied voxels, world frame [m]
         pts = [occ]
         if surface_points_world_m is not None and len(surface_points_world_m):
             pts.append(np.asarray(surface_points_world_m, dtype=np.float64).reshape(-1, 3))
@@ -383,11 +383,6 @@ class ViewScorer:
         self.n_voxels = int(self.blocking.sum())
         self._rays: dict[int, np.ndarray] = {}
 
-    @property
-    def occupied_m(self) -> np.ndarray:
-        """(N, 3) centres of the volume's occupied voxels, world frame [m]."""
-        return self._occupied_m
-
     def framing_distance_m(self, pivot_world_m: np.ndarray) -> float:
         """Distance from ``pivot_world_m`` at which the observed plant fills the field of view.
 
@@ -399,7 +394,7 @@ class ViewScorer:
         """
         p = self.params
         lo, far = p.working_distance_m[0], 0.75 * p.max_range_m
-        occ = self._occupied_m
+        occ = self.occupied_m
         if not len(occ):
             return lo
         radius = float(np.percentile(np.linalg.norm(occ - pivot_world_m, axis=1), 90.0))
