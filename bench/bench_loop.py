@@ -16,7 +16,8 @@ loop (:func:`plantnbv.edge.jump_edge.detect_jump_edges_loop`, the unvectorised p
 the vectorised filter, on a subset of the frames (it is slow).
 
 Options: ``--scenes N`` start views per kind (6), ``--reps R`` repetitions per frame (5),
-``--kinds plant,occlusion,...`` (every kind the simulator has of ``KINDS``), ``--out FILE``.
+``--kinds plant,occlusion,...`` (every kind the simulator has of ``KINDS``), ``--loops N``
+whole 4-view loops per kind whose every view is timed (6), ``--out FILE``.
 """
 
 from __future__ import annotations
@@ -38,7 +39,14 @@ from plantnbv.edge.filters import compute_flags
 from plantnbv.edge.jump_edge import detect_jump_edges_loop
 from plantnbv.edge.sim import SCENES
 from plantnbv.planner.segmentation import JUMP_EDGE, VALID
-from plantnbv.system.loop import InProcessArm, MoveRefusedError, PlantWorld, filter_params_for
+from plantnbv.system.loop import (
+    InProcessArm,
+    LoopConfig,
+    MoveRefusedError,
+    PlantWorld,
+    filter_params_for,
+    run_loop,
+)
 from plantnbv.system.strategies import get_strategies
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "bench" / "loop.md"
@@ -153,7 +161,61 @@ def _row(name: str, rs: list[dict]) -> str:
     )
 
 
-def run(n_per_kind: int = 6, reps: int = 5, n_baseline: int = 3, kinds=KINDS) -> list[str]:
+def loop_views(n_per_kind: int, kinds=KINDS, seed0: int = 1) -> list[tuple[str, int, float]]:
+    """Every view of whole 4-view loops of ``ours`` with the simulated arm
+    (:func:`plantnbv.system.loop.run_loop`): the start view's plan, and the later views' plans,
+    whose candidates include the view sphere's and whose reachability queries follow the arm.
+
+    Returns:
+        ``(kind, view index, flags + plan + move planning [ms])`` per view; the move is the
+        strategy's choice and the arm bridge's IK and trajectory (not its execution).
+    """
+    (strat,) = get_strategies(["ours"])
+    out = []
+    for kind in kinds:
+        for seed in range(seed0, seed0 + n_per_kind):
+            run_ = run_loop(PlantWorld.make(kind, seed), strat, LoopConfig(), seed=seed)
+            for k, v in enumerate(run_.views):
+                ms = (v.filter_time_s + v.plan_time_s + (v.move_time_s if v.move else 0.0)) * 1e3
+                out.append((kind, k, ms))
+    return out
+
+
+def _loop_lines(views: list[tuple[str, int, float]], n_per_kind: int, kinds) -> list[str]:
+    every = [ms for _, _, ms in views]
+    p95 = pct(every, 95)
+    lines = [
+        "### Every view of whole loops (the view sphere from the second plan on)",
+        "",
+        f"`ours` in 4-view loops with the simulated arm (`run_loop`), seeds 1–{n_per_kind} of "
+        f"{', '.join(kinds)}: flags + plan + the move's IK and trajectory, wall time of every "
+        "view. The start view's plan scores the regions' candidates; from the second plan on the "
+        "view sphere's 49 directions compete, and the best of them are often beyond the arm's "
+        "reach, so the reachability queries (each an IK and a path check on the arm bridge) "
+        f"weigh more. Target ≤ 50 ms p95 per view: measured **{p95:.1f} ms p95** "
+        f"({'met' if p95 <= 50 else 'not met'}).",
+        "",
+        "| views | n | median ms | p95 ms | max ms |",
+        "|---|---|---|---|---|",
+    ]
+    for k in sorted({k for _, k, _ in views}):
+        ms = [m for _, kk, m in views if kk == k]
+        name = "start view" if k == 0 else f"view {k + 1}"
+        lines.append(
+            f"| {name} | {len(ms)} | {statistics.median(ms):.1f} | {pct(ms, 95):.1f} | "
+            f"{max(ms):.1f} |"
+        )
+    lines.append(
+        f"| every view | {len(every)} | {statistics.median(every):.1f} | {p95:.1f} | "
+        f"{max(every):.1f} |"
+    )
+    lines.append("")
+    return lines
+
+
+def run(
+    n_per_kind: int = 6, reps: int = 5, n_baseline: int = 3, kinds=KINDS, n_loops: int = 6
+) -> list[str]:
     kinds = tuple(k for k in kinds if k in SCENES)
     data = frames(n_per_kind, kinds)
     by_kind: dict[str, list[dict]] = {k: [] for k in kinds}
@@ -194,8 +256,10 @@ def run(n_per_kind: int = 6, reps: int = 5, n_baseline: int = 3, kinds=KINDS) ->
         f"{os.getloadavg()[0]:.1f}. Start views of {n_per_kind} seeded scenes each of "
         f"{', '.join(kinds)} ({len(data)} frames, {reps} repetitions each, a fresh planner per "
         "repetition so that every frame is planned from scratch). Arm motion is excluded (the "
-        "trajectory is planned, not executed). Target: ≤ 50 ms p95 per view; measured "
-        f"**{p95:.1f} ms p95** wall ({'met' if p95 <= 50 else 'not met'}) and {p95_cpu:.1f} ms "
+        "trajectory is planned, not executed). Target: ≤ 50 ms p95 per view; on these start "
+        f"views measured **{p95:.1f} ms p95** wall ({'met' if p95 <= 50 else 'not met'}; every "
+        "view of whole loops, whose later plans cost more, is in the last section) and "
+        f"{p95_cpu:.1f} ms "
         "p95 CPU time (the process's threads; on a loaded machine the wall time grows, the CPU "
         'time much less — compare the two before reading the wall figures). The rows "IK '
         'with random restarts only (before)" plan the same views, interleaved with the others, '
@@ -261,6 +325,8 @@ def run(n_per_kind: int = 6, reps: int = 5, n_baseline: int = 3, kinds=KINDS) ->
         "",
     ]
     lines += _cpu_stage_table(by_kind)
+    if n_loops > 0:
+        lines += _loop_lines(loop_views(n_loops, kinds), n_loops, kinds)
     return lines
 
 
@@ -301,9 +367,12 @@ def main(argv=None) -> int:
     p.add_argument("--scenes", type=int, default=6, help="start views per kind (6)")
     p.add_argument("--reps", type=int, default=5, help="repetitions per frame (5)")
     p.add_argument("--kinds", default=",".join(KINDS), help="comma-separated scene kinds")
+    p.add_argument("--loops", type=int, default=6, help="whole 4-view loops per kind (6; 0: none)")
     p.add_argument("--out", default=str(OUT), help="markdown to write (docs/bench/loop.md)")
     a = p.parse_args(argv)
-    lines = run(a.scenes, a.reps, kinds=tuple(k for k in a.kinds.split(",") if k))
+    lines = run(
+        a.scenes, a.reps, kinds=tuple(k for k in a.kinds.split(",") if k), n_loops=a.loops
+    )
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text("\n".join(lines) + "\n")

@@ -192,6 +192,26 @@ def test_unreachable_candidates_are_skipped_for_the_next_best():
     assert free.score >= res.score
 
 
+@pytest.mark.parametrize("budget", [1, 5])
+def test_the_reachability_queries_stop_at_the_budget(budget):
+    asked: list[np.ndarray] = []
+
+    def refuse(T, pivot):
+        asked.append(T)
+        return False
+
+    _, _, res = _plan(_params(reach_max_queries=budget, coverage_when_refused=False), refuse)
+    assert len(asked) == budget
+    assert res.goal is None and res.reason.startswith("unreachable")
+    assert f"stopped after {budget} reachability queries" in res.notes
+    # The budget counts the queries of one plan: the default asks more than 12 before stopping.
+    asked.clear()
+    _plan(_params(coverage_when_refused=False), refuse)
+    assert len(asked) > 12
+    with pytest.raises(PlannerConfigError, match="reach_max_queries"):
+        _params(reach_max_queries=0)
+
+
 def test_paper_rules_are_kept_as_strategies():
     f = syn.occlusion_scene()  # tilted leaves: n × m̂ is defined
     for name, deg in (("paper45", 45.0), ("incr10", 10.0)):

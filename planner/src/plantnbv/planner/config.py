@@ -200,6 +200,8 @@ class NBVParams:
     score_max_regions: int = 3  # ours: regions scored per view (in priority order) [-]
     score_refine: int = 3  # ours: best directions whose other angles and distances are scored
     clearance_m: float = 0.05  # ours: goal camera and its path keep this from observed surface [m]
+    reach_max_queries: int = 24  # ours: reachability queries per plan, best candidates first;
+    #                               the view sphere's best are often beyond the arm's reach [-]
     max_range_m: float = 0.6  # ours: the camera's useful range for the prediction [m]
     min_range_m: float = 0.1  # ours: nearer unknown space is not seen (and blocks the view) [m]
     target_radius_m: float = 0.06  # ours: target patch radius about the pivot [m]
@@ -293,6 +295,12 @@ class NBVParams:
         )
         _check(0 <= self.score_refine <= 64, "nbv.score_refine", self.score_refine, "0..64")
         _check(self.clearance_m >= 0, "nbv.clearance_m", self.clearance_m, ">= 0 m")
+        _check(
+            1 <= self.reach_max_queries <= 256,
+            "nbv.reach_max_queries",
+            self.reach_max_queries,
+            "1..256",
+        )
         _check(
             0 <= self.surface_incidence_max_deg < 90,
             "nbv.surface_incidence_max_deg",

@@ -613,7 +613,7 @@ def choose_scored(
     scorer: ViewScorer,
     params: NBVParams,
     reachable: Callable[[np.ndarray, np.ndarray], object] | None = None,
-    max_queries: int = 12,
+    max_queries: int | None = None,
     leaves_by_id: dict | None = None,
     served_before: Collection[int] = (),
     extra_regions: Sequence[JumpRegion] = (),
@@ -628,7 +628,8 @@ def choose_scored(
         params: NBV parameters.
         reachable: ``reachable(T_world_camera, pivot_world_m)`` (bool or a reply with
             ``.reachable``); None: every pose is reachable.
-        max_queries: at most this many reachability queries (best candidates first).
+        max_queries: at most this many reachability queries (best candidates first; None:
+            ``params.reach_max_queries``).
         leaves_by_id: the frame's leaves by label (for the occluded leaf's plane).
         served_before: indices (into ``regions``) of regions whose pivot or leaf was aimed at
             before (:func:`region_candidates`).
@@ -715,6 +716,8 @@ def choose_scored(
     for batch in (fine, rest):  # fallbacks after every other candidate, then by score
         batch.sort(key=lambda c: (c.fallback, -c.score))
     scored = fine + rest
+    if max_queries is None:
+        max_queries = params.reach_max_queries
     queries = 0
     refused_clearance = 0
     for c in scored:
@@ -773,7 +776,7 @@ def choose_coverage(
     params: NBVParams,
     points_camera_m: np.ndarray,
     reachable: Callable[[np.ndarray, np.ndarray], object] | None = None,
-    max_queries: int = 12,
+    max_queries: int | None = None,
 ) -> tuple[Candidate | None, list[str], int]:
     """The best predicted coverage view when no jump-edge region is left to serve.
 
@@ -790,7 +793,12 @@ def choose_coverage(
     if region is None:
         return None, ["no observed plant points for a coverage view"], 0
     best, notes, n = choose_scored(
-        [region], T_world_camera, scorer, params, reachable, max_queries=max_queries
+        [region],
+        T_world_camera,
+        scorer,
+        params,
+        reachable,
+        max_queries=max_queries,
     )
     if best is not None and not best.score > 0.0:
         return None, [*notes, "no coverage view predicts new surface"], n
