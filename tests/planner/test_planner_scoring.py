@@ -212,6 +212,51 @@ def test_the_reachability_queries_stop_at_the_budget(budget):
         _params(reach_max_queries=0)
 
 
+def test_view_sphere_neighbours_of_a_refused_pose_are_asked_last():
+    f = _render_from(np.eye(4))
+
+    def coverage_asks(neighbour_deg, budget):
+        """Directions (from the pivot) of the view-sphere candidates asked of an arm that refuses
+        every pose, in the order asked, on this plant's second view."""
+        asked: list[tuple[np.ndarray, np.ndarray]] = []
+
+        def refuse(T, pivot):
+            asked.append((T[:3, 3] - pivot, np.asarray(pivot).copy()))
+            return False
+
+        params = _params(
+            refused_neighbour_deg=neighbour_deg,
+            reach_max_queries=budget,
+            coverage_when_refused=False,
+        )
+        planner = Planner(params, reachable=refuse)
+        planner.views_used = 1
+        res = planner.plan(f.depth_m, f.flags, f.K, np.eye(4))
+        assert res.goal is None
+        region_pivots = [r.median_point_m for r in res.regions]  # identity camera: world frame
+        return [
+            d / np.linalg.norm(d)
+            for d, pivot in asked
+            if not any(np.allclose(pivot, q) for q in region_pivots)
+        ]
+
+    plain, spread = coverage_asks(0.0, 256), coverage_asks(25.0, 256)
+    assert len(plain) == len(spread) >= 8  # deferred, not dropped
+
+    def near(a, b):
+        return float(a @ b) > np.cos(np.radians(25.0))
+
+    # With the rule: first every direction > 25° from each refused before it, then the deferred
+    # ones, each a neighbour of one asked before them.
+    k0 = next(i for i, u in enumerate(spread) if any(near(u, v) for v in spread[:i]))
+    assert 2 <= k0 < len(spread)
+    assert all(any(near(u, v) for v in spread[:k0]) for u in spread[k0:])
+    # In score order a neighbour of a refused direction comes sooner.
+    assert any(near(plain[i], plain[j]) for i in range(k0) for j in range(i))
+    with pytest.raises(PlannerConfigError, match="refused_neighbour_deg"):
+        _params(refused_neighbour_deg=-1.0)
+
+
 def test_paper_rules_are_kept_as_strategies():
     f = syn.occlusion_scene()  # tilted leaves: n × m̂ is defined
     for name, deg in (("paper45", 45.0), ("incr10", 10.0)):

@@ -200,6 +200,10 @@ class NBVParams:
     score_max_regions: int = 3  # ours: regions scored per view (in priority order) [-]
     score_refine: int = 3  # ours: best directions whose other angles and distances are scored
     clearance_m: float = 0.05  # ours: goal camera and its path keep this from observed surface [m]
+    refused_neighbour_deg: float = 25.0  # ours: a view-sphere candidate within this angle (seen
+    #                      from the pivot) of one the arm refused in this plan is asked after the
+    #                      others (the sphere's neighbouring directions are 20-30 deg apart); 0 off
+    #                      [deg]
     reach_max_queries: int = 24  # ours: reachability queries per plan, best candidates first;
     #                               the view sphere's best are often beyond the arm's reach [-]
     max_range_m: float = 0.6  # ours: the camera's useful range for the prediction [m]
@@ -295,6 +299,12 @@ class NBVParams:
         )
         _check(0 <= self.score_refine <= 64, "nbv.score_refine", self.score_refine, "0..64")
         _check(self.clearance_m >= 0, "nbv.clearance_m", self.clearance_m, ">= 0 m")
+        _check(
+            0 <= self.refused_neighbour_deg < 180,
+            "nbv.refused_neighbour_deg",
+            self.refused_neighbour_deg,
+            "in [0, 180) deg (0: off)",
+        )
         _check(
             1 <= self.reach_max_queries <= 256,
             "nbv.reach_max_queries",

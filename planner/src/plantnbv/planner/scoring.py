@@ -286,17 +286,12 @@ def sphere_moves(
     same). Directions within 5° of the current one are no move and are left out.
     """
     d0 = -region.median_point_m / np.linalg.norm(region.median_point_m)
-    axes, thetas = [], []
-    for u_w in sphere_directions_world(params):
-        u = R_wc.T @ u_w
-        c = np.cross(d0, u)
-        sin_t, cos_t = float(np.linalg.norm(c)), float(d0 @ u)
-        theta = math.atan2(sin_t, cos_t)
-        if theta < _SPHERE_MIN_RAD or sin_t < 1e-6:
-            continue
-        axes.append(c / sin_t)
-        thetas.append(theta)
-    return np.array(axes).reshape(-1, 3), np.array(thetas)
+    u = sphere_directions_world(params) @ R_wc  # rows R_wcᵀ·u_w: the directions, camera frame
+    c = np.cross(d0, u)
+    sin_t, cos_t = np.linalg.norm(c, axis=1), u @ d0
+    theta = np.arctan2(sin_t, cos_t)
+    keep = (theta >= _SPHERE_MIN_RAD) & (sin_t >= 1e-6)
+    return (c[keep] / sin_t[keep, None]).reshape(-1, 3), theta[keep]
 
 
 def region_candidates(
@@ -720,7 +715,17 @@ def choose_scored(
         max_queries = params.reach_max_queries
     queries = 0
     refused_clearance = 0
-    for c in scored:
+    refused: list[np.ndarray] = []  # view-sphere directions (from the pivot) the arm refused
+    cos_near = math.cos(math.radians(params.refused_neighbour_deg))
+    deferred: list[Candidate] = []
+    for c, first_pass in _query_order(scored, deferred):
+        u = None
+        if c.region.kind == COVERAGE and params.refused_neighbour_deg > 0.0:
+            u = c.T_world_camera[:3, 3] - c.pivot_world_m
+            u = u / math.sqrt(float(u @ u))
+            if first_pass and any(float(u @ r) > cos_near for r in refused):
+                deferred.append(c)
+                continue
         clear = scorer.clearance_m(T_world_camera, c)
         if clear < params.clearance_m:
             refused_clearance += 1
@@ -737,6 +742,8 @@ def choose_scored(
                 ok, why = False, f"reachability query failed: {exc}"
             if not ok:
                 notes.append(f"{c.region.kind} {c.label}: {why}")
+                if u is not None:
+                    refused.append(u)
                 continue
         if refused_clearance:
             notes.append(
@@ -750,6 +757,17 @@ def choose_scored(
             "of observed surface"
         )
     return None, notes, len(scored)
+
+
+def _query_order(scored: list[Candidate], deferred: list[Candidate]):
+    """``(candidate, True)`` in ``scored``'s order, then ``(candidate, False)`` for those the
+    caller deferred meanwhile, in the order they were deferred."""
+    for c in scored:
+        yield c, True
+    k = 0
+    while k < len(deferred):
+        yield deferred[k], False
+        k += 1
 
 
 def coverage_region(points_camera_m: np.ndarray) -> JumpRegion | None:
