@@ -370,9 +370,7 @@ def main(argv=None) -> int:
     p.add_argument("--loops", type=int, default=6, help="whole 4-view loops per kind (6; 0: none)")
     p.add_argument("--out", default=str(OUT), help="markdown to write (docs/bench/loop.md)")
     a = p.parse_args(argv)
-    lines = run(
-        a.scenes, a.reps, kinds=tuple(k for k in a.kinds.split(",") if k), n_loops=a.loops
-    )
+    lines = run(a.scenes, a.reps, kinds=tuple(k for k in a.kinds.split(",") if k), n_loops=a.loops)
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text("\n".join(lines) + "\n")
