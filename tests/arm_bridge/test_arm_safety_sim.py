@@ -11,11 +11,17 @@ from plantnbv.arm_bridge.errors import ArmConfigError, ArmDriverError, SafetyErr
 from plantnbv.arm_bridge.ik import IKConfig
 from plantnbv.arm_bridge.kinematics import camera_pose_world, camera_positions_world
 from plantnbv.arm_bridge.model import DEFAULT_START_Q_RAD, WamModel
-from plantnbv.arm_bridge.planning import PlanCache, check_reachability, plan_goal
+from plantnbv.arm_bridge.planning import (
+    ARC_STEP_RAD,
+    PlanCache,
+    arc_waypoints,
+    check_reachability,
+    plan_goal,
+)
 from plantnbv.arm_bridge.safety import SafetyConfig, check_camera_positions, check_goal
 from plantnbv.arm_bridge.sim_wam import SimWAM, SimWAMConfig
 from plantnbv.arm_bridge.trajectory import TrajectoryLimits, plan_joint_trajectory
-from plantnbv.common.geometry import look_at, rotation_about_axis
+from plantnbv.common.geometry import look_at, rotate_pose_about, rotation_about_axis
 
 Q0 = np.array(DEFAULT_START_Q_RAD)
 
@@ -230,30 +236,38 @@ def test_reachability_with_the_pivot_answers_what_the_bridge_will_do(wam):
     rng = np.random.default_rng(11)
     # IK's budget is wall-clock time: a generous one keeps the answers independent of the load.
     cfg, lim, ik = SafetyConfig(), TrajectoryLimits(), IKConfig(time_budget_s=1.0)
-    pose_only_ok_path_refused = agreed = 0
+    pose_only_ok_path_refused = agreed = rescued_by_arc = 0
     for i in range(60):
         T0, G, p = _nbv_goal(rng, wam)
         r0 = check_reachability(wam, Q0, T0, ik, cfg, np.random.default_rng(0))
         if not r0.reachable:
             continue
         pose = check_reachability(wam, r0.q_rad, G, ik, cfg, np.random.default_rng(i))
-        full = check_reachability(
-            wam, r0.q_rad, G, ik, cfg, np.random.default_rng(i), pivot_m=p, limits=lim
-        )
-        try:
-            plan_goal(wam, r0.q_rad, np.zeros(7), G, p, ik, lim, cfg, np.random.default_rng(i))
-            planned = True
-        except SafetyError:
-            planned = False
-        assert full.reachable == planned, (i, full.reason)
-        agreed += 1
-        if pose.reachable and not full.reachable:
-            assert "plant_distance" in full.reason, full.reason
-            pose_only_ok_path_refused += 1
-        if full.reachable:
-            assert pose.reachable
-    assert agreed >= 30
+        for arc in (0.0, ARC_STEP_RAD):  # without the arc path, and with it (the default)
+            full = check_reachability(
+                wam, r0.q_rad, G, ik, cfg, np.random.default_rng(i), pivot_m=p, limits=lim,
+                arc_step_rad=arc,
+            )  # fmt: skip
+            try:
+                plan = plan_goal(
+                    wam, r0.q_rad, np.zeros(7), G, p, ik, lim, cfg, np.random.default_rng(i),
+                    arc_step_rad=arc,
+                )  # fmt: skip
+                planned = True
+                assert arc > 0.0 or plan.via != "arc"
+            except SafetyError:
+                planned = False
+            assert full.reachable == planned, (i, arc, full.reason)
+            agreed += 1
+            if pose.reachable and not full.reachable:
+                assert "plant_distance" in full.reason, full.reason
+                pose_only_ok_path_refused += arc == 0.0
+            if full.reachable:
+                assert pose.reachable
+                rescued_by_arc += arc > 0.0 and plan.via == "arc"
+    assert agreed >= 60
     assert pose_only_ok_path_refused >= 1  # the path check changes the answer for some goals
+    assert rescued_by_arc >= 1  # and the arc about the pivot plans some of those
     # a NaN pivot means "the pose only"
     T0, G, p = _nbv_goal(np.random.default_rng(3), wam)
     a = check_reachability(wam, Q0, G, ik, cfg, np.random.default_rng(0))
@@ -298,3 +312,36 @@ def test_plan_cache_reuses_the_queried_plan_only_for_the_same_move(wam):
     now[0] = 1.001
     assert aging.get(q, np.zeros(7), G, p) is None  # too old
     assert cache.hits == 2
+
+
+def test_the_arc_path_follows_a_turn_about_the_pivot():
+    """Waypoints of a turn about an axis through the pivot lie on that turn: each keeps its
+    distance from the pivot (interpolated between the ends), looks where the turn points it, and
+    no step exceeds the spacing."""
+    pivot = np.array([0.6, 0.1, 0.3])
+    T0 = np.eye(4)
+    T0[:3, 3] = pivot + np.array([-0.25, 0.0, 0.0])
+    T0[:3, :3] = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # z towards +x
+    axis = np.array([0.0, 0.0, 1.0])
+    for turn_deg, dist_m in ((120.0, 0.25), (70.0, 0.35)):
+        G = rotate_pose_about(T0, axis, np.radians(turn_deg), pivot)
+        G[:3, 3] = pivot + dist_m * (G[:3, 3] - pivot) / np.linalg.norm(G[:3, 3] - pivot)
+        way = arc_waypoints(T0, G, pivot, ARC_STEP_RAD)
+        n = int(np.ceil(np.radians(turn_deg) / ARC_STEP_RAD))
+        assert len(way) == n - 1
+        poses = [T0, *way, G]
+        for k, T in enumerate(poses):
+            f = k / n
+            want = rotate_pose_about(T0, axis, f * np.radians(turn_deg), pivot)
+            np.testing.assert_allclose(T[:3, :3], want[:3, :3], atol=1e-9)
+            d = np.linalg.norm(T[:3, 3] - pivot)
+            assert abs(d - (0.25 + f * (dist_m - 0.25))) < 1e-9
+            # still looking at the pivot, as the turn keeps it
+            ray = (pivot - T[:3, 3]) / d
+            assert ray @ T[:3, 2] > np.cos(np.radians(1e-6)) - 1e-9
+        steps = [
+            np.arccos(np.clip(((a[:3, :3].T @ b[:3, :3]).trace() - 1) / 2, -1, 1))
+            for a, b in zip(poses, poses[1:], strict=False)
+        ]
+        assert max(steps) <= ARC_STEP_RAD + 1e-9
+    assert arc_waypoints(T0, T0, pivot, ARC_STEP_RAD) == []

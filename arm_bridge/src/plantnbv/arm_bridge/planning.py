@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from plantnbv.arm_bridge.errors import IKError, SafetyError
 from plantnbv.arm_bridge.ik import IKConfig, IKResult, solve_ik_world
@@ -34,13 +35,18 @@ from plantnbv.arm_bridge.trajectory import (
 from plantnbv.common.messages import ReasonCode
 
 __all__ = [
+    "ARC_STEP_RAD",
     "PlanCache",
     "PlanResult",
     "Reachability",
+    "arc_waypoints",
     "check_reachability",
     "plan_goal",
     "unreachable",
 ]
+
+
+ARC_STEP_RAD = float(np.radians(20.0))  # waypoint spacing of the arc path about the pivot
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,7 +57,8 @@ class PlanResult:
         q_goal: (7,) goal configuration [rad].
         trajectory: the sampled trajectory from the current state to ``q_goal``.
         ik: the IK result for the goal.
-        via: ``"direct"`` or ``"retreat"`` (path through backed-off camera poses).
+        via: ``"direct"``, ``"retreat"`` (path through backed-off camera poses) or ``"arc"``
+            (through waypoints on the arc about the pivot).
         min_plant_distance_m: smallest camera–plant distance along the path [m] (inf: no plant).
     """
 
@@ -73,6 +80,77 @@ def _backed_off(T_world_camera: np.ndarray, retreat_m: float) -> np.ndarray:
     return T
 
 
+def arc_waypoints(
+    T_world_camera_start: np.ndarray,
+    T_world_camera_goal: np.ndarray,
+    pivot_m: np.ndarray,
+    max_step_rad: float,
+) -> list[np.ndarray]:
+    """Camera poses between two views of one pivot, along the arc about it (ends excluded).
+
+    The camera centre's direction from the pivot turns on the great circle from the start's to
+    the goal's, its distance changes linearly, and its orientation is the geodesic (slerp)
+    between the two; so a turn about an axis through the pivot, which every NBV candidate is,
+    is followed exactly. Steps of at most ``max_step_rad`` of the larger of the two turns.
+
+    Returns:
+        The intermediate (4, 4) poses, in order; none for a turn within one step.
+    """
+    p = np.asarray(pivot_m, dtype=np.float64)
+    Ts, Tg = np.asarray(T_world_camera_start), np.asarray(T_world_camera_goal)
+    vs, vg = Ts[:3, 3] - p, Tg[:3, 3] - p
+    ds, dg = float(np.linalg.norm(vs)), float(np.linalg.norm(vg))
+    if ds < 1e-9 or dg < 1e-9:
+        return []
+    us, ug = vs / ds, vg / dg
+    axis = np.cross(us, ug)
+    phi = float(np.arctan2(np.linalg.norm(axis), us @ ug))
+    R_rel = Rotation.from_matrix(Ts[:3, :3].T @ Tg[:3, :3]).as_rotvec()
+    turn = max(phi, float(np.linalg.norm(R_rel)))
+    n = int(np.ceil(turn / max_step_rad))
+    if n <= 1:
+        return []
+    a = axis / np.linalg.norm(axis) if np.linalg.norm(axis) > 1e-9 else np.zeros(3)
+    out = []
+    for k in range(1, n):
+        f = k / n
+        T = np.eye(4)
+        T[:3, :3] = Ts[:3, :3] @ Rotation.from_rotvec(f * R_rel).as_matrix()
+        u = Rotation.from_rotvec(f * phi * a).apply(us)
+        T[:3, 3] = p + (ds + f * (dg - ds)) * u
+        out.append(T)
+    return out
+
+
+def _arc_plan(
+    wam: WamModel,
+    stop: Trajectory,
+    q_start: np.ndarray,
+    T_goal: np.ndarray,
+    pivot_m: np.ndarray,
+    ik_config: IKConfig,
+    limits: TrajectoryLimits,
+    safety: SafetyConfig,
+    rng: np.random.Generator | None,
+    max_step_rad: float,
+) -> PlanResult:
+    """The move as rest-to-rest joint segments through :func:`arc_waypoints`, each waypoint's IK
+    seeded from the one before (so the arm stays on one branch), checked as a whole.
+
+    Raises:
+        SafetyError, IKError: a waypoint out of reach, or the path breaks a rule.
+    """
+    T_start = wam.T_world_base @ frame_pose(wam, q_start, "camera")
+    q_prev = q_start
+    traj = stop
+    for T in [*arc_waypoints(T_start, T_goal, pivot_m, max_step_rad), T_goal]:
+        ik = solve_ik_world(wam, T, q_prev, ik_config, "camera", rng)
+        traj = traj.concat(plan_joint_trajectory(q_prev, ik.q, limits))
+        q_prev = ik.q
+    dmin = _check_path(wam, traj, limits, safety, pivot_m)
+    return PlanResult(q_prev, traj, ik, "arc", dmin)
+
+
 def plan_goal(
     wam: WamModel,
     q_now,
@@ -85,6 +163,7 @@ def plan_goal(
     rng: np.random.Generator | None = None,
     retreats_m: tuple[float, ...] = (0.08, 0.16),
     reuse: PlanCache | None = None,
+    arc_step_rad: float = ARC_STEP_RAD,
 ) -> PlanResult:
     """Plan a checked trajectory that brings the camera to ``T_world_camera_goal``.
 
@@ -93,8 +172,10 @@ def plan_goal(
     (:func:`~plantnbv.arm_bridge.safety.check_pivot`). The direct joint-space path is tried
     first; when it comes too close to the plant, paths through camera poses backed off by each
     of ``retreats_m`` along their optical axes (start → backed-off start → backed-off goal →
-    goal) are tried in turn. A plan in ``reuse`` made by :func:`check_reachability` for this
-    very move is returned as it is.
+    goal) are tried in turn, then (given a pivot and ``arc_step_rad`` > 0) the path along the
+    arc about the pivot (:func:`arc_waypoints`, every ``arc_step_rad``): a joint-space path
+    between two views of the whole plant cuts in towards it, the arc keeps its distance. A plan
+    in ``reuse`` made by :func:`check_reachability` for this very move is returned as it is.
 
     Raises:
         SafetyError: the goal or every path violates a rule (``pivot``, ``workspace``,
@@ -144,6 +225,13 @@ def plan_goal(
         except SafetyError:
             continue
         return PlanResult(ik.q, traj, ik, "retreat", dmin)
+    if pivot_m is not None and arc_step_rad > 0.0:
+        try:
+            return _arc_plan(
+                wam, stop, q_start, T_goal, pivot_m, ik_config, limits, safety, rng, arc_step_rad
+            )
+        except (SafetyError, IKError):
+            pass
     raise first
 
 
@@ -175,13 +263,15 @@ def check_reachability(
     pivot_m=None,
     limits: TrajectoryLimits | None = None,
     cache: PlanCache | None = None,
+    arc_step_rad: float = ARC_STEP_RAD,
 ) -> Reachability:
     """Whether the camera can be brought to ``T_world_camera`` safely from ``q_now``.
 
     Checks the pose (finite, workspace box, plant keep-out box) and solves IK seeded from
     ``q_now``; ``joint_distance_rad`` is ``max_i |q_i − q_now_i|``. Given a finite ``pivot_m``
     (the goal's pivot, world), the move is planned as :func:`plan_goal` would plan the goal —
-    pivot in front of the camera, trajectory, path clearance, retreat paths — so that
+    pivot in front of the camera, trajectory, path clearance, retreat and arc paths (every
+    ``arc_step_rad``, 0: none) — so that
     "reachable" means the bridge will execute it. An all-NaN pivot means "the pose only"; inf or
     a partly NaN pivot is refused (``non_finite``). Never raises for a bad pose: the cause is in
     the answer's ``reason_code``. A successful path-checked plan is kept in ``cache``.
@@ -195,7 +285,7 @@ def check_reachability(
         if pivot is not None:
             plan = plan_goal(
                 wam, q_now, np.zeros(7), T, pivot, ik_config, limits or TrajectoryLimits(),
-                safety, rng,
+                safety, rng, arc_step_rad=arc_step_rad,
             )  # fmt: skip
             ik = plan.ik
             if cache is not None:
