@@ -83,8 +83,13 @@ def test_a_path_may_not_cut_in_towards_the_pivot_of_a_far_turn():
     # it stays beyond min_plant_distance_m; 4 cm nearer than the ends is within the margin.
     with pytest.raises(SafetyError) as info:
         check_camera_positions(cfg, path(0.32, 0.22, 0.32), pivot)
-    assert info.value.reason == "plant_distance" and "nearer than at the ends" in str(info.value)
+    assert info.value.reason == "plant_distance" and "nearer than a turn" in str(info.value)
     check_camera_positions(cfg, path(0.32, 0.28, 0.32), pivot)
+    # A turn that moves out from 0.20 to 0.35 m: its middle is at 0.275 m, so a path through
+    # 0.16 m cuts in 11.5 cm (it was judged against the nearer end, 4 cm, before stop 27).
+    with pytest.raises(SafetyError, match="nearer than a turn"):
+        check_camera_positions(cfg, path(0.20, 0.16, 0.35), pivot)
+    check_camera_positions(cfg, path(0.20, 0.24, 0.35), pivot)
     # A turn about a leaf at the working distance: the minimum distance rule alone, as before.
     check_camera_positions(cfg, path(0.20, 0.151, 0.18), pivot)
     # The goal pose alone (two samples) and a configuration without the pivot rule.

@@ -63,8 +63,8 @@ class SafetyConfig:
         pivot_max_off_axis_rad: and within this angle of the optical axis [rad] (the camera's
             half field of view, diagonal).
         pivot_path_margin_m: along the path the camera may come at most this much nearer the
-            goal's pivot than at both ends of the move [m] (a turn about the pivot keeps its
-            distance; a path that cuts in sweeps through the plant about it).
+            goal's pivot than a turn about it would, whose distance goes from the start's to the
+            goal's [m] (a path that cuts in sweeps through the plant about it).
     """
 
     workspace_min_m: tuple = (0.05, -0.7, 0.05)
@@ -304,19 +304,21 @@ def check_camera_positions(cfg: SafetyConfig, p_world: np.ndarray, pivot_m=None)
             f"{cfg.min_plant_distance_m} m",
         )
     if cfg.use_goal_pivot and pivot_m is not None and len(p) > 2:
-        # A move about the pivot keeps its distance along the arc; a joint-space path that cuts
-        # in nearer than both ends by more than the margin sweeps through what lies about the
-        # pivot (the plant's middle, for a view of the whole plant, is 0.3 m away).
+        # A move about the pivot changes its distance from the start's to the goal's along the
+        # arc (the arc path interpolates it); a joint-space path that cuts in nearer than that by
+        # more than the margin sweeps through what lies about the pivot (the plant's middle, for
+        # a view of the whole plant, is 0.3 m away). The samples are about evenly spaced in time.
         dp = np.linalg.norm(p - np.asarray(pivot_m, dtype=np.float64), axis=-1)
-        ends = min(float(dp[0]), float(dp[-1]))
-        inner = ends - cfg.pivot_path_margin_m
-        if inner > limit and np.any(dp[1:-1] < inner - cfg.distance_tolerance_m):
-            i = int(np.argmin(dp[1:-1])) + 1
+        along = np.linspace(float(dp[0]), float(dp[-1]), len(dp))
+        inner = np.maximum(along - cfg.pivot_path_margin_m, limit)
+        cut = (along - dp)[1:-1]
+        if np.any(dp[1:-1] < inner[1:-1] - cfg.distance_tolerance_m):
+            i = int(np.argmax(np.where(dp[1:-1] < inner[1:-1], cut, -np.inf))) + 1
             raise SafetyError(
                 ReasonCode.PLANT_DISTANCE,
                 f"camera comes {dp[i]:.3f} m from the goal's pivot ({_sample_name(i, len(p))}), "
-                f"{ends - dp[i]:.3f} m nearer than at the ends of the move; at most "
-                f"{cfg.pivot_path_margin_m} m is allowed",
+                f"{along[i] - dp[i]:.3f} m nearer than a turn about it from "
+                f"{dp[0]:.3f} to {dp[-1]:.3f} m; at most {cfg.pivot_path_margin_m} m is allowed",
             )
 
 
