@@ -5,6 +5,8 @@ The planner's per-pixel, per-voxel and per-ray loops run compiled (numba,
 NumPy/OpenCV/SciPy passes. This script plans the same frames with both versions, in one run:
 multi-view sequences of simulated scenes (each goal view rendered at the goal pose, no arm), one
 fresh planner per sequence, each version in its own process on a ``git worktree`` of its commit.
+A sequence ends before its first coverage view (no jump-edge region left): how that view's moves
+are chosen changed after the kernels (the view sphere, stop 26), so it is not the same work.
 It reports the CPU time of the planning thread per stage (``PlanResult.cpu_timings_s``, median and
 p95 over the views) and checks that both versions planned the same: the same goal poses, reasons,
 scores and leaf-to-track ids in every view.
@@ -36,7 +38,7 @@ SRC_DIRS = ("common/src", "edge/src", "planner/src", "arm_bridge/src", "src")
 
 # Run inside each version's tree (its own sources first on sys.path): plan every sequence.
 _WORKER = r"""
-import pickle, sys
+import dataclasses, pickle, sys
 import numpy as np
 from plantnbv.planner.config import PlannerParams
 from plantnbv.planner.core import Planner
@@ -52,7 +54,12 @@ for kind, seed in cases:
     box = plant.box_world
     fp = FilterParams(box_min_m=tuple(box[0]), box_max_m=tuple(box[1]), threshold_deg=10.0,
                       neighbourhood=8)
-    planner = Planner(PlannerParams())
+    params = PlannerParams()
+    if hasattr(params.nbv, "coverage_candidates"):  # later than the baseline: the regions' alone
+        params = dataclasses.replace(
+            params, nbv=dataclasses.replace(params.nbv, coverage_candidates=False)
+        )
+    planner = Planner(params)
     T = plant.start_pose_world_camera
     seq = []
     for v in range(views):
@@ -60,6 +67,8 @@ for kind, seed in cases:
         fl = compute_flags(r.depth_m, r.amplitude, r.K, r.distortion, r.T_world_camera, fp,
                            saturated=r.saturated)
         res = planner.plan(r.depth_m, fl, r.K, T, r.distortion, box_world_m=box)
+        if res.reason.startswith("coverage"):
+            break  # the coverage view's moves changed after the kernels (view sphere, stop 26)
         if all(s in res.cpu_timings_s for s in stages):
             cpu.append({s: res.cpu_timings_s[s] * 1e3 for s in stages} | {"kind": kind})
         goal = None if res.goal is None else res.goal.T_world_camera.copy()
@@ -86,9 +95,13 @@ def _same(a: dict, b: dict) -> list[str]:
         ok = len(seq) == len(other)
         for (ga, ra, sa, ta), (gb, rb, sb, tb) in zip(seq, other, strict=False):
             ok &= (ga is None) == (gb is None) and ra == rb and ta == tb
-            ok &= ga is None or bool(np.allclose(ga, gb, rtol=0, atol=1e-9))
+            ok &= ga is None or gb is None or bool(np.allclose(ga, gb, rtol=0, atol=1e-9))
             ok &= (sa is None) == (sb is None)
-            ok &= sa is None or bool(np.isclose(sa, sb, rtol=1e-9, atol=0.0, equal_nan=True))
+            ok &= (
+                sa is None
+                or sb is None
+                or bool(np.isclose(sa, sb, rtol=1e-9, atol=0, equal_nan=True))
+            )
         if not ok:
             bad.append(f"{key[0]} seed {key[1]}")
     return bad
@@ -142,7 +155,9 @@ def main() -> int:
         "## Compiled kernels against the vectorised planner",
         "",
         f"`python bench/bench_kernels.py` — {len(cases)} sequences ({', '.join(KINDS)} × seeds "
-        f"301–{300 + a.scenes}), up to {a.views} views each (the goal view rendered at the "
+        f"301–{300 + a.scenes}), up to {a.views} views each, ending before a coverage view "
+        "(no jump-edge region left: its moves changed after the kernels, the view sphere of "
+        "stop 26, so it is not the same work in both versions) (the goal view rendered at the "
         f"goal pose, no arm), a fresh planner per sequence, each version planning them all "
         f"{a.reps}× in its own process, alternating; baseline = `{a.baseline}` (NumPy / OpenCV "
         f"/ SciPy whole-array passes), kernels = this tree (numba). Machine: {os.cpu_count()} "

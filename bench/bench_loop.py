@@ -47,6 +47,7 @@ from plantnbv.system.loop import (
     filter_params_for,
     run_loop,
 )
+from plantnbv.system.scoring import coverage_scores
 from plantnbv.system.strategies import get_strategies
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "bench" / "loop.md"
@@ -161,28 +162,40 @@ def _row(name: str, rs: list[dict]) -> str:
     )
 
 
-def loop_views(n_per_kind: int, kinds=KINDS, seed0: int = 1) -> list[tuple[str, int, float]]:
+def loop_views(
+    n_per_kind: int, kinds=KINDS, seed0: int = 1
+) -> dict[str, list[tuple[str, int, float, float]]]:
     """Every view of whole 4-view loops of ``ours`` with the simulated arm
     (:func:`plantnbv.system.loop.run_loop`): the start view's plan, and the later views' plans,
     whose candidates include the view sphere's and whose reachability queries follow the arm.
+    Each loop is run twice, interleaved: as it is (``"default"``) and without the arm bridge's
+    arc path about the pivot (``"no_arc"``, the planner before stop 27's arc; a refused move
+    then costs the direct and back-off paths only).
 
     Returns:
-        ``(kind, view index, flags + plan + move planning [ms])`` per view; the move is the
-        strategy's choice and the arm bridge's IK and trajectory (not its execution).
+        Per configuration, ``(kind, view index, flags + plan + move planning [ms], the loop's
+        coverage at its end)`` per view; the move is the strategy's choice and the arm bridge's
+        IK and trajectory (not its execution).
     """
     (strat,) = get_strategies(["ours"])
-    out = []
+    configs = {"default": LoopConfig(), "no_arc": LoopConfig(arc_step_rad=0.0)}
+    out: dict[str, list[tuple[str, int, float, float]]] = {name: [] for name in configs}
     for kind in kinds:
         for seed in range(seed0, seed0 + n_per_kind):
-            run_ = run_loop(PlantWorld.make(kind, seed), strat, LoopConfig(), seed=seed)
-            for k, v in enumerate(run_.views):
-                ms = (v.filter_time_s + v.plan_time_s + (v.move_time_s if v.move else 0.0)) * 1e3
-                out.append((kind, k, ms))
+            for name, cfg in configs.items():
+                run_ = run_loop(PlantWorld.make(kind, seed), strat, cfg, seed=seed)
+                cov = float(coverage_scores(run_).get("coverage_end", float("nan")))
+                for k, v in enumerate(run_.views):
+                    ms = v.filter_time_s + v.plan_time_s + (v.move_time_s if v.move else 0.0)
+                    out[name].append((kind, k, ms * 1e3, cov))
     return out
 
 
-def _loop_lines(views: list[tuple[str, int, float]], n_per_kind: int, kinds) -> list[str]:
-    every = [ms for _, _, ms in views]
+def _loop_lines(
+    views_by: dict[str, list[tuple[str, int, float, float]]], n_per_kind: int, kinds
+) -> list[str]:
+    views = views_by["default"]
+    every = [ms for _, _, ms, _ in views]
     p95 = pct(every, 95)
     lines = [
         "### Every view of whole loops (the view sphere from the second plan on)",
@@ -198,8 +211,8 @@ def _loop_lines(views: list[tuple[str, int, float]], n_per_kind: int, kinds) -> 
         "| views | n | median ms | p95 ms | max ms |",
         "|---|---|---|---|---|",
     ]
-    for k in sorted({k for _, k, _ in views}):
-        ms = [m for _, kk, m in views if kk == k]
+    for k in sorted({k for _, k, _, _ in views}):
+        ms = [m for _, kk, m, _ in views if kk == k]
         name = "start view" if k == 0 else f"view {k + 1}"
         lines.append(
             f"| {name} | {len(ms)} | {statistics.median(ms):.1f} | {pct(ms, 95):.1f} | "
@@ -209,6 +222,27 @@ def _loop_lines(views: list[tuple[str, int, float]], n_per_kind: int, kinds) -> 
         f"| every view | {len(every)} | {statistics.median(every):.1f} | {p95:.1f} | "
         f"{max(every):.1f} |"
     )
+    lines += [
+        "",
+        "The same loops in the same run, interleaved loop by loop, with and without the arm "
+        "bridge's arc path about the pivot (`LoopConfig.arc_step_rad = 0`: a move the direct "
+        "and back-off joint paths cannot make is refused, as before stop 27). The arc is tried "
+        "after those paths failed, so a move it makes costs their time and its own (an IK at "
+        "every 20° waypoint, and the path check); it makes moves reachable that were refused:",
+        "",
+        "| configuration | views | median ms | p95 ms | max ms | `plant`: coverage after the "
+        "loop, median |",
+        "|---|---|---|---|---|---|",
+    ]
+    labels = {"default": "arc path (default)", "no_arc": "without the arc path (before)"}
+    for name, vs in views_by.items():
+        ms = [m for _, _, m, _ in vs]
+        cov = [c for (kind, k, _, c) in vs if kind == "plant" and k == 0 and np.isfinite(c)]
+        cov_s = f"{100 * statistics.median(cov):.1f} %" if cov else "–"
+        lines.append(
+            f"| {labels[name]} | {len(ms)} | {statistics.median(ms):.1f} | {pct(ms, 95):.1f} | "
+            f"{max(ms):.1f} | {cov_s} |"
+        )
     lines.append("")
     return lines
 

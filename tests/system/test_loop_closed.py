@@ -96,3 +96,28 @@ def test_leaves_a_curtain_separates_are_two_fused_leaves():
     for a, b in curtains:
         assert first.label_to_track[a] != first.label_to_track[b], (a, b, first.label_to_track)
     assert first.n_fused >= 2
+
+
+def test_the_loop_hands_its_arc_setting_to_the_arm_bridge(occlusion, monkeypatch):
+    """``LoopConfig.arc_step_rad`` reaches every reachability check and move plan (0: no arc)."""
+    import plantnbv.system.loop as loop_mod
+    from plantnbv.system.errors import LoopConfigError
+
+    with pytest.raises(LoopConfigError, match="arc_step_rad"):
+        LoopConfig(arc_step_rad=-0.1)
+    seen: list[float] = []
+    real_check, real_plan = loop_mod.check_reachability, loop_mod.plan_goal
+
+    def check(*a, **k):
+        seen.append(k["arc_step_rad"])
+        return real_check(*a, **k)
+
+    def plan(*a, **k):
+        seen.append(k["arc_step_rad"])
+        return real_plan(*a, **k)
+
+    monkeypatch.setattr(loop_mod, "check_reachability", check)
+    monkeypatch.setattr(loop_mod, "plan_goal", plan)
+    run = run_loop(occlusion, STRATEGIES["ours"], LoopConfig(max_views=2, arc_step_rad=0.0), 0)
+    assert len(run.views) == 2 and run.views[0].move is not None  # the move to the 2nd view
+    assert len(seen) >= 2 and set(seen) == {0.0}

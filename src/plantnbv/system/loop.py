@@ -35,6 +35,7 @@ from plantnbv.arm_bridge.ik import IKConfig, solve_ik_world
 from plantnbv.arm_bridge.kinematics import camera_pose_world
 from plantnbv.arm_bridge.model import WamModel
 from plantnbv.arm_bridge.planning import (
+    ARC_STEP_RAD,
     PlanCache,
     camera_positions_world,
     check_reachability,
@@ -245,8 +246,15 @@ class InProcessArm:
     that must not be limited by the arm).
     """
 
-    def __init__(self, teleport: bool = False, seed: int = 0, ik_budget_s: float = 0.03) -> None:
+    def __init__(
+        self,
+        teleport: bool = False,
+        seed: int = 0,
+        ik_budget_s: float = 0.03,
+        arc_step_rad: float = ARC_STEP_RAD,
+    ) -> None:
         self.teleport = teleport
+        self.arc_step_rad = arc_step_rad
         self.rng = np.random.default_rng(seed)
         self.q: np.ndarray | None = None
         self.T_world_camera: np.ndarray | None = None
@@ -289,6 +297,7 @@ class InProcessArm:
         r = check_reachability(
             self.wam, self.q, T_world_camera, self.ik_config, self.safety, self.rng,
             pivot_m=pivot_m, limits=self.limits, cache=self.plan_cache,
+            arc_step_rad=self.arc_step_rad,
         )  # fmt: skip
         return bool(r.reachable)
 
@@ -308,6 +317,7 @@ class InProcessArm:
                 self.wam, self.q, np.zeros(7), T_goal, pivot, self.ik_config, self.limits,
                 self.safety, self.rng,
                 reuse=self.plan_cache,  # the reachability check of this goal planned it already
+                arc_step_rad=self.arc_step_rad,
             )  # fmt: skip
         except SafetyError as exc:
             raise MoveRefusedError(exc.reason, str(exc)) from None
@@ -474,6 +484,8 @@ class LoopConfig:
         ik_budget_s: IK budget per query [s], as iterations (``loop_ik_config``), so that a
             seeded loop is deterministic.
         max_attempts: poses a strategy may ask for after one view when the arm refuses.
+        arc_step_rad: the arm bridge's arc path about a goal's pivot, its waypoint spacing
+            [rad] (0: no arc path, only the direct and back-off joint paths, as before stop 27).
     """
 
     max_views: int = 4
@@ -483,6 +495,7 @@ class LoopConfig:
     box_margin_m: float = 0.01
     ik_budget_s: float = 0.03
     max_attempts: int = 3
+    arc_step_rad: float = ARC_STEP_RAD
 
     def __post_init__(self) -> None:
         if not (isinstance(self.max_views, int) and 1 <= self.max_views <= 50):
@@ -493,6 +506,8 @@ class LoopConfig:
             raise LoopConfigError(f"ik_budget_s={self.ik_budget_s!r}: expected 0..1 s")
         if not (isinstance(self.max_attempts, int) and 1 <= self.max_attempts <= 10):
             raise LoopConfigError(f"max_attempts={self.max_attempts!r}: expected an int in 1..10")
+        if not (0.0 <= self.arc_step_rad <= np.pi / 2):
+            raise LoopConfigError(f"arc_step_rad={self.arc_step_rad!r}: expected 0..pi/2 rad")
 
 
 def filter_params_for(world: PlantWorld, margin_m: float) -> FilterParams:
@@ -523,7 +538,10 @@ def run_loop(
     cfg = config or LoopConfig()
     fparams = filter_params_for(world, cfg.box_margin_m)
     arm = InProcessArm(
-        teleport=cfg.teleport or strategy.teleport, seed=seed, ik_budget_s=cfg.ik_budget_s
+        teleport=cfg.teleport or strategy.teleport,
+        seed=seed,
+        ik_budget_s=cfg.ik_budget_s,
+        arc_step_rad=cfg.arc_step_rad,
     )
     run = LoopRun(
         world.scene_kind,
