@@ -299,6 +299,11 @@ def test_plan_cache_reuses_the_queried_plan_only_for_the_same_move(wam):
     q = r0.q_rad
     plan = plan_goal(wam, q, np.zeros(7), G, p, ik, lim, cfg, rng, reuse=cache)
     assert plan is cache.get(q, np.zeros(7), G, p) and cache.hits == 2  # the queried plan
+    # the same question again is answered from the kept plan, not planned anew
+    again = check_reachability(wam, q, G, ik, cfg, rng, pivot_m=p, limits=lim, cache=cache)
+    assert cache.hits == 3 and again.reachable
+    np.testing.assert_array_equal(again.q_rad, r.q_rad)
+    assert again.joint_distance_rad == r.joint_distance_rad
     np.testing.assert_allclose(plan.trajectory.q_rad[0], q, atol=1e-12)  # starts where we are
     np.testing.assert_allclose(camera_pose_world(wam, plan.trajectory.q_end), G, atol=1e-4)
     # any difference in the move means a fresh plan
@@ -316,7 +321,7 @@ def test_plan_cache_reuses_the_queried_plan_only_for_the_same_move(wam):
     assert aging.get(q, np.zeros(7), G, p) is plan  # still valid at its age limit
     now[0] = 1.001
     assert aging.get(q, np.zeros(7), G, p) is None  # too old
-    assert cache.hits == 2
+    assert cache.hits == 3
 
 
 def test_the_arc_path_follows_a_turn_about_the_pivot():

@@ -274,7 +274,8 @@ def check_reachability(
     ``arc_step_rad``, 0: none) — so that
     "reachable" means the bridge will execute it. An all-NaN pivot means "the pose only"; inf or
     a partly NaN pivot is refused (``non_finite``). Never raises for a bad pose: the cause is in
-    the answer's ``reason_code``. A successful path-checked plan is kept in ``cache``.
+    the answer's ``reason_code``. A successful path-checked plan is kept in ``cache``, and the
+    same question asked again while it is valid is answered from it without planning.
     """
     T = np.asarray(T_world_camera, dtype=np.float64)
     if T.shape != (4, 4) or not np.all(np.isfinite(T)):
@@ -283,13 +284,16 @@ def check_reachability(
     try:
         pivot = pivot_query(pivot_m)
         if pivot is not None:
-            plan = plan_goal(
-                wam, q_now, np.zeros(7), T, pivot, ik_config, limits or TrajectoryLimits(),
-                safety, rng, arc_step_rad=arc_step_rad,
-            )  # fmt: skip
+            # The same question asked again (the arm at rest where it was) has the kept answer.
+            plan = None if cache is None else cache.get(q_now, np.zeros(7), T, pivot)
+            if plan is None:
+                plan = plan_goal(
+                    wam, q_now, np.zeros(7), T, pivot, ik_config, limits or TrajectoryLimits(),
+                    safety, rng, arc_step_rad=arc_step_rad,
+                )  # fmt: skip
+                if cache is not None:
+                    cache.put(q_now, T, pivot, plan)
             ik = plan.ik
-            if cache is not None:
-                cache.put(q_now, T, pivot, plan)
         else:
             p_now = camera_positions_world(wam, q_now[None])[0]
             check_camera_positions(safety, np.vstack([p_now, T[:3, 3]]), None)
