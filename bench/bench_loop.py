@@ -164,7 +164,7 @@ def _row(name: str, rs: list[dict]) -> str:
 
 def loop_views(
     n_per_kind: int, kinds=KINDS, seed0: int = 1
-) -> dict[str, list[tuple[str, int, float, float]]]:
+) -> dict[str, list[tuple[str, list[float], float]]]:
     """Every view of whole 4-view loops of ``ours`` with the simulated arm
     (:func:`plantnbv.system.loop.run_loop`): the start view's plan, and the later views' plans,
     whose candidates include the view sphere's and whose reachability queries follow the arm.
@@ -173,29 +173,31 @@ def loop_views(
     then costs the direct and back-off paths only).
 
     Returns:
-        Per configuration, ``(kind, view index, flags + plan + move planning [ms], the loop's
-        coverage at its end)`` per view; the move is the strategy's choice and the arm bridge's
+        Per configuration, one ``(kind, [flags + plan + move planning [ms] per view], coverage
+        at the loop's end)`` per loop; the move is the strategy's choice and the arm bridge's
         IK and trajectory (not its execution).
     """
     (strat,) = get_strategies(["ours"])
     configs = {"default": LoopConfig(), "no_arc": LoopConfig(arc_step_rad=0.0)}
-    out: dict[str, list[tuple[str, int, float, float]]] = {name: [] for name in configs}
+    out: dict[str, list[tuple[str, list[float], float]]] = {name: [] for name in configs}
     for kind in kinds:
         for seed in range(seed0, seed0 + n_per_kind):
             for name, cfg in configs.items():
                 run_ = run_loop(PlantWorld.make(kind, seed), strat, cfg, seed=seed)
+                ms = [
+                    1e3 * (v.filter_time_s + v.plan_time_s + (v.move_time_s if v.move else 0.0))
+                    for v in run_.views
+                ]
                 cov = float(coverage_scores(run_).get("coverage_end", float("nan")))
-                for k, v in enumerate(run_.views):
-                    ms = v.filter_time_s + v.plan_time_s + (v.move_time_s if v.move else 0.0)
-                    out[name].append((kind, k, ms * 1e3, cov))
+                out[name].append((kind, ms, cov))
     return out
 
 
 def _loop_lines(
-    views_by: dict[str, list[tuple[str, int, float, float]]], n_per_kind: int, kinds
+    loops_by: dict[str, list[tuple[str, list[float], float]]], n_per_kind: int, kinds
 ) -> list[str]:
-    views = views_by["default"]
-    every = [ms for _, _, ms, _ in views]
+    loops = loops_by["default"]
+    every = [m for _, ms, _ in loops for m in ms]
     p95 = pct(every, 95)
     lines = [
         "### Every view of whole loops (the view sphere from the second plan on)",
@@ -211,8 +213,8 @@ def _loop_lines(
         "| views | n | median ms | p95 ms | max ms |",
         "|---|---|---|---|---|",
     ]
-    for k in sorted({k for _, k, _, _ in views}):
-        ms = [m for _, kk, m, _ in views if kk == k]
+    for k in range(max(len(ms) for _, ms, _ in loops)):
+        ms = [v[k] for _, v, _ in loops if k < len(v)]
         name = "start view" if k == 0 else f"view {k + 1}"
         lines.append(
             f"| {name} | {len(ms)} | {statistics.median(ms):.1f} | {pct(ms, 95):.1f} | "
@@ -235,9 +237,9 @@ def _loop_lines(
         "|---|---|---|---|---|---|",
     ]
     labels = {"default": "arc path (default)", "no_arc": "without the arc path (before)"}
-    for name, vs in views_by.items():
-        ms = [m for _, _, m, _ in vs]
-        cov = [c for (kind, k, _, c) in vs if kind == "plant" and k == 0 and np.isfinite(c)]
+    for name, ls in loops_by.items():
+        ms = [m for _, v, _ in ls for m in v]
+        cov = [c for kind, _, c in ls if kind == "plant" and np.isfinite(c)]
         cov_s = f"{100 * statistics.median(cov):.1f} %" if cov else "–"
         lines.append(
             f"| {labels[name]} | {len(ms)} | {statistics.median(ms):.1f} | {pct(ms, 95):.1f} | "

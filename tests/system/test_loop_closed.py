@@ -9,6 +9,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import plantnbv.system.loop as loop_mod
+from plantnbv.system.errors import LoopConfigError
 from plantnbv.system.loop import LoopConfig, PlantWorld, run_loop
 from plantnbv.system.metrics import pair_resolved
 from plantnbv.system.scoring import score_run
@@ -100,9 +102,6 @@ def test_leaves_a_curtain_separates_are_two_fused_leaves():
 
 def test_the_loop_hands_its_arc_setting_to_the_arm_bridge(occlusion, monkeypatch):
     """``LoopConfig.arc_step_rad`` reaches every reachability check and move plan (0: no arc)."""
-    import plantnbv.system.loop as loop_mod
-    from plantnbv.system.errors import LoopConfigError
-
     with pytest.raises(LoopConfigError, match="arc_step_rad"):
         LoopConfig(arc_step_rad=-0.1)
     seen: list[float] = []

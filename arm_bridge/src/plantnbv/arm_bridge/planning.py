@@ -126,6 +126,7 @@ def _arc_plan(
     wam: WamModel,
     stop: Trajectory,
     q_start: np.ndarray,
+    T_start: np.ndarray,
     T_goal: np.ndarray,
     pivot_m: np.ndarray,
     ik_config: IKConfig,
@@ -140,7 +141,6 @@ def _arc_plan(
     Raises:
         SafetyError, IKError: a waypoint out of reach, or the path breaks a rule.
     """
-    T_start = wam.T_world_base @ frame_pose(wam, q_start, "camera")
     q_prev = q_start
     traj = stop
     for T in [*arc_waypoints(T_start, T_goal, pivot_m, max_step_rad), T_goal]:
@@ -228,8 +228,9 @@ def plan_goal(
     if pivot_m is not None and arc_step_rad > 0.0:
         try:
             return _arc_plan(
-                wam, stop, q_start, T_goal, pivot_m, ik_config, limits, safety, rng, arc_step_rad
-            )
+                wam, stop, q_start, T_start, T_goal, pivot_m, ik_config, limits, safety, rng,
+                arc_step_rad,
+            )  # fmt: skip
         except (SafetyError, IKError):
             pass
     raise first

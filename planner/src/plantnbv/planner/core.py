@@ -548,11 +548,7 @@ class Planner:
             return None, ""
         scorer = self._scorer(T, ctx)
         best, rej, n = choose_coverage(
-            T,
-            scorer,
-            p,
-            self._coverage_points(T, ctx, scorer),
-            self.reachable,
+            T, scorer, p, self._coverage_points(T, ctx, scorer), self.reachable
         )
         notes += rej
         if best is None:

@@ -761,13 +761,11 @@ def choose_scored(
 
 def _query_order(scored: list[Candidate], deferred: list[Candidate]):
     """``(candidate, True)`` in ``scored``'s order, then ``(candidate, False)`` for those the
-    caller deferred meanwhile, in the order they were deferred."""
+    caller deferred meanwhile (only in the first pass), in the order they were deferred."""
     for c in scored:
         yield c, True
-    k = 0
-    while k < len(deferred):
-        yield deferred[k], False
-        k += 1
+    for c in deferred:
+        yield c, False
 
 
 def coverage_region(points_camera_m: np.ndarray) -> JumpRegion | None:
@@ -811,12 +809,7 @@ def choose_coverage(
     if region is None:
         return None, ["no observed plant points for a coverage view"], 0
     best, notes, n = choose_scored(
-        [region],
-        T_world_camera,
-        scorer,
-        params,
-        reachable,
-        max_queries=max_queries,
+        [region], T_world_camera, scorer, params, reachable, max_queries=max_queries
     )
     if best is not None and not best.score > 0.0:
         return None, [*notes, "no coverage view predicts new surface"], n
