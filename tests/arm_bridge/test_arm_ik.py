@@ -204,3 +204,42 @@ def test_closed_form_starts_rescue_a_cold_seed(wam):
             assert ep < 1e-5 and er < 1e-4 and wam.within_limits(r.q)
     assert ok["closed_form"] == 100
     assert ok["random"] < ok["closed_form"]
+
+
+def test_the_early_sweep_refuses_sooner_and_changes_no_answer(wam):
+    """The closed-form sweep runs when the seeded start has not converged after
+    ``sweep_after_iters`` iterations: an empty sweep refuses the pose there instead of after the
+    stall, and a non-empty one lets the seeded start go on exactly as before (probe off = the
+    sweep after the stall, as it was)."""
+    rng = np.random.default_rng(21)
+    early, late = (
+        IKConfig(time_budget_s=10.0),
+        IKConfig(time_budget_s=10.0, sweep_after_iters=10**6),
+    )
+    slow = 0
+    for _ in range(40):
+        q_true = wam.random_q(rng)
+        T = frame_pose(wam, q_true, "camera")
+        for seed in (q_true + rng.normal(0.0, 0.3, 7), wam.random_q(rng)):  # warm and cold
+            a = solve_ik(wam, T, seed, early, "camera", np.random.default_rng(0))
+            b = solve_ik(wam, T, seed, late, "camera", np.random.default_rng(0))
+            np.testing.assert_array_equal(a.q, b.q)
+            assert (a.iterations, a.attempts) == (b.iterations, b.attempts)
+            slow += a.iterations > early.sweep_after_iters
+    assert slow >= 5  # the probe fired on these, and the seeded start went on
+    # in reach of the elbow but not of its (narrowed) limit: refused after the probe's iterations
+    upper = list(wam.upper_rad)
+    upper[3] = 1.5
+    narrow = WamModel(ArmModelConfig(upper_rad=tuple(upper)))
+    T = frame_pose(wam, np.array([0.3, 0.8, -0.2, 2.6, 0.4, 0.5, 0.1]), "flange")
+    seed = np.array([0.3, 0.8, -0.2, 1.4, 0.4, 0.5, 0.1])
+    refusals = []
+    for cfg in (early, late):
+        with pytest.raises(IKError, match="closed-form sweep") as info:
+            solve_ik(narrow, T, seed, cfg, "flange", np.random.default_rng(0))
+        refusals.append(info.value)
+    assert refusals[0].attempts == refusals[1].attempts == 1
+    assert refusals[0].iterations == early.sweep_after_iters
+    assert refusals[1].iterations > early.sweep_after_iters  # the stall takes longer
+    with pytest.raises(Exception, match="sweep_after_iters"):
+        IKConfig(sweep_after_iters=0)

@@ -355,3 +355,83 @@ def test_the_arc_path_follows_a_turn_about_the_pivot():
         ]
         assert max(steps) <= ARC_STEP_RAD + 1e-9
     assert arc_waypoints(T0, T0, pivot, ARC_STEP_RAD) == []
+
+
+def test_the_backed_off_start_is_solved_once_per_start(wam, monkeypatch):
+    """Goals planned from one start share its backed-off IK through the cache; the plans are the
+    ones made without it, and a new start (or a moving arm) solves it anew."""
+    calls = []
+
+    def solver(q):
+        def solve():
+            calls.append(1)
+            return None if q is None else np.array(q, dtype=float)
+
+        return solve
+
+    memo = PlanCache()
+    q = np.arange(7.0)
+    a = memo.backed_off_start(q, 0.08, solver(q + 1))
+    b = memo.backed_off_start(q, 0.08, solver(q + 2))  # kept: the solver is not asked
+    np.testing.assert_array_equal(a, q + 1)
+    np.testing.assert_array_equal(b, q + 1)
+    a[0] = 99.0  # a copy: the kept answer does not change
+    np.testing.assert_array_equal(memo.backed_off_start(q, 0.08, solver(None)), q + 1)
+    assert memo.backed_off_start(q, 0.16, solver(None)) is None  # another distance: solved
+    assert memo.backed_off_start(q, 0.16, solver(q)) is None  # "out of reach" is kept too
+    np.testing.assert_array_equal(memo.backed_off_start(q + 1e-9, 0.08, solver(q)), q)  # new start
+    assert len(calls) == 3
+    # plans through the back-off: the same with the cache as without it, with fewer IK solves
+    from plantnbv.arm_bridge import planning
+
+    solves = {"start": 0, "without": 0, "with": 0}
+    mode = ["start"]
+    real_solve = planning.solve_ik_world
+
+    def counting(*args, **kwargs):
+        solves[mode[0]] += 1
+        return real_solve(*args, **kwargs)
+
+    monkeypatch.setattr(planning, "solve_ik_world", counting)
+    rng = np.random.default_rng(2)
+    cfg, lim, ik = SafetyConfig(), TrajectoryLimits(), IKConfig(time_budget_s=1.0)
+    vias = []
+    for _ in range(80):
+        T0, G, p = _nbv_goal(rng, wam)
+        mode[0] = "start"
+        r0 = check_reachability(wam, Q0, T0, ik, cfg, np.random.default_rng(0))
+        if not r0.reachable:
+            continue
+        cache = PlanCache()
+        for k in range(3):  # three goals from that start: the second and third reuse its IK
+            Gk = G.copy()
+            Gk[:3, 3] += 0.01 * k * T0[:3, 0]
+            plans = []
+            for mode[0], reuse in (("without", None), ("with", cache)):
+                try:
+                    plans.append(
+                        plan_goal(
+                            wam,
+                            r0.q_rad,
+                            np.zeros(7),
+                            Gk,
+                            p,
+                            ik,
+                            lim,
+                            cfg,
+                            np.random.default_rng(k),
+                            reuse=reuse,
+                        )  # fmt: skip
+                    )
+                except SafetyError as exc:
+                    plans.append(exc.code)
+            if not all(hasattr(x, "via") for x in plans):
+                assert plans[0] == plans[1]  # both refused, for the same reason
+                continue
+            assert plans[0].via == plans[1].via
+            np.testing.assert_array_equal(plans[0].trajectory.q_rad, plans[1].trajectory.q_rad)
+            vias.append(plans[0].via)
+        if vias.count("retreat") + vias.count("arc") >= 4:
+            break
+    assert vias.count("retreat") + vias.count("arc") >= 4, vias
+    assert solves["with"] < solves["without"], (solves, vias)

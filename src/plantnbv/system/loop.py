@@ -40,6 +40,7 @@ from plantnbv.arm_bridge.planning import (
     camera_positions_world,
     check_reachability,
     plan_goal,
+    warm_kernels,
 )
 from plantnbv.arm_bridge.safety import SafetyConfig
 from plantnbv.arm_bridge.trajectory import TrajectoryLimits
@@ -266,6 +267,7 @@ class InProcessArm:
         self.limits = TrajectoryLimits()
         self.safety = SafetyConfig()
         self.plan_cache = PlanCache(max_age_s=float("inf"))  # the loop has no wall-clock goals
+        warm_kernels(self.wam)
 
     def start_at(self, T_world_camera: np.ndarray) -> np.ndarray:
         """Put the arm at a configuration that holds the camera at ``T_world_camera``.

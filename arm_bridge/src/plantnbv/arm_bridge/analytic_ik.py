@@ -22,8 +22,10 @@ exact restart seeds.
 
 from __future__ import annotations
 
+import functools
 import math
 
+import numba
 import numpy as np
 
 from plantnbv.arm_bridge.model import SHOULDER_HEIGHT_M, WAM7_DH, WamModel
@@ -59,41 +61,92 @@ def _ry(t: np.ndarray) -> np.ndarray:
     return out
 
 
-def _zyz_in_limits(R: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> list[np.ndarray]:
-    """Both ZYZ Euler decompositions ``R = Rz(α)·Ry(β)·Rz(γ)`` of a stack of rotations, each
-    angle wrapped into its limits, with NaN rows where a decomposition does not fit them.
+@numba.njit(cache=True, nogil=True)
+def _wrap_into(q: float, lo: float, hi: float) -> float:
+    """An angle in [−π, 2π] moved by a multiple of 2π into ``[lo, hi]`` where possible (no
+    joint's range is wider than 2π, so at most one representative fits)."""
+    base = q - 2.0 * math.pi if q >= math.pi else q  # [−π, π)
+    q = base
+    if lo < -math.pi:
+        alt = base - 2.0 * math.pi
+        if (q < lo or q > hi) and lo <= alt <= hi:
+            q = alt
+    if hi >= math.pi:
+        alt = base + 2.0 * math.pi
+        if (q < lo or q > hi) and lo <= alt <= hi:
+            q = alt
+    return q
+
+
+@numba.njit(cache=True, nogil=True)
+def _zyz_in_limits(R: np.ndarray, lo: np.ndarray, hi: np.ndarray, out: np.ndarray) -> None:
+    """Both ZYZ Euler decompositions ``R = Rz(α)·Ry(β)·Rz(γ)`` of one rotation, each angle
+    wrapped into its limits, into ``out`` (2, 3); a branch that does not fit them is NaN.
 
     Branch 0 has β ≥ 0; branch 1, ``(α + π, −β, γ + π)``, is the same rotation with β ≤ 0. At
-    sin β = 0 (a singular shoulder or wrist) α and γ are not defined: those rows are NaN too.
-
-    Returns:
-        Two (N, 3) arrays of angles [rad].
+    sin β = 0 (a singular shoulder or wrist) α and γ are not defined: both branches are NaN.
     """
-    beta = np.arccos(np.clip(R[:, 2, 2], -1.0, 1.0))
-    alpha = np.arctan2(R[:, 1, 2], R[:, 0, 2])
-    gamma = np.arctan2(R[:, 2, 1], -R[:, 2, 0])
-    regular = np.abs(np.sin(beta)) > _SINGULAR
-    out = []
-    for a, b, g in ((alpha, beta, gamma), (alpha + math.pi, -beta, gamma + math.pi)):
-        a, g = _wrap_into(a, lo[0], hi[0]), _wrap_into(g, lo[2], hi[2])
-        fits = regular & (a >= lo[0]) & (a <= hi[0]) & (b >= lo[1]) & (b <= hi[1])
-        fits &= (g >= lo[2]) & (g <= hi[2])
-        e = np.stack([a, b, g], axis=1)
-        e[~fits] = np.nan
-        out.append(e)
-    return out
+    beta = math.acos(min(max(R[2, 2], -1.0), 1.0))
+    alpha = math.atan2(R[1, 2], R[0, 2])
+    gamma = math.atan2(R[2, 1], -R[2, 0])
+    regular = abs(math.sin(beta)) > _SINGULAR
+    for k in range(2):
+        a = _wrap_into(alpha + k * math.pi, lo[0], hi[0])
+        b = -beta if k else beta
+        g = _wrap_into(gamma + k * math.pi, lo[2], hi[2])
+        fits = regular and lo[0] <= a <= hi[0] and lo[1] <= b <= hi[1] and lo[2] <= g <= hi[2]
+        out[k, 0] = a if fits else np.nan
+        out[k, 1] = b if fits else np.nan
+        out[k, 2] = g if fits else np.nan
 
 
-def _wrap_into(q: np.ndarray, lo: float, hi: float) -> np.ndarray:
-    """Angles in [−π, 2π] moved by a multiple of 2π into ``[lo, hi]`` where possible (no joint's
-    range is wider than 2π, so at most one representative fits)."""
-    base = np.where(q >= math.pi, q - 2.0 * math.pi, q)  # [−π, π)
-    q = base
-    for k, needed in ((-2.0 * math.pi, lo < -math.pi), (2.0 * math.pi, hi >= math.pi)):
-        if needed:
-            alt = base + k
-            q = np.where(((q < lo) | (q > hi)) & (alt >= lo) & (alt <= hi), alt, q)
-    return q
+@numba.njit(cache=True, nogil=True)
+def _sweep(
+    q4: float,
+    A: np.ndarray,
+    KA: np.ndarray,
+    KKA: np.ndarray,
+    W0: np.ndarray,
+    W1: np.ndarray,
+    W2: np.ndarray,
+    sin_psi: np.ndarray,
+    vers_psi: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+) -> np.ndarray:
+    """The solutions of one elbow angle over the swivel samples, (M, 7), in the order
+    (shoulder branch, wrist branch, ψ): shoulder ``A + sin ψ·KA + (1 − cos ψ)·KKA``, wrist
+    ``W0 + sin ψ·W1 + (1 − cos ψ)·W2`` (see :func:`swivel_solutions`)."""
+    n = sin_psi.shape[0]
+    sh = np.empty((n, 2, 3))
+    wr = np.empty((n, 2, 3))
+    Rs = np.empty((3, 3))
+    Rw = np.empty((3, 3))
+    for i in range(n):
+        s, v = sin_psi[i], vers_psi[i]
+        for r in range(3):
+            for c in range(3):
+                Rs[r, c] = A[r, c] + s * KA[r, c] + v * KKA[r, c]
+        _zyz_in_limits(Rs, lo[:3], hi[:3], sh[i])
+        if np.isnan(sh[i, 0, 0]) and np.isnan(sh[i, 1, 0]):
+            wr[i, :, 0] = np.nan  # no shoulder: the wrist does not matter
+            continue
+        for r in range(3):
+            for c in range(3):
+                Rw[r, c] = W0[r, c] + s * W1[r, c] + v * W2[r, c]
+        _zyz_in_limits(Rw, lo[4:], hi[4:], wr[i])
+    out = np.empty((4 * n, 7))
+    m = 0
+    for bs in range(2):
+        for bw in range(2):
+            for i in range(n):
+                if np.isnan(sh[i, bs, 0]) or np.isnan(wr[i, bw, 0]):
+                    continue
+                out[m, 0:3] = sh[i, bs]
+                out[m, 3] = q4
+                out[m, 4:7] = wr[i, bw]
+                m += 1
+    return out[:m]
 
 
 def forward_flange(q_rad: np.ndarray) -> np.ndarray:
@@ -119,14 +172,30 @@ def forward_flange(q_rad: np.ndarray) -> np.ndarray:
     return T
 
 
+@functools.lru_cache(maxsize=4)
+def _swivel_terms(n_swivel: int) -> tuple[np.ndarray, np.ndarray]:
+    """``sin ψ`` and ``1 − cos ψ`` at the ``n_swivel`` swivel samples (read-only)."""
+    psi = np.linspace(0.0, 2.0 * math.pi, n_swivel, endpoint=False)
+    sin_psi, vers_psi = np.sin(psi), 1.0 - np.cos(psi)
+    sin_psi.flags.writeable = vers_psi.flags.writeable = False
+    return sin_psi, vers_psi
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.cross`` of two 3-vectors, the same products and differences without its overhead."""
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
+
+
 def _align(u: np.ndarray, w: np.ndarray) -> np.ndarray:
     """A rotation taking unit vector ``u`` onto unit vector ``w`` (Rodrigues)."""
-    v = np.cross(u, w)
+    v = _cross(u, w)
     c = float(u @ w)
     if c < -1.0 + 1e-12:  # opposite: a half turn about any axis normal to u
-        axis = np.cross(u, [1.0, 0.0, 0.0])
+        axis = _cross(u, np.array([1.0, 0.0, 0.0]))
         if np.linalg.norm(axis) < 1e-6:
-            axis = np.cross(u, [0.0, 1.0, 0.0])
+            axis = _cross(u, np.array([0.0, 1.0, 0.0]))
         axis /= np.linalg.norm(axis)
         return 2.0 * np.outer(axis, axis) - np.eye(3)
     K = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
@@ -168,11 +237,9 @@ def swivel_solutions(
     if abs(cos_e) > 1.0:
         return empty
     e = math.acos(cos_e)
-    q4s = np.unique(_wrap_into(np.array([phi + e, phi - e]) % (2.0 * math.pi), lo[3], hi[3]))
+    q4s = np.unique([_wrap_into(t % (2.0 * math.pi), lo[3], hi[3]) for t in (phi + e, phi - e)])
     q4s = q4s[(q4s >= lo[3]) & (q4s <= hi[3])]
-    psi = np.linspace(0.0, 2.0 * math.pi, n_swivel, endpoint=False)
-    sin_psi = np.sin(psi)[:, None, None]
-    vers_psi = (1.0 - np.cos(psi))[:, None, None]
+    sin_psi, vers_psi = _swivel_terms(n_swivel)
     w_hat = w / r
     Kw = np.array(
         [[0.0, -w_hat[2], w_hat[1]], [w_hat[2], 0.0, -w_hat[0]], [-w_hat[1], w_hat[0], 0.0]]
@@ -185,20 +252,8 @@ def swivel_solutions(
         # shoulder rotations Rot(w, ψ)·A (Rodrigues), and the wrist rotations they leave,
         # Ry(q4)ᵀ·Rsᵀ·R0, both linear in (1, sin ψ, 1 − cos ψ)
         KA, KKA = Kw @ A, Kw @ Kw @ A
-        Rs = A + sin_psi * KA + vers_psi * KKA
-        Rw = Ry4.T @ (A.T @ R0) + sin_psi * (Ry4.T @ KA.T @ R0) + vers_psi * (Ry4.T @ KKA.T @ R0)
-        shoulders = _zyz_in_limits(Rs, lo[:3], hi[:3])
-        wrists = _zyz_in_limits(Rw, lo[4:], hi[4:])
-        for sh in shoulders:
-            for wr in wrists:
-                ok = ~(np.isnan(sh[:, 0]) | np.isnan(wr[:, 0]))
-                if not ok.any():
-                    continue
-                q = np.empty((int(ok.sum()), 7))
-                q[:, 0:3] = sh[ok]
-                q[:, 3] = q4
-                q[:, 4:7] = wr[ok]
-                out.append(q)
+        W0, W1, W2 = Ry4.T @ (A.T @ R0), Ry4.T @ KA.T @ R0, Ry4.T @ KKA.T @ R0
+        out.append(_sweep(float(q4), A, KA, KKA, W0, W1, W2, sin_psi, vers_psi, lo, hi))
     return np.concatenate(out) if out else empty
 
 

@@ -42,6 +42,7 @@ class IKError(ArmBridgeError):
         rotation_error_rad: best rotation residual reached [rad].
         q_best: the configuration with the smallest residual (7,) [rad].
         attempts: number of starts tried (seed + random restarts).
+        iterations: damped least-squares iterations spent over all starts.
     """
 
     code = ReasonCode.UNREACHABLE
@@ -53,12 +54,14 @@ class IKError(ArmBridgeError):
         rotation_error_rad: float = float("nan"),
         q_best=None,
         attempts: int = 0,
+        iterations: int = 0,
     ) -> None:
         super().__init__(message)
         self.position_error_m = float(position_error_m)
         self.rotation_error_rad = float(rotation_error_rad)
         self.q_best = q_best
         self.attempts = int(attempts)
+        self.iterations = int(iterations)
 
 
 class TrajectoryError(ArmBridgeError):

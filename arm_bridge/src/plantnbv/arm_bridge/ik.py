@@ -47,6 +47,11 @@ class IKConfig:
             seed are the next starts (before any random one).
         analytic_starts: how many closed-form solutions to try as starts.
         swivel_samples: swivel angles of the sweep over a full turn.
+        sweep_after_iters: with ``analytic_restarts``, the sweep does not wait for the seeded
+            start to stall: it runs when that start has not converged after this many
+            iterations, and an empty sweep ends it there (an unreachable pose is refused
+            after a few iterations, not after the stall). Seeded starts that converge take a
+            median of 6 iterations on the loop's moves (docs/arm_bridge.md, "IK").
     """
 
     tol_position_m: float = 1e-5
@@ -62,6 +67,7 @@ class IKConfig:
     analytic_restarts: bool = True
     analytic_starts: int = 3
     swivel_samples: int = DEFAULT_SWIVEL_SAMPLES
+    sweep_after_iters: int = 8
 
     def __post_init__(self) -> None:
         for name in (
@@ -74,7 +80,13 @@ class IKConfig:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and np.isfinite(v) and v > 0):
                 raise ArmConfigError(f"IKConfig.{name} must be a positive number, got {v!r}")
-        for name in ("max_iters", "stall_iters", "analytic_starts", "swivel_samples"):
+        for name in (
+            "max_iters",
+            "stall_iters",
+            "analytic_starts",
+            "swivel_samples",
+            "sweep_after_iters",
+        ):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 1):
                 raise ArmConfigError(f"IKConfig.{name} must be an integer >= 1, got {v!r}")
@@ -126,15 +138,21 @@ def _solve_from(
     inv_range2: np.ndarray,
     deadline: float,
     max_iters: int,
+    probe_at: int = 0,
+    probe: Callable[[], bool] | None = None,
 ):
     """One DLS run from ``q0`` of at most ``max_iters`` iterations.
+
+    ``probe`` (if given) is asked once, when iteration ``probe_at`` has not converged; the run
+    stops there when it answers False.
 
     Returns:
         (converged, q, err_pos, err_rot, iterations).
     """
     model = wam.model
     lo, hi = wam.lower_rad, wam.upper_rad
-    q = np.clip(q0, lo, hi)
+    q = np.minimum(np.maximum(q0, lo), hi)
+    rhs = np.empty((6, 2))
     best_norm = np.inf
     best_q = q
     best_e = None
@@ -150,8 +168,10 @@ def _solve_from(
         dM = M.actInv(M_target)  # T(q)^-1 T_target
         e = pin.log6(dM).vector
         # Convergence: test the actual position / rotation residuals (cheap on dM).
-        p_err2 = float(dM.translation @ dM.translation)
-        r_err2 = float(e[3:] @ e[3:])
+        t = dM.translation
+        er = e[3:]
+        p_err2 = float(t @ t)
+        r_err2 = float(er @ er)
         if p_err2 < tol_p2 and r_err2 < tol_r2:
             return True, q, np.sqrt(p_err2), np.sqrt(r_err2), it
         n2 = float(e @ e)
@@ -161,6 +181,8 @@ def _solve_from(
             break
         if time.perf_counter() > deadline:
             break
+        if it == probe_at and probe is not None and not probe():
+            break
         # d e / d q = −Jlog6(dM⁻¹)·J (pinocchio IK example); Je is its negative, so the DLS step
         # Δq = −(de/dq)ᵀ(…)⁻¹ e becomes +Jeᵀ(…)⁻¹ e.
         Je = pin.Jlog6(dM.inverse()) @ J
@@ -168,8 +190,7 @@ def _solve_from(
         JJt.flat[::7] += cfg.damping + n2  # + λI
         # (JeJeᵀ + λI) is symmetric positive definite: LAPACK's Cholesky solver (dposv) takes a
         # quarter of numpy.linalg.solve's per-call time at this size, which dominates here
-        grad = -(q - mid) * inv_range2  # ascent direction of "away from limits"
-        rhs = np.empty((6, 2))
+        grad = (mid - q) * inv_range2  # ascent direction of "away from limits"
         rhs[:, 0] = e
         rhs[:, 1] = Je @ grad
         _c, y, info = _dposv(JJt, rhs)
@@ -180,10 +201,10 @@ def _solve_from(
         dq = Je.T @ y[:, 0]
         if cfg.nullspace_gain > 0.0:
             dq += cfg.nullspace_gain * (grad - Je.T @ y[:, 1])
-        m = float(np.abs(dq).max())
+        m = max(float(dq.max()), -float(dq.min()))
         if m > cfg.max_step_rad:
             dq *= cfg.max_step_rad / m
-        q = (q + dq).clip(lo, hi)
+        q = np.minimum(np.maximum(q + dq, lo), hi)
     if best_e is None:
         return False, q, np.inf, np.inf, it
     return False, best_q, np.sqrt(best_e[0]), np.sqrt(best_e[1]), it
@@ -236,14 +257,22 @@ def solve_ik(
     attempts = 0
     q0 = q_seed
     exact_starts: list[np.ndarray] | None = None  # closed-form starts, swept after the seed's
+
+    def sweep_finds_some() -> bool:
+        nonlocal exact_starts
+        exact_starts = _exact_starts(wam, T, frame, q_seed, cfg)
+        return bool(exact_starts)
+
     while True:
         attempts += 1
         cap = cfg.max_iters
         if cfg.max_total_iters:
             cap = min(cap, cfg.max_total_iters - iterations)
+        probe = sweep_finds_some if cfg.analytic_restarts and attempts == 1 else None
         ok, q, ep, er, it = _solve_from(
-            wam, data, fid, M_target, q0, cfg, mid, inv_range2, deadline, cap
-        )
+            wam, data, fid, M_target, q0, cfg, mid, inv_range2, deadline, cap,
+            cfg.sweep_after_iters, probe,
+        )  # fmt: skip
         iterations += it
         if ok:
             return IKResult(
@@ -251,11 +280,12 @@ def solve_ik(
             )
         if ep + er < best[0] + best[1]:
             best = (ep, er, q.copy())
-        if cfg.analytic_restarts and exact_starts is None:
-            exact_starts = _exact_starts(wam, T, frame, q_seed, cfg)
+        if cfg.analytic_restarts and attempts == 1:
+            if exact_starts is None:  # the seeded start stalled before the probe
+                exact_starts = _exact_starts(wam, T, frame, q_seed, cfg)
             if not exact_starts:
                 raise _not_converged(
-                    frame, attempts, t0, best, cfg,
+                    frame, attempts, iterations, t0, best, cfg,
                     f"no configuration within the joint limits reaches the pose (closed-form "
                     f"sweep of {cfg.swivel_samples} swivel angles)",
                 )  # fmt: skip
@@ -264,7 +294,7 @@ def solve_ik(
         if cfg.max_total_iters and iterations >= cfg.max_total_iters:
             break
         q0 = exact_starts.pop(0) if exact_starts else wam.random_q(rng)
-    raise _not_converged(frame, attempts, t0, best, cfg)
+    raise _not_converged(frame, attempts, iterations, t0, best, cfg)
 
 
 def _exact_starts(
@@ -282,7 +312,13 @@ def _exact_starts(
 
 
 def _not_converged(
-    frame: str, attempts: int, t0: float, best: tuple, cfg: IKConfig, why: str = ""
+    frame: str,
+    attempts: int,
+    iterations: int,
+    t0: float,
+    best: tuple,
+    cfg: IKConfig,
+    why: str = "",
 ) -> IKError:
     head = f"IK did not converge for frame {frame!r} after {attempts} starts in "
     if why:
@@ -294,6 +330,7 @@ def _not_converged(
         rotation_error_rad=best[1],
         q_best=best[2],
         attempts=attempts,
+        iterations=iterations,
     )
 
 

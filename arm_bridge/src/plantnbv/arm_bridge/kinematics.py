@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 import pinocchio as pin
 
@@ -89,29 +90,64 @@ def pose_error(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
     return dp, float(np.arccos(c))
 
 
+@numba.njit(cache=True, nogil=True)
+def _serial_chain(
+    q: np.ndarray, T_first: np.ndarray, placements: np.ndarray, T_last: np.ndarray
+) -> np.ndarray:
+    """``T_first · Π_j (placements[j] · Rz(q[:, j])) · T_last`` for every row of ``q`` (N, J).
+
+    Written as scalar loops: at 4×4 size a matrix product is a dozen multiply-adds, and NumPy's
+    per-call overhead, batched or not, is what dominated.
+    """
+    n, nj = q.shape
+    out = np.zeros((n, 4, 4))
+    R = np.empty((3, 3))
+    R2 = np.empty((3, 3))
+    p = np.empty(3)
+    for i in range(n):
+        for a in range(3):
+            p[a] = T_first[a, 3]
+            for b in range(3):
+                R[a, b] = T_first[a, b]
+        for j in range(nj + 1):
+            M = placements[j] if j < nj else T_last
+            for a in range(3):
+                p[a] += R[a, 0] * M[0, 3] + R[a, 1] * M[1, 3] + R[a, 2] * M[2, 3]
+            for a in range(3):
+                for b in range(3):
+                    R2[a, b] = R[a, 0] * M[0, b] + R[a, 1] * M[1, b] + R[a, 2] * M[2, b]
+            if j < nj:  # · Rz(q): only the first two columns mix
+                c, s = np.cos(q[i, j]), np.sin(q[i, j])
+                for a in range(3):
+                    R[a, 0] = c * R2[a, 0] + s * R2[a, 1]
+                    R[a, 1] = c * R2[a, 1] - s * R2[a, 0]
+                    R[a, 2] = R2[a, 2]
+            else:
+                R[:, :] = R2
+        out[i, :3, :3] = R
+        out[i, :3, 3] = p
+        out[i, 3, 3] = 1.0
+    return out
+
+
 def camera_poses_world(wam: WamModel, q_path: np.ndarray) -> np.ndarray:
     """Camera poses (N, 4, 4) in the world for configurations (N, 7), batched.
 
-    The same product pinocchio forms for the serial chain — per joint its placement in the parent,
-    then the rotation about its z axis, then the camera frame's placement on joint 7 — evaluated
-    for all N configurations at once with numpy, since a path check needs the camera at every
-    trajectory sample (hundreds per move) and one pinocchio call per sample costs ~6 µs of
-    Python overhead each. Equal to :func:`frame_pose` to rounding (tested).
+    The same product pinocchio forms for the serial chain (per joint its placement in the
+    parent, then the rotation about its z axis, then the camera frame's placement on joint 7),
+    evaluated for all N configurations in one compiled loop: a path check needs the camera at
+    every trajectory sample (hundreds per move), and one pinocchio call per sample costs ~6 µs of
+    Python overhead (a NumPy batch of 4×4 products ~1.6 µs per sample; this kernel ~0.25 µs).
+    Equal to :func:`frame_pose` to rounding (tested).
     """
-    q = np.atleast_2d(np.asarray(q_path, dtype=np.float64))
+    q = np.ascontiguousarray(np.atleast_2d(np.asarray(q_path, dtype=np.float64)))
     model = wam.model
-    n = len(q)
-    T = np.broadcast_to(wam.T_world_base, (n, 4, 4)).copy()
-    rz = np.zeros((n, 4, 4))
-    rz[:, 2, 2] = rz[:, 3, 3] = 1.0
-    for j in range(1, model.njoints):
-        c, s_ = np.cos(q[:, j - 1]), np.sin(q[:, j - 1])
-        rz[:, 0, 0], rz[:, 0, 1], rz[:, 1, 0], rz[:, 1, 1] = c, -s_, s_, c
-        T = T @ model.jointPlacements[j].homogeneous @ rz
     frame = model.frames[wam.frame_id("camera")]
     if frame.parentJoint != model.njoints - 1:
         raise ArmConfigError("the camera frame must hang on the last joint")
-    return T @ frame.placement.homogeneous
+    if q.shape[1] != model.njoints - 1:
+        raise KinematicsError(f"configurations must be (N, {model.njoints - 1}), got {q.shape}")
+    return _serial_chain(q, wam.T_world_base, wam.joint_placements, frame.placement.homogeneous)
 
 
 def camera_positions_world(wam: WamModel, q_path: np.ndarray) -> np.ndarray:

@@ -164,6 +164,8 @@ class WamModel:
         camera_id: frame id of ``camera``.
         lower_rad, upper_rad: joint limits (7,) [rad].
         T_flange_camera, T_world_base: 4×4 transforms.
+        joint_placements: (7, 4, 4) each joint's placement in its parent (the batched FK's
+            chain, :func:`~plantnbv.arm_bridge.kinematics.camera_poses_world`).
     """
 
     def __init__(self, config: ArmModelConfig | None = None) -> None:
@@ -176,6 +178,9 @@ class WamModel:
         self.model = build_pinocchio_model(self.lower_rad, self.upper_rad, self.T_flange_camera)
         self.flange_id = self.model.getFrameId("flange")
         self.camera_id = self.model.getFrameId("camera")
+        self.joint_placements = np.ascontiguousarray(
+            [self.model.jointPlacements[j].homogeneous for j in range(1, self.model.njoints)]
+        )
         self._local = threading.local()
 
     @property

@@ -41,6 +41,7 @@ from plantnbv.arm_bridge.planning import (
     check_reachability,
     plan_goal,
     unreachable,
+    warm_kernels,
 )
 from plantnbv.arm_bridge.safety import check_goal, classify_undecodable_goal
 from plantnbv.arm_bridge.zenoh_arm import status_reply
@@ -114,6 +115,7 @@ class ArmBridgeNode(Node):
         )
         self._goal_slot = LatestSlot()
         self._plan_cache = PlanCache(max_age_s=config.safety.goal_timeout_s)
+        warm_kernels(self.wam)  # before the first query, not during it
         self._traj_seq = 0
         self._state_seq = 0
         self._faulted = False

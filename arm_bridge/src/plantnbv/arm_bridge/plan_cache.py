@@ -39,6 +39,30 @@ class PlanCache:
         self.hits = 0
         self._lock = threading.Lock()
         self._entry: tuple[float, np.ndarray, np.ndarray, np.ndarray, PlanResult] | None = None
+        self._starts: tuple[bytes, dict[float, np.ndarray | None]] = (b"", {})
+
+    def backed_off_start(
+        self, q_start: np.ndarray, retreat_m: float, solve: Callable[[], np.ndarray | None]
+    ) -> np.ndarray | None:
+        """The IK solution of the start view backed off by ``retreat_m`` (None: out of reach).
+
+        Every goal planned from one start (the planner's reachability questions of one plan)
+        backs off the same start pose by the same distances, so ``solve`` runs once per start
+        configuration and distance; a new start configuration forgets the old ones.
+        """
+        key = np.asarray(q_start, dtype=np.float64).tobytes()
+        with self._lock:
+            k, memo = self._starts
+            if k != key:
+                memo = {}
+                self._starts = (key, memo)
+            if retreat_m in memo:
+                q = memo[retreat_m]
+                return None if q is None else q.copy()
+        q = solve()
+        with self._lock:
+            memo[retreat_m] = None if q is None else q.copy()
+        return q
 
     def put(self, q_start, T_world_camera, pivot_m, plan: PlanResult) -> None:
         """Remember ``plan`` (from ``q_start`` at rest to ``T_world_camera`` about ``pivot_m``)."""

@@ -14,6 +14,7 @@ import dataclasses
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from plantnbv.arm_bridge.analytic_ik import swivel_solutions
 from plantnbv.arm_bridge.errors import IKError, SafetyError
 from plantnbv.arm_bridge.ik import IKConfig, IKResult, solve_ik_world
 from plantnbv.arm_bridge.kinematics import camera_positions_world, frame_pose
@@ -43,6 +44,7 @@ __all__ = [
     "check_reachability",
     "plan_goal",
     "unreachable",
+    "warm_kernels",
 ]
 
 
@@ -67,6 +69,15 @@ class PlanResult:
     ik: IKResult
     via: str
     min_plant_distance_m: float
+
+
+def warm_kernels(wam: WamModel) -> None:
+    """Compile (or load from the on-disk cache) the numba kernels of planning: the batched FK
+    of the path check and the closed-form IK sweep. A node calls this before it answers its
+    first query, which would otherwise wait for the compiler (~1 s the first time)."""
+    q = 0.5 * (wam.lower_rad + wam.upper_rad)
+    camera_positions_world(wam, q[None])
+    swivel_solutions(wam, frame_pose(wam, q, "flange"))
 
 
 def _check_path(wam: WamModel, traj: Trajectory, limits, safety, pivot_m) -> float:
@@ -175,7 +186,8 @@ def plan_goal(
     goal) are tried in turn, then (given a pivot and ``arc_step_rad`` > 0) the path along the
     arc about the pivot (:func:`arc_waypoints`, every ``arc_step_rad``): a joint-space path
     between two views of the whole plant cuts in towards it, the arc keeps its distance. A plan
-    in ``reuse`` made by :func:`check_reachability` for this very move is returned as it is.
+    in ``reuse`` made by :func:`check_reachability` for this very move is returned as it is,
+    and ``reuse`` keeps the backed-off start's IK for the other goals planned from that start.
 
     Raises:
         SafetyError: the goal or every path violates a rule (``pivot``, ``workspace``,
@@ -212,8 +224,23 @@ def plan_goal(
     # Retreat paths: back off along the optical axis, move, approach.
     T_start = wam.T_world_base @ frame_pose(wam, q_start, "camera")
     for r in retreats_m:
+        T_back = _backed_off(T_start, r)
+
+        def start_ik(T_back=T_back) -> np.ndarray | None:
+            try:
+                return solve_ik_world(wam, T_back, q_start, ik_config, "camera", rng).q
+            except IKError:
+                return None
+
+        # Every query of one plan backs off the same start: solved once (at rest only; when
+        # braking, q_start is where the stop ends, not a kept state).
+        if reuse is not None and not np.any(dq_now):
+            qa = reuse.backed_off_start(q_start, r, start_ik)
+        else:
+            qa = start_ik()
+        if qa is None:
+            continue
         try:
-            qa = solve_ik_world(wam, _backed_off(T_start, r), q_start, ik_config, "camera", rng).q
             qb = solve_ik_world(wam, _backed_off(T_goal, r), ik.q, ik_config, "camera", rng).q
         except IKError:
             continue
@@ -290,7 +317,7 @@ def check_reachability(
             if plan is None:
                 plan = plan_goal(
                     wam, q_now, np.zeros(7), T, pivot, ik_config, limits or TrajectoryLimits(),
-                    safety, rng, arc_step_rad=arc_step_rad,
+                    safety, rng, reuse=cache, arc_step_rad=arc_step_rad,
                 )  # fmt: skip
                 if cache is not None:
                     cache.put(q_now, T, pivot, plan)
