@@ -17,7 +17,9 @@ the vectorised filter, on a subset of the frames (it is slow).
 
 Options: ``--scenes N`` start views per kind (6), ``--reps R`` repetitions per frame (5),
 ``--kinds plant,occlusion,...`` (every kind the simulator has of ``KINDS``), ``--loops N``
-whole 4-view loops per kind whose every view is timed (6), ``--out FILE``.
+whole 4-view loops per kind whose every view is timed (6), ``--baseline REV`` the revision
+whose whole loops run side by side with this tree's (a ``git worktree``; ``''``: none),
+``--out FILE``.
 """
 
 from __future__ import annotations
@@ -25,9 +27,12 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
+import pickle
 import platform
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -41,13 +46,10 @@ from plantnbv.edge.sim import SCENES
 from plantnbv.planner.segmentation import JUMP_EDGE, VALID
 from plantnbv.system.loop import (
     InProcessArm,
-    LoopConfig,
     MoveRefusedError,
     PlantWorld,
     filter_params_for,
-    run_loop,
 )
-from plantnbv.system.scoring import coverage_scores
 from plantnbv.system.strategies import get_strategies
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "bench" / "loop.md"
@@ -162,41 +164,88 @@ def _row(name: str, rs: list[dict]) -> str:
     )
 
 
+# The loops of one kind in one version's tree (its own sources first on sys.path), after one
+# untimed loop that loads what each version loads on first use.
+_LOOP_WORKER = r"""
+import pickle, sys
+from plantnbv.system.loop import LoopConfig, PlantWorld, run_loop
+from plantnbv.system.scoring import coverage_scores
+from plantnbv.system.strategies import get_strategies
+
+kind, seeds, out = pickle.loads(open(sys.argv[1], "rb").read())
+(strat,) = get_strategies(["ours"])
+run_loop(PlantWorld.make(kind, 999), strat, LoopConfig(), seed=999)
+rows = []
+for seed in seeds:
+    r = run_loop(PlantWorld.make(kind, seed), strat, LoopConfig(), seed=seed)
+    ms = [1e3 * (v.filter_time_s + v.plan_time_s + (v.move_time_s if v.move else 0.0))
+          for v in r.views]
+    rows.append((kind, ms, float(coverage_scores(r).get("coverage_end", float("nan")))))
+open(out, "wb").write(pickle.dumps(rows))
+"""
+SRC_DIRS = ("common/src", "edge/src", "planner/src", "arm_bridge/src", "src")
+ROOT = Path(__file__).resolve().parents[1]
+LOOP_BASELINE = "15c0d92"  # the last commit of stop 27, before the compiled arm-bridge kernels
+
+
+def _loops_in(tree: Path, kind: str, seeds: list[int], tmp: Path) -> list:
+    job, out = tmp / "job.pkl", tmp / "out.pkl"
+    job.write_bytes(pickle.dumps((kind, seeds, str(out))))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(str(tree / d) for d in SRC_DIRS))
+    subprocess.run([sys.executable, "-c", _LOOP_WORKER, str(job)], check=True, env=env, cwd=tree)
+    return pickle.loads(out.read_bytes())
+
+
 def loop_views(
-    n_per_kind: int, kinds=KINDS, seed0: int = 1
+    n_per_kind: int, kinds=KINDS, seed0: int = 1, baseline: str | None = LOOP_BASELINE
 ) -> dict[str, list[tuple[str, list[float], float]]]:
     """Every view of whole 4-view loops of ``ours`` with the simulated arm
     (:func:`plantnbv.system.loop.run_loop`): the start view's plan, and the later views' plans,
     whose candidates include the view sphere's and whose reachability queries follow the arm.
-    Each loop is run twice, interleaved: as it is (``"default"``) and without the arm bridge's
-    arc path about the pivot (``"no_arc"``, the planner before stop 27's arc; a refused move
-    then costs the direct and back-off paths only).
+    The same loops run in this tree (``"this tree"``) and, given a ``baseline`` revision, in a
+    ``git worktree`` of it (``"baseline"``), each version in its own process, alternating kind by
+    kind so that a change of the machine's load hits both.
 
     Returns:
-        Per configuration, one ``(kind, [flags + plan + move planning [ms] per view], coverage
-        at the loop's end)`` per loop; the move is the strategy's choice and the arm bridge's
-        IK and trajectory (not its execution).
+        Per version, one ``(kind, [flags + plan + move planning [ms] per view], coverage at the
+        loop's end)`` per loop; the move is the strategy's choice and the arm bridge's IK and
+        trajectory (not its execution).
     """
-    (strat,) = get_strategies(["ours"])
-    configs = {"default": LoopConfig(), "no_arc": LoopConfig(arc_step_rad=0.0)}
-    out: dict[str, list[tuple[str, list[float], float]]] = {name: [] for name in configs}
-    for kind in kinds:
-        for seed in range(seed0, seed0 + n_per_kind):
-            for name, cfg in configs.items():
-                run_ = run_loop(PlantWorld.make(kind, seed), strat, cfg, seed=seed)
-                ms = [
-                    1e3 * (v.filter_time_s + v.plan_time_s + (v.move_time_s if v.move else 0.0))
-                    for v in run_.views
-                ]
-                cov = float(coverage_scores(run_).get("coverage_end", float("nan")))
-                out[name].append((kind, ms, cov))
+    seeds = list(range(seed0, seed0 + n_per_kind))
+    out: dict[str, list[tuple[str, list[float], float]]] = {"this tree": []}
+    with tempfile.TemporaryDirectory() as tmp_s:
+        tmp = Path(tmp_s)
+        trees = {"this tree": ROOT}
+        if baseline:
+            try:
+                subprocess.run(
+                    ["git", "worktree", "add", "--detach", "-q", str(tmp / "base"), baseline],
+                    cwd=ROOT, check=True, capture_output=True,
+                )  # fmt: skip
+                trees["baseline"] = tmp / "base"
+                out["baseline"] = []
+            except (OSError, subprocess.CalledProcessError) as e:
+                print(f"bench_loop: no git worktree of {baseline} ({e}); no baseline loops")
+        try:
+            for kind in kinds:
+                for name, tree in trees.items():
+                    out[name] += _loops_in(tree, kind, seeds, tmp)
+        finally:
+            if "baseline" in trees:
+                subprocess.run(
+                    ["git", "worktree", "remove", "--force", str(trees["baseline"])],
+                    cwd=ROOT, check=False, capture_output=True,
+                )  # fmt: skip
     return out
 
 
 def _loop_lines(
-    loops_by: dict[str, list[tuple[str, list[float], float]]], n_per_kind: int, kinds
+    loops_by: dict[str, list[tuple[str, list[float], float]]],
+    n_per_kind: int,
+    kinds,
+    baseline: str | None = LOOP_BASELINE,
 ) -> list[str]:
-    loops = loops_by["default"]
+    loops = loops_by["this tree"]
     every = [m for _, ms, _ in loops for m in ms]
     p95 = pct(every, 95)
     lines = [
@@ -224,25 +273,27 @@ def _loop_lines(
         f"| every view | {len(every)} | {statistics.median(every):.1f} | {p95:.1f} | "
         f"{max(every):.1f} |"
     )
+    if "baseline" not in loops_by:
+        return [*lines, ""]
     lines += [
         "",
-        "The same loops in the same run, interleaved loop by loop, with and without the arm "
-        "bridge's arc path about the pivot (`LoopConfig.arc_step_rad = 0`: a move the direct "
-        "and back-off joint paths cannot make is refused, as before stop 27). The arc is tried "
-        "after those paths failed, so a move it makes costs their time and its own (an IK at "
-        "every 20° waypoint, and the path check); it makes moves reachable that were refused:",
+        f"The same loops in the same run, each version in its own process, alternating kind by "
+        f"kind: this tree and the baseline `{baseline}` (the last commit of stop 27: the arm "
+        "bridge's batched FK in NumPy, its closed-form IK sweep in NumPy and run only after the "
+        "seeded start stalled, each query solving its own backed-off start, the back-off paths "
+        "always before the arc). Both run one untimed loop first.",
         "",
-        "| configuration | views | median ms | p95 ms | max ms | `plant`: coverage after the "
+        "| version | views | median ms | p95 ms | max ms | `plant`: coverage after the "
         "loop, median |",
         "|---|---|---|---|---|---|",
     ]
-    labels = {"default": "arc path (default)", "no_arc": "without the arc path (before)"}
     for name, ls in loops_by.items():
         ms = [m for _, v, _ in ls for m in v]
         cov = [c for kind, _, c in ls if kind == "plant" and np.isfinite(c)]
         cov_s = f"{100 * statistics.median(cov):.1f} %" if cov else "–"
+        label = f"baseline `{baseline}`" if name == "baseline" else name
         lines.append(
-            f"| {labels[name]} | {len(ms)} | {statistics.median(ms):.1f} | {pct(ms, 95):.1f} | "
+            f"| {label} | {len(ms)} | {statistics.median(ms):.1f} | {pct(ms, 95):.1f} | "
             f"{max(ms):.1f} | {cov_s} |"
         )
     lines.append("")
@@ -250,7 +301,12 @@ def _loop_lines(
 
 
 def run(
-    n_per_kind: int = 6, reps: int = 5, n_baseline: int = 3, kinds=KINDS, n_loops: int = 6
+    n_per_kind: int = 6,
+    reps: int = 5,
+    n_baseline: int = 3,
+    kinds=KINDS,
+    n_loops: int = 6,
+    baseline: str | None = LOOP_BASELINE,
 ) -> list[str]:
     kinds = tuple(k for k in kinds if k in SCENES)
     data = frames(n_per_kind, kinds)
@@ -362,7 +418,9 @@ def run(
     ]
     lines += _cpu_stage_table(by_kind)
     if n_loops > 0:
-        lines += _loop_lines(loop_views(n_loops, kinds), n_loops, kinds)
+        lines += _loop_lines(
+            loop_views(n_loops, kinds, baseline=baseline), n_loops, kinds, baseline
+        )
     return lines
 
 
@@ -405,8 +463,19 @@ def main(argv=None) -> int:
     p.add_argument("--kinds", default=",".join(KINDS), help="comma-separated scene kinds")
     p.add_argument("--loops", type=int, default=6, help="whole 4-view loops per kind (6; 0: none)")
     p.add_argument("--out", default=str(OUT), help="markdown to write (docs/bench/loop.md)")
+    p.add_argument(
+        "--baseline",
+        default=LOOP_BASELINE,
+        help=f"git revision whose whole loops run side by side ({LOOP_BASELINE}; '': none)",
+    )
     a = p.parse_args(argv)
-    lines = run(a.scenes, a.reps, kinds=tuple(k for k in a.kinds.split(",") if k), n_loops=a.loops)
+    lines = run(
+        a.scenes,
+        a.reps,
+        kinds=tuple(k for k in a.kinds.split(",") if k),
+        n_loops=a.loops,
+        baseline=a.baseline or None,
+    )
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text("\n".join(lines) + "\n")

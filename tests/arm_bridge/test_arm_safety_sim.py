@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import time
 
 import numpy as np
@@ -435,3 +436,56 @@ def test_the_backed_off_start_is_solved_once_per_start(wam, monkeypatch):
             break
     assert vias.count("retreat") + vias.count("arc") >= 4, vias
     assert solves["with"] < solves["without"], (solves, vias)
+
+
+def test_a_turn_whose_chord_cuts_in_takes_the_arc_first(wam, monkeypatch):
+    """The arc is tried before the back-off paths exactly when the straight chord between the
+    two views would break the pivot rule (a wide turn about the pivot); other moves keep the
+    back-off paths first."""
+    from plantnbv.arm_bridge import planning
+
+    cfg = SafetyConfig()
+    pivot = np.array([0.55, 0.0, 0.15])
+    T0 = look_at(pivot + np.array([0.0, 0.0, 0.25]), pivot, up_world=(1.0, 0.0, 0.0))
+    wide, narrow = (rotate_pose_about(T0, [1.0, 0.0, 0.0], np.radians(a), pivot) for a in (100, 30))
+    assert planning._chord_cuts_in(T0, wide, pivot, cfg)
+    assert not planning._chord_cuts_in(T0, narrow, pivot, cfg)
+    assert not planning._chord_cuts_in(T0, wide, None, cfg)
+    # the order the planner follows: record which path is tried first
+    tried: list[str] = []
+    real_arc = planning._arc_plan
+
+    def arc_spy(*args, **kwargs):
+        tried.append("arc")
+        return real_arc(*args, **kwargs)
+
+    real_solve = planning.solve_ik_world
+
+    def solve_spy(w, T, *args, **kwargs):
+        if not any(np.allclose(T, G) for G in goals):
+            tried.append("ik")  # a back-off pose (or an arc waypoint)
+        return real_solve(w, T, *args, **kwargs)
+
+    monkeypatch.setattr(planning, "_arc_plan", arc_spy)
+    monkeypatch.setattr(planning, "solve_ik_world", solve_spy)
+    lim, ik = TrajectoryLimits(), IKConfig(time_budget_s=1.0)
+    rng = np.random.default_rng(8)
+    firsts = {True: set(), False: set()}
+    for _ in range(60):
+        T_start, G, p = _nbv_goal(rng, wam)
+        th = rng.uniform(0.0, 2.0 * np.pi)
+        for angle_deg in (45.0, 110.0):
+            Gk = rotate_pose_about(T_start, [np.cos(th), np.sin(th), 0.0], np.radians(angle_deg), p)
+            goals = [Gk]
+            r0 = check_reachability(wam, Q0, T_start, ik, cfg, np.random.default_rng(0))
+            if not r0.reachable:
+                continue
+            T_held = camera_pose_world(wam, r0.q_rad)
+            tried.clear()
+            with contextlib.suppress(SafetyError):
+                plan_goal(wam, r0.q_rad, np.zeros(7), Gk, p, ik, lim, cfg, np.random.default_rng(0))
+            if not tried:
+                continue  # direct path, or refused before any other path
+            firsts[planning._chord_cuts_in(T_held, Gk, p, cfg)].add(tried[0])
+    assert firsts[True] == {"arc"}
+    assert firsts[False] == {"ik"}

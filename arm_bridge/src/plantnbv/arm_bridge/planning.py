@@ -85,6 +85,21 @@ def _check_path(wam: WamModel, traj: Trajectory, limits, safety, pivot_m) -> flo
     return check_path(safety, traj, limits, wam.lower_rad, wam.upper_rad, p, pivot_m)
 
 
+def _chord_cuts_in(T_start: np.ndarray, T_goal: np.ndarray, pivot_m, safety: SafetyConfig) -> bool:
+    """Whether the straight line between the two camera positions breaks the path rules about
+    the pivot (:func:`~plantnbv.arm_bridge.safety.check_camera_positions`): true of a turn
+    about the pivot wider than ``2·acos(1 − margin / distance)`` (~60–80° at 0.2–0.35 m)."""
+    if pivot_m is None:
+        return False
+    t = np.linspace(0.0, 1.0, 33)[:, None]
+    chord = (1.0 - t) * T_start[:3, 3] + t * T_goal[:3, 3]
+    try:
+        check_camera_positions(safety, chord, pivot_m)
+    except SafetyError as exc:
+        return exc.code == ReasonCode.PLANT_DISTANCE
+    return False
+
+
 def _backed_off(T_world_camera: np.ndarray, retreat_m: float) -> np.ndarray:
     T = T_world_camera.copy()
     T[:3, 3] -= retreat_m * T[:3, 2]
@@ -183,9 +198,12 @@ def plan_goal(
     (:func:`~plantnbv.arm_bridge.safety.check_pivot`). The direct joint-space path is tried
     first; when it comes too close to the plant, paths through camera poses backed off by each
     of ``retreats_m`` along their optical axes (start → backed-off start → backed-off goal →
-    goal) are tried in turn, then (given a pivot and ``arc_step_rad`` > 0) the path along the
+    goal) are tried in turn, and (given a pivot and ``arc_step_rad`` > 0) the path along the
     arc about the pivot (:func:`arc_waypoints`, every ``arc_step_rad``): a joint-space path
-    between two views of the whole plant cuts in towards it, the arc keeps its distance. A plan
+    between two views of the whole plant cuts in towards it, the arc keeps its distance. The
+    arc comes first when the straight chord between the two views would itself break the
+    pivot rule (a wide turn about the pivot, :func:`_chord_cuts_in`), the back-off paths
+    first otherwise. A plan
     in ``reuse`` made by :func:`check_reachability` for this very move is returned as it is,
     and ``reuse`` keeps the backed-off start's IK for the other goals planned from that start.
 
@@ -221,45 +239,59 @@ def plan_goal(
         if exc.code != ReasonCode.PLANT_DISTANCE or not retreats_m:
             raise
         first = exc
-    # Retreat paths: back off along the optical axis, move, approach.
     T_start = wam.T_world_base @ frame_pose(wam, q_start, "camera")
-    for r in retreats_m:
-        T_back = _backed_off(T_start, r)
 
-        def start_ik(T_back=T_back) -> np.ndarray | None:
+    def retreat() -> PlanResult | None:
+        """Back off along the optical axis, move, approach (the first of ``retreats_m``)."""
+        for r in retreats_m:
+            T_back = _backed_off(T_start, r)
+
+            def start_ik(T_back=T_back) -> np.ndarray | None:
+                try:
+                    return solve_ik_world(wam, T_back, q_start, ik_config, "camera", rng).q
+                except IKError:
+                    return None
+
+            # Every query of one plan backs off the same start: solved once (at rest only;
+            # when braking, q_start is where the stop ends, not a kept state).
+            if reuse is not None and not np.any(dq_now):
+                qa = reuse.backed_off_start(q_start, r, start_ik)
+            else:
+                qa = start_ik()
+            if qa is None:
+                continue
             try:
-                return solve_ik_world(wam, T_back, q_start, ik_config, "camera", rng).q
+                qb = solve_ik_world(wam, _backed_off(T_goal, r), ik.q, ik_config, "camera", rng).q
             except IKError:
-                return None
+                continue
+            traj = stop.concat(plan_joint_trajectory(q_start, qa, limits))
+            traj = traj.concat(plan_joint_trajectory(qa, qb, limits))
+            traj = traj.concat(plan_joint_trajectory(qb, ik.q, limits))
+            try:
+                dmin = _check_path(wam, traj, limits, safety, pivot_m)
+            except SafetyError:
+                continue
+            return PlanResult(ik.q, traj, ik, "retreat", dmin)
+        return None
 
-        # Every query of one plan backs off the same start: solved once (at rest only; when
-        # braking, q_start is where the stop ends, not a kept state).
-        if reuse is not None and not np.any(dq_now):
-            qa = reuse.backed_off_start(q_start, r, start_ik)
-        else:
-            qa = start_ik()
-        if qa is None:
-            continue
-        try:
-            qb = solve_ik_world(wam, _backed_off(T_goal, r), ik.q, ik_config, "camera", rng).q
-        except IKError:
-            continue
-        traj = stop.concat(plan_joint_trajectory(q_start, qa, limits))
-        traj = traj.concat(plan_joint_trajectory(qa, qb, limits))
-        traj = traj.concat(plan_joint_trajectory(qb, ik.q, limits))
-        try:
-            dmin = _check_path(wam, traj, limits, safety, pivot_m)
-        except SafetyError:
-            continue
-        return PlanResult(ik.q, traj, ik, "retreat", dmin)
-    if pivot_m is not None and arc_step_rad > 0.0:
+    def arc() -> PlanResult | None:
+        if pivot_m is None or arc_step_rad <= 0.0:
+            return None
         try:
             return _arc_plan(
                 wam, stop, q_start, T_start, T_goal, pivot_m, ik_config, limits, safety, rng,
                 arc_step_rad,
             )  # fmt: skip
         except (SafetyError, IKError):
-            pass
+            return None
+
+    # A turn whose straight chord would itself cut in towards the pivot (the pivot rule) is a
+    # turn about it: its path is the arc, tried first; the back-off paths suit the others.
+    order = (arc, retreat) if _chord_cuts_in(T_start, T_goal, pivot_m, safety) else (retreat, arc)
+    for path in order:
+        plan = path()
+        if plan is not None:
+            return plan
     raise first
 
 
