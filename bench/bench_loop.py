@@ -306,7 +306,7 @@ def run(
     n_baseline: int = 3,
     kinds=KINDS,
     n_loops: int = 6,
-    baseline: str | None = LOOP_BASELINE,
+    loop_baseline: str | None = LOOP_BASELINE,
 ) -> list[str]:
     kinds = tuple(k for k in kinds if k in SCENES)
     data = frames(n_per_kind, kinds)
@@ -418,9 +418,8 @@ def run(
     ]
     lines += _cpu_stage_table(by_kind)
     if n_loops > 0:
-        lines += _loop_lines(
-            loop_views(n_loops, kinds, baseline=baseline), n_loops, kinds, baseline
-        )
+        loops = loop_views(n_loops, kinds, baseline=loop_baseline)
+        lines += _loop_lines(loops, n_loops, kinds, loop_baseline)
     return lines
 
 
@@ -474,7 +473,7 @@ def main(argv=None) -> int:
         a.reps,
         kinds=tuple(k for k in a.kinds.split(",") if k),
         n_loops=a.loops,
-        baseline=a.baseline or None,
+        loop_baseline=a.baseline or None,
     )
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
