@@ -33,8 +33,10 @@ $(STAMP): pyproject.toml common/pyproject.toml edge/pyproject.toml planner/pypro
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q -e ./common[foxglove] -e ./edge[sim] -e ./planner[viz,open3d] -e ./arm_bridge -e .[dev]
-	@# Compile the planner's kernels into their disk cache now, not in the first node's first plan.
+	@# Compile the planner's and the arm bridge's kernels into their disk caches now, not in the
+	@# first node's first plan or query.
 	$(BIN)/python -c "from plantnbv.planner import kernels; kernels.warm()"
+	$(BIN)/python -c "from plantnbv.arm_bridge.model import WamModel; from plantnbv.arm_bridge.planning import warm_kernels; warm_kernels(WamModel())"
 	touch $(STAMP)
 
 bench: $(STAMP)

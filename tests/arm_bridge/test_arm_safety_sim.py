@@ -489,3 +489,22 @@ def test_a_turn_whose_chord_cuts_in_takes_the_arc_first(wam, monkeypatch):
             firsts[planning._chord_cuts_in(T_held, Gk, p, cfg)].add(tried[0])
     assert firsts[True] == {"arc"}
     assert firsts[False] == {"ik"}
+
+
+def test_warm_kernels_compiles_what_planning_uses(wam):
+    """After ``warm_kernels``, planning a move compiles nothing more: the node's first query
+    does not wait for the compiler."""
+    from plantnbv.arm_bridge import analytic_ik, kinematics, planning
+
+    planning.warm_kernels(wam)
+    kernels = (kinematics._serial_chain, analytic_ik._sweep)
+    before = [len(k.signatures) for k in kernels]
+    assert all(n >= 1 for n in before)
+    rng = np.random.default_rng(3)
+    cfg, lim, ik = SafetyConfig(), TrajectoryLimits(), IKConfig(time_budget_s=1.0)
+    for _ in range(5):
+        T0, G, p = _nbv_goal(rng, wam)
+        r0 = check_reachability(wam, Q0, T0, ik, cfg, np.random.default_rng(0))
+        q = r0.q_rad if r0.reachable else Q0
+        check_reachability(wam, q, G, ik, cfg, np.random.default_rng(0), pivot_m=p, limits=lim)
+    assert [len(k.signatures) for k in kernels] == before
