@@ -114,7 +114,11 @@ def test_lost_heartbeat_brakes_the_controller_and_latches_fault(hub):
             30,
             "fault after the setpoints stopped",
         )
-        assert "heartbeat" in r.message and arm.counters["stops"] == 1
+        assert "heartbeat" in r.message
+        # the watchdog latches the fault, then sends the stop: under load the state may show the
+        # fault a moment before the stop is counted
+        _wait(lambda: arm.counters["stops"] == 1 or None, 30, "the stop counted")
+        assert arm.counters["stops"] == 1
         stop = _wait(
             lambda: next(
                 (t for t in jtc.trajectories if t.points and not np.any(t.points[0].velocities)),
