@@ -18,9 +18,7 @@ from __future__ import annotations
 
 import argparse
 import os
-import pickle
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -28,13 +26,14 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from helpers.worktree import ROOT, revision_tree, run_in_tree  # noqa: E402
+
 OUT = ROOT / "docs" / "bench" / "kernels.md"
 BASELINE = "f38b088"  # the last commit before the compiled kernels
 KINDS = ("plant", "occlusion", "ambiguity", "random")
 STAGES = ("segmentation", "regions", "fusion", "volume", "nbv")
 PLAN = ("segmentation", "regions", "volume", "nbv")  # the issue's "whole plan"
-SRC_DIRS = ("common/src", "edge/src", "planner/src", "arm_bridge/src", "src")
 
 # Run inside each version's tree (its own sources first on sys.path): plan every sequence.
 _WORKER = r"""
@@ -81,12 +80,6 @@ open(out, "wb").write(pickle.dumps((rows, cpu)))
 """
 
 
-def _run_version(tree: Path, job: Path, out: Path) -> tuple[dict, list[dict]]:
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join(str(tree / d) for d in SRC_DIRS))
-    subprocess.run([sys.executable, "-c", _WORKER, str(job)], check=True, env=env, cwd=tree)
-    return pickle.loads(out.read_bytes())
-
-
 def _same(a: dict, b: dict) -> list[str]:
     """Scenes whose plans differ between two versions."""
     bad = []
@@ -122,33 +115,23 @@ def main() -> int:
     a = ap.parse_args()
     cases = [(k, 301 + i) for k in KINDS for i in range(a.scenes)]
     t0 = time.monotonic()
-    with tempfile.TemporaryDirectory() as tmp_s:
-        tmp = Path(tmp_s)
-        base = tmp / "baseline"
-        try:
-            subprocess.run(
-                ["git", "worktree", "add", "--detach", "-q", str(base), a.baseline],
-                cwd=ROOT, check=True,
-            )  # fmt: skip
-        except (OSError, subprocess.CalledProcessError) as e:
-            print(f"bench_kernels: no git worktree of {a.baseline} ({e}); nothing measured")
+    with (
+        tempfile.TemporaryDirectory() as tmp_s,
+        revision_tree(a.baseline, Path(tmp_s) / "baseline", "bench_kernels") as base,
+    ):
+        if base is None:
+            print("bench_kernels: nothing measured")
             return 0
-        try:
-            results = {}
-            load = [os.getloadavg()[0]]
-            # Alternate the versions so that a change in the machine's load hits both.
-            for rep in range(a.reps):
-                for name, tree in (("baseline", base), ("kernels", ROOT)):
-                    job, out = tmp / f"{name}{rep}.job", tmp / f"{name}{rep}.out"
-                    job.write_bytes(pickle.dumps((cases, a.views, STAGES, str(out))))
-                    rows, cpu = _run_version(tree, job, out)
-                    prev = results.get(name, (rows, []))
-                    results[name] = (rows, prev[1] + cpu)
-            load.append(os.getloadavg()[0])
-        finally:
-            subprocess.run(
-                ["git", "worktree", "remove", "--force", str(base)], cwd=ROOT, check=False
-            )
+        tmp = Path(tmp_s)
+        results = {}
+        load = [os.getloadavg()[0]]
+        # Alternate the versions so that a change in the machine's load hits both.
+        for _rep in range(a.reps):
+            for name, tree in (("baseline", base), ("kernels", ROOT)):
+                rows, cpu = run_in_tree(tree, _WORKER, (cases, a.views, STAGES), tmp)
+                prev = results.get(name, (rows, []))
+                results[name] = (rows, prev[1] + cpu)
+        load.append(os.getloadavg()[0])
     (rows_b, cpu_b), (rows_k, cpu_k) = results["baseline"], results["kernels"]
     differ = _same(rows_k, rows_b)
     lines = [

@@ -25,12 +25,11 @@ whose whole loops run side by side with this tree's (a ``git worktree``; ``''``:
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import os
-import pickle
 import platform
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -52,7 +51,10 @@ from plantnbv.system.loop import (
 )
 from plantnbv.system.strategies import get_strategies
 
-OUT = Path(__file__).resolve().parents[1] / "docs" / "bench" / "loop.md"
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from helpers.worktree import ROOT, revision_tree, run_in_tree  # noqa: E402
+
+OUT = ROOT / "docs" / "bench" / "loop.md"
 KINDS = ("plant", "occlusion", "ambiguity", "random")
 RANSAC_PLANES = 5  # planes extracted in turn (the leaves of a start view are a handful)
 RANSAC_DISTANCE_M = 0.003  # inlier band, about the depth noise at working distance
@@ -183,17 +185,7 @@ for seed in seeds:
     rows.append((kind, ms, float(coverage_scores(r).get("coverage_end", float("nan")))))
 open(out, "wb").write(pickle.dumps(rows))
 """
-SRC_DIRS = ("common/src", "edge/src", "planner/src", "arm_bridge/src", "src")
-ROOT = Path(__file__).resolve().parents[1]
 LOOP_BASELINE = "15c0d92"  # the last commit of stop 27, before the compiled arm-bridge kernels
-
-
-def _loops_in(tree: Path, kind: str, seeds: list[int], tmp: Path) -> list:
-    job, out = tmp / "job.pkl", tmp / "out.pkl"
-    job.write_bytes(pickle.dumps((kind, seeds, str(out))))
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join(str(tree / d) for d in SRC_DIRS))
-    subprocess.run([sys.executable, "-c", _LOOP_WORKER, str(job)], check=True, env=env, cwd=tree)
-    return pickle.loads(out.read_bytes())
 
 
 def loop_views(
@@ -215,27 +207,18 @@ def loop_views(
     out: dict[str, list[tuple[str, list[float], float]]] = {"this tree": []}
     with tempfile.TemporaryDirectory() as tmp_s:
         tmp = Path(tmp_s)
-        trees = {"this tree": ROOT}
-        if baseline:
-            try:
-                subprocess.run(
-                    ["git", "worktree", "add", "--detach", "-q", str(tmp / "base"), baseline],
-                    cwd=ROOT, check=True, capture_output=True,
-                )  # fmt: skip
-                trees["baseline"] = tmp / "base"
+        with (
+            revision_tree(baseline, tmp / "base", "bench_loop")
+            if baseline
+            else contextlib.nullcontext()
+        ) as base:
+            trees = {"this tree": ROOT}
+            if base is not None:
+                trees["baseline"] = base
                 out["baseline"] = []
-            except (OSError, subprocess.CalledProcessError) as e:
-                print(f"bench_loop: no git worktree of {baseline} ({e}); no baseline loops")
-        try:
             for kind in kinds:
                 for name, tree in trees.items():
-                    out[name] += _loops_in(tree, kind, seeds, tmp)
-        finally:
-            if "baseline" in trees:
-                subprocess.run(
-                    ["git", "worktree", "remove", "--force", str(trees["baseline"])],
-                    cwd=ROOT, check=False, capture_output=True,
-                )  # fmt: skip
+                    out[name] += run_in_tree(tree, _LOOP_WORKER, (kind, seeds), tmp)
     return out
 
 

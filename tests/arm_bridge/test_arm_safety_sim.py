@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import ast
 import contextlib
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -491,20 +494,39 @@ def test_a_turn_whose_chord_cuts_in_takes_the_arc_first(wam, monkeypatch):
     assert firsts[False] == {"ik"}
 
 
-def test_warm_kernels_compiles_what_planning_uses(wam):
-    """After ``warm_kernels``, planning a move compiles nothing more: the node's first query
-    does not wait for the compiler."""
-    from plantnbv.arm_bridge import analytic_ik, kinematics, planning
+def test_warm_kernels_compiles_what_planning_uses():
+    """After ``warm_kernels``, planning a move compiles (or loads) nothing more: the node's
+    first query does not wait for the compiler. In a fresh process, where no kernel has a
+    signature yet."""
+    code = """
+import numpy as np
+from plantnbv.arm_bridge import analytic_ik, kinematics, planning
+from plantnbv.arm_bridge.ik import IKConfig
+from plantnbv.arm_bridge.model import DEFAULT_START_Q_RAD, WamModel
+from plantnbv.arm_bridge.safety import SafetyConfig
+from plantnbv.arm_bridge.trajectory import TrajectoryLimits
+from plantnbv.common.geometry import look_at, rotate_pose_about
 
-    planning.warm_kernels(wam)
-    kernels = (kinematics._serial_chain, analytic_ik._sweep)
-    before = [len(k.signatures) for k in kernels]
-    assert all(n >= 1 for n in before)
-    rng = np.random.default_rng(3)
-    cfg, lim, ik = SafetyConfig(), TrajectoryLimits(), IKConfig(time_budget_s=1.0)
-    for _ in range(5):
-        T0, G, p = _nbv_goal(rng, wam)
-        r0 = check_reachability(wam, Q0, T0, ik, cfg, np.random.default_rng(0))
-        q = r0.q_rad if r0.reachable else Q0
-        check_reachability(wam, q, G, ik, cfg, np.random.default_rng(0), pivot_m=p, limits=lim)
-    assert [len(k.signatures) for k in kernels] == before
+kernels = (kinematics._serial_chain, analytic_ik._sweep)
+print([len(k.signatures) for k in kernels])
+wam = WamModel()
+planning.warm_kernels(wam)
+before = [len(k.signatures) for k in kernels]
+pivot = np.array([0.55, 0.0, 0.15])
+T0 = look_at(pivot + [0.0, 0.0, 0.2], pivot, up_world=(1.0, 0.0, 0.0))
+q0 = np.array(DEFAULT_START_Q_RAD)
+cfg, lim, ik = SafetyConfig(), TrajectoryLimits(), IKConfig(time_budget_s=1.0)
+for angle_deg in (30.0, 60.0, 110.0, 170.0):  # reached and refused, by every path
+    G = rotate_pose_about(T0, [0.0, 1.0, 0.0], np.radians(angle_deg), pivot)
+    planning.check_reachability(wam, q0, G, ik, cfg, pivot_m=pivot, limits=lim)
+    planning.check_reachability(wam, q0, G, ik, cfg)
+print(before)
+print([len(k.signatures) for k in kernels])
+"""
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True
+    ).stdout.split("\n")
+    fresh, warmed, after = (ast.literal_eval(line) for line in out[:3])
+    assert fresh == [0, 0]  # nothing compiled before
+    assert all(n >= 1 for n in warmed)
+    assert after == warmed

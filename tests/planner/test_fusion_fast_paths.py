@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
+from plantnbv.common.geometry import cross3
 from plantnbv.planner import fusion
 from plantnbv.planner.segmentation import planes_from_moments
 
@@ -38,8 +39,8 @@ def test_cross_and_dots_equal_numpys():
     rng = np.random.default_rng(2)
     a, b = rng.normal(size=(500, 3)), rng.normal(size=(500, 3))
     for x, y in zip(a, b, strict=True):
-        assert np.array_equal(fusion._cross3(x, y), np.cross(x, y))
-        assert np.array_equal(fusion._cross3(x, [1.0, 0.0, 0.0]), np.cross(x, [1.0, 0.0, 0.0]))
+        assert np.array_equal(cross3(x, y), np.cross(x, y))
+        assert np.array_equal(cross3(x, [1.0, 0.0, 0.0]), np.cross(x, [1.0, 0.0, 0.0]))
     assert np.array_equal(fusion._row_dots(a, b), [x @ y for x, y in zip(a, b, strict=True)])
     outer = fusion._outer_dots(a[:40], b[:15])
     assert np.array_equal(outer, [[x @ y for x in a[:40]] for y in b[:15]])

@@ -29,6 +29,7 @@ import numba
 import numpy as np
 
 from plantnbv.arm_bridge.model import SHOULDER_HEIGHT_M, WAM7_DH, WamModel
+from plantnbv.common.geometry import cross3
 
 #: Swivel samples of a sweep (0.5° apart).
 DEFAULT_SWIVEL_SAMPLES = 720
@@ -181,21 +182,14 @@ def _swivel_terms(n_swivel: int) -> tuple[np.ndarray, np.ndarray]:
     return sin_psi, vers_psi
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``np.cross`` of two 3-vectors, the same products and differences without its overhead."""
-    return np.array(
-        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-    )
-
-
 def _align(u: np.ndarray, w: np.ndarray) -> np.ndarray:
     """A rotation taking unit vector ``u`` onto unit vector ``w`` (Rodrigues)."""
-    v = _cross(u, w)
+    v = cross3(u, w)
     c = float(u @ w)
     if c < -1.0 + 1e-12:  # opposite: a half turn about any axis normal to u
-        axis = _cross(u, np.array([1.0, 0.0, 0.0]))
+        axis = cross3(u, [1.0, 0.0, 0.0])
         if np.linalg.norm(axis) < 1e-6:
-            axis = _cross(u, np.array([0.0, 1.0, 0.0]))
+            axis = cross3(u, [0.0, 1.0, 0.0])
         axis /= np.linalg.norm(axis)
         return 2.0 * np.outer(axis, axis) - np.eye(3)
     K = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])

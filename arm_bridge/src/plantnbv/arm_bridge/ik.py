@@ -151,8 +151,7 @@ def _solve_from(
     """
     model = wam.model
     lo, hi = wam.lower_rad, wam.upper_rad
-    q = np.minimum(np.maximum(q0, lo), hi)
-    rhs = np.empty((6, 2))
+    q = np.clip(q0, lo, hi)
     best_norm = np.inf
     best_q = q
     best_e = None
@@ -168,10 +167,8 @@ def _solve_from(
         dM = M.actInv(M_target)  # T(q)^-1 T_target
         e = pin.log6(dM).vector
         # Convergence: test the actual position / rotation residuals (cheap on dM).
-        t = dM.translation
-        er = e[3:]
-        p_err2 = float(t @ t)
-        r_err2 = float(er @ er)
+        p_err2 = float(dM.translation @ dM.translation)
+        r_err2 = float(e[3:] @ e[3:])
         if p_err2 < tol_p2 and r_err2 < tol_r2:
             return True, q, np.sqrt(p_err2), np.sqrt(r_err2), it
         n2 = float(e @ e)
@@ -190,7 +187,8 @@ def _solve_from(
         JJt.flat[::7] += cfg.damping + n2  # + λI
         # (JeJeᵀ + λI) is symmetric positive definite: LAPACK's Cholesky solver (dposv) takes a
         # quarter of numpy.linalg.solve's per-call time at this size, which dominates here
-        grad = (mid - q) * inv_range2  # ascent direction of "away from limits"
+        grad = -(q - mid) * inv_range2  # ascent direction of "away from limits"
+        rhs = np.empty((6, 2))
         rhs[:, 0] = e
         rhs[:, 1] = Je @ grad
         _c, y, info = _dposv(JJt, rhs)
@@ -201,10 +199,10 @@ def _solve_from(
         dq = Je.T @ y[:, 0]
         if cfg.nullspace_gain > 0.0:
             dq += cfg.nullspace_gain * (grad - Je.T @ y[:, 1])
-        m = max(float(dq.max()), -float(dq.min()))
+        m = float(np.abs(dq).max())
         if m > cfg.max_step_rad:
             dq *= cfg.max_step_rad / m
-        q = np.minimum(np.maximum(q + dq, lo), hi)
+        q = (q + dq).clip(lo, hi)
     if best_e is None:
         return False, q, np.inf, np.inf, it
     return False, best_q, np.sqrt(best_e[0]), np.sqrt(best_e[1]), it

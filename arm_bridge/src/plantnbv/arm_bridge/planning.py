@@ -86,9 +86,10 @@ def _check_path(wam: WamModel, traj: Trajectory, limits, safety, pivot_m) -> flo
 
 
 def _chord_cuts_in(T_start: np.ndarray, T_goal: np.ndarray, pivot_m, safety: SafetyConfig) -> bool:
-    """Whether the straight line between the two camera positions breaks the path rules about
-    the pivot (:func:`~plantnbv.arm_bridge.safety.check_camera_positions`): true of a turn
-    about the pivot wider than ``2·acos(1 − margin / distance)`` (~60–80° at 0.2–0.35 m)."""
+    """Whether the straight line between the two camera positions would be refused for coming
+    too near the plant (:func:`~plantnbv.arm_bridge.safety.check_camera_positions`): by the
+    pivot rule, true of a turn about the pivot wider than ``2·acos(1 − margin / distance)``
+    (~60–80° at 0.2–0.35 m)."""
     if pivot_m is None:
         return False
     t = np.linspace(0.0, 1.0, 33)[:, None]
@@ -203,9 +204,9 @@ def plan_goal(
     between two views of the whole plant cuts in towards it, the arc keeps its distance. The
     arc comes first when the straight chord between the two views would itself break the
     pivot rule (a wide turn about the pivot, :func:`_chord_cuts_in`), the back-off paths
-    first otherwise. A plan
-    in ``reuse`` made by :func:`check_reachability` for this very move is returned as it is,
-    and ``reuse`` keeps the backed-off start's IK for the other goals planned from that start.
+    first otherwise. A plan in ``reuse`` made by :func:`check_reachability` for this very move
+    is returned as it is, and ``reuse`` keeps the backed-off start's IK for the other goals
+    planned from that start.
 
     Raises:
         SafetyError: the goal or every path violates a rule (``pivot``, ``workspace``,

@@ -20,6 +20,14 @@ from plantnbv.common.errors import GeometryError
 DistortionLike = "np.ndarray | tuple[float, ...] | None"
 
 
+def cross3(a: np.ndarray | list[float], b: np.ndarray | list[float]) -> np.ndarray:
+    """``np.cross`` of two 3-vectors, the same products and differences in plain floats: a
+    tenth of its per-call cost, for the hot paths that cross one pair at a time."""
+    a0, a1, a2 = np.asarray(a, dtype=float).tolist()
+    b0, b1, b2 = np.asarray(b, dtype=float).tolist()
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def distortion5(distortion: object) -> np.ndarray:
     """Distortion as a (5,) float64 ``k1 k2 p1 p2 k3`` (None → zeros; shorter lists zero-padded).
 

@@ -32,6 +32,7 @@ import numpy as np
 from scipy import stats
 from scipy.spatial import cKDTree
 
+from plantnbv.common.geometry import cross3
 from plantnbv.planner.config import FusionParams
 
 _OFF = 1 << 20
@@ -67,13 +68,6 @@ def _union_sorted(sorted_keys: np.ndarray, keys: np.ndarray) -> np.ndarray:
     if len(new) == 0:
         return sorted_keys
     return np.sort(np.concatenate([sorted_keys, new]))
-
-
-def _cross3(a: np.ndarray | list[float], b: np.ndarray | list[float]) -> np.ndarray:
-    """``np.cross`` of two 3-vectors in plain floats (the same products and differences)."""
-    a0, a1, a2 = np.asarray(a, dtype=float).tolist()
-    b0, b1, b2 = np.asarray(b, dtype=float).tolist()
-    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
 def _row_dots(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -140,7 +134,7 @@ class TrackedLeaf:
         """Cache the plane fitted to the current moments (normal ``n``, centroid ``c``)."""
         # Keep the orientation of the grid's normal (towards the first camera).
         if self._grid_normal is None:
-            self._grid_normal = _cross3(self.u, self.v)
+            self._grid_normal = cross3(self.u, self.v)
         if n @ self._grid_normal < 0:
             n = -n
         self._plane = (float(self.moments[0]), (n, float(-n @ c), c))
@@ -197,9 +191,9 @@ def _moments(p: np.ndarray) -> np.ndarray:
 
 
 def _basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    u = _cross3(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    u = cross3(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
     u /= np.sqrt(u.dot(u))  # as np.linalg.norm
-    return u, _cross3(n, u)
+    return u, cross3(n, u)
 
 
 def _quadric_ss(p: np.ndarray, origin_m: np.ndarray, frame: np.ndarray) -> float:

@@ -51,7 +51,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.spatial import cKDTree
 
-from plantnbv.common.geometry import pixel_rays, rotation_about_axis
+from plantnbv.common.geometry import cross3, pixel_rays, rotation_about_axis
 from plantnbv.common.messages import COVERAGE_GOAL
 from plantnbv.planner import kernels
 from plantnbv.planner.config import NBVParams
@@ -89,13 +89,6 @@ class Candidate(NBVGoalPose):
         return f"{self.axis_rule}{s}{abs(np.degrees(self.angle_rad)):.0f}deg"
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``np.cross`` of two 3-vectors (the same products and differences), without its overhead."""
-    a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
-    b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
-    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
-
-
 def candidate_axes(region: JumpRegion, n_ring: int) -> list[tuple[np.ndarray, str]]:
     """Rotation axes (camera frame, unit, ⟂ m̂) to try for a region, without near-duplicates.
 
@@ -116,14 +109,14 @@ def candidate_axes(region: JumpRegion, n_ring: int) -> list[tuple[np.ndarray, st
         if all(abs(a @ b) < _COS_8DEG for b, _ in out):
             out.append((a, rule))
 
-    add(_cross(region.normal, mhat), "paper")
+    add(cross3(region.normal, mhat), "paper")
     if np.linalg.norm(region.far_direction) > 0.5:
-        add(_cross(-mhat, region.far_direction), "far_side")
+        add(cross3(-mhat, region.far_direction), "far_side")
     base = out[0][0] if out else None
     if base is None:
         x = np.array([1.0, 0.0, 0.0]) - mhat[0] * mhat
         base = x / np.linalg.norm(x)
-    other = _cross(mhat, base)
+    other = cross3(mhat, base)
     for k in range(n_ring):
         phi = np.pi * k / max(n_ring, 1)  # axes over a half turn: signs cover the other half
         add(np.cos(phi) * base + np.sin(phi) * other, "ring")
