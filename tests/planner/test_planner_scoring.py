@@ -161,6 +161,26 @@ def test_the_view_sphere_is_validated():
         _params(sphere_up_world=(0.0, 0.0, 0.0))
     with pytest.raises(PlannerConfigError, match="sphere_azimuths"):
         _params(sphere_azimuths=0)
+    with pytest.raises(PlannerConfigError, match="framing_percentile"):
+        _params(framing_percentile=0.0)
+
+
+@pytest.mark.parametrize("percentile", [100.0, 90.0, 50.0])
+def test_the_framing_distance_fits_the_observed_plant_in_the_narrower_field_of_view(percentile):
+    p, f, res = _plan()
+    pts = res.points_m[np.all(np.isfinite(res.points_m), axis=-1)]
+    nbv = _params(framing_percentile=percentile, max_range_m=2.0).nbv
+    scorer = ViewScorer(p.volume, K, None, 200, 200, nbv, pts)
+    pivot = np.median(scorer.occupied_m, axis=0)
+    r = np.linalg.norm(scorer.occupied_m - pivot, axis=1)
+    half_fov = np.arctan(min(100.0 / K[0, 0], 100.0 / K[1, 1]))
+    want = max(np.percentile(r, percentile) / np.sin(half_fov), nbv.working_distance_m[0])
+    assert np.isclose(scorer.framing_distance_m(pivot), want)
+    # The default frames every occupied voxel: seen from there, all of them lie inside the cone.
+    if percentile == 100.0:
+        assert np.all(r <= scorer.framing_distance_m(pivot) * np.sin(half_fov) + 1e-12)
+        far = ViewScorer(p.volume, K, None, 200, 200, _params(max_range_m=0.2).nbv, pts)
+        assert far.framing_distance_m(pivot) == pytest.approx(max(0.15, 0.75 * 0.2))
 
 
 def test_candidates_near_observed_surface_are_refused():

@@ -230,6 +230,9 @@ class NBVParams:
     coverage_family: str = "sphere"
     sphere_tilts_deg: tuple[float, ...] = (0.0, 20.0, 40.0, 60.0, 80.0)  # from sphere_up_world
     sphere_azimuths: int = 12  # directions per tilt (but 0°) of the view sphere [-]
+    framing_percentile: float = 100.0  # ours: the plant's radius for the view sphere's distance
+    #                          is this percentile of the occupied voxels' distances to its pivot:
+    #                          100 = all the plant seen so far fits in the view (docs/planner.md) [-]
     sphere_up_world: tuple[float, float, float] = (0.0, 0.0, 1.0)  # the sphere's pole (world)
     frontier_prior: bool = False  # ours: frontier area times the volume's surface prior [-]
     ambiguity_move: str = "paper"  # ours: "paper": an ambiguity region gets the paper's move
@@ -256,6 +259,12 @@ class NBVParams:
             "nbv.sphere_tilts_deg",
             self.sphere_tilts_deg,
             "one or more tilts in [0, 180) deg",
+        )
+        _check(
+            0.0 < self.framing_percentile <= 100.0,
+            "nbv.framing_percentile",
+            self.framing_percentile,
+            "0 < percentile <= 100",
         )
         _check(
             self.coverage_candidates_from_move >= 0,

@@ -374,9 +374,9 @@ class ViewScorer:
     def framing_distance_m(self, pivot_world_m: np.ndarray) -> float:
         """Distance from ``pivot_world_m`` at which the observed plant fills the field of view.
 
-        The plant's radius is the 90th percentile of the occupied voxels' distances to the
-        pivot (every view so far); a sphere of that radius fits a cone of half-angle α (the
-        narrower half field of view) at radius / sin α. Kept between the working distance's
+        The plant's radius is the ``framing_percentile`` (default 100: the farthest) of the
+        occupied voxels' distances to the pivot (every view so far); a sphere of that radius
+        fits a cone of half-angle α (the narrower half field of view) at radius / sin α. Kept between the working distance's
         lower bound and 3/4 of the prediction's range (``max_range_m``): the view must still
         see the plant's far side.
         """
@@ -385,7 +385,9 @@ class ViewScorer:
         occ = self.occupied_m
         if not len(occ):
             return lo
-        radius = float(np.percentile(np.linalg.norm(occ - pivot_world_m, axis=1), 90.0))
+        radius = float(
+            np.percentile(np.linalg.norm(occ - pivot_world_m, axis=1), p.framing_percentile)
+        )
         alpha = math.atan(min(0.5 * self.width / self.K[0, 0], 0.5 * self.height / self.K[1, 1]))
         return float(min(max(radius / math.sin(alpha), lo), far))
 
