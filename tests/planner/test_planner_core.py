@@ -54,6 +54,34 @@ def test_one_leaf_in_view_of_a_plant_of_several_is_not_the_single_leaf_stop():
     assert r.goal is not None and r.strategy == "ours_coverage", r.reason
 
 
+def test_a_later_view_without_planes_gets_a_coverage_view_from_the_plant_seen_so_far():
+    # The plant's leaves seen edge-on from its side, say: no plane in this frame, but the
+    # plant is in the volume, so ``ours`` looks on with a coverage view and says why.
+    f = syn.occlusion_scene()
+    boxed = np.full_like(f.flags, 5)  # every pixel measured but out of the box: no planes
+    fresh = Planner()
+    r = fresh.plan(f.depth_m, boxed, f.K, np.eye(4))
+    assert r.goal is None and r.stop_code is StopCode.NO_PLANES  # nothing seen before: stop
+    p = Planner()
+    assert p.plan(f.depth_m, f.flags, f.K, np.eye(4)).goal is not None
+    used, frames = p.views_used, p.volume.frames
+    r = p.plan(f.depth_m, boxed, f.K, np.eye(4))
+    assert r.goal is not None and r.strategy == "ours_coverage", r.reason
+    assert r.stop_code is StopCode.NONE and not r.done
+    assert "no planes here" in r.reason and "this view: no planes" in r.notes
+    assert p.views_used == used + 1 and p.volume.frames == frames + 1  # integrated, charged
+    assert r.timings_s["nbv"] > 0.0
+    # The paper's rules keep their stop; so does a spent view budget.
+    paper = Planner(_params(strategy="paper45"))
+    assert paper.plan(f.depth_m, f.flags, f.K, np.eye(4)).goal is not None
+    r = paper.plan(f.depth_m, boxed, f.K, np.eye(4))
+    assert r.goal is None and r.stop_code is StopCode.NO_PLANES
+    spent = Planner(PlannerParams().with_overrides({"nbv.max_views": 1}))
+    assert spent.plan(f.depth_m, f.flags, f.K, np.eye(4)).goal is not None
+    r = spent.plan(f.depth_m, boxed, f.K, np.eye(4))
+    assert r.goal is None and r.stop_code is StopCode.NO_PLANES
+
+
 def test_goal_and_view_budget():
     f = syn.occlusion_scene()
     p = Planner(_params(max_views=1))

@@ -337,7 +337,7 @@ class Planner:
         timings["segmentation"], cpu["segmentation"] = t1 - t0, c1 - c0
         if not seg.leaves:
             timings["regions"] = timings["nbv"] = 0.0
-            return _stopped(
+            stopped = _stopped(
                 seg.labels,
                 "no planes",
                 StopCode.NO_PLANES,
@@ -345,9 +345,11 @@ class Planner:
                 cpu_timings_s=cpu,
                 points_m=seg.points_m,
             )
+            # Its depths are real (leaves edge-on, say): the volume learns from the frame.
+            return self._coverage_instead(stopped, depth, fl, Km, T, distortion, commit, True)
         if why := implausible_segmentation(seg, p.segmentation):
             timings["regions"] = timings["nbv"] = 0.0
-            return _stopped(
+            stopped = _stopped(
                 empty,
                 why,
                 StopCode.NOT_A_PLANT,
@@ -356,6 +358,7 @@ class Planner:
                 cpu_timings_s=cpu,
                 points_m=seg.points_m,
             )
+            return self._coverage_instead(stopped, depth, fl, Km, T, distortion, commit, False)
         regions = find_regions(fl, seg.labels, seg.points_m, seg.leaves, p.regions)
         t2, c2 = time.perf_counter(), time.thread_time()
         timings["regions"], cpu["regions"] = t2 - t1, c2 - c1
@@ -417,6 +420,42 @@ class Planner:
         result.score, result.score_terms = ctx.score, ctx.score_terms
         result.stop_code = StopCode.NONE if goal is not None else ctx.stop_code
         return result
+
+    def _coverage_instead(
+        self, stopped: PlanResult, depth, fl, K, T, distortion, commit: bool, integrate: bool
+    ) -> PlanResult:
+        """A coverage view from the plant seen so far, for a frame without usable planes.
+
+        A later view of a plant already in the volume can show no plane, or too little plane
+        support to pass for a plant: its leaves seen edge-on from the side, say. The plant is
+        still there, and the view sphere's candidates need the volume, not this frame's planes,
+        so ``ours`` (with ``nbv.coverage_views``) goes on with a coverage view and its reason
+        says why; the frame's ``stop_code`` stays in the notes. ``integrate``: add the frame to
+        the volume first (a frame without planes; not one that does not look like a plant).
+        Without a volume (the plant's first frame), or when no coverage view is found, the stop
+        stands.
+        """
+        nbv = self.params.nbv
+        if self.volume is None or nbv.strategy != "ours" or not nbv.coverage_views:
+            return stopped
+        if self.views_used >= nbv.max_views:
+            return stopped
+        t0, c0 = time.perf_counter(), time.thread_time()
+        if integrate:
+            self.volume.integrate(depth, fl, K, T, distortion)
+        assert stopped.points_m is not None  # the stops after segmentation carry the points
+        ctx = _FrameContext(K, distortion, depth.shape, stopped.points_m, fl)
+        notes = [f"this view: {stopped.reason}"]
+        goal, reason = self._choose_coverage(T, ctx, notes, commit, why=f"{stopped.reason} here")
+        stopped.timings_s["nbv"] = time.perf_counter() - t0
+        stopped.cpu_timings_s["nbv"] = time.thread_time() - c0
+        stopped.notes = notes
+        if goal is None:
+            return stopped
+        stopped.goal, stopped.reason, stopped.done = goal, reason, False
+        stopped.strategy, stopped.stop_code = ctx.strategy, StopCode.NONE
+        stopped.score, stopped.score_terms = ctx.score, ctx.score_terms
+        return stopped
 
     def _integrate(self, depth, fl, K, T, distortion, seg, box_world_m) -> None:
         """Add the frame to the volume (made at the first frame of the plant)."""
