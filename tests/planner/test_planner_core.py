@@ -70,7 +70,7 @@ def test_a_later_view_without_planes_gets_a_coverage_view_from_the_plant_seen_so
     assert r.stop_code is StopCode.NONE and not r.done
     assert "no planes here" in r.reason and "this view: no planes" in r.notes
     assert p.views_used == used + 1 and p.volume.frames == frames + 1  # integrated, charged
-    assert r.timings_s["nbv"] > 0.0
+    assert r.timings_s["nbv"] > 0.0 and r.timings_s["volume"] > 0.0
     # The paper's rules keep their stop; so does a spent view budget.
     paper = Planner(_params(strategy="paper45"))
     assert paper.plan(f.depth_m, f.flags, f.K, np.eye(4)).goal is not None

@@ -179,8 +179,12 @@ def test_the_framing_distance_fits_the_observed_plant_in_the_narrower_field_of_v
     # The default frames every occupied voxel: seen from there, all of them lie inside the cone.
     if percentile == 100.0:
         assert np.all(r <= scorer.framing_distance_m(pivot) * np.sin(half_fov) + 1e-12)
-        far = ViewScorer(p.volume, K, None, 200, 200, _params(max_range_m=0.2).nbv, pts)
-        assert far.framing_distance_m(pivot) == pytest.approx(max(0.15, 0.75 * 0.2))
+        # Beyond 3/4 of the prediction's range the distance is clamped there.
+        lo = nbv.working_distance_m[0]
+        assert want > lo
+        rng_m = 0.5 * (lo + want) / 0.75  # its clamp lies between the lower bound and want
+        far = ViewScorer(p.volume, K, None, 200, 200, _params(max_range_m=rng_m).nbv, pts)
+        assert far.framing_distance_m(pivot) == pytest.approx(0.75 * rng_m)
 
 
 def test_candidates_near_observed_surface_are_refused():

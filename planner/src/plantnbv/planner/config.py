@@ -232,7 +232,8 @@ class NBVParams:
     sphere_azimuths: int = 12  # directions per tilt (but 0°) of the view sphere [-]
     framing_percentile: float = 100.0  # ours: the plant's radius for the view sphere's distance
     #                          is this percentile of the occupied voxels' distances to its pivot:
-    #                          100 = all the plant seen so far fits in the view (docs/planner.md) [-]
+    #                          100 = frame all the plant seen so far, up to the range clamp
+    #                          (0.45 m, reached on dev plants; docs/planner.md) [-]
     sphere_up_world: tuple[float, float, float] = (0.0, 0.0, 1.0)  # the sphere's pole (world)
     frontier_prior: bool = False  # ours: frontier area times the volume's surface prior [-]
     ambiguity_move: str = "paper"  # ours: "paper": an ambiguity region gets the paper's move

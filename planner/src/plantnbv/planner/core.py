@@ -443,6 +443,9 @@ class Planner:
         t0, c0 = time.perf_counter(), time.thread_time()
         if integrate:
             self.volume.integrate(depth, fl, K, T, distortion)
+            t1, c1 = time.perf_counter(), time.thread_time()
+            stopped.timings_s["volume"], stopped.cpu_timings_s["volume"] = t1 - t0, c1 - c0
+            t0, c0 = t1, c1
         assert stopped.points_m is not None  # the stops after segmentation carry the points
         ctx = _FrameContext(K, distortion, depth.shape, stopped.points_m, fl)
         notes = [f"this view: {stopped.reason}"]

@@ -376,9 +376,9 @@ class ViewScorer:
 
         The plant's radius is the ``framing_percentile`` (default 100: the farthest) of the
         occupied voxels' distances to the pivot (every view so far); a sphere of that radius
-        fits a cone of half-angle α (the narrower half field of view) at radius / sin α. Kept between the working distance's
-        lower bound and 3/4 of the prediction's range (``max_range_m``): the view must still
-        see the plant's far side.
+        fits a cone of half-angle α (the narrower half field of view) at radius / sin α. Kept
+        between the working distance's lower bound and 3/4 of the prediction's range
+        (``max_range_m``): the view must still see the plant's far side.
         """
         p = self.params
         lo, far = p.working_distance_m[0], 0.75 * p.max_range_m
