@@ -35,6 +35,22 @@ def test_flags_of_a_step_and_depth_untouched():
     assert flag_counts(flags)["jump_edge"] == H
 
 
+def test_the_noise_test_measures_the_noise_from_the_amplitude():
+    # A noiseless step keeps its flags with the noise test on (σ measured as 0 → the angle test
+    # alone); on a noisy far plane of low amplitude the noise test removes the false flags.
+    depth, amp = step_frame()
+    on = compute_flags(depth, amp, K, DIST, np.eye(4))
+    off = compute_flags(depth, amp, K, DIST, np.eye(4), FilterParams(noise_sigmas=0.0))
+    assert np.array_equal(on, off)
+    rng = np.random.default_rng(4)
+    amp = np.full((H, W), 300.0, dtype=np.float32)
+    noisy = (0.45 + rng.normal(0.0, 1.3 / 300.0, (H, W))).astype(np.float32)
+    on = compute_flags(noisy, amp, K, DIST, np.eye(4))
+    off = compute_flags(noisy, amp, K, DIST, np.eye(4), FilterParams(noise_sigmas=0.0))
+    assert np.count_nonzero(off & PixelFlag.JUMP_EDGE) > 200
+    assert np.count_nonzero(on & PixelFlag.JUMP_EDGE) < 10
+
+
 def test_box_in_camera_frame():
     depth, amp = step_frame()
     p = FilterParams(box_min_m=(-1, -1, 0.1), box_max_m=(1, 1, 0.3), box_frame="camera")

@@ -18,6 +18,7 @@ from plantnbv.edge.jump_edge import (
     STEEP_LINES,
     STEEP_SPAN_PX,
     JumpEdgeParams,
+    depth_noise_from_amplitude,
     detect_jump_edges,
     detect_jump_edges_loop,
     triangle_angles_deg,
@@ -211,9 +212,10 @@ def test_angles_match_geometry_on_a_frontal_plane():
     invalid_as_far=st.booleans(),
     steep_ratio=st.sampled_from([0.0, 0.35, 0.7]),
     slope=st.sampled_from([0.0, 0.006]),
+    noise_sigmas=st.sampled_from([0.0, 3.0]),
 )
 def test_vectorised_matches_plain_loop(
-    seed, agg, nb, threshold, min_jump, isolated, invalid_as_far, steep_ratio, slope
+    seed, agg, nb, threshold, min_jump, isolated, invalid_as_far, steep_ratio, slope, noise_sigmas
 ):
     rng = np.random.default_rng(seed)
     h, w = rng.integers(1, 14), rng.integers(1, 14)
@@ -232,9 +234,11 @@ def test_vectorised_matches_plain_loop(
         isolated=isolated,
         invalid_as_far=invalid_as_far,
         steep_ratio=steep_ratio,
+        noise_sigmas=noise_sigmas,
     )
-    vec = detect_jump_edges(depth, K, dist, p)
-    ref = detect_jump_edges_loop(depth, K, dist, p)
+    sigma = rng.choice([0.0005, 0.003], size=(h, w))
+    vec = detect_jump_edges(depth, K, dist, p, sigma)
+    ref = detect_jump_edges_loop(depth, K, dist, p, sigma)
     # float32 vs float64 may disagree only for pairs within rounding of the threshold
     assert np.count_nonzero(vec != ref) <= max(1, depth.size // 100)
 
@@ -258,6 +262,8 @@ def test_float32_and_float64_inputs_agree():
         {"min_jump_m": -0.1},
         {"steep_ratio": 1.0},
         {"steep_ratio": -0.1},
+        {"noise_sigmas": -1.0},
+        {"noise_sigmas": float("nan")},
     ],
 )
 def test_bad_parameters_raise(kwargs):
@@ -280,3 +286,50 @@ def test_all_nan_and_tiny_images():
     assert not detect_jump_edges(np.full((H, W), np.nan), K_CAMCUBE, DIST_CAMCUBE).any()
     assert not detect_jump_edges(np.ones((1, 1)), K_CAMCUBE).any()
     assert detect_jump_edges(np.ones((1, 5)), K_CAMCUBE).shape == (1, 5)
+
+
+def _noisy_far_frame(seed: int, c_m: float = 1.3):
+    """A frontal plane at 0.45 m with a plane 8 cm nearer on its left and a column of mixed
+    pixels between them (a real step), with ToF-like noise σ = c / A: amplitude 300 (σ ≈ 4.3 mm,
+    a dark leaf far away) on the top half, 1200 (σ ≈ 1.1 mm) on the bottom half."""
+    rng = np.random.default_rng(seed)
+    depth = np.full((H, W), 0.45)
+    depth[:, :100] = 0.37
+    depth[:, 100] = 0.37 + rng.uniform(0.3, 0.7, H) * 0.08
+    amp = np.full((H, W), 300.0)
+    amp[100:] = 1200.0
+    sigma = c_m / amp
+    return depth + rng.normal(0.0, 1.0, (H, W)) * sigma, amp, sigma
+
+
+def test_depth_noise_from_amplitude_measures_the_noise_of_the_frame():
+    depth, amp, sigma = _noisy_far_frame(1)
+    est, c = depth_noise_from_amplitude(depth, amp)
+    # the step column and the amplitude border are a minority: the median ignores them
+    assert c == pytest.approx(1.3, rel=0.1)
+    assert np.allclose(est, sigma, rtol=0.1)
+    depth[5, 5] = np.nan
+    amp[6, 6] = 0.0
+    est, _ = depth_noise_from_amplitude(depth, amp)
+    assert np.isinf(est[5, 5]) and np.isinf(est[6, 6]) and np.isfinite(est[7, 7])
+    none, c0 = depth_noise_from_amplitude(np.full((H, W), np.nan), amp)
+    assert c0 == 0.0 and np.isinf(none).all()
+
+
+@pytest.mark.parametrize("seed", [2, 3])
+def test_noise_test_drops_the_flags_of_noise_and_keeps_the_real_step(seed):
+    depth, amp, _ = _noisy_far_frame(seed)
+    est, _ = depth_noise_from_amplitude(depth, amp)
+    plain = detect_jump_edges(depth, K_CAMCUBE, None, JumpEdgeParams(noise_sigmas=0.0))
+    noisy = detect_jump_edges(depth, K_CAMCUBE, None, JumpEdgeParams(), est)
+    far_plane = np.zeros((H, W), bool)
+    far_plane[5:95, 110:195] = True  # plain surface, σ ≈ 4.3 mm
+    assert plain[far_plane].sum() > 50  # the angle test alone flags the noise ...
+    assert noisy[far_plane].sum() <= 2  # ... the noise test does not
+    # the mixed pixels of the step, ≥ 2.4 cm from either side: > 3 σ of the pair's noise
+    assert noisy[5:195, 100].mean() > 0.95
+    assert plain[5:195, 100].mean() > 0.95
+    # without a noise image the test is off, whatever noise_sigmas says
+    assert np.array_equal(detect_jump_edges(depth, K_CAMCUBE, None, JumpEdgeParams()), plain)
+    with pytest.raises(InputError, match="noise_std_m"):
+        detect_jump_edges(depth, K_CAMCUBE, None, JumpEdgeParams(), est[:10])

@@ -1,12 +1,14 @@
 """JUMP_EDGE against the simulator's ground-truth mixed-pixel mask, and the snapshot command.
 
-The defaults (aggregation "both", 8-neighbourhood, 12°, minimum jump 3 mm) were chosen on other
+The defaults (aggregation "both", 8-neighbourhood, 12°, minimum jump 3 mm, and a step above 3 σ of
+the depth noise measured from the amplitude) were chosen on other
 seeds for what the planner needs downstream (docs/edge.md, "System defaults": the more precise
 4-neighbour 6° setting loses most of the small depth steps between two merged leaves, so the
 ambiguity scene rarely gave a goal, and 12° against 10° raised the resolved ambiguity scenes from
 93 to 95 of 100); these tests use held-out seeds. Thresholds sit a little below the measured
-values (noise off: P 0.91, R 0.84; noise on: P 0.49, R 0.88; recall of the mixed pixels that lie
-≥ 1 cm from every adjacent pure surface: 0.99 / 0.99). Recall is below the
+values (noise off: P 0.92, R 0.83; noise on: P 0.94, R 0.79; recall of the mixed pixels that lie
+≥ 1 cm from every adjacent pure surface: 0.99 / 0.96). Without the noise test the noise-on
+figures were P 0.49, R 0.87 (docs/edge.md, "Noise"). Recall is below the
 0.9 target: part of the simulator's mixed pixels (footprint spanning > 5 mm) land within a few mm
 of one of the two surfaces, closer than the ~3 mm phase noise, and no depth-only test can tell
 them from pure pixels; docs/edge.md gives the breakdown.
@@ -24,7 +26,11 @@ sim = pytest.importorskip("plantnbv.edge.sim", reason="the simulator extra is no
 
 from helpers.timing import generous_timeout_s  # noqa: E402
 from plantnbv.common.messages import PixelFlag  # noqa: E402
-from plantnbv.edge.jump_edge import JumpEdgeParams, detect_jump_edges  # noqa: E402
+from plantnbv.edge.jump_edge import (  # noqa: E402
+    JumpEdgeParams,
+    depth_noise_from_amplitude,
+    detect_jump_edges,
+)
 
 pytestmark = pytest.mark.slow
 
@@ -65,7 +71,8 @@ def scores(frames, params: JumpEdgeParams, noise: bool):
     tp = fp = fn = tps = ns = 0
     for nf, noisy, sep in frames:
         res = noisy if noise else nf
-        m = detect_jump_edges(res.depth_m, res.K, res.distortion, params)
+        noise_m = depth_noise_from_amplitude(res.depth_m, res.amplitude)[0]
+        m = detect_jump_edges(res.depth_m, res.K, res.distortion, params, noise_m)
         g = res.gt_mixed & np.isfinite(res.depth_m)
         s = sep & np.isfinite(res.depth_m)
         tp += int((m & g).sum())
@@ -77,7 +84,7 @@ def scores(frames, params: JumpEdgeParams, noise: bool):
 
 
 @pytest.mark.parametrize(
-    "noise, p_min, r_min, r_sep_min", [(False, 0.88, 0.80, 0.95), (True, 0.45, 0.84, 0.95)]
+    "noise, p_min, r_min, r_sep_min", [(False, 0.88, 0.80, 0.95), (True, 0.90, 0.75, 0.92)]
 )
 def test_precision_and_recall_against_mixed_pixels(frames, noise, p_min, r_min, r_sep_min):
     precision, recall, recall_sep = scores(frames, JumpEdgeParams(), noise)
@@ -92,6 +99,13 @@ def test_the_chosen_aggregation_beats_any_neighbour_on_precision(frames):
     p_any, r_any, _ = scores(frames, JumpEdgeParams(aggregation="any"), True)
     assert p_both > p_any + 0.3
     assert r_any >= r_both
+
+
+def test_the_noise_test_removes_the_noise_flags_and_keeps_the_separable_mixed_pixels(frames):
+    p_on, _, rs_on = scores(frames, JumpEdgeParams(), True)
+    p_off, _, rs_off = scores(frames, JumpEdgeParams(noise_sigmas=0.0), True)
+    assert p_on > p_off + 0.3  # measured: 0.94 against 0.49
+    assert rs_on >= rs_off - 0.05  # 0.96 against 0.99
 
 
 def test_flags_on_a_sim_frame_keep_every_pixel(frames):

@@ -61,6 +61,12 @@ def _add_filter_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--min-jump-m", type=float, help="minimum step along the ray [m] (0.003)")
     g.add_argument("--no-isolated", action="store_true", help="do not flag lone flying pixels")
     g.add_argument(
+        "--noise-sigmas",
+        type=float,
+        help="a jump must exceed this many σ of the depth noise measured from the amplitude "
+        "(3; 0: off)",
+    )
+    g.add_argument(
         "--box",
         type=float,
         nargs=6,
@@ -79,6 +85,7 @@ def _filter_overrides(ns: argparse.Namespace) -> dict:
         "aggregation": ns.aggregation,
         "min_jump_m": ns.min_jump_m,
         "isolated": False if ns.no_isolated else None,
+        "noise_sigmas": ns.noise_sigmas,
         "box_frame": ns.box_frame,
         "min_amplitude": ns.min_amplitude,
         "saturation_amplitude": ns.saturation_amplitude,

@@ -19,7 +19,12 @@ from plantnbv.common.frames import check_frame_arrays
 from plantnbv.common.geometry import pixel_rays
 from plantnbv.common.messages import PixelFlag
 from plantnbv.edge.errors import InputError
-from plantnbv.edge.jump_edge import AGGREGATIONS, JumpEdgeParams, detect_jump_edges
+from plantnbv.edge.jump_edge import (
+    AGGREGATIONS,
+    JumpEdgeParams,
+    depth_noise_from_amplitude,
+    detect_jump_edges,
+)
 
 BOX_FRAMES = ("world", "camera")
 
@@ -55,6 +60,8 @@ class FilterParams:
         invalid_as_far: an invalid neighbour counts as a far grazing neighbour.
         steep_ratio: the steep-surface test of the jump-edge filter (0 = off): flagged pixels
             on a surface that keeps its slope on both sides lose the flag.
+        noise_sigmas: the jump-edge filter's noise test (0 = off): a step must also exceed this
+            many σ of the two pixels' depth noise, measured from the amplitude.
         box_min_m: lower corner (x, y, z) of the plant's bounding box [m], or None (no box).
         box_max_m: upper corner (x, y, z) of the box [m], or None.
         box_frame: frame of the box: ``world`` (the WAM base) or ``camera`` (optical frame).
@@ -72,6 +79,7 @@ class FilterParams:
     isolated: bool = JumpEdgeParams.isolated
     invalid_as_far: bool = JumpEdgeParams.invalid_as_far
     steep_ratio: float = JumpEdgeParams.steep_ratio
+    noise_sigmas: float = JumpEdgeParams.noise_sigmas
     box_min_m: tuple[float, float, float] | None = None
     box_max_m: tuple[float, float, float] | None = None
     box_frame: str = "world"
@@ -230,7 +238,9 @@ def compute_flags(
     flags = np.zeros(depth.shape, dtype=np.uint8)
     flags[valid] = _VALID
     if valid.any():
-        jump = detect_jump_edges(depth, Kc, distortion, p.jump_edge())
+        jp = p.jump_edge()
+        noise = depth_noise_from_amplitude(depth, amp)[0] if jp.noise_sigmas > 0 else None
+        jump = detect_jump_edges(depth, Kc, distortion, jp, noise)
         flags[jump] |= _JUMP
         if p.has_box:
             out = box_mask(depth, Kc, distortion, T, p.box_min_m, p.box_max_m, p.box_frame)

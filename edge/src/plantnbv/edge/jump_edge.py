@@ -33,6 +33,16 @@ pixel in front of or behind a surface), and ``min_jump_m`` requires a minimum ju
 the farther point's ray) for a pair to count as grazing, which keeps ToF phase noise on steep
 surfaces from tripping the angle test. Pixels are only flagged here; nothing is deleted.
 
+**Noise** (``noise_sigmas`` > 0). ToF depth noise grows as the amplitude falls (with the square
+of the distance, and on dark leaves): a CamCube pixel at 0.45 m has about three times the noise
+of one at 0.28 m. A fixed ``min_jump_m`` then lets the noise itself trip the angle test on plain
+leaf surface: neighbours ~1.5 mm apart need only a ~7 mm range difference to look grazing, and
+two pixels with 4 mm noise each differ by that in a fifth of the pairs. Those false flags are
+scattered across the leaves of a far view, and each one takes a whole normal window out of the
+planner's segmentation (docs/edge.md, "Noise"). The noise test asks a pair's step to exceed also
+``noise_sigmas`` × √(σ_a² + σ_b²), with each pixel's σ measured from the frame
+(:func:`depth_noise_from_amplitude`): a step the noise explains is not a jump.
+
 **Steep surfaces** (``steep_ratio`` > 0). A surface seen at incidence θ > 90° − ξ_th is grazing
 for the angle test although it has no depth discontinuity: every pixel of a leaf seen edge-on has
 a nearer neighbour on one side and a farther one on the other, exactly like a mixed pixel. What
@@ -101,6 +111,10 @@ class JumpEdgeParams:
         steep_ratio: the steep-surface test (module docstring): the share of the inner slope
             that the slopes on both sides must keep for a flagged pixel to count as a steep
             surface and lose its flag, in (0, 1); 0 = off (the plain angle test).
+        noise_sigmas: the noise test (module docstring, "Noise"): a pair's step must also
+            exceed this many standard deviations of the difference of its two depths' noise,
+            predicted per pixel from the amplitude (:func:`depth_noise_from_amplitude`);
+            0 = off.
     """
 
     threshold_deg: float = 12.0  # measured choice, docs/edge.md ("System defaults")
@@ -110,6 +124,7 @@ class JumpEdgeParams:
     isolated: bool = True
     invalid_as_far: bool = False
     steep_ratio: float = 0.35  # measured choice, docs/edge.md ("Leaves seen edge-on")
+    noise_sigmas: float = 3.0  # measured choice, docs/edge.md ("Noise")
 
     def __post_init__(self) -> None:
         if not (
@@ -134,6 +149,12 @@ class JumpEdgeParams:
             and 0.0 <= self.steep_ratio < 1.0
         ):
             raise InputError(f"steep_ratio must be in [0, 1) (0 = off), got {self.steep_ratio}")
+        if not (
+            isinstance(self.noise_sigmas, (int, float))
+            and math.isfinite(self.noise_sigmas)
+            and 0.0 <= self.noise_sigmas <= 10.0
+        ):
+            raise InputError(f"noise_sigmas must be in [0, 10] (0 = off), got {self.noise_sigmas}")
 
     def to_dict(self) -> dict:
         """The parameters as a plain dict (for messages and reports)."""
@@ -221,6 +242,7 @@ def detect_jump_edges(
     K: np.ndarray,
     distortion=None,
     params: JumpEdgeParams | None = None,
+    noise_std_m: np.ndarray | None = None,
 ) -> np.ndarray:
     """Flag the jump-edge (mixed / flying) pixels of a depth image.
 
@@ -234,6 +256,9 @@ def detect_jump_edges(
         K: 3×3 camera matrix of the image.
         distortion: Brown–Conrady ``[k1, k2, p1, p2, k3]`` or None.
         params: test parameters (defaults: :class:`JumpEdgeParams`).
+        noise_std_m: (H, W) predicted depth noise σ per pixel [m] for the noise test
+            (``params.noise_sigmas`` > 0), e.g. :func:`depth_noise_from_amplitude`; None: no
+            noise test.
 
     Returns:
         (H, W) bool mask, True on jump-edge pixels (always False on invalid pixels).
@@ -253,6 +278,16 @@ def detect_jump_edges(
         r = dflat.astype(np.float32) * norm
         r[~valid] = np.nan
     min_jump = np.float32(p.min_jump_m)
+    noise_var = None
+    if p.noise_sigmas > 0 and noise_std_m is not None:
+        sig = np.asarray(noise_std_m, dtype=np.float32)
+        if sig.shape != depth.shape:
+            raise InputError(
+                f"noise_std_m must have the depth's shape {depth.shape}, got {sig.shape}"
+            )
+        noise_var = np.square(np.nan_to_num(sig.reshape(-1), nan=0.0, posinf=0.0)) * np.float32(
+            p.noise_sigmas**2
+        )
     pairs = PAIRS_4 if p.neighbourhood == 4 else PAIRS_8
 
     nearer = np.zeros(n, dtype=bool)  # a grazing neighbour nearer than the pixel
@@ -269,6 +304,8 @@ def detect_jump_edges(
             r_near = np.minimum(ra, rb)
             jump = r_far - r_near * geo.cos_phi
             lim = np.maximum(r_near * geo.sin_over_tan, min_jump)
+            if noise_var is not None:
+                np.maximum(lim, np.sqrt(noise_var[: n - s] + noise_var[s:]), out=lim)
             graz = jump > lim
             fl = jump <= lim
             a_behind = ra > rb  # a is the farther point of the pair
@@ -304,6 +341,55 @@ def detect_jump_edges(
         fx = float(np.asarray(K, dtype=np.float64)[0, 0])
         mask &= ~steep_surface(r.reshape(height, width), fx, p, where=mask)
     return mask
+
+
+def depth_noise_from_amplitude(
+    depth_m: np.ndarray, amplitude: np.ndarray
+) -> tuple[np.ndarray, float]:
+    """Per-pixel depth noise σ [m] of a ToF frame, measured from the frame itself.
+
+    A continuous-wave ToF camera's depth noise falls with the signal amplitude: σ_z ∝ 1/A to
+    first order (Lange & Seitz, "Solid-state time-of-flight range camera", IEEE JQE 37(3), 2001;
+    Frank et al., "Theoretical and experimental error analysis of continuous-wave time-of-flight
+    range cameras", Opt. Eng. 48(1), 2009). The constant is not assumed but measured per frame:
+    ``σ_z = c / A`` with ``c`` the robust spread (1.4826 × median absolute value) of
+    ``A · (z − mean of the 8 neighbours)`` over the pixels whose 8 neighbours are all valid,
+    scaled by 1/√(1 + 1/8) (the residual's variance on a plane: σ² + σ²/8). Depth steps and
+    curved surfaces inflate a minority of the residuals; the median ignores them.
+
+    Args:
+        depth_m: (H, W) z-depth [m], NaN (or ≤ 0) = invalid.
+        amplitude: (H, W) modulation amplitude (any positive unit).
+
+    Returns:
+        ``(sigma_m, c)``: (H, W) float32 σ [m] (``inf`` where the depth or the amplitude is
+        invalid), and the fitted constant ``c`` [m · amplitude unit] (0 when no pixel has 8
+        valid neighbours, and then σ = 0: no noise test).
+    """
+    z = np.asarray(depth_m, dtype=np.float32)
+    a = np.asarray(amplitude, dtype=np.float32)
+    with np.errstate(invalid="ignore"):
+        valid = (z > 0) & np.isfinite(a) & (a > 0)
+    height, width = z.shape
+    zp = np.zeros((height + 2, width + 2), np.float32)
+    zp[1:-1, 1:-1] = np.where(valid, z, np.float32(0.0))
+    vp = np.zeros((height + 2, width + 2), bool)
+    vp[1:-1, 1:-1] = valid
+    ring_sum = np.zeros((height, width), np.float32)
+    inner = valid.copy()
+    for dr in (0, 1, 2):
+        for dc in (0, 1, 2):
+            if dr == 1 and dc == 1:
+                continue
+            ring_sum += zp[dr : dr + height, dc : dc + width]
+            inner &= vp[dr : dr + height, dc : dc + width]
+    if not inner.any():
+        return np.where(valid, np.float32(0.0), np.float32(np.inf)), 0.0
+    e = (z[inner] - ring_sum[inner] / np.float32(8.0)) * a[inner]
+    c = float(1.4826 * np.median(np.abs(e)) / math.sqrt(1.0 + 1.0 / 8.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sigma = np.where(valid, np.float32(c) / a, np.float32(np.inf)).astype(np.float32)
+    return sigma, c
 
 
 def _steep_limit(r: np.ndarray, fx: float, p: JumpEdgeParams) -> np.ndarray:
@@ -430,6 +516,7 @@ def detect_jump_edges_loop(
     K: np.ndarray,
     distortion=None,
     params: JumpEdgeParams | None = None,
+    noise_std_m: np.ndarray | None = None,
 ) -> np.ndarray:
     """Plain per-pixel loop implementation of :func:`detect_jump_edges` (reference, benchmark).
 
@@ -445,6 +532,9 @@ def detect_jump_edges_loop(
     except GeometryError as exc:
         raise InputError(f"bad camera geometry: {exc}") from exc
     th = p.threshold_deg
+    sig = None
+    if p.noise_sigmas > 0 and noise_std_m is not None:
+        sig = np.nan_to_num(np.asarray(noise_std_m, dtype=np.float64), nan=0.0, posinf=0.0)
     offsets = _NEIGHBOURS_4 if p.neighbourhood == 4 else _NEIGHBOURS_8
     mask = np.zeros((height, width), dtype=bool)
     for i in range(height):
@@ -473,7 +563,11 @@ def detect_jump_edges_loop(
                 sin_phi = math.sqrt(1.0 - cos_phi * cos_phi)
                 r_far, r_near = (ri, rn) if ri >= rn else (rn, ri)
                 xi_far = math.degrees(math.atan2(r_near * sin_phi, r_far - r_near * cos_phi))
-                if xi_far < th and r_far - r_near * cos_phi > p.min_jump_m:
+                step = r_far - r_near * cos_phi
+                noisy = sig is not None and step <= p.noise_sigmas * math.hypot(
+                    sig[i, j], sig[k, m]
+                )
+                if xi_far < th and step > p.min_jump_m and not noisy:
                     if rn < ri:
                         nearer = True
                     else:
