@@ -112,3 +112,31 @@ def test_quick_never_writes_the_shipped_report(tmp_path, monkeypatch, capsys):
     if before is not None:
         assert SHIPPED_REPORT.read_bytes() == before
         assert SHIPPED_REPORT.stat().st_mtime_ns == mtime
+
+
+def test_bootstrap_interval_of_the_loop_gain_is_paired_seeded_and_honest():
+    from plantnbv.system import report
+
+    rng = np.random.default_rng(7)
+    base = rng.uniform(0.5, 0.9, 100)
+    rows = []
+    for seed, b in enumerate(base):  # ours covers 25 % more than random45, up to noise
+        rows.append({"scene": "plant", "seed": seed, "strategy": "random45", "coverage_end": b})
+        rows.append({"scene": "plant", "seed": seed, "strategy": "ours", "coverage_end": 1.25 * b})
+    rows.append(
+        {"scene": "plant", "seed": 999, "strategy": "ours", "coverage_end": 1.0}
+    )  # unpaired
+    x = report._paired(rows, "plant", "coverage_end", "ours", "random45")
+    assert x.shape == (100, 2)
+    lo, hi = report.bootstrap_interval(x, report._median_ratio_gain)
+    # each resample keeps its pairs: ours / random45 is 1.25 in every one of them
+    assert lo == pytest.approx(0.25) and hi == pytest.approx(0.25)
+    assert report.bootstrap_interval(x, report._median_ratio_gain) == (lo, hi)  # seeded
+    # unpaired noise widens it, and the point estimate lies inside
+    noisy = x.copy()
+    noisy[:, 0] = rng.permutation(noisy[:, 0])
+    lo2, hi2 = report.bootstrap_interval(noisy, report._median_ratio_gain)
+    assert lo2 <= report._median_ratio_gain(noisy) <= hi2 and hi2 - lo2 > 0.05
+    assert all(math.isnan(v) for v in report.bootstrap_interval(x[:1], report._median_ratio_gain))
+    assert report._interval_text(math.nan, math.nan) == ""
+    assert "bootstrap interval over the scenes 25.0 … 25.0 %" in report._interval_text(lo, hi)

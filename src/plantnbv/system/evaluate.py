@@ -458,6 +458,7 @@ def run_eval(args) -> int:
         "config": conf,
         "machine": machine(),
         "wall_s": wall,
+        "wall_from_csv": bool(args.from_csv),
         "cpu_s": float(sum(float(r.get("cpu_s", 0) or 0) for r in rows)),
         "runs": len(rows),
         "errors": len(errors),

@@ -243,11 +243,13 @@ def done_when_goals(summ, rows, strategy: str = "ours") -> list[list[str]]:
         _val(summ, "plant", r, "coverage_end_median"),
     )
     gain = vo / vr - 1 if math.isfinite(vo) and math.isfinite(vr) and vr > 0 else math.nan
+    ci = bootstrap_interval(_paired(rows, "plant", "coverage_end", s, r), _median_ratio_gain)
     out.append(
         [
             f"`plant`: after the loop `{s}` covers ≥ {LOOP_COVERAGE_GAIN:.0%} more than `{r}` "
             "(median coverage, relative)",
-            f"`{s}` {_pct(vo)}, `{r}` {_pct(vr)}: {_f(100 * gain, '{:+.1f} %') if math.isfinite(gain) else '–'}",
+            f"`{s}` {_pct(vo)}, `{r}` {_pct(vr)}: "
+            f"{_f(100 * gain, '{:+.1f} %') if math.isfinite(gain) else '–'}{_interval_text(*ci)}",
             "**not measured**"
             if not math.isfinite(gain)
             else ("met" if gain >= LOOP_COVERAGE_GAIN else "**not met**"),
@@ -289,11 +291,14 @@ def done_when_goals(summ, rows, strategy: str = "ours") -> list[list[str]]:
         ]
     )
     ce = _val(summ, "plant", s, "count_rel_error_median")
+    errs = _paired(rows, "plant", "count_rel_error", s, s)
+    ci = bootstrap_interval(errs, lambda x: float(np.median(x[:, 0])))
     out.append(
         [
             f"`plant`: fused leaf count within {COUNT_REL_ERROR:.0%} of the truth (median over seeds, `{s}`)",
             f"median relative error {_pct(ce)} (fused {_f(_val(summ, 'plant', s, 'leaves_model'), '{:.1f}')} "
-            f"vs {_f(_val(summ, 'plant', s, 'leaves_true'), '{:.1f}')} observable leaves, means)",
+            f"vs {_f(_val(summ, 'plant', s, 'leaves_true'), '{:.1f}')} observable leaves, means)"
+            f"{_interval_text(*ci)}",
             "**not measured**"
             if not math.isfinite(ce)
             else ("met" if ce <= COUNT_REL_ERROR else "**not met**"),
@@ -440,6 +445,49 @@ def goals_section(summ, rows) -> str:
             )
         )
     return "\n".join(lines)
+
+
+def _paired(rows, kind: str, key: str, a: str, b: str) -> np.ndarray:
+    """(P, 2) values of ``key`` for ``a`` and ``b`` on the scenes of ``kind`` both ran."""
+    by: dict = {}
+    for r in rows:
+        if r.get("scene") == kind and r.get("strategy") in (a, b) and _finite(r.get(key)):
+            by.setdefault((r["seed"], r.get("plant", 0)), {})[r["strategy"]] = float(r[key])
+    pairs = [
+        (d[a], d[b]) for _, d in sorted(by.items(), key=lambda kv: str(kv[0])) if a in d and b in d
+    ]
+    return np.array(pairs, dtype=np.float64).reshape(-1, 2)
+
+
+def bootstrap_interval(
+    samples: np.ndarray, statistic, n_resamples: int = 2000, level: float = 0.95, seed: int = 0
+) -> tuple[float, float]:
+    """Percentile bootstrap interval of ``statistic`` over the rows of ``samples`` (Efron &
+    Tibshirani, "An Introduction to the Bootstrap", 1993, ch. 13): the scenes are resampled with
+    replacement, each row kept whole (paired strategies stay paired). Seeded: the report is
+    reproducible. (nan, nan) with fewer than 2 rows."""
+    x = np.asarray(samples, dtype=np.float64)
+    if len(x) < 2:
+        return math.nan, math.nan
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, len(x), size=(n_resamples, len(x)))
+    stats = np.array([statistic(x[i]) for i in idx], dtype=np.float64)
+    stats = stats[np.isfinite(stats)]
+    if not len(stats):
+        return math.nan, math.nan
+    lo, hi = np.quantile(stats, [(1 - level) / 2, (1 + level) / 2])
+    return float(lo), float(hi)
+
+
+def _median_ratio_gain(x: np.ndarray) -> float:
+    den = float(np.median(x[:, 1]))
+    return float(np.median(x[:, 0])) / den - 1 if den > 0 else math.nan
+
+
+def _interval_text(lo: float, hi: float) -> str:
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        return ""
+    return f"; 95 % bootstrap interval over the scenes {100 * lo:.1f} … {100 * hi:.1f} %"
 
 
 def paired_wins(rows, kind: str, key: str, a: str, b: str) -> tuple[int, int, int]:
@@ -704,7 +752,12 @@ def write_report(summ, rows, meta: dict, out: Path) -> None:
         f"{(cfg.get('max_views') or 1) - 1} moves); noise: {cfg.get('noise')}; upper bound "
         f"samples: {cfg.get('best_of_n')}; random plants: {cfg.get('random_leaves')} leaves",
         f"- machine: {meta.get('machine', '')}; wall time: {_f(meta.get('wall_s'), '{:.0f}')} s "
-        f"(CPU time of the runs: {_f(meta.get('cpu_s'), '{:.0f}')} s); "
+        + (
+            "(the runs' wall times / workers: rebuilt from the runs CSV) "
+            if meta.get("wall_from_csv")
+            else ""
+        )
+        + f"(CPU time of the runs: {_f(meta.get('cpu_s'), '{:.0f}')} s); "
         f"runs: {meta.get('runs')}, failed: {meta.get('errors')}",
         "",
         "## Strategies",
