@@ -353,7 +353,8 @@ def depth_noise_from_amplitude(
     Frank et al., "Theoretical and experimental error analysis of continuous-wave time-of-flight
     range cameras", Opt. Eng. 48(1), 2009). The constant is not assumed but measured per frame:
     ``σ_z = c / A`` with ``c`` the robust spread (1.4826 × median absolute value) of
-    ``A · (z − mean of the 8 neighbours)`` over the pixels whose 8 neighbours are all valid,
+    ``A · (z − mean of the 8 neighbours)`` over the pixels whose 8 neighbours are all valid (on
+    every second pixel of every second row),
     scaled by 1/√(1 + 1/8) (the residual's variance on a plane: σ² + σ²/8). Depth steps and
     curved surfaces inflate a minority of the residuals; the median ignores them.
 
@@ -371,21 +372,23 @@ def depth_noise_from_amplitude(
     with np.errstate(invalid="ignore"):
         valid = (z > 0) & np.isfinite(a) & (a > 0)
     height, width = z.shape
-    zp = np.zeros((height + 2, width + 2), np.float32)
-    zp[1:-1, 1:-1] = np.where(valid, z, np.float32(0.0))
-    vp = np.zeros((height + 2, width + 2), bool)
-    vp[1:-1, 1:-1] = valid
-    ring_sum = np.zeros((height, width), np.float32)
-    inner = valid.copy()
-    for dr in (0, 1, 2):
-        for dc in (0, 1, 2):
-            if dr == 1 and dc == 1:
-                continue
-            ring_sum += zp[dr : dr + height, dc : dc + width]
-            inner &= vp[dr : dr + height, dc : dc + width]
+    # The constant is a median: every second pixel of every second row is plenty (10⁴ pixels
+    # of a 200×200 frame) and costs a quarter of the full grid.
+    zc, vc, ac = z[1:-1:2, 1:-1:2], valid[1:-1:2, 1:-1:2], a[1:-1:2, 1:-1:2]
+    ring_sum = np.zeros(zc.shape, np.float32)
+    inner = vc.copy()
+    with np.errstate(invalid="ignore"):
+        for dr in (0, 1, 2):
+            for dc in (0, 1, 2):
+                if dr == 1 and dc == 1:
+                    continue
+                rows = slice(dr, height - 2 + dr, 2)
+                cols = slice(dc, width - 2 + dc, 2)
+                ring_sum += z[rows, cols]
+                inner &= valid[rows, cols]
     if not inner.any():
         return np.where(valid, np.float32(0.0), np.float32(np.inf)), 0.0
-    e = (z[inner] - ring_sum[inner] / np.float32(8.0)) * a[inner]
+    e = (zc[inner] - ring_sum[inner] / np.float32(8.0)) * ac[inner]
     c = float(1.4826 * np.median(np.abs(e)) / math.sqrt(1.0 + 1.0 / 8.0))
     with np.errstate(divide="ignore", invalid="ignore"):
         sigma = np.where(valid, np.float32(c) / a, np.float32(np.inf)).astype(np.float32)
