@@ -9,7 +9,9 @@ A sequence ends before its first coverage view (no jump-edge region left): how t
 are chosen changed after the kernels (the view sphere, stop 26), so it is not the same work.
 It reports the CPU time of the planning thread per stage (``PlanResult.cpu_timings_s``, median and
 p95 over the views) and checks that both versions planned the same: the same goal poses, reasons,
-scores and leaf-to-track ids in every view.
+scores and leaf-to-track ids in every view. Both versions flag the frames with the same filter
+settings (10°, 8-neighbourhood, and without the edge's noise test of stop 30, which the baseline
+does not have), so that only the planner differs.
 
 Run: ``.venv/bin/python bench/bench_kernels.py [--baseline REV] [--scenes N] [--views N]``.
 """
@@ -53,6 +55,8 @@ for kind, seed in cases:
     box = plant.box_world
     fp = FilterParams(box_min_m=tuple(box[0]), box_max_m=tuple(box[1]), threshold_deg=10.0,
                       neighbourhood=8)
+    if "noise_sigmas" in FilterParams.__dataclass_fields__:  # stop 30: the baseline has no
+        fp = dataclasses.replace(fp, noise_sigmas=0.0)     # noise test; the same flags in both
     params = PlannerParams()
     if hasattr(params.nbv, "coverage_candidates"):  # later than the baseline: the regions' alone
         params = dataclasses.replace(

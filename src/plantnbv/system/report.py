@@ -492,12 +492,8 @@ def _interval_text(lo: float, hi: float) -> str:
 
 def paired_wins(rows, kind: str, key: str, a: str, b: str) -> tuple[int, int, int]:
     """Scenes of ``kind`` where ``a`` scored more / less than ``b`` on ``key``, and the pairs."""
-    by = {}
-    for r in rows:
-        if r.get("scene") == kind and r.get("strategy") in (a, b) and _finite(r.get(key)):
-            by.setdefault((r["seed"], r.get("plant", 0)), {})[r["strategy"]] = float(r[key])
-    pairs = [(d[a], d[b]) for d in by.values() if a in d and b in d]
-    return sum(x > y for x, y in pairs), sum(x < y for x, y in pairs), len(pairs)
+    x = _paired(rows, kind, key, a, b)
+    return int(np.sum(x[:, 0] > x[:, 1])), int(np.sum(x[:, 0] < x[:, 1])), len(x)
 
 
 def observations(rows) -> str:
