@@ -314,6 +314,11 @@ def test_depth_noise_from_amplitude_measures_the_noise_of_the_frame():
     assert np.isinf(est[5, 5]) and np.isinf(est[6, 6]) and np.isfinite(est[7, 7])
     none, c0 = depth_noise_from_amplitude(np.full((H, W), np.nan), amp)
     assert c0 == 0.0 and np.isinf(none).all()
+    for shape in ((1, 1), (1, 5), (2, 7), (3, 3), (4, 9)):  # too small for a full ring, or one
+        tiny, _ = depth_noise_from_amplitude(np.full(shape, 0.3), np.full(shape, 500.0))
+        assert tiny.shape == shape and np.all(tiny < 1e-6)  # a noiseless plane: no noise
+    with pytest.raises(InputError, match="amplitude"):
+        depth_noise_from_amplitude(depth, amp[:10])
 
 
 @pytest.mark.parametrize("seed", [2, 3])

@@ -291,7 +291,7 @@ def done_when_goals(summ, rows, strategy: str = "ours") -> list[list[str]]:
         ]
     )
     ce = _val(summ, "plant", s, "count_rel_error_median")
-    errs = _paired(rows, "plant", "count_rel_error", s, s)
+    errs = _paired(rows, "plant", "count_rel_error", s, s)  # one strategy: both columns alike
     ci = bootstrap_interval(errs, lambda x: float(np.median(x[:, 0])))
     out.append(
         [
@@ -462,10 +462,21 @@ def _paired(rows, kind: str, key: str, a: str, b: str) -> np.ndarray:
 def bootstrap_interval(
     samples: np.ndarray, statistic, n_resamples: int = 2000, level: float = 0.95, seed: int = 0
 ) -> tuple[float, float]:
-    """Percentile bootstrap interval of ``statistic`` over the rows of ``samples`` (Efron &
-    Tibshirani, "An Introduction to the Bootstrap", 1993, ch. 13): the scenes are resampled with
-    replacement, each row kept whole (paired strategies stay paired). Seeded: the report is
-    reproducible. (nan, nan) with fewer than 2 rows."""
+    """Percentile bootstrap interval of a statistic over the scenes.
+
+    Efron & Tibshirani, "An Introduction to the Bootstrap", 1993, ch. 13: the rows (scenes) are
+    resampled with replacement, each row kept whole, so paired strategies stay paired.
+
+    Args:
+        samples: (P, k) values, one row per scene.
+        statistic: function of a (P, k) resample to a float (non-finite results are dropped).
+        n_resamples: number of resamples.
+        level: coverage of the interval.
+        seed: the resampling's seed, so that the report is reproducible.
+
+    Returns:
+        ``(low, high)``; ``(nan, nan)`` with fewer than 2 rows.
+    """
     x = np.asarray(samples, dtype=np.float64)
     if len(x) < 2:
         return math.nan, math.nan

@@ -354,9 +354,9 @@ def depth_noise_from_amplitude(
     range cameras", Opt. Eng. 48(1), 2009). The constant is not assumed but measured per frame:
     ``σ_z = c / A`` with ``c`` the robust spread (1.4826 × median absolute value) of
     ``A · (z − mean of the 8 neighbours)`` over the pixels whose 8 neighbours are all valid (on
-    every second pixel of every second row),
-    scaled by 1/√(1 + 1/8) (the residual's variance on a plane: σ² + σ²/8). Depth steps and
-    curved surfaces inflate a minority of the residuals; the median ignores them.
+    every second pixel of every second row), scaled by 1/√(1 + 1/8) (the residual's variance on
+    a plane: σ² + σ²/8). Depth steps and curved surfaces inflate a minority of the residuals;
+    the median ignores them.
 
     Args:
         depth_m: (H, W) z-depth [m], NaN (or ≤ 0) = invalid.
@@ -366,9 +366,16 @@ def depth_noise_from_amplitude(
         ``(sigma_m, c)``: (H, W) float32 σ [m] (``inf`` where the depth or the amplitude is
         invalid), and the fitted constant ``c`` [m · amplitude unit] (0 when no pixel has 8
         valid neighbours, and then σ = 0: no noise test).
+
+    Raises:
+        InputError: the depth is not a 2-D image, or the amplitude has another shape.
     """
     z = np.asarray(depth_m, dtype=np.float32)
     a = np.asarray(amplitude, dtype=np.float32)
+    if z.ndim != 2 or a.shape != z.shape:
+        raise InputError(
+            f"depth_m must be (H, W) and amplitude the same shape, got {z.shape} and {a.shape}"
+        )
     with np.errstate(invalid="ignore"):
         valid = (z > 0) & np.isfinite(a) & (a > 0)
     height, width = z.shape
