@@ -47,6 +47,20 @@ def _pid_alive(pid: int) -> bool:
     return state != "Z"
 
 
+def _proc_state(pid: int) -> dict[str, str]:
+    """What a process is doing: its state, signal masks and kernel wait channel (/proc)."""
+    out: dict[str, str] = {}
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            key = line.split(":", 1)[0]
+            if key in ("State", "PPid", "SigPnd", "ShdPnd", "SigBlk", "SigIgn", "SigCgt"):
+                out[key] = line.split(":", 1)[1].strip()
+        out["wchan"] = Path(f"/proc/{pid}/wchan").read_text().strip()
+    except OSError as exc:
+        out["error"] = str(exc)
+    return out
+
+
 def _launch_args(*argv: str) -> argparse.Namespace:
     p = argparse.ArgumentParser()
     add_launch_parser(p.add_subparsers())
@@ -233,11 +247,13 @@ def test_a_killed_child_is_restarted_and_a_killed_supervisor_leaves_no_orphans(g
     launcher.popen.wait(5)
     live = {k: kids2[k][-1] for k in ("router", "sub", "pub")}
     # Each child stops as on SIGTERM (its Zenoh session closed, with the router gone too): on a
-    # busy machine that took over 5 s once; an orphan would live on indefinitely.
-    deadline = time.monotonic() + 20
+    # busy machine that took over 5 s once, and once in a full CI run over 20 s; an orphan would
+    # live on indefinitely. What a survivor is doing is in the failure message.
+    deadline = time.monotonic() + 60
     while any(_pid_alive(p) for p in live.values()) and time.monotonic() < deadline:
         time.sleep(0.1)
-    assert not [k for k, p in live.items() if _pid_alive(p)], "orphans left alive"
+    left = {k: _proc_state(p) for k, p in live.items() if _pid_alive(p)}
+    assert not left, f"orphans left alive: {left}; probe output: {launcher.snapshot()[-3:]}"
 
 
 def test_umbrella_cli_wires_launch():

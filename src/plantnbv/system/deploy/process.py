@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import functools
 import os
 import signal
 import subprocess
@@ -23,10 +24,28 @@ from plantnbv.system.deploy.errors import DeployError
 _PR_SET_PDEATHSIG = 1
 
 
-def _child_setup() -> None:  # runs in the child between fork and exec
-    if sys.platform.startswith("linux"):
-        with contextlib.suppress(Exception):
-            ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+def _libc_prctl() -> Callable[..., int] | None:
+    """``prctl`` from the C library, resolved in the supervisor, not in a forked child: between
+    fork and exec only the forking thread exists, and loading a library there (``dlopen``) can
+    find a lock held by another thread of the supervisor (Zenoh's, the status watcher's)."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        return ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+
+
+_PRCTL = _libc_prctl()
+
+
+def _child_setup(parent_pid: int) -> None:  # runs in the child between fork and exec
+    if _PRCTL is None:
+        return
+    with contextlib.suppress(Exception):
+        _PRCTL(_PR_SET_PDEATHSIG, signal.SIGTERM)
+    if os.getppid() != parent_pid:  # the supervisor died before the request took effect
+        os._exit(1)
 
 
 def terminate(
@@ -95,7 +114,7 @@ class ChildProcess:
                 stdout=self._log,
                 stderr=subprocess.STDOUT if self._log is not None else None,
                 start_new_session=True,
-                preexec_fn=_child_setup,
+                preexec_fn=functools.partial(_child_setup, os.getpid()),
             )
         except OSError as exc:
             self.close_log()
