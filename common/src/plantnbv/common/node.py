@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
 import signal
 import threading
 import time
@@ -63,6 +64,52 @@ class LatestSlot:
         """The newest item, taken or not (None before the first)."""
         with self._cond:
             return self._item
+
+
+#: After SIGTERM/SIGINT, a process whose main thread has not finished stopping by then exits.
+STOP_WATCHDOG_S = 15.0
+_watchdog_armed = False
+
+
+def _arm_stop_watchdog(log: logging.Logger, grace_s: float = STOP_WATCHDOG_S) -> None:
+    """Exit ``grace_s`` after SIGTERM/SIGINT if the process is still alive by then.
+
+    Python runs a signal handler only when the main thread is back in the interpreter. A main
+    thread blocked inside a native call (a Zenoh query or close whose peer is gone) never gets
+    there, and with the supervisor dead (``PR_SET_PDEATHSIG``) nothing else would kill it. The C
+    level of the signal module writes each signal's number to the wakeup file descriptor
+    (:func:`signal.set_wakeup_fd`) at once; a daemon thread reads it, and ``grace_s`` later it
+    ends the process with 128 + the signal (the shell's convention). A normal stop is over long
+    before. Once per process; the main thread only.
+    """
+    global _watchdog_armed
+    if _watchdog_armed or threading.current_thread() is not threading.main_thread():
+        return
+    r, w = os.pipe()
+    os.set_blocking(w, False)
+    try:
+        signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+    except (ValueError, OSError):
+        os.close(r)
+        os.close(w)
+        return
+    _watchdog_armed = True
+
+    def watch() -> None:
+        while True:
+            data = os.read(r, 16)
+            stops = [b for b in data if b in (signal.SIGTERM, signal.SIGINT)]
+            if stops:
+                time.sleep(grace_s)
+                log.error(
+                    "still stopping %.0f s after %s: exiting",
+                    grace_s,
+                    signal.Signals(stops[0]).name,
+                )
+                logging.shutdown()
+                os._exit(128 + stops[0])
+
+    threading.Thread(target=watch, name="stop-watchdog", daemon=True).start()
 
 
 class Node:
@@ -225,6 +272,7 @@ class Node:
 
         signal.signal(signal.SIGINT, handler)
         signal.signal(signal.SIGTERM, handler)
+        _arm_stop_watchdog(self.log)
 
     def spin(self, step: Callable[[], None] | None = None, period_s: float = 0.05) -> None:
         """Run until stopped, publishing the status every ``status_period_s``.
