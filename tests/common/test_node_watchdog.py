@@ -38,7 +38,7 @@ def test_a_main_thread_stuck_after_sigterm_exits_after_the_grace():
     p.send_signal(signal.SIGTERM)
     rc = p.wait(generous_timeout_s(20))
     assert rc == 128 + signal.SIGTERM
-    assert "still stopping" in p.stderr.read() if p.stderr else True
+    assert p.stderr is not None and "still stopping" in p.stderr.read()
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="signals as on Linux")
