@@ -172,7 +172,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=24, help="seeds per condition (24)")
     ap.add_argument("--first-seed", type=int, default=2001, help="first seed (2001)")
-    ap.add_argument("--confusion-seeds", type=int, default=16, help="seeds of part 2 (16)")
+    ap.add_argument(
+        "--confusion-seeds", type=int, default=16, help="seeds of part 2 (16; 0 = no part 2)"
+    )
     ap.add_argument("--out", default=str(OUT), help="markdown to write (docs/bench/generality.md)")
     ap.add_argument(
         "--set",
@@ -221,7 +223,8 @@ def main(argv=None) -> int:
         )
         print(lines[-1], flush=True)
     cseeds = list(range(ns.first_seed, ns.first_seed + ns.confusion_seeds))
-    for name, _what, params in [c for c in CONDITIONS[:2] if c in conditions]:  # drawn, far
+    confusion = [c for c in CONDITIONS[:2] if c in conditions] if cseeds else []  # drawn, far
+    for name, _what, params in confusion:
         counts, rho = ray_confusion(cseeds, params)
         lines += [
             "",

@@ -140,3 +140,44 @@ def test_bootstrap_interval_of_the_loop_gain_is_paired_seeded_and_honest():
     assert all(math.isnan(v) for v in report.bootstrap_interval(x[:1], report._median_ratio_gain))
     assert report._interval_text(math.nan, math.nan) == ""
     assert "bootstrap interval over the scenes 25.0 … 25.0 %" in report._interval_text(lo, hi)
+
+
+def test_count_by_leaf_type_splits_the_error_by_the_plants_leaf_type():
+    from plantnbv.system import report
+
+    rows = [  # compound plants over-count, lanceolate ones under-count
+        {"scene": "plant", "seed": 1, "strategy": "ours", "family": "compound",
+         "leaves_true": 20, "leaves_model": 25},
+        {"scene": "plant", "seed": 2, "strategy": "ours", "family": "compound",
+         "leaves_true": 30, "leaves_model": 33},
+        {"scene": "plant", "seed": 3, "strategy": "ours", "family": "lanceolate",
+         "leaves_true": 40, "leaves_model": 36},
+        {"scene": "plant", "seed": 4, "strategy": "ours", "family": "",
+         "leaves_true": 10, "leaves_model": 10},
+        {"scene": "plant", "seed": 5, "strategy": "random45", "family": "ovate",
+         "leaves_true": 10, "leaves_model": 30},  # another strategy: not counted
+        {"scene": "plant", "seed": 6, "strategy": "ours", "family": "ovate",
+         "leaves_true": 10, "leaves_model": 30, "error": "boom"},  # failed run: not counted
+    ]  # fmt: skip
+    table = report.count_by_leaf_type(rows, "ours").splitlines()
+    body = {
+        line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]] for line in table[2:]
+    }
+    assert list(body) == ["`compound`", "`lanceolate`", "not recorded"]  # "" last
+    # compound: +25 % and +10 %, median +17.5 % (rounds to +18 %), 1 of 2 within 10 %
+    assert body["`compound`"] == ["2", "25.0", "29.0", "+18 %", "18 %", "1 of 2"]
+    assert body["`lanceolate`"] == ["1", "40.0", "36.0", "-10 %", "10 %", "1 of 1"]
+    assert body["not recorded"][-1] == "1 of 1"
+    assert "No `plant` runs" in report.count_by_leaf_type(rows, "incr10")
+
+
+def test_plant_worlds_carry_their_leaf_type():
+    from plantnbv.edge.sim.plant import PLANT_LEAF_TYPES, leaf_type_of
+    from plantnbv.system.loop import PlantWorld
+
+    w = PlantWorld.make("plant", 3, leaf_type="lobed", n_leaves=10)
+    assert w.family == "lobed" == leaf_type_of(w.scene.leaves)
+    assert PlantWorld.make("plant", 3, leaf_type="mixed", n_leaves=12).family == "mixed"
+    assert PlantWorld.make("plant", 1000).family in PLANT_LEAF_TYPES
+    assert leaf_type_of([]) == ""
+    assert PlantWorld.make("ambiguity", 3, family="stacked").family == "stacked"

@@ -46,6 +46,7 @@ from plantnbv.arm_bridge.safety import SafetyConfig
 from plantnbv.arm_bridge.trajectory import TrajectoryLimits
 from plantnbv.edge.filters import FilterParams, compute_flags
 from plantnbv.edge.sim import CameraModel, LeafTruth, Renderer, make_scene
+from plantnbv.edge.sim.plant import leaf_type_of
 from plantnbv.edge.sim.scenes import ambiguity_family
 from plantnbv.planner.core import Planner, WorldLeaf, WorldRegion
 from plantnbv.planner.nbv import NBVGoalPose
@@ -63,7 +64,9 @@ class PlantWorld:
         scene: the simulator scene.
         renderer: its renderer.
         plant_index: which plant of the scene.
-        family: the scene's sub-family (``ambiguity``: ``offset`` or ``stacked`` pairs; "").
+        family: the scene's sub-family (``ambiguity``: ``offset`` or ``stacked`` pairs;
+            ``plant``: the plant's leaf type, :func:`plantnbv.edge.sim.plant.leaf_type_of`;
+            otherwise "").
     """
 
     scene_kind: str
@@ -85,16 +88,24 @@ class PlantWorld:
         """
         scene = make_scene(kind, seed, **params)
         cam = camera if camera is not None else CameraModel.camcube3()
-        family = ambiguity_family(int(seed), params.get("family")) if kind == "ambiguity" else ""
-        world = cls(kind, int(seed), scene, Renderer(scene, cam), 0, family)
-        return world.with_plant(plant_index)
+        world = cls(kind, int(seed), scene, Renderer(scene, cam), 0)
+        world = world.with_plant(plant_index)
+        if kind == "ambiguity":
+            world = dataclasses.replace(
+                world, family=ambiguity_family(int(seed), params.get("family"))
+            )
+        return world
 
     def with_plant(self, plant_index: int) -> PlantWorld:
         """The same scene and renderer, another plant."""
         n = len(self.scene.plants)
         if not 0 <= plant_index < n:
             raise LoopConfigError(f"plant_index {plant_index} out of range: the scene has {n}")
-        return dataclasses.replace(self, plant_index=int(plant_index))
+        family = self.family
+        if self.scene_kind == "plant":
+            ids = set(self.scene.plants[plant_index].leaf_ids)
+            family = leaf_type_of(leaf for leaf in self.scene.leaves if leaf.id in ids)
+        return dataclasses.replace(self, plant_index=int(plant_index), family=family)
 
     @property
     def plant(self):

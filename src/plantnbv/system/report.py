@@ -738,6 +738,54 @@ def make_plots(summ, rows, img_dir: Path, stem: str) -> list[tuple[str, str]]:
     return out
 
 
+def count_by_leaf_type(rows, strategy: str = "ours") -> str:
+    """The fused leaf count on ``plant`` scenes of ``strategy``, per leaf type (the run's
+    ``family``: the plant's one leaf shape or ``mixed``).
+
+    Per type: plants, observable and fused leaves (means), the signed relative error
+    ``(fused − observable) / observable`` and its absolute value (medians), and the plants
+    within :data:`COUNT_REL_ERROR`. Rows written before the leaf type was recorded have an
+    empty ``family``; they are one row, "not recorded".
+    """
+    by: dict[str, list[tuple[float, float]]] = {}
+    for r in rows:
+        if r.get("scene") != "plant" or r.get("strategy") != strategy or "error" in r:
+            continue
+        t, m = r.get("leaves_true"), r.get("leaves_model")
+        if not (_finite(t) and _finite(m)) or t <= 0:
+            continue
+        by.setdefault(str(r.get("family") or ""), []).append((float(t), float(m)))
+    if not by:
+        return f"No `plant` runs of `{strategy}` with a leaf count."
+    out = []
+    for fam in sorted(by, key=lambda f: (f == "", f)):
+        x = np.array(by[fam])
+        e = (x[:, 1] - x[:, 0]) / x[:, 0]
+        out.append(
+            [
+                f"`{fam}`" if fam else "not recorded",
+                str(len(x)),
+                f"{x[:, 0].mean():.1f}",
+                f"{x[:, 1].mean():.1f}",
+                f"{100 * np.median(e):+.0f} %",
+                f"{100 * np.median(np.abs(e)):.0f} %",
+                f"{int(np.sum(np.abs(e) <= COUNT_REL_ERROR))} of {len(x)}",
+            ]
+        )
+    return _table(
+        [
+            "leaf type",
+            "plants",
+            "observable leaves",
+            "fused leaves",
+            "signed error (median)",
+            "error (median)",
+            f"within {COUNT_REL_ERROR:.0%}",
+        ],
+        out,
+    )
+
+
 def write_report(summ, rows, meta: dict, out: Path) -> None:
     """Write the markdown report ``out`` and its plots under ``out.parent / 'img'``."""
     out = Path(out)
@@ -801,6 +849,18 @@ def write_report(summ, rows, meta: dict, out: Path) -> None:
             )
         )
         L.append("")
+    if any(k == "plant" for k, _ in summ):
+        L += [
+            "## The fused leaf count by leaf type (`plant`, `ours`)",
+            "",
+            "The count's error per leaf type of the plant (`family` in the runs CSV): a signed "
+            "error above 0 counts more leaves than are observable. Leaflets of compound leaves "
+            "that no segment or track joins count as leaves; leaves the segmentation never "
+            "keeps (slivers, small half-hidden leaves) are missing.",
+            "",
+            count_by_leaf_type(rows, "ours"),
+            "",
+        ]
     L += [
         "## Goal clearance and feasibility",
         "",

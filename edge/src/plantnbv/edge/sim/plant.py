@@ -57,6 +57,26 @@ _PLANT_PARAMS = {
 }
 
 
+def leaf_type_of(leaves) -> str:
+    """The leaf type of a plant from its leaves: their one shape, or ``"mixed"``.
+
+    A ``plant`` scene draws its leaf type but does not store it (the scene file stores the
+    generator's parameters only, and passing the drawn type back would change the random
+    stream); the leaves' shapes give it back. A ``mixed`` plant whose 10 or more leaves all
+    drew one shape (odds ~4⁻⁹) reads as that shape, which is what it is.
+
+    Args:
+        leaves: the plant's :class:`LeafSpec` (any iterable with ``shape``).
+
+    Returns:
+        one of :data:`PLANT_LEAF_TYPES`, or ``""`` for no leaves.
+    """
+    shapes = {leaf.shape for leaf in leaves}
+    if not shapes:
+        return ""
+    return shapes.pop() if len(shapes) == 1 else "mixed"
+
+
 def _shape_of(rng: np.random.Generator, leaf_type: str) -> str:
     if leaf_type != "mixed":
         return leaf_type
