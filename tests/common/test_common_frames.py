@@ -52,3 +52,29 @@ def test_bad_arrays_are_named(kwargs, match):
         check_frame_arrays(min_side_px=8, **args)
     with pytest.raises(CustomError, match=match):
         check_frame_arrays(min_side_px=8, error=CustomError, **args)
+
+
+def test_read_frame_npz_reads_arrays_and_names_what_is_wrong(tmp_path):
+    from plantnbv.common.frames import read_frame_npz
+
+    good = tmp_path / "good.npz"
+    np.savez(good, depth_m=np.ones((40, 40), np.float32), K=np.eye(3))
+    data = read_frame_npz(good, ("depth_m", "K"))
+    assert set(data) == {"depth_m", "K"} and data["depth_m"].shape == (40, 40)
+    np.save(tmp_path / "lone.npy", np.zeros(3))
+    (tmp_path / "lone.npy").rename(tmp_path / "lone.npz")  # an .npy under an .npz name
+    (tmp_path / "junk.npz").write_bytes(b"not an archive")
+    np.savez(tmp_path / "obj.npz", depth_m=np.array([{"a": 1}], dtype=object))
+    zipped = (tmp_path / "good.npz").read_bytes()
+    (tmp_path / "bad_crc.npz").write_bytes(zipped[:200] + bytes(50) + zipped[250:])  # bit rot
+    cases = [
+        ("missing.npz", (), "does not exist"),
+        ("lone.npz", (), "not an .npz archive"),
+        ("junk.npz", (), "not an .npz archive"),
+        ("obj.npz", (), "object"),
+        ("bad_crc.npz", (), "not a readable .npz file: Bad CRC"),
+        ("good.npz", ("depth_m", "amplitude"), r"lacks keys \['amplitude'\]; it has \['K', 'depth_m'\]"),
+    ]  # fmt: skip
+    for name, required, match in cases:
+        with pytest.raises(FrameError, match=match):
+            read_frame_npz(tmp_path / name, required)

@@ -111,6 +111,44 @@ def test_zero_and_negative_depth_is_invalid():
     assert not np.any(flags[:2, :50] & PixelFlag.JUMP_EDGE)
 
 
+def test_infinite_depth_is_invalid_like_nan(recwarn):
+    from plantnbv.edge.jump_edge import depth_noise_from_amplitude, detect_jump_edges
+
+    depth, amp = step_frame()
+    rng = np.random.default_rng(3)
+    depth += rng.normal(0.0, 0.002, depth.shape).astype(np.float32)  # the noise test is on
+    as_nan = depth.copy()
+    depth[5, :60], depth[6, :60] = np.inf, -np.inf
+    as_nan[5:7, :60] = np.nan
+    flags = compute_flags(
+        depth,
+        amp,
+        K,
+        DIST,
+        np.eye(4),
+        FilterParams(box_frame="camera", box_min_m=(-1, -1, 0.1), box_max_m=(1, 1, 1)),
+    )
+    assert not np.any(
+        flags[5:7, :60] & (PixelFlag.VALID | PixelFlag.JUMP_EDGE | PixelFlag.OUT_OF_BOX)
+    )
+    assert np.array_equal(
+        flags,
+        compute_flags(
+            as_nan,
+            amp,
+            K,
+            DIST,
+            np.eye(4),
+            FilterParams(box_frame="camera", box_min_m=(-1, -1, 0.1), box_max_m=(1, 1, 1)),
+        ),
+    )
+    assert np.array_equal(detect_jump_edges(depth, K, DIST), detect_jump_edges(as_nan, K, DIST))
+    assert (
+        depth_noise_from_amplitude(depth, amp)[1] == depth_noise_from_amplitude(as_nan, amp)[1] > 0
+    )
+    assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]
+
+
 @pytest.mark.parametrize(
     "args, match",
     [

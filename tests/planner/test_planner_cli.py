@@ -66,6 +66,12 @@ def test_plan_single_leaf_gives_null_goal_and_bad_file_exit_code(tmp_path):
         [*cmd[:4], str(tmp_path / "bad.npz"), "--json"], capture_output=True, text=True
     )
     assert bad.returncode == 2 and "lacks keys" in bad.stderr
+    np.save(tmp_path / "lone.npy", f.depth_m)  # an .npy array, not an .npz archive
+    lone = subprocess.run(
+        [*cmd[:4], str(tmp_path / "lone.npy"), "--json"], capture_output=True, text=True
+    )
+    assert lone.returncode == 2 and "not an .npz archive" in lone.stderr
+    assert "Traceback" not in lone.stderr
 
 
 def test_plan_sequence_fuses_views_and_reports_each(tmp_path, capsys):

@@ -9,7 +9,10 @@ InputError(str(exc)) from None``) or passes its error class as ``error``.
 
 from __future__ import annotations
 
+import zipfile
+from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -124,3 +127,42 @@ def check_frame_arrays(
             raise
         raise error(f"K, distortion and T_world_camera must be numeric: {exc}") from None
     return FrameArrays(depth, Km, amp, fl, dist, T, sat)
+
+
+def read_frame_npz(path: str | Path, required: Sequence[str] = ()) -> dict[str, np.ndarray]:
+    """The arrays of a frame file written by ``numpy.savez`` (``plantnbv-edge snapshot`` /
+    ``filter``), every one read into memory.
+
+    Args:
+        path: the .npz file.
+        required: keys that must be present.
+
+    Returns:
+        ``{key: array}`` of every array in the file.
+
+    Raises:
+        FrameError: the file is missing, is not an .npz archive (a lone ``.npy`` array, a
+            truncated or foreign file), holds object (pickled) arrays, or lacks a required key;
+            the message names the file and what was found.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise FrameError(f"input file {str(p)!r} does not exist")
+    if not zipfile.is_zipfile(p):
+        raise FrameError(
+            f"{str(p)!r} is not an .npz archive (numpy.savez of named arrays); "
+            "a lone .npy array or another format is not a frame"
+        )
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    except ValueError as exc:  # object arrays: numpy refuses them without pickle
+        raise FrameError(
+            f"{str(p)!r} holds object (pickled) arrays, which are never read: {exc}"
+        ) from None
+    except (OSError, zipfile.BadZipFile, EOFError) as exc:
+        raise FrameError(f"{str(p)!r} is not a readable .npz file: {exc}") from None
+    missing = [k for k in required if k not in data]
+    if missing:
+        raise FrameError(f"{str(p)!r} lacks keys {missing}; it has {sorted(data)}")
+    return data

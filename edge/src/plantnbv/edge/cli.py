@@ -20,6 +20,7 @@ import numpy as np
 
 from plantnbv.common.cli_util import add_common_args, add_log_level_arg, run_main, setup_logging
 from plantnbv.common.errors import ConfigError
+from plantnbv.common.frames import FrameError, read_frame_npz
 from plantnbv.common.session import SessionConfig
 from plantnbv.edge.camera import CAMERAS
 from plantnbv.edge.camera_sim import import_sim
@@ -210,18 +211,14 @@ def cmd_start_pose(ns: argparse.Namespace) -> int:
 
 def load_frame_npz(path: str | Path) -> dict[str, np.ndarray]:
     """The arrays of a frame .npz; raises InputError naming a missing key."""
-    p = Path(path)
-    if not p.is_file():
-        raise InputError(f"input file {str(p)!r} does not exist")
     try:
-        with np.load(p, allow_pickle=False) as z:
-            data = {k: z[k] for k in z.files}
-    except Exception as exc:
-        raise InputError(f"{str(p)!r} is not a readable .npz file: {exc}") from None
+        data = read_frame_npz(path)
+    except FrameError as exc:
+        raise InputError(str(exc)) from None
     missing = [k for k in NPZ_REQUIRED if k not in data]
     if missing:
         raise InputError(
-            f"{str(p)!r} lacks {missing}; an edge frame .npz holds {list(NPZ_REQUIRED)} "
+            f"{str(path)!r} lacks {missing}; an edge frame .npz holds {list(NPZ_REQUIRED)} "
             "(+ optional distortion, saturated)"
         )
     return data

@@ -212,7 +212,7 @@ def compute_flags(
     """The per-pixel flag bitmask of one frame.
 
     Args:
-        depth_m: (H, W) float z-depth along the optical axis [m], NaN (or ≤ 0) = invalid.
+        depth_m: (H, W) float z-depth along the optical axis [m], NaN, ±inf or ≤ 0 = invalid.
         amplitude: (H, W) modulation amplitude.
         K: 3×3 camera matrix.
         distortion: Brown–Conrady ``[k1, k2, p1, p2, k3]`` or None.
@@ -233,6 +233,8 @@ def compute_flags(
     depth, amp, Kc, T, sat = check_frame_inputs(
         depth_m, amplitude, K, distortion, T_world_camera, saturated
     )
+    if np.isinf(depth).any():  # ±inf is no measurement: NaN for every test below, never VALID
+        depth = np.where(np.isinf(depth), np.nan, depth)
     with np.errstate(invalid="ignore"):
         valid = depth > 0
     flags = np.zeros(depth.shape, dtype=np.uint8)

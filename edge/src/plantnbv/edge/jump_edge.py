@@ -221,6 +221,8 @@ def _check_depth(depth_m: np.ndarray) -> np.ndarray:
         raise InputError(f"depth_m must be a non-empty (H, W) array, got shape {depth.shape}")
     if not np.issubdtype(depth.dtype, np.floating):
         raise InputError(f"depth_m must be a float array, got dtype {depth.dtype}")
+    if np.isinf(depth).any():  # ±inf is no measurement: invalid, as NaN
+        depth = np.where(np.isinf(depth), np.nan, depth)
     return depth
 
 
@@ -252,7 +254,7 @@ def detect_jump_edges(
     angle at the farther point lies in (0°, 90°)).
 
     Args:
-        depth_m: (H, W) z-depth along the optical axis [m], NaN (or ≤ 0) = invalid.
+        depth_m: (H, W) z-depth along the optical axis [m], NaN, ±inf or ≤ 0 = invalid.
         K: 3×3 camera matrix of the image.
         distortion: Brown–Conrady ``[k1, k2, p1, p2, k3]`` or None.
         params: test parameters (defaults: :class:`JumpEdgeParams`).
@@ -359,7 +361,7 @@ def depth_noise_from_amplitude(
     the median ignores them.
 
     Args:
-        depth_m: (H, W) z-depth [m], NaN (or ≤ 0) = invalid.
+        depth_m: (H, W) z-depth [m], NaN, ±inf or ≤ 0 = invalid.
         amplitude: (H, W) modulation amplitude (any positive unit).
 
     Returns:
@@ -377,7 +379,7 @@ def depth_noise_from_amplitude(
             f"depth_m must be (H, W) and amplitude the same shape, got {z.shape} and {a.shape}"
         )
     with np.errstate(invalid="ignore"):
-        valid = (z > 0) & np.isfinite(a) & (a > 0)
+        valid = (z > 0) & np.isfinite(z) & np.isfinite(a) & (a > 0)
     height, width = z.shape
     # The constant is a median: every second pixel of every second row is plenty (10⁴ pixels
     # of a 200×200 frame) and costs a quarter of the full grid.

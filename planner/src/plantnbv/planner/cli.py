@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from plantnbv.common.cli_util import add_common_args, run_main, setup_logging
+from plantnbv.common.frames import FrameError, read_frame_npz
 from plantnbv.planner.config import STRATEGIES, PlannerParams
 from plantnbv.planner.core import Planner, PlanResult
 from plantnbv.planner.errors import PlannerConfigError, PlannerInputError
@@ -91,17 +92,12 @@ def _add_param_args(p: argparse.ArgumentParser) -> None:
 
 
 def load_npz(path: str | Path) -> dict[str, np.ndarray]:
-    """Read a ``plantnbv-edge filter`` .npz; raises PlannerInputError on missing keys."""
-    p = Path(path)
+    """Read a ``plantnbv-edge filter`` .npz; raises PlannerInputError on an unreadable file or
+    missing keys."""
     try:
-        data = np.load(p, allow_pickle=False)
-    except (OSError, ValueError) as exc:
-        raise PlannerInputError(f"cannot read {p}: {exc}") from exc
-    need = ("depth_m", "amplitude", "K", "T_world_camera", "flags")
-    missing = [k for k in need if k not in data.files]
-    if missing:
-        raise PlannerInputError(f"{p} lacks keys {missing}; it has {sorted(data.files)}")
-    out = {k: data[k] for k in data.files}
+        out = read_frame_npz(path, ("depth_m", "amplitude", "K", "T_world_camera", "flags"))
+    except FrameError as exc:
+        raise PlannerInputError(str(exc)) from None
     out.setdefault("distortion", None)
     return out
 
