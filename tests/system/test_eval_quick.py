@@ -181,3 +181,40 @@ def test_plant_worlds_carry_their_leaf_type():
     assert PlantWorld.make("plant", 1000).family in PLANT_LEAF_TYPES
     assert leaf_type_of([]) == ""
     assert PlantWorld.make("ambiguity", 3, family="stacked").family == "stacked"
+
+
+def test_from_csv_refuses_what_is_not_a_runs_csv_and_leaves_the_report_alone(tmp_path, capsys):
+    report = tmp_path / "evaluation.md"
+    report.write_text("the full report\n")
+    (tmp_path / "other.csv").write_text("a,b\n1,2\n")
+    (tmp_path / "empty.csv").write_text("scene,seed,strategy\n")
+    (tmp_path / "binary.csv").write_bytes(bytes(range(128, 256)))
+    cases = {
+        "missing.csv": "cannot read it",
+        "other.csv": "no column(s) ['scene', 'seed', 'strategy']",
+        "empty.csv": "holds no runs",
+        "binary.csv": "is not a runs CSV",
+    }
+    for name, message in cases.items():
+        assert main(["--from-csv", str(tmp_path / name), "--out", str(report)]) == 2
+        assert message in capsys.readouterr().err
+    assert report.read_text() == "the full report\n"  # nothing written over it
+
+
+def test_eval_and_rounds_refuse_an_unwritable_out_before_running(tmp_path, capsys, monkeypatch):
+    from plantnbv.system import evaluate, rounds
+
+    def must_not_run(*_a, **_k):
+        raise AssertionError("ran before checking --out")
+
+    monkeypatch.setattr(evaluate, "run_evaluation", must_not_run)
+    monkeypatch.setattr(rounds, "run_rounds", must_not_run)
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")  # a directory cannot be made under a file
+    assert main(["--quick", "--out", str(blocker / "sub" / "e.md"), "--no-progress"]) == 2
+    assert "--out: cannot write in" in capsys.readouterr().err
+    assert rounds.main(["--out", str(blocker / "rounds")]) == 1
+    assert "--out: cannot write in" in capsys.readouterr().err
+    monkeypatch.undo()
+    assert rounds.main(["--seed", "-1", "--out", str(tmp_path / "r")]) == 1
+    assert "seed=-1" in capsys.readouterr().err

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from plantnbv.common.cli_util import add_filled_subparser
+from plantnbv.common.cli_util import add_filled_subparser, check_writable_dir
 from plantnbv.edge.sim import SimError
 from plantnbv.system.errors import LoopConfigError, LoopError
 from plantnbv.system.loop import LoopConfig, PlantWorld, run_loop
@@ -311,8 +311,17 @@ def write_rows_csv(rows: list[dict], path: Path) -> None:
             w.writerow({k: r.get(k, "") for k in keys})
 
 
+#: The columns every runs CSV has (:func:`write_rows_csv`), failed runs included.
+RUN_KEYS = frozenset({"scene", "seed", "strategy"})
+
+
 def read_rows_csv(path: Path) -> list[dict]:
-    """Rows written by :func:`write_rows_csv` (numbers and booleans parsed back)."""
+    """Rows written by :func:`write_rows_csv` (numbers and booleans parsed back).
+
+    Raises:
+        LoopConfigError: the file cannot be read, is not a runs CSV (no ``scene``, ``seed``
+            and ``strategy`` columns) or holds no runs, so that no report is written from it.
+    """
 
     def parse(v: str):
         if v == "":
@@ -328,10 +337,26 @@ def read_rows_csv(path: Path) -> list[dict]:
         except ValueError:
             return v
 
-    with open(path, newline="") as f:
-        return [
-            {k: parse(v) for k, v in r.items() if parse(v) is not None} for r in csv.DictReader(f)
-        ]
+    try:
+        with open(path, newline="") as f:
+            reader = csv.DictReader(f)
+            rows = [
+                {k: parse(v) for k, v in r.items() if k is not None and parse(v) is not None}
+                for r in reader
+            ]
+            columns = set(reader.fieldnames or ())
+    except OSError as exc:
+        raise LoopConfigError(f"--from-csv {str(path)!r}: cannot read it: {exc}") from None
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise LoopConfigError(f"--from-csv {str(path)!r} is not a runs CSV: {exc}") from None
+    missing = sorted(RUN_KEYS - columns)
+    if missing:
+        raise LoopConfigError(
+            f"--from-csv {str(path)!r} is not a runs CSV of plantnbv eval: no column(s) {missing}"
+        )
+    if not rows:
+        raise LoopConfigError(f"--from-csv {str(path)!r} holds no runs")
+    return rows
 
 
 def machine() -> str:
@@ -424,6 +449,7 @@ def run_eval(args) -> int:
         return 2
     csv_path = out.with_name(out.stem + "_runs.csv")
     try:
+        check_writable_dir(out.parent, "--out", LoopConfigError)  # before the runs
         cfg = config_from_args(args)
         t0 = time.monotonic()
         if args.from_csv:

@@ -21,8 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from plantnbv.common.cli_util import add_filled_subparser
-from plantnbv.system.errors import LoopError
+from plantnbv.common.cli_util import add_filled_subparser, check_writable_dir
+from plantnbv.edge.sim import SimError
+from plantnbv.system.errors import LoopConfigError, LoopError
 from plantnbv.system.loop import LoopConfig, PlantWorld, run_loop
 from plantnbv.system.scoring import observable_leaves, score_run
 from plantnbv.system.strategies import get_strategies
@@ -181,8 +182,9 @@ def add_rounds_parser(subparsers) -> argparse.ArgumentParser:
 def run_rounds_command(a: argparse.Namespace) -> int:
     """The ``plantnbv rounds`` command. Returns the exit code."""
     try:
+        check_writable_dir(a.out, "--out", LoopConfigError)  # before the round, not after it
         reports = run_rounds(a.seed, a.strategy, a.max_views)
-    except LoopError as exc:
+    except (LoopError, SimError) as exc:
         print(f"rounds: {exc}", file=sys.stderr)
         return 1
     jp, cp = write_reports(reports, Path(a.out), f"round-tray-{a.seed}")

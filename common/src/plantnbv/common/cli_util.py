@@ -8,6 +8,7 @@ import json
 import logging
 import os
 import sys
+import tempfile
 import tomllib
 from collections.abc import Callable
 from pathlib import Path
@@ -230,3 +231,26 @@ def run_main(fn: Callable[..., int], *args: Any, **kwargs: Any) -> int:
     except BrokenPipeError:  # output piped into e.g. `head`, which closed early
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
+
+
+def check_writable_dir(
+    directory: str | Path, what: str, error: type[Exception] = ConfigError
+) -> None:
+    """Create ``directory`` if needed and check that a file can be written in it, so that a
+    command fails before its work rather than after it.
+
+    Args:
+        directory: the output directory.
+        what: the option that named it (for the message).
+        error: the exception class to raise.
+
+    Raises:
+        error: it cannot be created or written.
+    """
+    d = Path(directory)
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=d, prefix=".plantnbv-write-test-"):
+            pass
+    except OSError as exc:
+        raise error(f"{what}: cannot write in {str(d)!r}: {exc}") from None
