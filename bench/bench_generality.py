@@ -39,6 +39,7 @@ from plantnbv.planner.cli import parse_overrides  # noqa: E402
 from plantnbv.planner.config import PlannerParams  # noqa: E402
 from plantnbv.planner.core import Planner, _FrameContext  # noqa: E402
 from plantnbv.planner.errors import PlannerConfigError  # noqa: E402
+from plantnbv.system.report import bootstrap_interval  # noqa: E402
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "bench" / "generality.md"
 
@@ -87,13 +88,31 @@ def condition_rows(seeds, params: dict, overrides: dict | None = None) -> list[d
     return [row for row in rows if row]
 
 
+_KEYS = ("ours", "paper45", "random45", "best_of_24")
+
+
+def _gap_closed(x: np.ndarray) -> float:
+    """(median ours − median random45) / (median best − median random45) of (N, 3) rows."""
+    med = np.median(x, axis=0)
+    return float((med[0] - med[1]) / max(med[2] - med[1], 1e-12))
+
+
 def _summary(rows: list[dict]) -> dict:
-    med = {s: float(np.median([r[s][0] for r in rows if s in r])) for s in
-           ("ours", "paper45", "random45", "best_of_24")}  # fmt: skip
-    gap = (med["ours"] - med["random45"]) / max(med["best_of_24"] - med["random45"], 1e-12)
+    med = {s: float(np.median([r[s][0] for r in rows if s in r])) for s in _KEYS}
+    paired = np.array([[r["ours"][0], r["random45"][0], r["best_of_24"][0]] for r in rows])
+    gap = _gap_closed(paired) if len(paired) else float("nan")
+    # seeds resampled whole (ours, random, best stay paired): how far the figure is from noise
+    lo, hi = bootstrap_interval(paired, _gap_closed) if len(paired) else (float("nan"),) * 2
     beats = sum(r["ours"][0] > r["random45"][0] for r in rows)
     ranks = [int((r["random_all"] > r["ours"][0]).sum()) for r in rows]
-    return med | {"gap": gap, "beats": beats, "rank": float(np.median(ranks)), "n": len(rows)}
+    return med | {
+        "gap": gap,
+        "gap_lo": lo,
+        "gap_hi": hi,
+        "beats": beats,
+        "rank": float(np.median(ranks)),
+        "n": len(rows),
+    }
 
 
 def ray_confusion(
@@ -203,7 +222,8 @@ def main(argv=None) -> int:
         "plant's leaf surface newly seen by the goal view (share of its sampled leaf surface, "
         "median over seeds). `random45`: mean of 24 random 45° rotations through the pivot of "
         "`ours`; best: the best of them; gap closed = (ours − random45) / (best − random45) of "
-        "the medians (the issue's target: ≥ 0.6); rank: how many of the 24 random views "
+        "the medians (the issue's target: ≥ 0.6), with its 95 % bootstrap interval over the seeds "
+        "(each seed's three figures resampled together); rank: how many of the 24 random views "
         "added more than `ours` (median; 11.5 is a random pick).",
         "",
         "| condition | what differs | seeds with a goal | ours | paper45 | random45 | best of 24 "
@@ -218,7 +238,8 @@ def main(argv=None) -> int:
         s = _summary(condition_rows(seeds, params, overrides))
         lines.append(
             f"| {name} | {what} | {s['n']} | {s['ours'] * 100:.1f} % | {s['paper45'] * 100:.1f} % "
-            f"| {s['random45'] * 100:.1f} % | {s['best_of_24'] * 100:.1f} % | {s['gap']:.2f} | "
+            f"| {s['random45'] * 100:.1f} % | {s['best_of_24'] * 100:.1f} % | {s['gap']:.2f} "
+            f"({s['gap_lo']:.2f}–{s['gap_hi']:.2f}) | "
             f"{s['beats']}/{s['n']} | {s['rank']:.1f} |"
         )
         print(lines[-1], flush=True)

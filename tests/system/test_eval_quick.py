@@ -218,3 +218,20 @@ def test_eval_and_rounds_refuse_an_unwritable_out_before_running(tmp_path, capsy
     monkeypatch.undo()
     assert rounds.main(["--seed", "-1", "--out", str(tmp_path / "r")]) == 1
     assert "seed=-1" in capsys.readouterr().err
+
+
+def test_count_by_size_bins_the_plants_by_their_observable_leaves():
+    from plantnbv.system import report
+
+    def row(seed, true, model):
+        return {"scene": "plant", "seed": seed, "strategy": "ours", "family": "ovate",
+                "leaves_true": true, "leaves_model": model}  # fmt: skip
+
+    rows = [row(1, 12, 15), row(2, 19, 19), row(3, 20, 18), row(4, 60, 48)]
+    table = report.count_by_size(rows).splitlines()
+    body = {
+        line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]] for line in table[2:]
+    }
+    assert list(body) == ["< 20", "20–34", "≥ 50"]  # empty bins are left out
+    assert body["< 20"][:2] == ["2", "15.5"] and body["< 20"][-1] == "1 of 2"
+    assert body["20–34"][3:5] == ["-10 %", "10 %"] and body["≥ 50"][3] == "-20 %"

@@ -738,32 +738,32 @@ def make_plots(summ, rows, img_dir: Path, stem: str) -> list[tuple[str, str]]:
     return out
 
 
-def count_by_leaf_type(rows, strategy: str = "ours") -> str:
-    """The fused leaf count on ``plant`` scenes of ``strategy``, per leaf type (the run's
-    ``family``: the plant's one leaf shape or ``mixed``).
+#: Plant sizes of the count table by size: (label, observable leaves from, up to excluded).
+COUNT_SIZE_BINS = (("< 20", 0, 20), ("20–34", 20, 35), ("35–49", 35, 50), ("≥ 50", 50, 10**9))
 
-    Per type: plants, observable and fused leaves (means), the signed relative error
-    ``(fused − observable) / observable`` and its absolute value (medians), and the plants
-    within :data:`COUNT_REL_ERROR`. Rows written before the leaf type was recorded have an
-    empty ``family``; they are one row, "not recorded".
-    """
-    by: dict[str, list[tuple[float, float]]] = {}
+
+def _count_pairs(rows, strategy: str) -> list[tuple[dict, float, float]]:
+    """(row, observable, fused) of the ``plant`` runs of ``strategy`` with a leaf count."""
+    out = []
     for r in rows:
         if r.get("scene") != "plant" or r.get("strategy") != strategy or "error" in r:
             continue
         t, m = r.get("leaves_true"), r.get("leaves_model")
-        if not (_finite(t) and _finite(m)) or t <= 0:
-            continue
-        by.setdefault(str(r.get("family") or ""), []).append((float(t), float(m)))
-    if not by:
-        return f"No `plant` runs of `{strategy}` with a leaf count."
+        if _finite(t) and _finite(m) and t > 0:
+            out.append((r, float(t), float(m)))
+    return out
+
+
+def _count_table(groups: list[tuple[str, list[tuple[float, float]]]], first: str) -> str:
     out = []
-    for fam in sorted(by, key=lambda f: (f == "", f)):
-        x = np.array(by[fam])
+    for label, pairs in groups:
+        if not pairs:
+            continue
+        x = np.array(pairs)
         e = (x[:, 1] - x[:, 0]) / x[:, 0]
         out.append(
             [
-                f"`{fam}`" if fam else "not recorded",
+                label,
                 str(len(x)),
                 f"{x[:, 0].mean():.1f}",
                 f"{x[:, 1].mean():.1f}",
@@ -774,7 +774,7 @@ def count_by_leaf_type(rows, strategy: str = "ours") -> str:
         )
     return _table(
         [
-            "leaf type",
+            first,
             "plants",
             "observable leaves",
             "fused leaves",
@@ -784,6 +784,37 @@ def count_by_leaf_type(rows, strategy: str = "ours") -> str:
         ],
         out,
     )
+
+
+def count_by_leaf_type(rows, strategy: str = "ours") -> str:
+    """The fused leaf count on ``plant`` scenes of ``strategy``, per leaf type (the run's
+    ``family``: the plant's one leaf shape or ``mixed``).
+
+    Per type: plants, observable and fused leaves (means), the signed relative error
+    ``(fused − observable) / observable`` and its absolute value (medians), and the plants
+    within :data:`COUNT_REL_ERROR`. Rows written before the leaf type was recorded have an
+    empty ``family``; they are one row, "not recorded".
+    """
+    pairs = _count_pairs(rows, strategy)
+    if not pairs:
+        return f"No `plant` runs of `{strategy}` with a leaf count."
+    by: dict[str, list[tuple[float, float]]] = {}
+    for r, t, m in pairs:
+        by.setdefault(str(r.get("family") or ""), []).append((t, m))
+    order = sorted(by, key=lambda f: (f == "", f))
+    return _count_table([(f"`{f}`" if f else "not recorded", by[f]) for f in order], "leaf type")
+
+
+def count_by_size(rows, strategy: str = "ours") -> str:
+    """:func:`count_by_leaf_type` per plant size instead: the observable leaves, in
+    :data:`COUNT_SIZE_BINS`."""
+    pairs = _count_pairs(rows, strategy)
+    if not pairs:
+        return f"No `plant` runs of `{strategy}` with a leaf count."
+    groups = [
+        (label, [(t, m) for _r, t, m in pairs if lo <= t < hi]) for label, lo, hi in COUNT_SIZE_BINS
+    ]
+    return _count_table(groups, "observable leaves")
 
 
 def write_report(summ, rows, meta: dict, out: Path) -> None:
@@ -859,6 +890,11 @@ def write_report(summ, rows, meta: dict, out: Path) -> None:
             "keeps (slivers, small half-hidden leaves) are missing.",
             "",
             count_by_leaf_type(rows, "ours"),
+            "",
+            "The same per plant size (observable leaves): small plants show each leaf large, "
+            "and its pieces count; dense ones hide leaves behind leaves as slivers.",
+            "",
+            count_by_size(rows, "ours"),
             "",
         ]
     L += [
