@@ -58,6 +58,21 @@ def test_real_frames_pass_and_the_planner_still_plans_after_an_attack():
     assert p.fused.leaf_count == 2
 
 
+def test_infinite_depths_flagged_valid_are_ignored_without_warnings(recwarn):
+    """A foreign edge may pass ±inf depths marked VALID: the planner treats them as invalid."""
+    f = syn.occlusion_scene(noise_m=0.0015, seed=2)
+    depth, flags = f.depth_m.astype(np.float32), f.flags.copy()
+    bad = np.zeros(depth.shape, bool)
+    bad[10:20, 10:60] = True
+    bad[30, :] = True
+    depth[10:20, 10:60], depth[30, :] = np.inf, -np.inf
+    flags[bad] |= 1  # VALID
+    assert implausible_frame(depth, flags, SegmentationParams()) == ""
+    res = Planner().plan(depth, flags, f.K, np.eye(4))
+    assert res.goal is not None and len(res.leaves) == 2
+    assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]
+
+
 def test_each_physical_test_gives_its_reason():
     params = SegmentationParams()
     f = syn.single_leaf_scene(noise_m=0.0015, seed=0)

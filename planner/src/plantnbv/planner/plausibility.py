@@ -40,8 +40,9 @@ def robust_relative_noise(depth_m: np.ndarray, usable: np.ndarray) -> float:
     both = usable[:, :-1] & usable[:, 1:]
     if both.sum() < 50:
         return float("nan")
-    dz = (b - a)[both]
-    z = 0.5 * (a + b)[both]
+    a, b = a[both], b[both]  # only usable pairs: no arithmetic on invalid (NaN, ±inf) depths
+    dz = b - a
+    z = 0.5 * (a + b)
     rel = dz / z
     k = (len(rel) - 1) // 2
     med = np.partition(rel, k)[k]
