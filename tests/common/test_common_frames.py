@@ -78,3 +78,12 @@ def test_read_frame_npz_reads_arrays_and_names_what_is_wrong(tmp_path):
     for name, required, match in cases:
         with pytest.raises(FrameError, match=match):
             read_frame_npz(tmp_path / name, required)
+
+
+def test_infinite_depths_come_back_as_nan_and_finite_frames_are_not_copied():
+    depth = np.full((10, 12), 0.3, np.float32)
+    assert check_frame_arrays(depth, K).depth_m is depth  # nothing to map: no copy
+    depth[2, :3], depth[3, 0] = np.inf, -np.inf
+    out = check_frame_arrays(depth, K).depth_m
+    assert out.dtype == np.float32 and np.isnan(out[2, :3]).all() and np.isnan(out[3, 0])
+    assert np.isfinite(out).sum() == depth.size - 4 and np.isinf(depth).sum() == 4  # input kept

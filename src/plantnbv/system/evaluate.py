@@ -341,7 +341,7 @@ def read_rows_csv(path: Path) -> list[dict]:
         with open(path, newline="") as f:
             reader = csv.DictReader(f)
             rows = [
-                {k: parse(v) for k, v in r.items() if k is not None and parse(v) is not None}
+                {k: x for k, v in r.items() if k is not None and (x := parse(v)) is not None}
                 for r in reader
             ]
             columns = set(reader.fieldnames or ())

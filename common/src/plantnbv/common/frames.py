@@ -29,7 +29,7 @@ class FrameArrays:
     """The validated arrays (None where not passed).
 
     Attributes:
-        depth_m: (H, W) float z-depth [m] (dtype kept, NaN = invalid).
+        depth_m: (H, W) float z-depth [m] (dtype kept, NaN = invalid; ±inf comes back as NaN).
         K: 3×3 float64 camera matrix.
         amplitude: (H, W) numeric amplitude.
         flags: (H, W) uint8 :class:`~plantnbv.common.messages.PixelFlag` bitmask.
@@ -45,6 +45,13 @@ class FrameArrays:
     distortion: np.ndarray | None = None
     T_world_camera: np.ndarray | None = None
     saturated: np.ndarray | None = None
+
+
+def inf_to_nan(depth_m: np.ndarray) -> np.ndarray:
+    """``depth_m`` with ±inf (no measurement) as NaN, the invalid value every stage tests for;
+    the array itself when it holds no infinity (no copy)."""
+    inf = np.isinf(depth_m)
+    return np.where(inf, np.nan, depth_m) if inf.any() else depth_m
 
 
 def _image(
@@ -94,6 +101,7 @@ def check_frame_arrays(
         raise error(f"depth_m must be a float array [m], got dtype {depth.dtype}")
     if min(depth.shape) < min_side_px:
         raise error(f"depth_m must be at least {min_side_px}x{min_side_px} px, got {depth.shape}")
+    depth = inf_to_nan(depth)
     shape = depth.shape
     amp = fl = sat = dist = T = None
     if amplitude is not None:

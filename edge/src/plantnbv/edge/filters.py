@@ -233,8 +233,6 @@ def compute_flags(
     depth, amp, Kc, T, sat = check_frame_inputs(
         depth_m, amplitude, K, distortion, T_world_camera, saturated
     )
-    if np.isinf(depth).any():  # ±inf is no measurement: NaN for every test below, never VALID
-        depth = np.where(np.isinf(depth), np.nan, depth)
     with np.errstate(invalid="ignore"):
         valid = depth > 0
     flags = np.zeros(depth.shape, dtype=np.uint8)

@@ -75,6 +75,7 @@ from functools import lru_cache
 import numpy as np
 
 from plantnbv.common.errors import GeometryError
+from plantnbv.common.frames import inf_to_nan
 from plantnbv.common.geometry import pixel_rays
 from plantnbv.edge.errors import InputError
 
@@ -221,9 +222,7 @@ def _check_depth(depth_m: np.ndarray) -> np.ndarray:
         raise InputError(f"depth_m must be a non-empty (H, W) array, got shape {depth.shape}")
     if not np.issubdtype(depth.dtype, np.floating):
         raise InputError(f"depth_m must be a float array, got dtype {depth.dtype}")
-    if np.isinf(depth).any():  # ±inf is no measurement: invalid, as NaN
-        depth = np.where(np.isinf(depth), np.nan, depth)
-    return depth
+    return inf_to_nan(depth)  # ±inf is no measurement: invalid, as NaN
 
 
 def range_image(depth_m: np.ndarray, K: np.ndarray, distortion=None) -> np.ndarray:

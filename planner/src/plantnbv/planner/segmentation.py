@@ -46,6 +46,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from plantnbv.common.frames import inf_to_nan
 from plantnbv.common.geometry import pixel_rays
 from plantnbv.planner import kernels
 from plantnbv.planner.config import SegmentationParams
@@ -128,7 +129,7 @@ def check_frame_arrays(depth_m, flags, K) -> tuple[np.ndarray, np.ndarray, np.nd
     Km = np.asarray(K, dtype=np.float64)
     if Km.shape != (3, 3) or not np.all(np.isfinite(Km)) or Km[0, 0] <= 0 or Km[1, 1] <= 0:
         raise PlannerInputError(f"K must be a finite 3x3 pinhole matrix, got {Km.tolist()}")
-    return depth.astype(np.float64), fl.astype(np.uint8), Km
+    return inf_to_nan(depth.astype(np.float64)), fl.astype(np.uint8), Km
 
 
 @functools.lru_cache(maxsize=8)
